@@ -1,0 +1,69 @@
+"""Helpers shared by CLI commands: output of results, slices, progress bars."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Iterable, Optional
+
+from iglnav_geo.errors import ConfigError
+
+
+def parse_slice(text: Optional[str], option: str = "--frames") -> slice:
+    """``START:STOP:STEP`` (each part optional, like Python) -> ``slice``. ``None`` -> everything."""
+    if text is None or text.strip() == "":
+        return slice(None)
+    parts = text.split(":")
+    if len(parts) > 3:
+        raise ConfigError(f"frame range '{text}' has {len(parts)} fields", option, "START:STOP:STEP")
+    vals = []
+    for p in parts:
+        p = p.strip()
+        if p == "":
+            vals.append(None)
+            continue
+        try:
+            vals.append(int(p))
+        except ValueError:
+            raise ConfigError(f"frame range '{text}' holds '{p}'", option, "integers as START:STOP:STEP") from None
+    if len(vals) == 1:  # a single index
+        i = vals[0]
+        if i is None:
+            return slice(None)
+        return slice(i, i + 1 if i != -1 else None)
+    while len(vals) < 3:
+        vals.append(None)
+    if vals[2] is not None and vals[2] <= 0:
+        raise ConfigError(f"frame range '{text}' has step {vals[2]}", option, "a positive step")
+    return slice(*vals)
+
+
+def print_json(obj: Any) -> None:
+    from iglnav_geo.io_utils import _json_default
+
+    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def echo(msg: str = "") -> None:
+    """Human-readable summary line (stderr is reserved for errors and progress)."""
+    sys.stdout.write(msg + "\n")
+
+
+def progress(iterable: Iterable, total: Optional[int] = None, desc: str = "", disable: Optional[bool] = None):
+    """A tqdm progress bar on stderr; off when stderr is not a terminal unless IGLNAV_PROGRESS=1."""
+    import os
+
+    from tqdm import tqdm
+
+    if disable is None:
+        disable = not (sys.stderr.isatty() or os.environ.get("IGLNAV_PROGRESS") == "1")
+    return tqdm(iterable, total=total, desc=desc, disable=disable, file=sys.stderr, dynamic_ncols=True)
+
+
+def require_file(path: Path, what: str, expected: str) -> Path:
+    from iglnav_geo.errors import DataError
+
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{what} not found", str(path), expected)
+    return path

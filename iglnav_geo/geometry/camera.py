@@ -1,0 +1,184 @@
+"""Pinhole camera intrinsics in the OpenCV convention (x right, y down, z forward; pixel centres at integers)."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Union
+
+import numpy as np
+
+from iglnav_geo.errors import CameraError, DataError
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics ``(width, height, fx, fy, cx, cy)`` in pixels.
+
+    A goal camera may differ from the agent camera in every field. Validation happens at construction:
+    a NaN, zero or negative focal length or size raises :class:`CameraError`.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
+                if isinstance(v, float) and v.is_integer():
+                    object.__setattr__(self, name, int(v))
+                else:
+                    raise CameraError(f"camera {name} is {v!r}", f"field '{name}'", "a positive integer")
+            if getattr(self, name) <= 0:
+                raise CameraError(f"camera {name} is {v!r}", f"field '{name}'", "a positive integer")
+            object.__setattr__(self, name, int(getattr(self, name)))
+        for name in ("fx", "fy", "cx", "cy"):
+            v = getattr(self, name)
+            try:
+                fv = float(v)
+            except (TypeError, ValueError):
+                raise CameraError(f"camera {name} is {v!r}", f"field '{name}'", "a finite number") from None
+            if not math.isfinite(fv):
+                raise CameraError(f"camera {name} is {v!r}", f"field '{name}'", "a finite number")
+            if name in ("fx", "fy") and fv <= 0:
+                raise CameraError(f"camera {name} is {fv}", f"field '{name}'", "a focal length > 0 pixels")
+            object.__setattr__(self, name, fv)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_hfov(cls, width: int, height: int, hfov: float, vfov: float | None = None) -> "Camera":
+        """Centred camera with horizontal field of view ``hfov`` (radians); square pixels unless ``vfov`` given."""
+        if not (0.0 < hfov < math.pi):
+            raise CameraError(f"hfov {math.degrees(hfov):.3g} deg", "hfov", "0 < hfov < 180 deg")
+        fx = focal_from_fov(width, hfov)
+        fy = fx if vfov is None else focal_from_fov(height, vfov)
+        return cls(width, height, fx, fy, (width - 1) / 2.0, (height - 1) / 2.0)
+
+    @classmethod
+    def from_K(cls, K: np.ndarray, width: int, height: int) -> "Camera":
+        K = np.asarray(K, dtype=np.float64)
+        return cls(width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "camera") -> "Camera":
+        missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
+        if missing:
+            raise CameraError(f"camera is missing {', '.join(missing)}", where,
+                              'keys "width", "height", "fx", "fy", "cx", "cy"')
+        try:
+            return cls(d["width"], d["height"], d["fx"], d["fy"], d["cx"], d["cy"])
+        except CameraError as e:
+            raise CameraError(e.what, f"{where} {e.where}", e.expected) from None
+
+    @classmethod
+    def from_json(cls, path: Union[str, Path]) -> "Camera":
+        """Read the CLI's CAMERA file: ``{"width", "height", "fx", "fy", "cx", "cy"}``."""
+        path = Path(path)
+        if not path.is_file():
+            raise DataError("camera file not found", str(path), "a JSON file with width, height, fx, fy, cx, cy")
+        try:
+            d = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DataError(f"camera file is not valid JSON ({e})", str(path), "a JSON object") from None
+        if not isinstance(d, dict):
+            raise DataError("camera file does not hold an object", str(path), "a JSON object")
+        return cls.from_dict(d, where=str(path))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def to_json(self, path: Union[str, Path]) -> None:
+        from iglnav_geo.io_utils import atomic_write_text
+
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(height, width)``, as an image array's shape."""
+        return (self.height, self.width)
+
+    @property
+    def hfov(self) -> float:
+        """Horizontal field of view in radians (edge to edge of the image)."""
+        return fov_from_focal(self.width, self.fx)
+
+    @property
+    def vfov(self) -> float:
+        return fov_from_focal(self.height, self.fy)
+
+    def scaled(self, sx: float, sy: float | None = None) -> "Camera":
+        """The same camera at an image resized by ``sx`` (and ``sy``); pixel centres stay at integers."""
+        sy = sx if sy is None else sy
+        w = int(round(self.width * sx))
+        h = int(round(self.height * sy))
+        return self.resized(w, h)
+
+    def resized(self, width: int, height: int) -> "Camera":
+        """The same camera at an image resized to ``width`` x ``height``."""
+        sx = width / self.width
+        sy = height / self.height
+        return Camera(width, height, self.fx * sx, self.fy * sy,
+                      (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
+
+    # ------------------------------------------------------------------ projection
+    def project(self, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``(N, 3)`` in the camera frame -> pixels ``(N, 2)`` (u, v) and depth ``(N,)`` (z)."""
+        p = np.asarray(points_cam, dtype=np.float64)
+        z = p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.fx * p[..., 0] / z + self.cx
+            v = self.fy * p[..., 1] / z + self.cy
+        return np.stack([u, v], axis=-1), z
+
+    def backproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Pixels ``(N, 2)`` with depth (z, metres) ``(N,)`` -> points ``(N, 3)`` in the camera frame."""
+        uv = np.asarray(uv, dtype=np.float64)
+        z = np.asarray(depth, dtype=np.float64)
+        x = (uv[..., 0] - self.cx) / self.fx * z
+        y = (uv[..., 1] - self.cy) / self.fy * z
+        return np.stack([x, y, z], axis=-1)
+
+    def pixel_grid(self) -> np.ndarray:
+        """``(H, W, 2)`` float64 pixel coordinates (u, v) of every pixel centre."""
+        v, u = np.mgrid[0:self.height, 0:self.width].astype(np.float64)
+        return np.stack([u, v], axis=-1)
+
+    def rays(self) -> np.ndarray:
+        """``(H, W, 3)`` camera-frame rays with z = 1 through every pixel centre."""
+        g = self.pixel_grid()
+        return np.stack([(g[..., 0] - self.cx) / self.fx, (g[..., 1] - self.cy) / self.fy,
+                         np.ones(self.shape)], axis=-1)
+
+    def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
+        """Depth image ``(H, W)`` (metres, 0 invalid) -> ``(H, W, 3)`` camera-frame points (z = depth)."""
+        depth = np.asarray(depth)
+        if depth.shape != self.shape:
+            raise CameraError(f"depth image is {depth.shape[1::-1]}", "backproject_depth",
+                              f"{self.width}x{self.height} to match the camera")
+        return self.rays() * depth[..., None].astype(np.float64)
+
+    def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Mask of pixel coordinates inside the image (pixel centres at integers, edges at -0.5 and W-0.5)."""
+        uv = np.asarray(uv)
+        return ((uv[..., 0] >= -0.5 + margin) & (uv[..., 0] < self.width - 0.5 - margin)
+                & (uv[..., 1] >= -0.5 + margin) & (uv[..., 1] < self.height - 0.5 - margin))
+
+
+def focal_from_fov(size: int, fov: float) -> float:
+    """Focal length in pixels for an image ``size`` pixels across with field of view ``fov`` (radians)."""
+    return size / (2.0 * math.tan(fov / 2.0))
+
+
+def fov_from_focal(size: int, focal: float) -> float:
+    return 2.0 * math.atan(size / (2.0 * focal))

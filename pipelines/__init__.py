@@ -1,0 +1,1 @@
+"""Runnable compositions: mapping, localization, episodes, benchmarks, training."""
