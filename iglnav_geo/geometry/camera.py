@@ -31,7 +31,7 @@ class Camera:
         for name in ("width", "height"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
-                if isinstance(v, float) and v.is_integer():
+                if isinstance(v, (float, np.floating)) and float(v).is_integer():
                     object.__setattr__(self, name, int(v))
                 else:
                     raise CameraError(f"camera {name} is {v!r}", f"field '{name}'", "a positive integer")
