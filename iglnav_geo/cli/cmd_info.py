@@ -1,0 +1,62 @@
+"""``iglnav info DATA``: detected format, frame count, camera, pose availability (validates the first frame)."""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+@app.command()
+def info(
+    data: str = typer.Argument(..., help="dataset folder (7-Scenes, 3DMatch, TUM, Replica, ScanNet, Redwood, native)"),
+    format: Optional[str] = typer.Option(None, "--format", "-f", help="skip auto-detection: the format name"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    check: bool = typer.Option(False, "--check", help="read and validate every frame (not only the first)"),
+    max_depth: float = typer.Option(20.0, "--max-depth", help="depth beyond this (metres) counts as invalid"),
+) -> None:
+    """Describe an RGB-D dataset: format, frames, camera, poses. Reads the first frame (all with --check).
+
+    Example: iglnav info ../shared/data/7scenes-redkitchen --json
+    """
+    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.errors import ConfigError, DataError
+
+    if not max_depth > 0:
+        raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
+    ds = open_dataset(data, format=format, max_depth=max_depth)
+    if len(ds) == 0:
+        raise DataError("dataset has no frames", data, "at least one frame")
+    first = ds[0]
+    checked = ds.check(progress=lambda it: progress(it, total=len(ds), desc="checking frames")) if check else 1
+    d = ds.info()
+    valid = first.depth > 0
+    d["first_frame"] = {
+        "color": first.meta.get("color_path"),
+        "depth": first.meta.get("depth_path"),
+        "valid_depth_fraction": float(valid.mean()),
+        "depth_range": [float(first.depth[valid].min()), float(first.depth[valid].max())] if valid.any() else None,
+    }
+    d["checked_frames"] = checked
+    if ds.has_poses:
+        P = ds.poses()
+        steps = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) if len(P) > 1 else np.zeros(0)
+        d["path_length"] = float(steps.sum())
+    if json_out:
+        print_json(d)
+        return
+    c = ds.camera
+    echo(f"{ds.path}: {ds.format}, {len(ds)} frames, camera {c.width}x{c.height} fx={c.fx:g} fy={c.fy:g} "
+         f"cx={c.cx:g} cy={c.cy:g} (hfov {np.degrees(c.hfov):.1f} deg)")
+    t = d["timestamps"]
+    echo(f"poses: {'yes' if ds.has_poses else 'no'}"
+         + (f", path length {d['path_length']:.2f} m" if "path_length" in d else "")
+         + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {ds.depth_scale:g}/m; world: {d['world']}")
+    fr = d["first_frame"]
+    rng = fr["depth_range"]
+    echo(f"frame 0: {100 * fr['valid_depth_fraction']:.1f}% valid depth"
+         + (f", {rng[0]:.2f}..{rng[1]:.2f} m" if rng else "") + f"; checked {checked} frame(s)")
+

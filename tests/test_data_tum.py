@@ -1,0 +1,109 @@
+"""TUM RGB-D: association, ground-truth interpolation, depth/5000 on a real TUM frame, image pairs."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+from iglnav_geo.data import open_dataset, read_tum_trajectory, write_tum_trajectory
+from iglnav_geo.data.tum import associate, open_image_pair
+from iglnav_geo.geometry import se3
+from iglnav_geo.geometry.camera import Camera
+
+
+def test_associate_jittered_timestamps(rng):
+    t_depth = np.arange(50) / 30.0
+    t_rgb = t_depth + rng.uniform(-0.012, 0.012, size=50)
+    t_rgb = np.delete(t_rgb, [7, 20])  # dropped colour frames
+    t_rgb = np.append(t_rgb, [t_depth[20] + 0.05])  # too far to pair
+    pairs = associate(t_depth, t_rgb, 0.02)
+    assert len(pairs) == 48
+    assert all(abs(t_depth[i] - t_rgb[j]) <= 0.02 for i, j in pairs)
+    assert 7 not in [i for i, _ in pairs] and 20 not in [i for i, _ in pairs]
+    assert len({j for _, j in pairs}) == 48  # one-to-one
+    # closest wins when two depth frames compete for one colour frame
+    assert associate([0.0, 0.015], [0.01], 0.02) == [(1, 0)]
+
+
+def _tum_folder(root, rgb_png, depth_png, n, rng, gt=True):
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    t0 = 1305031102.0
+    t_depth = t0 + np.arange(n) / 30.0
+    t_rgb = t_depth + rng.uniform(-0.01, 0.01, size=n)
+    rgb_lines, depth_lines = ["# color images"], ["# depth maps"]
+    for i in range(n):
+        shutil.copy(rgb_png, root / "rgb" / f"{t_rgb[i]:.6f}.png")
+        shutil.copy(depth_png, root / "depth" / f"{t_depth[i]:.6f}.png")
+        rgb_lines.append(f"{t_rgb[i]:.6f} rgb/{t_rgb[i]:.6f}.png")
+        depth_lines.append(f"{t_depth[i]:.6f} depth/{t_depth[i]:.6f}.png")
+    (root / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
+    (root / "depth.txt").write_text("\n".join(depth_lines) + "\n")
+    t_gt = np.arange(t0 + 1 / 60.0, t0 + n / 30.0, 0.01)  # 100 Hz mocap, starting after the first depth frame
+    xi0, xi1 = rng.normal(size=6) * 0.2, rng.normal(size=6) * 0.2
+    P = np.stack([se3.se3_exp(xi0 + (t - t0) * xi1) for t in t_gt])
+    if gt:
+        write_tum_trajectory(root / "groundtruth.txt", t_gt, P)
+    return t_depth, t_gt, P
+
+
+def test_tum_real_frame_depth_scale_5000(tmp_path, rng):
+    import cv2
+
+    c = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_color.png")
+    d = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_depth.png")
+    raw = cv2.imread(str(d), cv2.IMREAD_UNCHANGED)
+    t_depth, t_gt, P = _tum_folder(tmp_path / "rgbd_dataset_freiburg1_xyz", c, d, 6, rng)
+    ds = open_dataset(tmp_path / "rgbd_dataset_freiburg1_xyz")
+    assert ds.format == "tum" and ds.depth_scale == 5000.0
+    assert ds.camera == Camera(640, 480, 517.3, 516.5, 318.6, 255.3)  # freiburg1 by the folder name
+    assert ds.meta["dropped_frames"] == 1 and len(ds) == 5  # frame 0 precedes the ground truth
+    f = ds[0]
+    np.testing.assert_array_equal(f.depth, raw.astype(np.float32) / np.float32(5000.0))
+    valid = f.depth[f.depth > 0]
+    assert 0.3 < np.median(valid) < 4.0  # a real indoor scene in metres: the scale is right
+    np.testing.assert_allclose(ds.timestamps(), t_depth[1:])
+    # ground truth interpolated at the depth timestamps: compare with the generating motion
+    for k, t in enumerate(t_depth[1:]):
+        j = np.searchsorted(t_gt, t) - 1
+        s = (t - t_gt[j]) / (t_gt[j + 1] - t_gt[j])
+        np.testing.assert_allclose(ds.poses()[k], se3.interpolate(P[j], P[j + 1], s), atol=1e-6)  # text rounding
+    keep = open_dataset(tmp_path / "rgbd_dataset_freiburg1_xyz", only_with_poses=False)
+    assert len(keep) == 6 and not keep.has_poses and keep.poses() is None
+
+
+def test_tum_image_pair(rng):
+    c = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_color.png")
+    d = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_depth.png")
+    ds = open_image_pair(c, d)
+    assert len(ds) == 1 and ds.format == "pair" and ds.depth_scale == 5000.0
+    f = ds[0]
+    assert f.rgb.shape == (480, 640, 3) and f.T_world_cam is None and 0.3 < np.median(f.depth[f.depth > 0]) < 4
+
+
+def test_tum_trajectory_round_trip(tmp_path, rng):
+    t = np.sort(rng.uniform(0, 100, size=20))
+    P = np.stack([se3.se3_exp(rng.normal(size=6)) for _ in t])
+    write_tum_trajectory(tmp_path / "traj.txt", t, P)
+    t2, P2 = read_tum_trajectory(tmp_path / "traj.txt")
+    np.testing.assert_allclose(t2, t, atol=1e-6)
+    np.testing.assert_allclose(P2, P, atol=1e-7)
+
+
+def test_tum_synthetic_unknown_camera_and_no_gt(tmp_path, rng):
+    import cv2
+
+    rgbp, dp = tmp_path / "c.png", tmp_path / "d.png"
+    depth = rng.integers(0, 30000, size=(24, 32)).astype(np.uint16)
+    cv2.imwrite(str(rgbp), np.zeros((24, 32, 3), np.uint8))
+    cv2.imwrite(str(dp), depth)
+    _tum_folder(tmp_path / "seq", rgbp, dp, 3, rng, gt=False)
+    ds = open_dataset(tmp_path / "seq")
+    assert len(ds) == 3 and not ds.has_poses
+    assert ds.camera == Camera(32, 24, 525.0, 525.0, 319.5, 239.5) and "default" in ds.meta["intrinsics"]
+    np.testing.assert_array_equal(ds[2].depth, depth.astype(np.float32) / np.float32(5000.0))
+    with pytest.raises(Exception, match="rgb.txt"):
+        (tmp_path / "seq" / "rgb.txt").write_text("# nothing\n")
+        open_dataset(tmp_path / "seq")
