@@ -1,0 +1,42 @@
+"""``iglnav demo``: the embedded default, one free-view episode in a built-in apartment."""
+from __future__ import annotations
+
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+@app.command()
+def demo(
+    out: str = typer.Option("runs/demo", "--out", "-o", help="output folder"),
+    scene: str = typer.Option("builtin:apartment-0", "--scene", help="scene spec (mesh or builtin:apartment-SEED)"),
+    protocol: str = typer.Option("freeview-narrow", "--protocol", "-p", help="nrns | freeview-narrow | "
+                                 "freeview-wide | habitat"),
+    seed: int = typer.Option(0, "--seed", help="episode seed"),
+    json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
+) -> None:
+    """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
+
+    The agent is the privileged ORACLE (geodesic follower) until the IGL agent exists.
+    Writes OUT/episodes.json.gz, results.json, goal.png, topdown.png, config.json.
+
+    Example: iglnav demo --out runs/demo
+    """
+    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.pipelines.demo import run
+
+    bar = progress(None, total=3, desc="demo")
+    try:
+        res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1))
+    finally:
+        bar.close()
+    if json_out:
+        print_json(res)
+        return
+    s = res["results"]["summary"]
+    e = res["results"]["episodes"][0]
+    echo(f"demo: {scene}, protocol {s['protocol']}, agent {s['agent']} (privileged oracle until the IGL agent exists)")
+    echo(f"  episode: {e['difficulty']} / {e['path_type']}, geodesic {e['geodesic_distance']:.2f} m, "
+         f"{e['steps']} steps, path {e['path_length']:.2f} m")
+    echo(f"  success {e['success']:.0f}, SPL {e['spl']:.3f}, final distance {e['distance_to_goal']:.2f} m")
+    echo(f"  wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s")

@@ -1,0 +1,186 @@
+"""The one :class:`Agent` interface every navigator implements, the oracle and the random baseline, and the
+agent registry (name -> factory) that ``iglnav navigate --agent NAME`` reads.
+
+An agent gets ``reset(goal: EpisodeGoal)`` once per episode and ``act(obs: Observation) -> action`` every step;
+actions are ``"move_forward"``, ``"turn_left"``, ``"turn_right"``, ``"stop"``. Only agents that declare
+``privileged = True`` (the oracle) receive the goal position, the simulator's geodesic field and the agent state.
+
+Register a new agent with ``register_agent("igl", factory)``; ``factory(protocol, seed, **options) -> Agent``, or
+add it to ``AGENT_MODULES`` as ``"module:callable"`` so that it is imported only when asked for.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Protocol as TypingProtocol, runtime_checkable
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError
+
+ACTIONS = ("move_forward", "turn_left", "turn_right", "stop")
+
+
+@dataclass
+class EpisodeGoal:
+    """What an agent knows about the goal: the goal photo and its camera (intrinsics only), the protocol.
+
+    ``privileged`` is filled only for privileged agents: ``goal_position (3,)``, ``goal_T_world_cam (4, 4)``,
+    ``geodesic`` (a :class:`~iglnav_geo.sim.navigable.GeodesicField`), ``grid`` (the navigable grid).
+    """
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    camera: object  # Camera of the goal photo
+    protocol: object  # sim.protocols.Protocol
+    episode_id: str = ""
+    privileged: dict = field(default_factory=dict)
+
+
+@dataclass
+class Observation:
+    frame: object  # RGBDFrame of the agent camera (pose attached: simulators know it; odometry may replace it)
+    step: int
+    collided: bool = False
+    state: object = None  # AgentState, privileged agents only
+
+
+@runtime_checkable
+class Agent(TypingProtocol):
+    privileged: bool
+
+    def reset(self, goal: EpisodeGoal) -> None: ...
+
+    def act(self, obs: Observation) -> str: ...
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class OracleAgent:
+    """Follows the geodesic path: the farthest point of the steepest-descent grid path (within ``lookahead_m``)
+    that is in straight line of sight; turns when the heading error exceeds half a turn step; stops once inside
+    the success distance (minus ``stop_margin_m``) measured as the protocol measures it."""
+
+    privileged = True
+    needs_frames = False  # the runner may skip rendering the agent camera
+
+    def __init__(self, protocol, lookahead_m: float = 1.5, stop_margin_m: float = 0.1, **_):
+        self.protocol = protocol
+        self.lookahead = float(lookahead_m)
+        self.margin = float(stop_margin_m)
+        self.field = None
+        self.goal = None
+        self.history: list = []
+
+    def reset(self, goal: EpisodeGoal) -> None:
+        p = goal.privileged
+        if "geodesic" not in p or "goal_position" not in p:
+            raise ConfigError("the oracle needs privileged goal information", "OracleAgent.reset",
+                              "an episode runner that fills EpisodeGoal.privileged")
+        self.field = p["geodesic"]
+        self.goal = np.asarray(p["goal_position"], dtype=np.float64)
+        self.history = []
+
+    def distance(self, xy: np.ndarray) -> float:
+        if self.protocol.success_metric == "geodesic":
+            return float(self.field.at(xy))
+        return float(np.linalg.norm(np.asarray(xy)[:2] - self.goal[:2]))
+
+    def waypoint(self, xy: np.ndarray) -> np.ndarray:
+        path = self.field.grid_path(xy)
+        if len(path) == 0:
+            return self.goal[:2]
+        grid = self.field.grid
+        seg = np.linalg.norm(np.diff(np.vstack([xy[None], path]), axis=0), axis=1)
+        along = np.cumsum(seg)
+        best = path[0]
+        for k in range(len(path)):
+            if along[k] > self.lookahead and k > 0:
+                break
+            if grid.line_of_sight(xy, path[k], clearance=0.0):
+                best = path[k]
+        return best
+
+    def act(self, obs: Observation) -> str:
+        a = self._act(obs)
+        self.history.append(a)
+        return a
+
+    def _act(self, obs: Observation) -> str:
+        s = obs.state
+        xy = np.asarray(s.position, dtype=np.float64)[:2]
+        sd = self.protocol.success_distance_m
+        d_now = self.distance(xy)
+        if d_now < sd - self.margin:
+            return "stop"
+        wp = self.waypoint(xy)
+        d = wp - xy
+        if np.linalg.norm(d) < 1e-6:
+            return "stop" if d_now < sd else "move_forward"
+        err = _wrap(math.atan2(d[1], d[0]) - s.yaw)
+        if abs(err) > self.protocol.turn_angle / 2 + 1e-6:
+            action = "turn_left" if err > 0 else "turn_right"
+            # never dither: a left right left right pattern means the waypoint flips, go ahead instead
+            h = self.history[-4:]
+            if len(h) == 4 and set(h) == {"turn_left", "turn_right"} and h[0] != h[1] and h[1] != h[2]:
+                action = "move_forward"
+        else:
+            action = "move_forward"
+        if d_now < sd:
+            # inside the radius: stop unless the next step gets clearly closer
+            nxt = xy + self.protocol.forward_step_m * np.array([math.cos(s.yaw), math.sin(s.yaw)])
+            if action != "move_forward" or self.distance(nxt) >= d_now - 0.05:
+                return "stop"
+        return action
+
+
+class RandomAgent:
+    """Uniformly random among move_forward / turn_left / turn_right (seeded); STOP with ``stop_prob``."""
+
+    privileged = False
+
+    def __init__(self, protocol, seed: int = 0, stop_prob: float = 0.0, **_):
+        self.protocol = protocol
+        self.rng = np.random.default_rng(seed)
+        self.stop_prob = float(stop_prob)
+
+    def reset(self, goal: EpisodeGoal) -> None:
+        pass
+
+    def act(self, obs: Observation) -> str:
+        if self.stop_prob > 0 and self.rng.random() < self.stop_prob:
+            return "stop"
+        return ("move_forward", "turn_left", "turn_right")[int(self.rng.integers(3))]
+
+
+AGENTS: dict[str, Callable] = {
+    "oracle": lambda protocol, seed=0, **kw: OracleAgent(protocol, **kw),
+    "random": lambda protocol, seed=0, **kw: RandomAgent(protocol, seed=seed, **kw),
+}
+# lazily imported agents of later stages: name -> "module:callable" (callable(protocol, seed, **options) -> Agent)
+AGENT_MODULES: dict[str, str] = {}
+
+
+def register_agent(name: str, factory: Callable) -> None:
+    AGENTS[name] = factory
+
+
+def agent_names() -> list[str]:
+    return sorted(set(AGENTS) | set(AGENT_MODULES))
+
+
+def make_agent(name: str, protocol, seed: int = 0, **options):
+    if name not in AGENTS and name in AGENT_MODULES:
+        mod, fn = AGENT_MODULES[name].split(":")
+        try:
+            AGENTS[name] = getattr(importlib.import_module(mod), fn)
+        except ModuleNotFoundError as e:
+            if e.name and mod.startswith(e.name):
+                raise ConfigError(f"agent '{name}' is not available in this build", "--agent",
+                                  f"one of {', '.join(sorted(AGENTS))}") from None
+            raise
+    if name not in AGENTS:
+        raise ConfigError(f"unknown agent '{name}'", "--agent", f"one of {', '.join(agent_names())}")
+    return AGENTS[name](protocol, seed=seed, **options)

@@ -1,0 +1,305 @@
+"""Procedural multi-room apartments: ``builtin:apartment-SEED``.
+
+Layout (world z-up, metres, floor at z = 0): a corridor along +x, rooms on both sides of it, each opening onto the
+corridor through a doorway; some neighbouring rooms also share a doorway. Walls are 0.1 m thick boxes, 2.6 m high,
+doorways 0.9-1.1 m wide and 2.1 m high (a lintel above). Each room has its own floor (wood or tiles) and wallpaper,
+furniture (tables on legs, beds/sofas, cabinets, boxes) kept clear of the doorways, and unique 'paintings' on its
+walls so that views are distinctive. Everything is UV-textured with generated images (``sim.textures``); the same
+seed gives the same apartment.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from iglnav_geo.sim import textures as tx
+
+WALL_T = 0.1
+WALL_H = 2.6
+DOOR_H = 2.1
+
+
+@dataclass
+class _Builder:
+    vertices: list = field(default_factory=list)
+    triangles: list = field(default_factory=list)
+    uvs: list = field(default_factory=list)
+    mats: list = field(default_factory=list)
+    textures: list = field(default_factory=list)
+    tex_scale: list = field(default_factory=list)  # metres covered by one texture repeat
+
+    def material(self, img: np.ndarray, scale_m: float) -> int:
+        self.textures.append(img)
+        self.tex_scale.append(float(scale_m))
+        return len(self.textures) - 1
+
+    def quad(self, p, uv, mat: int) -> None:
+        """Four corners ``p (4, 3)`` in order around the quad, their ``uv (4, 2)``."""
+        base = len(self.vertices)
+        self.vertices.extend(np.asarray(p, dtype=np.float64))
+        self.triangles.append([base, base + 1, base + 2])
+        self.triangles.append([base, base + 2, base + 3])
+        uv = np.asarray(uv, dtype=np.float64)
+        self.uvs.append(uv[[0, 1, 2]])
+        self.uvs.append(uv[[0, 2, 3]])
+        self.mats.extend([mat, mat])
+
+    def box(self, lo, hi, mats, skip=("-z",)) -> None:
+        """Axis-aligned box; ``mats`` is one material id or a dict face ('+x', '-x', ...) -> id (default key '*')."""
+        (x0, y0, z0), (x1, y1, z1) = lo, hi
+        if not isinstance(mats, dict):
+            mats = {"*": mats}
+        for face in ("+x", "-x", "+y", "-y", "+z", "-z"):
+            if face in skip:
+                continue
+            m = mats.get(face, mats.get("*"))
+            s = self.tex_scale[m]
+            if face[1] == "x":
+                x = x1 if face[0] == "+" else x0
+                p = [(x, y0, z1), (x, y1, z1), (x, y1, z0), (x, y0, z0)]
+                uv = [(y0 / s, (WALL_H - z1) / s), (y1 / s, (WALL_H - z1) / s),
+                      (y1 / s, (WALL_H - z0) / s), (y0 / s, (WALL_H - z0) / s)]
+            elif face[1] == "y":
+                y = y1 if face[0] == "+" else y0
+                p = [(x0, y, z1), (x1, y, z1), (x1, y, z0), (x0, y, z0)]
+                uv = [(x0 / s, (WALL_H - z1) / s), (x1 / s, (WALL_H - z1) / s),
+                      (x1 / s, (WALL_H - z0) / s), (x0 / s, (WALL_H - z0) / s)]
+            else:
+                z = z1 if face[0] == "+" else z0
+                p = [(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)]
+                uv = [(x0 / s, y0 / s), (x1 / s, y0 / s), (x1 / s, y1 / s), (x0 / s, y1 / s)]
+            self.quad(p, uv, m)
+
+
+@dataclass
+class Room:
+    name: str
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+    doors: list = field(default_factory=list)  # (axis 'x'|'y', wall coordinate, a, b): gaps in walls of this room
+
+
+def _wall(b: _Builder, axis: str, c: float, a0: float, a1: float, gaps, mat_neg: int, mat_pos: int) -> None:
+    """A wall along ``axis`` ('x': the line y = c from x = a0 to a1; 'y': x = c) with doorway ``gaps [(a, b)]``.
+
+    ``mat_neg`` is the material of the face towards the negative side of the other axis, ``mat_pos`` the other.
+    """
+    h = WALL_T / 2
+    cuts = [a0] + [v for g in sorted(gaps) for v in g] + [a1]
+    solid = [(cuts[i], cuts[i + 1]) for i in range(0, len(cuts), 2)]
+    other = "y" if axis == "x" else "x"
+    mats = {f"-{other}": mat_neg, f"+{other}": mat_pos, "*": mat_neg}
+    for s0, s1 in solid:
+        if s1 - s0 < 1e-6:
+            continue
+        if axis == "x":
+            b.box((s0, c - h, 0.0), (s1, c + h, WALL_H), mats)
+        else:
+            b.box((c - h, s0, 0.0), (c + h, s1, WALL_H), mats)
+    for g0, g1 in gaps:  # lintels
+        if axis == "x":
+            b.box((g0, c - h, DOOR_H), (g1, c + h, WALL_H), mats, skip=())
+        else:
+            b.box((c - h, g0, DOOR_H), (c + h, g1, WALL_H), mats, skip=())
+
+
+def _split(rng: np.random.Generator, length: float, lo: float, hi: float) -> list[float]:
+    """Cut ``length`` into pieces in [lo, hi] (the last one absorbs the rest when possible)."""
+    cuts = [0.0]
+    while length - cuts[-1] > hi:
+        rest = length - cuts[-1]
+        w = rest / 2.0 if rest <= 2 * lo else rng.uniform(lo, min(hi, rest - lo))
+        cuts.append(cuts[-1] + w)
+    cuts.append(length)
+    return cuts
+
+
+def _furnish(b: _Builder, rng: np.random.Generator, room: Room, mats: dict, keep_clear: list) -> None:
+    """Place 2-4 pieces of furniture in ``room`` avoiding ``keep_clear`` rectangles (x0, x1, y0, y1)."""
+    placed = list(keep_clear)
+    m = WALL_T / 2 + 0.02
+    ix0, ix1, iy0, iy1 = room.x0 + m, room.x1 - m, room.y0 + m, room.y1 - m
+    kinds = ["cabinet", "bed", "table", "box", "table", "cabinet"]
+    n = int(rng.integers(2, 5))
+    for kind in list(rng.permutation(kinds))[:n]:
+        for _ in range(40):
+            if kind == "table":
+                w, d = rng.uniform(0.7, 1.3), rng.uniform(0.6, 0.9)
+                x = rng.uniform(ix0 + 0.6, max(ix0 + 0.61, ix1 - 0.6 - w))
+                y = rng.uniform(iy0 + 0.6, max(iy0 + 0.61, iy1 - 0.6 - d))
+            else:
+                if kind == "cabinet":
+                    w, d = rng.uniform(0.6, 1.4), rng.uniform(0.35, 0.5)
+                elif kind == "bed":
+                    w, d = rng.uniform(1.4, 2.0), rng.uniform(0.8, 1.4)
+                else:
+                    w, d = rng.uniform(0.4, 0.7), rng.uniform(0.4, 0.7)
+                if rng.random() < 0.5:
+                    w, d = d, w
+                side = int(rng.integers(0, 4))  # against a wall
+                if side == 0:
+                    x, y = rng.uniform(ix0, ix1 - w), iy0
+                elif side == 1:
+                    x, y = rng.uniform(ix0, ix1 - w), iy1 - d
+                elif side == 2:
+                    x, y = ix0, rng.uniform(iy0, iy1 - d)
+                else:
+                    x, y = ix1 - w, rng.uniform(iy0, iy1 - d)
+            r = (x, x + w, y, y + d)
+            if r[0] < ix0 or r[1] > ix1 or r[2] < iy0 or r[3] > iy1:
+                continue
+            if any(r[0] < q[1] + 0.5 and q[0] < r[1] + 0.5 and r[2] < q[3] + 0.5 and q[2] < r[3] + 0.5
+                   for q in placed):
+                continue
+            placed.append(r)
+            if kind == "table":
+                top, leg = rng.uniform(0.7, 0.78), 0.05
+                b.box((x, y, top - 0.04), (x + w, y + d, top), mats["wood"], skip=())
+                for lx, ly in ((x, y), (x + w - leg, y), (x, y + d - leg), (x + w - leg, y + d - leg)):
+                    b.box((lx, ly, 0.0), (lx + leg, ly + leg, top - 0.04), mats["wood"], skip=("-z", "+z"))
+            elif kind == "cabinet":
+                b.box((x, y, 0.0), (x + w, y + d, rng.uniform(1.2, 1.9)), mats["wood"])
+            elif kind == "bed":
+                h = rng.uniform(0.45, 0.6)
+                b.box((x, y, 0.0), (x + w, y + d, h), mats["fabric"])
+            else:
+                b.box((x, y, 0.0), (x + w, y + d, rng.uniform(0.4, 0.9)), mats["box"])
+            break
+
+
+def _paintings(b: _Builder, rng: np.random.Generator, room: Room) -> None:
+    """One or two unique paintings on the room's walls, clear of doorways, 1 cm in front of the wall."""
+    walls = [("x", room.y0 + WALL_T / 2 + 0.01, room.x0, room.x1, +1), ("x", room.y1 - WALL_T / 2 - 0.01, room.x0,
+             room.x1, -1), ("y", room.x0 + WALL_T / 2 + 0.01, room.y0, room.y1, +1),
+             ("y", room.x1 - WALL_T / 2 - 0.01, room.y0, room.y1, -1)]
+    for k in rng.permutation(4)[: int(rng.integers(2, 4))]:
+        axis, c, a0, a1, _ = walls[k]
+        w, h = rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.8)
+        for _ in range(20):
+            a = rng.uniform(a0 + 0.3, a1 - 0.3 - w)
+            if a < a0 + 0.3:
+                break
+            wall_c = room.y0 if (axis == "x" and k == 0) else room.y1 if axis == "x" else \
+                room.x0 if k == 2 else room.x1
+            if any(d[0] == axis and abs(d[1] - wall_c) < 1e-6 and a < d[3] + 0.1 and d[2] < a + w + 0.1
+                   for d in room.doors):
+                continue
+            z0 = rng.uniform(1.0, 1.5)
+            z1 = min(z0 + h, WALL_H - 0.2)
+            m = b.material(tx.painting(rng, 256), 1.0)
+            if axis == "x":
+                p = [(a, c, z1), (a + w, c, z1), (a + w, c, z0), (a, c, z0)]
+            else:
+                p = [(c, a, z1), (c, a + w, z1), (c, a + w, z0), (c, a, z0)]
+            b.quad(p, [(0, 0), (1, 0), (1, 1), (0, 1)], m)
+            break
+
+
+def build_apartment(seed: int) -> dict:
+    """Build the apartment for ``seed``: a dict with vertices, triangles, triangle_uvs, triangle_material,
+    textures and meta (rooms, doorways). Deterministic in ``seed``."""
+    rng = np.random.default_rng(int(seed))
+    b = _Builder()
+    L = rng.uniform(8.0, 12.0)
+    Wc = rng.uniform(1.3, 1.7)
+    Ds, Dn = rng.uniform(3.0, 4.5), rng.uniform(3.0, 4.5)
+    cut_s = _split(rng, L, 2.8, 4.5)
+    cut_n = _split(rng, L, 2.8, 4.5)
+
+    corridor_floor = b.material(tx.tiles(rng, 512, 4), 1.2)
+    corridor_wall = b.material(tx.wallpaper(rng, 512), 2.0)
+    ceiling = b.material(tx.wallpaper(rng, 256), 3.0)
+    furn = {"wood": b.material(tx.wood(rng, 256, 2), 1.0), "fabric": b.material(tx.fabric(rng, 256), 0.8),
+            "box": b.material(tx.tiles(rng, 256, 2), 0.6)}
+    outer = b.material(tx.wallpaper(rng, 512), 2.0)
+
+    rooms: list[Room] = []
+    for side, cuts, ya, yb in (("s", cut_s, -Ds, 0.0), ("n", cut_n, Wc, Wc + Dn)):
+        for i in range(len(cuts) - 1):
+            rooms.append(Room(f"{side}{i}", cuts[i], cuts[i + 1], ya, yb))
+    room_floor = {}
+    room_wall = {}
+    for r in rooms:
+        room_floor[r.name] = b.material(tx.wood(rng, 512, 4) if rng.random() < 0.6 else tx.tiles(rng, 512, 4),
+                                        rng.uniform(1.0, 2.0))
+        room_wall[r.name] = b.material(tx.wallpaper(rng, 512), rng.uniform(1.5, 2.5))
+
+    # doorways onto the corridor
+    gaps_y0, gaps_yW = [], []
+    for r in rooms:
+        dw = rng.uniform(0.9, 1.1)
+        a = rng.uniform(r.x0 + 0.35, r.x1 - 0.35 - dw)
+        wall_y = 0.0 if r.name[0] == "s" else Wc
+        (gaps_y0 if r.name[0] == "s" else gaps_yW).append((a, a + dw))
+        r.doors.append(("x", wall_y, a, a + dw))
+    # corridor walls: face towards the corridor gets the corridor paper
+    for wall_y, gaps, side in ((0.0, gaps_y0, "s"), (Wc, gaps_yW, "n")):
+        # split per room so that each room's face has its own paper
+        for r in [q for q in rooms if q.name[0] == side]:
+            g = [d[2:] for d in r.doors if d[0] == "x" and abs(d[1] - wall_y) < 1e-9]
+            room_side, corr_side = room_wall[r.name], corridor_wall
+            neg, pos = (room_side, corr_side) if side == "s" else (corr_side, room_side)
+            _wall(b, "x", wall_y, r.x0, r.x1, g, neg, pos)
+    # partitions between neighbouring rooms (sometimes with a doorway)
+    for side in ("s", "n"):
+        row = [q for q in rooms if q.name[0] == side]
+        for left, right in zip(row[:-1], row[1:]):
+            gaps = []
+            if rng.random() < 0.4:
+                dw = rng.uniform(0.9, 1.0)
+                a = rng.uniform(left.y0 + 0.4, left.y1 - 0.4 - dw)
+                gaps = [(a, a + dw)]
+                left.doors.append(("y", left.x1, a, a + dw))
+                right.doors.append(("y", right.x0, a, a + dw))
+            _wall(b, "y", left.x1, left.y0, left.y1, gaps, room_wall[left.name], room_wall[right.name])
+    # outer walls (inner faces get the room / corridor paper)
+    y_lo, y_hi = -Ds, Wc + Dn
+    for r in rooms:
+        if r.name[0] == "s":
+            _wall(b, "x", y_lo, r.x0, r.x1, [], outer, room_wall[r.name])
+        else:
+            _wall(b, "x", y_hi, r.x0, r.x1, [], room_wall[r.name], outer)
+    for x, sign in ((0.0, -1), (L, +1)):
+        for r in rooms:
+            if abs((r.x0 if sign < 0 else r.x1) - x) < 1e-9:
+                m_in = room_wall[r.name]
+                _wall(b, "y", x, r.y0, r.y1, [], outer if sign < 0 else m_in, m_in if sign < 0 else outer)
+        _wall(b, "y", x, 0.0, Wc, [], outer if sign < 0 else corridor_wall, corridor_wall if sign < 0 else outer)
+
+    # floors, ceiling
+    def floor(x0, x1, y0, y1, m):
+        s = b.tex_scale[m]
+        b.quad([(x0, y0, 0.0), (x1, y0, 0.0), (x1, y1, 0.0), (x0, y1, 0.0)],
+               [(x0 / s, y0 / s), (x1 / s, y0 / s), (x1 / s, y1 / s), (x0 / s, y1 / s)], m)
+
+    floor(0.0, L, 0.0, Wc, corridor_floor)
+    for r in rooms:
+        floor(r.x0, r.x1, r.y0, r.y1, room_floor[r.name])
+    s = b.tex_scale[ceiling]
+    b.quad([(0, y_lo, WALL_H), (0, y_hi, WALL_H), (L, y_hi, WALL_H), (L, y_lo, WALL_H)],
+           [(0, y_lo / s), (0, y_hi / s), (L / s, y_hi / s), (L / s, y_lo / s)], ceiling)
+
+    # furniture and paintings, clear of doorways (1.2 m deep zone on both sides)
+    for r in rooms:
+        clear = []
+        for axis, c, a0, a1 in r.doors:
+            if axis == "x":
+                clear.append((a0 - 0.2, a1 + 0.2, c - 1.2, c + 1.2))
+            else:
+                clear.append((c - 1.2, c + 1.2, a0 - 0.2, a1 + 0.2))
+        _furnish(b, rng, r, furn, clear)
+        _paintings(b, rng, r)
+
+    return {
+        "vertices": np.asarray(b.vertices, dtype=np.float64),
+        "triangles": np.asarray(b.triangles, dtype=np.int64),
+        "triangle_uvs": np.asarray(b.uvs, dtype=np.float32),
+        "triangle_material": np.asarray(b.mats, dtype=np.int32),
+        "textures": b.textures,
+        "meta": {"rooms": [{"name": r.name, "bounds": [r.x0, r.x1, r.y0, r.y1],
+                            "doors": [list(d) for d in r.doors]} for r in rooms],
+                 "corridor": [0.0, L, 0.0, Wc], "wall_height": WALL_H, "floor_z": 0.0},
+    }

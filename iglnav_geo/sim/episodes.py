@@ -1,0 +1,344 @@
+"""Image-goal episodes: generation, and the episode file (Habitat ImageNav layout, gzip optional).
+
+File layout (``.json`` or ``.json.gz``), positions in the project world (z-up, metres), quaternions TUM order
+(qx, qy, qz, qw) like Habitat's ``[x, y, z, w]``::
+
+    {"episodes": [{
+        "episode_id": "0", "scene_id": "builtin:apartment-7",
+        "start_position": [x, y, z], "start_rotation": [qx, qy, qz, qw],
+        "goals": [{"position": [x, y, z], "rotation": [qx, qy, qz, qw]}],
+        "info": {"geodesic_distance": m, "euclidean_distance": m, "difficulty": "easy", "path_type": "straight"},
+        "geodesic_distance": m, "difficulty": "easy|medium|hard", "path_type": "straight|curved",
+        "fov_split": "agent|narrow|wide",
+        "goal_camera": {"hfov": deg, "width": px, "height": px, "fx", "fy", "cx", "cy",
+                        "T_world_cam": 4x4, "height_above_floor": m, "pitch": deg},
+        "shortest_paths": null, "start_room": null}],
+     "iglnav": {"format": "iglnav-imagenav", "version": 1, "scene": SPEC, "up_axis": "z", "protocol": {...},
+                "seed": S, "counts": {...}}}
+
+``goals[0].position`` is the navigable point under the goal camera (where the agent must get to);
+``goal_camera.T_world_cam`` is the camera-to-world pose of the goal photo (OpenCV axes), rendered at run time.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from iglnav_geo.errors import DataError, EpisodeError
+from iglnav_geo.geometry.camera import Camera
+from iglnav_geo.sim.protocols import DIFFICULTY_BINS, Protocol, difficulty_of, path_type_of
+
+FORMAT = "iglnav-imagenav"
+VERSION = 1
+MIN_GOAL_VALID_DEPTH = 0.7  # fraction of valid depth pixels a goal photo needs
+MIN_GOAL_WALL_DISTANCE = 0.5  # metres: median depth of the photo's central third
+
+
+@dataclass
+class GoalCamera:
+    camera: Camera
+    T_world_cam: np.ndarray
+    height_above_floor: float
+    pitch: float  # radians
+
+    def to_dict(self) -> dict:
+        c = self.camera
+        return {"hfov": math.degrees(c.hfov), "width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy,
+                "cx": c.cx, "cy": c.cy, "T_world_cam": np.asarray(self.T_world_cam).tolist(),
+                "height_above_floor": self.height_above_floor, "pitch": math.degrees(self.pitch)}
+
+
+@dataclass
+class Episode:
+    episode_id: str
+    scene_id: str
+    start_position: np.ndarray
+    start_yaw: float
+    goal_position: np.ndarray
+    goal_yaw: float
+    goal_camera: GoalCamera
+    geodesic_distance: float
+    euclidean_distance: float
+    difficulty: str
+    path_type: str
+    fov_split: str
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        from iglnav_geo.sim.motion import quat_from_yaw
+
+        info = {"geodesic_distance": self.geodesic_distance, "euclidean_distance": self.euclidean_distance,
+                "difficulty": self.difficulty, "path_type": self.path_type}
+        return {"episode_id": str(self.episode_id), "scene_id": self.scene_id,
+                "start_position": [float(v) for v in self.start_position],
+                "start_rotation": quat_from_yaw(self.start_yaw),
+                "goals": [{"position": [float(v) for v in self.goal_position],
+                           "rotation": quat_from_yaw(self.goal_yaw)}],
+                "info": info, "geodesic_distance": self.geodesic_distance, "difficulty": self.difficulty,
+                "path_type": self.path_type, "fov_split": self.fov_split, "goal_camera": self.goal_camera.to_dict(),
+                "shortest_paths": None, "start_room": None, **self.extra}
+
+
+@dataclass
+class EpisodeSet:
+    episodes: list
+    meta: dict
+
+    @property
+    def protocol(self) -> Protocol:
+        return Protocol.from_dict(self.meta["protocol"])
+
+    def to_dict(self) -> dict:
+        return {"episodes": [e.to_dict() for e in self.episodes], "iglnav": self.meta}
+
+
+# ---------------------------------------------------------------------- file I/O
+def save_episodes(path, episodes: EpisodeSet) -> None:
+    """Write atomically; gzip when the name ends in ``.gz``."""
+    from iglnav_geo.io_utils import _json_default, atomic_path
+
+    path = Path(path)
+    data = json.dumps(episodes.to_dict(), default=_json_default).encode()
+    with atomic_path(path) as tmp:
+        if path.suffix == ".gz":
+            with gzip.open(tmp, "wb", compresslevel=6) as f:
+                f.write(data)
+        else:
+            tmp.write_bytes(data)
+
+
+def _fail(path, where: str, what: str, expected: str):
+    raise EpisodeError(what, f"{path}: {where}", expected)
+
+
+def _number(path, where, v, lo=-math.inf, hi=math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not (lo <= v <= hi):
+        _fail(path, where, f"value is {v!r}", f"a finite number in [{lo:g}, {hi:g}]")
+    return float(v)
+
+
+def _vector(path, where, v, n: int) -> np.ndarray:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        _fail(path, where, f"value is {json.dumps(v)[:60]}", f"a list of {n} numbers")
+    return np.array([_number(path, f"{where}[{i}]", x) for i, x in enumerate(v)])
+
+
+def _get(path, d: dict, key: str, where: str):
+    if not isinstance(d, dict) or key not in d:
+        _fail(path, f"{where}.{key}" if where else key, "field is missing", f"field '{key}' (Habitat ImageNav layout)")
+    return d[key]
+
+
+def load_episodes(path) -> EpisodeSet:
+    """Read and validate an episode file; :class:`EpisodeError` names the offending field (``episodes[3].goals``)."""
+    from iglnav_geo.geometry.se3 import validate_pose
+    from iglnav_geo.sim.motion import yaw_from_quat
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("episode file not found", str(path), "a .json or .json.gz episode file")
+    try:
+        raw = path.read_bytes()
+        if raw[:2] == b"\x1f\x8b":
+            raw = gzip.decompress(raw)
+        doc = json.loads(raw.decode("utf-8"))
+    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise EpisodeError(f"episode file is not valid (gzipped) JSON ({e})", str(path),
+                           "Habitat ImageNav JSON, gzip optional") from None
+    if not isinstance(doc, dict):
+        _fail(path, "top level", "file does not hold an object", '{"episodes": [...]}')
+    eps = _get(path, doc, "episodes", "")
+    if not isinstance(eps, list) or not eps:
+        _fail(path, "episodes", "no episodes", "a non-empty list of episodes")
+    meta = doc.get("iglnav", {})
+    if not isinstance(meta, dict):
+        _fail(path, "iglnav", "field is not an object", "the generator's metadata object")
+    out = []
+    for k, e in enumerate(eps):
+        w = f"episodes[{k}]"
+        if not isinstance(e, dict):
+            _fail(path, w, "episode is not an object", "an object")
+        eid = _get(path, e, "episode_id", w)
+        scene_id = _get(path, e, "scene_id", w)
+        if not isinstance(scene_id, str) or not scene_id:
+            _fail(path, f"{w}.scene_id", f"value is {scene_id!r}", "a scene spec (mesh path or builtin:NAME-SEED)")
+        sp = _vector(path, f"{w}.start_position", _get(path, e, "start_position", w), 3)
+        sq = _vector(path, f"{w}.start_rotation", _get(path, e, "start_rotation", w), 4)
+        if np.linalg.norm(sq) < 1e-6:
+            _fail(path, f"{w}.start_rotation", "quaternion has zero norm", "a unit quaternion [x, y, z, w]")
+        goals = _get(path, e, "goals", w)
+        if not isinstance(goals, list) or not goals:
+            _fail(path, f"{w}.goals", "no goals", "a list with one goal {position, rotation}")
+        gp = _vector(path, f"{w}.goals[0].position", _get(path, goals[0], "position", f"{w}.goals[0]"), 3)
+        gq = _vector(path, f"{w}.goals[0].rotation", _get(path, goals[0], "rotation", f"{w}.goals[0]"), 4)
+        if np.linalg.norm(gq) < 1e-6:
+            _fail(path, f"{w}.goals[0].rotation", "quaternion has zero norm", "a unit quaternion [x, y, z, w]")
+        geo = _number(path, f"{w}.geodesic_distance", _get(path, e, "geodesic_distance", w), 0.0)
+        diff = _get(path, e, "difficulty", w)
+        if diff not in DIFFICULTY_BINS:
+            _fail(path, f"{w}.difficulty", f"value is {diff!r}", f"one of {', '.join(DIFFICULTY_BINS)}")
+        pt = _get(path, e, "path_type", w)
+        if pt not in ("straight", "curved"):
+            _fail(path, f"{w}.path_type", f"value is {pt!r}", "straight or curved")
+        gc = _get(path, e, "goal_camera", w)
+        cw = f"{w}.goal_camera"
+        hfov = _number(path, f"{cw}.hfov", _get(path, gc, "hfov", cw), 1.0, 179.0)
+        width = _get(path, gc, "width", cw)
+        height = _get(path, gc, "height", cw)
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                _fail(path, f"{cw}.{name}", f"value is {v!r}", "a positive integer (pixels)")
+        if all(k in gc for k in ("fx", "fy", "cx", "cy")):
+            cam = Camera.from_dict({k: gc[k] for k in ("width", "height", "fx", "fy", "cx", "cy")}, where=cw)
+        else:
+            cam = Camera.from_hfov(width, height, math.radians(hfov))
+        Tm = _get(path, gc, "T_world_cam", cw)
+        try:
+            T = validate_pose(np.array(Tm, dtype=np.float64), where=f"{path}: {cw}.T_world_cam")
+        except (ValueError, TypeError):
+            _fail(path, f"{cw}.T_world_cam", "value is not a 4x4 matrix", "a 4x4 nested list")
+        except Exception as ex:  # PoseError
+            raise EpisodeError(getattr(ex, "what", str(ex)), f"{path}: {cw}.T_world_cam",
+                               getattr(ex, "expected", "a rigid 4x4 pose")) from None
+        info = e.get("info", {}) if isinstance(e.get("info", {}), dict) else {}
+        eu = float(info.get("euclidean_distance", np.linalg.norm(gp[:2] - sp[:2])))
+        out.append(Episode(
+            episode_id=str(eid), scene_id=scene_id, start_position=sp, start_yaw=yaw_from_quat(sq),
+            goal_position=gp, goal_yaw=yaw_from_quat(gq),
+            goal_camera=GoalCamera(cam, T, float(gc.get("height_above_floor", T[2, 3] - gp[2])),
+                                   math.radians(float(gc.get("pitch", 0.0)))),
+            geodesic_distance=geo, euclidean_distance=eu, difficulty=diff, path_type=pt,
+            fov_split=str(e.get("fov_split", "agent"))))
+    if "protocol" in meta:
+        try:
+            Protocol.from_dict(meta["protocol"])
+        except (TypeError, ValueError) as ex:
+            _fail(path, "iglnav.protocol", f"protocol is invalid ({ex})", "the protocol the generator wrote")
+    return EpisodeSet(out, meta)
+
+
+# ---------------------------------------------------------------------- generation
+def goal_photo_ok(depth: np.ndarray) -> tuple[bool, str]:
+    """Reject goal photos with too little valid depth or facing a wall closer than 0.5 m."""
+    valid = depth > 0
+    if valid.mean() < MIN_GOAL_VALID_DEPTH:
+        return False, "valid_depth"
+    h, w = depth.shape
+    c = depth[h // 3: 2 * h // 3, w // 3: 2 * w // 3]
+    cv = c[c > 0]
+    if cv.size == 0 or float(np.median(cv)) < MIN_GOAL_WALL_DISTANCE:
+        return False, "wall"
+    return True, ""
+
+
+def sample_goal_camera(rng: np.random.Generator, protocol: Protocol, goal_xy: np.ndarray, floor_z: float,
+                       yaw: float) -> GoalCamera:
+    from iglnav_geo.sim.motion import camera_pose
+
+    if protocol.goal_camera == "freeview":
+        agent_res = (protocol.agent_width, protocol.agent_height_px)
+        choices = [r for r in protocol.goal_resolutions if tuple(r) != agent_res]
+        w, h = choices[int(rng.integers(len(choices)))]
+        hfov = math.radians(rng.uniform(*protocol.goal_hfov_range_deg))
+        height = float(rng.uniform(*protocol.goal_height_range_m))
+        pitch = math.radians(rng.uniform(*protocol.goal_pitch_range_deg))
+        cam = Camera.from_hfov(int(w), int(h), hfov)
+    else:
+        cam = protocol.agent_camera()
+        height = protocol.camera_height_m
+        pitch = 0.0
+    T = camera_pose(np.array([goal_xy[0], goal_xy[1], floor_z]), yaw, height, pitch)
+    return GoalCamera(cam, T, height, pitch)
+
+
+def generate_episodes(scene, protocol: Protocol, n: int, seed: int, scene_id: Optional[str] = None,
+                      max_goal_tries: int = 60, progress: Optional[Callable] = None) -> EpisodeSet:
+    """``n`` episodes spread evenly over easy / medium / hard (a bin the scene cannot hold is reported in
+    ``meta["counts"]``/``meta["shortfall"]`` rather than filled with other bins' episodes) and alternating straight /
+    curved targets. Start and goal lie in the largest navigable component; deterministic in ``seed``."""
+    from iglnav_geo.sim.motion import wrap_angle
+    from iglnav_geo.sim.navigable import build_navgrid
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    if n <= 0:
+        raise EpisodeError(f"asked for {n} episodes", "--n", "a positive number")
+    rng = np.random.default_rng(int(seed))
+    grid = build_navgrid(scene, protocol.agent_radius_m, protocol.agent_height_m)
+    comp = grid.largest_component()
+    comp_mask = grid.labels == comp
+    bins = list(protocol.difficulty_bins.items())
+    exhausted: set = set()
+    rejected = {"valid_depth": 0, "wall": 0, "no_start_in_bin": 0}
+    episodes: list = []
+    wanted = [bins[i % len(bins)][0] for i in range(n)]
+    ny, nx = grid.shape
+    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+    cell_xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], axis=-1)
+    for k, diff in enumerate(wanted):
+        if diff in exhausted:
+            continue
+        lo, hi = protocol.difficulty_bins[diff]
+        want_straight = (k // len(bins)) % 2 == 0
+        made = False
+        for _ in range(max_goal_tries):
+            goal_xy = grid.sample_navigable(rng, comp)
+            goal_yaw = float(rng.uniform(-math.pi, math.pi))
+            gc = sample_goal_camera(rng, protocol, goal_xy, grid.floor_z, goal_yaw)
+            _, depth = render_rgbd(scene, gc.camera.scaled(0.25) if gc.camera.width >= 160 else gc.camera,
+                                   gc.T_world_cam, protocol.max_depth_m)
+            ok, why = goal_photo_ok(depth)
+            if not ok:
+                rejected[why] += 1
+                continue
+            field_ = grid.geodesic(goal_xy)
+            D = field_.distance
+            eu = np.linalg.norm(cell_xy - goal_xy, axis=-1)
+            cand = comp_mask & np.isfinite(D) & (D >= lo + 0.05) & (D < hi - 0.05)
+            if want_straight:
+                c2 = cand & (D / np.maximum(eu, 1e-9) < 1.15)
+                cand = c2 if c2.any() else cand
+            idx = np.flatnonzero(cand)
+            if len(idx) == 0:
+                rejected["no_start_in_bin"] += 1
+                continue
+            i, j = np.unravel_index(idx[rng.integers(len(idx))], grid.shape)
+            start_xy = cell_xy[i, j]
+            if want_straight:
+                start_yaw = wrap_angle(goal_yaw + math.radians(rng.uniform(-30.0, 30.0)))
+            else:
+                start_yaw = float(rng.uniform(-math.pi, math.pi))
+            geo = float(field_.at(start_xy))
+            euc = float(np.linalg.norm(start_xy - goal_xy))
+            d_name = difficulty_of(geo, protocol.difficulty_bins)
+            if d_name is None:
+                continue
+            ptype = path_type_of(geo, euc, wrap_angle(goal_yaw - start_yaw))
+            episodes.append(Episode(
+                episode_id=str(len(episodes)), scene_id=scene_id or scene.name,
+                start_position=np.array([start_xy[0], start_xy[1], grid.floor_z]), start_yaw=start_yaw,
+                goal_position=np.array([goal_xy[0], goal_xy[1], grid.floor_z]), goal_yaw=goal_yaw, goal_camera=gc,
+                geodesic_distance=geo, euclidean_distance=euc, difficulty=d_name, path_type=ptype,
+                fov_split=protocol.fov_split))
+            made = True
+            break
+        if not made:
+            exhausted.add(diff)
+        if progress is not None:
+            progress(1)
+    counts = {d: sum(e.difficulty == d for e in episodes) for d, _ in bins}
+    meta = {"format": FORMAT, "version": VERSION, "scene": scene_id or scene.name,
+            "up_axis": scene.meta.get("up_axis", "z"), "protocol": protocol.to_dict(), "seed": int(seed),
+            "requested": int(n), "counts": counts,
+            "path_types": {t: sum(e.path_type == t for e in episodes) for t in ("straight", "curved")},
+            "shortfall": {d: wanted.count(d) - counts[d] for d, _ in bins if wanted.count(d) > counts[d]},
+            "rejected": rejected, "navgrid": grid.to_dict()}
+    if not episodes:
+        raise EpisodeError("no episode could be generated", scene_id or scene.name,
+                           "a scene whose largest navigable area holds start-goal pairs 1.5-10 m apart")
+    return EpisodeSet(episodes, meta)

@@ -1,0 +1,363 @@
+"""Navigable floor, the 2D navigable grid and geodesic distance (scikit-fmm).
+
+How a cell (``cell`` metres square, centres on a regular XY grid) becomes navigable for an agent of radius ``r``
+and height ``h`` (a vertical cylinder standing on the floor):
+
+1. *floor*: a ray cast down from ``floor_z + max_climb`` hits a surface at most ``max_climb`` above (or 0.1 m
+   below) the floor height. The floor height is the z with the most up-facing area in the lower half of the scene
+   (``floor_z`` overrides).
+2. *headroom*: a ray cast up from the floor hit (plus ``max_climb``) meets nothing below ``h`` (tables, beds,
+   the inside of closed furniture are not navigable).
+3. *obstacles*: the mesh is sliced by horizontal planes every 0.1 m between ``max_climb`` and ``h`` above the
+   floor; each slice's segments are drawn into the grid (walls are thin: this catches them from either side).
+4. navigable = floor and headroom, and farther than ``r`` from every obstacle, non-floor or low-headroom cell
+   (exact Euclidean distance transform: the agent's body fits).
+
+Positions are continuous; a point is navigable when the bilinear signed distance field of the grid is positive, so
+the boundary runs half-way between a navigable and a blocked cell centre. Grid arrays are ``(ny, nx)``: row = y.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.errors import SceneError
+
+MISS = 4294967295
+
+
+def estimate_floor_z(scene) -> float:
+    """The height with the most up-facing (|n_z| > 0.9) surface area in the lower half of the scene (5 cm bins)."""
+    if "floor_z" in scene.meta:
+        return float(scene.meta["floor_z"])
+    n = scene.face_normals
+    a = scene.face_areas
+    zc = scene.vertices[scene.triangles].mean(axis=1)[:, 2]
+    lo, hi = scene.bounds
+    sel = (np.abs(n[:, 2]) > 0.9) & (zc <= lo[2] + 0.5 * (hi[2] - lo[2]))
+    if not np.any(sel):
+        raise SceneError("scene has no navigable floor (no horizontal surface in its lower half)", scene.name,
+                         "a mesh with a floor (check --up-axis)")
+    bins = np.arange(lo[2] - 0.025, lo[2] + 0.5 * (hi[2] - lo[2]) + 0.05, 0.05)
+    hist, edges = np.histogram(zc[sel], bins=bins, weights=a[sel])
+    k = int(np.argmax(hist))
+    inb = sel & (zc >= edges[k]) & (zc < edges[k + 1])
+    return float(np.average(zc[inb], weights=a[inb] + 1e-12))
+
+
+def _slice_segments(V: np.ndarray, F: np.ndarray, z: float) -> np.ndarray:
+    """Segments ``(S, 2, 2)`` (XY) where the plane at height ``z`` cuts the triangles."""
+    tz = V[F][:, :, 2]  # (M, 3)
+    T = V[F]
+    sel = (tz.min(axis=1) < z) & (tz.max(axis=1) > z)
+    if not np.any(sel):
+        return np.zeros((0, 2, 2))
+    T = T[sel]
+    tz = tz[sel]
+    pts = []
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        za, zb = tz[:, a], tz[:, b]
+        cross = (za - z) * (zb - z) < 0
+        s = np.where(cross, (z - za) / np.where(cross, zb - za, 1.0), np.nan)
+        p = T[:, a, :2] + s[:, None] * (T[:, b, :2] - T[:, a, :2])
+        pts.append(p)
+    P = np.stack(pts, axis=1)  # (m, 3, 2) with NaN for edges that do not cross
+    ok = ~np.isnan(P[..., 0])
+    seg = np.zeros((len(P), 2, 2))
+    cnt = np.zeros(len(P), dtype=int)
+    for e in range(3):
+        for i in np.flatnonzero(ok[:, e] & (cnt < 2)):
+            seg[i, cnt[i]] = P[i, e]
+            cnt[i] += 1
+    return seg[cnt == 2]
+
+
+def _segment_points(seg: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` along segments ``(S, 2, 2)`` -> ``(P, 2)`` (endpoints included)."""
+    if len(seg) == 0:
+        return np.zeros((0, 2))
+    L = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+    n = np.maximum(1, np.ceil(L / step).astype(int))
+    idx = np.repeat(np.arange(len(seg)), n + 1)
+    t = np.concatenate([np.linspace(0, 1, k + 1) for k in n])
+    return seg[idx, 0] + t[:, None] * (seg[idx, 1] - seg[idx, 0])
+
+
+@dataclass
+class NavGrid:
+    """The navigable grid: ``navigable (ny, nx)`` bool, cell centres at ``origin + (j, i) * cell`` (x = col j)."""
+
+    navigable: np.ndarray
+    origin: np.ndarray  # (2,) world XY of the centre of cell (0, 0)
+    cell: float
+    floor_z: float
+    agent_radius: float
+    agent_height: float
+    floor: Optional[np.ndarray] = None  # (ny, nx) floor cells (before obstacles / radius)
+    obstacles: Optional[np.ndarray] = None  # (ny, nx) obstacle cells (slices and headroom)
+    sdf: np.ndarray = field(default=None, repr=False)
+    labels: np.ndarray = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        from scipy import ndimage
+
+        nav = self.navigable.astype(bool)
+        self.navigable = nav
+        inside = ndimage.distance_transform_edt(nav)
+        outside = ndimage.distance_transform_edt(~nav)
+        self.sdf = (np.where(nav, inside, -outside) * self.cell).astype(np.float64)
+        self.labels, self.n_components = ndimage.label(nav)  # 4-connectivity
+
+    # ------------------------------------------------------------------ coordinates
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.navigable.shape
+
+    def world_to_cell(self, xy: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` world XY -> ``(..., 2)`` integer (row i, col j) of the nearest cell centre (unclipped)."""
+        xy = np.asarray(xy, dtype=np.float64)[..., :2]
+        f = (xy - self.origin) / self.cell
+        return np.stack([np.rint(f[..., 1]), np.rint(f[..., 0])], axis=-1).astype(np.int64)
+
+    def cell_to_world(self, ij: np.ndarray) -> np.ndarray:
+        ij = np.asarray(ij, dtype=np.float64)
+        return np.stack([self.origin[0] + ij[..., 1] * self.cell, self.origin[1] + ij[..., 0] * self.cell], axis=-1)
+
+    def _bilinear(self, field_: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64)[..., :2]
+        f = (xy - self.origin) / self.cell
+        j0 = np.floor(f[..., 0]).astype(np.int64)
+        i0 = np.floor(f[..., 1]).astype(np.int64)
+        fx = f[..., 0] - j0
+        fy = f[..., 1] - i0
+        ny, nx = field_.shape
+        out = np.zeros(xy.shape[:-1])
+        for di, dj, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+            i = i0 + di
+            j = j0 + dj
+            ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
+            v = np.where(ok, field_[np.clip(i, 0, ny - 1), np.clip(j, 0, nx - 1)], fill)
+            out = out + w * v
+        return out
+
+    def signed_distance(self, xy: np.ndarray) -> np.ndarray:
+        """Metres from the navigable boundary (positive inside), bilinear."""
+        return self._bilinear(self.sdf, xy, fill=-self.cell)
+
+    def is_navigable(self, xy: np.ndarray) -> np.ndarray:
+        return self.signed_distance(xy) > 0.0
+
+    def component_of(self, xy: np.ndarray) -> int:
+        """Label (>= 1) of the navigable component holding ``xy`` (0 when not on navigable space)."""
+        i, j = self.world_to_cell(xy)
+        if not (0 <= i < self.shape[0] and 0 <= j < self.shape[1]):
+            return 0
+        return int(self.labels[i, j])
+
+    def largest_component(self) -> int:
+        if self.n_components == 0:
+            return 0
+        counts = np.bincount(self.labels.ravel())[1:]
+        return int(np.argmax(counts)) + 1
+
+    def sample_navigable(self, rng: np.random.Generator, component: Optional[int] = None,
+                         min_clearance: float = 0.0) -> np.ndarray:
+        """A random navigable cell centre ``(2,)`` (in ``component`` when given, at least ``min_clearance`` from
+        the boundary)."""
+        mask = self.navigable if component is None else (self.labels == component)
+        if min_clearance > 0:
+            mask = mask & (self.sdf >= min_clearance)
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            raise SceneError("scene has no navigable floor", "navigable grid",
+                             f"free floor for an agent of radius {self.agent_radius} m, height {self.agent_height} m")
+        k = idx[rng.integers(len(idx))]
+        return self.cell_to_world(np.array(np.unravel_index(k, self.shape)))
+
+    def line_of_sight(self, a: np.ndarray, b: np.ndarray, clearance: float = 0.0) -> bool:
+        """True when the straight segment a-b stays on navigable space (sampled every cell / 2)."""
+        a = np.asarray(a, dtype=np.float64)[:2]
+        b = np.asarray(b, dtype=np.float64)[:2]
+        n = max(2, int(np.ceil(np.linalg.norm(b - a) / (self.cell / 2))) + 1)
+        pts = a + np.linspace(0, 1, n)[:, None] * (b - a)
+        return bool(np.all(self.signed_distance(pts) > clearance))
+
+    def geodesic(self, goal_xy: np.ndarray) -> "GeodesicField":
+        return GeodesicField.compute(self, goal_xy)
+
+    def to_dict(self) -> dict:
+        return {"cell_m": self.cell, "shape": list(self.shape), "origin": self.origin.tolist(),
+                "floor_z": self.floor_z, "agent_radius_m": self.agent_radius, "agent_height_m": self.agent_height,
+                "navigable_area_m2": float(self.navigable.sum() * self.cell**2), "components": int(self.n_components)}
+
+
+def build_navgrid(scene, agent_radius: float, agent_height: float, cell: float = 0.05, max_climb: float = 0.2,
+                  floor_z: Optional[float] = None) -> NavGrid:
+    """The :class:`NavGrid` of ``scene`` for a cylinder agent (see the module docstring). Cached on the scene."""
+    key = (round(agent_radius, 4), round(agent_height, 4), round(cell, 4), round(max_climb, 4), floor_z)
+    cache = getattr(scene, "_navgrids", None)
+    if cache is None:
+        cache = {}
+        scene._navgrids = cache
+    if key in cache:
+        return cache[key]
+    import open3d as o3d
+    from scipy import ndimage
+
+    fz = estimate_floor_z(scene) if floor_z is None else float(floor_z)
+    lo, hi = scene.bounds
+    x0, y0 = lo[0] - cell, lo[1] - cell
+    nx = int(np.ceil((hi[0] + cell - x0) / cell)) + 1
+    ny = int(np.ceil((hi[1] + cell - y0) / cell)) + 1
+    if nx * ny > 4e7:
+        raise SceneError(f"scene footprint is {hi[0] - lo[0]:.0f} x {hi[1] - lo[1]:.0f} m", scene.name,
+                         "a building-sized mesh in metres (check the units)")
+    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+    X = x0 + jj * cell
+    Y = y0 + ii * cell
+    N = nx * ny
+    rc = scene.raycaster
+    # 1. floor: down from floor + max_climb
+    rays = np.zeros((N, 6), dtype=np.float32)
+    rays[:, 0] = X.ravel()
+    rays[:, 1] = Y.ravel()
+    rays[:, 2] = fz + max_climb
+    rays[:, 5] = -1.0
+    hit = rc.cast_rays(o3d.core.Tensor.from_numpy(rays))
+    t = hit["t_hit"].numpy()
+    nz = np.abs(hit["primitive_normals"].numpy()[:, 2])
+    floor = np.isfinite(t) & (t <= max_climb + 0.1) & (nz > 0.7)
+    floor_hit_z = np.where(floor, fz + max_climb - np.where(np.isfinite(t), t, 0.0), fz)
+    # 2. headroom: up from the floor hit + max_climb
+    rays[:, 2] = floor_hit_z + max_climb
+    rays[:, 5] = 1.0
+    up = rc.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
+    low_ceiling = up < (agent_height - max_climb)
+    # 3. obstacle slices
+    obst = np.zeros((ny, nx), dtype=bool)
+    V, F = scene.vertices, scene.triangles
+    for z in np.arange(fz + max_climb + 0.05, fz + agent_height, 0.1):
+        pts = _segment_points(_slice_segments(V, F, z), cell / 2)
+        if len(pts) == 0:
+            continue
+        j = np.rint((pts[:, 0] - x0) / cell).astype(np.int64)
+        i = np.rint((pts[:, 1] - y0) / cell).astype(np.int64)
+        ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
+        obst[i[ok], j[ok]] = True
+    floor = floor.reshape(ny, nx)
+    blocked = obst | low_ceiling.reshape(ny, nx) | ~floor
+    dist = ndimage.distance_transform_edt(~blocked) * cell
+    nav = dist > agent_radius
+    if not np.any(nav):
+        raise SceneError("scene has no navigable floor", scene.name,
+                         f"free floor for an agent of radius {agent_radius} m and height {agent_height} m "
+                         f"(floor found at z = {fz:.2f} m; check --up-axis)")
+    g = NavGrid(navigable=nav, origin=np.array([x0, y0]), cell=cell, floor_z=fz, agent_radius=agent_radius,
+                agent_height=agent_height, floor=floor, obstacles=obst | low_ceiling.reshape(ny, nx))
+    cache[key] = g
+    return g
+
+
+@dataclass
+class GeodesicField:
+    """Geodesic distance (metres) from every navigable cell to a goal point, by Fast Marching (scikit-fmm).
+
+    The goal is seeded as a circle of radius one cell whose signed distance is exact, so the field is
+    sub-cell accurate near the goal; unreachable cells are ``inf``.
+    """
+
+    grid: NavGrid
+    goal: np.ndarray  # (2,)
+    distance: np.ndarray  # (ny, nx)
+
+    @classmethod
+    def compute(cls, grid: NavGrid, goal_xy: np.ndarray) -> "GeodesicField":
+        import skfmm
+
+        goal = np.asarray(goal_xy, dtype=np.float64)[:2]
+        ny, nx = grid.shape
+        jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+        cx = grid.origin[0] + jj * grid.cell
+        cy = grid.origin[1] + ii * grid.cell
+        eu = np.hypot(cx - goal[0], cy - goal[1])
+        r0 = grid.cell
+        phi = eu - r0
+        mask = ~grid.navigable
+        inside = (phi < 0) & ~mask
+        if not np.any(inside):  # goal off the navigable grid: nothing can reach it
+            return cls(grid, goal, np.full((ny, nx), np.inf))
+        d = skfmm.distance(np.ma.MaskedArray(phi, mask), dx=grid.cell)
+        dd = np.ma.filled(d.astype(np.float64), np.inf)
+        geo = np.where(phi < 0, eu, dd + r0)
+        geo[mask] = np.inf
+        return cls(grid, goal, geo)
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """Geodesic distance at continuous ``xy (..., 2)``: bilinear over the finite neighbours (inf if none)."""
+        g = self.grid
+        xy = np.asarray(xy, dtype=np.float64)[..., :2]
+        f = (xy - g.origin) / g.cell
+        j0 = np.floor(f[..., 0]).astype(np.int64)
+        i0 = np.floor(f[..., 1]).astype(np.int64)
+        fx = f[..., 0] - j0
+        fy = f[..., 1] - i0
+        ny, nx = g.shape
+        num = np.zeros(xy.shape[:-1])
+        den = np.zeros(xy.shape[:-1])
+        for di, dj, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+            i = i0 + di
+            j = j0 + dj
+            ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
+            v = np.where(ok, self.distance[np.clip(i, 0, ny - 1), np.clip(j, 0, nx - 1)], np.inf)
+            fin = np.isfinite(v)
+            num = num + w * np.where(fin, v, 0.0)
+            den = den + np.where(fin, w, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = np.where(den > 1e-9, num / np.maximum(den, 1e-12), np.inf)
+        # a point right next to the goal: the field's own error is below the exact distance
+        eu = np.linalg.norm(xy - self.goal, axis=-1)
+        return np.where(np.isfinite(out), np.maximum(out, eu), out)
+
+    def reachable(self, xy: np.ndarray) -> bool:
+        return bool(np.isfinite(self.at(xy)))
+
+    def grid_path(self, start_xy: np.ndarray, max_cells: int = 100000) -> np.ndarray:
+        """Steepest-descent cell path (8-neighbours) from ``start_xy`` to the goal: ``(P, 2)`` world XY, the goal
+        last. Empty when the start is unreachable."""
+        g = self.grid
+        D = self.distance
+        ij = g.world_to_cell(start_xy)
+        ny, nx = g.shape
+        i, j = int(np.clip(ij[0], 0, ny - 1)), int(np.clip(ij[1], 0, nx - 1))
+        if not np.isfinite(D[i, j]):
+            # start on a blocked cell next to free space: step to the best finite neighbour
+            best = None
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a, b = i + di, j + dj
+                    if 0 <= a < ny and 0 <= b < nx and np.isfinite(D[a, b]) and (best is None or D[a, b] < best[0]):
+                        best = (D[a, b], a, b)
+            if best is None:
+                return np.zeros((0, 2))
+            i, j = best[1], best[2]
+        path = [(i, j)]
+        offs = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+        for _ in range(max_cells):
+            cur = D[i, j]
+            if cur <= g.cell * 1.5:
+                break
+            best = (cur, i, j)
+            for di, dj in offs:
+                a, b = i + di, j + dj
+                if 0 <= a < ny and 0 <= b < nx:
+                    v = D[a, b]
+                    if v < best[0]:
+                        best = (v, a, b)
+            if best[1] == i and best[2] == j:
+                break
+            i, j = best[1], best[2]
+            path.append((i, j))
+        pts = g.cell_to_world(np.array(path, dtype=np.float64))
+        return np.concatenate([pts, self.goal[None]], axis=0)

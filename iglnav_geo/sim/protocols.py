@@ -1,0 +1,150 @@
+"""Evaluation protocols as typed config dataclasses (degrees in the config, radians through the properties).
+
+=================  =========  ======  =====  ==========================  ====  ==========================
+protocol           forward    turn    steps  success                     STOP  agent camera
+=================  =========  ======  =====  ==========================  ====  ==========================
+nrns               0.25 m     15 deg  500    1.0 m Euclidean (XY plane)  no    320x240, HFOV 120 deg
+freeview-narrow    0.25 m     15 deg  500    1.0 m Euclidean (XY plane)  no    320x240, HFOV 120 deg
+freeview-wide      0.25 m     15 deg  500    1.0 m Euclidean (XY plane)  no    320x240, HFOV 120 deg
+habitat            0.25 m     10 deg  1000   1.0 m geodesic (parameter)  yes   256x256, HFOV 90 deg
+=================  =========  ======  =====  ==========================  ====  ==========================
+
+Goal cameras: NRNS takes the goal photo with the agent's own camera at the goal (pitch 0). Free-view goal cameras
+have HFOV 50-75 deg (narrow) or 75-100 deg (wide), height 0.5-2.0 m above the floor, pitch -40..+40 deg, roll 0,
+and a resolution other than the agent's. Habitat ImageNav takes it with the agent's 256x256 camera at the goal.
+Agent body everywhere: habitat-lab's AgentConfig defaults, a cylinder of height 1.5 m and radius 0.1 m, camera at
+1.25 m. Difficulty by geodesic start-goal distance: easy 1.5-3 m, medium 3-5 m, hard 5-10 m.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Optional
+
+from iglnav_geo.errors import ConfigError
+from iglnav_geo.geometry.camera import Camera
+
+DIFFICULTY_BINS = {"easy": (1.5, 3.0), "medium": (3.0, 5.0), "hard": (5.0, 10.0)}
+STRAIGHT_RATIO = 1.2  # geodesic / Euclidean below this ...
+STRAIGHT_HEADING_DEG = 35.0  # ... and heading change at most this: "straight"
+ACTIONS = ("move_forward", "turn_left", "turn_right", "stop")
+
+
+@dataclass(frozen=True)
+class ActuationNoise:
+    """Habitat-style actuation noise (Gaussian, per action; multiplied by ``multiplier``).
+
+    move_forward: the travelled distance gets ``N(0, forward_std_m)``, a sideways slip ``N(0, lateral_std_m)`` and
+    the heading ``N(0, forward_yaw_std_deg)``; turns get ``N(0, turn_std_deg)`` on the angle. Defaults are of the
+    size of habitat-sim's LoCoBot (pyrobot) noise models.
+    """
+
+    forward_std_m: float = 0.025
+    lateral_std_m: float = 0.012
+    forward_yaw_std_deg: float = 0.9
+    turn_std_deg: float = 1.8
+    multiplier: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    forward_step_m: float = 0.25
+    turn_angle_deg: float = 15.0
+    max_steps: int = 500
+    success_distance_m: float = 1.0
+    success_metric: str = "euclidean_xy"  # or "geodesic"
+    stop_required: bool = False
+    agent_width: int = 320
+    agent_height_px: int = 240
+    agent_hfov_deg: float = 120.0
+    camera_height_m: float = 1.25
+    agent_height_m: float = 1.5
+    agent_radius_m: float = 0.1
+    max_depth_m: float = 10.0
+    goal_camera: str = "agent"  # "agent" (the agent's camera at the goal, pitch 0) or "freeview"
+    goal_hfov_range_deg: tuple = (120.0, 120.0)
+    goal_height_range_m: tuple = (1.25, 1.25)
+    goal_pitch_range_deg: tuple = (0.0, 0.0)
+    goal_resolutions: tuple = ((320, 240),)
+    fov_split: str = "agent"
+    difficulty_bins: dict = field(default_factory=lambda: dict(DIFFICULTY_BINS))  # name -> (lo, hi) metres
+
+    @property
+    def turn_angle(self) -> float:
+        return math.radians(self.turn_angle_deg)
+
+    @property
+    def agent_hfov(self) -> float:
+        return math.radians(self.agent_hfov_deg)
+
+    def agent_camera(self) -> Camera:
+        return Camera.from_hfov(self.agent_width, self.agent_height_px, self.agent_hfov)
+
+    def with_success_distance(self, d: Optional[float]) -> "Protocol":
+        if d is None:
+            return self
+        if not (d > 0):
+            raise ConfigError(f"success distance {d}", "--success-distance", "a distance > 0 metres")
+        return replace(self, success_distance_m=float(d))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["goal_resolutions"] = [list(r) for r in self.goal_resolutions]
+        for k in ("goal_hfov_range_deg", "goal_height_range_m", "goal_pitch_range_deg"):
+            d[k] = list(d[k])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Protocol":
+        d = dict(d)
+        for k in ("goal_hfov_range_deg", "goal_height_range_m", "goal_pitch_range_deg"):
+            if k in d:
+                d[k] = tuple(d[k])
+        if isinstance(d.get("difficulty_bins"), dict):
+            d["difficulty_bins"] = {k: tuple(v) for k, v in d["difficulty_bins"].items()}
+        if "goal_resolutions" in d:
+            d["goal_resolutions"] = tuple(tuple(r) for r in d["goal_resolutions"])
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+_FREE_RES = ((480, 360), (400, 300), (360, 270), (384, 288), (448, 336))
+
+PROTOCOLS = {
+    "nrns": Protocol(name="nrns"),
+    "freeview-narrow": Protocol(name="freeview-narrow", goal_camera="freeview", goal_hfov_range_deg=(50.0, 75.0),
+                                goal_height_range_m=(0.5, 2.0), goal_pitch_range_deg=(-40.0, 40.0),
+                                goal_resolutions=_FREE_RES, fov_split="narrow"),
+    "freeview-wide": Protocol(name="freeview-wide", goal_camera="freeview", goal_hfov_range_deg=(75.0, 100.0),
+                              goal_height_range_m=(0.5, 2.0), goal_pitch_range_deg=(-40.0, 40.0),
+                              goal_resolutions=_FREE_RES, fov_split="wide"),
+    "habitat": Protocol(name="habitat", turn_angle_deg=10.0, max_steps=1000, success_metric="geodesic",
+                        stop_required=True, agent_width=256, agent_height_px=256, agent_hfov_deg=90.0,
+                        goal_hfov_range_deg=(90.0, 90.0),
+                        goal_resolutions=((256, 256),)),
+}
+
+
+def get_protocol(name: str, success_distance: Optional[float] = None) -> Protocol:
+    if name not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol '{name}'", "--protocol", f"one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name].with_success_distance(success_distance)
+
+
+def difficulty_of(geodesic: float, bins: Optional[dict] = None) -> Optional[str]:
+    """'easy' / 'medium' / 'hard' for a geodesic distance (None outside every bin). Bins are [lo, hi)."""
+    for name, (lo, hi) in (bins or DIFFICULTY_BINS).items():
+        if lo <= geodesic < hi:
+            return name
+    return None
+
+
+def path_type_of(geodesic: float, euclidean: float, heading_change: float) -> str:
+    """'straight' when geodesic / Euclidean < 1.2 and |heading change| <= 35 deg (radians in), else 'curved'."""
+    ratio = geodesic / max(euclidean, 1e-9)
+    return "straight" if ratio < STRAIGHT_RATIO and abs(heading_change) <= math.radians(STRAIGHT_HEADING_DEG) + 1e-12 \
+        else "curved"

@@ -1,0 +1,112 @@
+"""Episode runner: one agent through image-goal episodes in the embedded simulator, measured per protocol.
+
+``run_episode`` is the loop (reset, then act/step until STOP or the step limit) and the metrics;
+``run_episodes`` reads as its list of steps: load scenes, make the agent, run, aggregate.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from iglnav_geo.errors import EpisodeError
+
+
+@dataclass
+class EpisodeRun:
+    row: dict  # per-episode metrics and facts (JSON-able)
+    trajectory: list = field(default_factory=list)  # AgentState per step
+    goal_rgb: Optional[np.ndarray] = None
+
+
+def goal_for(sim, episode, where: str = "episode"):
+    """The :class:`EpisodeGoal` of ``episode`` (goal photo rendered from its goal camera) and its geodesic field."""
+    from iglnav_geo.navigate.agents import EpisodeGoal
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    gc = episode.goal_camera
+    rgb, depth = render_rgbd(sim.scene, gc.camera, gc.T_world_cam, sim.protocol.max_depth_m)
+    field_ = sim.grid.geodesic(episode.goal_position[:2])
+    if not field_.reachable(episode.start_position[:2]):
+        raise EpisodeError("goal is unreachable from the start", where,
+                           "start and goal on the same navigable component of the scene")
+    privileged = {"goal_position": np.array(episode.goal_position), "goal_T_world_cam": np.array(gc.T_world_cam),
+                  "geodesic": field_, "grid": sim.grid, "goal_depth": depth}
+    return EpisodeGoal(rgb=rgb, camera=gc.camera, protocol=sim.protocol, episode_id=episode.episode_id,
+                       privileged=privileged), field_
+
+
+def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
+    from iglnav_geo.metrics import EpisodeOutcome, evaluate, measures_for
+    from iglnav_geo.navigate.agents import EpisodeGoal, Observation
+
+    goal, field_ = goal_for(sim, episode, where)
+    privileged = bool(getattr(agent, "privileged", False))
+    if not privileged:
+        goal = EpisodeGoal(rgb=goal.rgb, camera=goal.camera, protocol=goal.protocol, episode_id=goal.episode_id)
+    render = bool(getattr(agent, "needs_frames", not privileged))
+    frame = sim.reset(episode.start_position, episode.start_yaw, render=render)
+    agent.reset(goal)
+    collided = False
+    actions = []
+    while not sim.done:
+        obs = Observation(frame=frame, step=sim.steps, collided=collided, state=sim.state if privileged else None)
+        action = agent.act(obs)
+        actions.append(action)
+        res = sim.step(action, render=render)
+        frame, collided = res.frame, res.collided
+    geo_start = float(field_.at(episode.start_position[:2]))
+    outcome = EpisodeOutcome(final_position=sim.state.position.copy(), goal_position=episode.goal_position,
+                             path_length=sim.path_length, geodesic_start=geo_start, stop_called=sim.stopped,
+                             geodesic_to_goal=lambda xy: float(field_.at(xy)))
+    m = evaluate(outcome, measures_for(sim.protocol))
+    row = {"episode_id": episode.episode_id, "scene_id": episode.scene_id, "difficulty": episode.difficulty,
+           "path_type": episode.path_type, "fov_split": episode.fov_split,
+           "success": m["success"], "spl": m["spl"], "distance_to_goal": m["distance_to_goal"],
+           "geodesic_distance": geo_start, "geodesic_distance_file": episode.geodesic_distance,
+           "path_length": sim.path_length, "steps": sim.steps, "collisions": sim.collisions,
+           "stop_called": sim.stopped,
+           "final_position": [float(v) for v in sim.state.position],
+           "goal_position": [float(v) for v in episode.goal_position],
+           "actions": {a: actions.count(a) for a in ("move_forward", "turn_left", "turn_right", "stop")}}
+    return EpisodeRun(row=row, trajectory=list(sim.trajectory), goal_rgb=goal.rgb)
+
+
+def run_episodes(episode_set, agent_name: str, seed: int = 0, success_distance: Optional[float] = None,
+                 noise=None, limit: Optional[int] = None, progress: Optional[Callable] = None,
+                 source: str = "episodes", agent_options: Optional[dict] = None) -> tuple[dict, list]:
+    """Run ``agent_name`` through the episodes. Returns ``(results, runs)``: results =
+    ``{"summary": {...}, "episodes": [rows], "config": {...}}``, runs = the :class:`EpisodeRun` list."""
+    from iglnav_geo.metrics import aggregate
+    from iglnav_geo.navigate.agents import make_agent
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.scenes import load_scene
+
+    protocol = episode_set.protocol.with_success_distance(success_distance) if "protocol" in episode_set.meta \
+        else None
+    if protocol is None:
+        from iglnav_geo.sim.protocols import get_protocol
+
+        protocol = get_protocol("nrns", success_distance)
+    up_axis = episode_set.meta.get("up_axis")
+    agent = make_agent(agent_name, protocol, seed=seed, **(agent_options or {}))
+    sims: dict = {}
+    runs = []
+    episodes = episode_set.episodes[:limit] if limit else episode_set.episodes
+    for k, ep in enumerate(episodes):
+        if ep.scene_id not in sims:
+            scene = load_scene(ep.scene_id, up_axis=up_axis if not ep.scene_id.startswith("builtin:") else None)
+            sims[ep.scene_id] = Simulator(scene, protocol, noise=noise, seed=seed)
+        run = run_episode(sims[ep.scene_id], agent, ep, where=f"{source}: episodes[{k}]")
+        runs.append(run)
+        if progress is not None:
+            progress(1)
+    rows = [r.row for r in runs]
+    summary = {**aggregate(rows), "agent": agent_name, "protocol": protocol.name,
+               "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
+               "stop_required": protocol.stop_required}
+    config = {"agent": agent_name, "seed": seed, "protocol": protocol.to_dict(),
+              "actuation_noise": noise.to_dict() if noise is not None else None, "episodes_file": source,
+              "agent_options": agent_options or {}}
+    return {"summary": summary, "episodes": rows, "config": config}, runs

@@ -1,0 +1,71 @@
+"""``iglnav demo``: the embedded default, end to end on a built-in apartment.
+
+Steps: build ``builtin:apartment-SEED`` -> generate one free-view (narrow) episode (the longest of one easy,
+one medium and one hard) -> render the goal photo ->
+run the agent (today the ORACLE: it follows the simulator's geodesic field; the IGL agent replaces it when it
+exists) -> write ``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``topdown.png``, ``config.json``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+DEMO_AGENT = "oracle"
+
+
+def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: str = "freeview-narrow",
+        seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None) -> dict:
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.metrics import aggregate
+    from iglnav_geo.navigate.agents import make_agent
+    from iglnav_geo.pipelines.episodes import topdown_image, write_png
+    from iglnav_geo.sim.episodes import generate_episodes, save_episodes
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.runner import run_episode
+    from iglnav_geo.sim.scenes import load_scene
+
+    t0 = time.perf_counter()
+    timings = {}
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    step = progress or (lambda *_: None)
+
+    pr = get_protocol(protocol)
+    sc = load_scene(scene)
+    timings["scene_s"] = time.perf_counter() - t0
+    step("scene")
+    eps = generate_episodes(sc, pr, 3, seed, scene_id=scene)  # one per difficulty: keep the longest
+    best = max(eps.episodes, key=lambda e: e.geodesic_distance)
+    best.episode_id = "0"
+    eps.episodes = [best]
+    eps.meta.update(requested=1, counts={d: int(d == best.difficulty) for d in eps.meta["counts"]},
+                    path_types={t: int(t == best.path_type) for t in ("straight", "curved")}, shortfall={})
+    save_episodes(outp / "episodes.json.gz", eps)
+    timings["episodes_s"] = time.perf_counter() - t0 - timings["scene_s"]
+    step("episode")
+    sim = Simulator(sc, pr, seed=seed)
+    ag = make_agent(agent, pr, seed=seed)
+    t1 = time.perf_counter()
+    run_ = run_episode(sim, ag, eps.episodes[0], where=str(outp / "episodes.json.gz") + ": episodes[0]")
+    timings["navigate_s"] = time.perf_counter() - t1
+    step("navigate")
+    ep = eps.episodes[0]
+    field_ = sim.grid.geodesic(ep.goal_position[:2])
+    write_png(outp / "goal.png", run_.goal_rgb)
+    write_png(outp / "topdown.png", topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
+                                                  ep.goal_camera.T_world_cam, path=field_.grid_path(
+                                                      ep.start_position[:2])))
+    summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
+               "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
+               "stop_required": pr.stop_required,
+               "note": "agent is the privileged oracle until the IGL agent exists" if agent == "oracle" else ""}
+    config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent,
+              "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
+    results = {"summary": summary, "episodes": [run_.row], "config": config}
+    atomic_write_json(outp / "results.json", results)
+    atomic_write_json(outp / "config.json", config)
+    timings["total_s"] = time.perf_counter() - t0
+    return {"out": str(outp), "results": results, "timings": timings,
+            "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}

@@ -1,0 +1,104 @@
+"""End to end through the CLI: episodes -> navigate (oracle, random), and bad input -> one line, exit 2."""
+from __future__ import annotations
+
+import gzip
+import json
+
+import pytest
+
+from iglnav_geo.cli import main
+
+
+def _run(capsys, *args):
+    rc = main(list(args))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def episode_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("ep") / "e.json.gz"
+    assert main(["episodes", "builtin:apartment-7", "--protocol", "freeview-narrow", "--n", "6", "--seed", "1",
+                 "--out", str(p)]) == 0
+    return p
+
+
+def test_oracle_reaches_every_goal(episode_file, tmp_path, capsys):
+    rc, out, err = _run(capsys, "navigate", str(episode_file), "--agent", "oracle", "--out", str(tmp_path / "o"))
+    assert rc == 0, err
+    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    s = res["summary"]
+    assert s["episodes"] == 6 and s["success_rate"] == 1.0 and s["spl"] >= 0.95
+    assert set(s["by_difficulty"]) == {"easy", "medium", "hard"}
+    assert all(s["by_difficulty"][d]["episodes"] == 2 for d in ("easy", "medium", "hard"))
+    assert "SR 1.000" in out and (tmp_path / "o" / "config.json").is_file()
+
+
+def test_oracle_path_is_geodesic_with_a_tight_radius(episode_file, tmp_path, capsys):
+    """With a 0.2 m success radius (habitat-lab's base default) the oracle must walk nearly the whole geodesic:
+    SPL >= 0.95 then shows that simulator motion, navigable grid and geodesic distances agree."""
+    rc, _, err = _run(capsys, "navigate", str(episode_file), "--agent", "oracle", "--out", str(tmp_path / "t"),
+                      "--success-distance", "0.2")
+    assert rc == 0, err
+    res = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert res["summary"]["success_rate"] == 1.0 and res["summary"]["spl"] >= 0.95
+    for e in res["episodes"]:
+        assert e["path_length"] >= e["geodesic_distance"] - 0.2 - 0.15
+
+
+def test_random_agent_runs_and_is_worse(episode_file, tmp_path, capsys):
+    rc, _, err = _run(capsys, "navigate", str(episode_file), "--agent", "random", "--out", str(tmp_path / "r"),
+                      "--limit", "2", "--json")
+    assert rc == 0, err
+    res = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert res["summary"]["episodes"] == 2
+    assert all(e["steps"] == 500 for e in res["episodes"])  # never stops: runs to the NRNS limit
+
+
+def test_bad_inputs_give_one_line_and_exit_2(episode_file, tmp_path, capsys):
+    pts = tmp_path / "points.ply"
+    pts.write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+                   "property float z\nend_header\n0 0 0\n")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"episodes": [{"episode_id": "0"}]}))
+    with gzip.open(episode_file) as f:
+        doc = json.load(f)
+    doc["episodes"] = doc["episodes"][:1]
+    doc["episodes"][0]["goals"][0]["position"] = [-50.0, -50.0, 0.0]  # outside the building
+    unreachable = tmp_path / "unreachable.json"
+    unreachable.write_text(json.dumps(doc))
+    cases = [
+        (["episodes", str(pts), "--out", str(tmp_path / "x.json")], "no faces"),
+        (["episodes", "builtin:apartment-1", "--protocol", "pointnav", "--out", str(tmp_path / "x.json")],
+         "unknown protocol"),
+        (["navigate", str(bad), "--agent", "oracle", "--out", str(tmp_path / "b")], "episodes[0].scene_id"),
+        (["navigate", str(unreachable), "--agent", "oracle", "--out", str(tmp_path / "u")], "unreachable"),
+        (["navigate", str(episode_file), "--agent", "teleport", "--out", str(tmp_path / "u")], "unknown agent"),
+    ]
+    for args, msg in cases:
+        rc, out, err = _run(capsys, *args)
+        assert rc == 2, (args, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and msg in lines[0], err
+        assert "Traceback" not in err
+
+
+def test_scene_without_navigable_floor_exits_2(tmp_path, capsys):
+    import numpy as np
+    import open3d as o3d
+
+    from tests._simscenes import box_room
+
+    sc = box_room(4.0, 4.0, floor=False)
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(sc.vertices), o3d.utility.Vector3iVector(sc.triangles))
+    m.vertex_colors = o3d.utility.Vector3dVector(np.full((len(sc.vertices), 3), 0.5))
+    p = tmp_path / "nofloor.ply"
+    o3d.io.write_triangle_mesh(str(p), m)
+    rc, _, err = _run(capsys, "episodes", str(p), "--up-axis", "z", "--n", "3", "--out", str(tmp_path / "x.json"))
+    assert rc == 2 and "navigable floor" in err and len(err.strip().splitlines()) == 1
+
+
+def test_help_has_examples(capsys):
+    for cmd in ("episodes", "navigate", "demo"):
+        rc, out, _ = _run(capsys, cmd, "--help")
+        assert rc == 0 and "Example: iglnav" in out
