@@ -140,6 +140,7 @@ class RandomAgent:
     """Uniformly random among move_forward / turn_left / turn_right (seeded); STOP with ``stop_prob``."""
 
     privileged = False
+    needs_frames = False  # it never looks: the runner skips rendering (500-step episodes in seconds)
 
     def __init__(self, protocol, seed: int = 0, stop_prob: float = 0.0, **_):
         self.protocol = protocol
