@@ -1,0 +1,98 @@
+"""``iglnav odometry DATA``: KISS-ICP / Open3D RGB-D / combined odometry -> TUM trajectory, health, ATE and RPE."""
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+@app.command()
+def odometry(
+    data: str = typer.Argument(..., help="dataset folder (any format `iglnav info` reads)"),
+    out: str = typer.Option(..., "--out", "-o", help="trajectory file to write (TUM: t tx ty tz qx qy qz qw)"),
+    method: str = typer.Option("kiss-icp", "--method", "-m", help="kiss-icp | open3d | combined"),
+    frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP of the dataset's frames"),
+    format: Optional[str] = typer.Option(None, "--format", "-f", help="skip auto-detection: the format name"),
+    config: Optional[str] = typer.Option(None, "--config", help="JSON odometry config (as written next to --out)"),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help="KISS-ICP voxel (m), default 0.05"),
+    max_range: Optional[float] = typer.Option(None, "--max-range", help="KISS-ICP max depth used (m), default 5"),
+    align_first: bool = typer.Option(False, "--align-first",
+                                     help="start at the first ground-truth pose instead of the identity"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Estimate camera poses from RGB-D frames; with ground truth, report ATE RMSE (SE(3)-aligned) and RPE.
+
+    Writes OUT (TUM) and OUT's stem + ".odometry.json" (resolved config, per-frame health, summary).
+    Tracking that degrades (weak geometry, low overlap, jumps, fast motion) is reported, frame by frame.
+
+    Example: iglnav odometry ../shared/data/7scenes-redkitchen --method kiss-icp --out runs/traj.txt --json
+    """
+    import json
+    from pathlib import Path
+
+    from iglnav_geo.cli.common import echo, parse_slice, print_json, progress
+    from iglnav_geo.data import open_dataset, write_tum_trajectory
+    from iglnav_geo.errors import ConfigError, DataError
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.odometry import METHODS, OdometryConfig, ate_rmse, path_length, rpe, run_odometry
+
+    if method not in METHODS:
+        raise ConfigError(f"unknown method '{method}'", "--method", " or ".join(METHODS))
+    if config:
+        p = Path(config)
+        if not p.is_file():
+            raise DataError("config file not found", config, "a JSON odometry config")
+        try:
+            raw = json.loads(p.read_text())
+            cfg = OdometryConfig.from_dict(raw.get("config", raw) if isinstance(raw, dict) else {"method": raw})
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"config is not JSON ({e.msg} at line {e.lineno})", config, "a JSON object") from None
+    else:
+        cfg = OdometryConfig()
+    if voxel_size is not None:
+        if not voxel_size > 0:
+            raise ConfigError(f"voxel size {voxel_size}", "--voxel-size", "a positive size in metres")
+        cfg.kiss.voxel_size = voxel_size
+    if max_range is not None:
+        if not max_range > cfg.kiss.min_range:
+            raise ConfigError(f"max range {max_range}", "--max-range", f"more than min range {cfg.kiss.min_range} m")
+        cfg.kiss.max_range = max_range
+    ds = open_dataset(data, format=format)[parse_slice(frames)]
+    if len(ds) < 2:
+        raise DataError(f"{len(ds)} frame(s) selected", data, "at least 2 frames")
+    if align_first and not ds.has_poses:
+        raise ConfigError("--align-first needs ground-truth poses", data, "a dataset with poses")
+    res = run_odometry(ds, method=method, config=cfg, align_first_to="gt" if align_first else None,
+                       progress=lambda it: progress(it, total=len(ds), desc=f"odometry ({method})"))
+    write_tum_trajectory(out, res.timestamps, res.poses)
+    summary = {"frames": len(ds), "method": method, "out": str(out), "ate_rmse_m": None, "rpe_m": None,
+               "rpe_rad": None, "seconds_per_frame": res.seconds_per_frame, "path_length_m": path_length(res.poses),
+               "tracking": res.health_summary()}
+    if ds.has_poses:
+        gt = ds.poses()
+        summary["ate_rmse_m"] = ate_rmse(res.poses, gt)
+        summary["rpe_m"] = rpe(res.poses, gt, 1)
+        summary["rpe_rad"] = rpe(res.poses, gt, 1, part="rot")
+        summary["gt_path_length_m"] = path_length(gt)
+    side = Path(out).with_name(Path(out).stem + ".odometry.json")
+    atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(),
+                             "frames": [{"index": int(i), "timestamp": float(t), **h.to_dict()}
+                                        for i, t, h in zip(res.indices, res.timestamps, res.health)]})
+    summary["details"] = str(side)
+    if json_out:
+        print_json(summary)
+        return
+    tr = summary["tracking"]
+    echo(f"{len(ds)} frames, {method}: {1000 * res.seconds_per_frame:.1f} ms/frame, "
+         f"path {summary['path_length_m']:.2f} m -> {out}")
+    if summary["ate_rmse_m"] is not None:
+        echo(f"ATE RMSE {100 * summary['ate_rmse_m']:.2f} cm (SE(3)-aligned), "
+             f"RPE {1000 * summary['rpe_m']:.1f} mm/frame")
+    else:
+        echo("no ground truth: ATE/RPE not computed")
+    echo(f"tracking {tr['tracking']}: {tr['ok']} ok, {tr['degraded']} degraded, {tr['lost']} lost"
+         + (f"; reasons {tr['reasons']}" if tr["reasons"] else "")
+         + (f"; stretches {[(s['first'], s['last'], s['status']) for s in tr['stretches'][:5]]}"
+            if tr["stretches"] else ""))

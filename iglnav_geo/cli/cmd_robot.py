@@ -1,0 +1,149 @@
+"""``iglnav run-robot SOURCE``: an agent drives a robot (recorded replay, ROS bag, RealSense, or the simulator),
+odometry tracking its poses; ``iglnav odometry-drift SCENE``: drift per metre in the simulator, with and without
+odometry correcting the actuation noise."""
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+@app.command("run-robot")
+def run_robot_cmd(
+    source: str = typer.Argument(..., help="dataset folder (replay) | ROS bag (.bag, ROS 2 folder, .db3, .mcap) | "
+                                           "realsense | sim:SCENE (e.g. sim:builtin:apartment-0)"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder: trajectory.txt (TUM), run.json"),
+    agent: str = typer.Option("random", "--agent", help="agent name (random; oracle needs sim:)"),
+    steps: int = typer.Option(100, "--steps", help="at most this many actions"),
+    odometry: str = typer.Option("kiss-icp", "--odometry", help="kiss-icp | open3d | combined | none"),
+    seed: int = typer.Option(0, "--seed", help="agent / simulator seed"),
+    frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP (dataset replay only)"),
+    color_topic: Optional[str] = typer.Option(None, "--color-topic", help="bag colour topic"),
+    depth_topic: Optional[str] = typer.Option(None, "--depth-topic", help="bag depth topic (registered to colour)"),
+    info_topic: Optional[str] = typer.Option(None, "--info-topic", help="bag camera_info topic"),
+    max_dt: Optional[float] = typer.Option(None, "--max-dt", help="colour/depth sync tolerance (s), default 0.02"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Run an agent on a robot; odometry estimates the poses the robot does not have.
+
+    A replay or a bag does not react to the actions (they are logged); the simulator does.
+
+    Example: iglnav run-robot ../shared/data/7scenes-redkitchen --frames 0:50 --agent random --out runs/robot
+    """
+    from pathlib import Path
+
+    import numpy as np
+
+    from iglnav_geo.cli.common import echo, parse_slice, print_json, progress
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
+    from iglnav_geo.odometry import METHODS
+    from iglnav_geo.robot.loop import open_source, run_robot
+    from iglnav_geo.sim import get_protocol
+
+    if steps < 1:
+        raise ConfigError(f"{steps} steps", "--steps", "a positive number")
+    if odometry != "none" and odometry not in METHODS:
+        raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "none")))
+    pr = get_protocol("nrns")
+    gt_for_score = None
+    if source.startswith("sim:"):
+        from iglnav_geo.robot.base import SimRobot
+        from iglnav_geo.sim import ActuationNoise, Simulator, load_scene
+
+        sim = Simulator(load_scene(source[4:]), pr, noise=ActuationNoise(), seed=seed)
+        rng = np.random.default_rng(seed)
+        start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
+        sim.reset(np.array([start[0], start[1], 0.0]), float(rng.uniform(-np.pi, np.pi)))
+        robot = SimRobot(sim)
+        motion = (pr.forward_step_m, pr.turn_angle)
+    else:
+        if agent == "oracle":
+            raise ConfigError("the oracle agent needs the simulator", "--agent", "random, or SOURCE sim:SCENE")
+        robot = open_source(source, frames=parse_slice(frames), color_topic=color_topic, depth_topic=depth_topic,
+                            info_topic=info_topic, max_dt=max_dt)
+        motion = None
+    try:
+        first = robot.observe()
+        goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
+        ag = make_agent(agent, pr, seed=seed)
+        if getattr(ag, "privileged", False):
+            raise ConfigError(f"agent '{agent}' needs privileged simulator state", "--agent",
+                              "a non-privileged agent (random) for run-robot")
+        run = run_robot(robot, ag, goal, max_steps=steps, odometry=None if odometry == "none" else odometry,
+                        motion=motion, progress=lambda it: progress(it, total=steps, desc="run-robot"))
+        if hasattr(robot, "ground_truth"):
+            gt_for_score = robot.ground_truth()
+    finally:
+        robot.close()
+    outdir = Path(out)
+    summary = {"source": source, "agent": agent, "odometry": odometry, **run.summary(), "out": str(outdir),
+               "ate_rmse_m": None}
+    have = [p for p in run.poses if p is not None]
+    if len(have) == len(run.poses) and have:
+        from iglnav_geo.data import write_tum_trajectory
+
+        P = np.stack(have)
+        write_tum_trajectory(outdir / "trajectory.txt", run.timestamps, P)
+        if gt_for_score is not None and len(gt_for_score) >= len(P) and len(P) >= 2:
+            from iglnav_geo.odometry import ate_rmse
+
+            summary["ate_rmse_m"] = ate_rmse(P, gt_for_score[:len(P)])
+    atomic_write_json(outdir / "run.json", {"summary": summary, "actions": run.actions,
+                                            "health": [h.to_dict() for h in run.health]})
+    if json_out:
+        print_json(summary)
+        return
+    tr = summary["tracking"]
+    echo(f"{source}: {run.steps} steps by '{agent}', {len(run.poses)} frames, odometry {odometry}: "
+         f"{tr['ok']} ok / {tr['degraded']} degraded / {tr['lost']} lost"
+         + (f", ATE {100 * summary['ate_rmse_m']:.2f} cm" if summary["ate_rmse_m"] is not None else "")
+         + f" -> {outdir}")
+
+
+@app.command("odometry-drift")
+def odometry_drift(
+    scene: str = typer.Argument("builtin:apartment-0", help="simulator SCENE (mesh or builtin:apartment-SEED)"),
+    episodes: int = typer.Option(3, "--episodes", help="number of episodes"),
+    steps: int = typer.Option(60, "--steps", help="random-agent actions per episode"),
+    seed: int = typer.Option(0, "--seed", help="seed of starts, agent and noise"),
+    noise: float = typer.Option(1.0, "--noise", help="actuation-noise multiplier (1 = LoCoBot-like)"),
+    methods: str = typer.Option("kiss-icp", "--methods", help="comma-separated odometry methods"),
+    min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
+    out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
+    json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+) -> None:
+    """Drift per metre travelled in the simulator under actuation noise: dead reckoning vs odometry correction.
+
+    Example: iglnav odometry-drift builtin:apartment-0 --episodes 3 --steps 60 --methods kiss-icp,combined
+    """
+    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.odometry import METHODS
+    from iglnav_geo.robot.loop import drift_report
+
+    ms = tuple(m.strip() for m in methods.split(",") if m.strip())
+    bad = [m for m in ms if m not in METHODS]
+    if bad or not ms:
+        raise ConfigError(f"unknown odometry method(s) {bad or methods!r}", "--methods", ", ".join(METHODS))
+    if noise < 0:
+        raise ConfigError(f"noise multiplier {noise}", "--noise", ">= 0")
+    if min_range is not None and not 0 <= min_range < 5:
+        raise ConfigError(f"min range {min_range}", "--min-range", "0 <= metres < 5")
+    rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
+                       min_range=min_range, progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
+    if out:
+        atomic_write_json(out, rep)
+    if json_out:
+        print_json(rep)
+        return
+    echo(f"{episodes} episodes x {steps} steps of a random agent in {scene}, actuation noise x{noise:g}, "
+         f"{rep['collisions']} collisions, {rep['frames']} frames")
+    for k, v in rep["summary"].items():
+        extra = (f", {v['frames_lost']} frames lost, {v['frames_degraded']} degraded" if "frames_lost" in v else "")
+        echo(f"{k:>15}: drift {100 * v['drift_per_m_mean']:.2f} % of distance, ATE {100 * v['ate_rmse_m_mean']:.2f} cm"
+             + extra)
