@@ -34,20 +34,22 @@ class KissConfig:
       back-projection and voxelisation time.
     - ``initial_threshold=0.1``/``min_motion_th=0.005``: the adaptive correspondence threshold starts at 10 cm
       (hand-held motion between frames is a few cm, not metres) and learns from deviations above 5 mm.
-    - ``map_sample=0.5``/``source_sample=1.5`` (times the voxel): the map keeps points 2.5 cm apart, the frame is
-      registered with points 7.5 cm apart - kiss-icp's own ratios.
-    - ``max_points_per_voxel=20``, ``max_iterations=500``, ``convergence=1e-4``: kiss-icp's own defaults. The
-      nearest-neighbour search over 27 voxels x 20 points dominates the time; 5 points per voxel halves it for
-      +0.3 mm ATE on 7-Scenes (3.02 vs 2.99 cm), a tighter ``convergence`` (1e-3) costs +5 mm.
+    - ``map_sample=0.5``/``source_sample=2.0`` (times the voxel): the map keeps points 2.5 cm apart, the frame is
+      registered with points 10 cm apart (kiss-icp uses 1.5; 2.0 halves the correspondences an RGB-D frame brings).
+    - ``max_points_per_voxel=10`` (kiss-icp: 20), ``max_iterations=500``, ``convergence=1e-4``: the nearest-neighbour
+      search over 27 voxels x points per voxel dominates the time. Measured on the 300 shared 7-Scenes frames
+      (one run, load ~4 on 2 cores): kiss-icp's 20 points / 1.5 -> 2.99 cm ATE at 226 ms per frame; 10 / 2.0 ->
+      2.88 cm at 101 ms; a looser ``convergence`` (5e-4) -> 3.39 cm. The ATE moves by ~3 mm between such settings
+      without a pattern, the time halves.
     """
 
     min_range: float = 0.2
     max_range: float = 5.0
     voxel_size: float = 0.05
     pixel_stride: int = 2
-    max_points_per_voxel: int = 20
+    max_points_per_voxel: int = 10
     map_sample: float = 0.5
-    source_sample: float = 1.5
+    source_sample: float = 2.0
     initial_threshold: float = 0.1
     min_motion_th: float = 0.005
     fixed_threshold: Optional[float] = None
