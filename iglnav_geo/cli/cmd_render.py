@@ -1,0 +1,94 @@
+"""``iglnav render MAPDIR --pose POSE --camera CAMERA --out IMG``: colour and depth rendered from a Gaussian map."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+@app.command()
+def render(
+    mapdir: str = typer.Argument(..., help="map directory holding map.ply (or a 3DGS .ply file itself)"),
+    pose: str = typer.Option(..., "--pose", help="camera-to-world pose: 4x4 matrix text file or one TUM line"),
+    camera: str = typer.Option(..., "--camera", help='CAMERA JSON {"width", "height", "fx", "fy", "cx", "cy"}'),
+    out: str = typer.Option(..., "--out", help="colour image to write (.png); depth goes beside it"),
+    depth_out: Optional[str] = typer.Option(None, "--depth-out",
+                                            help="16-bit depth PNG in mm (default: OUT's stem + '_depth.png')"),
+    backend: str = typer.Option("auto", "--backend", help="auto | numba | torch (slow reference) | gsplat (CUDA)"),
+    background: str = typer.Option("0,0,0", "--background", help="background colour r,g,b in [0, 1]"),
+    min_alpha: float = typer.Option(0.5, "--min-alpha",
+                                    help="depth is written as 0 (invalid) where the map's coverage is below this"),
+    json_out: bool = typer.Option(False, "--json", help="print the result as one JSON object"),
+) -> None:
+    """Render colour (PNG) and expected depth (16-bit PNG, millimetres, 0 = invalid) from a Gaussian map.
+
+    Example: iglnav render runs/map --pose frame-000010.pose.txt --camera cam.json --out view.png
+    """
+    import time
+
+    import numpy as np
+
+    from iglnav_geo.cli.common import echo, print_json
+    from iglnav_geo.data import load_pose_file
+    from iglnav_geo.data.images import write_color, write_depth
+    from iglnav_geo.errors import ConfigError, DataError
+    from iglnav_geo.gaussians.ply import load_ply
+    from iglnav_geo.geometry.camera import Camera
+
+    mp = Path(mapdir)
+    ply = mp / "map.ply" if mp.is_dir() else mp
+    if not ply.is_file():
+        raise DataError("map file not found", str(ply), "MAPDIR/map.ply (a 3DGS PLY) or a .ply file")
+    try:
+        bg = [float(x) for x in background.split(",")]
+    except ValueError:
+        bg = []
+    if len(bg) != 3 or not all(0.0 <= x <= 1.0 for x in bg):
+        raise ConfigError(f"background '{background}'", "--background", "three numbers r,g,b in [0, 1]")
+    if not 0.0 <= min_alpha <= 1.0:
+        raise ConfigError(f"min alpha {min_alpha}", "--min-alpha", "a number in [0, 1]")
+    out_p = Path(out)
+    if out_p.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise ConfigError(f"output '{out}' has suffix '{out_p.suffix}'", "--out", "a .png (or .jpg) file name")
+    dep_p = Path(depth_out) if depth_out else out_p.with_name(out_p.stem + "_depth.png")
+    if dep_p.suffix.lower() != ".png":
+        raise ConfigError(f"depth output '{dep_p}' is not a .png", "--depth-out", "a .png file name (16-bit)")
+    if dep_p.resolve() == out_p.resolve():
+        raise ConfigError("colour and depth outputs are the same file", "--depth-out", "a different file name")
+    T = load_pose_file(pose)
+    cam = Camera.from_json(camera)
+    g = load_ply(ply)
+    if len(g) == 0:
+        raise DataError("map has no Gaussians", str(ply), "a map with at least one Gaussian")
+
+    import torch
+
+    from iglnav_geo.render import rasterize
+
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        rgb, depth, alpha, meta = rasterize(g.to_torch(), cam, torch.as_tensor(T, dtype=torch.float32),
+                                            backend=backend, background=bg)
+    dt = time.perf_counter() - t0
+    rgb8 = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    a = alpha.numpy()
+    d = np.where(a >= min_alpha, depth.numpy(), 0.0).astype(np.float32)
+    write_color(out_p, rgb8)
+    write_depth(dep_p, d, scale=1000.0)
+    valid = d > 0
+    res = {
+        "image": str(out_p), "depth_image": str(dep_p), "depth_scale": 1000.0, "map": str(ply),
+        "camera": cam.to_dict(), "T_world_cam": T.tolist(), "backend": meta["backend"], "n_gaussians": len(g),
+        "n_visible": meta["n_visible"], "coverage": float((a >= min_alpha).mean()),
+        "depth_range_m": [float(d[valid].min()), float(d[valid].max())] if valid.any() else None,
+        "render_s": dt,
+    }
+    if json_out:
+        print_json(res)
+        return
+    echo(f"rendered {len(g)} Gaussians ({meta['n_visible']} visible, {meta['backend']}) at {cam.width}x"
+         f"{cam.height} in {dt * 1000:.0f} ms: {out_p} and {dep_p} (depth mm), coverage "
+         f"{100 * res['coverage']:.1f}%")

@@ -1,0 +1,150 @@
+"""``rasterize``: the functional renderer (tensors in, ``(rgb, depth, alpha, meta)`` out)."""
+from __future__ import annotations
+
+import warnings
+from typing import Optional
+
+import numpy as np
+import torch
+
+from iglnav_geo.errors import CameraError, ConfigError, PoseError
+from iglnav_geo.render.project import TILE, eval_sh, project_gaussians, tile_grid, tile_rects
+
+BACKENDS = ("auto", "numba", "torch", "gsplat")
+
+
+def _numba_ok() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown render backend '{backend}'", "backend", f"one of {', '.join(BACKENDS)}")
+    if backend == "auto":
+        if device.type == "cuda":
+            from iglnav_geo.render.gsplat_backend import available
+
+            if available():
+                return "gsplat"
+        if _numba_ok():
+            return "numba"
+        warnings.warn("numba is not installed: rendering with the slow pure-torch reference", RuntimeWarning)
+        return "torch"
+    if backend == "numba" and not _numba_ok():
+        warnings.warn("numba is not installed: rendering with the slow pure-torch reference", RuntimeWarning)
+        return "torch"
+    return backend
+
+
+def _as_torch(gaussians, device=None):
+    m = gaussians.means
+    if isinstance(m, torch.Tensor):
+        return gaussians
+    return gaussians.to_torch(device=device or "cpu")
+
+
+def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", background=None, near: float = 0.01,
+              far: float = 1e10, pose_delta: Optional[torch.Tensor] = None, colors: Optional[torch.Tensor] = None,
+              eps2d: float = 0.3, frozen: Optional[dict] = None):
+    """Render colour, expected depth and alpha of Gaussians seen by ``camera`` at ``T_world_cam``.
+
+    gaussians:   :class:`iglnav_geo.gaussians.types.Gaussians` (torch tensors, or numpy: converted, no gradients)
+                 means (N, 3), quats (N, 4) wxyz, scales (N, 3) linear, opacities (N,) in [0, 1], sh (N, K, 3)
+    camera:      :class:`iglnav_geo.geometry.camera.Camera` (any intrinsics; pixel centres at integers)
+    T_world_cam: (4, 4) camera-to-world, torch tensor (or array)
+    pose_delta:  optional (6,) tensor (rho, phi): renders at ``T_world_cam @ exp(pose_delta)``; give it
+                 ``requires_grad`` (value zero) to get the pose gradient in the tangent space at the estimate
+    colors:      optional (N, 3) per-Gaussian colour overriding the SH (e.g. features; any channel count C)
+    background:  (3,) colour (or (C,)) behind the Gaussians, default black
+    backend:     "auto" (gsplat on CUDA if installed, else numba, else torch), "numba", "torch" (reference), "gsplat"
+    frozen:      the ``meta`` of an earlier call: reuse its visible set and depth-sorted tile lists (torch backend;
+                 for finite-difference checks with the depth order frozen)
+
+    Returns rgb (H, W, 3), depth (H, W), alpha (H, W) and meta. ``depth`` is the *normalised* expected depth
+    ``sum_i w_i z_i / alpha`` (0 where alpha < 1e-6); the un-normalised ``sum_i w_i z_i`` is ``meta["depth_sum"]``.
+    z is the camera-frame z (metres, as depth images store it).
+    """
+    g = _as_torch(gaussians)
+    means = g.means
+    dev, dt = means.device, means.dtype
+    if means.ndim != 2 or means.shape[1] != 3:
+        raise ConfigError(f"Gaussian means have shape {tuple(means.shape)}", "gaussians.means", "(N, 3)")
+    if not hasattr(camera, "fx"):
+        raise CameraError(f"camera is a {type(camera).__name__}", "camera", "an iglnav_geo Camera")
+    T = torch.as_tensor(np.asarray(T_world_cam) if not isinstance(T_world_cam, torch.Tensor) else T_world_cam)
+    if T.shape != (4, 4) or not torch.isfinite(T).all():
+        raise PoseError(f"T_world_cam has shape {tuple(T.shape)} or non-finite values", "T_world_cam",
+                        "a finite 4x4 camera-to-world matrix")
+    T = T.to(device=dev, dtype=dt)
+    be = resolve_backend(backend, dev)
+    H, W = camera.height, camera.width
+    if be == "gsplat":
+        from iglnav_geo.render.gsplat_backend import rasterize_gsplat
+
+        return rasterize_gsplat(g, camera, T, background=background, near=near, far=far, pose_delta=pose_delta,
+                                colors=colors, eps2d=eps2d)
+
+    if frozen is not None:
+        be = "torch"
+        pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
+                               eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"])
+    elif be == "numba":
+        from iglnav_geo.render.fast import project_numba
+
+        pr = project_numba(means, g.quats, g.scales, g.opacities, camera, T, pose_delta=pose_delta, near=near,
+                           far=far, eps2d=eps2d)
+    else:
+        pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
+                               eps2d=eps2d, opacities=g.opacities)
+    if colors is not None:
+        col = colors[pr.ids]
+    elif g.sh.shape[1] == 1:  # view-independent: no directions needed
+        col = (g.sh[pr.ids, 0] * 0.28209479177387814 + 0.5).clamp_min(0.0)
+    else:
+        col = eval_sh(g.sh[pr.ids], pr.dirs)
+    opac = g.opacities[pr.ids]
+    ntx, nty = tile_grid(W, H, TILE)
+    rects = tile_rects(pr.means2d.detach().cpu().numpy(), pr.radii, W, H, TILE)
+    depths_np = pr.depths.detach().cpu().numpy().astype(np.float32)
+    if be == "numba":
+        from iglnav_geo.render.fast import bin_tiles, composite_numba
+
+        offsets, flat = bin_tiles(rects, depths_np, ntx, nty)
+        if col.shape[1] == 3:
+            c_sum, d_sum, alpha = composite_numba(pr.means2d, pr.conics, col, opac, pr.depths, pr.radii, offsets,
+                                                  flat, W, H)
+        else:  # feature rendering: three channels at a time
+            parts = []
+            for i in range(0, col.shape[1], 3):
+                ch = col[:, i:i + 3]
+                pad = 3 - ch.shape[1]
+                if pad:
+                    ch = torch.cat([ch, ch.new_zeros(ch.shape[0], pad)], 1)
+                c_part, d_sum, alpha = composite_numba(pr.means2d, pr.conics, ch, opac, pr.depths, pr.radii, offsets,
+                                                       flat, W, H)
+                parts.append(c_part[..., :3 - pad])
+            c_sum = torch.cat(parts, -1)
+    else:
+        from iglnav_geo.render.project import bin_tiles_numpy
+        from iglnav_geo.render.reference import composite_torch
+
+        if frozen is not None:
+            offsets, flat = frozen["tile_offsets"], frozen["tile_ids"]
+        else:
+            offsets, flat = bin_tiles_numpy(rects, depths_np, ntx, nty)
+        c_sum, d_sum, alpha = composite_torch(pr.means2d, pr.conics, col, opac, pr.depths, offsets, flat, W, H)
+    if background is not None:
+        bg = torch.as_tensor(background, dtype=dt, device=dev).reshape(-1)
+        rgb = c_sum + (1.0 - alpha)[..., None] * bg
+    else:
+        rgb = c_sum
+    valid = alpha > 1e-6
+    depth = torch.where(valid, d_sum / torch.where(valid, alpha, torch.ones_like(alpha)), torch.zeros_like(d_sum))
+    meta = {"backend": be, "depth_sum": d_sum, "ids": pr.ids, "means2d": pr.means2d, "radii": pr.radii,
+            "n_visible": int(pr.ids.numel()), "n_intersections": int(flat.size), "tile_offsets": offsets,
+            "tile_ids": flat}
+    return rgb, depth, alpha, meta

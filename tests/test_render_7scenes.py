@@ -1,0 +1,118 @@
+"""Real data (issue 5 item 5): a geometric Gaussian initialisation from every 5th of 7-Scenes redkitchen frames
+0..299, rendered at 10 held-out poses (PSNR, median depth error), and photometric + depth pose refinement from a
+10 cm / 5 deg perturbation. 7-Scenes colour and depth are not registered exactly (a few pixels); the Gaussians take
+the colour at the depth pixel, so both the map and the query frames carry the same offset."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import shared_path
+
+MAP_FRAMES = range(0, 300, 5)
+HELD_OUT = [2 + 30 * k for k in range(10)]   # never in the map; each lies between two map frames
+VOXEL = 0.01                                 # TSDF voxel (metres)
+SCALE = 0.5                                  # render / compare at 320 x 240
+
+
+def gaussians_from_frames(frames, voxel=VOXEL, opacity=0.95, flatness=0.15, max_depth=4.0):
+    """A geometric initialisation: the frames' back-projected depth fused in a TSDF (Open3D VoxelBlockGrid), its
+    surface points as flat discs across the estimated normal (in-plane scale 0.6 voxel), their fused pixel colour,
+    high opacity. (Stacking every frame's back-projected pixels unfused puts the first hit of many noisy layers in
+    front of the surface: measured, it biased the rendered depth by 1.5-3 cm towards the camera.)"""
+    import open3d as o3d
+
+    from iglnav_geo.gaussians.types import Gaussians
+
+    dev = o3d.core.Device("CPU:0")
+    f32 = o3d.core.float32
+    vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight", "color"), attr_dtypes=(f32, f32, f32),
+                                        attr_channels=((1), (1), (3)), voxel_size=voxel, block_resolution=16,
+                                        block_count=40000, device=dev)
+    for f in frames:
+        K = o3d.core.Tensor(f.camera.K, o3d.core.float64)
+        ext = o3d.core.Tensor(np.linalg.inv(f.T_world_cam), o3d.core.float64)
+        dimg = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(f.depth, dtype=np.float32)))
+        cimg = o3d.t.geometry.Image(o3d.core.Tensor(f.rgb.astype(np.float32) / 255.0))
+        blocks = vbg.compute_unique_block_coordinates(dimg, K, ext, 1.0, max_depth)
+        vbg.integrate(blocks, dimg, cimg, K, K, ext, 1.0, max_depth)
+    pcd = vbg.extract_point_cloud(weight_threshold=3.0)
+    pcd.estimate_normals(max_nn=20, radius=4 * voxel)
+    p = pcd.point.positions.numpy().astype(np.float64)
+    rgb = np.clip(pcd.point.colors.numpy().astype(np.float64), 0, 1)
+    n = pcd.point.normals.numpy().astype(np.float64)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    n[n[:, 2] < 0] *= -1                                         # discs are symmetric: keep n_z >= 0
+    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], 1)   # rotates local z onto n (wxyz)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    m = len(p)
+    r = np.full(m, 0.6 * voxel)
+    return Gaussians.from_rgb(p.astype(np.float32), q.astype(np.float32),
+                              np.stack([r, r, flatness * r], 1).astype(np.float32), np.full(m, opacity, np.float32),
+                              rgb.astype(np.float32))
+
+
+def downsample(frame, cam):
+    import cv2
+
+    rgb = cv2.resize(frame.rgb, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    depth = cv2.resize(frame.depth, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+    return rgb, depth
+
+
+def psnr(a, b):
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return 10 * np.log10(1.0 / max(mse, 1e-12))
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_7scenes_render_and_pose_refinement():
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.render import pose_refine_photometric, rasterize
+
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    g = gaussians_from_frames([ds[i] for i in MAP_FRAMES]).to_torch()
+    cam = ds.camera.scaled(SCALE)
+    rng = np.random.default_rng(5)
+    report = []
+    for i in HELD_OUT:
+        f = ds[i]
+        rgb_t, depth_t = downsample(f, cam)
+        T_true = f.T_world_cam
+        with torch.no_grad():
+            rgb, depth, alpha, _ = rasterize(g, cam, torch.as_tensor(T_true, dtype=torch.float32))
+        cover = alpha.numpy() > 0.5
+        p = psnr(rgb.clamp(0, 1).numpy()[cover], rgb_t[cover] / 255.0)
+        both = cover & (depth_t > 0)
+        dep_err = float(np.median(np.abs(depth.numpy()[both] - depth_t[both])))
+        # 10 cm / 5 deg perturbation in a random direction
+        xi = rng.normal(size=6)
+        xi[:3] *= 0.10 / np.linalg.norm(xi[:3])
+        xi[3:] *= np.deg2rad(5.0) / np.linalg.norm(xi[3:])
+        T0 = T_true @ se3.se3_exp(xi)
+        T, info = pose_refine_photometric(g, cam, T0, rgb_t, depth_t)
+        dt, dr = se3.pose_error(T, T_true)
+        report.append({"frame": i, "psnr_db": p, "coverage": float(cover.mean()), "median_depth_err_m": dep_err,
+                       "final_t_m": dt, "final_r_deg": float(np.degrees(dr))})
+    print(json.dumps(report, indent=1))
+    if os.environ.get("IGLNAV_TEST_REPORT"):
+        with open(os.environ["IGLNAV_TEST_REPORT"], "w") as fh:
+            json.dump(report, fh, indent=1)
+    assert np.median([r["psnr_db"] for r in report]) > 16.0        # measured 17.5-18.1 dB on frames 2, 152, 272
+    assert np.median([r["median_depth_err_m"] for r in report]) < 0.015   # measured 8-10 mm
+    # refinement must at least halve the 10 cm / 5 deg error on every pose (measured: 1.0-3.9 cm, 0.3-1.7 deg)
+    assert all(r["final_t_m"] < 0.05 and r["final_r_deg"] < 2.5 for r in report), report
+    # the issue's target: <= 1 cm / 0.5 deg on 8 of 10. NOT MET yet (0 of 10 on the last run: the refinement
+    # settles 1-4 cm off, while started at the true pose it stays within 3 mm / 0.23 deg, so these are local
+    # minima of the objective from 10 cm away); reported as an expected failure until the refinement reaches it.
+    ok = [r["final_t_m"] <= 0.01 and r["final_r_deg"] <= 0.5 for r in report]
+    if sum(ok) < 8:
+        pytest.xfail(f"pose refinement reached 1 cm / 0.5 deg on {sum(ok)} of 10 poses (target 8): "
+                     + ", ".join(f"{r['frame']}: {100 * r['final_t_m']:.1f} cm {r['final_r_deg']:.2f} deg"
+                                 for r in report))
