@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import torch
 from numba import njit, prange
+
+# The TBB beside open3d is older than numba accepts (a NumbaWarning at the first parallel call): prefer OpenMP.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from iglnav_geo.render.project import ALPHA_MAX, ALPHA_MIN, T_MIN, TILE, tile_grid
 
