@@ -212,15 +212,13 @@ def interpolate_trajectory(t_query: np.ndarray, t: np.ndarray, poses: np.ndarray
     """Poses at ``t_query`` by slerp/linear interpolation between the bracketing samples of ``(t, poses)``.
 
     Returns ``(poses (M, 4, 4), valid (M,) bool)``; a query outside ``[t[0], t[-1]]`` or whose bracketing samples
-    are more than ``max_gap`` seconds apart is invalid (its pose is NaN).
+    are more than ``max_gap`` seconds apart is invalid (its pose is NaN). The readers' argument order around
+    :func:`iglnav_geo.geometry.se3.interpolate_trajectory`, which does the maths.
     """
-    t_query = np.asarray(t_query, dtype=np.float64)
-    order = np.argsort(t, kind="stable")
-    t, poses = np.asarray(t, dtype=np.float64)[order], np.asarray(poses)[order]
-    out = np.full((t_query.size, 4, 4), np.nan)
-    valid = np.zeros(t_query.size, dtype=bool)
-    if t.size == 0:
-        return out, valid
+    t_query = np.asarray(t_query, dtype=np.float64).reshape(-1)
+    if np.asarray(t).size == 0:
+        return np.full((t_query.size, 4, 4), np.nan), np.zeros(t_query.size, dtype=bool)
+    return se3.interpolate_trajectory(t, poses, t_query, max_gap=max_gap if np.isfinite(max_gap) else None)
     j = np.searchsorted(t, t_query, side="right")  # t[j-1] <= q < t[j]
     for k, q in enumerate(t_query):
         i1 = int(j[k])

@@ -1,6 +1,7 @@
 """Photometric + depth pose refinement through the differentiable renderer (the fine localizer's "polish")."""
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Optional
 
@@ -28,6 +29,11 @@ class RefineConfig:
     depth_cutoff: float = 0.3   # depth residuals above this (m) are ignored (occlusions, misregistration)
     min_alpha: float = 0.5      # pixels the map covers less than this are ignored
     backend: str = "auto"
+    skip_far_after_icp: bool = True     # an "icp" stage that registered the depth replaces the "adam" / "lbfgs"
+    #                                     stages (the far-from-the-minimum steps; they run when there is no depth)
+    cull_margin: Optional[float] = 0.3   # render only the Gaussians inside the view at T_init widened by this angle
+    #                                     (radians, each side), plus those within 0.3 m of the camera plane; None:
+    #                                     render all (the projection of the whole map dominates the render time)
 
 
 def _prepare_targets(camera, rgb, depth, scale):
@@ -52,6 +58,27 @@ def _prepare_targets(camera, rgb, depth, scale):
     return cam, rgb, d
 
 
+STAGE_METHODS = ("icp", "adam", "lbfgs", "gn")
+
+
+def _cull(g, camera, T, margin):
+    """The Gaussians a camera near ``T`` can see: inside the view cone widened by ``margin`` radians each side, or
+    within 0.3 m of the camera plane (a translation of the pose can bring those into view)."""
+    import torch
+
+    R = torch.as_tensor(T[:3, :3], dtype=g.means.dtype)
+    t = torch.as_tensor(T[:3, 3], dtype=g.means.dtype)
+    pc = (g.means - t) @ R                       # world -> camera: R^T (p - t), row-wise
+    z = pc[:, 2]
+    zs = z.clamp_min(1e-6)
+    tx = math.tan(min(math.atan(0.5 * camera.width / camera.fx) + margin, 1.5))
+    ty = math.tan(min(math.atan(0.5 * camera.height / camera.fy) + margin, 1.5))
+    keep = ((z > 0) & ((pc[:, 0] / zs).abs() < tx) & ((pc[:, 1] / zs).abs() < ty)) | (z.abs() < 0.3)
+    if bool(keep.all()):
+        return g
+    return type(g)(**{k: (None if v is None else v[keep]) for k, v in vars(g).items()})
+
+
 def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: Optional[int] = None,
                             config: Optional[RefineConfig] = None, callback=None):
     """Refine ``T_init`` (4, 4 camera-to-world) so the map rendered there matches the photo ``rgb`` (H, W, 3,
@@ -68,16 +95,26 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
     if iters is not None:  # the same number of iterations in every stage
         cfg = RefineConfig(**{**asdict(cfg), "stages": tuple((m, s, int(iters), b) for m, s, _, b in cfg.stages)})
     for st in cfg.stages:
-        if (len(st) != 4 or st[0] not in ("adam", "lbfgs", "gn") or not 0 < float(st[1]) <= 1 or int(st[2]) < 0
+        if (len(st) != 4 or st[0] not in STAGE_METHODS or not 0 < float(st[1]) <= 1 or int(st[2]) < 0
                 or not float(st[3]) > 0):
             raise ConfigError(f"refinement stage {st!r}", "RefineConfig.stages",
-                              "(method 'adam' | 'lbfgs' | 'gn', scale in (0, 1], iterations >= 0, bound > 0)")
+                              "(method 'icp' | 'adam' | 'lbfgs' | 'gn', scale in (0, 1], iterations >= 0, bound > 0)")
     g = gaussians if isinstance(gaussians.means, torch.Tensor) else gaussians.to_torch()
     g = type(g)(**{k: (None if v is None else v.detach()) for k, v in vars(g).items()})
     T = np.asarray(T_init, dtype=np.float64)
+    if cfg.cull_margin is not None:
+        g = _cull(g, camera, T, float(cfg.cull_margin))
     losses: list = []
+    aligned = False  # an "icp" stage registered the depth
     for method, scale, n_it, bound in cfg.stages:
         cam, tgt_rgb, tgt_d = _prepare_targets(camera, rgb, depth, float(scale))
+        if method == "icp":
+            if tgt_d is not None:
+                T, ok = _refine_icp(g, cam, T, tgt_d, int(n_it), float(bound), losses)
+                aligned = aligned or ok
+            continue
+        if method in ("adam", "lbfgs") and aligned and cfg.skip_far_after_icp:
+            continue
         stage = _refine_gn if method == "gn" else _refine_stage
         T = stage(g, cam, T, torch.from_numpy(tgt_rgb), torch.from_numpy(tgt_d) if tgt_d is not None else None,
                           cfg, method, int(n_it), float(bound), losses, callback)
@@ -222,3 +259,41 @@ def _refine_gn(g, cam, T_start, I, D, cfg, method, iters, bound, losses, callbac
         if not accepted or np.abs(step).max() < 1e-5:
             break
     return T
+
+
+def _refine_icp(g, cam, T_start, D, iters, max_dist, losses):
+    """Geometric pre-alignment: the target depth, back-projected at the current pose, registered to the Gaussian
+    centres by point-to-plane ICP (normals: the Gaussians' shortest axis; Tukey-robust, correspondences within
+    ``max_dist`` then ``max_dist / 4``). Depth alone has a much wider basin than colour. Appends the final inlier
+    RMSE to ``losses``; skipped (pose unchanged) when too few depth pixels or map points."""
+    import open3d as o3d
+
+    D = np.asarray(D, dtype=np.float64)
+    pts = cam.backproject_depth(D)[D > 0]
+    mu = g.means.detach().numpy().astype(np.float64)
+    if len(pts) < 100 or len(mu) < 100 or iters == 0:
+        return T_start, False
+    q = g.quats.detach().numpy().astype(np.float64)
+    q /= np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+    w, x, y, z = q.T
+    R_cols = np.stack([  # the rotation's three columns (the Gaussian's local axes in the world)
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], 1),
+        np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], 1),
+        np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)], 1)
+    axis = np.argmin(np.abs(g.scales.detach().numpy()), axis=1)
+    normals = R_cols[np.arange(len(mu)), axis]
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(mu))
+    tgt.normals = o3d.utility.Vector3dVector(normals)
+    reg = o3d.pipelines.registration
+    T = np.asarray(T_start, dtype=np.float64)
+    ok = False
+    for dist in (max_dist, max_dist / 4):
+        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=dist / 2))
+        res = reg.registration_icp(src, tgt, dist, T, est, reg.ICPConvergenceCriteria(max_iteration=iters))
+        if len(res.correspondence_set) < 100:
+            break
+        T = np.asarray(res.transformation, dtype=np.float64)
+        losses.append(float(res.inlier_rmse))
+        ok = True
+    return T, ok
