@@ -3,7 +3,10 @@
 Steps: build ``builtin:apartment-SEED`` -> generate one free-view (narrow) episode (the longest of one easy,
 one medium and one hard) -> render the goal photo ->
 run the agent (today the ORACLE: it follows the simulator's geodesic field; the IGL agent replaces it when it
-exists) -> write ``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``topdown.png``, ``config.json``.
+exists) -> map what the agent saw (its camera along the path and a look-around at start and end) into a Gaussian
+map -> render the goal camera's view from the map and compare it with the goal photo -> write
+``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png``, ``topdown.png``, ``config.json``,
+``map/`` (``map.ply`` standard 3DGS, ``embedding.npz``).
 """
 from __future__ import annotations
 
@@ -57,15 +60,60 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
     write_png(outp / "topdown.png", topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
                                                   ep.goal_camera.T_world_cam, path=field_.grid_path(
                                                       ep.start_position[:2])))
+    t2 = time.perf_counter()
+    mapping = map_and_render_goal(sim, run_, ep, outp)
+    timings["map_s"] = time.perf_counter() - t2
+    step("map")
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
                "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
                "stop_required": pr.stop_required,
                "note": "agent is the privileged oracle until the IGL agent exists" if agent == "oracle" else ""}
     config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent,
               "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
-    results = {"summary": summary, "episodes": [run_.row], "config": config}
+    results = {"summary": summary, "episodes": [run_.row], "mapping": mapping, "config": config}
     atomic_write_json(outp / "results.json", results)
     atomic_write_json(outp / "config.json", config)
     timings["total_s"] = time.perf_counter() - t0
     return {"out": str(outp), "results": results, "timings": timings,
             "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}
+
+
+def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg: float = 30.0) -> dict:
+    """Integrate the agent's views (every ``every``-th step, plus a 360 deg look-around at the start and the end)
+    into a :class:`GaussianMap`, save it to ``outp/map``, render the goal camera from it and compare with the goal
+    photo: PSNR over covered pixels, median depth error, coverage."""
+    import numpy as np
+    import torch
+
+    from iglnav_geo.gaussians.map import GaussianMap
+    from iglnav_geo.pipelines.episodes import write_png
+    from iglnav_geo.render import rasterize
+    from iglnav_geo.sim.motion import AgentState
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    states = run_.trajectory[::every]
+    for end in (run_.trajectory[0], run_.trajectory[-1]):
+        states += [AgentState(end.position.copy(), end.yaw + np.radians(a)) for a in np.arange(0, 360, spin_deg)]
+    gmap = GaussianMap()
+    for k, st in enumerate(states):
+        frame = sim.sensor.frame(sim.camera_pose(st), index=k, timestamp=float(k))
+        gmap.integrate(frame)
+    files = gmap.save(outp / "map")
+    gc = episode.goal_camera
+    goal_rgb, goal_depth = render_rgbd(sim.scene, gc.camera, gc.T_world_cam, sim.protocol.max_depth_m)
+    with torch.inference_mode():
+        rgb, depth, alpha, _ = rasterize(gmap.gaussians().to_torch(), gc.camera,
+                                         torch.as_tensor(gc.T_world_cam, dtype=torch.float32))
+    rgb = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    depth, alpha = depth.numpy(), alpha.numpy()
+    write_png(outp / "goal_from_map.png", np.concatenate([goal_rgb, rgb], axis=1))
+    covered = (alpha > 0.5) & (goal_depth > 0)
+    if covered.any():
+        mse = float(np.mean((rgb[covered].astype(np.float64) - goal_rgb[covered]) ** 2))
+        psnr = float(10 * np.log10(255.0 ** 2 / max(mse, 1e-12)))
+        depth_err = float(np.median(np.abs(depth[covered] - goal_depth[covered])))
+    else:
+        psnr, depth_err = None, None
+    return {"frames_integrated": len(states), "gaussians": len(gmap), "map": str(files["map"]),
+            "goal_view_coverage": float(covered.mean()), "goal_view_psnr_db": psnr,
+            "goal_view_median_depth_error_m": depth_err}

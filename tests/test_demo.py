@@ -20,3 +20,11 @@ def test_demo_writes_the_report(tmp_path, capsys):
     goal = cv2.imread(str(out / "goal.png"))
     assert goal is not None and goal.shape[:2] != (240, 320) and goal.std() > 5
     assert cv2.imread(str(out / "topdown.png")).shape[0] > 100
+    # the map built from the agent's views renders the goal camera's view close to the goal photo
+    m = res["mapping"]
+    assert (out / "map" / "map.ply").is_file() and (out / "map" / "embedding.npz").is_file()
+    assert m["gaussians"] > 10_000 and m["goal_view_coverage"] > 0.8
+    assert m["goal_view_psnr_db"] > 20.0              # measured 25.0 dB on builtin:apartment-0
+    assert m["goal_view_median_depth_error_m"] < 0.10  # measured 3.7 cm
+    side = cv2.imread(str(out / "goal_from_map.png"))
+    assert side.shape[1] == 2 * goal.shape[1]

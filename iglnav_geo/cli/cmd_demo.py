@@ -18,14 +18,15 @@ def demo(
     """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
 
     The agent is the privileged ORACLE (geodesic follower) until the IGL agent exists.
-    Writes OUT/episodes.json.gz, results.json, goal.png, topdown.png, config.json.
+    It then maps what the agent saw into a Gaussian map and renders the goal camera's view from it.
+    Writes OUT/episodes.json.gz, results.json, goal.png, goal_from_map.png, topdown.png, config.json, map/.
 
     Example: iglnav demo --out runs/demo
     """
     from iglnav_geo.cli.common import echo, print_json, progress
     from iglnav_geo.pipelines.demo import run
 
-    bar = progress(None, total=3, desc="demo")
+    bar = progress(None, total=4, desc="demo")
     try:
         res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1))
     finally:
@@ -39,4 +40,9 @@ def demo(
     echo(f"  episode: {e['difficulty']} / {e['path_type']}, geodesic {e['geodesic_distance']:.2f} m, "
          f"{e['steps']} steps, path {e['path_length']:.2f} m")
     echo(f"  success {e['success']:.0f}, SPL {e['spl']:.3f}, final distance {e['distance_to_goal']:.2f} m")
+    m = res["results"]["mapping"]
+    psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
+    derr = "n/a" if m["goal_view_median_depth_error_m"] is None else f"{100 * m['goal_view_median_depth_error_m']:.1f} cm"
+    echo(f"  map: {m['frames_integrated']} views -> {m['gaussians']} Gaussians; goal view rendered from the map: "
+         f"coverage {100 * m['goal_view_coverage']:.0f}%, PSNR {psnr}, median depth error {derr}")
     echo(f"  wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s")
