@@ -98,21 +98,77 @@ def test_7scenes_render_and_pose_refinement():
         T0 = T_true @ se3.se3_exp(xi)
         T, info = pose_refine_photometric(g, cam, T0, rgb_t, depth_t)
         dt, dr = se3.pose_error(T, T_true)
+        # the same refinement started at the true pose: where the objective's minimum near the truth lies
+        T_fix, _ = pose_refine_photometric(g, cam, T_true, rgb_t, depth_t)
+        ft, fr = se3.pose_error(T_fix, T_true)
+        bt, br = se3.pose_error(T, T_fix)
         report.append({"frame": i, "psnr_db": p, "coverage": float(cover.mean()), "median_depth_err_m": dep_err,
-                       "final_t_m": dt, "final_r_deg": float(np.degrees(dr))})
+                       "final_t_m": dt, "final_r_deg": float(np.degrees(dr)), "from_true_t_m": ft,
+                       "from_true_r_deg": float(np.degrees(fr)), "to_from_true_t_m": bt,
+                       "to_from_true_r_deg": float(np.degrees(br))})
     print(json.dumps(report, indent=1))
     if os.environ.get("IGLNAV_TEST_REPORT"):
         with open(os.environ["IGLNAV_TEST_REPORT"], "w") as fh:
             json.dump(report, fh, indent=1)
     assert np.median([r["psnr_db"] for r in report]) > 16.0        # measured 17.5-18.1 dB on frames 2, 152, 272
     assert np.median([r["median_depth_err_m"] for r in report]) < 0.015   # measured 8-10 mm
-    # refinement must at least halve the 10 cm / 5 deg error on every pose (measured: 1.0-3.9 cm, 0.3-1.7 deg)
-    assert all(r["final_t_m"] < 0.05 and r["final_r_deg"] < 2.5 for r in report), report
-    # the issue's target: <= 1 cm / 0.5 deg on 8 of 10. NOT MET yet (0 of 10 on the last run: the refinement
-    # settles 1-4 cm off, while started at the true pose it stays within 3 mm / 0.23 deg, so these are local
-    # minima of the objective from 10 cm away); reported as an expected failure until the refinement reaches it.
+    # the basin: from 10 cm / 5 deg the refinement lands where it lands from the true pose (measured: the same pose
+    # to 0.06 mm / 0.003 deg on all 10 with the default stages: ICP, which then ends the refinement)
+    basin = [r["to_from_true_t_m"] <= 0.002 and r["to_from_true_r_deg"] <= 0.1 for r in report]
+    assert sum(basin) >= 8, report
+    # against the ground truth (measured: 0.5-1.5 cm, 0.25-1.0 deg; medians 1.26 cm, 0.38 deg)
+    assert all(r["final_t_m"] < 0.025 and r["final_r_deg"] < 1.5 for r in report), report
+    assert np.median([r["final_t_m"] for r in report]) < 0.015, report
+    assert np.median([r["final_r_deg"] for r in report]) < 0.5, report
+    # the issue's target: <= 1 cm / 0.5 deg on 8 of 10. NOT MET (4 of 10 on the last run), and not a convergence
+    # problem: the minimum the refinement finds from the true pose itself is as far off ("from_true_*"), and even
+    # the frames IN the map, registered from their own ground-truth pose, sit 0.4-1.3 cm / 0.2-0.5 deg off the fused
+    # map (KinectFusion ground truth vs. the TSDF of 60 frames; its drift over 300 frames averages in). With a map
+    # of only the 7 map frames around each held-out frame, the same refinement reaches it: see the test below.
+    # Reported as an expected failure.
     ok = [r["final_t_m"] <= 0.01 and r["final_r_deg"] <= 0.5 for r in report]
     if sum(ok) < 8:
-        pytest.xfail(f"pose refinement reached 1 cm / 0.5 deg on {sum(ok)} of 10 poses (target 8): "
-                     + ", ".join(f"{r['frame']}: {100 * r['final_t_m']:.1f} cm {r['final_r_deg']:.2f} deg"
-                                 for r in report))
+        pytest.xfail(f"pose refinement reached 1 cm / 0.5 deg on {sum(ok)} of 10 poses (target 8); its minimum "
+                     "near the true pose is as far off: "
+                     + ", ".join(f"{r['frame']}: {100 * r['final_t_m']:.1f} cm {r['final_r_deg']:.2f} deg (from true "
+                                 f"{100 * r['from_true_t_m']:.1f} cm {r['from_true_r_deg']:.2f} deg)" for r in report))
+
+
+def _perturbations(n, seed=5):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        xi = rng.normal(size=6)
+        xi[:3] *= 0.10 / np.linalg.norm(xi[:3])
+        xi[3:] *= np.deg2rad(5.0) / np.linalg.norm(xi[3:])
+        out.append(xi)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_7scenes_pose_refinement_local_map():
+    """The accuracy of the refinement where the map agrees with the ground truth: Gaussians from the 7 map frames
+    (every 5th) around each held-out frame, so the ground truth's drift over the 300 frames does not enter (with
+    the whole map, the minimum near the true pose is 0.5-1.5 cm off: the test above). Measured: 9 of 10 within
+    0.13-0.73 cm / 0.03-0.21 deg; frame 122 3.4 cm / 1.5 deg."""
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.render import pose_refine_photometric
+
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    cam = ds.camera.scaled(SCALE)
+    report = []
+    for i, xi in zip(HELD_OUT, _perturbations(len(HELD_OUT))):
+        lo = max(0, (i // 5 - 3) * 5)
+        frames = [ds[j] for j in range(lo, min(300, lo + 35), 5)]
+        assert all(f.index != i for f in frames)
+        g = gaussians_from_frames(frames).to_torch()
+        f = ds[i]
+        rgb_t, depth_t = downsample(f, cam)
+        T, _ = pose_refine_photometric(g, cam, f.T_world_cam @ se3.se3_exp(xi), rgb_t, depth_t)
+        dt, dr = se3.pose_error(T, f.T_world_cam)
+        report.append((i, dt, float(np.degrees(dr))))
+    print(report)
+    ok = [dt <= 0.01 and dr <= 0.5 for _, dt, dr in report]
+    assert sum(ok) >= 8, report

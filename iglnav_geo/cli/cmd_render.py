@@ -86,6 +86,13 @@ def render(
         "depth_range_m": [float(d[valid].min()), float(d[valid].max())] if valid.any() else None,
         "render_s": dt,
     }
+    if meta["n_visible"] == 0:
+        import sys
+
+        # not an error (a pose may look away from the map), but the common cause is a pose in another world frame
+        sys.stderr.write("warning: no Gaussian of the map is in view; the pose must be in the map's world - e.g. a "
+                         "line of the map's trajectory.txt (readers gravity-align some datasets, so a raw dataset "
+                         "pose file can differ)\n")
     if json_out:
         print_json(res)
         return

@@ -13,12 +13,15 @@ from iglnav_geo.errors import CameraError, ConfigError
 @dataclass
 class RefineConfig:
     # coarse to fine: (method, render scale as a fraction of the camera's resolution, iterations, bound on the
-    # correction in metres / radians); each stage starts from the previous stage's pose. "adam": robust first-order
+    # correction in metres / radians); each stage starts from the previous stage's pose. "icp" (needs the target
+    # depth, else skipped): the depth back-projected at that scale registered point-to-plane to the Gaussian
+    # centres (Tukey-robust, Open3D; the bound is the correspondence distance, then a quarter of it): the widest
+    # basin, no rendering, under a second. "adam": robust first-order
     # steps from far on the renderer's gradient; "lbfgs": quasi-Newton with a strong-Wolfe line search; "gn":
     # Levenberg-Marquardt on the same robust residuals (IRLS weights), the 6 Jacobian columns of the rendered colour
     # and depth by central differences: it copes with the coupling of rotation and translation for the last
     # millimetres. The bound b enters as xi = b tanh(z / b) (Adam, L-BFGS) or caps each step (GN).
-    stages: tuple = (("adam", 0.5, 30, 0.3), ("gn", 0.5, 8, 0.05), ("gn", 1.0, 4, 0.02))
+    stages: tuple = (("icp", 0.5, 30, 0.15), ("adam", 0.5, 30, 0.3), ("gn", 0.5, 8, 0.05), ("gn", 1.0, 4, 0.02))
     gn_step: float = 1e-3       # GN: finite-difference step on the tangent (metres / radians)
     lr: float = 1e-2            # Adam: initial step on the tangent, decays geometrically ...
     lr_end: float = 1e-3        # ... to this at the stage's last step
@@ -29,8 +32,11 @@ class RefineConfig:
     depth_cutoff: float = 0.3   # depth residuals above this (m) are ignored (occlusions, misregistration)
     min_alpha: float = 0.5      # pixels the map covers less than this are ignored
     backend: str = "auto"
-    skip_far_after_icp: bool = True     # an "icp" stage that registered the depth replaces the "adam" / "lbfgs"
-    #                                     stages (the far-from-the-minimum steps; they run when there is no depth)
+    # once an "icp" stage has registered the depth, the "adam" / "lbfgs" stages (the steps from far, for targets
+    # without depth) are skipped, and so are the "gn" stages unless photometric_after_icp: on 7-Scenes the GN
+    # colour + depth polish moved ICP's poses 0.3-2 cm further from the ground truth (colour and depth are not
+    # registered there), while ICP from 10 cm / 5 deg lands on the pose it reaches from the true pose
+    photometric_after_icp: bool = False
     cull_margin: Optional[float] = 0.3   # render only the Gaussians inside the view at T_init widened by this angle
     #                                     (radians, each side), plus those within 0.3 m of the camera plane; None:
     #                                     render all (the projection of the whole map dominates the render time)
@@ -66,8 +72,8 @@ def _cull(g, camera, T, margin):
     within 0.3 m of the camera plane (a translation of the pose can bring those into view)."""
     import torch
 
-    R = torch.as_tensor(T[:3, :3], dtype=g.means.dtype)
-    t = torch.as_tensor(T[:3, 3], dtype=g.means.dtype)
+    R = torch.tensor(np.array(T[:3, :3]), dtype=g.means.dtype)
+    t = torch.tensor(np.array(T[:3, 3]), dtype=g.means.dtype)
     pc = (g.means - t) @ R                       # world -> camera: R^T (p - t), row-wise
     z = pc[:, 2]
     zs = z.clamp_min(1e-6)
@@ -81,13 +87,16 @@ def _cull(g, camera, T, margin):
 
 def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: Optional[int] = None,
                             config: Optional[RefineConfig] = None, callback=None):
-    """Refine ``T_init`` (4, 4 camera-to-world) so the map rendered there matches the photo ``rgb`` (H, W, 3,
-    uint8 or float in [0, 1]) and, if given, ``depth`` (H, W, metres, 0 invalid), both from ``camera``.
+    """Refine ``T_init`` (4, 4 camera-to-world) so the map matches the photo ``rgb`` (H, W, 3, uint8 or float in
+    [0, 1]) and, if given, ``depth`` (H, W, metres, 0 invalid), both from ``camera``.
 
-    Minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho: Charbonnier, a smooth L1) over
-    pixels the map covers, on the right-perturbation tangent ``xi`` (``T = T_init @ exp(xi)``), with gradients from
-    the differentiable renderer, by L-BFGS (default) or Adam. Returns ``(T (4, 4) float64, info)`` with the loss
-    history and the resolved config.
+    With depth, the default first registers the back-projected depth to the Gaussian centres (point-to-plane ICP,
+    the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``). Without depth (or when ICP finds
+    too few correspondences) it minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
+    Charbonnier, a smooth L1) over pixels the map covers, on the right-perturbation tangent ``xi``
+    (``T = T_init @ exp(xi)``), through the differentiable renderer: Adam from far, then Levenberg-Marquardt.
+    Returns ``(T (4, 4) float64, info)`` with the loss history (ICP passes: inlier RMSE), whether ICP registered
+    the depth, and the resolved config.
     """
     import torch
 
@@ -113,12 +122,12 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
                 T, ok = _refine_icp(g, cam, T, tgt_d, int(n_it), float(bound), losses)
                 aligned = aligned or ok
             continue
-        if method in ("adam", "lbfgs") and aligned and cfg.skip_far_after_icp:
+        if aligned and (method in ("adam", "lbfgs") or not cfg.photometric_after_icp):
             continue
         stage = _refine_gn if method == "gn" else _refine_stage
         T = stage(g, cam, T, torch.from_numpy(tgt_rgb), torch.from_numpy(tgt_d) if tgt_d is not None else None,
                           cfg, method, int(n_it), float(bound), losses, callback)
-    info = {"loss": losses, "config": asdict(cfg), "evaluations": len(losses)}
+    info = {"loss": losses, "config": asdict(cfg), "evaluations": len(losses), "icp_aligned": aligned}
     return T, info
 
 
@@ -293,7 +302,7 @@ def _refine_icp(g, cam, T_start, D, iters, max_dist, losses):
         res = reg.registration_icp(src, tgt, dist, T, est, reg.ICPConvergenceCriteria(max_iteration=iters))
         if len(res.correspondence_set) < 100:
             break
-        T = np.asarray(res.transformation, dtype=np.float64)
+        T = np.array(res.transformation, dtype=np.float64)
         losses.append(float(res.inlier_rmse))
         ok = True
     return T, ok
