@@ -219,17 +219,3 @@ def interpolate_trajectory(t_query: np.ndarray, t: np.ndarray, poses: np.ndarray
     if np.asarray(t).size == 0:
         return np.full((t_query.size, 4, 4), np.nan), np.zeros(t_query.size, dtype=bool)
     return se3.interpolate_trajectory(t, poses, t_query, max_gap=max_gap if np.isfinite(max_gap) else None)
-    j = np.searchsorted(t, t_query, side="right")  # t[j-1] <= q < t[j]
-    for k, q in enumerate(t_query):
-        i1 = int(j[k])
-        if i1 >= 1 and t[i1 - 1] == q:
-            out[k], valid[k] = poses[i1 - 1], True
-            continue
-        if i1 == 0 or i1 >= t.size:
-            continue
-        t0, t1 = t[i1 - 1], t[i1]
-        if t1 - t0 > max_gap:
-            continue
-        out[k] = se3.interpolate(poses[i1 - 1], poses[i1], (q - t0) / (t1 - t0))
-        valid[k] = True
-    return out, valid

@@ -88,7 +88,7 @@ class GaussianMap:
                  predictor=None):
         import open3d as o3d
 
-        self.config = cfg = (config or GaussianMapConfig()).validate()
+        self.config = (config or GaussianMapConfig()).validate()
         self._o3d = o3d
         self._predictor = predictor
         self.T_align = None if T_align is None else np.asarray(T_align, np.float64)

@@ -17,7 +17,7 @@ from typing import Iterator, Optional, Sequence, Union
 import numpy as np
 
 from iglnav_geo.data.frame import RGBDFrame
-from iglnav_geo.errors import ConfigError, DataError, FormatError
+from iglnav_geo.errors import CameraError, ConfigError, DataError, FormatError
 from iglnav_geo.geometry.camera import Camera
 
 DEFAULT_TOPICS = {"color": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
@@ -82,7 +82,7 @@ def camera_from_info(msg, where: str) -> Camera:
     K = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=np.float64).reshape(3, 3)
     try:
         return Camera(int(msg.width), int(msg.height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    except Exception as e:  # CameraError with the field: re-raise with where the data came from
+    except (CameraError, ValueError, TypeError) as e:  # re-raise with where the data came from
         raise DataError(f"camera_info is unusable ({e})", where, "positive focal lengths and image size") from None
 
 

@@ -30,7 +30,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from iglnav_geo.errors import DataError, EpisodeError
+from iglnav_geo.errors import DataError, EpisodeError, PoseError
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.sim.protocols import DIFFICULTY_BINS, Protocol, difficulty_of, path_type_of
 
@@ -203,7 +203,7 @@ def load_episodes(path) -> EpisodeSet:
             T = validate_pose(np.array(Tm, dtype=np.float64), where=f"{path}: {cw}.T_world_cam")
         except (ValueError, TypeError):
             _fail(path, f"{cw}.T_world_cam", "value is not a 4x4 matrix", "a 4x4 nested list")
-        except Exception as ex:  # PoseError
+        except PoseError as ex:
             raise EpisodeError(getattr(ex, "what", str(ex)), f"{path}: {cw}.T_world_cam",
                                getattr(ex, "expected", "a rigid 4x4 pose")) from None
         info = e.get("info", {}) if isinstance(e.get("info", {}), dict) else {}
