@@ -43,12 +43,13 @@ def select_frames(ds, frames: str):
     return view
 
 
-def sequence_poses(view, method: str) -> np.ndarray:
-    """``(N, 4, 4)`` camera-to-world poses of the selected frames."""
+def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
+    """``(N, 4, 4)`` camera-to-world poses of the selected frames, and (for odometry) its report: tracking health
+    (ok / degraded / lost frames and stretches - never silent), seconds per frame, ATE against ground truth if any."""
     if method == "gt":
         if not view.has_poses:
             raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses kiss-icp")
-        return np.asarray(view.poses(), np.float64)
+        return np.asarray(view.poses(), np.float64), None
     if method == "kiss-icp":
         try:
             from iglnav_geo.odometry import run_odometry
@@ -58,7 +59,13 @@ def sequence_poses(view, method: str) -> np.ndarray:
         # anchored at the first ground-truth pose when there is one (the map then lives in the dataset's z-up
         # world); otherwise the first camera is the world and the map's "auto" alignment finds gravity
         res = run_odometry(view, method="kiss-icp", align_first_to="gt" if view.has_poses else None)
-        return np.asarray(res.poses, np.float64)
+        poses = np.asarray(res.poses, np.float64)
+        report = {"method": "kiss-icp", "seconds_per_frame": float(res.seconds_per_frame), **res.health_summary()}
+        if view.has_poses:
+            from iglnav_geo.odometry import ate_rmse
+
+            report["ate_rmse_m"] = ate_rmse(poses, np.asarray(view.poses(), np.float64))
+        return poses, report
     raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt or kiss-icp")
 
 
@@ -76,7 +83,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         torch.set_num_threads(cfg.map.torch_threads)  # per-frame tensors are small: threads only add sync cost
     ds = open_dataset(data, format=cfg.format)
     view = select_frames(ds, cfg.frames)
-    poses = sequence_poses(view, cfg.poses)
+    poses, odometry = sequence_poses(view, cfg.poses)
     gmap = GaussianMap.load(cfg.resume, cfg.map) if cfg.resume else GaussianMap(cfg.map)
     frame_times = []
     it = range(len(view))
@@ -103,6 +110,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         "median_integrate_seconds": float(np.median(frame_times)),
         "peak_rss_mb": peak_rss_mb(),
         "poses": cfg.poses,
+        "odometry": odometry,
         "predictor": "trained" if getattr(gmap.predictor, "trained", False) else "untrained",
         "voxel_size": gmap.config.voxel_size,
         "stride": gmap.config.stride,

@@ -110,3 +110,21 @@ def test_cli_map_bad_input(tmp_path, capsys):
     assert main(["map", str(data), "--out", str(tmp_path / "x"), "--poses", "slam"]) == 2
     err = capsys.readouterr().err
     assert err.count("error:") == 3 and "Traceback" not in err
+
+
+def test_cli_map_with_kiss_icp_poses_reports_tracking(tmp_path):
+    """`--poses kiss-icp`: the map is built from odometry, and the summary says how tracking went (never silent)."""
+    from iglnav_geo.cli import main
+
+    data = shared_path("7scenes-redkitchen")
+    out = tmp_path / "mk"
+    assert main(["map", str(data), "--frames", "0:60:2", "--poses", "kiss-icp", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    odo = s["odometry"]
+    assert s["poses"] == "kiss-icp" and odo["method"] == "kiss-icp"
+    assert odo["ok"] + odo["degraded"] + odo["lost"] == 30 and odo["tracking"] == "ok"
+    assert odo["ate_rmse_m"] < 0.03  # measured 0.8 cm over these 30 frames
+    from iglnav_geo.data import read_tum_trajectory
+
+    t, P = read_tum_trajectory(out / "trajectory.txt")
+    assert len(P) == 30

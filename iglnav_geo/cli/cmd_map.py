@@ -50,6 +50,11 @@ def map_cmd(
         echo(f"mapped {summary['frames']} frames into {summary['gaussians']} Gaussians in "
              f"{summary['seconds']:.1f} s ({summary['median_integrate_seconds'] * 1000:.0f} ms/frame median, "
              f"peak {summary['peak_rss_mb']:.0f} MB, {summary['predictor']} predictor)")
+        odo = summary.get("odometry")
+        if odo:
+            ate = f", ATE {100 * odo['ate_rmse_m']:.1f} cm vs ground truth" if "ate_rmse_m" in odo else ""
+            echo(f"odometry {odo['method']}: tracking {odo['tracking']} ({odo['ok']} ok, {odo['degraded']} degraded, "
+                 f"{odo['lost']} lost frames){ate}")
         echo(f"wrote {out}/map.ply, embedding.npz {tuple(summary['embedding_shape'])}, trajectory.txt, summary.json")
 
 
