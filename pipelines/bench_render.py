@@ -40,16 +40,9 @@ def room_scene(n: int = 200_000, seed: int = 0, size=(6.0, 5.0, 3.0)):
 
 def corner_pose() -> np.ndarray:
     """Camera at (0.5, 0.5, 1.4) looking at the room's far corner, level (OpenCV camera, z-up world)."""
-    eye = np.array([0.5, 0.5, 1.4])
-    fwd = np.array([6.0, 5.0, 1.2]) - eye
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, [0, 0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([right, down, fwd], 1)
-    T[:3, 3] = eye
-    return T
+    from iglnav_geo.geometry.se3 import look_at
+
+    return look_at([0.5, 0.5, 1.4], [6.0, 5.0, 1.2])
 
 
 def _median_time(fn, reps: int) -> float:

@@ -305,3 +305,17 @@ def test_camera_accepts_numpy_numbers():
     cam = Camera(np.int64(64), np.float32(48.0), np.float32(50), 50, 32, 24)
     assert (cam.width, cam.height) == (64, 48) and type(cam.height) is int and type(cam.fx) is float
     assert Camera.from_dict(cam.to_dict()) == cam
+
+
+def test_look_at_is_level_and_points_at_the_target():
+    from iglnav_geo.geometry.se3 import look_at
+
+    T = look_at([1.0, 2.0, 1.5], [4.0, -1.0, 0.5])
+    R = T[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) > 0
+    d = np.array([3.0, -3.0, -1.0])
+    np.testing.assert_allclose(R[:, 2], d / np.linalg.norm(d), atol=1e-12)  # optical axis at the target
+    assert abs(R[2, 0]) < 1e-12 and R[2, 1] < 0  # camera x horizontal (roll 0), image down points down
+    with pytest.raises(PoseError):
+        look_at([0, 0, 0], [0, 0, 1])

@@ -29,15 +29,9 @@ def random_scene(rng, n=400, sh_degree=3, dtype=torch.float32):
 
 
 def pose_looking_at(eye, target):
-    fwd = np.asarray(target, float) - eye
-    fwd /= np.linalg.norm(fwd)
-    right = np.cross(fwd, [0, 1e-3, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([right, down, fwd], 1)
-    T[:3, 3] = eye
-    return T
+    from iglnav_geo.geometry.se3 import look_at
+
+    return look_at(eye, target, up=(0.0, 1e-3, 1.0))
 
 
 CAM = Camera(75, 53, 61.0, 66.0, 40.3, 24.7)  # odd size, partial tiles, off-centre principal point

@@ -21,6 +21,7 @@ from iglnav_geo.geometry.se3 import (  # noqa: F401
     hat,
     interpolate,
     interpolate_trajectory,
+    look_at,
     inverse,
     make_pose,
     pose_error,
@@ -43,7 +44,7 @@ __all__ = [
     "icosahedron", "icosphere_edges", "nearest_direction", "num_vertices",
     "direction_to_pitch_yaw", "pitch_yaw_to_direction", "rotation_from_direction", "rotation_from_pitch_yaw",
     "pitch_yaw_from_rotation",
-    "compose", "hat", "vee", "interpolate", "interpolate_trajectory", "inverse", "make_pose", "pose_error",
+    "compose", "hat", "vee", "interpolate", "interpolate_trajectory", "look_at", "inverse", "make_pose", "pose_error",
     "pose_from_tum", "pose_to_tum", "quat_to_rot", "rot_to_quat", "rotation_angle", "se3_exp", "se3_log",
     "so3_exp", "so3_log", "transform_points", "validate_pose",
 ]

@@ -330,3 +330,17 @@ def interpolate_trajectory(times, poses, query_times, max_gap: float | None = No
         s = (q[valid] - t[iv]) / gap[valid]
         out[valid] = interpolate(P[iv], P[iv + 1], s)
     return out, valid
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_world_cam`` (OpenCV camera axes) of a camera at ``eye`` looking at ``target``, image "up" towards ``up``
+    (roll 0 in a z-up world). ``target - eye`` must not be parallel to ``up``."""
+    eye = np.asarray(eye, dtype=np.float64)
+    fwd = np.asarray(target, dtype=np.float64) - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, np.asarray(up, dtype=np.float64))
+    n = np.linalg.norm(right)
+    if n < 1e-9:
+        raise PoseError("view direction is parallel to the up vector", "look_at", "a target not straight above/below")
+    right /= n
+    return make_pose(np.stack([right, np.cross(fwd, right), fwd], 1), eye)
