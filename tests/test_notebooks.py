@@ -1,0 +1,37 @@
+"""Notebooks are executed on small data (DESIGN: notebooks/ are executed by the tests)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _execute(path: Path, env: dict, monkeypatch) -> "object":
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    nb = nbformat.read(str(path), as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    return nb
+
+
+def _outputs(nb) -> str:
+    text = []
+    for c in nb.cells:
+        for o in c.get("outputs", []):
+            text.append(o.get("text", "") or str(o.get("data", {}).get("text/plain", "")))
+    return "\n".join(text)
+
+
+def test_episodes_notebook_runs_and_reports_the_oracle(monkeypatch):
+    nb = _execute(ROOT / "notebooks" / "episodes.ipynb", {"IGLNAV_NB_EPISODES": "3", "IGLNAV_RESULTS": ""},
+                  monkeypatch)
+    out = _outputs(nb)
+    assert "freeview-narrow" in out
+    oracle = [line for line in out.splitlines() if line.startswith("oracle ") and "freeview-narrow" in line]
+    assert oracle and " 1.000 " in oracle[0], out  # the oracle reaches every goal: SR 1.000
+    assert "difficulty" in out and "SR=" in out
