@@ -125,7 +125,9 @@ class NavGrid:
         ij = np.asarray(ij, dtype=np.float64)
         return np.stack([self.origin[0] + ij[..., 1] * self.cell, self.origin[1] + ij[..., 0] * self.cell], axis=-1)
 
-    def _bilinear(self, field_: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+    def bilinear_corners(self, field_: np.ndarray, xy: np.ndarray, fill: float):
+        """The four grid corners around continuous ``xy (..., 2)``: yields ``(weight, value)`` per corner, with
+        ``fill`` for corners outside the grid."""
         xy = np.asarray(xy, dtype=np.float64)[..., :2]
         f = (xy - self.origin) / self.cell
         j0 = np.floor(f[..., 0]).astype(np.int64)
@@ -133,14 +135,14 @@ class NavGrid:
         fx = f[..., 0] - j0
         fy = f[..., 1] - i0
         ny, nx = field_.shape
-        out = np.zeros(xy.shape[:-1])
         for di, dj, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
             i = i0 + di
             j = j0 + dj
             ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
-            v = np.where(ok, field_[np.clip(i, 0, ny - 1), np.clip(j, 0, nx - 1)], fill)
-            out = out + w * v
-        return out
+            yield w, np.where(ok, field_[np.clip(i, 0, ny - 1), np.clip(j, 0, nx - 1)], fill)
+
+    def _bilinear(self, field_: np.ndarray, xy: np.ndarray, fill: float) -> np.ndarray:
+        return sum(w * v for w, v in self.bilinear_corners(field_, xy, fill))
 
     def signed_distance(self, xy: np.ndarray) -> np.ndarray:
         """Metres from the navigable boundary (positive inside), bilinear."""
@@ -296,21 +298,10 @@ class GeodesicField:
 
     def at(self, xy: np.ndarray) -> np.ndarray:
         """Geodesic distance at continuous ``xy (..., 2)``: bilinear over the finite neighbours (inf if none)."""
-        g = self.grid
         xy = np.asarray(xy, dtype=np.float64)[..., :2]
-        f = (xy - g.origin) / g.cell
-        j0 = np.floor(f[..., 0]).astype(np.int64)
-        i0 = np.floor(f[..., 1]).astype(np.int64)
-        fx = f[..., 0] - j0
-        fy = f[..., 1] - i0
-        ny, nx = g.shape
         num = np.zeros(xy.shape[:-1])
         den = np.zeros(xy.shape[:-1])
-        for di, dj, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)), (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
-            i = i0 + di
-            j = j0 + dj
-            ok = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
-            v = np.where(ok, self.distance[np.clip(i, 0, ny - 1), np.clip(j, 0, nx - 1)], np.inf)
+        for w, v in self.grid.bilinear_corners(self.distance, xy, np.inf):
             fin = np.isfinite(v)
             num = num + w * np.where(fin, v, 0.0)
             den = den + np.where(fin, w, 0.0)
