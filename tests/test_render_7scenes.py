@@ -11,62 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from _tsdf_map import downsample, gaussians_from_frames, perturbations, psnr
 from conftest import shared_path
 
 MAP_FRAMES = range(0, 300, 5)
 HELD_OUT = [2 + 30 * k for k in range(10)]   # never in the map; each lies between two map frames
-VOXEL = 0.01                                 # TSDF voxel (metres)
 SCALE = 0.5                                  # render / compare at 320 x 240
-
-
-def gaussians_from_frames(frames, voxel=VOXEL, opacity=0.95, flatness=0.15, max_depth=4.0):
-    """A geometric initialisation: the frames' back-projected depth fused in a TSDF (Open3D VoxelBlockGrid), its
-    surface points as flat discs across the estimated normal (in-plane scale 0.6 voxel), their fused pixel colour,
-    high opacity. (Stacking every frame's back-projected pixels unfused puts the first hit of many noisy layers in
-    front of the surface: measured, it biased the rendered depth by 1.5-3 cm towards the camera.)"""
-    import open3d as o3d
-
-    from iglnav_geo.gaussians.types import Gaussians
-
-    dev = o3d.core.Device("CPU:0")
-    f32 = o3d.core.float32
-    vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight", "color"), attr_dtypes=(f32, f32, f32),
-                                        attr_channels=((1), (1), (3)), voxel_size=voxel, block_resolution=16,
-                                        block_count=40000, device=dev)
-    for f in frames:
-        K = o3d.core.Tensor(f.camera.K, o3d.core.float64)
-        ext = o3d.core.Tensor(np.linalg.inv(f.T_world_cam), o3d.core.float64)
-        dimg = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(f.depth, dtype=np.float32)))
-        cimg = o3d.t.geometry.Image(o3d.core.Tensor(f.rgb.astype(np.float32) / 255.0))
-        blocks = vbg.compute_unique_block_coordinates(dimg, K, ext, 1.0, max_depth)
-        vbg.integrate(blocks, dimg, cimg, K, K, ext, 1.0, max_depth)
-    pcd = vbg.extract_point_cloud(weight_threshold=3.0)
-    pcd.estimate_normals(max_nn=20, radius=4 * voxel)
-    p = pcd.point.positions.numpy().astype(np.float64)
-    rgb = np.clip(pcd.point.colors.numpy().astype(np.float64), 0, 1)
-    n = pcd.point.normals.numpy().astype(np.float64)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    n[n[:, 2] < 0] *= -1                                         # discs are symmetric: keep n_z >= 0
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], 1)   # rotates local z onto n (wxyz)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    m = len(p)
-    r = np.full(m, 0.6 * voxel)
-    return Gaussians.from_rgb(p.astype(np.float32), q.astype(np.float32),
-                              np.stack([r, r, flatness * r], 1).astype(np.float32), np.full(m, opacity, np.float32),
-                              rgb.astype(np.float32))
-
-
-def downsample(frame, cam):
-    import cv2
-
-    rgb = cv2.resize(frame.rgb, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(frame.depth, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-    return rgb, depth
-
-
-def psnr(a, b):
-    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    return 10 * np.log10(1.0 / max(mse, 1e-12))
 
 
 @pytest.mark.slow
@@ -79,9 +29,8 @@ def test_7scenes_render_and_pose_refinement():
     ds = open_dataset(shared_path("7scenes-redkitchen"))
     g = gaussians_from_frames([ds[i] for i in MAP_FRAMES]).to_torch()
     cam = ds.camera.scaled(SCALE)
-    rng = np.random.default_rng(5)
     report = []
-    for i in HELD_OUT:
+    for i, xi in zip(HELD_OUT, perturbations(len(HELD_OUT))):   # 10 cm / 5 deg in random directions
         f = ds[i]
         rgb_t, depth_t = downsample(f, cam)
         T_true = f.T_world_cam
@@ -91,10 +40,6 @@ def test_7scenes_render_and_pose_refinement():
         p = psnr(rgb.clamp(0, 1).numpy()[cover], rgb_t[cover] / 255.0)
         both = cover & (depth_t > 0)
         dep_err = float(np.median(np.abs(depth.numpy()[both] - depth_t[both])))
-        # 10 cm / 5 deg perturbation in a random direction
-        xi = rng.normal(size=6)
-        xi[:3] *= 0.10 / np.linalg.norm(xi[:3])
-        xi[3:] *= np.deg2rad(5.0) / np.linalg.norm(xi[3:])
         T0 = T_true @ se3.se3_exp(xi)
         T, info = pose_refine_photometric(g, cam, T0, rgb_t, depth_t)
         dt, dr = se3.pose_error(T, T_true)
@@ -134,17 +79,6 @@ def test_7scenes_render_and_pose_refinement():
                                  f"{100 * r['from_true_t_m']:.1f} cm {r['from_true_r_deg']:.2f} deg)" for r in report))
 
 
-def _perturbations(n, seed=5):
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        xi = rng.normal(size=6)
-        xi[:3] *= 0.10 / np.linalg.norm(xi[:3])
-        xi[3:] *= np.deg2rad(5.0) / np.linalg.norm(xi[3:])
-        out.append(xi)
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.shared_data
 def test_7scenes_pose_refinement_local_map():
@@ -159,7 +93,7 @@ def test_7scenes_pose_refinement_local_map():
     ds = open_dataset(shared_path("7scenes-redkitchen"))
     cam = ds.camera.scaled(SCALE)
     report = []
-    for i, xi in zip(HELD_OUT, _perturbations(len(HELD_OUT))):
+    for i, xi in zip(HELD_OUT, perturbations(len(HELD_OUT))):
         lo = max(0, (i // 5 - 3) * 5)
         frames = [ds[j] for j in range(lo, min(300, lo + 35), 5)]
         assert all(f.index != i for f in frames)

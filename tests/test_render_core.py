@@ -169,9 +169,15 @@ def test_single_gaussian_known_image():
         expect = 0.7 * np.exp(-0.5 * np.einsum("hwi,ij,hwj->hw", d, Q, d))
         expect[expect < 1 / 255] = 0
         np.testing.assert_allclose(a, expect, atol=2e-3)
-        np.testing.assert_allclose(depth.numpy()[a > 0], 2.0, atol=1e-4)
+        # surface depth: the ray's point of maximum density; isotropic, that is the foot of the perpendicular
+        # from the centre, linearised at the centre: dz/dx = -z^2 p_x / |p|^2 (x = (u - cx) / fx)
+        n2 = float(p_cam @ p_cam)
+        expect_d = 2.0 - 4.0 * x / n2 * (u - uv[0]) / 50.0 - 4.0 * y / n2 * (v - uv[1]) / 50.0
+        np.testing.assert_allclose(depth.numpy()[a > 0], expect_d[a > 0], atol=1e-4)
         np.testing.assert_allclose(rgb.numpy()[a > 0] / a[a > 0, None], np.broadcast_to([0.9, 0.4, 0.1],
                                    (int((a > 0).sum()), 3)), atol=1e-3)
+        _, depth_c, _, _ = rasterize(g, cam, torch.as_tensor(T, dtype=torch.float32), backend=be, depth_mode="centre")
+        np.testing.assert_allclose(depth_c.numpy()[a > 0], 2.0, atol=1e-4)   # classic 3DGS: the centre's z
 
 
 def wall_scene(rng, n_side=60, depth=3.0, size=3.0):
@@ -199,6 +205,43 @@ def test_wall_depth_and_alpha(rng):
     rgb2, depth2, _, _ = rasterize(concat([g, g2]), cam, torch.eye(4))
     np.testing.assert_allclose(depth2.numpy(), d, atol=0.02)
     np.testing.assert_allclose(rgb2.numpy(), rgb.numpy(), atol=0.02)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_slanted_wall_renders_its_true_depth(rng, backend):
+    """Surfels (flat Gaussians) on a plane tilted 60 deg from the view direction: "surface" depth is the plane's
+    depth at every pixel (ray-plane intersection); "centre" depth (classic 3DGS) comes out too near, because at each
+    pixel the disc nearest the camera wins the compositing."""
+    n_side, size = 80, 4.0
+    xs = np.linspace(-size / 2, size / 2, n_side)
+    X, Y = np.meshgrid(xs, xs)
+    step = size / (n_side - 1)
+    R = se3.so3_exp(np.array([0.0, np.deg2rad(60.0), 0.0]))   # local z (the normal) tilted 60 deg about y
+    local = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    centre = np.array([0.0, 0.0, 3.0])
+    means = local @ R.T + centre
+    w = np.cos(np.deg2rad(30.0))   # quaternion of R (rotation about y by 60 deg)
+    quat = np.tile([w, 0.0, np.sin(np.deg2rad(30.0)), 0.0], (X.size, 1))
+    scales = np.tile([step * 0.8, step * 0.8, 0.002], (X.size, 1))
+    g = Gaussians.from_rgb(means, quat, scales, np.full(X.size, 0.95), rng.uniform(0, 1, (X.size, 3)))
+    cam = Camera.from_hfov(80, 60, np.deg2rad(40))
+    n = R[:, 2]
+    v, u = np.mgrid[0:cam.height, 0:cam.width]
+    rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u, dtype=float)], -1)
+    true_z = (n @ centre) / (rays @ n)                     # ray-plane intersection, camera z
+    # away from grazing (incidence < 65 deg: the far side here is seen at up to 80 deg, where the linearised
+    # depth across a 12 cm disc is off by centimetres)
+    ok = np.abs(rays @ n) / np.linalg.norm(rays, axis=-1) > np.cos(np.deg2rad(65))
+    errs = {}
+    for mode in ("surface", "centre"):
+        _, depth, alpha, _ = rasterize(g, cam, torch.eye(4), backend=backend, depth_mode=mode)
+        m = (alpha.numpy() > 0.99) & ok
+        assert m.mean() > 0.5
+        errs[mode] = depth.numpy()[m] - true_z[m]
+    # measured (3-8 m away): surface median -1.3 mm (the linearisation of a convex depth), 95th percentile 8.8 mm;
+    # centre median -42 mm
+    assert abs(np.median(errs["surface"])) < 2.5e-3 and np.percentile(np.abs(errs["surface"]), 95) < 0.015
+    assert np.median(errs["centre"]) < -0.02
 
 
 def test_pose_refine_recovers_synthetic_pose(rng):

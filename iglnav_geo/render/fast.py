@@ -46,8 +46,8 @@ def bin_tiles(rects, depths, ntx, nty):
 
 
 # params columns (M, NP) float32
-U, V, CA, CB, CC, OP, CR, CG, CBL, Z, RAD, LIM = range(12)
-NP = 12
+U, V, CA, CB, CC, OP, CR, CG, CBL, Z, RAD, LIM, DZU, DZV = range(14)
+NP = 14   # DZU, DZV: screen slopes of the Gaussian's surface depth (zero: its centre depth at every pixel)
 
 
 @njit(parallel=True, cache=True, fastmath=True)
@@ -84,6 +84,9 @@ def _forward(params, offsets, flat, width, height, ntx, tile, out_c, out_d, out_
             cc = gp[CC]
             op = gp[OP]
             lim = gp[LIM]
+            zc = gp[Z]
+            dzu = gp[DZU]
+            dzv = gp[DZV]
             for py in range(ya, yb + 1):
                 dy = v - py
                 for px in range(xa, xb + 1):
@@ -106,7 +109,7 @@ def _forward(params, offsets, flat, width, height, ntx, tile, out_c, out_d, out_
                     acc[li, 0] += w * gp[CR]
                     acc[li, 1] += w * gp[CG]
                     acc[li, 2] += w * gp[CBL]
-                    acc[li, 3] += w * gp[Z]
+                    acc[li, 3] += w * (zc - dzu * dx - dzv * dy)
                     T[li] = nT
                     last[li] = k + 1
             if ndone == npix:
@@ -124,8 +127,8 @@ def _forward(params, offsets, flat, width, height, ntx, tile, out_c, out_d, out_
 
 @njit(parallel=True, cache=True, fastmath=True)
 def _backward(params, offsets, flat, width, height, ntx, tile, T_final, last_idx, g_c, g_d, g_a, g_isect):
-    """Gradients per intersection g_isect (n_isect, NP) w.r.t. params (u v a b c opacity r g b z; radius and
-    limit columns unused). Back to front over the tile list, per-pixel state recovered by division."""
+    """Gradients per intersection g_isect (n_isect, NP) w.r.t. params (u v a b c opacity r g b z, depth slopes;
+    radius and limit columns unused). Back to front over the tile list, per-pixel state recovered by division."""
     ntiles = offsets.shape[0] - 1
     for t in prange(ntiles):
         s = offsets[t]
@@ -165,6 +168,11 @@ def _backward(params, offsets, flat, width, height, ntx, tile, T_final, last_idx
             cc = gp[CC]
             op = gp[OP]
             lim = gp[LIM]
+            zc = gp[Z]
+            dzu = gp[DZU]
+            dzv = gp[DZV]
+            g_dzu = 0.0
+            g_dzv = 0.0
             g_u = 0.0
             g_v = 0.0
             g_a_ = 0.0
@@ -197,14 +205,20 @@ def _backward(params, offsets, flat, width, height, ntx, tile, T_final, last_idx
                     g_r += w * gpx[li, 0]
                     g_g += w * gpx[li, 1]
                     g_bl += w * gpx[li, 2]
-                    g_z += w * gpx[li, 3]
+                    zp = zc - dzu * dx - dzv * dy
+                    gzp = w * gpx[li, 3]
+                    g_z += gzp
+                    g_dzu -= dx * gzp
+                    g_dzv -= dy * gzp
+                    g_u -= dzu * gzp
+                    g_v -= dzv * gzp
                     dal = (Tk * ((gp[CR] - rec[li, 0]) * gpx[li, 0] + (gp[CG] - rec[li, 1]) * gpx[li, 1]
-                                 + (gp[CBL] - rec[li, 2]) * gpx[li, 2] + (gp[Z] - rec[li, 3]) * gpx[li, 3])
+                                 + (gp[CBL] - rec[li, 2]) * gpx[li, 2] + (zp - rec[li, 3]) * gpx[li, 3])
                            + TN[li] / om * gpx[li, 4])
                     rec[li, 0] = al * gp[CR] + om * rec[li, 0]
                     rec[li, 1] = al * gp[CG] + om * rec[li, 1]
                     rec[li, 2] = al * gp[CBL] + om * rec[li, 2]
-                    rec[li, 3] = al * gp[Z] + om * rec[li, 3]
+                    rec[li, 3] = al * zp + om * rec[li, 3]
                     if a0 <= ALPHA_MAX:
                         g_o += G * dal
                         dsig = -a0 * dal
@@ -224,6 +238,8 @@ def _backward(params, offsets, flat, width, height, ntx, tile, T_final, last_idx
             g_isect[o, CG] = g_g
             g_isect[o, CBL] = g_bl
             g_isect[o, Z] = g_z
+            g_isect[o, DZU] = g_dzu
+            g_isect[o, DZV] = g_dzv
 
 
 @njit(cache=True)
@@ -238,8 +254,8 @@ def _reduce(flat, g_isect, m):
 
 class _Composite(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height):
-        params = np.empty((means2d.shape[0], NP), np.float32)
+    def forward(ctx, means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height, slopes):
+        params = np.zeros((means2d.shape[0], NP), np.float32)
         params[:, U:V + 1] = means2d.detach().cpu().numpy()
         params[:, CA:CC + 1] = conics.detach().cpu().numpy()
         op = opacities.detach().cpu().numpy()
@@ -247,6 +263,8 @@ class _Composite(torch.autograd.Function):
         params[:, CR:CBL + 1] = colors.detach().cpu().numpy()
         params[:, Z] = depths.detach().cpu().numpy()
         params[:, RAD] = radii
+        if slopes is not None:
+            params[:, DZU:DZV + 1] = slopes.detach().cpu().numpy()
         # sigma above ln(255 o) means alpha < 1/255: skip without exp (a hair of slack for rounding)
         params[:, LIM] = np.log(np.maximum(255.0 * op, 1e-30)) + 1e-3
         ntx, _ = tile_grid(width, height, TILE)
@@ -285,20 +303,23 @@ class _Composite(torch.autograd.Function):
         ref = g_c if g_c is not None else (g_d if g_d is not None else g_a)
         g = torch.from_numpy(g).to(dtype=ref.dtype, device=ref.device)
         return (g[:, U:V + 1], g[:, CA:CC + 1], g[:, CR:CBL + 1], g[:, OP], g[:, Z], None, None, None, None,
-                None)
+                None, g[:, DZU:DZV + 1])
 
 
-def composite_numba(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height):
+def composite_numba(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height,
+                    depth_slopes=None):
     """Same contract as :func:`iglnav_geo.render.reference.composite_torch`, differentiable; ``radii`` (M,) are
     the opacity-aware screen radii of :func:`iglnav_geo.render.project.project_gaussians`."""
-    return _Composite.apply(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height)
+    return _Composite.apply(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height,
+                            depth_slopes)
 
 
 # ---------------------------------------------------------------------------------------------------- projection
 @njit(parallel=True, cache=True, fastmath=True)
-def _project_fwd(means, quats, scales, opac, Rcw, tcw, cam, near, far, eps2d, out, valid):
-    """Per Gaussian (the maths of :func:`iglnav_geo.render.project.project_gaussians`): out (N, 7) =
-    u v conic_a conic_b conic_c z radius; valid (N,) bool. cam = (fx fy cx cy W H)."""
+def _project_fwd(means, quats, scales, opac, Rcw, tcw, cam, near, far, eps2d, surface, out, valid):
+    """Per Gaussian (the maths of :func:`iglnav_geo.render.project.project_gaussians`): out (N, 9) =
+    u v conic_a conic_b conic_c z radius dz/du dz/dv; valid (N,) bool. cam = (fx fy cx cy W H).
+    ``surface``: the screen slopes of the surface depth (:func:`iglnav_geo.render.project.depth_slopes`), else 0."""
     fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
     mx = 0.3 * 0.5 * W / fx
     my = 0.3 * 0.5 * H / fy
@@ -361,12 +382,36 @@ def _project_fwd(means, quats, scales, opac, Rcw, tcw, cam, near, far, eps2d, ou
         out[i, 4] = a / det
         out[i, 5] = z
         out[i, 6] = rad
+        out[i, 7] = 0.0
+        out[i, 8] = 0.0
+        if surface:
+            w0, w1, q, smax = 0.0, 0.0, 0.0, 0.0
+            for j in range(3):
+                rc0 = Rcw[0, 0] * R[0, j] + Rcw[0, 1] * R[1, j] + Rcw[0, 2] * R[2, j]
+                rc1 = Rcw[1, 0] * R[0, j] + Rcw[1, 1] * R[1, j] + Rcw[1, 2] * R[2, j]
+                rc2 = Rcw[2, 0] * R[0, j] + Rcw[2, 1] * R[1, j] + Rcw[2, 2] * R[2, j]
+                sa = abs(scales[i, j])
+                smax = max(smax, sa)
+                inv = 1.0 / max(sa, 1e-9)
+                uj = (rc0 * x + rc1 * y + rc2 * z) * inv
+                q += uj * uj
+                w0 += rc0 * uj * inv
+                w1 += rc1 * uj * inv
+            q = max(q, 1e-30)
+            sx = -z * z * w0 / q / fx
+            sy = -z * z * w1 / q / fy
+            reach = math.sqrt(max(a * sx * sx + 2 * b * sx * sy + c * sy * sy, 1e-30))
+            f = 1.0
+            if reach > smax:
+                f = smax / reach
+            out[i, 7] = sx * f
+            out[i, 8] = sy * f
         valid[i] = True
 
 
 @njit(parallel=True, cache=True, fastmath=True)
 def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, g_quats, g_scales, g_pose):
-    """Backward of :func:`_project_fwd` for the visible ``ids``: g2d (M, 6) = dL/d(u v A B C z) ->
+    """Backward of :func:`_project_fwd` for the visible ``ids``: g2d (M, 8) = dL/d(u v A B C z dz/du dz/dv) ->
     g_means (M, 3), g_quats (M, 4), g_scales (M, 3), g_pose (M, 12) = per-Gaussian dL/dRcw (9, row-major) and
     dL/dtcw (3) (summed by the caller)."""
     fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
@@ -424,6 +469,76 @@ def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, 
         ga = (-gA * c * c + gB * b * c - gC * b * b) / d2
         gb = (2 * gA * b * c - gB * (det + 2 * b * b) + 2 * gC * a * b) / d2
         gc = (-gA * b * b + gB * a * b - gC * a * a) / d2
+        # the surface-depth slopes (project.depth_slopes): l = Rc^T p, u = l / |s|, w = Rc (u / |s|), q = |u|^2,
+        # raw slope = -z^2 (w_x / fx, w_y / fy) / q, then capped: f = smax / D where D = sqrt(sl^T Sigma_2d sl) > smax
+        gRc = np.zeros((3, 3))
+        gsl = np.zeros(3)
+        gp_sl = np.zeros(3)
+        G0 = g2d[n, 6]
+        G1 = g2d[n, 7]
+        if G0 != 0.0 or G1 != 0.0:
+            Rc = np.empty((3, 3))
+            for r in range(3):
+                for j in range(3):
+                    Rc[r, j] = Rcw[r, 0] * R[0, j] + Rcw[r, 1] * R[1, j] + Rcw[r, 2] * R[2, j]
+            inv = np.empty(3)
+            uu = np.empty(3)
+            ll = np.empty(3)
+            q = 0.0
+            jmax = 0
+            for j in range(3):
+                inv[j] = 1.0 / max(abs(scales[i, j]), 1e-9)
+                ll[j] = Rc[0, j] * x + Rc[1, j] * y + Rc[2, j] * z
+                uu[j] = ll[j] * inv[j]
+                q += uu[j] * uu[j]
+                if abs(scales[i, j]) > abs(scales[i, jmax]):
+                    jmax = j
+            q = max(q, 1e-30)
+            smax = abs(scales[i, jmax])
+            w = np.empty(3)
+            for r in range(3):
+                w[r] = Rc[r, 0] * uu[0] * inv[0] + Rc[r, 1] * uu[1] * inv[1] + Rc[r, 2] * uu[2] * inv[2]
+            z2 = z * z
+            sx = -z2 * w[0] / q / fx
+            sy = -z2 * w[1] / q / fy
+            D2 = a * sx * sx + 2 * b * sx * sy + c * sy * sy
+            D = math.sqrt(max(D2, 1e-30))
+            if D > smax:   # eff = smax sl / D
+                sg = sx * G0 + sy * G1
+                h0 = a * sx + b * sy     # (Sigma_2d sl)
+                h1 = b * sx + c * sy
+                D3 = D * D * D
+                gD = -smax * sg / (D * D)
+                ga += gD * sx * sx / (2 * D)
+                gb += gD * sx * sy / D
+                gc += gD * sy * sy / (2 * D)
+                nt = 0
+                for j in range(3):
+                    if abs(scales[i, j]) == smax:
+                        nt += 1
+                for j in range(3):   # ties share the gradient of the max (as torch's amax)
+                    if abs(scales[i, j]) == smax:
+                        gsl[j] += sg / D / nt * (1.0 if scales[i, j] > 0 else -1.0)
+                G0, G1 = smax * (G0 / D - h0 * sg / D3), smax * (G1 / D - h1 * sg / D3)
+            Gx = G0 / fx
+            Gy = G1 / fy
+            gw0 = -z2 / q * Gx
+            gw1 = -z2 / q * Gy
+            e = Gx * w[0] + Gy * w[1]
+            gq = z2 / (q * q) * e
+            gp_sl[2] += -2.0 * z / q * e
+            for j in range(3):
+                gwl = Rc[0, j] * gw0 + Rc[1, j] * gw1
+                gRc[0, j] += gw0 * uu[j] * inv[j]
+                gRc[1, j] += gw1 * uu[j] * inv[j]
+                g_uj = 2.0 * uu[j] * gq + gwl * inv[j]
+                g_inv = gwl * uu[j] + g_uj * ll[j]
+                gl = g_uj * inv[j]
+                if abs(scales[i, j]) > 1e-9:
+                    gsl[j] += -g_inv * inv[j] * inv[j] * (1.0 if scales[i, j] > 0 else -1.0)
+                for r in range(3):
+                    gp_sl[r] += Rc[r, j] * gl
+                    gRc[r, j] += p[r] * gl
         g_zinv = 0.0
         g_tx = 0.0
         g_ty = 0.0
@@ -450,20 +565,23 @@ def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, 
         gp = np.empty(3)
         gp[0], gp[1], gp[2] = gx, gy, gzz
         for k in range(3):
+            gp[k] += gp_sl[k]
+        for k in range(3):
             g_means[n, k] = Rcw[0, k] * gp[0] + Rcw[1, k] * gp[1] + Rcw[2, k] * gp[2]
         for r in range(3):
             for k in range(3):
                 # dL/dRcw from p = Rcw m + t and Mc = Rcw M
                 g_pose[n, 3 * r + k] = (gp[r] * m[k] + gMc[r, 0] * M[k, 0] + gMc[r, 1] * M[k, 1]
-                                        + gMc[r, 2] * M[k, 2])
+                                        + gMc[r, 2] * M[k, 2]
+                                        + gRc[r, 0] * R[k, 0] + gRc[r, 1] * R[k, 1] + gRc[r, 2] * R[k, 2])
             g_pose[n, 9 + r] = gp[r]
         G = np.empty((3, 3))   # dL/dR (Gaussian rotation), via gM = Rcw^T gMc
         for r in range(3):
             for j in range(3):
                 gM = Rcw[0, r] * gMc[0, j] + Rcw[1, r] * gMc[1, j] + Rcw[2, r] * gMc[2, j]
-                G[r, j] = gM * scales[i, j]
+                G[r, j] = gM * scales[i, j] + Rcw[0, r] * gRc[0, j] + Rcw[1, r] * gRc[1, j] + Rcw[2, r] * gRc[2, j]
                 if r == 0:
-                    g_scales[n, j] = 0.0
+                    g_scales[n, j] = gsl[j]
                 g_scales[n, j] += gM * R[r, j]
         gw_ = 2 * (-qz * G[0, 1] + qy * G[0, 2] + qz * G[1, 0] - qx * G[1, 2] - qy * G[2, 0] + qx * G[2, 1])
         gx_ = 2 * (qy * G[0, 1] + qz * G[0, 2] + qy * G[1, 0] - 2 * qx * G[1, 1] - qw * G[1, 2] + qz * G[2, 0]
@@ -481,7 +599,7 @@ def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, 
 
 class _Project(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means, quats, scales, Rcw, tcw, opacities, cam, near, far, eps2d):
+    def forward(ctx, means, quats, scales, Rcw, tcw, opacities, cam, near, far, eps2d, surface):
         mn = np.ascontiguousarray(means.detach().cpu().numpy(), dtype=np.float32)
         qn = np.ascontiguousarray(quats.detach().cpu().numpy(), dtype=np.float32)
         sn = np.ascontiguousarray(scales.detach().cpu().numpy(), dtype=np.float32)
@@ -489,10 +607,10 @@ class _Project(torch.autograd.Function):
         R = Rcw.detach().cpu().numpy().astype(np.float64)
         t = tcw.detach().cpu().numpy().astype(np.float64)
         n = mn.shape[0]
-        out = np.empty((n, 7), np.float32)
+        out = np.empty((n, 9), np.float32)
         valid = np.empty(n, np.bool_)
         if n:
-            _project_fwd(mn, qn, sn, on, R, t, cam, near, far, eps2d, out, valid)
+            _project_fwd(mn, qn, sn, on, R, t, cam, near, far, eps2d, bool(surface), out, valid)
         ids = np.nonzero(valid)[0]
         sel = out[ids]
         ctx.state = (ids, mn, qn, sn, R, t, cam, eps2d, n)
@@ -503,19 +621,22 @@ class _Project(torch.autograd.Function):
         dt = means.dtype
         return (ids_t, torch.from_numpy(np.ascontiguousarray(sel[:, 0:2])).to(dt),
                 torch.from_numpy(np.ascontiguousarray(sel[:, 2:5])).to(dt),
-                torch.from_numpy(np.ascontiguousarray(sel[:, 5])).to(dt), rad_t)
+                torch.from_numpy(np.ascontiguousarray(sel[:, 5])).to(dt), rad_t,
+                torch.from_numpy(np.ascontiguousarray(sel[:, 7:9])).to(dt))
 
     @staticmethod
-    def backward(ctx, _g_ids, g_m2d, g_con, g_z, _g_rad):
+    def backward(ctx, _g_ids, g_m2d, g_con, g_z, _g_rad, g_sl):
         ids, mn, qn, sn, R, t, cam, eps2d, n = ctx.state
         m = ids.size
-        g2d = np.zeros((m, 6), np.float64)
+        g2d = np.zeros((m, 8), np.float64)
         if g_m2d is not None:
             g2d[:, 0:2] = g_m2d.detach().cpu().numpy()
         if g_con is not None:
             g2d[:, 2:5] = g_con.detach().cpu().numpy()
         if g_z is not None:
             g2d[:, 5] = g_z.detach().cpu().numpy()
+        if g_sl is not None:
+            g2d[:, 6:8] = g_sl.detach().cpu().numpy()
         gm = np.zeros((m, 3), np.float64)
         gq = np.zeros((m, 4), np.float64)
         gs = np.zeros((m, 3), np.float64)
@@ -533,19 +654,20 @@ class _Project(torch.autograd.Function):
         gpose = gp.sum(0)
         return (scatter(gm, 3, dm), scatter(gq, 4, dq), scatter(gs, 3, ds),
                 torch.from_numpy(gpose[:9].reshape(3, 3)).to(dR), torch.from_numpy(gpose[9:]).to(dtt),
-                None, None, None, None, None)
+                None, None, None, None, None, None)
 
 
 def project_numba(means, quats, scales, opacities, camera, T_world_cam, pose_delta=None, near=0.01, far=1e10,
-                  eps2d=0.3):
+                  eps2d=0.3, depth_mode="surface"):
     """Numba version of :func:`iglnav_geo.render.project.project_gaussians` (same outputs, hand-written backward
     to means, quats, scales and the pose)."""
     from iglnav_geo.render.project import Projected, world_to_cam
 
     Rcw, tcw, centre = world_to_cam(T_world_cam.to(means.dtype), pose_delta)
     cam = np.array([camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height], np.float64)
-    ids, m2d, con, z, rad = _Project.apply(means, quats, scales, Rcw, tcw, opacities, cam, float(near), float(far),
-                                           float(eps2d))
+    surface = depth_mode == "surface"
+    ids, m2d, con, z, rad, sl = _Project.apply(means, quats, scales, Rcw, tcw, opacities, cam, float(near),
+                                               float(far), float(eps2d), surface)
     dirs = means[ids] - centre
     dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return Projected(ids, m2d, con, z, rad.detach().numpy().astype(np.int32), dirs)
+    return Projected(ids, m2d, con, z, rad.detach().numpy().astype(np.int32), dirs, sl if surface else None)

@@ -112,13 +112,43 @@ class Projected:
     depths: torch.Tensor     # (M,) camera z, metres
     radii: np.ndarray        # (M,) int32, 3-sigma screen radius (pixels)
     dirs: torch.Tensor       # (M, 3) unit view directions (world) for SH
+    depth_slopes: Optional[torch.Tensor] = None   # (M, 2) dz/du, dz/dv (metres per pixel) of the surface depth
+
+
+def depth_slopes(p: torch.Tensor, Rc: torch.Tensor, scales: torch.Tensor, fx: float, fy: float,
+                 cov2d: torch.Tensor) -> torch.Tensor:
+    """Screen slopes (M, 2) of the *surface depth* of each Gaussian: the camera z, along each pixel's ray, of the
+    point where the ray meets the Gaussian's density maximum, ``z(r) = r^T A mu / r^T A r`` (A the inverse 3D
+    covariance, r = (x, y, 1)), linearised at the centre: ``dz/dx = -z^2 (A mu)_x / (mu^T A mu)``. For a flat
+    Gaussian (a surfel) this is the ray-plane intersection, so a slanted surface renders at its true depth at
+    every pixel and not at the depth of the discs' centres (which biases it towards the camera: the nearest disc
+    of a pixel's footprint wins the compositing). The depth change across 3 sigma of the (dilated) footprint,
+    ``3 sqrt(s^T Sigma_2d s)``, is capped at 3 times the largest scale: a Gaussian's own surface never changes
+    more than that; only the low-pass dilation of near edge-on Gaussians and the linearisation exceed it.
+
+    p (M, 3) camera-frame centres, Rc (M, 3, 3) Gaussian axes in the camera frame (columns), scales (M, 3),
+    cov2d (M, 3) the dilated screen covariance (a, b, c) of [[a, b], [b, c]].
+    """
+    l = torch.einsum("mij,mi->mj", Rc, p)                    # centre in the Gaussian's frame
+    inv_s = 1.0 / scales.abs().clamp_min(1e-9)
+    u = l * inv_s
+    w = torch.einsum("mij,mj->mi", Rc, u * inv_s)            # A mu
+    q = (u * u).sum(-1).clamp_min(1e-30)                     # mu^T A mu
+    z2 = p[:, 2] * p[:, 2]
+    sx = -z2 * w[:, 0] / q / fx
+    sy = -z2 * w[:, 1] / q / fy
+    a, b, c = cov2d.unbind(-1)
+    reach = torch.sqrt((a * sx * sx + 2 * b * sx * sy + c * sy * sy).clamp_min(1e-30))
+    cap = scales.abs().amax(1)
+    f = torch.where(reach > cap, cap / reach, torch.ones_like(reach))
+    return torch.stack([sx * f, sy * f], -1)
 
 
 def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, camera,
                       T_world_cam: torch.Tensor, pose_delta: Optional[torch.Tensor] = None,
                       near: float = 0.01, far: float = 1e10, eps2d: float = EPS2D,
-                      opacities: Optional[torch.Tensor] = None, force_ids: Optional[torch.Tensor] = None
-                      ) -> Projected:
+                      opacities: Optional[torch.Tensor] = None, force_ids: Optional[torch.Tensor] = None,
+                      depth_mode: str = "surface") -> Projected:
     """EWA splatting: means (N, 3), quats (N, 4) wxyz, scales (N, 3) linear, camera: Camera, T_world_cam (4, 4),
     opacities (N,) optional.
 
@@ -128,6 +158,8 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     box misses the image. The perspective Jacobian is evaluated with x/z, y/z clamped to the image edges plus 30%
     of the half field of view (as gsplat), so Gaussians far outside the view do not blow up.
     ``force_ids`` (M,) skips culling and projects exactly those rows (to freeze the visible set).
+    ``depth_mode`` "surface" adds :func:`depth_slopes` (per-pixel ray-Gaussian depth); "centre" renders every
+    pixel of a Gaussian at its centre's depth (classic 3DGS, as gsplat).
     """
     dt = means.dtype
     R_cw, t_cw, centre = world_to_cam(T_world_cam.to(dt), pose_delta)
@@ -186,7 +218,11 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     ids = idx[sel]
     dirs = means[ids] - centre
     dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return Projected(ids, means2d, conics, z[sel], rad[sel].to(torch.int32).cpu().numpy(), dirs)
+    slopes = None
+    if depth_mode == "surface":
+        Rc = (Rg[sel].transpose(1, 2).reshape(-1, 3) @ R_cw.T).reshape(-1, 3, 3).transpose(1, 2)   # R_cw R
+        slopes = depth_slopes(p[sel], Rc, scales[ids], fx, fy, torch.stack([a[sel], b[sel], c[sel]], -1))
+    return Projected(ids, means2d, conics, z[sel], rad[sel].to(torch.int32).cpu().numpy(), dirs, slopes)
 
 
 def tile_grid(width: int, height: int, tile: int = TILE) -> tuple[int, int]:

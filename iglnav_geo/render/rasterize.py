@@ -11,6 +11,7 @@ from iglnav_geo.errors import CameraError, ConfigError, PoseError
 from iglnav_geo.render.project import TILE, eval_sh, project_gaussians, tile_grid, tile_rects
 
 BACKENDS = ("auto", "numba", "torch", "gsplat")
+DEPTH_MODES = ("surface", "centre")
 
 
 def _numba_ok() -> bool:
@@ -21,11 +22,14 @@ def _numba_ok() -> bool:
     return True
 
 
-def resolve_backend(backend: str, device: torch.device) -> str:
+def resolve_backend(backend: str, device: torch.device, depth_mode: str = "surface") -> str:
     if backend not in BACKENDS:
         raise ConfigError(f"unknown render backend '{backend}'", "backend", f"one of {', '.join(BACKENDS)}")
+    if backend == "gsplat" and depth_mode != "centre":
+        raise ConfigError("the gsplat backend renders each Gaussian at its centre's depth", "backend",
+                          "depth_mode='centre' with backend 'gsplat', or backend 'numba' / 'torch'")
     if backend == "auto":
-        if device.type == "cuda":
+        if device.type == "cuda" and depth_mode == "centre":
             from iglnav_geo.render.gsplat_backend import available
 
             if available():
@@ -49,7 +53,7 @@ def _as_torch(gaussians, device=None):
 
 def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", background=None, near: float = 0.01,
               far: float = 1e10, pose_delta: Optional[torch.Tensor] = None, colors: Optional[torch.Tensor] = None,
-              eps2d: float = 0.3, frozen: Optional[dict] = None):
+              eps2d: float = 0.3, frozen: Optional[dict] = None, depth_mode: str = "surface"):
     """Render colour, expected depth and alpha of Gaussians seen by ``camera`` at ``T_world_cam``.
 
     gaussians:   :class:`iglnav_geo.gaussians.types.Gaussians` (torch tensors, or numpy: converted, no gradients)
@@ -60,14 +64,22 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
                  ``requires_grad`` (value zero) to get the pose gradient in the tangent space at the estimate
     colors:      optional (N, 3) per-Gaussian colour overriding the SH (e.g. features; any channel count C)
     background:  (3,) colour (or (C,)) behind the Gaussians, default black
-    backend:     "auto" (gsplat on CUDA if installed, else numba, else torch), "numba", "torch" (reference), "gsplat"
+    backend:     "auto" (gsplat on CUDA if installed and depth_mode is "centre", else numba, else torch), "numba",
+                 "torch" (reference), "gsplat"
     frozen:      the ``meta`` of an earlier call: reuse its visible set and depth-sorted tile lists (torch backend;
                  for finite-difference checks with the depth order frozen)
+    depth_mode:  "surface" (default): each Gaussian contributes, at a pixel, the depth where that pixel's ray meets
+                 its density maximum (for a flat Gaussian: the ray-plane intersection), linearised across its
+                 footprint; "centre": its centre's depth at every pixel (classic 3DGS; what gsplat renders). On
+                 slanted surfaces "centre" renders too near (the nearest disc of a pixel's footprint wins): measured
+                 about 1 cm on the Replica office at 300x170.
 
     Returns rgb (H, W, 3), depth (H, W), alpha (H, W) and meta. ``depth`` is the *normalised* expected depth
     ``sum_i w_i z_i / alpha`` (0 where alpha < 1e-6); the un-normalised ``sum_i w_i z_i`` is ``meta["depth_sum"]``.
     z is the camera-frame z (metres, as depth images store it).
     """
+    if depth_mode not in DEPTH_MODES:
+        raise ConfigError(f"unknown depth mode '{depth_mode}'", "depth_mode", f"one of {', '.join(DEPTH_MODES)}")
     g = _as_torch(gaussians)
     means = g.means
     dev, dt = means.device, means.dtype
@@ -80,7 +92,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
         raise PoseError(f"T_world_cam has shape {tuple(T.shape)} or non-finite values", "T_world_cam",
                         "a finite 4x4 camera-to-world matrix")
     T = T.to(device=dev, dtype=dt)
-    be = resolve_backend(backend, dev)
+    be = resolve_backend(backend, dev, depth_mode)
     H, W = camera.height, camera.width
     if be == "gsplat":
         from iglnav_geo.render.gsplat_backend import rasterize_gsplat
@@ -91,15 +103,15 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
     if frozen is not None:
         be = "torch"
         pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
-                               eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"])
+                               eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"], depth_mode=depth_mode)
     elif be == "numba":
         from iglnav_geo.render.fast import project_numba
 
         pr = project_numba(means, g.quats, g.scales, g.opacities, camera, T, pose_delta=pose_delta, near=near,
-                           far=far, eps2d=eps2d)
+                           far=far, eps2d=eps2d, depth_mode=depth_mode)
     else:
         pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
-                               eps2d=eps2d, opacities=g.opacities)
+                               eps2d=eps2d, opacities=g.opacities, depth_mode=depth_mode)
     if colors is not None:
         col = colors[pr.ids]
     elif g.sh.shape[1] == 1:  # view-independent: no directions needed
@@ -116,7 +128,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
         offsets, flat = bin_tiles(rects, depths_np, ntx, nty)
         if col.shape[1] == 3:
             c_sum, d_sum, alpha = composite_numba(pr.means2d, pr.conics, col, opac, pr.depths, pr.radii, offsets,
-                                                  flat, W, H)
+                                                  flat, W, H, pr.depth_slopes)
         else:  # feature rendering: three channels at a time
             parts = []
             for i in range(0, col.shape[1], 3):
@@ -125,7 +137,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
                 if pad:
                     ch = torch.cat([ch, ch.new_zeros(ch.shape[0], pad)], 1)
                 c_part, d_sum, alpha = composite_numba(pr.means2d, pr.conics, ch, opac, pr.depths, pr.radii, offsets,
-                                                       flat, W, H)
+                                                       flat, W, H, pr.depth_slopes)
                 parts.append(c_part[..., :3 - pad])
             c_sum = torch.cat(parts, -1)
     else:
@@ -136,7 +148,8 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
             offsets, flat = frozen["tile_offsets"], frozen["tile_ids"]
         else:
             offsets, flat = bin_tiles_numpy(rects, depths_np, ntx, nty)
-        c_sum, d_sum, alpha = composite_torch(pr.means2d, pr.conics, col, opac, pr.depths, offsets, flat, W, H)
+        c_sum, d_sum, alpha = composite_torch(pr.means2d, pr.conics, col, opac, pr.depths, offsets, flat, W, H,
+                                              depth_slopes=pr.depth_slopes)
     if background is not None:
         bg = torch.as_tensor(background, dtype=dt, device=dev).reshape(-1)
         rgb = c_sum + (1.0 - alpha)[..., None] * bg

@@ -15,9 +15,11 @@ from iglnav_geo.render.project import ALPHA_MAX, ALPHA_MIN, T_MIN, TILE, tile_gr
 
 def composite_torch(means2d: torch.Tensor, conics: torch.Tensor, colors: torch.Tensor, opacities: torch.Tensor,
                     depths: torch.Tensor, offsets: np.ndarray, flat: np.ndarray, width: int, height: int,
-                    tile: int = TILE):
+                    tile: int = TILE, depth_slopes=None):
     """means2d (M, 2), conics (M, 3), colors (M, 3), opacities (M,), depths (M,), tile lists (offsets, flat)
-    -> (colour sum (H, W, C), depth sum (H, W) = sum_i w_i z_i, alpha (H, W) = sum_i w_i), w_i = a_i T_i."""
+    -> (colour sum (H, W, C), depth sum (H, W) = sum_i w_i z_i, alpha (H, W) = sum_i w_i), w_i = a_i T_i.
+    With ``depth_slopes`` (M, 2) (dz/du, dz/dv) Gaussian i contributes the depth ``z_i + slope . (pixel - mean)``
+    at a pixel (its surface depth there) instead of its centre depth ``z_i``."""
     ntx, nty = tile_grid(width, height, tile)
     dt = means2d.dtype
     rows_c, rows_d, rows_a = [], [], []
@@ -47,7 +49,12 @@ def composite_torch(means2d: torch.Tensor, conics: torch.Tensor, colors: torch.T
             T_excl = torch.cat([torch.ones_like(T_incl[:, :1]), T_incl[:, :-1]], 1)
             wgt = alpha * T_excl * keep                                       # (P, n)
             tc.append((wgt @ colors[ids]).reshape(h, w, -1))
-            td.append((wgt @ depths[ids]).reshape(h, w))
+            if depth_slopes is None:
+                td.append((wgt @ depths[ids]).reshape(h, w))
+            else:
+                sl = depth_slopes[ids]
+                zpix = depths[ids][None, :] - sl[:, 0][None, :] * d[..., 0] - sl[:, 1][None, :] * d[..., 1]
+                td.append((wgt * zpix).sum(1).reshape(h, w))
             ta.append(wgt.sum(1).reshape(h, w))
         rows_c.append(torch.cat(tc, 1))
         rows_d.append(torch.cat(td, 1))
