@@ -106,3 +106,43 @@ def test_7scenes_pose_refinement_local_map():
     print(report)
     ok = [dt <= 0.01 and dr <= 0.5 for _, dt, dr in report]
     assert sum(ok) >= 8, report
+
+
+def _median_plane_residual(g, frame, T):
+    """Median |point-to-plane distance| (m) of ``frame``'s depth, placed at pose ``T``, to the Gaussians' discs
+    (nearest centre within 5 cm, its normal = shortest axis)."""
+    from scipy.spatial import cKDTree
+
+    from iglnav_geo.geometry.se3 import quat_to_rot
+
+    mu = np.asarray(g.means, dtype=np.float64)
+    q = np.asarray(g.quats, dtype=np.float64)[:, [1, 2, 3, 0]]                # wxyz -> TUM order xyzw
+    normals = quat_to_rot(q)[:, :, 2]                                          # the discs' local z
+    pts = frame.camera.backproject_depth(frame.depth)[frame.depth > 0][::7]
+    pw = pts @ T[:3, :3].T + T[:3, 3]
+    d, j = cKDTree(mu).query(pw, distance_upper_bound=0.05)
+    m = np.isfinite(d)
+    return float(np.median(np.abs(np.einsum("ij,ij->i", pw[m] - mu[j[m]], normals[j[m]])))), float(m.mean())
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_7scenes_ground_truth_is_inconsistent_across_the_sequence():
+    """Why the whole-map criterion above fails: a held-out frame's depth, placed at its ground-truth pose, fits the
+    surfaces of the map frames near it in time (within 15 frames) to 3-4 mm, but those of map frames more than 60
+    frames away only to 9-11 mm, on surfaces both see (measured on frames 62 and 152: 3.0 / 9.5 mm and
+    3.7 / 10.7 mm; registering the frame to the far map moves it 2.8-4.4 cm and 0.9-1.8 deg). The KinectFusion
+    poses drift against each other by about a centimetre over the 300 frames, so no single map of all of them can
+    agree with every ground-truth pose to 1 cm."""
+    from iglnav_geo.data import open_dataset
+
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    for i in (62, 152):
+        f = ds[i]
+        near = gaussians_from_frames([ds[k] for k in MAP_FRAMES if abs(k - i) <= 15])
+        far = gaussians_from_frames([ds[k] for k in MAP_FRAMES if abs(k - i) > 60])
+        r_near, ov_near = _median_plane_residual(near, f, f.T_world_cam)
+        r_far, ov_far = _median_plane_residual(far, f, f.T_world_cam)
+        print(i, f"near {1000 * r_near:.1f} mm (overlap {ov_near:.2f}), far {1000 * r_far:.1f} mm ({ov_far:.2f})")
+        assert ov_near > 0.9 and ov_far > 0.5           # the far frames see much of the same surfaces
+        assert r_near < 0.005 and r_far > 0.007 and r_far > 2 * r_near

@@ -37,16 +37,16 @@ def pose_looking_at(eye, target):
 CAM = Camera(75, 53, 61.0, 66.0, 40.3, 24.7)  # odd size, partial tiles, off-centre principal point
 
 
-def _render_loss(g, cam, T, backend, xi, weights, frozen=None):
+def _render_loss(g, cam, T, backend, xi, weights, frozen=None, depth_mode="surface"):
     rgb, depth, alpha, meta = rasterize(g, cam, T, backend=backend, pose_delta=xi, background=[0.2, 0.3, 0.1],
-                                        frozen=frozen)
+                                        frozen=frozen, depth_mode=depth_mode)
     wr, wd, wa = weights
     loss = (rgb * wr).sum() + (depth * wd).sum() + (alpha * wa).sum()
     return loss, (rgb, depth, alpha, meta)
 
 
-@pytest.mark.parametrize("sh_degree", [0, 3])
-def test_fast_path_matches_reference(rng, sh_degree):
+@pytest.mark.parametrize("sh_degree,depth_mode", [(0, "surface"), (3, "surface"), (0, "centre")])
+def test_fast_path_matches_reference(rng, sh_degree, depth_mode):
     g = random_scene(rng, sh_degree=sh_degree)
     T = torch.as_tensor(pose_looking_at(np.array([0.3, -0.2, -0.4]), [0, 0, 2.5]), dtype=torch.float32)
     H, W = CAM.height, CAM.width
@@ -57,7 +57,7 @@ def test_fast_path_matches_reference(rng, sh_degree):
     res = {}
     for be in ("torch", "numba"):
         xi = torch.zeros(6, requires_grad=True)
-        loss, out = _render_loss(g, CAM, T, be, xi, weights)
+        loss, out = _render_loss(g, CAM, T, be, xi, weights, depth_mode=depth_mode)
         grads = torch.autograd.grad(loss, [xi] + params)
         res[be] = (out, grads)
     (ro, rg), (fo, fg) = res["torch"], res["numba"]
@@ -135,6 +135,49 @@ def test_pose_jacobian_matches_finite_differences(rng):
     assert scale > 1.0
     np.testing.assert_allclose(g_ref.numpy(), fd, rtol=1e-4, atol=1e-4 * scale)
     np.testing.assert_allclose(g_fast.double().numpy(), fd, rtol=0.01, atol=0.01 * scale)
+
+
+def test_surface_depth_slope_cap_gradients(rng):
+    """Flat Gaussians in random orientations (some near edge-on, where the surface-depth slope is capped): the
+    numba gradients match the reference's, and the reference's pose gradient matches finite differences."""
+    from iglnav_geo.render.project import project_gaussians
+
+    g64 = random_scene(rng, n=250, sh_degree=0, dtype=torch.float64)
+    with torch.no_grad():
+        g64.scales[:, 2] = 1e-3
+    T = torch.as_tensor(pose_looking_at(np.array([0.1, 0.2, -0.3]), [0, 0, 2.5]), dtype=torch.float64)
+    with torch.no_grad():   # capped slopes change the depth by exactly the largest scale across 1 sigma
+        pr = project_gaussians(g64.means, g64.quats, g64.scales, CAM, T, opacities=g64.opacities)
+        A, B, C = pr.conics.unbind(-1)
+        det = A * C - B * B
+        sx, sy = pr.depth_slopes.unbind(-1)
+        D = torch.sqrt((C * sx * sx - 2 * B * sx * sy + A * sy * sy) / det)
+        capped = int((D > 0.999 * g64.scales[pr.ids].abs().amax(1)).sum())
+    assert capped >= 10, capped
+    H, W = CAM.height, CAM.width
+    wd = torch.as_tensor(rng.uniform(0, 1, (H, W)), dtype=torch.float64)
+    weights = (torch.zeros(H, W, 3, dtype=torch.float64), wd, torch.zeros(H, W, dtype=torch.float64))
+    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+    params = [g64.means, g64.quats, g64.scales]
+    loss, out = _render_loss(g64, CAM, T, "torch", xi, weights)
+    g_ref = torch.autograd.grad(loss, [xi] + params)
+    g32 = Gaussians(*(getattr(g64, f).detach().float().requires_grad_(True)
+                      for f in ("means", "quats", "scales", "opacities", "sh")))
+    xi32 = torch.zeros(6, requires_grad=True)
+    loss32, _ = _render_loss(g32, CAM, T.float(), "numba", xi32, tuple(w.float() for w in weights))
+    g_fast = torch.autograd.grad(loss32, [xi32, g32.means, g32.quats, g32.scales])
+    for name, a, b in zip(["pose", "means", "quats", "scales"], g_ref, g_fast):
+        rel = float((a - b.double()).norm() / a.norm())
+        assert rel < 0.01, f"gradient of {name}: relative difference {rel:.3g}"
+    eps, fd = 1e-7, np.zeros(6)
+    with torch.no_grad():
+        for k in range(6):
+            e = torch.zeros(6, dtype=torch.float64)
+            e[k] = eps
+            lp, _ = _render_loss(g64, CAM, T, "torch", e, weights, frozen=out[3])
+            lm, _ = _render_loss(g64, CAM, T, "torch", -e, weights, frozen=out[3])
+            fd[k] = float(lp - lm) / (2 * eps)
+    np.testing.assert_allclose(g_ref[0].numpy(), fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
 
 
 def test_se3_exp_torch_matches_numpy(rng):

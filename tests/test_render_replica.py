@@ -17,6 +17,7 @@ MAP_POSES = range(0, 300, 5)
 HELD_OUT = [2 + 30 * k for k in range(10)]
 QUERY_SCALE = 0.25        # 300 x 170 queries
 MAP_SCALE = 0.5           # 600 x 340 map frames
+VOXEL = 0.02              # TSDF voxel and surfel spacing (m)
 
 
 class _Frame:
@@ -44,8 +45,8 @@ def test_replica_photometric_depth_refinement_through_renderer():
         return _Frame(rgb, depth, cam, traj[i])
 
     map_cam, cam = ds.camera.scaled(MAP_SCALE), ds.camera.scaled(QUERY_SCALE)
-    g = gaussians_from_frames([frame(i, map_cam) for i in MAP_POSES]).to_torch()
-    cfg = RefineConfig(stages=(("adam", 0.5, 60, 0.3), ("gn", 0.5, 8, 0.05), ("gn", 1.0, 4, 0.02)))
+    g = gaussians_from_frames([frame(i, map_cam) for i in MAP_POSES], voxel=VOXEL).to_torch()
+    cfg = RefineConfig(stages=(("adam", 0.5, 30, 0.3), ("gn", 0.5, 6, 0.05), ("gn", 1.0, 4, 0.02)))
     report = []
     for i, xi in zip(HELD_OUT, perturbations(len(HELD_OUT))):
         f = frame(i, cam)
@@ -55,7 +56,7 @@ def test_replica_photometric_depth_refinement_through_renderer():
         report.append((i, round(100 * dt, 2), round(float(np.degrees(dr)), 2)))
     print("frame, cm, deg:", report)
     ok = [dt <= 1.0 and dr <= 0.5 for _, dt, dr in report]
-    # measured: 8 of 10 (0.34-0.97 cm, 0.06-0.22 deg; misses 1.00 and 1.53 cm); with the classic centre depth
-    # ("centre" mode, biased ~1 cm towards the camera here) 0 of 10, all 1.5-2.2 cm off
+    # measured: 10 of 10 within 0.15-0.72 cm / 0.05-0.23 deg (80 s in all); the same with the classic centre
+    # depth (RefineConfig(depth_mode="centre"): slanted surfaces render ~1 cm too near) 0 of 10, 1.27-1.92 cm
     assert sum(ok) >= 8, report
     assert all(dt < 3.0 and dr < 1.0 for _, dt, dr in report), report

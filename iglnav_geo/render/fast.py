@@ -275,6 +275,7 @@ class _Composite(torch.autograd.Function):
         if flat.size:
             _forward(params, offsets, flat, width, height, ntx, TILE, out_c, out_d, out_t, out_last)
         ctx.state = (params, offsets, flat, width, height, out_t, out_last)
+        ctx.has_slopes = slopes is not None
         dt, dev = means2d.dtype, means2d.device
         alpha = 1.0 - out_t
         return (torch.from_numpy(out_c).to(dt).to(dev), torch.from_numpy(out_d).to(dt).to(dev),
@@ -303,7 +304,7 @@ class _Composite(torch.autograd.Function):
         ref = g_c if g_c is not None else (g_d if g_d is not None else g_a)
         g = torch.from_numpy(g).to(dtype=ref.dtype, device=ref.device)
         return (g[:, U:V + 1], g[:, CA:CC + 1], g[:, CR:CBL + 1], g[:, OP], g[:, Z], None, None, None, None,
-                None, g[:, DZU:DZV + 1])
+                None, g[:, DZU:DZV + 1] if ctx.has_slopes else None)
 
 
 def composite_numba(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height,

@@ -32,6 +32,7 @@ class RefineConfig:
     depth_cutoff: float = 0.3   # depth residuals above this (m) are ignored (occlusions, misregistration)
     min_alpha: float = 0.5      # pixels the map covers less than this are ignored
     backend: str = "auto"
+    depth_mode: str = "surface"  # the renderer's depth (see rasterize): "surface" or "centre" (classic; gsplat)
     # once an "icp" stage has registered the depth, the "adam" / "lbfgs" stages (the steps from far, for targets
     # without depth) are skipped, and so are the "gn" stages unless photometric_after_icp: on 7-Scenes the GN
     # colour + depth polish moved ICP's poses 0.3-2 cm further from the ground truth (colour and depth are not
@@ -144,7 +145,7 @@ def _refine_stage(g, cam, T_start, I, D, cfg, method, iters, bound, losses, call
 
     def objective():
         xi = b * torch.tanh(z / b)
-        r, d, a, _ = rasterize(g, cam, T0, pose_delta=xi, backend=cfg.backend)
+        r, d, a, _ = rasterize(g, cam, T0, pose_delta=xi, backend=cfg.backend, depth_mode=cfg.depth_mode)
         cover = (a.detach() > cfg.min_alpha)
         n = cover.sum().clamp_min(1)
         rho = torch.sqrt((r - I) ** 2 + c * c) - c
@@ -203,7 +204,8 @@ def _refine_gn(g, cam, T_start, I, D, cfg, method, iters, bound, losses, callbac
 
     def render(T):
         with torch.no_grad():
-            r, d, a, _ = rasterize(g, cam, torch.as_tensor(T, dtype=torch.float32), backend=cfg.backend)
+            r, d, a, _ = rasterize(g, cam, torch.as_tensor(T, dtype=torch.float32), backend=cfg.backend,
+                                   depth_mode=cfg.depth_mode)
         return r.numpy().astype(np.float64), d.numpy().astype(np.float64), a.numpy()
 
     def residuals(r, d, mask_c, mask_d):
