@@ -1,5 +1,6 @@
 """``iglnav bench render``: the numba tile renderer against the pure-torch reference, same scene, same run.
 
+Default depth mode ("surface"); the "centre" depth is timed in the same run for its cost.
 Scene: 200k flat Gaussians (1.5 cm discs, opacity 0.8, random colours, SH degree 0) on the walls, floor and ceiling
 of a 6 x 5 x 3 m room, seen from a corner looking across it (z-up world, camera at 1.4 m). Figures are medians
 over repetitions, seconds; speedups are reference / fast on the same frame.
@@ -68,13 +69,13 @@ def run(quick: bool = False) -> dict:
     reps = 3 if quick else 15
     ref_reps = 1 if quick else 3
 
-    def fwd(cam, backend):
+    def fwd(cam, backend, depth_mode="surface"):
         with torch.no_grad():
-            return rasterize(g, cam, T, backend=backend)
+            return rasterize(g, cam, T, backend=backend, depth_mode=depth_mode)
 
-    def fwd_bwd(cam, backend):
+    def fwd_bwd(cam, backend, depth_mode="surface"):
         xi = torch.zeros(6, requires_grad=True)
-        rgb, depth, alpha, _ = rasterize(g, cam, T, backend=backend, pose_delta=xi)
+        rgb, depth, alpha, _ = rasterize(g, cam, T, backend=backend, pose_delta=xi, depth_mode=depth_mode)
         loss = rgb.sum() + depth.sum() + alpha.sum()
         loss.backward()
         return xi.grad
@@ -96,7 +97,13 @@ def run(quick: bool = False) -> dict:
         "forward_320x240_s": _median_time(lambda: fwd(cam_s, "numba"), reps),
         "forward_backward_pose_320x240_s": _median_time(lambda: fwd_bwd(cam_s, "numba"), reps),
         "forward_640x480_s": _median_time(lambda: fwd(cam_l, "numba"), reps),
+        # the classic centre depth (no per-pixel surface depth), same kernels: what the surface depth costs
+        "forward_320x240_centre_depth_s": _median_time(lambda: fwd(cam_s, "numba", "centre"), reps),
+        "forward_backward_pose_320x240_centre_depth_s": _median_time(lambda: fwd_bwd(cam_s, "numba", "centre"), reps),
     }
+    res["surface_vs_centre_forward"] = res["forward_320x240_s"] / res["forward_320x240_centre_depth_s"]
+    res["surface_vs_centre_forward_backward"] = (res["forward_backward_pose_320x240_s"]
+                                                 / res["forward_backward_pose_320x240_centre_depth_s"])
     res["reference_reps"] = ref_reps
     res["reference_forward_320x240_s"] = _median_time(lambda: fwd(cam_s, "torch"), ref_reps)
     res["reference_forward_backward_pose_320x240_s"] = _median_time(lambda: fwd_bwd(cam_s, "torch"), ref_reps)

@@ -35,7 +35,7 @@ def test_depth_rendered_at_held_out_poses(kitchen, kitchen_map):
     from iglnav_geo.render import rasterize
 
     g = kitchen_map.gaussians()
-    errs = []
+    errs, errs_centre = [], []
     for i in (3, 93, 183, 273):  # never integrated
         f = kitchen[i]
         cam = f.camera.scaled(0.5)
@@ -47,7 +47,11 @@ def test_depth_rendered_at_held_out_poses(kitchen, kitchen_map):
         e = np.abs(depth[ok] - real[ok])
         errs.append(float(np.median(e)))
         assert np.median(e) <= 0.03, f"frame {i}: median depth error {np.median(e):.4f} m"
+        _, depth_c, _, _ = rasterize(g, cam, f.T_world_cam, depth_mode="centre")
+        errs_centre.append(float(np.median(np.abs(depth_c.numpy()[ok] - real[ok]))))
+    print("median depth error (m), surface:", np.round(errs, 4), "centre:", np.round(errs_centre, 4))
     assert np.mean(errs) < 0.03
+    assert np.mean(errs) <= np.mean(errs_centre)   # the surface depth is the better one on real data too
 
 
 def test_gravity_alignment_on_7scenes(kitchen, kitchen_map):

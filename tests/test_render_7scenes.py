@@ -55,8 +55,8 @@ def test_7scenes_render_and_pose_refinement():
     if os.environ.get("IGLNAV_TEST_REPORT"):
         with open(os.environ["IGLNAV_TEST_REPORT"], "w") as fh:
             json.dump(report, fh, indent=1)
-    assert np.median([r["psnr_db"] for r in report]) > 16.0        # measured 17.5-18.1 dB on frames 2, 152, 272
-    assert np.median([r["median_depth_err_m"] for r in report]) < 0.015   # measured 8-10 mm
+    assert np.median([r["psnr_db"] for r in report]) > 16.0        # measured 17.3-18.6 dB
+    assert np.median([r["median_depth_err_m"] for r in report]) < 0.015   # measured 6.7-15.3 mm, median 8.8 mm
     # the basin: from 10 cm / 5 deg the refinement lands where it lands from the true pose (measured: the same pose
     # to 0.06 mm / 0.003 deg on all 10 with the default stages: ICP, which then ends the refinement)
     basin = [r["to_from_true_t_m"] <= 0.002 and r["to_from_true_r_deg"] <= 0.1 for r in report]
@@ -66,11 +66,13 @@ def test_7scenes_render_and_pose_refinement():
     assert np.median([r["final_t_m"] for r in report]) < 0.015, report
     assert np.median([r["final_r_deg"] for r in report]) < 0.5, report
     # the target: <= 1 cm / 0.5 deg on 8 of 10. NOT MET (4 of 10 on the last run), and not a convergence
-    # problem: the minimum the refinement finds from the true pose itself is as far off ("from_true_*"), and even
-    # the frames IN the map, registered from their own ground-truth pose, sit 0.4-1.3 cm / 0.2-0.5 deg off the fused
-    # map (KinectFusion ground truth vs. the TSDF of 60 frames; its drift over 300 frames averages in). With a map
-    # of only the 7 map frames around each held-out frame, the same refinement reaches it: see the test below.
-    # Reported as an expected failure.
+    # problem: the minimum the refinement finds from the true pose itself is as far off ("from_true_*"). The
+    # ground-truth poses disagree with each other by about 1 cm across the 300 frames
+    # (test_7scenes_ground_truth_is_inconsistent_across_the_sequence below), so no single map of all of them fits
+    # every one to 1 cm. Where the poses are consistent the target is met: local maps here (9 of 10, below), and
+    # exact poses on the Replica scan through the renderer alone (10 of 10, tests/test_render_replica.py). The
+    # renderer-only descent (no ICP) on this whole map, measured with the surface depth: 1.1-2.1 cm on the first
+    # 4 poses, no better than ICP. Reported as an expected failure.
     ok = [r["final_t_m"] <= 0.01 and r["final_r_deg"] <= 0.5 for r in report]
     if sum(ok) < 8:
         pytest.xfail(f"pose refinement reached 1 cm / 0.5 deg on {sum(ok)} of 10 poses (target 8); its minimum "

@@ -75,6 +75,8 @@ def test_render_cli_bad_input_is_one_line(tmp_path, rng, capsys):
         (base[:-1] + [str(tmp_path / "x.tiff")], "--out"),
         (base + ["--background", "1,2"], "--background"),
         (base + ["--backend", "vulkan"], "backend"),
+        (base + ["--depth-mode", "mean"], "depth mode"),
+        (base + ["--backend", "gsplat"], "gsplat"),
     ]
     for args, needle in cases:
         rc = main(args)

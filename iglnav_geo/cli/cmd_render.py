@@ -18,6 +18,9 @@ def render(
     depth_out: Optional[str] = typer.Option(None, "--depth-out",
                                             help="16-bit depth PNG in mm (default: OUT's stem + '_depth.png')"),
     backend: str = typer.Option("auto", "--backend", help="auto | numba | torch (slow reference) | gsplat (CUDA)"),
+    depth_mode: str = typer.Option("surface", "--depth-mode",
+                                   help="surface (ray-Gaussian depth, default) | centre (each Gaussian's centre "
+                                        "depth, classic 3DGS; what gsplat renders)"),
     background: str = typer.Option("0,0,0", "--background", help="background colour r,g,b in [0, 1]"),
     min_alpha: float = typer.Option(0.5, "--min-alpha",
                                     help="depth is written as 0 (invalid) where the map's coverage is below this"),
@@ -71,7 +74,7 @@ def render(
     t0 = time.perf_counter()
     with torch.no_grad():
         rgb, depth, alpha, meta = rasterize(g.to_torch(), cam, torch.as_tensor(T, dtype=torch.float32),
-                                            backend=backend, background=bg)
+                                            backend=backend, background=bg, depth_mode=depth_mode)
     dt = time.perf_counter() - t0
     rgb8 = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     a = alpha.numpy()
@@ -81,7 +84,8 @@ def render(
     valid = d > 0
     res = {
         "image": str(out_p), "depth_image": str(dep_p), "depth_scale": 1000.0, "map": str(ply),
-        "camera": cam.to_dict(), "T_world_cam": T.tolist(), "backend": meta["backend"], "n_gaussians": len(g),
+        "camera": cam.to_dict(), "T_world_cam": T.tolist(), "backend": meta["backend"], "depth_mode": depth_mode,
+        "n_gaussians": len(g),
         "n_visible": meta["n_visible"], "coverage": float((a >= min_alpha).mean()),
         "depth_range_m": [float(d[valid].min()), float(d[valid].max())] if valid.any() else None,
         "render_s": dt,
