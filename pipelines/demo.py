@@ -102,8 +102,10 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
     gc = episode.goal_camera
     goal_rgb, goal_depth = render_rgbd(sim.scene, gc.camera, gc.T_world_cam, sim.protocol.max_depth_m)
     with torch.inference_mode():
-        rgb, depth, alpha, _ = rasterize(gmap.gaussians().to_torch(), gc.camera,
-                                         torch.as_tensor(gc.T_world_cam, dtype=torch.float32))
+        g = gmap.gaussians().to_torch()
+        T = torch.as_tensor(gc.T_world_cam, dtype=torch.float32)
+        rgb, depth, alpha, _ = rasterize(g, gc.camera, T)
+        depth_centre = rasterize(g, gc.camera, T, depth_mode="centre")[1].numpy()   # classic 3DGS, for comparison
     rgb = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     depth, alpha = depth.numpy(), alpha.numpy()
     write_png(outp / "goal_from_map.png", np.concatenate([goal_rgb, rgb], axis=1))
@@ -112,8 +114,9 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
         mse = float(np.mean((rgb[covered].astype(np.float64) - goal_rgb[covered]) ** 2))
         psnr = float(10 * np.log10(255.0 ** 2 / max(mse, 1e-12)))
         depth_err = float(np.median(np.abs(depth[covered] - goal_depth[covered])))
+        depth_err_c = float(np.median(np.abs(depth_centre[covered] - goal_depth[covered])))
     else:
-        psnr, depth_err = None, None
+        psnr, depth_err, depth_err_c = None, None, None
     return {"frames_integrated": len(states), "gaussians": len(gmap), "map": str(files["map"]),
             "goal_view_coverage": float(covered.mean()), "goal_view_psnr_db": psnr,
-            "goal_view_median_depth_error_m": depth_err}
+            "goal_view_median_depth_error_m": depth_err, "goal_view_median_depth_error_centre_depth_m": depth_err_c}

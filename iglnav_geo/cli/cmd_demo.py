@@ -43,6 +43,8 @@ def demo(
     m = res["results"]["mapping"]
     psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
     derr = "n/a" if m["goal_view_median_depth_error_m"] is None else f"{100 * m['goal_view_median_depth_error_m']:.1f} cm"
+    if m.get("goal_view_median_depth_error_centre_depth_m") is not None:
+        derr += f" ({100 * m['goal_view_median_depth_error_centre_depth_m']:.1f} cm with the centre depth)"
     echo(f"  map: {m['frames_integrated']} views -> {m['gaussians']} Gaussians; goal view rendered from the map: "
          f"coverage {100 * m['goal_view_coverage']:.0f}%, PSNR {psnr}, median depth error {derr}")
     echo(f"  wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s")
