@@ -99,6 +99,15 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
 
         return rasterize_gsplat(g, camera, T, background=background, near=near, far=far, pose_delta=pose_delta,
                                 colors=colors, eps2d=eps2d)
+    if dev.type != "cpu":  # the CPU kernels on GPU tensors: render on the CPU, results (and gradients) move back
+        def cpu(t):
+            return None if t is None else t.to("cpu")
+
+        rgb, depth, alpha, meta = rasterize(
+            type(g)(**{k: cpu(v) for k, v in vars(g).items()}), camera, T.cpu(), backend=be, background=background,
+            near=near, far=far, pose_delta=cpu(pose_delta), colors=cpu(colors), eps2d=eps2d, frozen=frozen,
+            depth_mode=depth_mode)
+        return rgb.to(dev), depth.to(dev), alpha.to(dev), meta
 
     if frozen is not None:
         be = "torch"
