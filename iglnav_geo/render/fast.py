@@ -316,6 +316,40 @@ def composite_numba(means2d, conics, colors, opacities, depths, radii, offsets, 
 
 
 # ---------------------------------------------------------------------------------------------------- projection
+@njit(cache=True, fastmath=True, inline="always")
+def _rc_col(Rcw, R, j):
+    """Column j of Rc = Rcw R: the Gaussian's j-th axis in the camera frame."""
+    return (Rcw[0, 0] * R[0, j] + Rcw[0, 1] * R[1, j] + Rcw[0, 2] * R[2, j],
+            Rcw[1, 0] * R[0, j] + Rcw[1, 1] * R[1, j] + Rcw[1, 2] * R[2, j],
+            Rcw[2, 0] * R[0, j] + Rcw[2, 1] * R[1, j] + Rcw[2, 2] * R[2, j])
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _surface_slope(Rcw, R, s0, s1, s2, x, y, z, fx, fy):
+    """Uncapped screen slopes of the surface depth (:func:`iglnav_geo.render.project.depth_slopes`) of a Gaussian
+    with axes Rcw R, scales (s0, s1, s2), centre p = (x, y, z) in the camera: l = Rc^T p, u = l / |s|,
+    w = A p = Rc (u / |s|), q = |u|^2, slope = -z^2 (w_x / fx, w_y / fy) / q. Returns (sx, sy, w_x, w_y, q, max |s|).
+    """
+    w0, w1, q, smax = 0.0, 0.0, 0.0, 0.0
+    for j in range(3):
+        rc0, rc1, rc2 = _rc_col(Rcw, R, j)
+        sa = abs(s0 if j == 0 else (s1 if j == 1 else s2))
+        smax = max(smax, sa)
+        inv = 1.0 / max(sa, 1e-9)
+        uj = (rc0 * x + rc1 * y + rc2 * z) * inv
+        q += uj * uj
+        w0 += rc0 * uj * inv
+        w1 += rc1 * uj * inv
+    q = max(q, 1e-30)
+    return -z * z * w0 / q / fx, -z * z * w1 / q / fy, w0, w1, q, smax
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _slope_reach(sx, sy, a, b, c):
+    """Depth change across one sigma of the screen covariance [[a, b], [b, c]] along the slope (capped at max |s|)."""
+    return math.sqrt(max(a * sx * sx + 2 * b * sx * sy + c * sy * sy, 1e-30))
+
+
 @njit(parallel=True, cache=True, fastmath=True)
 def _project_fwd(means, quats, scales, opac, Rcw, tcw, cam, near, far, eps2d, surface, out, valid):
     """Per Gaussian (the maths of :func:`iglnav_geo.render.project.project_gaussians`): out (N, 9) =
@@ -386,25 +420,9 @@ def _project_fwd(means, quats, scales, opac, Rcw, tcw, cam, near, far, eps2d, su
         out[i, 7] = 0.0
         out[i, 8] = 0.0
         if surface:
-            w0, w1, q, smax = 0.0, 0.0, 0.0, 0.0
-            for j in range(3):
-                rc0 = Rcw[0, 0] * R[0, j] + Rcw[0, 1] * R[1, j] + Rcw[0, 2] * R[2, j]
-                rc1 = Rcw[1, 0] * R[0, j] + Rcw[1, 1] * R[1, j] + Rcw[1, 2] * R[2, j]
-                rc2 = Rcw[2, 0] * R[0, j] + Rcw[2, 1] * R[1, j] + Rcw[2, 2] * R[2, j]
-                sa = abs(scales[i, j])
-                smax = max(smax, sa)
-                inv = 1.0 / max(sa, 1e-9)
-                uj = (rc0 * x + rc1 * y + rc2 * z) * inv
-                q += uj * uj
-                w0 += rc0 * uj * inv
-                w1 += rc1 * uj * inv
-            q = max(q, 1e-30)
-            sx = -z * z * w0 / q / fx
-            sy = -z * z * w1 / q / fy
-            reach = math.sqrt(max(a * sx * sx + 2 * b * sx * sy + c * sy * sy, 1e-30))
-            f = 1.0
-            if reach > smax:
-                f = smax / reach
+            sx, sy, _, _, _, smax = _surface_slope(Rcw, R, scales[i, 0], scales[i, 1], scales[i, 2], x, y, z, fx, fy)
+            reach = _slope_reach(sx, sy, a, b, c)
+            f = smax / reach if reach > smax else 1.0
             out[i, 7] = sx * f
             out[i, 8] = sy * f
         valid[i] = True
@@ -470,41 +488,17 @@ def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, 
         ga = (-gA * c * c + gB * b * c - gC * b * b) / d2
         gb = (2 * gA * b * c - gB * (det + 2 * b * b) + 2 * gC * a * b) / d2
         gc = (-gA * b * b + gB * a * b - gC * a * a) / d2
-        # the surface-depth slopes (project.depth_slopes): l = Rc^T p, u = l / |s|, w = Rc (u / |s|), q = |u|^2,
-        # raw slope = -z^2 (w_x / fx, w_y / fy) / q, then capped: f = smax / D where D = sqrt(sl^T Sigma_2d sl) > smax
+        # the surface-depth slopes (_surface_slope), then the cap: eff = smax sl / D where D = _slope_reach > smax
         gRc = np.zeros((3, 3))
         gsl = np.zeros(3)
         gp_sl = np.zeros(3)
         G0 = g2d[n, 6]
         G1 = g2d[n, 7]
         if G0 != 0.0 or G1 != 0.0:
-            Rc = np.empty((3, 3))
-            for r in range(3):
-                for j in range(3):
-                    Rc[r, j] = Rcw[r, 0] * R[0, j] + Rcw[r, 1] * R[1, j] + Rcw[r, 2] * R[2, j]
-            inv = np.empty(3)
-            uu = np.empty(3)
-            ll = np.empty(3)
-            q = 0.0
-            jmax = 0
-            for j in range(3):
-                inv[j] = 1.0 / max(abs(scales[i, j]), 1e-9)
-                ll[j] = Rc[0, j] * x + Rc[1, j] * y + Rc[2, j] * z
-                uu[j] = ll[j] * inv[j]
-                q += uu[j] * uu[j]
-                if abs(scales[i, j]) > abs(scales[i, jmax]):
-                    jmax = j
-            q = max(q, 1e-30)
-            smax = abs(scales[i, jmax])
-            w = np.empty(3)
-            for r in range(3):
-                w[r] = Rc[r, 0] * uu[0] * inv[0] + Rc[r, 1] * uu[1] * inv[1] + Rc[r, 2] * uu[2] * inv[2]
-            z2 = z * z
-            sx = -z2 * w[0] / q / fx
-            sy = -z2 * w[1] / q / fy
-            D2 = a * sx * sx + 2 * b * sx * sy + c * sy * sy
-            D = math.sqrt(max(D2, 1e-30))
-            if D > smax:   # eff = smax sl / D
+            sx, sy, w0, w1, q, smax = _surface_slope(Rcw, R, scales[i, 0], scales[i, 1], scales[i, 2], x, y, z,
+                                                     fx, fy)
+            D = _slope_reach(sx, sy, a, b, c)
+            if D > smax:
                 sg = sx * G0 + sy * G1
                 h0 = a * sx + b * sy     # (Sigma_2d sl)
                 h1 = b * sx + c * sy
@@ -521,25 +515,33 @@ def _project_bwd(ids, means, quats, scales, Rcw, tcw, cam, eps2d, g2d, g_means, 
                     if abs(scales[i, j]) == smax:
                         gsl[j] += sg / D / nt * (1.0 if scales[i, j] > 0 else -1.0)
                 G0, G1 = smax * (G0 / D - h0 * sg / D3), smax * (G1 / D - h1 * sg / D3)
+            z2 = z * z
             Gx = G0 / fx
             Gy = G1 / fy
             gw0 = -z2 / q * Gx
             gw1 = -z2 / q * Gy
-            e = Gx * w[0] + Gy * w[1]
+            e = Gx * w0 + Gy * w1
             gq = z2 / (q * q) * e
             gp_sl[2] += -2.0 * z / q * e
             for j in range(3):
-                gwl = Rc[0, j] * gw0 + Rc[1, j] * gw1
-                gRc[0, j] += gw0 * uu[j] * inv[j]
-                gRc[1, j] += gw1 * uu[j] * inv[j]
-                g_uj = 2.0 * uu[j] * gq + gwl * inv[j]
-                g_inv = gwl * uu[j] + g_uj * ll[j]
-                gl = g_uj * inv[j]
+                rc0, rc1, rc2 = _rc_col(Rcw, R, j)
+                inv = 1.0 / max(abs(scales[i, j]), 1e-9)
+                lj = rc0 * x + rc1 * y + rc2 * z
+                uj = lj * inv
+                gwl = rc0 * gw0 + rc1 * gw1
+                gRc[0, j] += gw0 * uj * inv
+                gRc[1, j] += gw1 * uj * inv
+                g_uj = 2.0 * uj * gq + gwl * inv
+                g_inv = gwl * uj + g_uj * lj
+                gl = g_uj * inv
                 if abs(scales[i, j]) > 1e-9:
-                    gsl[j] += -g_inv * inv[j] * inv[j] * (1.0 if scales[i, j] > 0 else -1.0)
-                for r in range(3):
-                    gp_sl[r] += Rc[r, j] * gl
-                    gRc[r, j] += p[r] * gl
+                    gsl[j] += -g_inv * inv * inv * (1.0 if scales[i, j] > 0 else -1.0)
+                gp_sl[0] += rc0 * gl
+                gp_sl[1] += rc1 * gl
+                gp_sl[2] += rc2 * gl
+                gRc[0, j] += x * gl
+                gRc[1, j] += y * gl
+                gRc[2, j] += z * gl
         g_zinv = 0.0
         g_tx = 0.0
         g_ty = 0.0
