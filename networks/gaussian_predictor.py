@@ -165,9 +165,24 @@ class GaussianPredictor(nn.Module):
     # ------------------------------------------------------------------ weights
     @classmethod
     def load(cls, path: Union[str, Path]) -> "GaussianPredictor":
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
-        model = cls(PredictorConfig.from_dict(ckpt["config"]))
-        model.load_state_dict(ckpt["state_dict"])
+        from iglnav_geo.errors import DataError
+
+        expected = "a .pt weights file written by iglnav train gaussians"
+        try:
+            ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
+        except Exception as e:  # torch raises ValueError, RuntimeError, UnpicklingError, EOFError... on non-weights
+            raise DataError(f"not a torch weights file ({type(e).__name__}: {str(e).splitlines()[0][:80]})",
+                            str(path), expected) from None
+        if not isinstance(ckpt, dict) or not {"config", "state_dict"} <= set(ckpt):
+            keys = sorted(ckpt)[:5] if isinstance(ckpt, dict) else type(ckpt).__name__
+            raise DataError(f"weights file holds {keys}, not a predictor checkpoint", str(path),
+                            expected + " (keys 'config' and 'state_dict')")
+        try:
+            model = cls(PredictorConfig.from_dict(ckpt["config"]))
+            model.load_state_dict(ckpt["state_dict"])
+        except (TypeError, ValueError, RuntimeError, KeyError) as e:
+            raise DataError(f"weights do not fit the Gaussian predictor ({str(e).splitlines()[0][:80]})",
+                            str(path), expected) from None
         model.trained = True
         model.meta = ckpt.get("meta", {})
         return model.eval()

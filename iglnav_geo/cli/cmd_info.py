@@ -16,17 +16,24 @@ def info(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     check: bool = typer.Option(False, "--check", help="read and validate every frame (not only the first)"),
     max_depth: float = typer.Option(20.0, "--max-depth", help="depth beyond this (metres) counts as invalid"),
+    camera_json: Optional[str] = typer.Option(None, "--camera-json",
+                                              help="also write the dataset's camera as a CAMERA JSON file "
+                                                   "(for render --camera, localize --goal-camera)"),
 ) -> None:
     """Describe an RGB-D dataset: format, frames, camera, poses. Reads the first frame (all with --check).
 
-    Example: iglnav info ../shared/data/7scenes-redkitchen --json
+    Frame numbers are the dataset's own (file numbers); numbers with no frame are listed as gaps.
+
+    Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json runs/cam.json
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
     from iglnav_geo.data import open_dataset
     from iglnav_geo.errors import ConfigError, DataError
 
     if not max_depth > 0:
         raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
+    if camera_json is not None:
+        check_out_file(camera_json, "--camera-json", (".json",))
     ds = open_dataset(data, format=format, max_depth=max_depth)
     if len(ds) == 0:
         raise DataError("dataset has no frames", data, "at least one frame")
@@ -41,6 +48,9 @@ def info(
         "depth_range": [float(first.depth[valid].min()), float(first.depth[valid].max())] if valid.any() else None,
     }
     d["checked_frames"] = checked
+    if camera_json is not None:
+        ds.camera.to_json(camera_json)
+        d["camera_json"] = camera_json
     if ds.has_poses:
         P = ds.poses()
         steps = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) if len(P) > 1 else np.zeros(0)
@@ -57,6 +67,15 @@ def info(
          + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {ds.depth_scale:g}/m; world: {d['world']}")
     fr = d["first_frame"]
     rng = fr["depth_range"]
-    echo(f"frame 0: {100 * fr['valid_depth_fraction']:.1f}% valid depth"
-         + (f", {rng[0]:.2f}..{rng[1]:.2f} m" if rng else "") + f"; checked {checked} frame(s)")
+    echo(f"First frame: {100 * fr['valid_depth_fraction']:.1f}% valid depth"
+         + (f", {rng[0]:.2f}..{rng[1]:.2f} m" if rng else "") + f"; checked {checked} frame(s).")
+    fn = d["frame_numbers"]
+    if d["gaps"]:
+        runs = ", ".join(f"{a}" if a == b else f"{a}..{b}" for a, b in d["gaps"][:8])
+        more = f" and {len(d['gaps']) - 8} more" if len(d["gaps"]) > 8 else ""
+        absent = sum(b - a + 1 for a, b in d["gaps"])
+        echo(f"Frame numbers run {fn[0]}..{fn[1]} with {absent} absent (gaps: {runs}{more}); --frames selects by "
+             "these numbers, so a gap selects nothing.")
+    if camera_json is not None:
+        echo(f"Wrote the camera to {camera_json}.")
 

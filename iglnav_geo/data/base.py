@@ -109,6 +109,32 @@ class Dataset:
     def indices(self) -> np.ndarray:
         return np.array([r.index for r in self._records], dtype=np.int64)
 
+    def frame_numbers(self) -> np.ndarray:
+        """``(N,)`` the dataset's own frame numbers: the file numbers where the reader records them
+        (``meta["frame_id"]``) and they are unique, else the positions (:meth:`indices`)."""
+        ids = [r.meta.get("frame_id") for r in self._records]
+        if ids and all(isinstance(i, (int, np.integer)) for i in ids) and len(set(ids)) == len(ids):
+            return np.array(ids, dtype=np.int64)
+        return self.indices()
+
+    def by_number(self, sl: slice) -> "Dataset":
+        """The frames whose own number (:meth:`frame_numbers`) is in ``range(start, stop, step)``: a number with no
+        frame (a gap) selects nothing, the next frame never takes its place. Negative bounds count positions from
+        the end, as in Python."""
+        if any(v is not None and v < 0 for v in (sl.start, sl.stop)):
+            return self[sl]
+        nums = self.frame_numbers()
+        start, step = sl.start or 0, sl.step or 1
+        keep = (nums >= start) & ((nums - start) % step == 0)
+        if sl.stop is not None:
+            keep &= nums < sl.stop
+        return self.select(np.flatnonzero(keep))
+
+    def gaps(self) -> list[list[int]]:
+        """``[[first, last], ...]`` runs of frame numbers absent between the first and the last frame."""
+        nums = np.unique(self.frame_numbers())
+        return [[int(a) + 1, int(b) - 1] for a, b in zip(nums[:-1], nums[1:]) if b - a > 1]
+
     # ------------------------------------------------------------------ frames
     def load(self, rec: FrameRecord) -> RGBDFrame:
         from iglnav_geo.data.images import read_color, read_depth
@@ -151,6 +177,10 @@ class Dataset:
             "timestamps": [float(ts.min()), float(ts.max())] if ts.size else None,
             "world": self.meta.get("world", "dataset"),
         }
+        nums = self.frame_numbers()
+        if nums.size:
+            d["frame_numbers"] = [int(nums.min()), int(nums.max())]
+            d["gaps"] = self.gaps()
         for k in ("intrinsics", "notes"):
             if k in self.meta:
                 d[k] = self.meta[k]

@@ -28,6 +28,7 @@ NAME = "replica"
 EXPECTS = "results/frameXXXXXX.jpg + results/depthXXXXXX.png (/6553.5) + traj.txt [+ cam_params.json]"
 DEFAULT_PARAMS = {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5, "scale": 6553.5}
 _DEPTH_RE = re.compile(r"^depth(\d+)\.png$")
+_COLOR_RE = re.compile(r"^frame(\d+)\.(?:jpg|png)$")
 
 
 def _is_scene(p: Path) -> bool:
@@ -82,6 +83,11 @@ def open(path: Path, max_depth: Optional[float] = DEFAULT_MAX_DEPTH, fps: float 
     traj = read_flat_matrices(scene / "traj.txt")
     res = scene / "results"
     frames = sorted((int(m.group(1)), f) for f in res.iterdir() if (m := _DEPTH_RE.match(f.name)))
+    have = {num for num, _ in frames}
+    for f in sorted(res.iterdir()):  # a colour image without its depth image is an error, never skipped
+        m = _COLOR_RE.match(f.name)
+        if m and int(m.group(1)) not in have:
+            raise DataError("depth image not found", str(res / f"depth{m.group(1)}.png"), f"a depth image for {f.name}")
     records = []
     for num, dfile in frames:
         cfile = first_existing(res / f"frame{num:06d}.jpg", res / f"frame{num:06d}.png")

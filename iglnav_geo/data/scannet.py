@@ -49,6 +49,10 @@ def open(path: Path, max_depth: Optional[float] = DEFAULT_MAX_DEPTH, fps: float 
         raise DataError("intrinsics not found", str(path / "intrinsic" / "intrinsic_depth.txt"),
                         "a 4x4 depth intrinsic matrix")
     has_pose_dir = (path / "pose").is_dir()
+    if set(color) - set(depth):  # a colour image without its depth image is an error, never skipped
+        num = min(set(color) - set(depth))
+        raise DataError("depth image not found", str(path / "depth" / f"{num}.png"),
+                        f"a depth image for {color[num].relative_to(path)}")
     records, dropped = [], 0
     for num in sorted(depth):
         if num not in color:

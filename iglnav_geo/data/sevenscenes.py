@@ -8,7 +8,9 @@ fx = fy = 585, cx = 320, cy = 240 are used (``frame.meta["intrinsics"] == "defau
 World: when ``gravity-direction.txt`` (the gravity vector in the dataset world) is present the world is rotated so
 that gravity is -z (``gravity_align=True``), otherwise the dataset's world is kept (``ds.meta["world"]``).
 Timestamps: frame number / ``fps`` (30 Hz Kinect); successive ``seq-NN`` folders are offset to keep time increasing.
-Frame ``index`` is the position in the whole dataset; the file number is ``frame.meta["frame_id"]``.
+Frame ``index`` is the position in the whole dataset; the file number is ``frame.meta["frame_id"]`` (what
+:meth:`Dataset.by_number` and ``--frames`` select by; absent numbers are gaps that ``iglnav info`` lists). A
+frame whose colour image or pose file exists without its depth image is an error, never skipped.
 Known: 7-Scenes colour and depth are not registered to each other (a few pixels off); the poses and the
 intrinsics are the depth camera's.
 """
@@ -29,6 +31,7 @@ NAME = "7scenes"
 EXPECTS = "frame-XXXXXX.color.png|jpg + .depth.png (mm) [+ .pose.txt, camera-intrinsics.txt], or seq-NN/ folders"
 DEFAULT_K = np.array([[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]])
 _DEPTH_RE = re.compile(r"^frame-(\d+)\.depth\.png$")
+_OTHER_RE = re.compile(r"^frame-(\d+)\.(?:color\.png|color\.jpg|pose\.txt)$")
 
 
 def _frame_dirs(path: Path) -> list[Path]:
@@ -53,6 +56,12 @@ def open(path: Path, max_depth: Optional[float] = DEFAULT_MAX_DEPTH, gravity_ali
     t_offset = 0.0
     for d in dirs:
         frames = sorted((int(m.group(1)), p) for p in d.iterdir() if (m := _DEPTH_RE.match(p.name)))
+        have = {num for num, _ in frames}
+        for p in sorted(d.iterdir()):  # a colour image or pose without its depth image: never skipped silently
+            m = _OTHER_RE.match(p.name)
+            if m and int(m.group(1)) not in have:
+                raise DataError("depth image not found", str(d / f"frame-{m.group(1)}.depth.png"),
+                                f"a depth image for {p.name} (or remove the frame's other files)")
         t_last = t_offset
         for num, depth in frames:
             stem = depth.name[: -len(".depth.png")]
@@ -105,8 +114,12 @@ def _read_gravity(path: Path) -> np.ndarray:
         g = np.array([float(x) for x in path.read_text().split()], dtype=np.float64)
     except ValueError:
         raise DataError("gravity direction holds a non-number", str(path), "3 numbers") from None
-    if g.size != 3 or not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-9:
-        raise DataError(f"gravity direction has {g.size} values", str(path), "3 finite numbers, not all zero")
+    if g.size != 3:
+        raise DataError(f"gravity direction has {g.size} values", str(path), "3 numbers")
+    if not np.all(np.isfinite(g)):
+        raise DataError("gravity direction is not finite", str(path), "3 finite numbers")
+    if np.linalg.norm(g) < 1e-9:
+        raise DataError("gravity direction is all zero", str(path), "a non-zero vector (3 numbers)")
     return g
 
 

@@ -12,6 +12,10 @@ import numpy as np
 from iglnav_geo.errors import CameraError, DataError
 
 
+MAX_SIDE = 16384          # pixels: the largest width or height a camera file may give
+MAX_PIXELS = 40_000_000   # pixels in all (8K UHD is 33 Mpx); a render holds ~20 bytes per pixel of outputs alone
+
+
 @dataclass(frozen=True)
 class Camera:
     """Intrinsics ``(width, height, fx, fy, cx, cy)`` in pixels.
@@ -67,18 +71,36 @@ class Camera:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "camera") -> "Camera":
+        """A CAMERA object ``{"width", "height", "fx", "fy", "cx", "cy"}``: JSON numbers (a string such as
+        ``"585"`` is refused, the key named), each side at most :data:`MAX_SIDE` pixels and at most
+        :data:`MAX_PIXELS` pixels in all (a render allocates several float buffers per pixel)."""
         missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in d]
         if missing:
             raise CameraError(f"camera is missing {', '.join(missing)}", where,
                               'keys "width", "height", "fx", "fy", "cx", "cy"')
+        for k in ("width", "height", "fx", "fy", "cx", "cy"):
+            v = d[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise CameraError(f"camera {k} is {v!r} ({type(v).__name__})", f"{where} field '{k}'",
+                                  "a JSON number, not a string" if isinstance(v, str) else "a JSON number")
         try:
-            return cls(d["width"], d["height"], d["fx"], d["fy"], d["cx"], d["cy"])
+            cam = cls(d["width"], d["height"], d["fx"], d["fy"], d["cx"], d["cy"])
         except CameraError as e:
             raise CameraError(e.what, f"{where} {e.where}", e.expected) from None
+        for k in ("width", "height"):
+            if getattr(cam, k) > MAX_SIDE:
+                raise CameraError(f"camera {k} is {getattr(cam, k)} px", f"{where} field '{k}'",
+                                  f"at most {MAX_SIDE} px a side")
+        if cam.width * cam.height > MAX_PIXELS:
+            raise CameraError(f"camera is {cam.width}x{cam.height} = {cam.width * cam.height / 1e6:.0f} Mpx", where,
+                              f"at most {MAX_PIXELS / 1e6:.0f} Mpx (e.g. 8K UHD 7680x4320)")
+        return cam
 
     @classmethod
     def from_json(cls, path: Union[str, Path]) -> "Camera":
-        """Read the CLI's CAMERA file: ``{"width", "height", "fx", "fy", "cx", "cy"}``."""
+        """Read a camera file: the CLI's CAMERA JSON ``{"width", "height", "fx", "fy", "cx", "cy"}``, a Replica /
+        NICE-SLAM ``cam_params.json`` (``{"camera": {"w", "h", "fx", "fy", "cx", "cy", ...}}``) or an Open3D
+        ``PinholeCameraIntrinsic`` JSON (``{"width", "height", "intrinsic_matrix": [9, column-major]}``)."""
         path = Path(path)
         if not path.is_file():
             raise DataError("camera file not found", str(path), "a JSON file with width, height, fx, fy, cx, cy")
@@ -88,6 +110,19 @@ class Camera:
             raise DataError(f"camera file is not valid JSON ({e})", str(path), "a JSON object") from None
         if not isinstance(d, dict):
             raise DataError("camera file does not hold an object", str(path), "a JSON object")
+        if "intrinsic_matrix" in d:  # Open3D
+            m = d["intrinsic_matrix"]
+            if (not isinstance(m, list) or len(m) != 9
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in m)):
+                raise CameraError("intrinsic_matrix is not 9 numbers", f"{path} field 'intrinsic_matrix'",
+                                  "an Open3D camera JSON: 9 numbers, column-major")
+            K = np.array(m, dtype=np.float64).reshape(3, 3).T
+            d = {"width": d.get("width"), "height": d.get("height"), "fx": K[0, 0], "fy": K[1, 1],
+                 "cx": K[0, 2], "cy": K[1, 2]}
+        elif isinstance(d.get("camera"), dict) or {"w", "h"} <= set(d):  # Replica / NICE-SLAM cam_params.json
+            c = d["camera"] if isinstance(d.get("camera"), dict) else d
+            d = {"width": c.get("w"), "height": c.get("h"), **{k: c.get(k) for k in ("fx", "fy", "cx", "cy")}}
+            d = {k: v for k, v in d.items() if v is not None}
         return cls.from_dict(d, where=str(path))
 
     def to_dict(self) -> dict:
