@@ -1,8 +1,10 @@
 """Runner: map an RGB-D sequence into ``DIR/map.ply``, ``embedding.npz``, ``trajectory.txt``, ``summary.json``.
 
 Steps (kiss-icp style, the core object is :class:`iglnav_geo.gaussians.map.GaussianMap`):
-  open the dataset -> pick frames -> poses (ground truth or KISS-ICP) -> integrate frame by frame -> save the map,
-  the embedding, the trajectory, the resolved config and the summary.
+  open the dataset -> pick frames (by the dataset's own frame numbers) -> check a resumed map was made the same
+  way (voxel, stride, predictor, embedding, dataset) -> load the predictor -> poses (ground truth or KISS-ICP;
+  frames its tracking reports lost are skipped unless ``keep_lost``) -> integrate frame by frame -> save the map,
+  the embedding, the trajectory (a resumed map's frames, then the new ones), the resolved config and the summary.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ class MapSequenceConfig:
     poses: str = "gt"            # "gt" | "kiss-icp"
     format: Optional[str] = None  # dataset format override (auto-detected when None)
     resume: Optional[str] = None  # a map directory to continue from
+    keep_lost: bool = False      # fuse frames that odometry reports lost (default: skip them)
     map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
 
 
@@ -33,23 +36,102 @@ def peak_rss_mb() -> float:
 
 
 def select_frames(ds, frames: str):
+    """The frames whose own numbers ``START:STOP:STEP`` selects (a gap selects nothing; nothing shifts)."""
     from iglnav_geo.cli.common import parse_slice
 
-    sl = parse_slice(frames or None)
-    view = ds[sl]
+    view = ds.by_number(parse_slice(frames or None))
     if len(view) == 0:
-        raise ConfigError(f"frame range '{frames}' selects no frames of {len(ds)}", "--frames",
-                          f"a range inside 0:{len(ds)}")
+        nums = ds.frame_numbers()
+        raise ConfigError(f"frame range '{frames}' selects no frames", "--frames",
+                          f"frame numbers of the dataset ({len(ds)} frames, numbered {nums.min()}..{nums.max()}"
+                          + (f", gaps {ds.gaps()[:3]}" if ds.gaps() else "") + ")")
     return view
 
 
-def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
-    """``(N, 4, 4)`` camera-to-world poses of the selected frames, and (for odometry) its report: tracking health
-    (ok / degraded / lost frames and stretches - never silent), seconds per frame, ATE against ground truth if any."""
+# what a resumed map must share with the new frames: (config key path, what to call it)
+RESUME_KEYS = (("voxel_size", "voxel size (--voxel)"), ("stride", "stride (--stride)"),
+               ("weights", "predictor weights (--weights)"), ("embedding.cell_size", "embedding cell (--cell)"),
+               ("embedding.z_bin", "embedding height bin (--z-bin)"))
+
+
+def resume_settings(map_dir: Union[str, Path]) -> dict:
+    """What a saved map was made with: ``{"map": GaussianMapConfig dict, "data": path | None, "format": str |
+    None, "trajectory": path | None}``, from its ``config.json`` (written by :func:`run`) or, for maps saved by
+    :meth:`GaussianMap.save` alone, the config inside ``map_state.npz`` (the dataset is then unknown)."""
+    import json
+
+    d = Path(map_dir)
+    if not (d / "map.ply").is_file():
+        raise DataError("map to resume not found", str(d / "map.ply"), "a map folder written by iglnav map")
+    cfg_file, state_file = d / "config.json", d / "map_state.npz"
+    out = {"map": None, "data": None, "format": None, "source": None,
+           "trajectory": d / "trajectory.txt" if (d / "trajectory.txt").is_file() else None}
+    if cfg_file.is_file():
+        try:
+            c = json.loads(cfg_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DataError(f"resumed map's config is not JSON ({e})", str(cfg_file), "the config iglnav map wrote") \
+                from None
+        out.update(map=c.get("map"), data=c.get("data"), format=c.get("data_format"), source=str(cfg_file))
+    elif state_file.is_file():
+        with np.load(state_file) as z:
+            if "config" in z.files:
+                out.update(map=json.loads(str(z["config"])), source=str(state_file))
+    return out
+
+
+def _norm_weights(w) -> Optional[str]:
+    if w is None or str(w).lower() == "none":
+        return None
+    if w == "default":
+        from iglnav_geo.networks.gaussian_predictor import DEFAULT_WEIGHTS
+
+        return str(DEFAULT_WEIGHTS.resolve()) if DEFAULT_WEIGHTS.is_file() else None
+    return str(Path(w).resolve())
+
+
+def check_resume(saved: dict, data: Union[str, Path], ds, map_config: GaussianMapConfig) -> list[str]:
+    """Refuse to continue a map with frames it would not fuse consistently: another voxel size, stride, predictor,
+    embedding grid, dataset format or dataset folder (each names the mismatch). Returns what could not be
+    checked (a map without ``config.json`` does not say which dataset it came from)."""
+    unchecked = []
+    where = saved["source"] or "the resumed map"
+    old = saved["map"]
+    if old is None:
+        unchecked.append("map settings")
+    else:
+        new = map_config.to_dict()
+        for key, name in RESUME_KEYS:
+            a, b = old, new
+            for k in key.split("."):
+                a, b = (a or {}).get(k), (b or {}).get(k)
+            if key == "weights":
+                a, b = _norm_weights(a), _norm_weights(b)
+            same = (a == b) if not isinstance(a, float) else (b is not None and abs(a - float(b)) < 1e-9)
+            if not same:
+                raise ConfigError(f"the map to resume was made with {name} {a if a is not None else 'none'}, this run "
+                                  f"asks for {b if b is not None else 'none'}", where,
+                                  f"the same {name.split(' (')[0]} as the resumed map (or a new map)")
+    if saved["data"] is None:
+        unchecked.append("dataset")
+    else:
+        if saved["format"] is not None and saved["format"] != ds.format:
+            raise ConfigError(f"the map to resume was made from {saved['format']} data, this run reads {ds.format} "
+                              f"data ({data})", where, "frames of the same dataset as the resumed map")
+        if Path(saved["data"]).resolve() != Path(data).resolve():
+            raise ConfigError(f"the map to resume was made from {saved['data']}, this run reads {data}", where,
+                              "frames of the same dataset folder as the resumed map (its world frame)")
+    return unchecked
+
+
+def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict], np.ndarray]:
+    """``(N, 4, 4)`` camera-to-world poses of the selected frames, (for odometry) its report - tracking health
+    (ok / degraded / lost frames and stretches - never silent), seconds per frame, ATE against ground truth if any -
+    and the ``(N,)`` mask of frames tracking reports lost."""
     if method == "gt":
         if not view.has_poses:
             raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses kiss-icp")
-        return np.asarray(view.poses(), np.float64), None
+        return np.asarray(view.poses(), np.float64), None, np.zeros(len(view), bool)
     if method == "kiss-icp":
         try:
             from iglnav_geo.odometry import run_odometry
@@ -65,7 +147,7 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
             from iglnav_geo.odometry import ate_rmse
 
             report["ate_rmse_m"] = ate_rmse(poses, np.asarray(view.poses(), np.float64))
-        return poses, report
+        return poses, report, np.asarray(res.status) == "lost"
     raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt or kiss-icp")
 
 
@@ -83,28 +165,51 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         torch.set_num_threads(cfg.map.torch_threads)  # per-frame tensors are small: threads only add sync cost
     ds = open_dataset(data, format=cfg.format)
     view = select_frames(ds, cfg.frames)
-    poses, odometry = sequence_poses(view, cfg.poses)
+    saved = resume_settings(cfg.resume) if cfg.resume else None
+    unchecked = check_resume(saved, data, ds, cfg.map) if saved else []
     gmap = GaussianMap.load(cfg.resume, cfg.map) if cfg.resume else GaussianMap(cfg.map)
+    gaussians_before = len(gmap)
+    _ = gmap.predictor  # load the weights now: a bad file fails before any odometry or mapping
+    poses, odometry, lost = sequence_poses(view, cfg.poses)
+    skip = np.zeros_like(lost) if cfg.keep_lost else lost
+    keep = np.flatnonzero(~skip)
+    if len(keep) == 0:
+        raise DataError(f"odometry lost track on all {len(view)} selected frames", str(data),
+                        "frames that track (or --keep-lost to fuse them anyway)")
     frame_times = []
-    it = range(len(view))
+    it = keep
     if progress is not None:
-        it = progress(it, total=len(view), desc="mapping")
+        it = progress(it, total=len(keep), desc="mapping")
     for i in it:
-        frame = view[i]
+        frame = view[int(i)]
         frame.T_world_cam = poses[i]
         t0 = time.perf_counter()
         gmap.integrate(frame)
         frame_times.append(time.perf_counter() - t0)
     out = Path(out)
     paths = gmap.save(out)
-    write_tum_trajectory(out / "trajectory.txt", view.timestamps(), poses)
-    resolved = {"data": str(data), **asdict(cfg), "map": gmap.config.to_dict()}
+    ts_all, poses_all = view.timestamps()[keep], poses[keep]
+    if saved and saved["trajectory"] is not None:  # the resumed map's frames first, then the new ones
+        from iglnav_geo.data.poses import read_tum_trajectory
+
+        ts_old, poses_old = read_tum_trajectory(saved["trajectory"])
+        ts_all, poses_all = np.concatenate([ts_old, ts_all]), np.concatenate([poses_old, poses_all])
+    write_tum_trajectory(out / "trajectory.txt", ts_all, poses_all)
+    resolved = {"data": str(Path(data).resolve()), "data_format": ds.format, **asdict(cfg),
+                "map": gmap.config.to_dict()}
     atomic_write_json(out / "config.json", resolved)
     seconds = time.perf_counter() - t_start
     emb = gmap.embedding()
+    nums = view.frame_numbers()
     summary = {
-        "frames": len(view),
+        "frames": len(keep),
+        "frames_in_map": len(ts_all),
+        "skipped_lost": int(skip.sum()),
+        "skipped_lost_frames": [int(n) for n in nums[skip]],
         "gaussians": len(gmap),
+        "resumed_from": cfg.resume,
+        "gaussians_before": gaussians_before,
+        "resume_unchecked": unchecked,
         "seconds": seconds,
         "seconds_per_frame": float(np.mean(frame_times)),
         "median_integrate_seconds": float(np.median(frame_times)),

@@ -12,59 +12,120 @@ from iglnav_geo.cli.app import app
 def map_cmd(
     data: str = typer.Argument(..., help="dataset folder or file (any format `iglnav info` knows)"),
     out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, trajectory.txt, summary.json"),
-    frames: str = typer.Option("", "--frames", help="START:STOP:STEP frame range (default: all)"),
+    frames: str = typer.Option("", "--frames", help="START:STOP:STEP of the dataset's own frame numbers "
+                                                    "(default: all; a gap in the numbering selects nothing)"),
     poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses) or kiss-icp (odometry)"),
+    keep_lost: bool = typer.Option(False, "--keep-lost",
+                                   help="with --poses kiss-icp, also fuse frames its tracking reports lost "
+                                        "(default: skip them, and say how many)"),
     fmt: Optional[str] = typer.Option(None, "--format", help="dataset format (default: detected)"),
-    voxel: float = typer.Option(0.02, "--voxel", help="voxel size in metres (one Gaussian per voxel)"),
-    stride: int = typer.Option(4, "--stride", help="pixel subsampling: one Gaussian per STRIDE x STRIDE block"),
+    voxel: Optional[float] = typer.Option(None, "--voxel", help="voxel size in metres, one Gaussian per voxel "
+                                                                "(default 0.02, or the resumed map's)"),
+    stride: Optional[int] = typer.Option(None, "--stride", help="pixel subsampling: one Gaussian per STRIDE x "
+                                                                "STRIDE block (default 4, or the resumed map's)"),
     max_gaussians: int = typer.Option(1_000_000, "--max-gaussians", help="memory budget (live Gaussians)"),
-    weights: str = typer.Option("none", "--weights",
-                                help="predictor weights: 'none' (geometric initialisation), 'default' (the shipped "
-                                     "networks/weights/gaussian_predictor.pt) or a .pt file"),
+    weights: Optional[str] = typer.Option(None, "--weights",
+                                          help="predictor weights: 'none' (geometric initialisation, the default), "
+                                               "'default' (the shipped networks/weights/gaussian_predictor.pt) or "
+                                               "a .pt file (default: none, or the resumed map's)"),
     align: str = typer.Option("auto", "--align", help="gravity alignment of the embedding: auto or world"),
-    cell: float = typer.Option(0.10, "--cell", help="embedding pillar cell size in metres (X, Y)"),
-    z_bin: float = typer.Option(0.10, "--z-bin", help="embedding height bin in metres"),
-    resume: Optional[str] = typer.Option(None, "--resume", help="continue a saved map (its folder)"),
+    cell: Optional[float] = typer.Option(None, "--cell", help="embedding pillar cell size in metres (X, Y), "
+                                                              "default 0.10"),
+    z_bin: Optional[float] = typer.Option(None, "--z-bin", help="embedding height bin in metres, default 0.10"),
+    resume: Optional[str] = typer.Option(None, "--resume",
+                                         help="continue a saved map (its folder) with more frames of the same "
+                                              "dataset; other voxel, stride, weights or embedding settings are "
+                                              "refused"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Map an RGB-D sequence into a 3D Gaussian map (standard 3DGS PLY) and its pillar-grid embedding.
 
     Example: iglnav map ../shared/data/7scenes-redkitchen --frames 0:300:3 --out m
+
+    Example (continue it): iglnav map ../shared/data/7scenes-redkitchen --frames 150:300:3 --resume m --out m2
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.gaussians.embedding import PillarGridConfig
     from iglnav_geo.gaussians.map import GaussianMapConfig
-    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, run
+    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, resume_settings, run
 
     if poses not in ("gt", "kiss-icp"):
         raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt or kiss-icp")
-    mcfg = GaussianMapConfig(voxel_size=voxel, stride=stride, max_gaussians=max_gaussians,
-                             weights=None if weights.lower() == "none" else weights, align=align,
-                             embedding=PillarGridConfig(cell_size=cell, z_bin=z_bin)).validate()
-    cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, map=mcfg)
+    if keep_lost and poses != "kiss-icp":
+        raise ConfigError("--keep-lost applies to odometry only", "--keep-lost", "--poses kiss-icp")
+    for flag, v, ok, exp in (("--voxel", voxel, lambda x: x > 0, "a size > 0 metres"),
+                             ("--stride", stride, lambda x: x >= 1, "an integer >= 1"),
+                             ("--cell", cell, lambda x: x > 0, "a cell size > 0 metres"),
+                             ("--z-bin", z_bin, lambda x: x > 0, "a height bin > 0 metres"),
+                             ("--max-gaussians", max_gaussians, lambda x: x >= 1, "an integer >= 1")):
+        if v is not None and not ok(v):
+            raise ConfigError(f"{flag} is {v:g}", flag, exp)
+    if weights is not None and weights.lower() not in ("none", "default"):
+        from pathlib import Path
+
+        if not Path(weights).is_file():
+            raise ConfigError("weights file not found", f"--weights {weights}",
+                              "none, default, or a .pt file written by iglnav train gaussians")
+        weights = str(Path(weights).resolve())
+    check_out_dir(out, "--out")
+    base = GaussianMapConfig()
+    if resume:
+        saved = resume_settings(resume)["map"]
+        if saved:
+            base = GaussianMapConfig.from_dict(saved)
+    emb = base.embedding
+    mcfg = GaussianMapConfig(**{**base.to_dict(), "embedding": PillarGridConfig(
+        cell_size=emb.cell_size if cell is None else cell, z_bin=emb.z_bin if z_bin is None else z_bin)})
+    mcfg.voxel_size = mcfg.voxel_size if voxel is None else voxel
+    mcfg.stride = mcfg.stride if stride is None else stride
+    mcfg.weights = mcfg.weights if weights is None else (None if weights.lower() == "none" else weights)
+    mcfg.max_gaussians, mcfg.align = max_gaussians, align
+    cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, keep_lost=keep_lost,
+                            map=mcfg.validate())
     summary = run(data, out, cfg, progress=progress)
     if json_out:
         print_json(summary)
-    else:
-        echo(f"mapped {summary['frames']} frames into {summary['gaussians']} Gaussians in "
-             f"{summary['seconds']:.1f} s ({summary['median_integrate_seconds'] * 1000:.0f} ms/frame median, "
-             f"peak {summary['peak_rss_mb']:.0f} MB, {summary['predictor']} predictor)")
-        odo = summary.get("odometry")
-        if odo:
-            ate = f", ATE {100 * odo['ate_rmse_m']:.1f} cm vs ground truth" if "ate_rmse_m" in odo else ""
-            echo(f"odometry {odo['method']}: tracking {odo['tracking']} ({odo['ok']} ok, {odo['degraded']} degraded, "
-                 f"{odo['lost']} lost frames){ate}")
-        echo(f"wrote {out}/map.ply, embedding.npz {tuple(summary['embedding_shape'])}, trajectory.txt, summary.json")
+        return
+    resumed = (f" (resumed {resume}: {summary['gaussians_before']} Gaussians before, {summary['frames_in_map']} "
+               "frames in the map now)" if resume else "")
+    echo(f"Mapped {summary['frames']} frames into {summary['gaussians']} Gaussians{resumed} in "
+         f"{summary['seconds']:.1f} s ({summary['median_integrate_seconds'] * 1000:.0f} ms per frame median, "
+         f"peak memory {summary['peak_rss_mb']:.0f} MB, {summary['predictor']} predictor).")
+    odo = summary.get("odometry")
+    if odo:
+        ate = f"; ATE {100 * odo['ate_rmse_m']:.1f} cm against ground truth" if "ate_rmse_m" in odo else ""
+        echo(f"Odometry ({odo['method']}) tracked {odo['ok']} frames well, {odo['degraded']} degraded and lost "
+             f"{odo['lost']}{ate}.")
+    if summary["skipped_lost"]:
+        echo(f"Skipped {summary['skipped_lost']} frame(s) that odometry lost: "
+             f"{', '.join(map(str, summary['skipped_lost_frames'][:10]))} (--keep-lost fuses them).")
+    elif keep_lost and odo and odo["lost"]:
+        echo(f"Fused the {odo['lost']} lost frame(s) anyway (--keep-lost).")
+    if summary["resume_unchecked"]:
+        echo(f"Note: the resumed map does not record its {' and '.join(summary['resume_unchecked'])}, so they "
+             "were not checked against this run.")
+    echo(f"Wrote {out}/map.ply, embedding.npz (grid {' x '.join(map(str, summary['embedding_shape']))}), "
+         "trajectory.txt, config.json and summary.json.")
 
 
-train_app = typer.Typer(help="Train networks on simulator data.", no_args_is_help=True)
+train_app = typer.Typer(
+    help="Train networks on simulator data.\n\nExample: iglnav train gaussians --steps 2000 --minutes 50",
+    no_args_is_help=True)
 app.add_typer(train_app, name="train")
+
+
+def _default_weights_out() -> str:
+    import time
+
+    return f"runs/weights/gaussian_predictor-{time.strftime('%Y%m%d-%H%M%S')}.pt"
 
 
 @train_app.command("gaussians")
 def train_gaussians_cmd(
-    out: str = typer.Option("networks/weights/gaussian_predictor.pt", "--out", help="weights file to write"),
+    out: Optional[str] = typer.Option(None, "--out",
+                                      help="weights file to write (.pt; default: a new "
+                                           "runs/weights/gaussian_predictor-DATE-TIME.pt, never the shipped file)"),
     steps: int = typer.Option(2000, "--steps", help="optimisation steps (one simulated view triple each)"),
     minutes: float = typer.Option(50.0, "--minutes", help="stop after this many minutes"),
     scenes: str = typer.Option("101,102,103,104", "--scenes", help="builtin apartment seeds, comma separated"),
@@ -74,20 +135,25 @@ def train_gaussians_cmd(
 ) -> None:
     """Train the Gaussian predictor's residual heads on simulator sequences (rendering loss: L1 + SSIM + depth).
 
-    Example: iglnav train gaussians --steps 2000 --minutes 50 --out networks/weights/gaussian_predictor.pt
+    Example: iglnav train gaussians --steps 2000 --minutes 50 --out runs/weights/predictor.pt
+    (then: iglnav map DATA --weights runs/weights/predictor.pt --out m)
     """
     import sys
 
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.train_gaussians import TrainConfig, train
 
+    out = out or _default_weights_out()
+    check_out_file(out, "--out", (".pt", ".pth"))
     try:
         seeds = tuple(int(s) for s in scenes.split(",") if s.strip())
     except ValueError:
         raise ConfigError(f"scene list '{scenes}' is not integers", "--scenes", "comma-separated seeds") from None
     if steps < 1 or minutes <= 0 or not seeds:
         raise ConfigError("nothing to train", "--steps/--minutes/--scenes", "steps >= 1, minutes > 0, a scene")
+    if not lr > 0:
+        raise ConfigError(f"learning rate {lr:g}", "--lr", "a positive number")
     cmd = "iglnav " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else "iglnav train gaussians"
     cfg = TrainConfig(scenes=seeds, steps=steps, max_minutes=minutes, seed=seed, lr=lr, out=out,
                       extra={"command": cmd})
@@ -95,5 +161,6 @@ def train_gaussians_cmd(
     if json_out:
         print_json(meta)
     else:
-        echo(f"trained {meta['steps_done']} steps in {meta['seconds'] / 60:.1f} min; train PSNR "
-             f"{meta['train_psnr_last']:.2f} dB vs geometric base {meta['train_psnr_base_last']:.2f} dB; wrote {out}")
+        echo(f"Trained {meta['steps_done']} steps in {meta['seconds'] / 60:.1f} min: train PSNR "
+             f"{meta['train_psnr_last']:.2f} dB against {meta['train_psnr_base_last']:.2f} dB for the geometric "
+             f"base. Wrote {out}; use it with iglnav map --weights {out}.")
