@@ -195,8 +195,10 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         ts_old, poses_old = read_tum_trajectory(saved["trajectory"])
         ts_all, poses_all = np.concatenate([ts_old, ts_all]), np.concatenate([poses_old, poses_all])
     write_tum_trajectory(out / "trajectory.txt", ts_all, poses_all)
-    resolved = {"data": str(Path(data).resolve()), "data_format": ds.format, **asdict(cfg),
-                "map": gmap.config.to_dict()}
+    resolved = {"data": str(Path(data).resolve()), "data_format": ds.format,
+                # the map's world from the dataset's (readers gravity-align some): render --pose-frame dataset
+                "T_world_dataset": ds.meta.get("T_world_dataset", np.eye(4).tolist()),
+                **asdict(cfg), "map": gmap.config.to_dict()}
     atomic_write_json(out / "config.json", resolved)
     seconds = time.perf_counter() - t_start
     emb = gmap.embedding()

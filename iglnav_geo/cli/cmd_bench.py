@@ -29,11 +29,13 @@ def bench(
 
     Example: iglnav bench sensor --json
     """
-    from iglnav_geo.cli.common import echo, print_json
+    from iglnav_geo.cli.common import check_out_file, echo_table, print_json
     from iglnav_geo.io_utils import atomic_write_json
 
     if name not in BENCHES:
         raise ConfigError(f"unknown benchmark '{name}'", "NAME", f"one of {', '.join(BENCHES)}")
+    if out:
+        check_out_file(out, "--out", (".json",))
     mod_name, fn_name = BENCHES[name].split(":")
     try:
         mod = importlib.import_module(mod_name)
@@ -48,5 +50,4 @@ def bench(
     if json_out:
         print_json(result)
     else:
-        for k, v in result.items():
-            echo(f"{k}: {v}")
+        echo_table(result)

@@ -8,6 +8,9 @@ import typer
 from iglnav_geo.cli.app import app
 
 
+UP_AXES = ("auto", "z", "y", "x", "-z", "-y", "-x")
+
+
 @app.command()
 def episodes(
     scene: str = typer.Argument(..., help="mesh file (.ply/.obj/.glb) or builtin:apartment-SEED"),
@@ -25,14 +28,19 @@ def episodes(
 
     Example: iglnav episodes builtin:apartment-7 --protocol freeview-narrow --n 30 --seed 1 --out e.json.gz
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.episodes import generate
 
     if n <= 0:
         raise ConfigError(f"--n is {n}", "--n", "a positive number of episodes")
-    if not (out.endswith(".json") or out.endswith(".json.gz")):
-        raise ConfigError(f"output '{out}'", "--out", "a .json or .json.gz file name")
+    check_out_file(out, "--out", (".json", ".json.gz"))
+    if up_axis is not None:
+        if up_axis not in UP_AXES:
+            raise ConfigError(f"unknown up axis '{up_axis}'", "--up-axis", ", ".join(UP_AXES))
+        if scene.startswith("builtin:") and up_axis not in ("auto", "z"):
+            raise ConfigError(f"--up-axis {up_axis} does nothing for a builtin scene (they are z-up)", "--up-axis",
+                              "a mesh file SCENE (.ply/.obj/.glb), or no --up-axis")
     bar = progress(None, total=n, desc="episodes")
     try:
         res = generate(scene, protocol, n, seed, out, up_axis=up_axis, success_distance=success_distance,
@@ -42,12 +50,14 @@ def episodes(
     if json_out:
         print_json(res)
         return
-    d = res["by_difficulty"]
-    echo(f"wrote {res['episodes']} of {res['requested']} episodes to {res['out']} ({res['protocol']}, "
-         f"scene {res['scene']}, up axis {res['up_axis']})")
-    echo(f"  difficulty: easy {d['easy']}, medium {d['medium']}, hard {d['hard']}; path type: straight "
-         f"{res['by_path_type']['straight']}, curved {res['by_path_type']['curved']}")
-    echo(f"  geodesic distance {res['geodesic_distance_m']['min']:.2f}-{res['geodesic_distance_m']['max']:.2f} m, "
-         f"navigable area {res['navigable_area_m2']:.1f} m2")
+    d, t = res["by_difficulty"], res["by_path_type"]
+    echo(f"Wrote {res['episodes']} of {res['requested']} episodes to {res['out']} (protocol {res['protocol']}, "
+         f"scene {res['scene']}, up axis {res['up_axis']}).")
+    echo(f"  difficulty  easy {d['easy']:>4}   medium {d['medium']:>4}   hard {d['hard']:>4}")
+    echo(f"  path type   straight {t['straight']:>4}   curved {t['curved']:>4}")
+    echo(f"  geodesic distances run {res['geodesic_distance_m']['min']:.2f} to "
+         f"{res['geodesic_distance_m']['max']:.2f} m over {res['navigable_area_m2']:.1f} m2 of navigable floor.")
     if res["shortfall"]:
-        echo(f"  note: the scene holds too few start-goal pairs for {res['shortfall']} (bins are not bent)")
+        short = " and ".join(f"{k} {v}" for k, v in res["shortfall"].items())
+        echo(f"Note: the scene holds too few start-goal pairs for {short} episode(s); those difficulties are left "
+             "short, not filled with episodes of another difficulty.")

@@ -24,7 +24,7 @@ def navigate(
 
     Example: iglnav navigate e.json.gz --agent oracle --out runs/oracle
     """
-    from iglnav_geo.cli.common import echo, print_json, progress, require_file
+    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress, require_file
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.agents import agent_names
     from iglnav_geo.pipelines.episodes import navigate as run_nav
@@ -34,6 +34,7 @@ def navigate(
     if limit is not None and limit <= 0:
         raise ConfigError(f"--limit is {limit}", "--limit", "a positive number")
     require_file(episodes, "episode file", "a .json or .json.gz episode file")
+    check_out_dir(out, "--out")
     from iglnav_geo.sim.episodes import load_episodes
 
     total = len(load_episodes(episodes).episodes)
@@ -51,9 +52,12 @@ def navigate(
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
-    echo(f"{s['episodes']} episodes, agent {agent}, protocol {s['protocol']} (success < {s['success_distance_m']} m "
-         f"{s['success_metric']}, STOP {'required' if s['stop_required'] else 'not needed'})")
-    echo(f"  SR {f(s['success_rate'])}  SPL {f(s['spl'])}  final distance {f(s['distance_to_goal'])} m")
+    echo(f"Ran {s['episodes']} episodes with agent {agent}, protocol {s['protocol']} (success within "
+         f"{s['success_distance_m']} m {s['success_metric']}, STOP {'required' if s['stop_required'] else 'not needed'}"
+         f"), {'with Habitat-style actuation noise on every action' if noise else 'without actuation noise'}.")
+    echo(f"  {'difficulty':<10} {'episodes':>8} {'SR':>6} {'SPL':>6}")
     for name, b in s["by_difficulty"].items():
-        echo(f"  {name:<8} {b['episodes']:>4} episodes  SR {f(b['success_rate'])}  SPL {f(b['spl'])}")
-    echo(f"results: {out}/results.json")
+        echo(f"  {name:<10} {b['episodes']:>8} {f(b['success_rate']):>6} {f(b['spl']):>6}")
+    echo(f"  {'all':<10} {s['episodes']:>8} {f(s['success_rate']):>6} {f(s['spl']):>6}   final distance "
+         f"{f(s['distance_to_goal'])} m")
+    echo(f"Wrote {out}/results.json and config.json.")

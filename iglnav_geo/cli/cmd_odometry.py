@@ -32,7 +32,9 @@ def odometry(
     import json
     from pathlib import Path
 
-    from iglnav_geo.cli.common import echo, parse_slice, print_json, progress
+    from dataclasses import fields
+
+    from iglnav_geo.cli.common import check_out_file, echo, parse_slice, print_json, progress
     from iglnav_geo.data import open_dataset, write_tum_trajectory
     from iglnav_geo.errors import ConfigError, DataError
     from iglnav_geo.io_utils import atomic_write_json
@@ -40,15 +42,25 @@ def odometry(
 
     if method not in METHODS:
         raise ConfigError(f"unknown method '{method}'", "--method", " or ".join(METHODS))
+    check_out_file(out, "--out")
     if config:
         p = Path(config)
         if not p.is_file():
             raise DataError("config file not found", config, "a JSON odometry config")
         try:
             raw = json.loads(p.read_text())
-            cfg = OdometryConfig.from_dict(raw.get("config", raw) if isinstance(raw, dict) else {"method": raw})
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"config is not JSON ({e.msg} at line {e.lineno})", config, "a JSON object") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ConfigError(f"config is not JSON ({e})", config, "a JSON object") from None
+        if not isinstance(raw, dict):
+            raise ConfigError(f"config holds a {type(raw).__name__}", config, "a JSON object")
+        raw = raw.get("config", raw)  # the side file OUT.odometry.json holds it under "config"
+        known = {f.name for f in fields(OdometryConfig)}
+        unknown = sorted(set(raw) - known) if isinstance(raw, dict) else []
+        if not isinstance(raw, dict) or unknown:
+            raise ConfigError(f"config has unknown keys {', '.join(unknown) or '(not an object)'}", config,
+                              f"an odometry config with keys among {', '.join(sorted(known))} (as written next "
+                              "to --out)")
+        cfg = OdometryConfig.from_dict(raw)
     else:
         cfg = OdometryConfig()
     if voxel_size is not None:
@@ -59,7 +71,7 @@ def odometry(
         if not max_range > cfg.kiss.min_range:
             raise ConfigError(f"max range {max_range}", "--max-range", f"more than min range {cfg.kiss.min_range} m")
         cfg.kiss.max_range = max_range
-    ds = open_dataset(data, format=format)[parse_slice(frames)]
+    ds = open_dataset(data, format=format).by_number(parse_slice(frames))
     if len(ds) < 2:
         raise DataError(f"{len(ds)} frame(s) selected", data, "at least 2 frames")
     if align_first and not ds.has_poses:
@@ -77,22 +89,33 @@ def odometry(
         summary["rpe_rad"] = rpe(res.poses, gt, 1, part="rot")
         summary["gt_path_length_m"] = path_length(gt)
     side = Path(out).with_name(Path(out).stem + ".odometry.json")
+    num = dict(zip(ds.indices().tolist(), ds.frame_numbers().tolist()))  # position -> the dataset's own number
     atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(),
-                             "frames": [{"index": int(i), "timestamp": float(t), **h.to_dict()}
+                             "frames": [{"index": int(i), "frame_number": int(num.get(int(i), i)),
+                                         "timestamp": float(t), **h.to_dict()}
                                         for i, t, h in zip(res.indices, res.timestamps, res.health)]})
     summary["details"] = str(side)
     if json_out:
         print_json(summary)
         return
     tr = summary["tracking"]
-    echo(f"{len(ds)} frames, {method}: {1000 * res.seconds_per_frame:.1f} ms/frame, "
-         f"path {summary['path_length_m']:.2f} m -> {out}")
+    echo(f"Tracked {len(ds)} frames with {method} at {1000 * res.seconds_per_frame:.1f} ms per frame; the path is "
+         f"{summary['path_length_m']:.2f} m long. Wrote {out}.")
     if summary["ate_rmse_m"] is not None:
-        echo(f"ATE RMSE {100 * summary['ate_rmse_m']:.2f} cm (SE(3)-aligned), "
-             f"RPE {1000 * summary['rpe_m']:.1f} mm/frame")
+        echo(f"Against ground truth: ATE RMSE {100 * summary['ate_rmse_m']:.2f} cm (SE(3)-aligned), "
+             f"RPE {1000 * summary['rpe_m']:.1f} mm per frame.")
     else:
-        echo("no ground truth: ATE/RPE not computed")
-    echo(f"tracking {tr['tracking']}: {tr['ok']} ok, {tr['degraded']} degraded, {tr['lost']} lost"
-         + (f"; reasons {tr['reasons']}" if tr["reasons"] else "")
-         + (f"; stretches {[(s['first'], s['last'], s['status']) for s in tr['stretches'][:5]]}"
-            if tr["stretches"] else ""))
+        echo("No ground truth, so ATE and RPE are not computed.")
+    echo(f"Tracking is {tr['tracking']}: {tr['ok']} frames ok, {tr['degraded']} degraded, {tr['lost']} lost.")
+    if tr["reasons"]:
+        echo("  reason                 frames")
+        for reason, count in sorted(tr["reasons"].items(), key=lambda kv: -kv[1]):
+            echo(f"  {reason.replace('_', ' '):<22} {count:>6}")
+    if tr["stretches"]:
+        echo("  stretch (frames)       status")
+        for st in tr["stretches"][:5]:
+            a, b = num.get(st["first"], st["first"]), num.get(st["last"], st["last"])
+            rng = f"{a}" if a == b else f"{a}..{b}"
+            echo(f"  {rng:<22} {st['status']}")
+        if len(tr["stretches"]) > 5:
+            echo(f"  ... and {len(tr['stretches']) - 5} more (see {side})")

@@ -12,7 +12,16 @@ from iglnav_geo.cli.app import app
 @app.command()
 def render(
     mapdir: str = typer.Argument(..., help="map directory holding map.ply (or a 3DGS .ply file itself)"),
-    pose: str = typer.Option(..., "--pose", help="camera-to-world pose: 4x4 matrix text file or one TUM line"),
+    pose: Optional[str] = typer.Option(None, "--pose",
+                                       help="camera-to-world pose: 4x4 matrix text file or one TUM line, in the "
+                                            "map's world (see --pose-frame)"),
+    frame: Optional[int] = typer.Option(None, "--frame",
+                                        help="render from line N (0 = first pose) of the map's trajectory.txt "
+                                             "instead of --pose"),
+    pose_frame: str = typer.Option("map", "--pose-frame",
+                                   help="map (the pose is in the map's world, as trajectory.txt) | dataset (the "
+                                        "dataset's own frame, e.g. a 7-Scenes .pose.txt; converted with the "
+                                        "map's config.json)"),
     camera: str = typer.Option(..., "--camera", help='CAMERA JSON {"width", "height", "fx", "fy", "cx", "cy"}'),
     out: str = typer.Option(..., "--out", help="colour image to write (.png); depth goes beside it"),
     depth_out: Optional[str] = typer.Option(None, "--depth-out",
@@ -28,14 +37,21 @@ def render(
 ) -> None:
     """Render colour (PNG) and expected depth (16-bit PNG, millimetres, 0 = invalid) from a Gaussian map.
 
-    Example: iglnav render runs/map --pose frame-000010.pose.txt --camera cam.json --out view.png
+    The pose is in the map's world. Readers re-express some datasets' worlds (7-Scenes is rotated so gravity is
+    -z), so a raw dataset pose file needs --pose-frame dataset; --frame N takes a pose the map was built from.
+    CAMERA is a CAMERA JSON (iglnav info DATA --camera-json FILE writes one), a Replica cam_params.json or an
+    Open3D camera JSON.
+
+    Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json cam.json;
+    iglnav map ../shared/data/7scenes-redkitchen --frames 0:30:3 --out m;
+    iglnav render m --frame 3 --camera cam.json --out view.png
+    (or: --pose ../shared/data/7scenes-redkitchen/frame-000010.pose.txt --pose-frame dataset)
     """
     import time
 
     import numpy as np
 
-    from iglnav_geo.cli.common import echo, print_json
-    from iglnav_geo.data import load_pose_file
+    from iglnav_geo.cli.common import check_out_file, echo, print_json
     from iglnav_geo.data.images import write_color, write_depth
     from iglnav_geo.errors import ConfigError, DataError
     from iglnav_geo.gaussians.ply import load_ply
@@ -61,7 +77,15 @@ def render(
         raise ConfigError(f"depth output '{dep_p}' is not a .png", "--depth-out", "a .png file name (16-bit)")
     if dep_p.resolve() == out_p.resolve():
         raise ConfigError("colour and depth outputs are the same file", "--depth-out", "a different file name")
-    T = load_pose_file(pose)
+    check_out_file(out_p, "--out")
+    check_out_file(dep_p, "--depth-out")
+    if backend == "gsplat":
+        from iglnav_geo.render.gsplat_backend import available
+
+        if not available():
+            raise ConfigError("the gsplat backend needs CUDA and the gsplat package", "--backend gsplat",
+                              "--backend auto, numba or torch on this machine")
+    T = _render_pose(mp if mp.is_dir() else ply.parent, pose, frame, pose_frame)
     cam = Camera.from_json(camera)
     g = load_ply(ply)
     if len(g) == 0:
@@ -94,12 +118,53 @@ def render(
         import sys
 
         # not an error (a pose may look away from the map), but the common cause is a pose in another world frame
-        sys.stderr.write("warning: no Gaussian of the map is in view; the pose must be in the map's world - e.g. a "
-                         "line of the map's trajectory.txt (readers gravity-align some datasets, so a raw dataset "
-                         "pose file can differ)\n")
+        sys.stderr.write("warning: no Gaussian of the map is in view; the pose must be in the map's world (readers "
+                         "gravity-align some datasets): use --frame N for a pose of the map's trajectory.txt, or "
+                         "--pose-frame dataset for a raw dataset pose file\n")
     if json_out:
         print_json(res)
         return
-    echo(f"rendered {len(g)} Gaussians ({meta['n_visible']} visible, {meta['backend']}) at {cam.width}x"
-         f"{cam.height} in {dt * 1000:.0f} ms: {out_p} and {dep_p} (depth mm), coverage "
-         f"{100 * res['coverage']:.1f}%")
+    echo(f"Rendered {meta['n_visible']} of the map's {len(g)} Gaussians in view ({meta['backend']} backend) at "
+         f"{cam.width}x{cam.height} in {dt * 1000:.0f} ms; the map covers {100 * res['coverage']:.1f}% of the image. "
+         f"Wrote {out_p} and {dep_p} (depth in mm).")
+
+
+def _render_pose(mapdir: Path, pose: Optional[str], frame: Optional[int], pose_frame: str):
+    """The camera-to-world pose in the map's world from ``--pose`` (map or dataset frame) or ``--frame``."""
+    import json
+
+    import numpy as np
+
+    from iglnav_geo.data import load_pose_file
+    from iglnav_geo.errors import ConfigError, DataError
+
+    if (pose is None) == (frame is None):
+        raise ConfigError("give exactly one of --pose and --frame", "--pose / --frame",
+                          "a pose file, or a line number of the map's trajectory.txt")
+    if pose_frame not in ("map", "dataset"):
+        raise ConfigError(f"unknown pose frame '{pose_frame}'", "--pose-frame", "map or dataset")
+    if frame is not None:
+        if pose_frame != "map":
+            raise ConfigError("--frame poses are already in the map's world", "--pose-frame", "map with --frame")
+        from iglnav_geo.data.poses import read_tum_trajectory
+
+        traj = mapdir / "trajectory.txt"
+        if not traj.is_file():
+            raise DataError("map has no trajectory.txt", str(traj), "a map folder written by iglnav map")
+        _, poses = read_tum_trajectory(traj)
+        if not 0 <= frame < len(poses):
+            raise ConfigError(f"--frame {frame} is not a line of the trajectory", str(traj),
+                              f"0 <= N < {len(poses)} (its pose lines)")
+        return poses[frame]
+    T = load_pose_file(pose)
+    if pose_frame == "dataset":
+        cfg_file = mapdir / "config.json"
+        try:
+            A = np.asarray(json.loads(cfg_file.read_text())["T_world_dataset"], np.float64)
+        except (OSError, ValueError, KeyError, TypeError):
+            raise DataError("map does not record its world relative to the dataset's", str(cfg_file),
+                            "a map written by this version of iglnav map (config.json with T_world_dataset)") from None
+        if A.shape != (4, 4):
+            raise DataError(f"T_world_dataset has shape {A.shape}", str(cfg_file), "a 4x4 matrix")
+        T = A @ T
+    return T

@@ -15,7 +15,9 @@ def run_robot_cmd(
     source: str = typer.Argument(..., help="dataset folder (replay) | ROS bag (.bag, ROS 2 folder, .db3, .mcap) | "
                                            "realsense | sim:SCENE (e.g. sim:builtin:apartment-0)"),
     out: str = typer.Option(..., "--out", "-o", help="output folder: trajectory.txt (TUM), run.json"),
-    agent: str = typer.Option("random", "--agent", help="agent name (random; oracle needs sim:)"),
+    agent: str = typer.Option("random", "--agent",
+                              help="a non-privileged agent: random (privileged agents such as the oracle need an "
+                                   "episode's goal: run them with iglnav navigate)"),
     steps: int = typer.Option(100, "--steps", help="at most this many actions"),
     odometry: str = typer.Option("kiss-icp", "--odometry", help="kiss-icp | open3d | combined | none"),
     seed: int = typer.Option(0, "--seed", help="agent / simulator seed"),
@@ -36,7 +38,7 @@ def run_robot_cmd(
 
     import numpy as np
 
-    from iglnav_geo.cli.common import echo, parse_slice, print_json, progress
+    from iglnav_geo.cli.common import check_out_dir, echo, parse_slice, print_json, progress
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
@@ -48,7 +50,12 @@ def run_robot_cmd(
         raise ConfigError(f"{steps} steps", "--steps", "a positive number")
     if odometry != "none" and odometry not in METHODS:
         raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "none")))
+    check_out_dir(out, "--out")
     pr = get_protocol("nrns")
+    ag = make_agent(agent, pr, seed=seed)
+    if getattr(ag, "privileged", False):
+        raise ConfigError(f"agent '{agent}' is privileged (it needs an episode's goal from the simulator)", "--agent",
+                          "a non-privileged agent (random) for run-robot; run privileged agents with iglnav navigate")
     gt_for_score = None
     if source.startswith("sim:"):
         from iglnav_geo.robot.base import SimRobot
@@ -61,18 +68,12 @@ def run_robot_cmd(
         robot = SimRobot(sim)
         motion = (pr.forward_step_m, pr.turn_angle)
     else:
-        if agent == "oracle":
-            raise ConfigError("the oracle agent needs the simulator", "--agent", "random, or SOURCE sim:SCENE")
         robot = open_source(source, frames=parse_slice(frames), color_topic=color_topic, depth_topic=depth_topic,
                             info_topic=info_topic, max_dt=max_dt)
         motion = None
     try:
         first = robot.observe()
         goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
-        ag = make_agent(agent, pr, seed=seed)
-        if getattr(ag, "privileged", False):
-            raise ConfigError(f"agent '{agent}' needs privileged simulator state", "--agent",
-                              "a non-privileged agent (random) for run-robot")
         run = run_robot(robot, ag, goal, max_steps=steps, odometry=None if odometry == "none" else odometry,
                         motion=motion, progress=lambda it: progress(it, total=steps, desc="run-robot"))
         if hasattr(robot, "ground_truth"):

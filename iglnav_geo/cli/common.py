@@ -96,3 +96,34 @@ def check_out_file(path, option: str = "--out", suffixes: Optional[Sequence[str]
         raise ConfigError(f"output '{p}' has the wrong suffix", option, f"a {' or '.join(suffixes)} file name")
     check_out_dir(p.parent, option)
     return p
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        if len(v) <= 6 and all(isinstance(x, (int, float, str)) for x in v):
+            return ", ".join(_fmt_value(x) for x in v)
+        return f"{len(v)} values (see --json)"
+    return "-" if v is None else str(v)
+
+
+def echo_table(d: dict, indent: str = "") -> None:
+    """A nested JSON-able dict as aligned ``name  value`` rows; a sub-dict of dicts (e.g. per scene) becomes a
+    table with one row per entry and one column per key."""
+    width = max((len(str(k)) for k in d), default=0)
+    for k, v in d.items():
+        if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
+            cols = list(dict.fromkeys(c for row in v.values() for c in row))
+            rows = [[str(name)] + [_fmt_value(row.get(c)) for c in cols] for name, row in v.items()]
+            head = [str(k)] + [str(c) for c in cols]
+            w = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+            for r in [head, *rows]:
+                echo((f"{indent}" + "  ".join(c.ljust(w[i]) for i, c in enumerate(r))).rstrip())
+        elif isinstance(v, dict):
+            echo(f"{indent}{k}:")
+            echo_table(v, indent + "  ")
+        else:
+            echo(f"{indent}{str(k).ljust(width)}  {_fmt_value(v)}")

@@ -24,14 +24,14 @@ def rasterize_gsplat(g, camera, T_world_cam, *, background=None, near=0.01, far=
     """Same contract as :func:`iglnav_geo.render.rasterize.rasterize` (meta differs: gsplat's own, plus keys
     ``backend`` and ``depth_sum``)."""
     import torch
-    from gsplat import rasterization
 
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.render.project import se3_exp
 
-    if not available():
+    if not available():  # before importing gsplat: without it that import is a ModuleNotFoundError
         raise ConfigError("the gsplat backend needs CUDA and the gsplat package", "backend",
                           "backend 'numba' or 'torch' on this machine")
+    from gsplat import rasterization
     dev = g.means.device
     T = T_world_cam.to(device=dev, dtype=g.means.dtype)
     if pose_delta is not None:
