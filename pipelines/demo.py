@@ -5,8 +5,11 @@ one medium and one hard) -> render the goal photo ->
 run the agent (today the ORACLE: it follows the simulator's geodesic field; the IGL agent replaces it when it
 exists) -> map what the agent saw (its camera along the path and a look-around at start and end) into a Gaussian
 map -> render the goal camera's view from the map and compare it with the goal photo -> write
-``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png``, ``topdown.png``, ``config.json``,
-``map/`` (``map.ply`` standard 3DGS, ``embedding.npz``).
+``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png`` (labelled: the goal photo beside
+the map's rendering of the same view), ``topdown.png`` (two labelled panels on one 1 m scale bar: the simulator's
+navigable grid with the paths, and the Gaussian map seen from above, plus a legend), ``config.json``, ``map/``
+(``map.ply`` standard 3DGS, ``embedding.npz``). Nothing is created before the scene loads; a run that fails
+removes the folder it created.
 """
 from __future__ import annotations
 
@@ -19,6 +22,19 @@ DEMO_AGENT = "oracle"
 
 def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: str = "freeview-narrow",
         seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None) -> dict:
+    import shutil
+
+    outp = Path(out)
+    created = not outp.exists()
+    try:
+        return _run(outp, scene, protocol, seed, agent, progress)
+    except BaseException:
+        if created:  # leave no half-made report (nor an empty folder) behind
+            shutil.rmtree(outp, ignore_errors=True)
+        raise
+
+
+def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable]) -> dict:
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
@@ -31,8 +47,6 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
 
     t0 = time.perf_counter()
     timings = {}
-    outp = Path(out)
-    outp.mkdir(parents=True, exist_ok=True)
     step = progress or (lambda *_: None)
 
     pr = get_protocol(protocol)
@@ -57,12 +71,14 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
     ep = eps.episodes[0]
     field_ = sim.grid.geodesic(ep.goal_position[:2])
     write_png(outp / "goal.png", run_.goal_rgb)
-    write_png(outp / "topdown.png", topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
-                                                  ep.goal_camera.T_world_cam, path=field_.grid_path(
-                                                      ep.start_position[:2])))
     t2 = time.perf_counter()
-    mapping = map_and_render_goal(sim, run_, ep, outp)
+    mapping, gaussians = map_and_render_goal(sim, run_, ep, outp)
     timings["map_s"] = time.perf_counter() - t2
+    scale = 4
+    grid_img = topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
+                             ep.goal_camera.T_world_cam, scale=scale, path=field_.grid_path(ep.start_position[:2]))
+    write_png(outp / "topdown.png", topdown_panels(grid_img, gaussian_topdown(sim.grid, gaussians, scale),
+                                                   sim.grid.cell / scale))
     step("map")
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
                "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
@@ -108,7 +124,8 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
         depth_centre = rasterize(g, gc.camera, T, depth_mode="centre")[1].numpy()   # classic 3DGS, for comparison
     rgb = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     depth, alpha = depth.numpy(), alpha.numpy()
-    write_png(outp / "goal_from_map.png", np.concatenate([goal_rgb, rgb], axis=1))
+    write_png(outp / "goal_from_map.png", labelled_row(
+        [goal_rgb, rgb], ["goal photo (simulator render)", "rendered from the Gaussian map at the goal pose"]))
     covered = (alpha > 0.5) & (goal_depth > 0)
     if covered.any():
         mse = float(np.mean((rgb[covered].astype(np.float64) - goal_rgb[covered]) ** 2))
@@ -119,4 +136,74 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
         psnr, depth_err, depth_err_c = None, None, None
     return {"frames_integrated": len(states), "gaussians": len(gmap), "map": str(files["map"]),
             "goal_view_coverage": float(covered.mean()), "goal_view_psnr_db": psnr,
-            "goal_view_median_depth_error_m": depth_err, "goal_view_median_depth_error_centre_depth_m": depth_err_c}
+            "goal_view_median_depth_error_m": depth_err,
+            "goal_view_median_depth_error_centre_depth_m": depth_err_c}, gmap.gaussians()
+
+
+# ---------------------------------------------------------------------------------------------------- figures
+_FONT = 0  # cv2.FONT_HERSHEY_SIMPLEX
+_INK = (30, 30, 30)
+
+
+def _text(img, text: str, org, scale: float = 0.4, color=_INK) -> None:
+    import cv2
+
+    cv2.putText(img, text, (int(org[0]), int(org[1])), _FONT, scale, color, 1, cv2.LINE_AA)
+
+
+def labelled_row(images, labels, bar: int = 22):
+    """Images side by side (same height), each with its label on a white strip above it."""
+    import numpy as np
+
+    h = max(im.shape[0] for im in images)
+    cols = []
+    for im, label in zip(images, labels):
+        col = np.full((h + bar, im.shape[1], 3), 255, np.uint8)
+        col[bar:bar + im.shape[0]] = im
+        _text(col, label, (4, bar - 7))
+        cols.append(col)
+    return np.concatenate(cols, axis=1)
+
+
+def gaussian_topdown(grid, g, scale: int, max_height: float = 1.8):
+    """``(H, W, 3)`` the Gaussian map seen from above on the simulator grid's cells (north up): each cell takes
+    the colour of its highest Gaussian below ``max_height`` metres (the ceiling cut away); white where the map
+    holds nothing."""
+    import numpy as np
+
+    img = np.full(grid.shape + (3,), 255, np.uint8)
+    means = np.asarray(g.means, np.float64)
+    keep = means[:, 2] < max_height
+    means, rgb = means[keep], np.asarray(g.rgb, np.float64)[keep]
+    j = np.round((means[:, 0] - grid.origin[0]) / grid.cell).astype(np.int64)
+    i = np.round((means[:, 1] - grid.origin[1]) / grid.cell).astype(np.int64)
+    inside = (i >= 0) & (i < grid.shape[0]) & (j >= 0) & (j < grid.shape[1])
+    order = np.argsort(means[inside, 2])  # ascending: the highest is written last and wins
+    img[i[inside][order], j[inside][order]] = np.clip(rgb[inside][order] * 255 + 0.5, 0, 255).astype(np.uint8)
+    img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
+    return np.ascontiguousarray(img[::-1])
+
+
+def topdown_panels(grid_img, map_img, metres_per_px: float):
+    """The two top-down panels with titles, a legend and a 1 m scale bar (north, +y, up in both)."""
+    import cv2
+    import numpy as np
+
+    row = labelled_row([grid_img, map_img], ["simulator navigable grid (ground truth), paths",
+                                             "Gaussian map from above (below 1.8 m)"])
+    legend = np.full((48, row.shape[1], 3), 255, np.uint8)
+    items = [((235, 235, 235), "navigable"), ((205, 205, 205), "floor"), ((70, 70, 70), "obstacle"),
+             ((60, 110, 230), "shortest path"), ((245, 140, 20), "agent path"), ((40, 170, 60), "start"),
+             ((220, 40, 40), "goal, arrow: goal camera view")]
+    x = 6
+    for colour, name in items:
+        cv2.rectangle(legend, (x, 8), (x + 12, 20), colour, -1)
+        cv2.rectangle(legend, (x, 8), (x + 12, 20), _INK, 1)
+        _text(legend, name, (x + 16, 19))
+        x += 16 + int(cv2.getTextSize(name, _FONT, 0.4, 1)[0][0]) + 14
+    bar_px = int(round(1.0 / metres_per_px))
+    cv2.line(legend, (6, 36), (6 + bar_px, 36), _INK, 2)
+    for xe in (6, 6 + bar_px):
+        cv2.line(legend, (xe, 31), (xe, 41), _INK, 1)
+    _text(legend, f"1 m ({metres_per_px * 100:.1f} cm per pixel); north (+y) up", (12 + bar_px, 41))
+    return np.concatenate([row, legend], axis=0)

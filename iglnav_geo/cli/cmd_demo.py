@@ -23,9 +23,10 @@ def demo(
 
     Example: iglnav demo --out runs/demo
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress
     from iglnav_geo.pipelines.demo import run
 
+    check_out_dir(out, "--out")
     bar = progress(None, total=4, desc="demo")
     try:
         res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1))
@@ -36,15 +37,15 @@ def demo(
         return
     s = res["results"]["summary"]
     e = res["results"]["episodes"][0]
-    echo(f"demo: {scene}, protocol {s['protocol']}, agent {s['agent']} (privileged oracle until the IGL agent exists)")
-    echo(f"  episode: {e['difficulty']} / {e['path_type']}, geodesic {e['geodesic_distance']:.2f} m, "
-         f"{e['steps']} steps, path {e['path_length']:.2f} m")
-    echo(f"  success {e['success']:.0f}, SPL {e['spl']:.3f}, final distance {e['distance_to_goal']:.2f} m")
     m = res["results"]["mapping"]
+    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']} (the privileged oracle until the IGL agent "
+         f"exists) drove a {e['difficulty']} {e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in "
+         f"{e['steps']} steps over {e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} "
+         f"(SPL {e['spl']:.3f}) and ended {e['distance_to_goal']:.2f} m from the goal.")
     psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
     derr = "n/a" if m["goal_view_median_depth_error_m"] is None else f"{100 * m['goal_view_median_depth_error_m']:.1f} cm"
     if m.get("goal_view_median_depth_error_centre_depth_m") is not None:
         derr += f" ({100 * m['goal_view_median_depth_error_centre_depth_m']:.1f} cm with the centre depth)"
-    echo(f"  map: {m['frames_integrated']} views -> {m['gaussians']} Gaussians; goal view rendered from the map: "
-         f"coverage {100 * m['goal_view_coverage']:.0f}%, PSNR {psnr}, median depth error {derr}")
-    echo(f"  wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s")
+    echo(f"It mapped {m['frames_integrated']} views into {m['gaussians']} Gaussians. Rendered from the map, the goal "
+         f"view is {100 * m['goal_view_coverage']:.0f}% covered, PSNR {psnr}, median depth error {derr}.")
+    echo(f"Wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s.")
