@@ -4,6 +4,12 @@ Properties, in order: x y z nx ny nz f_dc_0..2 f_rest_0..(3*(K-1)-1) opacity sca
 binary little-endian; opacity is a logit, scales are natural logs, rot is (w, x, y, z); f_rest is channel-major
 (all red coefficients of degree >= 1, then green, then blue), as the reference code flattens ``(N, 3, K-1)``.
 Optional per-Gaussian features are stored as extra properties ``feat_0..C-1`` after rot_3 (viewers ignore them).
+
+A map below SH degree 3 is written with its higher bands as zeros, so the file always holds the 45 ``f_rest_*``
+of degree 3: the reference loader (``GaussianModel.load_ply``, max_sh_degree 3 by default, as its viewers use)
+asserts exactly that count and refuses a file without them. Checked with the PyPI ``gaussian-splatting`` package's
+``GaussianModel(3).load_ply`` (tests/test_gaussians_ply.py). Reading trims trailing all-zero bands again, so a
+degree-0 map loads as degree 0.
 """
 from __future__ import annotations
 
@@ -24,20 +30,26 @@ def _logit(p: np.ndarray) -> np.ndarray:
     return np.log(p / (1 - p))
 
 
-def save_ply(path: Union[str, Path], g: Gaussians) -> None:
-    """Write ``g`` as a standard 3DGS PLY (atomically: temp name, then rename)."""
+VIEWER_SH_DEGREE = 3  # the reference code's default: its loader asserts 3 * ((3 + 1) ** 2 - 1) = 45 f_rest_*
+
+
+def save_ply(path: Union[str, Path], g: Gaussians, sh_degree: int = VIEWER_SH_DEGREE) -> None:
+    """Write ``g`` as a standard 3DGS PLY (atomically: temp name, then rename), its SH padded with zero bands up to
+    ``sh_degree`` (default 3, what viewers expect; a higher-degree ``g`` is written as it is)."""
     from plyfile import PlyData, PlyElement
 
     g = g.numpy()
     n = len(g)
-    k = g.sh.shape[1]
+    k = max(g.sh.shape[1], (sh_degree + 1) ** 2)
+    sh = np.zeros((n, k, 3), np.float32)
+    sh[:, :g.sh.shape[1]] = g.sh
     names = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
     names += [f"f_rest_{i}" for i in range(3 * (k - 1))]
     names += ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
     c = 0 if g.features is None else g.features.shape[1]
     names += [f"feat_{i}" for i in range(c)]
-    cols = [g.means, np.zeros((n, 3)), g.sh[:, 0, :],
-            np.transpose(g.sh[:, 1:, :], (0, 2, 1)).reshape(n, -1),
+    cols = [g.means, np.zeros((n, 3)), sh[:, 0, :],
+            np.transpose(sh[:, 1:, :], (0, 2, 1)).reshape(n, -1),
             _logit(g.opacities)[:, None], np.log(np.maximum(g.scales, 1e-12)), g.quats]
     if c:
         cols.append(g.features)
@@ -82,6 +94,13 @@ def load_ply(path: Union[str, Path]) -> Gaussians:
     rest = (np.stack([col(p) for p in rest_names], 1).reshape(n, 3, kr).transpose(0, 2, 1) if kr
             else np.zeros((n, 0, 3), np.float32))
     sh = np.concatenate([dc[:, None, :], rest], axis=1)
+    degree = int(round(np.sqrt(sh.shape[1]))) - 1
+    if (degree + 1) ** 2 != sh.shape[1]:
+        raise DataError(f"PLY has {len(rest_names)} f_rest properties", str(path),
+                        "3 * ((d + 1)^2 - 1) for an SH degree d (0, 9, 24 or 45)")
+    while degree > 0 and not np.any(sh[:, degree ** 2:]):  # bands written as zero padding (see save_ply)
+        degree -= 1
+    sh = np.ascontiguousarray(sh[:, :(degree + 1) ** 2])
     opac = (1.0 / (1.0 + np.exp(-col("opacity").astype(np.float64)))).astype(np.float32)
     scales = np.exp(np.stack([col(f"scale_{i}") for i in range(3)], 1))
     quats = np.stack([col(f"rot_{i}") for i in range(4)], 1)
