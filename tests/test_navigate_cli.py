@@ -31,7 +31,10 @@ def test_oracle_reaches_every_goal(episode_file, tmp_path, capsys):
     assert s["episodes"] == 6 and s["success_rate"] == 1.0 and s["spl"] >= 0.95
     assert set(s["by_difficulty"]) == {"easy", "medium", "hard"}
     assert all(s["by_difficulty"][d]["episodes"] == 2 for d in ("easy", "medium", "hard"))
-    assert "SR 1.000" in out and (tmp_path / "o" / "config.json").is_file()
+    import re
+
+    assert re.search(r"^\s+all\s+6\s+1\.000\s", out, re.M), out  # the table's total row: 6 episodes, SR 1.000
+    assert "without actuation noise" in out and (tmp_path / "o" / "config.json").is_file()
 
 
 def test_oracle_path_is_geodesic_with_a_tight_radius(episode_file, tmp_path, capsys):

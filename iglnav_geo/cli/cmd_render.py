@@ -42,10 +42,10 @@ def render(
     CAMERA is a CAMERA JSON (iglnav info DATA --camera-json FILE writes one), a Replica cam_params.json or an
     Open3D camera JSON.
 
-    Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json cam.json;
-    iglnav map ../shared/data/7scenes-redkitchen --frames 0:30:3 --out m;
-    iglnav render m --frame 3 --camera cam.json --out view.png
-    (or: --pose ../shared/data/7scenes-redkitchen/frame-000010.pose.txt --pose-frame dataset)
+    Example: iglnav render m --frame 3 --camera cam.json --out view.png
+    after iglnav info ../shared/data/7scenes-redkitchen --camera-json cam.json and
+    iglnav map ../shared/data/7scenes-redkitchen --frames 0:30:3 --out m
+    (a dataset pose: --pose ../shared/data/7scenes-redkitchen/frame-000010.pose.txt --pose-frame dataset)
     """
     import time
 
