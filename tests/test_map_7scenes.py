@@ -94,15 +94,17 @@ def test_cli_map_writes_standard_files(tmp_path):
     assert {"frames", "gaussians", "seconds", "seconds_per_frame", "peak_rss_mb"} <= set(s)
     assert s["frames"] == 10 and s["gaussians"] > 1000
     props = [p.name for p in PlyData.read(str(out / "map.ply"))["vertex"].properties]
-    assert props[:17] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-                          "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert props[:62] == (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+                          + [f"f_rest_{i}" for i in range(45)]  # degree 0, zero bands up to degree 3 for viewers
+                          + ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"])
     traj = np.loadtxt(out / "trajectory.txt")
     assert traj.shape == (10, 8)
     # resume: continue the saved map with more frames
     assert main(["map", str(data), "--frames", "30:40:3", "--out", str(out / "more"), "--resume", str(out),
                  "--weights", "none"]) == 0
     s2 = json.loads((out / "more" / "summary.json").read_text())
-    assert s2["gaussians"] >= s["gaussians"]
+    assert s2["gaussians"] >= s["gaussians"] and s2["gaussians_before"] == s["gaussians"]
+    assert np.loadtxt(out / "more" / "trajectory.txt").shape == (14, 8)  # the 10 old frames, then 4 new
 
 
 def test_cli_map_bad_input(tmp_path, capsys):

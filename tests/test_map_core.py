@@ -153,7 +153,8 @@ def test_save_load_continue(tmp_path, rng):
     paths = m.save(tmp_path)
     ply = PlyData.read(str(paths["map"]))
     names = [p.name for p in ply["vertex"].properties]
-    std = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity"]
+    std = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"] + [f"f_rest_{i}" for i in range(45)]
+           + ["opacity"]
            + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
     assert names[:len(std)] == std
     assert names[len(std):] == [f"feat_{i}" for i in range(8)]

@@ -121,7 +121,7 @@ def odometry_drift(
 
     Example: iglnav odometry-drift builtin:apartment-0 --episodes 3 --steps 60 --methods kiss-icp,combined
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS
@@ -135,6 +135,8 @@ def odometry_drift(
         raise ConfigError(f"noise multiplier {noise}", "--noise", ">= 0")
     if min_range is not None and not 0 <= min_range < 5:
         raise ConfigError(f"min range {min_range}", "--min-range", "0 <= metres < 5")
+    if out:
+        check_out_file(out, "--out", (".json",))
     rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
                        min_range=min_range, progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
     if out:
