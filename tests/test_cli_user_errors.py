@@ -193,6 +193,9 @@ def test_8_frames_odometry_loses_are_skipped_and_counted(tmp_path, capsys):
     assert s["odometry"]["lost"] == 2 and s["skipped_lost"] == 2 and s["skipped_lost_frames"] == [116, 422]
     assert s["frames"] == 3 and "Skipped 2 frame(s) that odometry lost: 116, 422" in out
     assert len(open(tmp_path / "m" / "trajectory.txt").read().splitlines()) == 1 + 3
+    ok(capsys, "map", data, "--poses", "kiss-icp", "--keep-lost", "--out", tmp_path / "k", "--stride", "8")
+    k = json.loads((tmp_path / "k" / "summary.json").read_text())
+    assert k["skipped_lost"] == 0 and k["frames"] == 5
 
 
 def test_8_keep_lost_needs_odometry(tmp_path, seven, capsys):

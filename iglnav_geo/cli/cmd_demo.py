@@ -43,7 +43,8 @@ def demo(
          f"{e['steps']} steps over {e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} "
          f"(SPL {e['spl']:.3f}) and ended {e['distance_to_goal']:.2f} m from the goal.")
     psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
-    derr = "n/a" if m["goal_view_median_depth_error_m"] is None else f"{100 * m['goal_view_median_depth_error_m']:.1f} cm"
+    err_m = m["goal_view_median_depth_error_m"]
+    derr = "n/a" if err_m is None else f"{100 * err_m:.1f} cm"
     if m.get("goal_view_median_depth_error_centre_depth_m") is not None:
         derr += f" ({100 * m['goal_view_median_depth_error_centre_depth_m']:.1f} cm with the centre depth)"
     echo(f"It mapped {m['frames_integrated']} views into {m['gaussians']} Gaussians. Rendered from the map, the goal "

@@ -72,23 +72,20 @@ def require_file(path: Path, what: str, expected: str) -> Path:
 def check_out_dir(path, option: str = "--out") -> Path:
     """Refuse an output folder before any work: it must be a folder or a new name whose parents are folders.
     Nothing is created here (a command that fails later leaves no empty folder behind)."""
-    from iglnav_geo.errors import ConfigError
-
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise ConfigError("output folder is an existing file", f"{option} {p}", "a folder or a new name")
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise ConfigError(f"output folder's parent {parent} is a file", f"{option} {p}", "a path under a folder")
+                raise ConfigError(f"output folder's parent {parent} is a file", f"{option} {p}",
+                                  "a path under a folder")
             break
     return p
 
 
 def check_out_file(path, option: str = "--out", suffixes: Optional[Sequence[str]] = None) -> Path:
     """Refuse an output file name before any work: an existing folder, a parent that is a file, a wrong suffix."""
-    from iglnav_geo.errors import ConfigError
-
     p = Path(path)
     if p.is_dir():
         raise ConfigError("output is an existing folder", f"{option} {p}", "a file name")
