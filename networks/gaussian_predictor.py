@@ -29,7 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-SH_C0 = 0.28209479177387814
+from iglnav_geo.geometry.se3_torch import quat_wxyz_mul, rot_to_quat_wxyz
+from iglnav_geo.geometry.sh import SH_C0
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gaussian_predictor.pt"
 
 
@@ -120,33 +121,6 @@ class GaussianHead(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.out(self.body(x))
-
-
-def _quat_from_rot(R: torch.Tensor) -> torch.Tensor:
-    """``(B, 3, 3)`` rotations -> ``(B, 4)`` quaternions (w, x, y, z), w >= 0 (Shepperd's method, batched)."""
-    m = R
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cands = torch.stack([
-        torch.stack([1 + tr, m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], -1),
-        torch.stack([m[:, 2, 1] - m[:, 1, 2], 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
-                     m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]], -1),
-        torch.stack([m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0],
-                     1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1]], -1),
-        torch.stack([m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1],
-                     1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], -1)], 1)  # (B, 4, 4)
-    diag = torch.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], -1)
-    best = diag.argmax(-1)
-    q = cands[torch.arange(R.shape[0]), best]
-    q = q / q.norm(dim=-1, keepdim=True)
-    return q * torch.where(q[:, :1] < 0, -1.0, 1.0)
-
-
-def _quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Hamilton product of (..., 4) wxyz quaternions."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
 class GaussianPredictor(nn.Module):
@@ -312,13 +286,13 @@ class GaussianPredictor(nn.Module):
             log_scale = log_scale + dls
             q_res = dq.permute(0, 2, 3, 1).reshape(B, -1, 4).clone()
             q_res[..., 0] += 1.0
-            q_local = _quat_mul(q_disc, q_res * torch.rsqrt((q_res * q_res).sum(-1, keepdim=True).clamp_min(1e-24)))
+            q_local = quat_wxyz_mul(q_disc, q_res * torch.rsqrt((q_res * q_res).sum(-1, keepdim=True).clamp_min(1e-24)))
             sh = sh + dsh.reshape(B, cfg.sh_k, 3, h, w)
             feat = feat + dfeat
         pc = torch.stack([(uu - cx) / fx * d, (vv - cy) / fy * d, d], -1).reshape(B, -1, 3)  # (B, M, 3)
         means = pc @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
-        q_cam = _quat_from_rot(T[:, :3, :3])[:, None].expand(B, h * w, 4)
-        quats = _quat_mul(q_cam, q_local)
+        q_cam = rot_to_quat_wxyz(T[:, :3, :3])[:, None].expand(B, h * w, 4)
+        quats = quat_wxyz_mul(q_cam, q_local)
         return {
             "means": means,
             "quats": quats,
@@ -334,16 +308,18 @@ class GaussianPredictor(nn.Module):
     def predict_frame(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
                       use_network: Optional[bool] = None):
         """One frame, numpy in (rgb ``(H, W, 3)`` uint8, depth ``(H, W)`` float32 m, K ``(3, 3)``, T ``(4, 4)``),
-        :class:`~iglnav_geo.gaussians.types.Gaussians` (numpy, float32, valid blocks only) out."""
-        from iglnav_geo.gaussians.types import Gaussians
-
+        a dict of numpy float32 arrays out, valid blocks only: means (M, 3), quats (M, 4, wxyz), scales (M, 3),
+        opacities (M,), sh (M, K, 3), features (M, C) or None; the fields of
+        :class:`~iglnav_geo.gaussians.types.Gaussians` (``Gaussians(**out)``): the predictor knows nothing of the
+        map or its container."""
         rgb_s, d_s, u, v = self.subsample_numpy(rgb, depth)
         out = self.from_blocks(rgb_s, d_s, u, v, torch.from_numpy(np.asarray(K, np.float32))[None],
                                torch.from_numpy(np.asarray(T_world_cam, np.float32))[None], use_network=use_network)
         m = out["valid"][0]
         feats = out["features"][0][m].numpy() if self.config.feature_dim else None
-        return Gaussians(out["means"][0][m].numpy(), out["quats"][0][m].numpy(), out["scales"][0][m].numpy(),
-                         out["opacities"][0][m].numpy(), out["sh"][0][m].numpy(), feats)
+        return {"means": out["means"][0][m].numpy(), "quats": out["quats"][0][m].numpy(),
+                "scales": out["scales"][0][m].numpy(), "opacities": out["opacities"][0][m].numpy(),
+                "sh": out["sh"][0][m].numpy(), "features": feats}
 
 
 def load_predictor(weights: Union[str, Path, None] = "default",

@@ -14,7 +14,7 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
 
@@ -33,12 +33,13 @@ def peak_rss_mb() -> float:
 
 
 def select_frames(ds, frames: str):
-    from iglnav_geo.cli.common import parse_slice
+    from iglnav_geo.data.selection import parse_slice
 
     sl = parse_slice(frames or None)
     view = ds[sl]
     if len(view) == 0:
-        raise ConfigError(f"frame range '{frames}' selects no frames of {len(ds)}", "--frames",
+        raise ConfigError(f"frame range '{frames}' selects no frames of {len(ds)}", "frames", hint=Hint("frames"),
+                          expected=
                           f"a range inside 0:{len(ds)}")
     return view
 
@@ -48,13 +49,15 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
     (ok / degraded / lost frames and stretches - never silent), seconds per frame, ATE against ground truth if any."""
     if method == "gt":
         if not view.has_poses:
-            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses kiss-icp")
+            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or poses from odometry",
+                            hint=Hint("poses", "kiss-icp"))
         return np.asarray(view.poses(), np.float64), None
     if method == "kiss-icp":
         try:
             from iglnav_geo.odometry import run_odometry
         except ImportError:
-            raise ConfigError("KISS-ICP odometry is not available in this build", "--poses",
+            raise ConfigError("KISS-ICP odometry is not available in this build", "poses", hint=Hint("poses", "gt"),
+                              expected=
                               "gt (iglnav_geo.odometry.run_odometry is missing)") from None
         # anchored at the first ground-truth pose when there is one (the map then lives in the dataset's z-up
         # world); otherwise the first camera is the world and the map's "auto" alignment finds gravity
@@ -66,7 +69,7 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
 
             report["ate_rmse_m"] = ate_rmse(poses, np.asarray(view.poses(), np.float64))
         return poses, report
-    raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt or kiss-icp")
+    raise ConfigError(f"unknown pose source '{method}'", "poses", "gt or kiss-icp", hint=Hint("poses"))
 
 
 def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSequenceConfig] = None,

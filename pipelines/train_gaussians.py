@@ -185,7 +185,7 @@ def novel_view_psnr(pred, ds, triples, scale: float = 0.5, use_network: Optional
     import cv2
     import torch
 
-    from iglnav_geo.gaussians.types import concat
+    from iglnav_geo.gaussians.types import Gaussians, concat
     from iglnav_geo.render import rasterize
 
     vals = []
@@ -194,8 +194,8 @@ def novel_view_psnr(pred, ds, triples, scale: float = 0.5, use_network: Optional
         f_t = ds[t]
         cam = f_t.camera.scaled(scale)
         with torch.inference_mode():
-            parts = [pred.predict_frame(ds[i].rgb, ds[i].depth, ds[i].camera.K, ds[i].T_world_cam,
-                                        use_network=use_network) for i in ctx]
+            parts = [Gaussians(**pred.predict_frame(ds[i].rgb, ds[i].depth, ds[i].camera.K, ds[i].T_world_cam,
+                                                    use_network=use_network)) for i in ctx]
             g = concat(parts)
             rgb, _, alpha, _ = rasterize(g, cam, f_t.T_world_cam)
         ref = cv2.resize(f_t.rgb, (cam.width, cam.height), interpolation=cv2.INTER_AREA).astype(np.float64) / 255

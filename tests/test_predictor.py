@@ -8,7 +8,8 @@ torch = pytest.importorskip("torch")
 
 from iglnav_geo.gaussians.types import sh0_to_rgb  # noqa: E402
 from iglnav_geo.geometry.camera import Camera  # noqa: E402
-from iglnav_geo.geometry.se3 import so3_exp  # noqa: E402
+from iglnav_geo.geometry.se3 import quat_wxyz_to_rot, so3_exp  # noqa: E402
+from iglnav_geo.gaussians.types import Gaussians  # noqa: E402
 from iglnav_geo.networks.gaussian_predictor import GaussianPredictor, PredictorConfig  # noqa: E402
 
 
@@ -22,9 +23,8 @@ def plane_depth(cam: Camera, T: np.ndarray, n: np.ndarray, c: float) -> np.ndarr
     return np.where(np.isfinite(t) & (t > 0), t, 0).astype(np.float32)
 
 
-def disc_axis(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q.T
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+def disc_axis(quat_wxyz: np.ndarray) -> np.ndarray:
+    return quat_wxyz_to_rot(quat_wxyz)[:, :, 2]
 
 
 @pytest.fixture
@@ -47,7 +47,7 @@ def test_untrained_is_geometric_initialisation(scene):
     cfg = PredictorConfig(stride=4, feature_dim=8)
     pred = GaussianPredictor(cfg)
     assert not pred.trained
-    g = pred.predict_frame(rgb, depth, cam.K, T)
+    g = Gaussians(**pred.predict_frame(rgb, depth, cam.K, T))
     s = cfg.stride
     h, w = 120 // s, 160 // s
     assert len(g) == h * w  # the plane fills the view; no edges inside it
@@ -80,8 +80,8 @@ def test_network_path_with_zero_head_equals_untrained(scene):
     depth[40:60, 30:90] = 0  # holes and edges too
     depth[70:90, 100:140] *= 0.7
     pred = GaussianPredictor(PredictorConfig(feature_dim=16))
-    g0 = pred.predict_frame(rgb, depth, cam.K, T, use_network=False)
-    g1 = pred.predict_frame(rgb, depth, cam.K, T, use_network=True)
+    g0 = Gaussians(**pred.predict_frame(rgb, depth, cam.K, T, use_network=False))
+    g1 = Gaussians(**pred.predict_frame(rgb, depth, cam.K, T, use_network=True))
     assert len(g0) == len(g1) > 0
     for name in ("means", "quats", "scales", "opacities", "sh", "features"):
         np.testing.assert_allclose(getattr(g1, name), getattr(g0, name), atol=1e-5, err_msg=name)
@@ -114,6 +114,6 @@ def test_save_load_roundtrip(tmp_path, scene):
     pred.save(tmp_path / "w.pt", meta={"note": "test"})
     back = GaussianPredictor.load(tmp_path / "w.pt")
     assert back.trained and back.config.stride == 8 and back.config.feature_dim == 4
-    a = pred.predict_frame(rgb, depth, cam.K, T, use_network=True)
-    b = back.predict_frame(rgb, depth, cam.K, T)
+    a = Gaussians(**pred.predict_frame(rgb, depth, cam.K, T, use_network=True))
+    b = Gaussians(**back.predict_frame(rgb, depth, cam.K, T))
     np.testing.assert_allclose(a.means, b.means, atol=1e-6)

@@ -11,7 +11,8 @@ from iglnav_geo.gaussians.types import Gaussians
 from iglnav_geo.geometry import se3
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.render import RefineConfig, pose_refine_photometric, rasterize
-from iglnav_geo.render.project import bin_tiles_numpy, se3_exp, tile_rects
+from iglnav_geo.geometry.se3_torch import se3_exp
+from iglnav_geo.render.project import bin_tiles_numpy, tile_rects
 
 
 def random_scene(rng, n=400, sh_degree=3, dtype=torch.float32):
@@ -89,7 +90,7 @@ def test_feature_channels_and_float64_inputs(rng):
 
 
 def test_binning_numba_equals_numpy(rng):
-    from iglnav_geo.render.fast import bin_tiles
+    from iglnav_geo.render.composite_kernels import bin_tiles
 
     m = 3000
     means2d = rng.uniform(-20, 340, (m, 2)).astype(np.float32)

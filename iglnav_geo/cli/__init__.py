@@ -35,7 +35,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         rv = app(args=args, prog_name="iglnav", standalone_mode=False)
     except IglnavError as e:
-        sys.stderr.write(f"error: {e}\n")
+        hint = ""
+        if e.hint is not None:  # the library names the option; here it becomes the flag
+            hint = f"; try --{e.hint.option.replace('_', '-')}" + (f" {e.hint.value}" if e.hint.value else "")
+        sys.stderr.write(f"error: {e.message}{hint}\n")
         return 2
     except UsageError as e:
         msg = e.format_message().replace("\n", " ").rstrip(".")

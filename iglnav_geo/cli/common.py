@@ -6,42 +6,18 @@ import sys
 from pathlib import Path
 from typing import Any, Iterable, Optional
 
-from iglnav_geo.errors import ConfigError
-
 
 def parse_slice(text: Optional[str], option: str = "--frames") -> slice:
-    """``START:STOP:STEP`` (each part optional, like Python) -> ``slice``. ``None`` -> everything."""
-    if text is None or text.strip() == "":
-        return slice(None)
-    parts = text.split(":")
-    if len(parts) > 3:
-        raise ConfigError(f"frame range '{text}' has {len(parts)} fields", option, "START:STOP:STEP")
-    vals = []
-    for p in parts:
-        p = p.strip()
-        if p == "":
-            vals.append(None)
-            continue
-        try:
-            vals.append(int(p))
-        except ValueError:
-            raise ConfigError(f"frame range '{text}' holds '{p}'", option, "integers as START:STOP:STEP") from None
-    if len(vals) == 1:  # a single index
-        i = vals[0]
-        if i is None:
-            return slice(None)
-        return slice(i, i + 1 if i != -1 else None)
-    while len(vals) < 3:
-        vals.append(None)
-    if vals[2] is not None and vals[2] <= 0:
-        raise ConfigError(f"frame range '{text}' has step {vals[2]}", option, "a positive step")
-    return slice(*vals)
+    """``START:STOP:STEP`` -> ``slice`` (:func:`iglnav_geo.data.selection.parse_slice`; errors name ``option``)."""
+    from iglnav_geo.data.selection import parse_slice as parse
+
+    return parse(text, option)
 
 
 def print_json(obj: Any) -> None:
-    from iglnav_geo.io_utils import _json_default
+    from iglnav_geo.io_utils import json_default
 
-    sys.stdout.write(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    sys.stdout.write(json.dumps(obj, indent=2, default=json_default) + "\n")
 
 
 def echo(msg: str = "") -> None:

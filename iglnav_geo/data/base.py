@@ -17,7 +17,7 @@ from typing import Callable, Iterator, Optional, Sequence, Union
 import numpy as np
 
 from iglnav_geo.data.frame import RGBDFrame
-from iglnav_geo.errors import DataError, FormatError
+from iglnav_geo.errors import DataError, FormatError, Hint
 from iglnav_geo.geometry.camera import Camera
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -138,7 +138,7 @@ class Dataset:
         return n
 
     def info(self) -> dict:
-        """A JSON-able summary (what ``iglnav info --json`` prints)."""
+        """A JSON-able summary (what the ``info`` command prints as JSON)."""
         ts = self.timestamps()
         d = {
             "format": self.format,
@@ -200,7 +200,8 @@ def get_reader(format: str) -> Reader:
     for r in READERS.values():
         if key == r.name or key in r.aliases:
             return r
-    raise FormatError(f"unknown dataset format '{format}'", "--format", f"one of {', '.join(READERS)}")
+    raise FormatError(f"unknown dataset format '{format}'", "format", f"one of {', '.join(READERS)}",
+                      hint=Hint("format"))
 
 
 def detect_format(path: PathLike) -> Optional[str]:

@@ -6,7 +6,7 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.errors import DataError
+from iglnav_geo.errors import DataError, Hint
 from iglnav_geo.geometry.camera import Camera
 
 
@@ -58,7 +58,7 @@ class RGBDFrame:
 
     def points_world(self) -> tuple[np.ndarray, np.ndarray]:
         if self.T_world_cam is None:
-            raise DataError("frame has no pose", f"frame {self.index}", "a pose (use --poses kiss-icp)")
+            raise DataError("frame has no pose", f"frame {self.index}", "a pose", hint=Hint("poses", "kiss-icp"))
         pts, col = self.points_cam()
         T = self.T_world_cam
         return pts @ T[:3, :3].T + T[:3, 3], col

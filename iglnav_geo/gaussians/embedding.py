@@ -106,7 +106,7 @@ class PillarGrid:
         if len(points_world) == 0:
             return np.zeros((0,), np.int64)
         idx = self.voxel_index(points_world)
-        code = _pack(idx)
+        code = pack_voxel_keys(idx)
         uniq, first, inv = np.unique(code, return_index=True, return_inverse=True)
         ukeys = idx[first]
         o3d = self._o3d
@@ -200,7 +200,7 @@ def load_embedding(path: Union[str, Path]) -> dict:
     return d
 
 
-def _pack(idx: np.ndarray) -> np.ndarray:
+def pack_voxel_keys(idx: np.ndarray) -> np.ndarray:
     """``(N, 3)`` int voxel indices (|i| < 2^20) -> ``(N,)`` int64 codes (order-free, collision-free)."""
     i = idx.astype(np.int64) + (1 << 20)
     return (i[:, 0] << 42) | (i[:, 1] << 21) | i[:, 2]

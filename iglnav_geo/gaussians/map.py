@@ -29,13 +29,15 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional, Union
+from typing import NamedTuple, Optional, Union
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError
-from iglnav_geo.gaussians.embedding import PillarGrid, PillarGridConfig, _pack, align_from_gravity, estimate_alignment
+from iglnav_geo.errors import ConfigError, DataError, Hint
+from iglnav_geo.gaussians.embedding import (PillarGrid, PillarGridConfig, align_from_gravity, estimate_alignment,
+                                            pack_voxel_keys)
 from iglnav_geo.gaussians.types import Gaussians
+from iglnav_geo.geometry.se3 import quat_wxyz_to_rot
 
 
 @dataclass
@@ -106,19 +108,29 @@ class GaussianMap:
     # ------------------------------------------------------------------ set-up
     @property
     def predictor(self):
-        if self._predictor is None:
-            from iglnav_geo.networks.gaussian_predictor import PredictorConfig, load_predictor
-
-            self._predictor = load_predictor(self.config.weights, PredictorConfig(
-                stride=self.config.stride, feature_dim=self.config.feature_dim))
-            pc = self._predictor.config
-            if pc.feature_dim != self.config.feature_dim or pc.stride != self.config.stride:
-                # trained weights fix C; the stride may still be chosen per map
-                self.config.feature_dim = pc.feature_dim
-                pc.stride = self.config.stride
-            self.sh_k = pc.sh_k
-            self._alloc_arrays(self._cap, force=True)
+        """The frame predictor (None until the first :meth:`integrate` loads it, unless one was given)."""
         return self._predictor
+
+    def _load_predictor(self) -> None:
+        """Load the predictor the config names, once. Trained weights fix C (the config follows them) and the SH
+        degree; the stride may still be chosen per map. Only an empty map may change its storage layout."""
+        if self._predictor is not None:
+            return
+        from iglnav_geo.networks.gaussian_predictor import PredictorConfig, load_predictor
+
+        pred = load_predictor(self.config.weights, PredictorConfig(stride=self.config.stride,
+                                                                   feature_dim=self.config.feature_dim))
+        pred.config.stride = self.config.stride
+        if (pred.config.feature_dim, pred.config.sh_k) != (self.config.feature_dim, self.sh_k):
+            if self._n:
+                raise ConfigError(f"the predictor's weights give {pred.config.feature_dim} feature channels and "
+                                  f"{pred.config.sh_k} SH coefficients, the map holds {self.config.feature_dim} and "
+                                  f"{self.sh_k}", f"weights {self.config.weights!r}",
+                                  "weights that match the map being continued")
+            self.config.feature_dim = pred.config.feature_dim
+            self.sh_k = pred.config.sh_k
+            self._alloc_arrays(self._cap)
+        self._predictor = pred
 
     def _make_grid(self) -> None:
         self.grid = PillarGrid(self.config.feature_dim, self.config.embedding, self.T_align)
@@ -130,20 +142,25 @@ class GaussianMap:
         names = ("means", "opac", "scales2", "sh", "feat", "quats", "var", "weight")
         return {n: slice(int(o[i]), int(o[i + 1])) for i, n in enumerate(names)}
 
-    def _alloc_arrays(self, cap: int, force: bool = False) -> None:
+    def _alloc_arrays(self, cap: int) -> None:
+        """(Re)allocate the per-slot storage for ``cap`` slots, keeping the first ``cap`` rows. The packed layout
+        follows ``sh_k`` and ``feature_dim``; when they changed the old rows cannot be kept, so the map must be empty."""
         lay = self._layout()
         width = lay["weight"].stop
         old = getattr(self, "data", None)
+        if old is not None and old.shape[1] != width and self._n:
+            raise ConfigError(f"storage layout change ({old.shape[1]} -> {width} columns) on a map of {self._n} slots",
+                              "GaussianMap storage", "a layout change only before the first Gaussian")
         new = np.zeros((cap, width), np.float32)
         if old is not None and old.shape[1] == width:
             new[:len(old)] = old[:cap]
         self.data = new
         self._lay = lay
         self._lin = slice(0, lay["feat"].stop)  # means, opac, scales2, sh, feat: running weighted means
-        for name in ("first_seen", "last_seen", "cell", "active"):
-            dt = {"cell": np.int64, "active": bool}.get(name, np.int32)
+        for name, dt, shape in (("first_seen", np.int32, ()), ("last_seen", np.int32, ()), ("cell", np.int64, ()),
+                                ("active", bool, ()), ("voxel_key", np.int32, (3,))):
             o = getattr(self, name, None)
-            a = np.zeros(cap, dt)
+            a = np.zeros((cap,) + shape, dt)
             if o is not None:
                 a[:len(o)] = o[:cap]
             setattr(self, name, a)
@@ -203,9 +220,10 @@ class GaussianMap:
     def integrate(self, frame) -> dict:
         """Add one posed :class:`~iglnav_geo.data.frame.RGBDFrame`. Returns per-frame counts."""
         if frame.T_world_cam is None:
-            raise DataError("frame has no pose", f"frame {frame.index}", "a posed frame (use --poses kiss-icp)")
-        pred = self.predictor
-        g = pred.predict_frame(frame.rgb, frame.depth, frame.camera.K, frame.T_world_cam)
+            raise DataError("frame has no pose", f"frame {frame.index}", "a posed frame",
+                            hint=Hint("poses", "kiss-icp"))
+        self._load_predictor()
+        g = Gaussians(**self._predictor.predict_frame(frame.rgb, frame.depth, frame.camera.K, frame.T_world_cam))
         self._ensure_alignment(frame, g)
         info = self.insert(g, weights=None)
         self.frames += 1
@@ -215,113 +233,115 @@ class GaussianMap:
         return info
 
     def insert(self, g: Gaussians, weights: Optional[np.ndarray] = None, var: Optional[np.ndarray] = None) -> dict:
-        """Merge a batch of world-frame Gaussians (one frame's, or a loaded map's with their ``weights``)."""
+        """Merge a batch of world-frame Gaussians (one frame's, or a loaded map's with their ``weights`` and in-voxel
+        position variances ``var``): average them per voxel, merge the voxels the hash knows, allocate the rest."""
         if self.grid is None:
             self.T_align = np.eye(4) if self.T_align is None else self.T_align
             self._make_grid()
-        n = len(g)
-        if n == 0:
+        if len(g) == 0:
             return {"new": 0, "merged": 0}
+        voxels = self._associate(g, weights, var)
+        buf, found = self._hash.find(self._o3d.core.Tensor(voxels.keys))
+        found = found.numpy().astype(bool)
+        if found.any():
+            slots = self._hash.value_tensor().numpy()[buf.numpy()[found], 0].astype(np.int64)
+            self._merge(slots, voxels.subset(found))
+        n_new = int(np.count_nonzero(~found))
+        if n_new:
+            self._allocate(voxels.subset(~found))
+        n_merged = int(found.sum())
+        self.stats["merged"] += n_merged
+        self.stats["inserted"] += n_new
+        return {"new": n_new, "merged": n_merged}
+
+    def _associate(self, g: Gaussians, weights: Optional[np.ndarray], var: Optional[np.ndarray]) -> "_VoxelAverages":
+        """Group the batch by voxel and average inside each voxel (moment matching, in the packed layout)."""
         cfg = self.config
-        vs = cfg.voxel_size
-        t = self.frames
-        lay = self._lay
+        n, vs, k, c = len(g), cfg.voxel_size, self.sh_k, cfg.feature_dim
         means = np.asarray(g.means, np.float64)
         keys = np.floor(means / vs).astype(np.int32)
-        code = _pack(keys)
+        code = pack_voxel_keys(keys)
         order = np.argsort(code, kind="stable")
-        cs = code[order]
-        first = np.r_[True, cs[1:] != cs[:-1]]
+        sorted_code = code[order]
+        first = np.r_[True, sorted_code[1:] != sorted_code[:-1]]
         starts = np.flatnonzero(first)
-        ukeys = keys[order[starts]]
-        q = np.asarray(g.quats, np.float32)
-        gid = np.empty(n, np.int64)
-        gid[order] = np.cumsum(first) - 1
-        q = _align_quats(q, q[order[starts]][gid])  # same disc axis and hemisphere as the voxel's first
-        k = self.sh_k
+        voxel_keys = keys[order[starts]]
+        group = np.empty(n, np.int64)
+        group[order] = np.cumsum(first) - 1
+        quats = np.asarray(g.quats, np.float32)
+        quats = _align_quats(quats, quats[order[starts]][group])  # same disc axis and hemisphere as the voxel's first
         sh = np.asarray(g.sh, np.float32)[:, :k].reshape(n, -1)
         if sh.shape[1] < 3 * k:
             sh = np.concatenate([sh, np.zeros((n, 3 * k - sh.shape[1]), np.float32)], 1)
-        c = cfg.feature_dim
         feat = (np.zeros((n, c), np.float32) if g.features is None or c == 0
                 else np.asarray(g.features, np.float32)[:, :c])
         rel = (means - keys * vs).astype(np.float32)  # offsets inside the voxel: small numbers, no cancellation
         sq = (rel * rel).sum(1, keepdims=True)
         if var is not None:
             sq += np.asarray(var, np.float32)[:, None]
-        # columns in the packed layout: rel (-> means), opac, scales2, sh, feat, quats, E|rel|^2
+        # columns in the packed layout: rel (-> means), opac, scales2, sh, feat, quats, then E|rel|^2
         A = np.concatenate([rel, np.asarray(g.opacities, np.float32)[:, None],
-                            np.asarray(g.scales, np.float32) ** 2, sh, feat, q, sq], 1)
+                            np.asarray(g.scales, np.float32) ** 2, sh, feat, quats, sq], 1)
         w_in = np.ones(n, np.float32) if weights is None else np.asarray(weights, np.float32)
-        W = np.bincount(gid, weights=w_in, minlength=len(starts)).astype(np.float32)
-        M = _group_sum(gid, len(starts), A, w_in) / W[:, None]
-        m_rel = M[:, :3].copy()
-        M[:, :3] += ukeys * np.float32(vs)
-        m_var = np.maximum(M[:, -1] - (m_rel * m_rel).sum(1), 0.0)  # E|x - mu|^2 inside the voxel
-        M = M[:, :-1]  # now exactly the packed layout up to quats
-        qs = lay["quats"]
-        qm = M[:, qs]
-        M[:, qs] = qm / np.maximum(np.sqrt((qm * qm).sum(1, keepdims=True)), 1e-12)
-        W = np.minimum(W, cfg.max_weight)
+        W = np.bincount(group, weights=w_in, minlength=len(starts)).astype(np.float32)
+        rows = _group_sum(group, len(starts), A, w_in) / W[:, None]
+        mean_rel = rows[:, :3].copy()
+        rows[:, :3] += voxel_keys * np.float32(vs)
+        in_voxel_var = np.maximum(rows[:, -1] - (mean_rel * mean_rel).sum(1), 0.0)  # E|x - mu|^2 in the voxel
+        rows = rows[:, :-1]  # now exactly the packed layout up to quats
+        rows[:, self._lay["quats"]] = _normalised(rows[:, self._lay["quats"]])
+        return _VoxelAverages(voxel_keys, rows, in_voxel_var, np.minimum(W, cfg.max_weight))
 
-        o3d = self._o3d
-        buf, found = self._hash.find(o3d.core.Tensor(ukeys))
-        found = found.numpy().astype(bool)
-        slots = np.empty(len(ukeys), np.int64)
-        if found.any():
-            slots[found] = self._hash.value_tensor().numpy()[buf.numpy()[found], 0]
-        fs = lay["feat"]
-        # ---- merge into existing Gaussians
-        f = found
-        if f.any():
-            s = slots[f]
-            old = self.data[s]
-            Mf = M[f]
-            wa, wb = old[:, lay["weight"].start], W[f]
-            tot = wa + wb
-            a, b = (wa / tot)[:, None], (wb / tot)[:, None]
-            new = np.empty_like(old)
-            lin = self._lin
-            new[:, lin] = a * old[:, lin] + b * Mf[:, lin]
-            d2 = ((old[:, :3] - Mf[:, :3]) ** 2).sum(1)
-            new[:, lay["var"].start] = a[:, 0] * old[:, lay["var"].start] + b[:, 0] * m_var[f] + a[:, 0] * b[:, 0] * d2
-            qo = old[:, qs]
-            qm = a * qo + b * _align_quats(Mf[:, qs], qo)
-            new[:, qs] = qm / np.maximum(np.sqrt((qm * qm).sum(1, keepdims=True)), 1e-12)
-            new[:, lay["weight"].start] = np.minimum(tot, cfg.max_weight)
-            self.data[s] = new
-            self.last_seen[s] = t
-            # embedding: moved Gaussians change cell, the rest update in place
-            cell = self.cell[s]
-            if c:  # every merged Gaussian's feature changes in its cell ...
-                self.grid.update(cell, old[:, fs], new[:, fs])
-            moved = np.any(self.grid.voxel_index(new[:, :3]) != self.grid.keys[cell], axis=1)
-            if moved.any():  # ... and the few whose mean crossed a cell boundary move
-                new_cells = self.grid.cells_of(new[moved, :3])
-                self.grid.add(cell[moved], new[moved, fs] if c else None, -1)
-                self.grid.add(new_cells, new[moved, fs] if c else None, +1)
-                self.cell[s[moved]] = new_cells
-        # ---- new Gaussians
-        nf = ~found
-        n_new = int(nf.sum())
-        if n_new:
-            s = self._take_slots(n_new)
-            slots[nf] = s
-            self._hash.insert(o3d.core.Tensor(ukeys[nf]), o3d.core.Tensor(s.astype(np.int32)[:, None]))
-            row = np.empty((n_new, self.data.shape[1]), np.float32)
-            row[:, :qs.stop] = M[nf]
-            row[:, lay["var"].start] = m_var[nf]
-            row[:, lay["weight"].start] = W[nf]
-            self.data[s] = row
-            self.first_seen[s] = t
-            self.last_seen[s] = t
-            self.active[s] = True
-            self.cell[s] = cells = self.grid.cells_of(row[:, :3])
-            self.grid.add(cells, row[:, fs] if c else None, +1)
-        n_m = int(found.sum())
-        self.stats["merged"] += n_m
-        self.stats["inserted"] += n_new
-        return {"new": n_new, "merged": n_m}
+    def _merge(self, slots: np.ndarray, voxels: "_VoxelAverages") -> None:
+        """Running weighted average of the stored Gaussians at ``slots`` with the batch's voxel averages."""
+        lay, qs, lin = self._lay, self._lay["quats"], self._lin
+        iw, iv = lay["weight"].start, lay["var"].start
+        old = self.data[slots]
+        w_old, w_new = old[:, iw], voxels.weight
+        total = w_old + w_new
+        a, b = (w_old / total)[:, None], (w_new / total)[:, None]
+        new = np.empty_like(old)
+        new[:, lin] = a * old[:, lin] + b * voxels.rows[:, lin]
+        d2 = ((old[:, :3] - voxels.rows[:, :3]) ** 2).sum(1)
+        new[:, iv] = a[:, 0] * old[:, iv] + b[:, 0] * voxels.var + a[:, 0] * b[:, 0] * d2
+        q_old = old[:, qs]
+        new[:, qs] = _normalised(a * q_old + b * _align_quats(voxels.rows[:, qs], q_old))
+        new[:, iw] = np.minimum(total, self.config.max_weight)
+        self.data[slots] = new
+        self.last_seen[slots] = self.frames
+        self._update_embedding(slots, old, new)
+
+    def _update_embedding(self, slots: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+        """Merged Gaussians: every feature changes in its cell, and the few whose mean crossed a cell boundary move."""
+        fs = self._lay["feat"]
+        has_feat = self.config.feature_dim > 0
+        cell = self.cell[slots]
+        if has_feat:
+            self.grid.update(cell, old[:, fs], new[:, fs])
+        moved = np.any(self.grid.voxel_index(new[:, :3]) != self.grid.keys[cell], axis=1)
+        if moved.any():
+            new_cells = self.grid.cells_of(new[moved, :3])
+            self.grid.add(cell[moved], new[moved, fs] if has_feat else None, -1)
+            self.grid.add(new_cells, new[moved, fs] if has_feat else None, +1)
+            self.cell[slots[moved]] = new_cells
+
+    def _allocate(self, voxels: "_VoxelAverages") -> None:
+        """New Gaussians for voxels the hash does not know: free slots, hash entries, the voxel key per slot (what
+        :meth:`remove` erases), and their embedding contributions."""
+        lay = self._lay
+        slots = self._take_slots(len(voxels.keys))
+        self._hash.insert(self._o3d.core.Tensor(voxels.keys), self._o3d.core.Tensor(slots.astype(np.int32)[:, None]))
+        row = np.empty((len(slots), self.data.shape[1]), np.float32)
+        row[:, :lay["quats"].stop] = voxels.rows
+        row[:, lay["var"].start] = voxels.var
+        row[:, lay["weight"].start] = voxels.weight
+        self.data[slots] = row
+        self.voxel_key[slots] = voxels.keys
+        self.first_seen[slots] = self.frames
+        self.last_seen[slots] = self.frames
+        self.active[slots] = True
+        self.cell[slots] = cells = self.grid.cells_of(row[:, :3])
+        self.grid.add(cells, row[:, lay["feat"]] if self.config.feature_dim else None, +1)
 
     # ------------------------------------------------------------------ pruning and budget
     def remove(self, slots: np.ndarray) -> None:
@@ -330,8 +350,7 @@ class GaussianMap:
         slots = slots[self.active[slots]]
         if len(slots) == 0:
             return
-        keys = np.floor(self.means[slots].astype(np.float64) / self.config.voxel_size).astype(np.int32)
-        self._hash.erase(self._o3d.core.Tensor(keys))
+        self._hash.erase(self._o3d.core.Tensor(self.voxel_key[slots]))   # the keys they were inserted under
         self.grid.add(self.cell[slots], self.feat[slots] if self.config.feature_dim else None, -1)
         self.active[slots] = False
         self._free.append(slots)
@@ -345,7 +364,7 @@ class GaussianMap:
         cand = live[(self.weight[live] <= 1.0) & (self.last_seen[live] <= self.frames - 1 - cfg.density_min_age)]
         dens = np.zeros(0, np.int64)
         if len(cand):
-            keys = np.floor(self.means[cand].astype(np.float64) / cfg.voxel_size).astype(np.int32)
+            keys = self.voxel_key[cand]
             offs = np.array([(i, j, l) for i in (-1, 0, 1) for j in (-1, 0, 1) for l in (-1, 0, 1)
                              if (i, j, l) != (0, 0, 0)], np.int32)
             nb = (keys[:, None, :] + offs[None]).reshape(-1, 3)
@@ -441,7 +460,7 @@ class GaussianMap:
             config.feature_dim = g.features.shape[1]
         m = cls(config, T_align=None if state is None else state["T_align"], predictor=predictor)
         m.sh_k = g.sh.shape[1] if predictor is None else predictor.config.sh_k
-        m._alloc_arrays(max(1 << 14, 2 * len(g)), force=True)
+        m._alloc_arrays(max(1 << 14, 2 * len(g)))
         if state is not None:
             g.scales = np.sqrt(state["scales2"]).astype(np.float32)
         m.insert(g, weights=None if state is None else state["weight"],
@@ -460,13 +479,28 @@ def _group_sum(gid: np.ndarray, n_groups: int, A: np.ndarray, w: np.ndarray) -> 
     return np.asarray(S @ A)
 
 
-def _disc_axis(q: np.ndarray) -> np.ndarray:
-    """Local z axis (the disc normal) of wxyz quaternions ``(N, 4)`` in world coordinates."""
-    w, x, y, z = q.T
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+class _VoxelAverages(NamedTuple):
+    """A batch averaged per voxel (U voxels): integer voxel keys (U, 3), packed rows up to the quaternions
+    (U, layout["quats"].stop), in-voxel position variance (U,), capped weight (U,)."""
+    keys: np.ndarray
+    rows: np.ndarray
+    var: np.ndarray
+    weight: np.ndarray
+
+    def subset(self, mask: np.ndarray) -> "_VoxelAverages":
+        return _VoxelAverages(*(a[mask] for a in self))
 
 
-def _align_quats(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
+def _normalised(q: np.ndarray) -> np.ndarray:
+    return q / np.maximum(np.sqrt((q * q).sum(1, keepdims=True)), 1e-12)
+
+
+def _disc_axis(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Local z axis (the disc normal) of quaternions ``(N, 4)`` in world coordinates."""
+    return quat_wxyz_to_rot(quat_wxyz)[:, :, 2]
+
+
+def _align_quats(q: np.ndarray, ref: np.ndarray) -> np.ndarray:  # both quat_wxyz
     """``q`` made averageable with ``ref`` (both ``(N, 4)``): a disc is the same with its axis reversed, so where
     the axes disagree turn q by 180 deg about its local x (z -> -z); then pick the quaternion sign nearer ref."""
     flip = (_disc_axis(q) * _disc_axis(ref)).sum(1) < 0
@@ -488,7 +522,7 @@ def _normals_from_depth(frame, step: int = 4) -> np.ndarray:
     n = np.cross(dx, dy)
     ok = (d[1:-1, 2:] > 0) & (d[1:-1, :-2] > 0) & (d[2:, 1:-1] > 0) & (d[:-2, 1:-1] > 0)
     dd = d[1:-1, 1:-1]
-    # reject depth discontinuities: neighbours within 5 % of the centre depth
+    # reject depth discontinuities: opposite neighbours within 10 % of the centre depth of each other
     ok &= (np.abs(d[1:-1, 2:] - d[1:-1, :-2]) < 0.1 * dd) & (np.abs(d[2:, 1:-1] - d[:-2, 1:-1]) < 0.1 * dd)
     n = n[ok]
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)

@@ -3,7 +3,7 @@
 Arrays are numpy (the map's storage) or torch tensors (the renderer's input); :meth:`Gaussians.to_torch` converts.
 Shapes (N Gaussians, K = (sh_degree + 1)^2 SH coefficients, C feature channels):
   means     (N, 3)    world positions, metres
-  quats     (N, 4)    rotation, (w, x, y, z) as the 3DGS file stores rot_0..3; normalised on use
+  quats     (N, 4)    rotation, quat_wxyz (w, x, y, z) as the 3DGS file stores rot_0..3; normalised on use
   scales    (N, 3)    standard deviations along the local axes, metres (linear; the file stores logs)
   opacities (N,)      in [0, 1] (the file stores logits)
   sh        (N, K, 3) spherical-harmonic colour coefficients; sh[:, 0] is the DC term (rgb = 0.5 + SH_C0 * dc)
@@ -16,7 +16,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-SH_C0 = 0.28209479177387814
+from iglnav_geo.geometry.sh import SH_C0
 
 
 def rgb_to_sh0(rgb):

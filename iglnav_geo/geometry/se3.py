@@ -1,6 +1,8 @@
 """SE(3) / SO(3) in numpy (float64). Poses are 4x4 ``T_a_b`` (maps points in frame b to frame a).
 
-Quaternions use TUM order ``(qx, qy, qz, qw)`` everywhere in this module; a tangent vector is ``(rho, phi)``:
+Quaternions: poses and TUM files use ``quat_xyzw = (qx, qy, qz, qw)``; Gaussians and the 3DGS PLY use
+``quat_wxyz = (qw, qx, qy, qz)``. Every function here names the order it takes or returns (``quat_to_rot`` and
+``rot_to_quat`` are xyzw, ``quat_wxyz_to_rot`` and ``rot_to_quat_wxyz`` wxyz); a tangent vector is ``(rho, phi)``:
 translation part first, rotation part second (gtsam's Pose3 orders rotation first: swap halves at that boundary).
 ``se3_exp(xi) = [[so3_exp(phi), J(phi) rho], [0, 1]]`` with ``J`` the left Jacobian of SO(3); a right perturbation
 ``T @ se3_exp(xi)`` moves the pose in its own (camera) frame. Every function broadcasts over leading batch axes
@@ -67,9 +69,9 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return quat_to_rotvec(q)
 
 
-def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+def quat_to_rotvec(quat_xyzw: np.ndarray) -> np.ndarray:
     """TUM-order quaternion ``(..., 4)`` (normalised here) -> axis-angle ``(..., 3)``, angle in [0, pi]."""
-    q = np.asarray(q, dtype=np.float64)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     q = np.where(q[..., 3:4] < 0, -q, q)  # w >= 0 -> angle in [0, pi]
     v = q[..., :3]
@@ -91,9 +93,9 @@ def rotvec_to_quat(phi: np.ndarray) -> np.ndarray:
     return np.concatenate([phi * k[..., None], np.cos(half)[..., None]], axis=-1)
 
 
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
+def quat_to_rot(quat_xyzw: np.ndarray) -> np.ndarray:
     """TUM-order quaternion ``(..., 4)`` = (qx, qy, qz, qw) -> ``(..., 3, 3)``. The input is normalised."""
-    q = np.asarray(q, dtype=np.float64)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n < 1e-12) or not np.all(np.isfinite(q)):
         raise PoseError("quaternion has zero norm or is not finite", "quat_to_rot", "a unit quaternion")
@@ -132,6 +134,27 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
     q = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def xyzw_to_wxyz(quat_xyzw: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` (qx, qy, qz, qw) -> (qw, qx, qy, qz): the pose/TUM order to the Gaussian/PLY order."""
+    return np.asarray(quat_xyzw)[..., [3, 0, 1, 2]]
+
+
+def wxyz_to_xyzw(quat_wxyz: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` (qw, qx, qy, qz) -> (qx, qy, qz, qw): the Gaussian/PLY order to the pose/TUM order."""
+    return np.asarray(quat_wxyz)[..., [1, 2, 3, 0]]
+
+
+def quat_wxyz_to_rot(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Gaussian-order quaternion ``(..., 4)`` = (qw, qx, qy, qz) -> ``(..., 3, 3)`` (normalised, as
+    :func:`quat_to_rot`); column j is the Gaussian's local axis j in the world."""
+    return quat_to_rot(wxyz_to_xyzw(quat_wxyz))
+
+
+def rot_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` -> Gaussian-order ``(..., 4)`` (qw, qx, qy, qz), qw >= 0."""
+    return xyzw_to_wxyz(rot_to_quat(R))
 
 
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -3,7 +3,8 @@
 Import it explicitly (``from iglnav_geo.geometry import se3_torch``): ``iglnav_geo.geometry`` does not pull torch in.
 
 Shapes: axis-angle ``(..., 3)``, tangent ``(..., 6)`` = ``(rho, phi)`` (translation first, as in :mod:`.se3`),
-rotations ``(..., 3, 3)``, poses ``(..., 4, 4)``, quaternions ``(..., 4)`` in TUM order ``(qx, qy, qz, qw)``.
+rotations ``(..., 3, 3)``, poses ``(..., 4, 4)``, quaternions ``(..., 4)`` in TUM order ``(qx, qy, qz, qw)``
+(``quat_xyzw``) except where a name says ``wxyz`` (the Gaussians' order: ``quat_wxyz_to_rot``, ``rot_to_quat_wxyz``).
 Leading axes broadcast. Every function keeps the input dtype and device.
 
 Numerics: the series coefficients switch to Taylor expansions near angle 0, and unused ``torch.where`` branches
@@ -102,11 +103,34 @@ def rot_to_quat(R: Tensor) -> Tensor:
     return torch.where(q[..., 3:4] < 0, -q, q)
 
 
-def quat_to_rot(q: Tensor) -> Tensor:
+def quat_to_rot(quat_xyzw: Tensor) -> Tensor:
     """Quaternion ``(..., 4)`` TUM order (normalised here) -> rotation ``(..., 3, 3)``."""
-    q = _as_float(q)
-    q = q / q.norm(dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
+    q = _as_float(quat_xyzw)
+    x, y, z, w = (q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)).unbind(-1)
+    return _unit_quat_rot(x, y, z, w)
+
+
+def quat_wxyz_to_rot(quat_wxyz: Tensor) -> Tensor:
+    """Gaussian-order quaternion ``(..., 4)`` = (qw, qx, qy, qz) (any norm) -> rotation ``(..., 3, 3)``."""
+    q = _as_float(quat_wxyz)
+    w, x, y, z = (q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)).unbind(-1)
+    return _unit_quat_rot(x, y, z, w)
+
+
+def rot_to_quat_wxyz(R: Tensor) -> Tensor:
+    """Rotation ``(..., 3, 3)`` -> Gaussian-order unit quaternion ``(..., 4)`` (qw, qx, qy, qz), ``qw >= 0``."""
+    return rot_to_quat(R)[..., [3, 0, 1, 2]]
+
+
+def quat_wxyz_mul(a_wxyz: Tensor, b_wxyz: Tensor) -> Tensor:
+    """Hamilton product ``a b`` of ``(..., 4)`` wxyz quaternions (the rotation ``R(a) R(b)``)."""
+    aw, ax, ay, az = a_wxyz.unbind(-1)
+    bw, bx, by, bz = b_wxyz.unbind(-1)
+    return torch.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def _unit_quat_rot(x: Tensor, y: Tensor, z: Tensor, w: Tensor) -> Tensor:
     return torch.stack([
         torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
         torch.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
@@ -114,9 +138,9 @@ def quat_to_rot(q: Tensor) -> Tensor:
     ], -2)
 
 
-def quat_to_rotvec(q: Tensor) -> Tensor:
+def quat_to_rotvec(quat_xyzw: Tensor) -> Tensor:
     """Quaternion ``(..., 4)`` TUM order -> axis-angle ``(..., 3)``, angle in [0, pi]."""
-    q = _as_float(q)
+    q = _as_float(quat_xyzw)
     q = q / q.norm(dim=-1, keepdim=True)
     q = torch.where(q[..., 3:4] < 0, -q, q)
     v, w = q[..., :3], q[..., 3]
@@ -250,5 +274,6 @@ def rotation_from_pitch_yaw(pitch, yaw) -> Tensor:
 
 
 __all__ = ["hat", "vee", "so3_exp", "so3_log", "rot_to_quat", "quat_to_rot", "quat_to_rotvec", "rotvec_to_quat",
+           "quat_wxyz_to_rot", "rot_to_quat_wxyz", "quat_wxyz_mul",
            "rotation_angle", "make_pose", "se3_exp", "se3_log", "compose", "inverse", "transform_points", "perturb",
            "interpolate", "rotation_from_pitch_yaw"]

@@ -1,5 +1,5 @@
 """The one :class:`Agent` interface every navigator implements, the oracle and the random baseline, and the
-agent registry (name -> factory) that ``iglnav navigate --agent NAME`` reads.
+agent registry (name -> factory) that the ``navigate`` command's agent option reads.
 
 An agent gets ``reset(goal: EpisodeGoal)`` once per episode and ``act(obs: Observation) -> action`` every step;
 actions are ``"move_forward"``, ``"turn_left"``, ``"turn_right"``, ``"stop"``. Only agents that declare
@@ -17,7 +17,7 @@ from typing import Callable, Optional, Protocol as TypingProtocol, runtime_check
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError
+from iglnav_geo.errors import ConfigError, Hint
 
 ACTIONS = ("move_forward", "turn_left", "turn_right", "stop")
 
@@ -179,9 +179,10 @@ def make_agent(name: str, protocol, seed: int = 0, **options):
             AGENTS[name] = getattr(importlib.import_module(mod), fn)
         except ModuleNotFoundError as e:
             if e.name and mod.startswith(e.name):
-                raise ConfigError(f"agent '{name}' is not available in this build", "--agent",
+                raise ConfigError(f"agent '{name}' is not available in this build", "agent", hint=Hint("agent"),
+                                  expected=
                                   f"one of {', '.join(sorted(AGENTS))}") from None
             raise
     if name not in AGENTS:
-        raise ConfigError(f"unknown agent '{name}'", "--agent", f"one of {', '.join(agent_names())}")
+        raise ConfigError(f"unknown agent '{name}'", "agent", f"one of {', '.join(agent_names())}", hint=Hint("agent"))
     return AGENTS[name](protocol, seed=seed, **options)

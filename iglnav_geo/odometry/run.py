@@ -15,7 +15,7 @@ from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 from iglnav_geo.odometry.kiss import KissConfig
 from iglnav_geo.odometry.rgbd import RgbdConfig
@@ -35,7 +35,8 @@ class OdometryConfig:
 
     def validate(self) -> "OdometryConfig":
         if self.method not in METHODS:
-            raise ConfigError(f"unknown odometry method '{self.method}'", "--method", " or ".join(METHODS))
+            raise ConfigError(f"unknown odometry method '{self.method}'", "OdometryConfig.method", " or ".join(METHODS),
+                              hint=Hint("method"))
         self.kiss.validate()
         self.rgbd.validate()
         return self

@@ -1,7 +1,9 @@
 """Differentiable CPU Gaussian splat renderer: colour, expected depth, alpha; gradients to the pose and Gaussians.
 
 ``rasterize`` (functional, gsplat-style), ``pose_refine_photometric`` (pose polish by photometric + depth descent).
-Backends: a numba tile kernel (default on CPU), the pure-torch reference, gsplat when CUDA is present.
+Backends: numba tile kernels (the default), the pure-torch reference, and gsplat, which ``backend="auto"`` picks
+only for CUDA tensors with ``depth_mode="centre"`` (gsplat has no surface depth). Poses are perturbed on the right
+with :func:`iglnav_geo.geometry.se3_torch.perturb`, the one SE(3) exponential of the project.
 """
 from iglnav_geo.render.rasterize import rasterize  # noqa: F401
 from iglnav_geo.render.refine import RefineConfig, pose_refine_photometric  # noqa: F401

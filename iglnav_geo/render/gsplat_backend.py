@@ -1,5 +1,6 @@
 """Optional gsplat backend (CUDA only). Never the only path: ``rasterize(backend="auto")`` picks it only when the
-tensors are on a CUDA device and gsplat imports; tests skip without CUDA.
+tensors are on a CUDA device, gsplat imports *and* ``depth_mode="centre"`` (gsplat renders each Gaussian at its
+centre's depth; the default surface depth stays on the CPU kernels); the CUDA tests skip without CUDA.
 
 Conventions bridged here: gsplat puts pixel centres at half-integers (pixel i spans [i, i + 1)), this project at
 integers, so the principal point is shifted by +0.5; gsplat takes world-to-camera ``viewmats``.
@@ -27,7 +28,7 @@ def rasterize_gsplat(g, camera, T_world_cam, *, background=None, near=0.01, far=
     from gsplat import rasterization
 
     from iglnav_geo.errors import ConfigError
-    from iglnav_geo.render.project import se3_exp
+    from iglnav_geo.geometry import se3_torch
 
     if not available():
         raise ConfigError("the gsplat backend needs CUDA and the gsplat package", "backend",
@@ -35,7 +36,7 @@ def rasterize_gsplat(g, camera, T_world_cam, *, background=None, near=0.01, far=
     dev = g.means.device
     T = T_world_cam.to(device=dev, dtype=g.means.dtype)
     if pose_delta is not None:
-        T = T @ se3_exp(pose_delta.to(device=dev, dtype=T.dtype))
+        T = se3_torch.perturb(T, pose_delta.to(device=dev, dtype=T.dtype))
     R = T[:3, :3]
     viewmat = torch.eye(4, device=dev, dtype=T.dtype)
     viewmat = torch.cat([torch.cat([R.T, -(R.T @ T[:3, 3])[:, None]], 1), viewmat[3:]], 0)

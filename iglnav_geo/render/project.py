@@ -15,63 +15,21 @@ import math
 import numpy as np
 import torch
 
+from iglnav_geo.geometry import se3_torch
+from iglnav_geo.geometry.sh import SH_C0, SH_C1, SH_C2, SH_C3
+
 TILE = 16            # screen tile size (pixels)
 EPS2D = 0.3          # low-pass dilation added to the 2D covariance (pixels^2), as in 3DGS
 ALPHA_MIN = 1.0 / 255.0
 ALPHA_MAX = 0.999
 T_MIN = 1e-4         # stop compositing when the transmittance would fall to or below this
 
-SH_C0 = 0.28209479177387814
-SH_C1 = 0.4886025119029199
-SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
-SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
-         1.445305721320277, -0.5900435899266435)
-
-
-# ---------------------------------------------------------------------------------------------------- SE(3), SO(3)
-def hat(w: torch.Tensor) -> torch.Tensor:
-    """(..., 3) -> (..., 3, 3) skew matrices."""
-    z = torch.zeros_like(w[..., 0])
-    return torch.stack([torch.stack([z, -w[..., 2], w[..., 1]], -1),
-                        torch.stack([w[..., 2], z, -w[..., 0]], -1),
-                        torch.stack([-w[..., 1], w[..., 0], z], -1)], -2)
-
-
-def se3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """(6,) tangent (rho, phi) -> (4, 4); smooth (and differentiable) at zero."""
-    rho, phi = xi[:3], xi[3:]
-    th2 = (phi * phi).sum()
-    small = th2 < 1e-8
-    th2s = torch.where(small, torch.ones_like(th2), th2)
-    th = torch.sqrt(th2s)
-    A = torch.where(small, 1 - th2 / 6 + th2 * th2 / 120, torch.sin(th) / th)
-    B = torch.where(small, 0.5 - th2 / 24 + th2 * th2 / 720, (1 - torch.cos(th)) / th2s)
-    C = torch.where(small, 1.0 / 6 - th2 / 120 + th2 * th2 / 5040, (th - torch.sin(th)) / (th2s * th))
-    K = hat(phi)
-    K2 = K @ K
-    eye = torch.eye(3, dtype=xi.dtype, device=xi.device)
-    R = eye + A * K + B * K2
-    V = eye + B * K + C * K2
-    T = torch.eye(4, dtype=xi.dtype, device=xi.device)
-    top = torch.cat([R, (V @ rho)[:, None]], 1)
-    return torch.cat([top, T[3:]], 0)
-
-
-def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
-    """(N, 4) quaternions (w, x, y, z), any norm -> (N, 3, 3)."""
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
-
-
+# ---------------------------------------------------------------------------------------------------- pose
 def world_to_cam(T_world_cam: torch.Tensor, pose_delta: Optional[torch.Tensor] = None):
     """(R_cw (3, 3), t_cw (3,), cam centre (3,)) of the (perturbed) pose ``T_world_cam @ exp(pose_delta)``."""
     T = T_world_cam
     if pose_delta is not None:
-        T = T @ se3_exp(pose_delta.to(T.dtype))
+        T = se3_torch.perturb(T, pose_delta.to(T.dtype))
     R_wc, t_wc = T[:3, :3], T[:3, 3]
     R_cw = R_wc.transpose(0, 1)
     return R_cw, -(R_cw @ t_wc), t_wc
@@ -110,7 +68,7 @@ class Projected:
     means2d: torch.Tensor    # (M, 2) pixel coordinates (u, v)
     conics: torch.Tensor     # (M, 3) inverse 2D covariance (a, b, c) of [[a, b], [b, c]]
     depths: torch.Tensor     # (M,) camera z, metres
-    radii: np.ndarray        # (M,) int32, 3-sigma screen radius (pixels)
+    radii: np.ndarray        # (M,) int32 screen radius (pixels) where alpha falls below 1/255
     dirs: torch.Tensor       # (M, 3) unit view directions (world) for SH
     depth_slopes: Optional[torch.Tensor] = None   # (M, 2) dz/du, dz/dv (metres per pixel) of the surface depth
 
@@ -122,9 +80,9 @@ def depth_slopes(p: torch.Tensor, Rc: torch.Tensor, scales: torch.Tensor, fx: fl
     covariance, r = (x, y, 1)), linearised at the centre: ``dz/dx = -z^2 (A mu)_x / (mu^T A mu)``. For a flat
     Gaussian (a surfel) this is the ray-plane intersection, so a slanted surface renders at its true depth at
     every pixel and not at the depth of the discs' centres (which biases it towards the camera: the nearest disc
-    of a pixel's footprint wins the compositing). The depth change across 3 sigma of the (dilated) footprint,
-    ``3 sqrt(s^T Sigma_2d s)``, is capped at 3 times the largest scale: a Gaussian's own surface never changes
-    more than that; only the low-pass dilation of near edge-on Gaussians and the linearisation exceed it.
+    of a pixel's footprint wins the compositing). The depth change across one sigma of the (dilated) footprint,
+    ``sqrt(s^T Sigma_2d s)``, is capped at the largest scale: a Gaussian's own surface never changes more than
+    that over one sigma; only the low-pass dilation of near edge-on Gaussians and the linearisation exceed it.
 
     p (M, 3) camera-frame centres, Rc (M, 3, 3) Gaussian axes in the camera frame (columns), scales (M, 3),
     cov2d (M, 3) the dilated screen covariance (a, b, c) of [[a, b], [b, c]].
@@ -144,12 +102,12 @@ def depth_slopes(p: torch.Tensor, Rc: torch.Tensor, scales: torch.Tensor, fx: fl
     return torch.stack([sx * f, sy * f], -1)
 
 
-def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, camera,
+def project_gaussians(means: torch.Tensor, quats_wxyz: torch.Tensor, scales: torch.Tensor, camera,
                       T_world_cam: torch.Tensor, pose_delta: Optional[torch.Tensor] = None,
                       near: float = 0.01, far: float = 1e10, eps2d: float = EPS2D,
                       opacities: Optional[torch.Tensor] = None, force_ids: Optional[torch.Tensor] = None,
                       depth_mode: str = "surface") -> Projected:
-    """EWA splatting: means (N, 3), quats (N, 4) wxyz, scales (N, 3) linear, camera: Camera, T_world_cam (4, 4),
+    """EWA splatting: means (N, 3), quats_wxyz (N, 4), scales (N, 3) linear, camera: Camera, T_world_cam (4, 4),
     opacities (N,) optional.
 
     The screen radius is where the Gaussian's alpha falls below 1/255: ``sqrt(2 ln(255 o) lambda_max)`` of the
@@ -179,7 +137,7 @@ def project_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Te
     z = p[:, 2]
     # Sigma_cam = W R S (W R S)^T; then J Sigma_cam J^T. Written as one GEMM plus elementwise terms: batched
     # (M, 3, 3) matmuls are slow on CPU.
-    Rg = quat_to_rotmat(quats[idx])                                    # (M, 3, 3)
+    Rg = se3_torch.quat_wxyz_to_rot(quats_wxyz[idx])                             # (M, 3, 3)
     Ms = Rg * scales[idx][:, None, :]                                  # R S, (M, 3, 3)
     m = Ms.shape[0]
     Mc = (Ms.transpose(1, 2).reshape(-1, 3) @ R_cw.T).reshape(m, 3, 3).transpose(1, 2)   # W R S, (M, 3, 3)
@@ -230,7 +188,7 @@ def tile_grid(width: int, height: int, tile: int = TILE) -> tuple[int, int]:
 
 
 def tile_rects(means2d: np.ndarray, radii: np.ndarray, width: int, height: int, tile: int = TILE) -> np.ndarray:
-    """(M, 2) centres and (M,) radii -> (M, 4) int32 tile ranges [x0, x1) x [y0, y1) the 3-sigma box touches."""
+    """(M, 2) centres and (M,) radii -> (M, 4) int32 tile ranges [x0, x1) x [y0, y1) the radius box touches."""
     ntx, nty = tile_grid(width, height, tile)
     u, v = means2d[:, 0].astype(np.float64), means2d[:, 1].astype(np.float64)
     r = radii.astype(np.float64)

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from iglnav_geo.errors import CameraError, ConfigError, PoseError
+from iglnav_geo.geometry.sh import SH_C0
 from iglnav_geo.render.project import TILE, eval_sh, project_gaussians, tile_grid, tile_rects
 
 BACKENDS = ("auto", "numba", "torch", "gsplat")
@@ -114,7 +115,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
         pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
                                eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"], depth_mode=depth_mode)
     elif be == "numba":
-        from iglnav_geo.render.fast import project_numba
+        from iglnav_geo.render.project_kernels import project_numba
 
         pr = project_numba(means, g.quats, g.scales, g.opacities, camera, T, pose_delta=pose_delta, near=near,
                            far=far, eps2d=eps2d, depth_mode=depth_mode)
@@ -124,7 +125,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
     if colors is not None:
         col = colors[pr.ids]
     elif g.sh.shape[1] == 1:  # view-independent: no directions needed
-        col = (g.sh[pr.ids, 0] * 0.28209479177387814 + 0.5).clamp_min(0.0)
+        col = (g.sh[pr.ids, 0] * SH_C0 + 0.5).clamp_min(0.0)
     else:
         col = eval_sh(g.sh[pr.ids], pr.dirs)
     opac = g.opacities[pr.ids]
@@ -132,7 +133,7 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
     rects = tile_rects(pr.means2d.detach().cpu().numpy(), pr.radii, W, H, TILE)
     depths_np = pr.depths.detach().cpu().numpy().astype(np.float32)
     if be == "numba":
-        from iglnav_geo.render.fast import bin_tiles, composite_numba
+        from iglnav_geo.render.composite_kernels import bin_tiles, composite_numba
 
         offsets, flat = bin_tiles(rects, depths_np, ntx, nty)
         if col.shape[1] == 3:

@@ -91,13 +91,15 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
     """Refine ``T_init`` (4, 4 camera-to-world) so the map matches the photo ``rgb`` (H, W, 3, uint8 or float in
     [0, 1]) and, if given, ``depth`` (H, W, metres, 0 invalid), both from ``camera``.
 
-    With depth, the default first registers the back-projected depth to the Gaussian centres (point-to-plane ICP,
-    the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``). Without depth (or when ICP finds
+    Despite the name, with depth the default is *geometric*: it registers the back-projected depth to the Gaussian
+    centres (point-to-plane ICP, the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``). Without depth (or when ICP finds
     too few correspondences) it minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
     Charbonnier, a smooth L1) over pixels the map covers, on the right-perturbation tangent ``xi``
     (``T = T_init @ exp(xi)``), through the differentiable renderer: Adam from far, then Levenberg-Marquardt.
-    Returns ``(T (4, 4) float64, info)`` with the loss history (ICP passes: inlier RMSE), whether ICP registered
-    the depth, and the resolved config.
+    Returns ``(T (4, 4) float64, info)``: ``info["loss"]`` is one history over all stages in order, and mixes
+    two kinds of number: an ICP pass appends its inlier RMSE (metres), a rendering stage appends its objective
+    above (unitless) per evaluation; ``info["icp_aligned"]`` says whether ICP registered the depth (then the
+    history is ICP's alone by default); ``info["config"]`` is the resolved config.
     """
     import torch
 
@@ -284,15 +286,11 @@ def _refine_icp(g, cam, T_start, D, iters, max_dist, losses):
     mu = g.means.detach().numpy().astype(np.float64)
     if len(pts) < 100 or len(mu) < 100 or iters == 0:
         return T_start, False
-    q = g.quats.detach().numpy().astype(np.float64)
-    q /= np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
-    w, x, y, z = q.T
-    R_cols = np.stack([  # the rotation's three columns (the Gaussian's local axes in the world)
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], 1),
-        np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], 1),
-        np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)], 1)
+    from iglnav_geo.geometry.se3 import quat_wxyz_to_rot
+
+    R = quat_wxyz_to_rot(g.quats.detach().numpy())   # column j: the Gaussian's local axis j in the world
     axis = np.argmin(np.abs(g.scales.detach().numpy()), axis=1)
-    normals = R_cols[np.arange(len(mu)), axis]
+    normals = R[np.arange(len(mu)), :, axis]
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(mu))
     tgt.normals = o3d.utility.Vector3dVector(normals)

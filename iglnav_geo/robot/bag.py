@@ -17,7 +17,7 @@ from typing import Iterator, Optional, Sequence, Union
 import numpy as np
 
 from iglnav_geo.data.frame import RGBDFrame
-from iglnav_geo.errors import CameraError, ConfigError, DataError, FormatError
+from iglnav_geo.errors import CameraError, ConfigError, DataError, FormatError, Hint
 from iglnav_geo.geometry.camera import Camera
 
 DEFAULT_TOPICS = {"color": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
@@ -115,17 +115,16 @@ class BagSource:
         for k, t in self.topics.items():
             if t is not None and t not in have:
                 self._reader.close()
-                opt = {"color": "--color-topic", "depth": "--depth-topic", "info": "--info-topic"}[k]
-                raise ConfigError(f"{k} topic '{t}' is not in the bag", opt,
-                                  f"one of {sorted(have)}")
+                raise ConfigError(f"{k} topic '{t}' is not in the bag", f"{k}_topic", f"one of {sorted(have)}",
+                                  hint=Hint(f"{k}_topic"))
         self.camera = camera if camera is not None else self._read_camera()
         self.stats = {"color": 0, "depth": 0, "pairs": 0, "unmatched_color": 0}
 
     def _read_camera(self) -> Camera:
         t = self.topics["info"]
         if t is None:
-            raise ConfigError("no camera_info topic and no camera given", "--info-topic",
-                              "a sensor_msgs/CameraInfo topic or a CAMERA JSON")
+            raise ConfigError("no camera_info topic and no camera given", "info_topic",
+                              "a sensor_msgs/CameraInfo topic or a CAMERA JSON", hint=Hint("info_topic"))
         conns = [c for c in self._reader.connections if c.topic == t]
         for conn, _, raw in self._reader.messages(connections=conns):
             return camera_from_info(self._reader.deserialize(raw, conn.msgtype), f"{self.path} topic {t}")

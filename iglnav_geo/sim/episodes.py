@@ -30,7 +30,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from iglnav_geo.errors import DataError, EpisodeError, PoseError
+from iglnav_geo.errors import DataError, EpisodeError, Hint, PoseError
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.sim.protocols import DIFFICULTY_BINS, Protocol, difficulty_of, path_type_of
 
@@ -101,10 +101,10 @@ class EpisodeSet:
 # ---------------------------------------------------------------------- file I/O
 def save_episodes(path, episodes: EpisodeSet) -> None:
     """Write atomically; gzip when the name ends in ``.gz``."""
-    from iglnav_geo.io_utils import _json_default, atomic_path
+    from iglnav_geo.io_utils import atomic_path, json_default
 
     path = Path(path)
-    data = json.dumps(episodes.to_dict(), default=_json_default).encode()
+    data = json.dumps(episodes.to_dict(), default=json_default).encode()
     with atomic_path(path) as tmp:
         if path.suffix == ".gz":
             with gzip.open(tmp, "wb", compresslevel=6) as f:
@@ -267,7 +267,7 @@ def generate_episodes(scene, protocol: Protocol, n: int, seed: int, scene_id: Op
     from iglnav_geo.sim.sensor import render_rgbd
 
     if n <= 0:
-        raise EpisodeError(f"asked for {n} episodes", "--n", "a positive number")
+        raise EpisodeError(f"asked for {n} episodes", "n", "a positive number", hint=Hint("n"))
     rng = np.random.default_rng(int(seed))
     grid = build_navgrid(scene, protocol.agent_radius_m, protocol.agent_height_m)
     comp = grid.largest_component()

@@ -23,7 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.errors import SceneError
+from iglnav_geo.errors import Hint, SceneError
 
 MISS = 4294967295
 
@@ -39,7 +39,7 @@ def estimate_floor_z(scene) -> float:
     sel = (np.abs(n[:, 2]) > 0.9) & (zc <= lo[2] + 0.5 * (hi[2] - lo[2]))
     if not np.any(sel):
         raise SceneError("scene has no navigable floor (no horizontal surface in its lower half)", scene.name,
-                         "a mesh with a floor (check --up-axis)")
+                         "a mesh with a floor", hint=Hint("up_axis"))
     bins = np.arange(lo[2] - 0.025, lo[2] + 0.5 * (hi[2] - lo[2]) + 0.05, 0.05)
     hist, edges = np.histogram(zc[sel], bins=bins, weights=a[sel])
     k = int(np.argmax(hist))
@@ -255,7 +255,7 @@ def build_navgrid(scene, agent_radius: float, agent_height: float, cell: float =
     if not np.any(nav):
         raise SceneError("scene has no navigable floor", scene.name,
                          f"free floor for an agent of radius {agent_radius} m and height {agent_height} m "
-                         f"(floor found at z = {fz:.2f} m; check --up-axis)")
+                         f"(floor found at z = {fz:.2f} m)", hint=Hint("up_axis"))
     g = NavGrid(navigable=nav, origin=np.array([x0, y0]), cell=cell, floor_z=fz, agent_radius=agent_radius,
                 agent_height=agent_height, floor=floor, obstacles=obst | low_ceiling.reshape(ny, nx))
     cache[key] = g

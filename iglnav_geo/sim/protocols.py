@@ -21,7 +21,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
-from iglnav_geo.errors import ConfigError
+from iglnav_geo.errors import ConfigError, Hint
 from iglnav_geo.geometry.camera import Camera
 
 DIFFICULTY_BINS = {"easy": (1.5, 3.0), "medium": (3.0, 5.0), "hard": (5.0, 10.0)}
@@ -88,7 +88,8 @@ class Protocol:
         if d is None:
             return self
         if not (d > 0):
-            raise ConfigError(f"success distance {d}", "--success-distance", "a distance > 0 metres")
+            raise ConfigError(f"success distance {d}", "success_distance", "a distance > 0 metres",
+                              hint=Hint("success_distance"))
         return replace(self, success_distance_m=float(d))
 
     def to_dict(self) -> dict:
@@ -131,7 +132,8 @@ PROTOCOLS = {
 
 def get_protocol(name: str, success_distance: Optional[float] = None) -> Protocol:
     if name not in PROTOCOLS:
-        raise ConfigError(f"unknown protocol '{name}'", "--protocol", f"one of {', '.join(PROTOCOLS)}")
+        raise ConfigError(f"unknown protocol '{name}'", "protocol", f"one of {', '.join(PROTOCOLS)}",
+                          hint=Hint("protocol"))
     return PROTOCOLS[name].with_success_distance(success_distance)
 
 

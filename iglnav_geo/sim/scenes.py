@@ -21,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError, SceneError
+from iglnav_geo.errors import ConfigError, DataError, Hint, SceneError
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
 UP_AXES = ("z", "y", "x", "-z", "-y", "-x")
@@ -119,7 +119,7 @@ class Scene:
 def up_rotation(axis: str) -> np.ndarray:
     """Rotation taking the file's ``axis`` (e.g. ``"y"``: y-up) onto the project's +z (right-handed, proper)."""
     if axis not in UP_AXES:
-        raise ConfigError(f"up axis '{axis}'", "--up-axis", f"one of {', '.join(UP_AXES)} or auto")
+        raise ConfigError(f"up axis '{axis}'", "up_axis", f"one of {', '.join(UP_AXES)} or auto", hint=Hint("up_axis"))
     R = {"z": np.eye(3),
          "-z": np.diag([1.0, -1.0, -1.0]),
          "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),    # y -> z, z -> -y (Habitat/OpenGL y-up)
