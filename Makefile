@@ -4,7 +4,7 @@ PY    := $(VENV)/bin/python
 STAMP := $(VENV)/.iglnav-installed
 JOBS  ?= 2
 
-.PHONY: setup demo test test-fast clean
+.PHONY: setup demo test test-slow test-all clean
 
 $(STAMP): setup.cfg pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -15,11 +15,15 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/iglnav demo
 
+# `make test`: everything but the few real-data refinement and training runs marked slow (minutes each under load);
+# `make test-slow` runs those; CI (.ci/run) runs both.
 test: $(STAMP)
-	$(PY) -m pytest -n $(JOBS) -q
-
-test-fast: $(STAMP)
 	$(PY) -m pytest -n $(JOBS) -q -m "not slow"
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -n $(JOBS) -q -m slow
+
+test-all: test test-slow
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

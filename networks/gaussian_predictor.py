@@ -20,7 +20,7 @@ Shapes: B frames, H x W pixels, h = H // s, w = W // s, M = h * w Gaussians per 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
 
@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.geometry.se3_torch import quat_wxyz_mul, rot_to_quat_wxyz
 from iglnav_geo.geometry.sh import SH_C0
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gaussian_predictor.pt"
@@ -54,14 +55,10 @@ class PredictorConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PredictorConfig":
-        names = {f.name for f in fields(cls)}
-        kw = {k: (tuple(v) if k == "channels" else v) for k, v in d.items() if k in names}
-        return cls(**kw)
+        return config_from_dict(cls, d)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["channels"] = list(self.channels)
-        return d
+        return config_to_dict(self)
 
     @property
     def sh_k(self) -> int:

@@ -26,7 +26,7 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
     from iglnav_geo.sim.episodes import generate_episodes, save_episodes
     from iglnav_geo.sim.motion import Simulator
     from iglnav_geo.sim.protocols import get_protocol
-    from iglnav_geo.sim.runner import run_episode
+    from iglnav_geo.pipelines.run_episodes import run_episode
     from iglnav_geo.sim.scenes import load_scene
 
     t0 = time.perf_counter()

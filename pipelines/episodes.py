@@ -38,7 +38,7 @@ def navigate(episodes_path: str, agent: str, out_dir: str, seed: int = 0, succes
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.sim.episodes import load_episodes
     from iglnav_geo.sim.protocols import ActuationNoise
-    from iglnav_geo.sim.runner import run_episodes
+    from iglnav_geo.pipelines.run_episodes import run_episodes
 
     eps = load_episodes(episodes_path)
     results, _ = run_episodes(eps, agent, seed=seed, success_distance=success_distance,

@@ -39,8 +39,7 @@ def select_frames(ds, frames: str):
     view = ds[sl]
     if len(view) == 0:
         raise ConfigError(f"frame range '{frames}' selects no frames of {len(ds)}", "frames", hint=Hint("frames"),
-                          expected=
-                          f"a range inside 0:{len(ds)}")
+                          expected=f"a range inside 0:{len(ds)}")
     return view
 
 
@@ -57,8 +56,7 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
             from iglnav_geo.odometry import run_odometry
         except ImportError:
             raise ConfigError("KISS-ICP odometry is not available in this build", "poses", hint=Hint("poses", "gt"),
-                              expected=
-                              "gt (iglnav_geo.odometry.run_odometry is missing)") from None
+                              expected="gt (iglnav_geo.odometry.run_odometry is missing)") from None
         # anchored at the first ground-truth pose when there is one (the map then lives in the dataset's z-up
         # world); otherwise the first camera is the world and the map's "auto" alignment finds gravity
         res = run_odometry(view, method="kiss-icp", align_first_to="gt" if view.has_poses else None)

@@ -5,7 +5,7 @@ import pytest
 
 
 def test_odometry_drifts_less_than_dead_reckoning_in_the_simulator():
-    from iglnav_geo.robot.loop import drift_report
+    from iglnav_geo.pipelines.drift import drift_report
 
     rep = drift_report("builtin:apartment-0", episodes=1, steps=16, seed=0, noise_multiplier=2.0,
                        methods=("kiss-icp",))

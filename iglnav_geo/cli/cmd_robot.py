@@ -124,7 +124,7 @@ def odometry_drift(
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS
-    from iglnav_geo.robot.loop import drift_report
+    from iglnav_geo.pipelines.drift import drift_report
 
     ms = tuple(m.strip() for m in methods.split(",") if m.strip())
     bad = [m for m in ms if m not in METHODS]

@@ -27,12 +27,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple, Optional, Union
 
 import numpy as np
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.gaussians.embedding import (PillarGrid, PillarGridConfig, align_from_gravity, estimate_alignment,
                                             pack_voxel_keys)
@@ -73,14 +74,11 @@ class GaussianMapConfig:
         return self
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "GaussianMapConfig":
-        d = dict(d)
-        emb = PillarGridConfig(**d.pop("embedding", {}))
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in d.items() if k in names}, embedding=emb)
+        return config_from_dict(cls, d)
 
 
 class GaussianMap:

@@ -180,8 +180,7 @@ def make_agent(name: str, protocol, seed: int = 0, **options):
         except ModuleNotFoundError as e:
             if e.name and mod.startswith(e.name):
                 raise ConfigError(f"agent '{name}' is not available in this build", "agent", hint=Hint("agent"),
-                                  expected=
-                                  f"one of {', '.join(sorted(AGENTS))}") from None
+                                  expected=f"one of {', '.join(sorted(AGENTS))}") from None
             raise
     if name not in AGENTS:
         raise ConfigError(f"unknown agent '{name}'", "agent", f"one of {', '.join(agent_names())}", hint=Hint("agent"))

@@ -15,6 +15,7 @@ from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 from iglnav_geo.odometry.kiss import KissConfig
@@ -42,21 +43,11 @@ class OdometryConfig:
         return self
 
     def to_dict(self) -> dict:
-        return {"method": self.method, "kiss": self.kiss.to_dict(), "rgbd": self.rgbd.to_dict(),
-                "health": self.health.to_dict(), "nominal_fps": self.nominal_fps}
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "OdometryConfig":
-        try:
-            rg = dict(d.get("rgbd", {}))
-            if "iterations" in rg:
-                rg["iterations"] = tuple(rg["iterations"])
-            return cls(method=d.get("method", "kiss-icp"), kiss=KissConfig(**d.get("kiss", {})),
-                       rgbd=RgbdConfig(**rg), health=HealthConfig(**d.get("health", {})),
-                       nominal_fps=float(d.get("nominal_fps", 30.0))).validate()
-        except TypeError as e:
-            raise ConfigError(f"odometry config has an unknown field ({e})", "odometry config",
-                              "fields of OdometryConfig / KissConfig / RgbdConfig / HealthConfig") from None
+        return config_from_dict(cls, d).validate()
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""The embedded RGB-D simulator: scenes, sensor, navigable grid, motion, protocols, episodes, episode runner.
+"""The embedded RGB-D simulator: scenes, sensor, navigable grid, motion, protocols, episodes. Running and scoring
+agents through episodes is a composition: :mod:`iglnav_geo.pipelines.run_episodes`.
 
 Light at import (numpy only): Open3D, scikit-fmm and numba are imported inside the functions that use them.
 """
@@ -13,8 +14,7 @@ def __getattr__(name):  # lazy re-exports of the heavier modules
              "NavGrid": "navigable", "build_navgrid": "navigable", "GeodesicField": "navigable",
              "Simulator": "motion", "AgentState": "motion",
              "Episode": "episodes", "EpisodeSet": "episodes", "load_episodes": "episodes",
-             "save_episodes": "episodes", "generate_episodes": "episodes",
-             "run_episode": "runner", "run_episodes": "runner"}
+             "save_episodes": "episodes", "generate_episodes": "episodes"}
     if name in where:
         return getattr(importlib.import_module(f"iglnav_geo.sim.{where[name]}"), name)
     raise AttributeError(name)

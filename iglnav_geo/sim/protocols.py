@@ -21,6 +21,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.errors import ConfigError, Hint
 from iglnav_geo.geometry.camera import Camera
 
@@ -28,6 +29,7 @@ DIFFICULTY_BINS = {"easy": (1.5, 3.0), "medium": (3.0, 5.0), "hard": (5.0, 10.0)
 STRAIGHT_RATIO = 1.2  # geodesic / Euclidean below this ...
 STRAIGHT_HEADING_DEG = 35.0  # ... and heading change at most this: "straight"
 ACTIONS = ("move_forward", "turn_left", "turn_right", "stop")
+AGENT_POSES = ("gt", "noisy", "none")
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,15 @@ class Protocol:
     goal_resolutions: tuple = ((320, 240),)
     fov_split: str = "agent"
     difficulty_bins: dict = field(default_factory=lambda: dict(DIFFICULTY_BINS))  # name -> (lo, hi) metres
+    # the pose the agent's frames carry (a declared choice, recorded in every result): "gt" the true T_world_cam
+    # (the paper's posed RGB-D setting), "noisy" dead-reckoned from the commanded actions, "none" no pose
+    agent_pose: str = "gt"
+
+    def validate(self) -> "Protocol":
+        if self.agent_pose not in AGENT_POSES:
+            raise ConfigError(f"agent pose '{self.agent_pose}'", "Protocol.agent_pose", " | ".join(AGENT_POSES),
+                              hint=Hint("agent_pose"))
+        return self
 
     @property
     def turn_angle(self) -> float:
@@ -93,24 +104,11 @@ class Protocol:
         return replace(self, success_distance_m=float(d))
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["goal_resolutions"] = [list(r) for r in self.goal_resolutions]
-        for k in ("goal_hfov_range_deg", "goal_height_range_m", "goal_pitch_range_deg"):
-            d[k] = list(d[k])
-        return d
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "Protocol":
-        d = dict(d)
-        for k in ("goal_hfov_range_deg", "goal_height_range_m", "goal_pitch_range_deg"):
-            if k in d:
-                d[k] = tuple(d[k])
-        if isinstance(d.get("difficulty_bins"), dict):
-            d["difficulty_bins"] = {k: tuple(v) for k, v in d["difficulty_bins"].items()}
-        if "goal_resolutions" in d:
-            d["goal_resolutions"] = tuple(tuple(r) for r in d["goal_resolutions"])
-        known = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in d.items() if k in known})
+        return config_from_dict(cls, d).validate()
 
 
 _FREE_RES = ((480, 360), (400, 300), (360, 270), (384, 288), (448, 336))

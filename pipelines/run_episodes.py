@@ -1,11 +1,17 @@
-"""Episode runner: one agent through image-goal episodes in the embedded simulator, measured per protocol.
+"""Episode running and scoring: one agent through image-goal episodes in the embedded simulator, measured per
+protocol (a composition of the simulator, the agents and the metrics: the simulator is a world and scores nobody).
 
 ``run_episode`` is the loop (reset, then act/step until STOP or the step limit) and the metrics;
 ``run_episodes`` reads as its list of steps: load scenes, make the agent, run, aggregate.
+
+What pose an agent's frames carry is the protocol's declared choice ``agent_pose``, recorded in every result:
+``"gt"`` the simulator's true ``T_world_cam`` (the paper's posed RGB-D setting), ``"noisy"`` the pose dead-reckoned
+from the commanded actions from the true start (what actuation noise and collisions make of it), ``"none"`` no pose
+at all (``frame.T_world_cam is None``). Privileged agents (the oracle) see the true state whatever the choice.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Optional
 
 import numpy as np
@@ -37,6 +43,25 @@ def goal_for(sim, episode, where: str = "episode"):
                        privileged=privileged), field_
 
 
+class AgentPose:
+    """The pose the agent's frames carry under ``protocol.agent_pose`` (see the module docstring)."""
+
+    def __init__(self, protocol, start_T_world_cam: np.ndarray):
+        self.mode = protocol.agent_pose
+        self.motion = (protocol.forward_step_m, protocol.turn_angle)
+        self.T = np.array(start_T_world_cam, np.float64)  # dead-reckoned ("noisy")
+
+    def after(self, action: str) -> None:
+        from iglnav_geo.robot.loop import action_motion
+
+        self.T = self.T @ action_motion(action, *self.motion)
+
+    def frame(self, frame):
+        if frame is None or self.mode == "gt":
+            return frame
+        return replace(frame, T_world_cam=None if self.mode == "none" else self.T.copy())
+
+
 def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
     from iglnav_geo.metrics import EpisodeOutcome, evaluate, measures_for
     from iglnav_geo.navigate.agents import EpisodeGoal, Observation
@@ -47,13 +72,16 @@ def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
         goal = EpisodeGoal(rgb=goal.rgb, camera=goal.camera, protocol=goal.protocol, episode_id=goal.episode_id)
     render = bool(getattr(agent, "needs_frames", not privileged))
     frame = sim.reset(episode.start_position, episode.start_yaw, render=render)
+    pose = AgentPose(sim.protocol, sim.camera_pose())
     agent.reset(goal)
     collided = False
     actions = []
     while not sim.done:
-        obs = Observation(frame=frame, step=sim.steps, collided=collided, state=sim.state if privileged else None)
+        obs = Observation(frame=pose.frame(frame), step=sim.steps, collided=collided,
+                          state=sim.state if privileged else None)
         action = agent.act(obs)
         actions.append(action)
+        pose.after(action)
         res = sim.step(action, render=render)
         frame, collided = res.frame, res.collided
     geo_start = float(field_.at(episode.start_position[:2]))
@@ -66,7 +94,7 @@ def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
            "success": m["success"], "spl": m["spl"], "distance_to_goal": m["distance_to_goal"],
            "geodesic_distance": geo_start, "geodesic_distance_file": episode.geodesic_distance,
            "path_length": sim.path_length, "steps": sim.steps, "collisions": sim.collisions,
-           "stop_called": sim.stopped,
+           "stop_called": sim.stopped, "agent_pose": sim.protocol.agent_pose,
            "final_position": [float(v) for v in sim.state.position],
            "goal_position": [float(v) for v in episode.goal_position],
            "actions": {a: actions.count(a) for a in ("move_forward", "turn_left", "turn_right", "stop")}}
@@ -75,9 +103,11 @@ def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
 
 def run_episodes(episode_set, agent_name: str, seed: int = 0, success_distance: Optional[float] = None,
                  noise=None, limit: Optional[int] = None, progress: Optional[Callable] = None,
-                 source: str = "episodes", agent_options: Optional[dict] = None) -> tuple[dict, list]:
+                 source: str = "episodes", agent_options: Optional[dict] = None,
+                 agent_pose: Optional[str] = None) -> tuple[dict, list]:
     """Run ``agent_name`` through the episodes. Returns ``(results, runs)``: results =
-    ``{"summary": {...}, "episodes": [rows], "config": {...}}``, runs = the :class:`EpisodeRun` list."""
+    ``{"summary": {...}, "episodes": [rows], "config": {...}}``, runs = the :class:`EpisodeRun` list.
+    ``agent_pose`` overrides the protocol's (``"gt"`` | ``"noisy"`` | ``"none"``)."""
     from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
     from iglnav_geo.sim.motion import Simulator
@@ -89,6 +119,8 @@ def run_episodes(episode_set, agent_name: str, seed: int = 0, success_distance: 
         from iglnav_geo.sim.protocols import get_protocol
 
         protocol = get_protocol("nrns", success_distance)
+    if agent_pose is not None:
+        protocol = replace(protocol, agent_pose=agent_pose).validate()
     up_axis = episode_set.meta.get("up_axis")
     agent = make_agent(agent_name, protocol, seed=seed, **(agent_options or {}))
     sims: dict = {}
@@ -105,7 +137,7 @@ def run_episodes(episode_set, agent_name: str, seed: int = 0, success_distance: 
     rows = [r.row for r in runs]
     summary = {**aggregate(rows), "agent": agent_name, "protocol": protocol.name,
                "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
-               "stop_required": protocol.stop_required}
+               "stop_required": protocol.stop_required, "agent_pose": protocol.agent_pose}
     config = {"agent": agent_name, "seed": seed, "protocol": protocol.to_dict(),
               "actuation_noise": noise.to_dict() if noise is not None else None, "episodes_file": source,
               "agent_options": agent_options or {}}
