@@ -11,7 +11,7 @@ from iglnav_geo.data.frame import RGBDFrame  # noqa: E402
 from iglnav_geo.gaussians.embedding import PillarGrid, align_from_gravity, estimate_alignment  # noqa: E402
 from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig  # noqa: E402
 from iglnav_geo.geometry.camera import Camera  # noqa: E402
-from iglnav_geo.geometry.se3 import so3_exp  # noqa: E402
+from iglnav_geo.geometry.se3 import quat_wxyz_to_rot, so3_exp  # noqa: E402
 
 CAM = Camera(160, 120, 140.0, 140.0, 79.5, 59.5)
 FLOOR_N, FLOOR_C = np.array([0.0, 0.0, 1.0]), 0.0  # the floor z = 0
@@ -58,8 +58,7 @@ def test_gaussians_lie_on_the_surface_one_per_voxel(rng):
     keys = np.floor(g.means / m.config.voxel_size).astype(np.int64)
     assert len(np.unique(keys, axis=0)) == len(g)  # de-duplicated: one Gaussian per voxel
     # discs lie flat on the floor: axis vertical
-    w, x, y, z = g.quats.T
-    axis_z = 1 - 2 * (x * x + y * y)
+    axis_z = quat_wxyz_to_rot(g.quats)[:, 2, 2]   # the world z of the discs' local z axes
     assert np.abs(axis_z).min() > np.cos(np.radians(2))
     # merged Gaussians cover their voxel in the plane but stay thin across it
     assert (g.scales[:, :2] >= 0.4 * m.config.voxel_size - 1e-6).all()
@@ -101,14 +100,19 @@ def test_density_pruning_removes_isolated_floaters(rng):
     floater = Gaussians.from_rgb(np.array([[0.3, 0.2, 0.9]], np.float32), np.array([[1, 0, 0, 0]], np.float32),
                                  np.full((1, 3), 0.01, np.float32), np.array([0.9], np.float32),
                                  np.array([[0.5, 0.5, 0.5]], np.float32), np.zeros((1, 8), np.float32))
-    m.insert(floater)
-    n_with = len(m)
+    n_before = len(m)
+    assert m.insert(floater) == {"new": 1, "merged": 0}
+    assert len(m) == n_before + 1
+    def floater_live():   # its voxel: floor(p / 0.04)
+        return bool((m.active[:m._n] & (m.voxel_key[:m._n] == [7, 5, 22]).all(1)).any())
+
+    assert floater_live()
     for f in fr[1:]:
         m.integrate(f)
     g = m.gaussians()
-    assert np.abs(g.means[:, 2]).max() < 1e-3  # the floater at z = 0.9 is gone
+    assert not floater_live()                  # the floater at z = 0.9 is gone ...
+    assert np.abs(g.means[:, 2]).max() < 1e-3  # ... and everything left lies on the floor
     assert m.stats["pruned_density"] >= 1
-    assert n_with > 0
 
 
 def test_embedding_is_incremental_and_exact(rng):
@@ -179,6 +183,33 @@ def test_save_load_continue(tmp_path, rng):
     back.integrate(fr[3])
     assert len(back) == len(m)
     np.testing.assert_allclose(np.sort(back.gaussians().means[:, 0]), np.sort(m.gaussians().means[:, 0]), atol=1e-5)
+
+
+def _one_per_voxel(keys: np.ndarray, vs: float, above: float):
+    """Gaussians whose float64 means lie ``above`` (m) over the lower corner of each voxel ``keys``."""
+    from iglnav_geo.gaussians.types import Gaussians
+
+    n = len(keys)
+    means = keys * vs + above                       # float64: floor(means / vs) == keys
+    return Gaussians.from_rgb(means, np.tile([1.0, 0, 0, 0], (n, 1)), np.full((n, 3), 0.01), np.full(n, 0.9),
+                              np.full((n, 3), 0.5), np.zeros((n, 8)))
+
+
+def test_remove_erases_the_key_used_at_insert_for_means_just_above_voxel_boundaries(rng):
+    """Means just above a voxel boundary (float64 input) can round to the voxel below in the float32 storage; the
+    hash entry must still be the one made at insert (before the fix, remove recomputed the key from the stored
+    float32 mean: 51 of 400 stale entries in the review's test, all 400 of these)."""
+    vs = 0.04
+    m = GaussianMap(cfg(voxel_size=vs))
+    keys = np.stack(np.meshgrid(np.arange(-10, 10), np.arange(3, 23), [-7], indexing="ij"), -1).reshape(-1, 3)
+    g = _one_per_voxel(keys, vs, 1e-9)
+    stored = np.floor(g.means.astype(np.float32).astype(np.float64) / vs)
+    assert (stored != keys).any(axis=1).sum() > 20          # the case this test is about does occur
+    assert m.insert(g) == {"new": 400, "merged": 0} and m._hash.size() == 400
+    m.remove(np.flatnonzero(m.active[:m._n]))
+    assert len(m) == 0 and m._hash.size() == 0              # no stale entries left behind
+    assert m.insert(g) == {"new": 400, "merged": 0}         # re-inserting allocates; nothing merges into a ghost
+    assert len(m) == 400 and m._hash.size() == 400
 
 
 def test_bad_config_and_unposed_frame(rng):
