@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.errors import CameraError, ConfigError
 
 
@@ -41,6 +42,13 @@ class RefineConfig:
     cull_margin: Optional[float] = 0.3   # render only the Gaussians inside the view at T_init widened by this angle
     #                                     (radians, each side), plus those within 0.3 m of the camera plane; None:
     #                                     render all (the projection of the whole map dominates the render time)
+
+    def to_dict(self) -> dict:
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RefineConfig":
+        return config_from_dict(cls, d)
 
 
 def _prepare_targets(camera, rgb, depth, scale):
@@ -105,7 +113,7 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
 
     cfg = config or RefineConfig()
     if iters is not None:  # the same number of iterations in every stage
-        cfg = RefineConfig(**{**asdict(cfg), "stages": tuple((m, s, int(iters), b) for m, s, _, b in cfg.stages)})
+        cfg = replace(cfg, stages=tuple((m, s, int(iters), b) for m, s, _, b in cfg.stages))
     for st in cfg.stages:
         if (len(st) != 4 or st[0] not in STAGE_METHODS or not 0 < float(st[1]) <= 1 or int(st[2]) < 0
                 or not float(st[3]) > 0):
@@ -130,7 +138,7 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
         stage = _refine_gn if method == "gn" else _refine_stage
         T = stage(g, cam, T, torch.from_numpy(tgt_rgb), torch.from_numpy(tgt_d) if tgt_d is not None else None,
                           cfg, method, int(n_it), float(bound), losses, callback)
-    info = {"loss": losses, "config": asdict(cfg), "evaluations": len(losses), "icp_aligned": aligned}
+    info = {"loss": losses, "config": cfg.to_dict(), "evaluations": len(losses), "icp_aligned": aligned}
     return T, info
 
 
