@@ -47,12 +47,19 @@ def test_oracle_path_is_geodesic_with_a_tight_radius(episode_file, tmp_path, cap
 
 
 def test_random_agent_runs_and_is_worse(episode_file, tmp_path, capsys):
-    rc, _, err = _run(capsys, "navigate", str(episode_file), "--agent", "random", "--out", str(tmp_path / "r"),
-                      "--limit", "2", "--json")
-    assert rc == 0, err
-    res = json.loads((tmp_path / "r" / "results.json").read_text())
-    assert res["summary"]["episodes"] == 2
-    assert all(e["steps"] == 500 for e in res["episodes"])  # never stops: runs to the NRNS limit
+    res = {}
+    for agent in ("random", "oracle"):
+        rc, _, err = _run(capsys, "navigate", str(episode_file), "--agent", agent, "--out", str(tmp_path / agent),
+                          "--limit", "2", "--json")
+        assert rc == 0, err
+        res[agent] = json.loads((tmp_path / agent / "results.json").read_text())
+    rnd, orc = res["random"], res["oracle"]
+    assert rnd["summary"]["episodes"] == orc["summary"]["episodes"] == 2
+    assert all(e["steps"] == 500 for e in rnd["episodes"])  # never stops: runs to the NRNS limit
+    # worse than the oracle on the same two episodes: it ends farther from every goal, and its SPL is lower
+    assert orc["summary"]["success_rate"] == 1.0 and orc["summary"]["spl"] > rnd["summary"]["spl"]
+    for r, o in zip(rnd["episodes"], orc["episodes"]):
+        assert r["episode_id"] == o["episode_id"] and r["distance_to_goal"] > o["distance_to_goal"]
 
 
 def test_bad_inputs_give_one_line_and_exit_2(episode_file, tmp_path, capsys):

@@ -1,5 +1,6 @@
-"""The optional gsplat backend (CUDA only) against the CPU reference: same images, same pose gradient. Skips where
-torch has no CUDA or gsplat does not import (everywhere CI runs on CPU). gsplat renders each Gaussian at its centre's
+"""The optional gsplat backend (CUDA only) against the CPU reference: same images, same pose gradient. The CUDA
+tests skip where torch has no CUDA or gsplat does not import (everywhere CI runs on CPU); the refusal of gsplat with
+surface depth runs everywhere. gsplat renders each Gaussian at its centre's
 depth, so the comparison is in ``depth_mode="centre"``."""
 from __future__ import annotations
 
@@ -42,9 +43,8 @@ def test_gsplat_matches_reference_images_and_pose_gradient(rng):
     assert float((g1 - g0).norm() / g0.norm()) < 0.05, (g0, g1)
 
 
-def test_gsplat_auto_selection_and_surface_depth_refusal(rng):
+def test_gsplat_auto_selection(rng):
     _gsplat_or_skip()
-    from iglnav_geo.errors import ConfigError
     from iglnav_geo.render import rasterize
 
     g = random_scene(rng, n=50, sh_degree=0)
@@ -52,5 +52,13 @@ def test_gsplat_auto_selection_and_surface_depth_refusal(rng):
     T = torch.eye(4, device="cuda")
     assert rasterize(gd, CAM, T, depth_mode="centre")[3]["backend"] == "gsplat"
     assert rasterize(gd, CAM, T)[3]["backend"] == "numba"       # surface depth: the CPU kernels, never gsplat
-    with pytest.raises(ConfigError):
-        rasterize(gd, CAM, T, backend="gsplat")
+
+
+def test_gsplat_with_surface_depth_is_refused_everywhere(rng):
+    """The refusal needs neither CUDA nor gsplat: it is decided before the backend is touched."""
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.render import rasterize
+
+    g = random_scene(rng, n=20, sh_degree=0)
+    with pytest.raises(ConfigError, match="centre's depth"):
+        rasterize(g, CAM, torch.eye(4), backend="gsplat")             # depth_mode "surface", the default

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import pytest
 
+from iglnav_geo.errors import ConfigError
+
 
 def test_odometry_drifts_less_than_dead_reckoning_in_the_simulator():
     from iglnav_geo.pipelines.drift import drift_report
@@ -46,5 +48,5 @@ def test_run_robot_in_the_simulator_with_the_random_agent():
     assert all(h.status != "ok" for h, e in zip(run.health, err) if e > 0.03)
     assert any(h.status == "lost" for h in run.health)
     assert err[:5].max() < 0.03 and ate_rmse(np.stack(run.poses)[:5], gt[:5]) < 0.02
-    with pytest.raises(Exception):
+    with pytest.raises(ConfigError, match="unknown action 'fly'"):
         robot.act("fly")
