@@ -1,6 +1,8 @@
 """`iglnav info`: JSON keys and values on real data, human summary, help with an example."""
 from __future__ import annotations
 
+import pytest
+
 import json
 
 from conftest import shared_path
@@ -14,6 +16,7 @@ def _info_json(capsys, *args) -> dict:
     return json.loads(out.out)
 
 
+@pytest.mark.shared_data
 def test_info_7scenes_json(capsys):
     d = _info_json(capsys, shared_path("7scenes-redkitchen"))
     assert d["format"] == "7scenes" and d["frames"] == 300 and d["poses"] is True
@@ -23,6 +26,7 @@ def test_info_7scenes_json(capsys):
     assert d["world"].startswith("z-up")
 
 
+@pytest.mark.shared_data
 def test_info_other_real_formats(capsys):
     d = _info_json(capsys, shared_path("replica-office0"))
     assert (d["format"], d["frames"], d["camera"]["width"], d["depth_scale"]) == ("replica", 4, 1200, 6553.5)
@@ -32,6 +36,7 @@ def test_info_other_real_formats(capsys):
     assert d["format"] == "7scenes" and d["frames"] == 5 and abs(d["camera"]["fx"] - 570.342205) < 1e-6
 
 
+@pytest.mark.shared_data
 def test_info_human_summary(capsys):
     assert main(["info", str(shared_path("7scenes-redkitchen"))]) == 0
     out = capsys.readouterr().out
@@ -43,6 +48,7 @@ def test_info_help_has_example(capsys):
     assert "Example: iglnav info" in capsys.readouterr().out
 
 
+@pytest.mark.shared_data
 def test_info_format_override_mismatch(capsys):
     rc = main(["info", str(shared_path("7scenes-redkitchen")), "--format", "replica"])
     err = capsys.readouterr().err.strip().splitlines()

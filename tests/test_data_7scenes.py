@@ -24,6 +24,7 @@ def reprojection_error(src, dst) -> tuple[float, int]:
     return float(np.median(np.abs(d[good] - z[ok][good]))), int(good.sum())
 
 
+@pytest.mark.shared_data
 def test_7scenes_real_frames_and_pose_convention():
     ds = open_dataset(shared_path("7scenes-redkitchen"))
     assert ds.format == "7scenes" and len(ds) == 300 and ds.has_poses
@@ -40,6 +41,7 @@ def test_7scenes_real_frames_and_pose_convention():
     assert reprojection_error(a, b)[0] > 0.1
 
 
+@pytest.mark.shared_data
 def test_7scenes_world_is_gravity_aligned():
     ds = open_dataset(shared_path("7scenes-redkitchen"))
     P = ds.poses()
@@ -54,6 +56,7 @@ def test_7scenes_world_is_gravity_aligned():
     np.testing.assert_allclose(raw_ds.poses()[0], raw, atol=2e-4)  # re-orthonormalised
 
 
+@pytest.mark.shared_data
 def test_7scenes_lazy_views_and_frames():
     ds = open_dataset(shared_path("7scenes-redkitchen"))
     v = ds[10:40:10]
@@ -69,6 +72,7 @@ def test_7scenes_lazy_views_and_frames():
         v[3]
 
 
+@pytest.mark.shared_data
 def test_3dmatch_real_seq_folder():
     ds = open_dataset(shared_path("3dmatch-seq01"))
     assert ds.format == "7scenes" and len(ds) == 5 and ds.has_poses

@@ -68,6 +68,7 @@ def test_native_refuses_existing_and_failed_write_leaves_nothing(tmp_path, rng):
     assert len(open_dataset(tmp_path / "n")) == 1 and sorted(p.name for p in tmp_path.iterdir()) == ["n"]
 
 
+@pytest.mark.shared_data
 def test_convert_7scenes_to_native(tmp_path):
     ds = open_dataset(shared_path("7scenes-redkitchen"))[0:30:10]
     write_native(tmp_path / "k", ds, ds.camera)

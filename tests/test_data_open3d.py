@@ -14,6 +14,7 @@ from iglnav_geo.geometry.camera import Camera
 from test_data_7scenes import reprojection_error
 
 
+@pytest.mark.shared_data
 def test_open3d_testdata_log_and_camera():
     root = shared_path("open3d-testdata", "RGBD")
     ds = open_dataset(root)

@@ -1,6 +1,8 @@
 """Replica (NICE-SLAM layout): the pose convention proven by ray-casting the scan mesh; synthetic round trip."""
 from __future__ import annotations
 
+import pytest
+
 import json
 
 import numpy as np
@@ -26,6 +28,7 @@ def raycast_depth(mesh_path, camera: Camera, T_world_cam: np.ndarray) -> np.ndar
     return np.where(np.isfinite(z), z, 0.0)
 
 
+@pytest.mark.shared_data
 def test_replica_office0_raycast_matches_depth():
     ds = open_dataset(shared_path("replica-office0"))
     mesh = shared_path("replica-office0", "office0_mesh.ply")
@@ -46,6 +49,7 @@ def test_replica_office0_raycast_matches_depth():
     assert np.median(np.abs(z[ok] - f.depth[ok])) > 0.1
 
 
+@pytest.mark.shared_data
 def test_replica_world_is_z_up():
     ds = open_dataset(shared_path("replica-office0"))
     # image-down (camera y) points downwards in the world for every frame of the trajectory

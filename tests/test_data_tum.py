@@ -49,6 +49,7 @@ def _tum_folder(root, rgb_png, depth_png, n, rng, gt=True):
     return t_depth, t_gt, P
 
 
+@pytest.mark.shared_data
 def test_tum_real_frame_depth_scale_5000(tmp_path, rng):
     import cv2
 
@@ -74,6 +75,7 @@ def test_tum_real_frame_depth_scale_5000(tmp_path, rng):
     assert len(keep) == 6 and not keep.has_poses and keep.poses() is None
 
 
+@pytest.mark.shared_data
 def test_tum_image_pair(rng):
     c = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_color.png")
     d = shared_path("open3d-testdata", "RGBD", "other_formats", "TUM_depth.png")

@@ -29,6 +29,7 @@ def kitchen_map(kitchen):
     return m
 
 
+@pytest.mark.shared_data
 def test_depth_rendered_at_held_out_poses(kitchen, kitchen_map):
     import cv2
 
@@ -54,6 +55,7 @@ def test_depth_rendered_at_held_out_poses(kitchen, kitchen_map):
     assert np.mean(errs) <= np.mean(errs_centre)   # the surface depth is the better one on real data too
 
 
+@pytest.mark.shared_data
 def test_gravity_alignment_on_7scenes(kitchen, kitchen_map):
     from iglnav_geo.data import open_dataset
     from iglnav_geo.gaussians.embedding import estimate_alignment
@@ -72,6 +74,7 @@ def test_gravity_alignment_on_7scenes(kitchen, kitchen_map):
     assert np.degrees(np.arccos(np.clip(g_est @ g_true, -1, 1))) < 3.0
 
 
+@pytest.mark.shared_data
 def test_embedding_of_the_kitchen(kitchen_map):
     e = kitchen_map.embedding()
     X, Y, Z, C = e["features"].shape
@@ -80,6 +83,7 @@ def test_embedding_of_the_kitchen(kitchen_map):
     assert (e["counts"] > 0).mean() > 0.05
 
 
+@pytest.mark.shared_data
 def test_cli_map_writes_standard_files(tmp_path):
     from plyfile import PlyData
 
@@ -105,6 +109,7 @@ def test_cli_map_writes_standard_files(tmp_path):
     assert s2["gaussians"] >= s["gaussians"]
 
 
+@pytest.mark.shared_data
 def test_cli_map_bad_input(tmp_path, capsys):
     from iglnav_geo.cli import main
 
@@ -116,6 +121,7 @@ def test_cli_map_bad_input(tmp_path, capsys):
     assert err.count("error:") == 3 and "Traceback" not in err
 
 
+@pytest.mark.shared_data
 def test_cli_map_with_kiss_icp_poses_reports_tracking(tmp_path):
     """`--poses kiss-icp`: the map is built from odometry, and the summary says how tracking went (never silent)."""
     from iglnav_geo.cli import main

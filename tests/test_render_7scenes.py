@@ -19,9 +19,10 @@ HELD_OUT = [2 + 30 * k for k in range(10)]   # never in the map; each lies betwe
 SCALE = 0.5                                  # render / compare at 320 x 240
 
 
-@pytest.mark.slow
-@pytest.mark.shared_data
-def test_7scenes_render_and_pose_refinement():
+@pytest.fixture(scope="module")
+def whole_map_report():
+    """Per held-out frame: render quality at the true pose, and the refinement from a 10 cm / 5 deg perturbation
+    and from the true pose itself (computed once for the two tests below)."""
     from iglnav_geo.data import open_dataset
     from iglnav_geo.geometry import se3
     from iglnav_geo.render import pose_refine_photometric, rasterize
@@ -55,6 +56,13 @@ def test_7scenes_render_and_pose_refinement():
     if os.environ.get("IGLNAV_TEST_REPORT"):
         with open(os.environ["IGLNAV_TEST_REPORT"], "w") as fh:
             json.dump(report, fh, indent=1)
+    return report
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_7scenes_render_and_pose_refinement(whole_map_report):
+    report = whole_map_report
     assert np.median([r["psnr_db"] for r in report]) > 16.0        # measured 17.3-18.6 dB
     assert np.median([r["median_depth_err_m"] for r in report]) < 0.015   # measured 6.7-15.3 mm, median 8.8 mm
     # the basin: from 10 cm / 5 deg the refinement lands where it lands from the true pose (measured: the same pose
@@ -65,20 +73,23 @@ def test_7scenes_render_and_pose_refinement():
     assert all(r["final_t_m"] < 0.025 and r["final_r_deg"] < 1.5 for r in report), report
     assert np.median([r["final_t_m"] for r in report]) < 0.015, report
     assert np.median([r["final_r_deg"] for r in report]) < 0.5, report
-    # the issue's target: <= 1 cm / 0.5 deg on 8 of 10. NOT MET (4 of 10 on the last run), and not a convergence
-    # problem: the minimum the refinement finds from the true pose itself is as far off ("from_true_*"). The
-    # ground-truth poses disagree with each other by about 1 cm across the 300 frames
-    # (test_7scenes_ground_truth_is_inconsistent_across_the_sequence below), so no single map of all of them fits
-    # every one to 1 cm. Where the poses are consistent the target is met: local maps here (9 of 10, below), and
-    # exact poses on the Replica scan through the renderer alone (10 of 10, tests/test_render_replica.py). The
-    # renderer-only descent (no ICP) on this whole map, measured with the surface depth: 1.1-2.1 cm on the first
-    # 4 poses, no better than ICP. Reported as an expected failure.
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 5's target, <= 1 cm / 0.5 deg on 8 of 10 against the KinectFusion ground truth of the whole map, is not "
+    "met (4 of 10 on the last runs), and not for want of convergence: the minimum the refinement finds from the "
+    "true pose itself is as far off. Those ground-truth poses disagree with each other by about 1 cm across the "
+    "300 frames (test_7scenes_ground_truth_is_inconsistent_across_the_sequence), so no single map of all of them "
+    "fits every one to 1 cm; where the poses agree the target is met (the local-map test below, and the Replica "
+    "scan in test_render_replica.py). strict: an unexpected pass fails, so the target cannot go quietly stale."))
+def test_7scenes_whole_map_refinement_target(whole_map_report):
+    report = whole_map_report
     ok = [r["final_t_m"] <= 0.01 and r["final_r_deg"] <= 0.5 for r in report]
-    if sum(ok) < 8:
-        pytest.xfail(f"pose refinement reached 1 cm / 0.5 deg on {sum(ok)} of 10 poses (target 8); its minimum "
-                     "near the true pose is as far off: "
-                     + ", ".join(f"{r['frame']}: {100 * r['final_t_m']:.1f} cm {r['final_r_deg']:.2f} deg (from true "
-                                 f"{100 * r['from_true_t_m']:.1f} cm {r['from_true_r_deg']:.2f} deg)" for r in report))
+    assert sum(ok) >= 8, ", ".join(
+        f"{r['frame']}: {100 * r['final_t_m']:.1f} cm {r['final_r_deg']:.2f} deg (from true "
+        f"{100 * r['from_true_t_m']:.1f} cm {r['from_true_r_deg']:.2f} deg)" for r in report)
 
 
 @pytest.mark.slow
