@@ -166,3 +166,28 @@ def test_rotation_from_pitch_yaw_torch(rng):
     pt = torch.tensor(p, requires_grad=True)
     yt = torch.tensor(y, requires_grad=True)
     assert gradcheck(st.rotation_from_pitch_yaw, (pt, yt))
+
+
+def test_quaternion_orders_agree_in_numpy_torch_and_numba(rng):
+    """One rotation, three implementations and two orders: ``quat_wxyz_to_rot`` (numpy, torch, numba) against
+    the numpy xyzw ``quat_to_rot`` (held to scipy in test_geometry.py), for unnormalised inputs; the order converters and ``rot_to_quat_wxyz`` invert it."""
+    from iglnav_geo.geometry import se3_numba
+
+    q_xyzw = rng.normal(size=(200, 4)) * rng.uniform(0.1, 10.0, size=(200, 1))   # any norm
+    q_wxyz = se3.xyzw_to_wxyz(q_xyzw)
+    np.testing.assert_array_equal(se3.wxyz_to_xyzw(q_wxyz), q_xyzw)
+    R = se3.quat_to_rot(q_xyzw)
+    np.testing.assert_allclose(se3.quat_wxyz_to_rot(q_wxyz), R, atol=1e-14)
+    np.testing.assert_allclose(st.quat_wxyz_to_rot(torch.as_tensor(q_wxyz)).numpy(), R, atol=1e-14)
+    np.testing.assert_allclose(st.quat_to_rot(torch.as_tensor(q_xyzw)).numpy(), R, atol=1e-14)
+    np.testing.assert_allclose(se3_numba.quat_wxyz_to_rot(q_wxyz), R, atol=1e-14)
+    np.testing.assert_allclose(se3_numba.quat_wxyz_to_rot(q_wxyz.astype(np.float32)), R, atol=1e-6)
+    # back to quaternions (unit, w >= 0): the same rotation, in the order the name says
+    u = q_wxyz / np.linalg.norm(q_wxyz, axis=1, keepdims=True) * np.sign(q_wxyz[:, :1])
+    np.testing.assert_allclose(se3.rot_to_quat_wxyz(R), u, atol=1e-12)
+    np.testing.assert_allclose(st.rot_to_quat_wxyz(torch.as_tensor(R)).numpy(), u, atol=1e-12)
+    # the Hamilton product composes rotations: R(a b) = R(a) R(b)
+    a, b = torch.as_tensor(q_wxyz[:100]), torch.as_tensor(q_wxyz[100:])
+    np.testing.assert_allclose(st.quat_wxyz_to_rot(st.quat_wxyz_mul(a, b)).numpy(),
+                               (st.quat_wxyz_to_rot(a) @ st.quat_wxyz_to_rot(b)).numpy(), atol=1e-12)
+    assert gradcheck(st.quat_wxyz_to_rot, (torch.as_tensor(q_wxyz[:5]).requires_grad_(),))

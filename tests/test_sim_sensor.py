@@ -55,7 +55,7 @@ def test_any_camera_and_frame_helper(apartment):
     f = render_frame(apartment, cam, T, index=4)
     assert f.rgb.shape == (70, 100, 3) and f.camera == cam and f.index == 4
     assert np.allclose(f.T_world_cam, T) and (f.depth > 0).mean() > 0.95
-    # world points of the frame lie on the mesh: re-rendering the depth from another pose agrees
+    # world points of the frame lie inside the apartment: between its floor (z = 0) and its 2.6 m ceiling
     pts, _ = f.points_world()
     assert np.all(pts[:, 2] > -1e-3) and np.all(pts[:, 2] < 2.6 + 1e-3)
 

@@ -1,6 +1,8 @@
 """Geometry core: SE(3)/SO(3) (numpy and torch), cameras, icosphere directions.
 
-numpy only here; the torch twin of :mod:`.se3` is imported explicitly: ``from iglnav_geo.geometry import se3_torch``.
+numpy only here; the torch twin of :mod:`.se3` is imported explicitly: ``from iglnav_geo.geometry import se3_torch``,
+and so are the numba pieces the CPU render kernels inline (``se3_numba``). Quaternion order is in every name:
+``quat_xyzw`` (poses, TUM files) and ``quat_wxyz`` (Gaussians, the 3DGS PLY). SH constants: :mod:`.sh`.
 ``iglnav_geo.geometry.icosphere`` is the *module* (like ``se3``); the function is
 ``from iglnav_geo.geometry.icosphere import icosphere``.
 """

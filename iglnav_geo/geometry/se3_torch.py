@@ -12,7 +12,8 @@ are fed safe values, so values *and gradients* are finite at exactly zero angle.
 Shepperd quaternion (largest pivot), accurate up to and including angle pi (where the log itself is
 non-differentiable because of the +-axis ambiguity).
 
-Pose gradients (renderer, refinement) live in the right-perturbation tangent space::
+Pose gradients live in the right-perturbation tangent space (the renderer perturbs every pose with :func:`perturb`,
+in :func:`iglnav_geo.render.project.world_to_cam`; the refiners step with its numpy twin)::
 
     T(xi) = perturb(T0, xi) = T0 @ se3_exp(xi),    xi = (rho, phi) in R^6, evaluated at xi = 0
 

@@ -26,7 +26,8 @@ METHODS = ("kiss-icp", "open3d", "combined")
 
 @dataclass
 class OdometryConfig:
-    """The resolved configuration (saved next to the results as ``odometry_config.json``)."""
+    """The resolved configuration (the odometry command saves it under ``"config"`` in ``<out>.odometry.json``
+    beside the trajectory; :meth:`from_dict` loads that back)."""
 
     method: str = "kiss-icp"
     kiss: KissConfig = field(default_factory=KissConfig)
