@@ -169,8 +169,9 @@ def test_rotation_from_pitch_yaw_torch(rng):
 
 
 def test_quaternion_orders_agree_in_numpy_torch_and_numba(rng):
-    """One rotation, three implementations and two orders: ``quat_wxyz_to_rot`` (numpy, torch, numba) against
-    the numpy xyzw ``quat_to_rot`` (held to scipy in test_geometry.py), for unnormalised inputs; the order converters and ``rot_to_quat_wxyz`` invert it."""
+    """One rotation, three implementations and two orders: ``quat_wxyz_to_rot`` (numpy, torch, numba) against the
+    numpy xyzw ``quat_to_rot`` (held to scipy in test_geometry.py), for unnormalised inputs; the order converters
+    and ``rot_to_quat_wxyz`` invert it."""
     from iglnav_geo.geometry import se3_numba
 
     q_xyzw = rng.normal(size=(200, 4)) * rng.uniform(0.1, 10.0, size=(200, 1))   # any norm
