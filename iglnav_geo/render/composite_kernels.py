@@ -53,6 +53,14 @@ N_PARAMS = 14
 # Gaussian's surface depth (zero: its centre depth at every pixel).
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _footprint(gp, tx0, ty0, tw, th):
+    """A Gaussian's centre ``(u, v)`` and the pixels ``[xa, xb] x [ya, yb]`` of its radius box inside the tile."""
+    u, v, r = gp[MEAN_U], gp[MEAN_V], gp[RADIUS]
+    return (u, v, max(tx0, int(math.ceil(u - r))), min(tx0 + tw - 1, int(math.floor(u + r))),
+            max(ty0, int(math.ceil(v - r))), min(ty0 + th - 1, int(math.floor(v + r))))
+
+
 @njit(parallel=True, cache=True, fastmath=True)
 def _forward(params, offsets, flat, width, height, ntx, tile, out_c, out_d, out_t, out_last):
     """Gaussian-major per tile: each Gaussian of the depth-sorted list visits only the tile pixels inside its
@@ -75,21 +83,9 @@ def _forward(params, offsets, flat, width, height, ntx, tile, out_c, out_d, out_
         ndone = 0
         for k in range(n):
             gp = params[flat[s + k]]
-            u = gp[MEAN_U]
-            v = gp[MEAN_V]
-            r = gp[RADIUS]
-            xa = max(tx0, int(math.ceil(u - r)))
-            xb = min(tx0 + tw - 1, int(math.floor(u + r)))
-            ya = max(ty0, int(math.ceil(v - r)))
-            yb = min(ty0 + th - 1, int(math.floor(v + r)))
-            ca = gp[CONIC_A]
-            cb = gp[CONIC_B]
-            cc = gp[CONIC_C]
-            op = gp[OPACITY]
-            lim = gp[SIGMA_LIMIT]
-            zc = gp[DEPTH]
-            dzu = gp[DEPTH_SLOPE_U]
-            dzv = gp[DEPTH_SLOPE_V]
+            u, v, xa, xb, ya, yb = _footprint(gp, tx0, ty0, tw, th)
+            ca, cb, cc, op, lim = gp[CONIC_A], gp[CONIC_B], gp[CONIC_C], gp[OPACITY], gp[SIGMA_LIMIT]
+            zc, dzu, dzv = gp[DEPTH], gp[DEPTH_SLOPE_U], gp[DEPTH_SLOPE_V]
             for py in range(ya, yb + 1):
                 dy = v - py
                 for px in range(xa, xb + 1):
@@ -161,21 +157,9 @@ def _backward(params, offsets, flat, width, height, ntx, tile, T_final, last_idx
                 gpx[li, 4] = grad_alpha[py, px]
         for k in range(kmax - 1, -1, -1):
             gp = params[flat[s + k]]
-            u = gp[MEAN_U]
-            v = gp[MEAN_V]
-            r = gp[RADIUS]
-            xa = max(tx0, int(math.ceil(u - r)))
-            xb = min(tx0 + tw - 1, int(math.floor(u + r)))
-            ya = max(ty0, int(math.ceil(v - r)))
-            yb = min(ty0 + th - 1, int(math.floor(v + r)))
-            ca = gp[CONIC_A]
-            cb = gp[CONIC_B]
-            cc = gp[CONIC_C]
-            op = gp[OPACITY]
-            lim = gp[SIGMA_LIMIT]
-            zc = gp[DEPTH]
-            dzu = gp[DEPTH_SLOPE_U]
-            dzv = gp[DEPTH_SLOPE_V]
+            u, v, xa, xb, ya, yb = _footprint(gp, tx0, ty0, tw, th)
+            ca, cb, cc, op, lim = gp[CONIC_A], gp[CONIC_B], gp[CONIC_C], gp[OPACITY], gp[SIGMA_LIMIT]
+            zc, dzu, dzv = gp[DEPTH], gp[DEPTH_SLOPE_U], gp[DEPTH_SLOPE_V]
             g_slope_u = 0.0
             g_slope_v = 0.0
             g_mean_u = 0.0

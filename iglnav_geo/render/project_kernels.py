@@ -69,16 +69,23 @@ def _slope_reach(sx, sy, a, b, c):
     return math.sqrt(max(a * sx * sx + 2 * b * sx * sy + c * sy * sy, 1e-30))
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _ray_limits(cam):
+    """gsplat's clamp of x/z and y/z in the perspective Jacobian: the image edges plus 30% of the half field of
+    view on each side (any principal point); cam = (fx fy cx cy W H). Returns (lo_x, hi_x, lo_y, hi_y)."""
+    fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
+    mx = 0.3 * 0.5 * W / fx
+    my = 0.3 * 0.5 * H / fy
+    return -(cx + 0.5) / fx - mx, (W - 0.5 - cx) / fx + mx, -(cy + 0.5) / fy - my, (H - 0.5 - cy) / fy + my
+
+
 @njit(parallel=True, cache=True, fastmath=True)
 def _project_fwd(means, quats_wxyz, scales, opac, Rcw, tcw, cam, near, far, eps2d, surface, out, valid):
     """Per Gaussian (the maths of :func:`iglnav_geo.render.project.project_gaussians`): ``out`` (N, N_OUT) in the
     ``OUT_*`` columns; valid (N,) bool. cam = (fx fy cx cy W H).
     ``surface``: the screen slopes of the surface depth (:func:`iglnav_geo.render.project.depth_slopes`), else 0."""
     fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
-    mx = 0.3 * 0.5 * W / fx
-    my = 0.3 * 0.5 * H / fy
-    lox, hix = -(cx + 0.5) / fx - mx, (W - 0.5 - cx) / fx + mx
-    loy, hiy = -(cy + 0.5) / fy - my, (H - 0.5 - cy) / fy + my
+    lox, hix, loy, hiy = _ray_limits(cam)
     for i in prange(means.shape[0]):
         valid[i] = False
         m0, m1, m2 = means[i, 0], means[i, 1], means[i, 2]
@@ -142,10 +149,7 @@ def _project_bwd(ids, means, quats_wxyz, scales, Rcw, tcw, cam, eps2d, g2d, g_me
     g_means (M, 3), g_quats (M, 4), g_scales (M, 3), g_pose (M, 12) = per-Gaussian dL/dRcw (9, row-major) and
     dL/dtcw (3) (summed by the caller)."""
     fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
-    mx = 0.3 * 0.5 * W / fx
-    my = 0.3 * 0.5 * H / fy
-    lox, hix = -(cx + 0.5) / fx - mx, (W - 0.5 - cx) / fx + mx
-    loy, hiy = -(cy + 0.5) / fy - my, (H - 0.5 - cy) / fy + my
+    lox, hix, loy, hiy = _ray_limits(cam)
     for n in prange(ids.shape[0]):
         i = ids[n]
         m = np.empty(3)
