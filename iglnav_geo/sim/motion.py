@@ -45,8 +45,9 @@ class AgentState:
         return {"position": [float(v) for v in self.position], "yaw_deg": math.degrees(self.yaw)}
 
 
-def yaw_from_quat(q) -> float:
-    R = quat_to_rot(np.asarray(q, dtype=np.float64))
+def yaw_from_quat(quat_xyzw) -> float:
+    """Yaw about +z of a TUM-order quaternion (Habitat's start_rotation layout)."""
+    R = quat_to_rot(np.asarray(quat_xyzw, dtype=np.float64))
     return math.atan2(R[1, 0], R[0, 0])
 
 
@@ -62,6 +63,7 @@ def camera_pose(position: np.ndarray, yaw: float, height: float, pitch: float = 
 
 
 def quat_from_rotation(R: np.ndarray) -> list:
+    """TUM-order (xyzw) quaternion of ``R``, as a list."""
     return [float(v) for v in rot_to_quat(R)]
 
 
