@@ -33,8 +33,10 @@ def generate(scene_spec: str, protocol_name: str, n: int, seed: int, out: str, u
 
 
 def navigate(episodes_path: str, agent: str, out_dir: str, seed: int = 0, success_distance: Optional[float] = None,
-             noise: bool = False, limit: Optional[int] = None, progress: Optional[Callable] = None) -> dict:
-    """Run ``agent`` through the episode file; writes ``out_dir/results.json`` and ``out_dir/config.json``."""
+             noise: bool = False, limit: Optional[int] = None, progress: Optional[Callable] = None,
+             agent_pose: Optional[str] = None) -> dict:
+    """Run ``agent`` through the episode file; writes ``out_dir/results.json`` and ``out_dir/config.json``.
+    ``agent_pose`` (``"gt"`` | ``"noisy"`` | ``"none"``) overrides the protocol's choice of the agent's pose."""
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.sim.episodes import load_episodes
     from iglnav_geo.sim.protocols import ActuationNoise
@@ -43,7 +45,7 @@ def navigate(episodes_path: str, agent: str, out_dir: str, seed: int = 0, succes
     eps = load_episodes(episodes_path)
     results, _ = run_episodes(eps, agent, seed=seed, success_distance=success_distance,
                               noise=ActuationNoise() if noise else None, limit=limit, progress=progress,
-                              source=str(episodes_path))
+                              source=str(episodes_path), agent_pose=agent_pose)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "results.json", results)
