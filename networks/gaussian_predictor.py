@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from iglnav_geo.config import config_from_dict, config_to_dict
-from iglnav_geo.geometry.se3_torch import quat_wxyz_mul, rot_to_quat_wxyz
+from iglnav_geo.geometry.se3_torch import quat_wxyz_from_z_axis, quat_wxyz_mul, rot_to_quat_wxyz
 from iglnav_geo.geometry.sh import SH_C0
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gaussian_predictor.pt"
 
@@ -207,8 +207,7 @@ class GaussianPredictor(nn.Module):
         n = torch.where(ok[:, None], n * torch.rsqrt(nn2.clamp_min(1e-24))[:, None],
                         ray * torch.rsqrt((ray * ray).sum(1, keepdim=True)))
         n = n * torch.where(n[:, 2:3] < 0, -1.0, 1.0)  # the hemisphere of +z: a stable half-way quaternion
-        q = torch.stack([1 + n[:, 2], -n[:, 1], n[:, 0], torch.zeros_like(n[:, 0])], -1)  # (B, h, w, 4)
-        q = q * torch.rsqrt((q * q).sum(-1, keepdim=True))
+        q = quat_wxyz_from_z_axis(n.movedim(1, -1))  # (B, h, w, 4)
         return q.reshape(q.shape[0], -1, 4), ok
 
     def residuals(self, rgb_s: torch.Tensor, d_s: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ def gaussians_from_frames(frames, voxel=VOXEL, opacity=0.95, flatness=0.15, max_
     import open3d as o3d
 
     from iglnav_geo.gaussians.types import Gaussians
+    from iglnav_geo.geometry.se3 import quat_wxyz_from_z_axis
 
     dev = o3d.core.Device("CPU:0")
     f32 = o3d.core.float32
@@ -35,8 +36,7 @@ def gaussians_from_frames(frames, voxel=VOXEL, opacity=0.95, flatness=0.15, max_
     n = pcd.point.normals.numpy().astype(np.float64)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
     n[n[:, 2] < 0] *= -1                                         # discs are symmetric: keep n_z >= 0
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], 1)   # rotates local z onto n (wxyz)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q = quat_wxyz_from_z_axis(n)                                 # the discs' local z along n
     m = len(p)
     r = np.full(m, 0.6 * voxel)
     return Gaussians.from_rgb(p.astype(np.float32), q.astype(np.float32),

@@ -192,3 +192,12 @@ def test_quaternion_orders_agree_in_numpy_torch_and_numba(rng):
     np.testing.assert_allclose(st.quat_wxyz_to_rot(st.quat_wxyz_mul(a, b)).numpy(),
                                (st.quat_wxyz_to_rot(a) @ st.quat_wxyz_to_rot(b)).numpy(), atol=1e-12)
     assert gradcheck(st.quat_wxyz_to_rot, (torch.as_tensor(q_wxyz[:5]).requires_grad_(),))
+
+
+def test_disc_orientation_from_normal_numpy_and_torch(rng):
+    n = rng.normal(size=(50, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[n[:, 2] < 0] *= -1
+    q = se3.quat_wxyz_from_z_axis(n)
+    np.testing.assert_allclose(se3.quat_wxyz_to_rot(q)[:, :, 2], n, atol=1e-12)       # local z -> n
+    np.testing.assert_allclose(st.quat_wxyz_from_z_axis(torch.as_tensor(n)).numpy(), q, atol=1e-12)

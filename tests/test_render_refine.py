@@ -57,8 +57,7 @@ def _corner_scene(rng, spacing=0.03):
     pts.append(np.stack([bu + 0.5, bv - 0.4, np.full_like(bu, 2.2)], 1)); nrm.append(np.tile([0.0, 0.0, 1.0], (len(bu), 1)))
     n = np.concatenate(nrm)
     p = np.concatenate(pts)
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], 1)   # rotates local z onto n (wxyz)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q = se3.quat_wxyz_from_z_axis(n)                             # the discs' local z along n
     r = np.full(len(p), 0.6 * spacing)
     rgb = rng.uniform(0.1, 0.9, size=(len(p), 3))
     return Gaussians.from_rgb(p.astype(np.float32), q.astype(np.float32),

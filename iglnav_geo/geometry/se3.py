@@ -157,6 +157,14 @@ def rot_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     return xyzw_to_wxyz(rot_to_quat(R))
 
 
+def quat_wxyz_from_z_axis(n: np.ndarray) -> np.ndarray:
+    """Unit vectors ``(..., 3)`` (not -z) -> the shortest-arc rotations ``(..., 4)`` wxyz taking the local z axis onto
+    them (a disc's orientation from its normal): ``(1 + n_z, -n_y, n_x, 0)`` normalised."""
+    n = np.asarray(n, dtype=np.float64)
+    q = np.stack([1.0 + n[..., 2], -n[..., 1], n[..., 0], np.zeros(n.shape[:-1])], -1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Rotation ``(3, 3)`` and translation ``(3,)`` -> 4x4; batched ``(..., 3, 3)``, ``(..., 3)`` -> ``(..., 4, 4)``."""
     R = np.asarray(R, dtype=np.float64)

@@ -123,6 +123,13 @@ def rot_to_quat_wxyz(R: Tensor) -> Tensor:
     return rot_to_quat(R)[..., [3, 0, 1, 2]]
 
 
+def quat_wxyz_from_z_axis(n: Tensor) -> Tensor:
+    """Unit vectors ``(..., 3)`` (not -z) -> shortest-arc rotations ``(..., 4)`` wxyz taking local z onto them
+    (as :func:`.se3.quat_wxyz_from_z_axis`)."""
+    q = torch.stack([1 + n[..., 2], -n[..., 1], n[..., 0], torch.zeros_like(n[..., 0])], -1)
+    return q * torch.rsqrt((q * q).sum(-1, keepdim=True))
+
+
 def quat_wxyz_mul(a_wxyz: Tensor, b_wxyz: Tensor) -> Tensor:
     """Hamilton product ``a b`` of ``(..., 4)`` wxyz quaternions (the rotation ``R(a) R(b)``)."""
     aw, ax, ay, az = a_wxyz.unbind(-1)
@@ -275,6 +282,6 @@ def rotation_from_pitch_yaw(pitch, yaw) -> Tensor:
 
 
 __all__ = ["hat", "vee", "so3_exp", "so3_log", "rot_to_quat", "quat_to_rot", "quat_to_rotvec", "rotvec_to_quat",
-           "quat_wxyz_to_rot", "rot_to_quat_wxyz", "quat_wxyz_mul",
+           "quat_wxyz_to_rot", "rot_to_quat_wxyz", "quat_wxyz_mul", "quat_wxyz_from_z_axis",
            "rotation_angle", "make_pose", "se3_exp", "se3_log", "compose", "inverse", "transform_points", "perturb",
            "interpolate", "rotation_from_pitch_yaw"]
