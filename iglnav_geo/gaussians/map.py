@@ -142,7 +142,7 @@ class GaussianMap:
 
     def _alloc_arrays(self, cap: int) -> None:
         """(Re)allocate the per-slot storage for ``cap`` slots, keeping the first ``cap`` rows. The packed layout
-        follows ``sh_k`` and ``feature_dim``; when they changed the old rows cannot be kept, so the map must be empty."""
+        follows ``sh_k`` and ``feature_dim``; when they changed, the old rows cannot be kept: the map must be empty."""
         lay = self._layout()
         width = lay["weight"].stop
         old = getattr(self, "data", None)

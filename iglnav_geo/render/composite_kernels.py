@@ -293,8 +293,8 @@ class _Composite(torch.autograd.Function):
             g = np.zeros((m, N_PARAMS), np.float32)
         ref = g_colour if g_colour is not None else (g_depth if g_depth is not None else g_alpha)
         g = torch.from_numpy(g).to(dtype=ref.dtype, device=ref.device)
-        return (g[:, MEAN_U:MEAN_V + 1], g[:, CONIC_A:CONIC_C + 1], g[:, RED:BLUE + 1], g[:, OPACITY], g[:, DEPTH], None, None, None, None,
-                None, g[:, DEPTH_SLOPE_U:DEPTH_SLOPE_V + 1] if ctx.has_slopes else None)
+        return (g[:, MEAN_U:MEAN_V + 1], g[:, CONIC_A:CONIC_C + 1], g[:, RED:BLUE + 1], g[:, OPACITY], g[:, DEPTH],
+                None, None, None, None, None, g[:, DEPTH_SLOPE_U:DEPTH_SLOPE_V + 1] if ctx.has_slopes else None)
 
 
 def composite_numba(means2d, conics, colors, opacities, depths, radii, offsets, flat, width, height,

@@ -3,7 +3,8 @@
 Per screen tile: every pixel of the tile against the tile's depth-sorted Gaussian list, as dense tensors
 (pixels x Gaussians): Gaussian falloff, alpha clamped to 0.999 and dropped below 1/255, front-to-back transmittance
 by cumulative product, a pixel stops before the Gaussian that would take its transmittance to 1e-4 or below.
-The fast path (:mod:`iglnav_geo.render.project_kernels`, :mod:`iglnav_geo.render.composite_kernels`) is held to this in the tests.
+The fast path (:mod:`iglnav_geo.render.project_kernels`, :mod:`iglnav_geo.render.composite_kernels`) is held to
+this in the tests.
 """
 from __future__ import annotations
 
