@@ -126,11 +126,10 @@ def _median_plane_residual(g, frame, T):
     (nearest centre within 5 cm, its normal = shortest axis)."""
     from scipy.spatial import cKDTree
 
-    from iglnav_geo.geometry.se3 import quat_to_rot
+    from iglnav_geo.geometry.se3 import quat_wxyz_to_rot
 
     mu = np.asarray(g.means, dtype=np.float64)
-    q = np.asarray(g.quats, dtype=np.float64)[:, [1, 2, 3, 0]]                # wxyz -> TUM order xyzw
-    normals = quat_to_rot(q)[:, :, 2]                                          # the discs' local z
+    normals = quat_wxyz_to_rot(g.quats)[:, :, 2]                               # the discs' local z
     pts = frame.camera.backproject_depth(frame.depth)[frame.depth > 0][::7]
     pw = pts @ T[:3, :3].T + T[:3, 3]
     d, j = cKDTree(mu).query(pw, distance_upper_bound=0.05)
