@@ -42,7 +42,7 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     from iglnav_geo.sim.episodes import generate_episodes, save_episodes
     from iglnav_geo.sim.motion import Simulator
     from iglnav_geo.sim.protocols import get_protocol
-    from iglnav_geo.sim.runner import run_episode
+    from iglnav_geo.pipelines.run_episodes import run_episode
     from iglnav_geo.sim.scenes import load_scene
 
     t0 = time.perf_counter()

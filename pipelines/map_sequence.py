@@ -16,7 +16,7 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
 
@@ -37,21 +37,21 @@ def peak_rss_mb() -> float:
 
 def select_frames(ds, frames: str):
     """The frames whose own numbers ``START:STOP:STEP`` selects (a gap selects nothing; nothing shifts)."""
-    from iglnav_geo.cli.common import parse_slice
+    from iglnav_geo.data.selection import parse_slice
 
     view = ds.by_number(parse_slice(frames or None))
     if len(view) == 0:
         nums = ds.frame_numbers()
-        raise ConfigError(f"frame range '{frames}' selects no frames", "--frames",
+        raise ConfigError(f"frame range '{frames}' selects no frames", "frames",
                           f"frame numbers of the dataset ({len(ds)} frames, numbered {nums.min()}..{nums.max()}"
-                          + (f", gaps {ds.gaps()[:3]}" if ds.gaps() else "") + ")")
+                          + (f", gaps {ds.gaps()[:3]}" if ds.gaps() else "") + ")", hint=Hint("frames"))
     return view
 
 
 # what a resumed map must share with the new frames: (config key path, what to call it)
-RESUME_KEYS = (("voxel_size", "voxel size (--voxel)"), ("stride", "stride (--stride)"),
-               ("weights", "predictor weights (--weights)"), ("embedding.cell_size", "embedding cell (--cell)"),
-               ("embedding.z_bin", "embedding height bin (--z-bin)"))
+RESUME_KEYS = (("voxel_size", "voxel size (voxel_size)"), ("stride", "stride (stride)"),
+               ("weights", "predictor weights (weights)"), ("embedding.cell_size", "embedding cell (embedding.cell_size)"),
+               ("embedding.z_bin", "embedding height bin (embedding.z_bin)"))
 
 
 def resume_settings(map_dir: Union[str, Path]) -> dict:
@@ -130,14 +130,15 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict], np.nd
     and the ``(N,)`` mask of frames tracking reports lost."""
     if method == "gt":
         if not view.has_poses:
-            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses kiss-icp")
+            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or poses from odometry",
+                            hint=Hint("poses", "kiss-icp"))
         return np.asarray(view.poses(), np.float64), None, np.zeros(len(view), bool)
     if method == "kiss-icp":
         try:
             from iglnav_geo.odometry import run_odometry
         except ImportError:
-            raise ConfigError("KISS-ICP odometry is not available in this build", "--poses",
-                              "gt (iglnav_geo.odometry.run_odometry is missing)") from None
+            raise ConfigError("KISS-ICP odometry is not available in this build", "poses", hint=Hint("poses", "gt"),
+                              expected="gt (iglnav_geo.odometry.run_odometry is missing)") from None
         # anchored at the first ground-truth pose when there is one (the map then lives in the dataset's z-up
         # world); otherwise the first camera is the world and the map's "auto" alignment finds gravity
         res = run_odometry(view, method="kiss-icp", align_first_to="gt" if view.has_poses else None)
@@ -148,7 +149,7 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict], np.nd
 
             report["ate_rmse_m"] = ate_rmse(poses, np.asarray(view.poses(), np.float64))
         return poses, report, np.asarray(res.status) == "lost"
-    raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt or kiss-icp")
+    raise ConfigError(f"unknown pose source '{method}'", "poses", "gt or kiss-icp", hint=Hint("poses"))
 
 
 def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSequenceConfig] = None,
@@ -169,13 +170,13 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     unchecked = check_resume(saved, data, ds, cfg.map) if saved else []
     gmap = GaussianMap.load(cfg.resume, cfg.map) if cfg.resume else GaussianMap(cfg.map)
     gaussians_before = len(gmap)
-    _ = gmap.predictor  # load the weights now: a bad file fails before any odometry or mapping
+    gmap.load_predictor()  # load the weights now: a bad file fails before any odometry or mapping
     poses, odometry, lost = sequence_poses(view, cfg.poses)
     skip = np.zeros_like(lost) if cfg.keep_lost else lost
     keep = np.flatnonzero(~skip)
     if len(keep) == 0:
         raise DataError(f"odometry lost track on all {len(view)} selected frames", str(data),
-                        "frames that track (or --keep-lost to fuse them anyway)")
+                        "frames that track", hint=Hint("keep_lost"))
     frame_times = []
     it = keep
     if progress is not None:

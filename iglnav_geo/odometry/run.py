@@ -15,7 +15,8 @@ from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 from iglnav_geo.odometry.kiss import KissConfig
 from iglnav_geo.odometry.rgbd import RgbdConfig
@@ -25,7 +26,8 @@ METHODS = ("kiss-icp", "open3d", "combined")
 
 @dataclass
 class OdometryConfig:
-    """The resolved configuration (saved next to the results as ``odometry_config.json``)."""
+    """The resolved configuration (the odometry command saves it under ``"config"`` in ``<out>.odometry.json``
+    beside the trajectory; :meth:`from_dict` loads that back)."""
 
     method: str = "kiss-icp"
     kiss: KissConfig = field(default_factory=KissConfig)
@@ -35,27 +37,18 @@ class OdometryConfig:
 
     def validate(self) -> "OdometryConfig":
         if self.method not in METHODS:
-            raise ConfigError(f"unknown odometry method '{self.method}'", "--method", " or ".join(METHODS))
+            raise ConfigError(f"unknown odometry method '{self.method}'", "OdometryConfig.method", " or ".join(METHODS),
+                              hint=Hint("method"))
         self.kiss.validate()
         self.rgbd.validate()
         return self
 
     def to_dict(self) -> dict:
-        return {"method": self.method, "kiss": self.kiss.to_dict(), "rgbd": self.rgbd.to_dict(),
-                "health": self.health.to_dict(), "nominal_fps": self.nominal_fps}
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "OdometryConfig":
-        try:
-            rg = dict(d.get("rgbd", {}))
-            if "iterations" in rg:
-                rg["iterations"] = tuple(rg["iterations"])
-            return cls(method=d.get("method", "kiss-icp"), kiss=KissConfig(**d.get("kiss", {})),
-                       rgbd=RgbdConfig(**rg), health=HealthConfig(**d.get("health", {})),
-                       nominal_fps=float(d.get("nominal_fps", 30.0))).validate()
-        except TypeError as e:
-            raise ConfigError(f"odometry config has an unknown field ({e})", "odometry config",
-                              "fields of OdometryConfig / KissConfig / RgbdConfig / HealthConfig") from None
+        return config_from_dict(cls, d).validate()
 
 
 @dataclass

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import config_from_dict, config_to_dict
 from iglnav_geo.errors import CameraError, ConfigError
 
 
@@ -41,6 +42,13 @@ class RefineConfig:
     cull_margin: Optional[float] = 0.3   # render only the Gaussians inside the view at T_init widened by this angle
     #                                     (radians, each side), plus those within 0.3 m of the camera plane; None:
     #                                     render all (the projection of the whole map dominates the render time)
+
+    def to_dict(self) -> dict:
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RefineConfig":
+        return config_from_dict(cls, d)
 
 
 def _prepare_targets(camera, rgb, depth, scale):
@@ -91,19 +99,21 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
     """Refine ``T_init`` (4, 4 camera-to-world) so the map matches the photo ``rgb`` (H, W, 3, uint8 or float in
     [0, 1]) and, if given, ``depth`` (H, W, metres, 0 invalid), both from ``camera``.
 
-    With depth, the default first registers the back-projected depth to the Gaussian centres (point-to-plane ICP,
-    the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``). Without depth (or when ICP finds
-    too few correspondences) it minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
+    Despite the name, with depth the default is *geometric*: it registers the back-projected depth to the Gaussian
+    centres (point-to-plane ICP, the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``).
+    Without depth (or when ICP finds too few correspondences) it minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
     Charbonnier, a smooth L1) over pixels the map covers, on the right-perturbation tangent ``xi``
     (``T = T_init @ exp(xi)``), through the differentiable renderer: Adam from far, then Levenberg-Marquardt.
-    Returns ``(T (4, 4) float64, info)`` with the loss history (ICP passes: inlier RMSE), whether ICP registered
-    the depth, and the resolved config.
+    Returns ``(T (4, 4) float64, info)``: ``info["loss"]`` is one history over all stages in order, and mixes
+    two kinds of number: an ICP pass appends its inlier RMSE (metres), a rendering stage appends its objective
+    above (unitless) per evaluation; ``info["icp_aligned"]`` says whether ICP registered the depth (then the
+    history is ICP's alone by default); ``info["config"]`` is the resolved config.
     """
     import torch
 
     cfg = config or RefineConfig()
     if iters is not None:  # the same number of iterations in every stage
-        cfg = RefineConfig(**{**asdict(cfg), "stages": tuple((m, s, int(iters), b) for m, s, _, b in cfg.stages)})
+        cfg = replace(cfg, stages=tuple((m, s, int(iters), b) for m, s, _, b in cfg.stages))
     for st in cfg.stages:
         if (len(st) != 4 or st[0] not in STAGE_METHODS or not 0 < float(st[1]) <= 1 or int(st[2]) < 0
                 or not float(st[3]) > 0):
@@ -128,7 +138,7 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
         stage = _refine_gn if method == "gn" else _refine_stage
         T = stage(g, cam, T, torch.from_numpy(tgt_rgb), torch.from_numpy(tgt_d) if tgt_d is not None else None,
                           cfg, method, int(n_it), float(bound), losses, callback)
-    info = {"loss": losses, "config": asdict(cfg), "evaluations": len(losses), "icp_aligned": aligned}
+    info = {"loss": losses, "config": cfg.to_dict(), "evaluations": len(losses), "icp_aligned": aligned}
     return T, info
 
 
@@ -284,15 +294,11 @@ def _refine_icp(g, cam, T_start, D, iters, max_dist, losses):
     mu = g.means.detach().numpy().astype(np.float64)
     if len(pts) < 100 or len(mu) < 100 or iters == 0:
         return T_start, False
-    q = g.quats.detach().numpy().astype(np.float64)
-    q /= np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
-    w, x, y, z = q.T
-    R_cols = np.stack([  # the rotation's three columns (the Gaussian's local axes in the world)
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], 1),
-        np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], 1),
-        np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)], 1)
+    from iglnav_geo.geometry.se3 import quat_wxyz_to_rot
+
+    R = quat_wxyz_to_rot(g.quats.detach().numpy())   # column j: the Gaussian's local axis j in the world
     axis = np.argmin(np.abs(g.scales.detach().numpy()), axis=1)
-    normals = R_cols[np.arange(len(mu)), axis]
+    normals = R[np.arange(len(mu)), :, axis]
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(mu))
     tgt.normals = o3d.utility.Vector3dVector(normals)
