@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 from typing import Any, Iterable, Optional, Sequence
 
+from iglnav_geo.errors import ConfigError
+
 
 def parse_slice(text: Optional[str], option: str = "--frames") -> slice:
     """``START:STOP:STEP`` -> ``slice`` (:func:`iglnav_geo.data.selection.parse_slice`; errors name ``option``)."""
