@@ -2,6 +2,7 @@
 VENV  := .venv
 PY    := $(VENV)/bin/python
 STAMP := $(VENV)/.iglnav-installed
+BROWSER := $(VENV)/.iglnav-browser
 JOBS  ?= 2
 
 .PHONY: setup demo test test-slow test-all clean
@@ -12,15 +13,20 @@ $(STAMP): setup.cfg pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
+# test-only: Debian's Chromium, so the HTML report is checked in a real browser (never fatal: those tests skip)
+$(BROWSER): scripts/setup_browser.sh | $(STAMP)
+	bash scripts/setup_browser.sh
+	touch $(BROWSER)
+
 demo: $(STAMP)
 	$(VENV)/bin/iglnav demo
 
 # `make test`: everything but the few real-data refinement and training runs marked slow (minutes each under load);
 # `make test-slow` runs those; CI (.ci/run) runs both.
-test: $(STAMP)
+test: $(STAMP) $(BROWSER)
 	$(PY) -m pytest -n $(JOBS) -q -m "not slow"
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) $(BROWSER)
 	$(PY) -m pytest -n $(JOBS) -q -m slow
 
 test-all: test test-slow
