@@ -1,0 +1,161 @@
+"""``iglnav eval-localization`` (goal localization on recorded data or simulator episodes) and
+``iglnav localize-coarse`` (the coarse 5-DoF search of one goal photo in a saved map)."""
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+from iglnav_geo.cli.app import app
+
+
+def _pitch_band(text: str) -> tuple:
+    from iglnav_geo.errors import ConfigError
+
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"pitch band '{text}'", "--pitch-band", "LO:HI in degrees, e.g. -40:40") from None
+    if not lo <= hi:
+        raise ConfigError(f"pitch band '{text}' is empty", "--pitch-band", "LO <= HI")
+    return (lo, hi)
+
+
+def _coarse_options(level: int, pitch_band: str, voxel: float, kernel_size: int, variant: str) -> dict:
+    from iglnav_geo.localize.coarse import CoarseConfig, search_directions
+
+    d = {"level": level, "pitch_band_deg": _pitch_band(pitch_band), "voxel": voxel, "kernel_size": kernel_size,
+         "variant": variant}
+    CoarseConfig(**d).validate()
+    search_directions(level, d["pitch_band_deg"])  # an empty band fails here, before any work
+    return d
+
+
+def _weights(text: str) -> Optional[str]:
+    return None if text.lower() in ("none", "untrained") else text
+
+
+@app.command("eval-localization")
+def eval_localization_cmd(
+    data: Optional[str] = typer.Argument(None, help="recorded RGB-D data with poses (any format `iglnav info` "
+                                                    "knows); leave out with --episodes"),
+    out: str = typer.Option(..., "--out", help="results JSON: summary + per-goal rows"),
+    map_frames: str = typer.Option("0:300:3", "--map-frames", help="START:STOP:STEP frames that build the map"),
+    goal_frames: str = typer.Option("5:300:20", "--goal-frames", help="START:STOP:STEP frames used as goals"),
+    exclude_window: int = typer.Option(10, "--exclude-window", help="also keep the W frames on each side of a "
+                                                                    "goal out of the map"),
+    stage: str = typer.Option("coarse", "--stage", help="coarse | fine | full"),
+    episodes: Optional[str] = typer.Option(None, "--episodes", help="simulator episodes (.json[.gz]) instead of "
+                                                                    "DATA"),
+    level: int = typer.Option(2, "--level", help="icosphere level g of the directions (1..4)"),
+    pitch_band: str = typer.Option("-40:40", "--pitch-band", help="LO:HI degrees of the directions kept"),
+    voxel: float = typer.Option(0.2, "--voxel", help="search voxel in metres"),
+    kernel_size: int = typer.Option(27, "--kernel-size", help="L: kernels are L x L x L voxels (odd)"),
+    variant: str = typer.Option("voxel", "--variant", help="voxel (3-D correlation) or pillar (2-D, height in "
+                                                           "channels)"),
+    weights: str = typer.Option("default", "--weights", help="coarse heads: default (shipped), none (untrained) "
+                                                             "or a .pt file"),
+    no_goal_depth: bool = typer.Option(False, "--no-goal-depth", help="goals without depth (frustum kernels)"),
+    no_goal_intrinsics: bool = typer.Option(False, "--no-goal-intrinsics",
+                                            help="goals without intrinsics (HFOV hypotheses)"),
+    threads: int = typer.Option(2, "--threads", help="torch threads"),
+    json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+) -> None:
+    """Localize goal photos in a map built from the other frames and compare with their true poses.
+
+    Example: iglnav eval-localization ../shared/data/7scenes-redkitchen --map-frames 0:300:3
+    --goal-frames 5:300:20 --exclude-window 10 --stage coarse --out r.json
+    """
+    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.pipelines.eval_localization import EvalConfig, get_stage, run_episodes, run_recorded
+
+    if (data is None) == (episodes is None):
+        raise ConfigError("give either DATA or --episodes", "command line", "exactly one goal source")
+    if not out.endswith(".json"):
+        raise ConfigError(f"output '{out}'", "--out", "a .json file name")
+    get_stage(stage)
+    cfg = EvalConfig(map_frames=map_frames, goal_frames=goal_frames, exclude_window=exclude_window, stage=stage,
+                     goal_depth=not no_goal_depth, goal_intrinsics=not no_goal_intrinsics,
+                     coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
+                     coarse_weights=_weights(weights), torch_threads=threads)
+    res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
+    atomic_write_json(out, res)
+    s = res["summary"]
+    if json_out:
+        print_json(s)
+    else:
+        echo(f"{s['goals']} goals ({stage}): top-1 within 1 m {100 * s['recall_1m']:.0f}%, within 1 m and 30 deg "
+             f"{100 * s['recall_1m_30deg']:.0f}%, top-5 within 1 m {100 * s['top5_recall_1m']:.0f}%; median error "
+             f"{s['median_position_error_m']:.2f} m / {s['median_direction_error_deg']:.1f} deg, "
+             f"{s['seconds_per_goal']:.2f} s per goal")
+        echo(f"wrote {out}")
+
+
+@app.command("localize-coarse")
+def localize_coarse_cmd(
+    map_dir: str = typer.Argument(..., help="a map folder written by `iglnav map` (needs embedding.npz)"),
+    goal_rgb: str = typer.Option(..., "--goal-rgb", help="goal photo (PNG/JPEG)"),
+    out: str = typer.Option(..., "--out", help="candidates JSON"),
+    goal_depth: Optional[str] = typer.Option(None, "--goal-depth", help="goal depth: 16-bit PNG mm or .npy m"),
+    goal_camera: Optional[str] = typer.Option(None, "--goal-camera", help="goal intrinsics JSON"),
+    goal_hfov: Optional[float] = typer.Option(None, "--goal-hfov", help="goal horizontal FOV in degrees (no "
+                                                                        "intrinsics)"),
+    level: int = typer.Option(2, "--level", help="icosphere level g (1..4)"),
+    pitch_band: str = typer.Option("-40:40", "--pitch-band", help="LO:HI degrees"),
+    voxel: float = typer.Option(0.2, "--voxel", help="search voxel in metres"),
+    kernel_size: int = typer.Option(27, "--kernel-size", help="L (odd)"),
+    variant: str = typer.Option("voxel", "--variant", help="voxel or pillar"),
+    weights: str = typer.Option("default", "--weights", help="coarse heads: default, none or a .pt file"),
+    json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+) -> None:
+    """Coarse 5-DoF search of one goal photo in a saved map: top-k candidates and the BEV score map.
+
+    Example: iglnav localize-coarse m --goal-rgb goal.jpg --goal-depth goal.png --goal-camera cam.json --out c.json
+    """
+    import math
+    from pathlib import Path
+
+    import numpy as np
+
+    from iglnav_geo.cli.common import echo, print_json
+    from iglnav_geo.data.images import read_color, read_depth
+    from iglnav_geo.errors import DataError
+    from iglnav_geo.gaussians.embedding import load_embedding
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.io_utils import atomic_write_json
+    from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    opts = _coarse_options(level, pitch_band, voxel, kernel_size, variant)
+    mdir = Path(map_dir)
+    if not (mdir / "embedding.npz").is_file():
+        raise DataError("map folder has no embedding.npz", str(mdir), "a folder written by iglnav map")
+    emb = load_embedding(mdir / "embedding.npz")
+    rgb = read_color(goal_rgb)
+    depth = None
+    if goal_depth:
+        depth = np.load(goal_depth).astype(np.float32) if goal_depth.endswith(".npy") else read_depth(goal_depth,
+                                                                                                      1000.0)
+    cam = Camera.from_json(goal_camera) if goal_camera else None
+    goal = GoalImage(rgb, depth, cam, math.radians(goal_hfov) if goal_hfov else None, Path(goal_rgb).name)
+    pred_weights = None
+    cfg_file = mdir / "config.json"
+    if cfg_file.is_file():
+        import json
+
+        pred_weights = json.loads(cfg_file.read_text()).get("map", {}).get("weights")
+    loc = CoarseLocalizer(CoarseConfig(**opts, predictor_weights=pred_weights), weights=_weights(weights))
+    res = loc.search(emb, goal)
+    result = {"candidates": [c.to_dict() for c in res.candidates], "bev_score": res.bev_score.tolist(),
+              "bev_origin": res.bev_origin.tolist(), "cell_size": res.cell_size, "seconds": res.seconds,
+              "info": res.info, "config": loc.config.to_dict()}
+    atomic_write_json(out, result)
+    if json_out:
+        print_json({k: v for k, v in result.items() if k != "bev_score"})
+    else:
+        for c in res.candidates:
+            echo(f"({c.x:.2f}, {c.y:.2f}, {c.z:.2f}) m, pitch {math.degrees(c.pitch):.0f} deg, yaw "
+                 f"{math.degrees(c.yaw):.0f} deg, score {c.score:.3f}")
+        echo(f"{len(res.candidates)} candidates in {res.seconds:.2f} s; wrote {out}")

@@ -1,0 +1,543 @@
+"""Coarse goal localization: the discrete 5-DoF search as one correlation over the scene grid (IGL-Nav Sec. 3.3).
+
+Steps of :meth:`CoarseLocalizer.search`:
+  1. scene: the map's pillar embedding (features, counts on a gravity-aligned grid) re-binned to the search voxel
+     ``voxel`` (count-weighted means); each occupied voxel's ``[1, features]`` goes through f1 -> C' channels, and
+     one more channel holds the occupancy;
+  2. goal: the goal photo through the SAME Gaussian predictor as the map (same features), lifted to 3D points in
+     the goal camera frame (centre at the origin). With depth: one point per predictor block, plus free-space
+     samples along each ray in front of the surface. Without depth: a frustum kernel, each pixel's feature spread
+     along its ray over the depth prior ``depth_prior`` (``depth_samples`` depths, weight 1/J each), no free space.
+     Without intrinsics: one set of kernels per HFOV hypothesis (``hfov_hint`` if given, else
+     ``hfov_hypotheses_deg``);
+  3. orientations: the level-``level`` icosphere directions whose pitch lies in ``pitch_band_deg``; the goal points
+     are rotated by the roll-free camera rotation of each direction and voxelized into kernels of one shared shape
+     L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
+     free-space channel holds ``-free_weight``;
+  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
+     |K_n| the kernel's surface weight), the camera at voxel p. Fast path: FFT (``torch.fft.rfftn``) over the
+     padded grid, directions in chunks, the kernels' transforms cached for the next call while the padded grid
+     shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map keeps its shape for a while).
+     Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
+     folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
+     camera height;
+  5. output: the camera must be in a free voxel; top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
+     suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
+     on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid).
+
+Shapes: N directions (times hypotheses), C' = ``out_dim`` + 1 channels, grid X x Y x Z, kernel L^3.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Optional, Union
+
+import numpy as np
+
+from iglnav_geo.errors import CameraError, ConfigError, DataError
+from iglnav_geo.localize.types import CoarseResult, GoalImage, PoseCandidate
+
+
+@dataclass
+class CoarseConfig:
+    level: int = 2                          # icosphere level g: 1, 2, 3, 4 give 42, 162, 642, 2562 directions
+    pitch_band_deg: tuple = (-40.0, 40.0)   # keep directions with pitch in this band (degrees)
+    voxel: float = 0.2                      # search voxel (metres, x, y and z)
+    kernel_size: int = 27                   # L: kernels are L x L x L voxels, the camera at the centre
+    variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
+    method: str = "fft"                     # "fft" (fast path) | "direct" (torch conv3d / conv2d, the reference)
+    out_dim: int = 4                        # C' of f1, f2
+    colour_weight: float = 1.0              # untrained projection: weight of the colour channels
+    free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
+    top_k: int = 5
+    nms_radius: float = 0.5                 # metres, in the ground plane
+    min_count: int = 1                      # map Gaussians a search voxel needs to count as occupied
+    stride: int = 4                         # goal predictor block size (pixels)
+    free_samples: int = 3000                # rays used for the goal's free space
+    depth_prior: tuple = (0.5, 3.5)         # metres: the frustum kernel of a goal without depth
+    depth_samples: int = 8
+    hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # goals without intrinsics
+    chunk: int = 32                         # directions per FFT batch
+    pad_multiple: int = 16                  # FFT grid padding (keeps the cached kernel transforms valid longer)
+    cache_mb: float = 768.0                 # largest kernel-transform cache kept between calls
+    predictor_weights: Optional[str] = None  # the map's Gaussian predictor: None (geometric base) / "default" / path
+
+    def validate(self) -> "CoarseConfig":
+        lo, hi = (float(v) for v in self.pitch_band_deg)
+        checks = [
+            ("level", isinstance(self.level, (int, np.integer)) and 1 <= self.level <= 4, "an integer in 1..4"),
+            ("pitch_band_deg", -90 <= lo <= hi <= 90, "LO <= HI within -90..90 degrees"),
+            ("voxel", self.voxel > 0, "> 0 metres"),
+            ("kernel_size", self.kernel_size >= 3 and self.kernel_size % 2 == 1, "an odd integer >= 3"),
+            ("variant", self.variant in ("voxel", "pillar"), "voxel or pillar"),
+            ("method", self.method in ("fft", "direct"), "fft or direct"),
+            ("out_dim", self.out_dim >= 4, ">= 4"), ("top_k", self.top_k >= 1, ">= 1"),
+            ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("stride", self.stride >= 1, ">= 1"),
+            ("depth_prior", 0 < self.depth_prior[0] <= self.depth_prior[1], "0 < NEAR <= FAR metres"),
+            ("depth_samples", self.depth_samples >= 1, ">= 1"),
+            ("hfov_hypotheses_deg", len(self.hfov_hypotheses_deg) > 0
+             and all(0 < h < 180 for h in self.hfov_hypotheses_deg), "angles in (0, 180) degrees"),
+            ("chunk", self.chunk >= 1, ">= 1"), ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
+        ]
+        for name, ok, exp in checks:
+            if not ok:
+                raise ConfigError(f"coarse option {name} is {getattr(self, name)!r}", name, exp)
+        return self
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["pitch_band_deg"] = list(self.pitch_band_deg)
+        d["depth_prior"] = list(self.depth_prior)
+        d["hfov_hypotheses_deg"] = list(self.hfov_hypotheses_deg)
+        return d
+
+
+def search_directions(level: int, pitch_band_deg=(-40.0, 40.0)) -> np.ndarray:
+    """``(N, 3)`` unit directions of the level-``level`` icosphere with pitch inside the band (aligned frame)."""
+    from iglnav_geo.geometry.icosphere import icosphere
+
+    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or not 1 <= level <= 4:
+        raise ConfigError(f"icosphere level is {level!r}", "level", "an integer in 1..4")
+    lo, hi = (math.radians(float(v)) for v in pitch_band_deg)
+    V, _ = icosphere(int(level))
+    pitch = np.arcsin(np.clip(V[:, 2], -1, 1))
+    keep = (pitch >= lo - 1e-9) & (pitch <= hi + 1e-9)
+    if not keep.any():
+        raise ConfigError(f"pitch band {list(pitch_band_deg)} deg keeps no level-{level} direction",
+                          "pitch_band_deg", "a band that holds at least one icosphere direction")
+    return V[keep]
+
+
+# ------------------------------------------------------------------------------------------------ the scene
+def scene_grid(embedding: dict, voxel: float, min_count: int = 1) -> dict:
+    """Re-bin the map embedding to the search voxel: occupancy ``(X, Y, Z)`` bool, count-weighted mean features
+    ``(X, Y, Z, C)`` float32, ``origin (3,)`` (aligned corner of voxel 0), ``voxel``."""
+    for k in ("features", "counts", "origin", "cell_size", "z_bin", "T_align"):
+        if k not in embedding:
+            raise DataError(f"embedding lacks '{k}'", "embedding", "the dict of GaussianMap.embedding()")
+    counts = np.asarray(embedding["counts"])
+    feats = np.asarray(embedding["features"], np.float32)
+    C = feats.shape[-1] if feats.ndim == 4 else 0
+    occ_idx = np.argwhere(counts > 0)
+    if len(occ_idx) == 0:
+        raise DataError("the map embedding is empty", "embedding", "a map with at least one Gaussian")
+    step = np.array([embedding["cell_size"], embedding["cell_size"], embedding["z_bin"]], np.float64)
+    origin = np.asarray(embedding["origin"], np.float64)
+    centres = origin + (occ_idx + 0.5) * step
+    lo = np.floor(centres.min(0) / voxel) * voxel
+    vi = np.floor((centres - lo) / voxel).astype(np.int64)
+    shape = tuple(int(v) for v in vi.max(0) + 1)
+    w = counts[tuple(occ_idx.T)].astype(np.float64)
+    flat = np.ravel_multi_index(tuple(vi.T), shape)
+    n = int(np.prod(shape))
+    cnt = np.bincount(flat, weights=w, minlength=n)
+    f = np.zeros((n, C), np.float64)
+    if C:
+        fv = feats[tuple(occ_idx.T)].astype(np.float64) * w[:, None]
+        for c in range(C):
+            f[:, c] = np.bincount(flat, weights=fv[:, c], minlength=n)
+        f[cnt > 0] /= cnt[cnt > 0, None]
+    return {"occ": (cnt >= min_count).reshape(shape), "features": f.reshape(shape + (C,)).astype(np.float32),
+            "origin": lo, "voxel": float(voxel), "feature_dim": C}
+
+
+# ------------------------------------------------------------------------------------------------ the goal
+def check_goal(goal: GoalImage) -> None:
+    """Raise :class:`DataError` / :class:`CameraError` for an empty, malformed or mismatched goal."""
+    rgb = goal.rgb
+    if rgb is None or not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.size == 0:
+        shape = None if rgb is None else getattr(rgb, "shape", None)
+        raise DataError(f"goal image has shape {shape}", f"goal '{goal.name}'", "an H x W x 3 colour image")
+    H, W = rgb.shape[:2]
+    if goal.depth is not None and tuple(np.shape(goal.depth)) != (H, W):
+        raise DataError(f"goal depth is {tuple(np.shape(goal.depth))}, its image {(H, W)}", f"goal '{goal.name}'",
+                        "a depth image of the colour image's size")
+    if goal.camera is not None and (goal.camera.width, goal.camera.height) != (W, H):
+        raise CameraError(f"goal camera is {goal.camera.width}x{goal.camera.height}, its image {W}x{H}",
+                          f"goal '{goal.name}'", "a camera of the goal image's size")
+    if goal.hfov_hint is not None and not 0 < goal.hfov_hint < math.pi:
+        raise CameraError(f"goal hfov hint is {goal.hfov_hint!r} rad", f"goal '{goal.name}'", "in (0, pi)")
+
+
+def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]:
+    """The goal lifted to 3-D in its camera frame, one dict per camera hypothesis: ``points (M, 3)``,
+    ``features (M, C)``, ``weights (M,)`` (1 with depth, 1/J on the frustum), ``free (F, 3)``, ``hfov`` (rad),
+    ``kind`` ("depth" | "frustum")."""
+    from iglnav_geo.geometry.camera import Camera
+
+    check_goal(goal)
+    H, W = goal.rgb.shape[:2]
+    if goal.camera is not None:
+        cams = [goal.camera]
+    elif goal.hfov_hint is not None:
+        cams = [Camera.from_hfov(W, H, float(goal.hfov_hint))]
+    else:
+        cams = [Camera.from_hfov(W, H, math.radians(h)) for h in cfg.hfov_hypotheses_deg]
+    rgb = np.ascontiguousarray(goal.rgb, np.uint8)
+    has_depth = goal.depth is not None and np.count_nonzero(np.asarray(goal.depth) > 0) > 0
+    out = []
+    for cam in cams:
+        if has_depth:
+            depth = np.nan_to_num(np.asarray(goal.depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            g = predictor.predict_frame(rgb, depth, cam.K, np.eye(4))
+            P = np.asarray(g.means, np.float64)
+            F = np.zeros((len(P), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
+            r = np.linalg.norm(P, axis=1)
+            rng = np.random.default_rng(0)
+            sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False) if len(P) else []
+            free = []
+            for i in sel:
+                t = np.arange(cfg.voxel, r[i] - cfg.voxel, 0.7 * cfg.voxel)
+                if len(t):
+                    free.append(P[i][None] / r[i] * t[:, None])
+            free = np.concatenate(free) if free else np.zeros((0, 3))
+            out.append({"points": P, "features": F, "weights": np.ones(len(P)), "free": free, "hfov": cam.hfov,
+                        "kind": "depth"})
+        else:
+            prior = float(np.sqrt(cfg.depth_prior[0] * cfg.depth_prior[1]))
+            s = max(cfg.stride, 8)
+            flat = np.full(rgb.shape[:2], prior, np.float32)
+            g = predictor.predict_frame(rgb, flat, cam.K, np.eye(4))
+            P0 = np.asarray(g.means, np.float64)
+            F0 = np.zeros((len(P0), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
+            keep = np.arange(0, len(P0), max(1, (s // cfg.stride) ** 2))
+            rays = P0[keep] / P0[keep, 2:3]
+            ds = np.linspace(cfg.depth_prior[0], cfg.depth_prior[1], cfg.depth_samples)
+            P = (rays[None] * ds[:, None, None]).reshape(-1, 3)
+            F = np.tile(F0[keep], (len(ds), 1))
+            out.append({"points": P, "features": F, "weights": np.full(len(P), 1.0 / len(ds)),
+                        "free": np.zeros((0, 3)), "hfov": cam.hfov, "kind": "frustum"})
+    return out
+
+
+def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
+    """The goal hypothesis rotated to every direction ``dirs (N, 3)`` and voxelized (numpy, sparse): ``rows``
+    (flat indices into ``N * L^3`` of the occupied kernel voxels), their mean ``features (R, C)`` and surface
+    ``strength (R,)`` (summed point weight, at most 1), ``free`` (flat indices of voxels the goal sees as empty),
+    ``mass (N,)`` (each kernel's total strength). Voxel (i, j, k) of kernel n holds goal points at aligned offset
+    ``((i, j, k) - L // 2) * voxel`` (rounded) from the camera, rotated by the roll-free rotation of ``dirs[n]``."""
+    import scipy.sparse as sp
+
+    from iglnav_geo.geometry.icosphere import rotation_from_direction
+
+    h = L // 2
+    R = rotation_from_direction(dirs)  # (N, 3, 3) aligned <- camera
+    P, F, w, free = hyp["points"], hyp["features"], hyp["weights"], hyp["free"]
+    N = len(dirs)
+    n_vox = L ** 3
+
+    def flat_index(pts):
+        q = np.einsum("nij,mj->nmi", R, pts) / voxel  # (N, M, 3)
+        idx = np.floor(q + 0.5).astype(np.int64) + h
+        ok = np.all((idx >= 0) & (idx < L), axis=2)
+        f = (idx[..., 0] * L + idx[..., 1]) * L + idx[..., 2] + np.arange(N)[:, None] * n_vox
+        return f, ok
+
+    f, ok = flat_index(P)
+    fi = f[ok]                                     # (nnz,) flat kernel voxel of each (direction, point) pair
+    pi = np.broadcast_to(np.arange(len(P)), f.shape)[ok]
+    wt = w[pi]
+    rows, inv = np.unique(fi, return_inverse=True)
+    M = sp.csr_matrix((wt, (inv.reshape(-1), pi)), shape=(len(rows), len(P)))
+    occ_w = np.asarray(M.sum(1)).reshape(-1)
+    feat = (M @ F.astype(np.float64)) / occ_w[:, None] if F.shape[1] else np.zeros((len(rows), 0))
+    strength = np.minimum(occ_w, 1.0)
+    free_rows = np.zeros(0, np.int64)
+    if len(free):
+        ff, okf = flat_index(free)
+        free_rows = np.setdiff1d(np.unique(ff[okf]), rows, assume_unique=True)
+    mass = np.bincount(rows // n_vox, weights=strength, minlength=N)
+    return {"rows": rows, "features": feat.astype(np.float32), "strength": strength.astype(np.float32),
+            "free": free_rows, "mass": np.maximum(mass, 1e-6), "N": N, "L": L}
+
+
+def kernel_tensor(kv: dict, heads):
+    """Dense kernels ``(N, C'+1, L, L, L)`` from :func:`kernel_voxels`: f2 of the occupied voxels times their
+    strength, and ``-free_weight`` in the free-space channel. Differentiable in the heads' parameters."""
+    import torch
+
+    N, L = kv["N"], kv["L"]
+    x = torch.from_numpy(np.concatenate([np.ones((len(kv["rows"]), 1), np.float32), kv["features"]], 1))
+    y = heads.f2(x) * torch.from_numpy(kv["strength"])[:, None]
+    Cp = y.shape[1]
+    K = torch.zeros(N * L ** 3, Cp + 1, dtype=y.dtype)
+    K = K.index_put((torch.from_numpy(kv["rows"]),), torch.cat([y, torch.zeros(len(y), 1)], 1))
+    fr = torch.from_numpy(kv["free"])
+    K = K.index_put((fr, torch.full_like(fr, Cp)), -heads.free_weight * torch.ones(len(fr)))
+    return K.reshape(N, L, L, L, Cp + 1).permute(0, 4, 1, 2, 3).contiguous()
+
+
+def voxelize_kernels(hyp: dict, dirs: np.ndarray, voxel: float, L: int, heads):
+    """Kernels ``(N, C'+1, L, L, L)`` for one hypothesis over directions ``dirs (N, 3)`` and their masses."""
+    import torch
+
+    kv = kernel_voxels(hyp, dirs, voxel, L)
+    with torch.no_grad():
+        return kernel_tensor(kv, heads), kv["mass"]
+
+
+def scene_tensor(grid: dict, heads):
+    """Scene channels ``(C'+1, X, Y, Z)``: f1 of occupied voxels (zero elsewhere) and the occupancy."""
+    import torch
+
+    occ = grid["occ"]
+    idx = np.flatnonzero(occ)
+    x = np.concatenate([np.ones((len(idx), 1), np.float32), grid["features"].reshape(-1, grid["feature_dim"])[idx]],
+                       1)
+    y = heads.f1(torch.from_numpy(x))
+    Cp = y.shape[1]
+    S = torch.zeros(occ.size, Cp + 1, dtype=y.dtype)
+    S = S.index_put((torch.from_numpy(idx),), torch.cat([y, torch.ones(len(y), 1)], 1))
+    return S.reshape(occ.shape + (Cp + 1,)).permute(3, 0, 1, 2).contiguous()
+
+
+# ------------------------------------------------------------------------------------------------ correlation
+def _pad_to(n: int, m: int) -> int:
+    return int(math.ceil(n / m) * m)
+
+
+def correlate_direct(S, K, variant: str = "voxel", z_out=None):
+    """Reference: ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o]`` with torch conv3d (voxel) or, per
+    camera height ``z_out`` (default all), conv2d over x, y with height folded into channels (pillar).
+    S ``(C, X, Y, Z)``, K ``(N, C, L, L, L)`` -> ``(N, X, Y, len(z_out))``."""
+    import torch
+    import torch.nn.functional as Fn
+
+    L = K.shape[-1]
+    h = L // 2
+    Z = S.shape[-1]
+    z_out = np.arange(Z) if z_out is None else np.asarray(z_out)
+    if variant == "voxel":
+        A = Fn.conv3d(S[None], K, padding=h)[0]
+        return A[..., torch.from_numpy(z_out)]
+    C = S.shape[0]
+    Sp = Fn.pad(S, (h, h))  # pad z so every kernel plane has a scene plane
+    P = Sp.permute(0, 3, 1, 2).reshape(1, C * (Z + 2 * h), S.shape[1], S.shape[2])  # height folded into channels
+    outs = []
+    for z in z_out:
+        Kz = torch.zeros(K.shape[0], C, Z + 2 * h, L, L)
+        Kz[:, :, z:z + L] = K.permute(0, 1, 4, 2, 3)
+        outs.append(Fn.conv2d(P, Kz.reshape(K.shape[0], -1, L, L), padding=h)[0])
+    return torch.stack(outs, -1)
+
+
+class _FFTCorrelator:
+    """FFT correlation with the kernels' transforms cached per padded shape."""
+
+    def __init__(self, pad_multiple: int = 16, chunk: int = 32, cache_mb: float = 768.0):
+        self.pad_multiple, self.chunk, self.cache_mb = pad_multiple, chunk, cache_mb
+        self._key = None
+        self._khat: list = []
+        self.last_cached = False
+
+    def __call__(self, S, K, kernel_key, variant: str = "voxel", z_out=None):
+        import torch
+
+        C, X, Y, Z = S.shape
+        N, _, L = K.shape[:3]
+        h = L // 2
+        z_out = np.arange(Z) if z_out is None else np.asarray(z_out)
+        m = self.pad_multiple
+        if variant == "voxel":
+            shape = (_pad_to(X + L - 1, m), _pad_to(Y + L - 1, m), _pad_to(Z + L - 1, 2))
+            dims = (-3, -2, -1)
+        else:
+            shape = (_pad_to(X + L - 1, m), _pad_to(Y + L - 1, m))
+            dims = (-2, -1)
+        Sp = torch.zeros((C,) + shape if variant == "voxel" else (C, Z + 2 * h) + shape)
+        if variant == "voxel":
+            Sp[:, h:h + X, h:h + Y, h:h + Z] = S
+        else:
+            Sp[:, h:h + Z, h:h + X, h:h + Y] = S.permute(0, 3, 1, 2)
+        Shat = torch.fft.rfftn(Sp, s=shape, dim=dims)
+        key = (kernel_key, variant, shape, N)
+        use_cache = kernel_key is not None and key == self._key
+        self.last_cached = use_cache
+        per_dir_mb = C * L * (np.prod(shape[:-1]) * (shape[-1] // 2 + 1)) * 8 / 2 ** 20 if variant == "pillar" else \
+            C * np.prod(shape[:-1]) * (shape[-1] // 2 + 1) * 8 / 2 ** 20
+        keep = kernel_key is not None and per_dir_mb * N <= self.cache_mb
+        if not use_cache:
+            self._khat, self._key = [], (key if keep else None)
+        outs = []
+        zt = torch.from_numpy(z_out)
+        for ci, n0 in enumerate(range(0, N, self.chunk)):
+            if use_cache:
+                Khat = self._khat[ci]
+            else:
+                Kc = K[n0:n0 + self.chunk]
+                if variant == "pillar":
+                    Kc = Kc.permute(0, 1, 4, 2, 3)  # (n, C, Lz, L, L)
+                Khat = torch.fft.rfftn(Kc, s=shape, dim=dims)
+                if keep:
+                    self._khat.append(Khat)
+            if variant == "voxel":
+                prod = torch.einsum("cxyz,ncxyz->nxyz", Shat, Khat.conj())
+                A = torch.fft.irfftn(prod, s=shape, dim=dims)[:, :X, :Y][..., zt]
+            else:
+                # per camera height z: sum over channels c and kernel planes k of scene plane z + k
+                Sz = torch.stack([Shat[:, z:z + L] for z in z_out], 0)  # (Zo, C, L, Fx, Fy)
+                prod = torch.einsum("zckxy,nckxy->nzxy", Sz, Khat.conj())
+                A = torch.fft.irfftn(prod, s=shape, dim=dims)[..., :X, :Y].permute(0, 2, 3, 1)
+            outs.append(A)
+        return torch.cat(outs, 0)
+
+
+# ------------------------------------------------------------------------------------------------ the localizer
+class CoarseLocalizer:
+    """The coarse 5-DoF search (see the module docstring). ``weights``: the f1/f2 heads, "default" (shipped,
+    when present), None (untrained: geometry and colour) or a path. ``predictor``: the map's Gaussian predictor
+    (default: loaded from ``config.predictor_weights``), so the goal gets the map's features."""
+
+    def __init__(self, config: Optional[CoarseConfig] = None, weights: Union[str, None] = "default",
+                 predictor=None):
+        self.config = (config or CoarseConfig()).validate()
+        self.weights = weights
+        self._predictor = predictor
+        self._heads = None
+        self._fft = _FFTCorrelator(self.config.pad_multiple, self.config.chunk, self.config.cache_mb)
+        self._kernel_cache: dict = {}
+        self.dirs = search_directions(self.config.level, self.config.pitch_band_deg)
+
+    @property
+    def predictor(self):
+        if self._predictor is None:
+            from iglnav_geo.networks.gaussian_predictor import PredictorConfig, load_predictor
+
+            self._predictor = load_predictor(self.config.predictor_weights, PredictorConfig(stride=self.config.stride))
+        return self._predictor
+
+    def heads(self, feature_dim: int):
+        if self._heads is None or self._heads.hparams["feature_dim"] != feature_dim:
+            from iglnav_geo.networks.coarse_heads import load_heads
+
+            c = self.config
+            self._heads = load_heads(self.weights, feature_dim, c.out_dim, c.colour_weight, c.free_weight)
+        return self._heads
+
+    def kernels(self, goal: GoalImage, feature_dim: int):
+        """``(K (N_total, C'+1, L, L, L), mass (N_total,), dir_index (N_total,), hyp_index, hyps)``, cached
+        per goal object."""
+        import torch
+
+        key = (id(goal), goal.name, feature_dim)
+        hit = self._kernel_cache.get("goal")
+        if hit is not None and hit[0] == key and hit[1] is goal:
+            return hit[2]
+        c = self.config
+        hyps = goal_hypotheses(goal, self.predictor, c)
+        if hyps and hyps[0]["features"].shape[1] != feature_dim:
+            raise DataError(f"goal features have {hyps[0]['features'].shape[1]} channels, the map "
+                            f"{feature_dim}", f"goal '{goal.name}'", "the map's Gaussian predictor for the goal")
+        heads = self.heads(feature_dim)
+        Ks, masses, di, hi = [], [], [], []
+        for j, hyp in enumerate(hyps):
+            K, mass = voxelize_kernels(hyp, self.dirs, c.voxel, c.kernel_size, heads)
+            Ks.append(K)
+            masses.append(mass)
+            di.append(np.arange(len(self.dirs)))
+            hi.append(np.full(len(self.dirs), j))
+        out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
+        self._kernel_cache["goal"] = (key, goal, out)
+        return out
+
+    def activation(self, embedding: dict, goal: GoalImage, method: Optional[str] = None):
+        """The activation ``(N_total, X, Y, Zc)`` (normalised by kernel mass) over candidate heights ``z_idx``,
+        with everything needed to read it: returns a dict."""
+        import torch
+
+        c = self.config
+        grid = scene_grid(embedding, c.voxel, c.min_count)
+        heads = self.heads(grid["feature_dim"])
+        K, mass, di, hi, hyps = self.kernels(goal, grid["feature_dim"])
+        with torch.no_grad():
+            S = scene_tensor(grid, heads)
+        z_idx = np.arange(grid["occ"].shape[2])
+        method = method or c.method
+        if method == "fft":
+            A = self._fft(S, K, kernel_key=(id(goal), goal.name), variant=c.variant, z_out=z_idx)
+        else:
+            A = correlate_direct(S, K, c.variant, z_idx)
+        A = A / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]
+        return {"A": A, "grid": grid, "z_idx": z_idx, "dir_index": di, "hyp_index": hi, "hyps": hyps}
+
+    def search(self, embedding: dict, goal: GoalImage) -> CoarseResult:
+        import torch
+
+        t0 = time.perf_counter()
+        c = self.config
+        act = self.activation(embedding, goal)
+        A, grid = act["A"], act["grid"]
+        free = ~grid["occ"][:, :, act["z_idx"]]  # the camera sits in free space
+        best, arg = A.max(0)  # (X, Y, Zc) over directions
+        best = best.numpy()
+        arg = arg.numpy()
+        best = np.where(free, best, -np.inf)
+        t_corr = time.perf_counter() - t0
+        cands = self._nms(best, arg, act, embedding)
+        bev, bev_origin, cell = self._bev(best, grid, embedding)
+        info = {"directions": int(len(self.dirs)), "kernels": int(A.shape[0]), "grid_shape": list(grid["occ"].shape),
+                "search_voxel": c.voxel, "kernel_size": c.kernel_size, "variant": c.variant, "method": c.method,
+                "goal_kind": act["hyps"][0]["kind"], "hfov_hypotheses_deg": [math.degrees(h["hfov"]) for h in
+                                                                             act["hyps"]],
+                "kernel_transforms_cached": bool(self._fft.last_cached), "correlation_seconds": t_corr,
+                "heads": "trained" if getattr(self._heads, "trained", False) else "untrained"}
+        return CoarseResult(cands, bev, bev_origin, cell, np.asarray(embedding["T_align"], np.float64),
+                            time.perf_counter() - t0, info)
+
+    def _nms(self, best: np.ndarray, arg: np.ndarray, act: dict, embedding: dict) -> list[PoseCandidate]:
+        from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw, rotation_from_direction
+
+        c = self.config
+        grid = act["grid"]
+        bxy = best.max(2)
+        zarg = best.argmax(2)
+        valid = np.isfinite(bxy)
+        X, Y = bxy.shape
+        ii, jj = np.meshgrid(np.arange(X), np.arange(Y), indexing="ij")
+        T_al = np.asarray(embedding["T_align"], np.float64)
+        T_world_al = np.linalg.inv(T_al)
+        r2 = (c.nms_radius / c.voxel) ** 2
+        out = []
+        score = np.where(valid, bxy, -np.inf)
+        for _ in range(c.top_k):
+            k = int(np.argmax(score))
+            i, j = divmod(k, Y)
+            if not np.isfinite(score[i, j]):
+                break
+            zc = int(zarg[i, j])
+            n = int(arg[i, j, zc])
+            d = self.dirs[act["dir_index"][n]]
+            p_al = grid["origin"] + (np.array([i, j, act["z_idx"][zc]]) + 0.5) * grid["voxel"]
+            T = np.eye(4)
+            T[:3, :3] = rotation_from_direction(d)
+            T[:3, 3] = p_al
+            Tw = T_world_al @ T
+            pitch, yaw = direction_to_pitch_yaw(d)
+            out.append(PoseCandidate(float(Tw[0, 3]), float(Tw[1, 3]), float(Tw[2, 3]), float(pitch), float(yaw),
+                                     float(score[i, j]), Tw))
+            score[(ii - i) ** 2 + (jj - j) ** 2 <= r2] = -np.inf
+        return out
+
+    def _bev(self, best: np.ndarray, grid: dict, embedding: dict):
+        """S_a on the embedding's grid (nearest search voxel), scaled to [0, 1] (0: no valid candidate)."""
+        b = best.max(2)
+        ok = np.isfinite(b)
+        s = np.zeros_like(b, dtype=np.float32)
+        if ok.any():
+            lo, hi = b[ok].min(), b[ok].max()
+            s[ok] = (b[ok] - lo) / max(hi - lo, 1e-12)
+        counts = np.asarray(embedding["counts"])
+        X, Y = counts.shape[:2]
+        cell = float(embedding["cell_size"])
+        org = np.asarray(embedding["origin"], np.float64)[:2]
+        cx = org[0] + (np.arange(X) + 0.5) * cell
+        cy = org[1] + (np.arange(Y) + 0.5) * cell
+        gi = np.floor((cx - grid["origin"][0]) / grid["voxel"]).astype(int)
+        gj = np.floor((cy - grid["origin"][1]) / grid["voxel"]).astype(int)
+        oki = (gi >= 0) & (gi < s.shape[0])
+        okj = (gj >= 0) & (gj < s.shape[1])
+        bev = np.zeros((X, Y), np.float32)
+        bev[np.ix_(oki, okj)] = s[np.ix_(gi[oki], gj[okj])]
+        return bev, org.copy(), cell

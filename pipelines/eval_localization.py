@@ -1,0 +1,406 @@
+"""Runner: evaluate goal localization (coarse, fine, full) on recorded data or simulator episodes.
+
+Steps: open the data -> split frames into map frames and goal frames (each goal's ``exclude_window`` neighbours
+are kept out of the map) -> build the Gaussian map from the map frames (ground-truth poses) -> for every goal:
+its photo (:func:`goal_from_frame`, one small function so the goal source can be swapped) -> the stage ->
+errors against the goal's true pose -> summary.
+
+Stages are a registry: ``register_stage(name, fn)``; ``fn(ctx, goal, T_true, options) -> dict`` takes the
+:class:`MapContext` (the built map: ``gmap``, ``embedding``, ``predictor``, ``gaussians()``, a per-run ``cache``
+dict for objects a stage wants to keep between goals), the :class:`GoalImage`, its true ``T_world_cam`` (4x4, for
+stages that need it only to report; a stage must not use it to localize) and the run's ``options`` dict. It
+returns a dict holding ``"T_world_cam"`` (4x4, the stage's answer) and optionally ``"candidates"`` (a list of 4x4
+poses, best first, for top-k recall), ``"status"`` and anything else JSON-able (kept in the per-goal row).
+Stage ``coarse`` is :class:`iglnav_geo.localize.coarse.CoarseLocalizer`; ``fine`` and ``full`` register
+themselves from ``iglnav_geo.pipelines.eval_fine`` when that module exists.
+
+Errors per goal: ``position_error_m`` (3-D distance of the camera centres) and ``direction_error_deg`` (angle
+between the optical axes) of the top-1 answer; ``top5_position_error_m`` the smallest over the first 5 candidates.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Union
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.localize.types import GoalImage
+
+StageFn = Callable[["MapContext", GoalImage, np.ndarray, dict], dict]
+STAGES: dict[str, StageFn] = {}
+SUMMARY_KEYS = ("goals", "recall_1m", "recall_1m_30deg", "top5_recall_1m", "median_position_error_m",
+                "median_direction_error_deg", "seconds_per_goal")
+
+
+def register_stage(name: str, fn: StageFn) -> None:
+    """Add (or replace) a stage: ``fn(ctx, goal, T_true, options) -> {"T_world_cam": 4x4, ...}``."""
+    STAGES[name] = fn
+
+
+def get_stage(name: str) -> StageFn:
+    if name not in STAGES:
+        try:  # the fine / full stages live with the fine localizer (issue 14)
+            import iglnav_geo.pipelines.eval_fine  # noqa: F401
+        except ImportError:
+            pass
+    if name not in STAGES:
+        raise ConfigError(f"unknown or unavailable stage '{name}'", "--stage",
+                          f"one of {', '.join(sorted(STAGES)) or 'coarse'}")
+    return STAGES[name]
+
+
+@dataclass
+class EvalConfig:
+    map_frames: str = "0:300:3"
+    goal_frames: str = "5:300:20"
+    exclude_window: int = 10
+    stage: str = "coarse"
+    goal_depth: bool = True          # False: goals without depth (frustum kernels)
+    goal_intrinsics: bool = True     # False: goals without intrinsics (HFOV hypotheses)
+    coarse: dict = field(default_factory=dict)       # CoarseConfig fields
+    coarse_weights: Optional[str] = "default"        # f1/f2 heads: "default", None (untrained) or a path
+    map: dict = field(default_factory=dict)          # GaussianMapConfig fields
+    options: dict = field(default_factory=dict)      # free-form options handed to the stage
+    explore_step_m: float = 0.5      # episodes: exploration sample spacing along the oracle path
+    explore_yaws: int = 8            # episodes: look-around yaws at each sample
+    torch_threads: int = 2
+
+
+@dataclass
+class MapContext:
+    """What a stage gets: the map built for this goal (``gmap``, its ``embedding``, the indices of the frames in
+    it) and ``cache``, a dict shared by every goal of the run (for localizers a stage wants to keep)."""
+
+    gmap: object
+    embedding: dict
+    source: str
+    map_frames: list
+    cache: dict = field(default_factory=dict)
+    _gaussians: object = None
+
+    @property
+    def predictor(self):
+        return self.gmap.predictor
+
+    def gaussians(self):
+        """The map's live Gaussians (numpy :class:`~iglnav_geo.gaussians.types.Gaussians`), computed once."""
+        if self._gaussians is None:
+            self._gaussians = self.gmap.gaussians()
+        return self._gaussians
+
+
+# ------------------------------------------------------------------------------------------------ stage: coarse
+def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: dict) -> dict:
+    from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
+
+    loc = ctx.cache.get("coarse")
+    if loc is None:
+        cfg = CoarseConfig(**options.get("coarse", {}))
+        loc = CoarseLocalizer(cfg, weights=options.get("coarse_weights", "default"), predictor=ctx.predictor)
+        ctx.cache["coarse"] = loc
+    res = loc.search(ctx.embedding, goal)
+    if not res.candidates:
+        return {"T_world_cam": None, "candidates": [], "status": "no_candidate", "seconds": res.seconds}
+    c0 = res.candidates[0]
+    return {"T_world_cam": c0.T_world_cam, "candidates": [c.T_world_cam for c in res.candidates],
+            "status": "ok", "score": c0.score, "pitch_deg": math.degrees(c0.pitch), "yaw_deg": math.degrees(c0.yaw),
+            "seconds": res.seconds, "coarse_info": {k: res.info[k] for k in ("goal_kind", "hfov_hypotheses_deg",
+                                                                            "kernels", "grid_shape")}}
+
+
+register_stage("coarse", coarse_stage)
+
+
+# ------------------------------------------------------------------------------------------------ goals and maps
+def goal_from_frame(frame, name: str, use_depth: bool = True, use_intrinsics: bool = True):
+    """A recorded frame as a goal photo: ``(GoalImage, T_world_cam)``. Today the reader's frame (its colour with
+    the frame's camera and pose); swap this function for a colour-camera goal source."""
+    goal = GoalImage(rgb=frame.rgb, depth=frame.depth if use_depth else None,
+                     camera=frame.camera if use_intrinsics else None, name=name)
+    return goal, np.asarray(frame.T_world_cam, np.float64)
+
+
+def split_frames(n: int, map_frames: str, goal_frames: str, exclude_window: int) -> tuple[list, dict]:
+    """``(map frame indices, {goal index: the map frames of that goal's map})``: each goal gets the map frames
+    outside ``[goal - W, goal + W]`` (so the goal itself is never in its map), inside ``range(n)``."""
+    from iglnav_geo.cli.common import parse_slice
+
+    if exclude_window < 0:
+        raise ConfigError(f"--exclude-window is {exclude_window}", "--exclude-window", ">= 0 frames")
+    goals = list(range(n))[parse_slice(goal_frames, "--goal-frames")]
+    if not goals:
+        raise ConfigError(f"goal range '{goal_frames}' selects no frames of {n}", "--goal-frames",
+                          f"a range inside 0:{n}")
+    maps = list(range(n))[parse_slice(map_frames, "--map-frames")]
+    per_goal = {g: [i for i in maps if abs(i - g) > exclude_window] for g in goals}
+    empty = [g for g, m in per_goal.items() if not m]
+    if not maps or empty:
+        raise ConfigError(f"map range '{map_frames}' keeps no frame outside the exclude window of goal "
+                          f"{empty[0] if empty else goals[0]}", "--map-frames", "map frames away from the goals")
+    return maps, per_goal
+
+
+def _map_config(cfg: EvalConfig):
+    from iglnav_geo.gaussians.embedding import PillarGridConfig
+    from iglnav_geo.gaussians.map import GaussianMapConfig
+
+    d = dict(cfg.map)
+    emb = PillarGridConfig(**d.pop("embedding", {}))
+    return GaussianMapConfig(**d, embedding=emb).validate()
+
+
+def build_map(frames, cfg: EvalConfig, progress=None):
+    from iglnav_geo.gaussians.map import GaussianMap
+
+    gmap = GaussianMap(_map_config(cfg))
+    it = frames if progress is None else progress(frames, total=len(frames), desc="mapping")
+    for f in it:
+        gmap.integrate(f)
+    return gmap
+
+
+class MapBuilder:
+    """Maps of many frame subsets of one recording: every frame's Gaussians are predicted once, and a subset's
+    map is made by merging the cached Gaussians in frame order, with :meth:`GaussianMap.integrate`'s pruning and
+    budget schedule. The gravity alignment comes from the first frame of the recording's map range, so all maps
+    share one grid frame."""
+
+    def __init__(self, ds, indices: list, cfg: EvalConfig, progress=None):
+        from iglnav_geo.gaussians.map import GaussianMap
+
+        self.mcfg = _map_config(cfg)
+        first = GaussianMap(self.mcfg)
+        self.predictor = first.predictor
+        self.cache: dict = {}
+        it = indices if progress is None else progress(indices, total=len(indices), desc="predicting")
+        for k, i in enumerate(it):
+            f = ds[i]
+            if k == 0:
+                first.integrate(f)
+                self.T_align = first.T_align
+                self.align_info = first.align_info
+            self.cache[i] = self.predictor.predict_frame(f.rgb, f.depth, f.camera.K, f.T_world_cam)
+
+    def build(self, indices: list):
+        from iglnav_geo.gaussians.map import GaussianMap
+
+        gmap = GaussianMap(self.mcfg, T_align=self.T_align, predictor=self.predictor)
+        gmap.align_info = dict(self.align_info)
+        for i in indices:
+            gmap.insert(self.cache[i])
+            gmap.frames += 1
+            if gmap.frames % gmap.config.prune_every == 0:
+                gmap.prune()
+            gmap.enforce_budget()
+        return gmap
+
+
+# ------------------------------------------------------------------------------------------------ errors
+def pose_errors(T_est: Optional[np.ndarray], T_true: np.ndarray) -> tuple[float, float]:
+    """(camera-centre distance m, optical-axis angle deg); (inf, 180) when there is no estimate."""
+    if T_est is None:
+        return math.inf, 180.0
+    T_est = np.asarray(T_est, np.float64)
+    dp = float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    c = float(np.clip(T_est[:3, 2] @ T_true[:3, 2], -1.0, 1.0))
+    return dp, math.degrees(math.acos(c))
+
+
+def score_goal(out: dict, T_true: np.ndarray) -> dict:
+    pe, de = pose_errors(out.get("T_world_cam"), T_true)
+    cands = out.get("candidates") or ([out["T_world_cam"]] if out.get("T_world_cam") is not None else [])
+    top5 = min([pose_errors(T, T_true)[0] for T in cands[:5]], default=math.inf)
+    return {"position_error_m": pe, "direction_error_deg": de, "top5_position_error_m": top5}
+
+
+def summarize(rows: list[dict]) -> dict:
+    n = len(rows)
+    if n == 0:
+        return {k: (0 if k == "goals" else None) for k in SUMMARY_KEYS}
+    pe = np.array([r["position_error_m"] for r in rows])
+    de = np.array([r["direction_error_deg"] for r in rows])
+    t5 = np.array([r["top5_position_error_m"] for r in rows])
+    return {"goals": n, "recall_1m": float(np.mean(pe <= 1.0)),
+            "recall_1m_30deg": float(np.mean((pe <= 1.0) & (de <= 30.0))),
+            "top5_recall_1m": float(np.mean(t5 <= 1.0)), "median_position_error_m": float(np.median(pe)),
+            "median_direction_error_deg": float(np.median(de)),
+            "seconds_per_goal": float(np.mean([r["seconds"] for r in rows]))}
+
+
+def _jsonable(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def run_goals(goals: list, cfg: EvalConfig, progress=None) -> list[dict]:
+    """``goals``: list of ``(ctx_or_callable, GoalImage, T_true, extra_row_dict)`` (a callable makes the goal's
+    :class:`MapContext` when its turn comes). Returns per-goal rows."""
+    stage = get_stage(cfg.stage)
+    options = {"coarse": dict(cfg.coarse), "coarse_weights": cfg.coarse_weights, **cfg.options}
+    rows = []
+    it = goals if progress is None else progress(goals, total=len(goals), desc=f"goals ({cfg.stage})")
+    for ctx, goal, T_true, extra in it:
+        if callable(ctx):
+            ctx = ctx()
+        t0 = time.perf_counter()
+        out = stage(ctx, goal, T_true, options)
+        sec = time.perf_counter() - t0
+        row = {"name": goal.name, **extra, **score_goal(out, T_true), "seconds": sec,
+               "T_true": T_true.tolist()}
+        row.update({k: _jsonable(v) for k, v in out.items() if k != "candidates"})
+        row["candidates"] = [np.asarray(T).tolist() for T in (out.get("candidates") or [])[:5]]
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------------------------------ runners
+def _setup(cfg: EvalConfig) -> None:
+    if cfg.torch_threads:
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
+    get_stage(cfg.stage)  # fail early on an unknown stage
+    from iglnav_geo.localize.coarse import CoarseConfig
+
+    CoarseConfig(**cfg.coarse).validate()
+
+
+def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict:
+    """Goals are frames of the recording that are not in the map."""
+    from iglnav_geo.data import open_dataset
+
+    _setup(cfg)
+    ds = open_dataset(data)
+    if not ds.has_poses:
+        raise DataError("the dataset has no poses", str(data), "recorded data with ground-truth poses")
+    map_idx, per_goal = split_frames(len(ds), cfg.map_frames, cfg.goal_frames, cfg.exclude_window)
+    t0 = time.perf_counter()
+    builder = MapBuilder(ds, map_idx, cfg, progress)
+    t_pred = time.perf_counter() - t0
+    shared: dict = {}
+    map_stats: list = []
+
+    def context(idx: list):
+        def make():
+            t = time.perf_counter()
+            gmap = builder.build(idx)
+            ctx = MapContext(gmap, gmap.embedding(), str(data), idx, shared)
+            map_stats.append({"frames": len(idx), "gaussians": len(gmap), "seconds": time.perf_counter() - t})
+            return ctx
+        return make
+
+    goals = []
+    for i, idx in per_goal.items():
+        goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
+        goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx)}))
+    rows = run_goals(goals, cfg, progress)
+    return {"summary": summarize(rows), "goals": rows,
+            "map": {"frames": len(map_idx), "per_goal": "map frames outside each goal's exclude window",
+                    "predict_seconds": t_pred, "build_seconds_median": float(np.median([m["seconds"] for m in
+                                                                                      map_stats])),
+                    "gaussians_median": float(np.median([m["gaussians"] for m in map_stats])),
+                    "alignment": builder.align_info},
+            "config": {"data": str(data), **asdict(cfg)}}
+
+
+def explore_frames(sim, episodes, step_m: float, yaws: int):
+    """The map's input for simulator episodes: along each episode's oracle (geodesic) path from start to goal,
+    every ``step_m`` metres, a look-around of ``yaws`` agent-camera views."""
+    frames = []
+    for ep in episodes:
+        field_ = sim.grid.geodesic(ep.goal_position[:2])
+        path = field_.grid_path(ep.start_position[:2])
+        if len(path) == 0:
+            continue
+        seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))]
+        marks = np.arange(0.0, seg[-1] + 1e-9, step_m)
+        pts = path[np.searchsorted(seg, marks).clip(0, len(path) - 1)]
+        for p in pts:
+            for k in range(yaws):
+                pos = np.array([p[0], p[1], sim.grid.floor_z])
+                from iglnav_geo.sim.motion import camera_pose
+
+                T = camera_pose(pos, 2 * math.pi * k / yaws, sim.protocol.camera_height_m)
+                frames.append(sim.sensor.frame(T, index=len(frames), timestamp=float(len(frames))))
+    return frames
+
+
+def mapped_fraction(embedding: dict, goal: GoalImage, T_true: np.ndarray, step: int = 8) -> float:
+    """Fraction of the goal's valid depth pixels whose 3-D point falls in an occupied embedding voxel (or a
+    neighbour): how much of the view the map has seen."""
+    if goal.depth is None or goal.camera is None:
+        return float("nan")
+    d = np.asarray(goal.depth)[::step, ::step]
+    v, u = np.mgrid[0:goal.depth.shape[0]:step, 0:goal.depth.shape[1]:step]
+    ok = d > 0
+    if not ok.any():
+        return 0.0
+    c = goal.camera
+    P = np.stack([(u[ok] - c.cx) / c.fx * d[ok], (v[ok] - c.cy) / c.fy * d[ok], d[ok]], 1)
+    Pw = P @ T_true[:3, :3].T + T_true[:3, 3]
+    T = np.asarray(embedding["T_align"])
+    Pa = Pw @ T[:3, :3].T + T[:3, 3]
+    s = np.array([embedding["cell_size"], embedding["cell_size"], embedding["z_bin"]])
+    idx = np.floor((Pa - embedding["origin"]) / s).astype(int)
+    occ = np.asarray(embedding["counts"]) > 0
+    from scipy.ndimage import binary_dilation
+
+    occ = binary_dilation(occ, iterations=1)
+    inside = np.all((idx >= 0) & (idx < occ.shape), 1)
+    hit = np.zeros(len(idx), bool)
+    hit[inside] = occ[tuple(idx[inside].T)]
+    return float(hit.mean())
+
+
+def run_episodes(episodes_file: Union[str, Path], cfg: EvalConfig, progress=None) -> dict:
+    """Goals are the episodes' goal photos (their own camera), the map an exploration of each scene (the oracle
+    path of every episode in it plus look-arounds, see :func:`explore_frames`). Summary over all goals and over
+    goals whose view is at least half mapped (``summary_half_mapped``)."""
+    from iglnav_geo.sim.episodes import load_episodes
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.scenes import load_scene
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    _setup(cfg)
+    es = load_episodes(episodes_file)
+    protocol = es.protocol
+    by_scene: dict = {}
+    for ep in es.episodes:
+        by_scene.setdefault(ep.scene_id, []).append(ep)
+    rows, maps, shared = [], {}, {}
+    for scene_id, eps in by_scene.items():
+        scene = load_scene(scene_id)
+        sim = Simulator(scene, protocol)
+        t0 = time.perf_counter()
+        frames = explore_frames(sim, eps, cfg.explore_step_m, cfg.explore_yaws)
+        gmap = build_map(frames, cfg, progress)
+        ctx = MapContext(gmap, gmap.embedding(), scene_id, list(range(len(frames))), shared)
+        maps[scene_id] = {"frames": len(frames), "gaussians": len(gmap), "seconds": time.perf_counter() - t0,
+                          "exploration": f"oracle path start->goal, every {cfg.explore_step_m} m, "
+                                         f"{cfg.explore_yaws} look-around yaws"}
+        goals = []
+        for ep in eps:
+            gc = ep.goal_camera
+            rgb, depth = render_rgbd(scene, gc.camera, gc.T_world_cam, protocol.max_depth_m)
+            full = GoalImage(rgb, depth, gc.camera, name=f"episode-{ep.episode_id}")
+            frac = mapped_fraction(ctx.embedding, full, np.asarray(gc.T_world_cam))
+            goal = GoalImage(rgb, depth if cfg.goal_depth else None, gc.camera if cfg.goal_intrinsics else None,
+                             name=full.name)
+            goals.append((ctx, goal, np.asarray(gc.T_world_cam, np.float64),
+                          {"episode_id": ep.episode_id, "scene_id": scene_id, "fov_split": ep.fov_split,
+                           "hfov_deg": math.degrees(gc.camera.hfov), "mapped_fraction": frac}))
+        rows += run_goals(goals, cfg, progress)
+    half = [r for r in rows if r["mapped_fraction"] >= 0.5]
+    return {"summary": summarize(rows), "summary_half_mapped": summarize(half), "goals": rows, "maps": maps,
+            "config": {"episodes": str(episodes_file), **asdict(cfg)}}
