@@ -47,7 +47,9 @@ class CoarseConfig:
     voxel: float = 0.2                      # search voxel (metres, x, y and z)
     kernel_size: int = 27                   # L: kernels are L x L x L voxels, the camera at the centre
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
-    method: str = "fft"                     # "fft" (fast path) | "direct" (torch conv3d / conv2d, the reference)
+    method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
+    proposal_level: int = 1                 # cascade: directions of the proposal pass (at twice the voxel)
+    proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
     free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
@@ -56,6 +58,7 @@ class CoarseConfig:
     min_count: int = 1                      # map Gaussians a search voxel needs to count as occupied
     stride: int = 4                         # goal predictor block size (pixels)
     free_samples: int = 3000                # rays used for the goal's free space
+    free_band: float = 1.0                  # metres in front of the goal's surface that count as seen free
     depth_prior: tuple = (0.5, 3.5)         # metres: the frustum kernel of a goal without depth
     depth_samples: int = 8
     hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # goals without intrinsics
@@ -72,14 +75,16 @@ class CoarseConfig:
             ("voxel", self.voxel > 0, "> 0 metres"),
             ("kernel_size", self.kernel_size >= 3 and self.kernel_size % 2 == 1, "an odd integer >= 3"),
             ("variant", self.variant in ("voxel", "pillar"), "voxel or pillar"),
-            ("method", self.method in ("fft", "direct"), "fft or direct"),
+            ("method", self.method in ("cascade", "fft", "direct"), "cascade, fft or direct"),
+            ("proposal_level", 1 <= self.proposal_level <= 4, "an integer in 1..4"),
+            ("proposals", self.proposals >= 1, ">= 1"),
             ("out_dim", self.out_dim >= 4, ">= 4"), ("top_k", self.top_k >= 1, ">= 1"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("stride", self.stride >= 1, ">= 1"),
             ("depth_prior", 0 < self.depth_prior[0] <= self.depth_prior[1], "0 < NEAR <= FAR metres"),
             ("depth_samples", self.depth_samples >= 1, ">= 1"),
             ("hfov_hypotheses_deg", len(self.hfov_hypotheses_deg) > 0
              and all(0 < h < 180 for h in self.hfov_hypotheses_deg), "angles in (0, 180) degrees"),
-            ("chunk", self.chunk >= 1, ">= 1"), ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
+            ("chunk", self.chunk >= 1, ">= 1"), ("free_band", self.free_band > 0, "> 0 metres"), ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
         ]
         for name, ok, exp in checks:
             if not ok:
@@ -187,13 +192,13 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             r = np.linalg.norm(P, axis=1)
             rng = np.random.default_rng(0)
             sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False) if len(P) else []
-            free = []
-            for i in sel:
-                t = np.arange(cfg.voxel, r[i] - cfg.voxel, 0.7 * cfg.voxel)
-                if len(t):
-                    free.append(P[i][None] / r[i] * t[:, None])
+            step = 0.5 * cfg.voxel
+            free = [P[i][None] / r[i] * np.arange(max(step, r[i] - cfg.free_band), r[i] - cfg.voxel, step)[:, None]
+                    for i in sel]
             free = np.concatenate(free) if free else np.zeros((0, 3))
-            out.append({"points": P, "features": F, "weights": np.ones(len(P)), "free": free, "hfov": cam.hfov,
+            free = _thin(free, None, None, step)[0]
+            P, F, wts = _thin(P, F, np.ones(len(P)), step)
+            out.append({"points": P, "features": F, "weights": np.minimum(wts, 1.0), "free": free, "hfov": cam.hfov,
                         "kind": "depth"})
         else:
             prior = float(np.sqrt(cfg.depth_prior[0] * cfg.depth_prior[1]))
@@ -207,7 +212,8 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             ds = np.linspace(cfg.depth_prior[0], cfg.depth_prior[1], cfg.depth_samples)
             P = (rays[None] * ds[:, None, None]).reshape(-1, 3)
             F = np.tile(F0[keep], (len(ds), 1))
-            out.append({"points": P, "features": F, "weights": np.full(len(P), 1.0 / len(ds)),
+            P, F, wts = _thin(P, F, np.full(len(P), 1.0 / len(ds)), 0.5 * cfg.voxel)
+            out.append({"points": P, "features": F, "weights": wts,
                         "free": np.zeros((0, 3)), "hfov": cam.hfov, "kind": "frustum"})
     return out
 
@@ -229,10 +235,11 @@ def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
     n_vox = L ** 3
 
     def flat_index(pts):
-        q = np.einsum("nij,mj->nmi", R, pts) / voxel  # (N, M, 3)
-        idx = np.floor(q + 0.5).astype(np.int64) + h
+        q = (R.reshape(-1, 3).astype(np.float32) @ (pts.T.astype(np.float32) / voxel))  # (N * 3, M)
+        q = q.reshape(N, 3, -1).transpose(0, 2, 1)  # (N, M, 3)
+        idx = np.floor(q + 0.5).astype(np.int32) + h
         ok = np.all((idx >= 0) & (idx < L), axis=2)
-        f = (idx[..., 0] * L + idx[..., 1]) * L + idx[..., 2] + np.arange(N)[:, None] * n_vox
+        f = (idx[..., 0] * L + idx[..., 1]) * L + idx[..., 2] + np.arange(N, dtype=np.int64)[:, None] * n_vox
         return f, ok
 
     f, ok = flat_index(P)
@@ -267,6 +274,27 @@ def kernel_tensor(kv: dict, heads):
     fr = torch.from_numpy(kv["free"])
     K = K.index_put((fr, torch.full_like(fr, Cp)), -heads.free_weight * torch.ones(len(fr)))
     return K.reshape(N, L, L, L, Cp + 1).permute(0, 4, 1, 2, 3).contiguous()
+
+
+def _thin(P: np.ndarray, F: Optional[np.ndarray], w: Optional[np.ndarray], cell: float):
+    """Merge points ``(M, 3)`` sharing a ``cell``-metre cube: mean position and (weighted) mean features,
+    summed weights. Keeps the kernels' voxelization cheap without changing what lands in a search voxel."""
+    if len(P) == 0:
+        return P, F, w
+    key = np.floor(P / cell).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    n = len(cnt)
+    Pm = np.stack([np.bincount(inv, P[:, k], n) for k in range(3)], 1) / cnt[:, None]
+    if w is None:
+        return Pm, None, None
+    ws = np.bincount(inv, w, n)
+    Fm = None
+    if F is not None:
+        Fm = np.stack([np.bincount(inv, w * F[:, k], n) for k in range(F.shape[1])], 1) / ws[:, None] \
+            if F.shape[1] else np.zeros((n, 0), np.float32)
+        Fm = Fm.astype(np.float32)
+    return Pm, Fm, ws
 
 
 def voxelize_kernels(hyp: dict, dirs: np.ndarray, voxel: float, L: int, heads):
@@ -384,11 +412,48 @@ class _FFTCorrelator:
         return torch.cat(outs, 0)
 
 
+def sparse_kernels(K):
+    """``K (N, C, L, L, L)`` as the sparse ``(N, D)`` matrix of its used columns and those columns' (channel,
+    offset) pairs, for :func:`score_at`."""
+    Kf = K.reshape(K.shape[0], -1)
+    cols = (Kf != 0).any(0).nonzero().reshape(-1)
+    return {"matrix": Kf[:, cols].to_sparse(), "cols": cols, "shape": tuple(K.shape)}
+
+
+def score_at(S, K, positions, K_sparse: Optional[dict] = None):
+    """Exact activation at given camera voxels only: ``A[n, m] = sum_c sum_o S[c, p_m + o - h] K[n, c, o]``.
+    S ``(C, X, Y, Z)``, K ``(N, C, L, L, L)``, positions ``(M, 3)`` int voxel indices -> ``(N, M)``. The scene
+    values under the kernels' used voxels around each position, times the sparse kernels (one sparse product)."""
+    import torch
+    import torch.nn.functional as Fn
+
+    ks = sparse_kernels(K) if K_sparse is None else K_sparse
+    C, X, Y, Z = S.shape
+    L = ks["shape"][-1]
+    h = L // 2
+    Sp = Fn.pad(S, (h, h, h, h, h, h)).reshape(-1)
+    Yp, Zp = Y + 2 * h, Z + 2 * h
+    Vp = (X + 2 * h) * Yp * Zp
+    cols = ks["cols"]
+    c, o = cols // L ** 3, cols % L ** 3
+    oi, oj, ok = o // (L * L), (o // L) % L, o % L
+    col_off = c * Vp + (oi * Yp + oj) * Zp + ok  # (D,) flat offset of each used column from a patch corner
+    pos = torch.as_tensor(np.asarray(positions, np.int64))
+    base = (pos[:, 0] * Yp + pos[:, 1]) * Zp + pos[:, 2]
+    P = Sp[col_off[:, None] + base[None, :]]  # (D, M)
+    return torch.sparse.mm(ks["matrix"], P)  # (N, M)
+
+
 # ------------------------------------------------------------------------------------------------ the localizer
 class CoarseLocalizer:
     """The coarse 5-DoF search (see the module docstring). ``weights``: the f1/f2 heads, "default" (shipped,
     when present), None (untrained: geometry and colour) or a path. ``predictor``: the map's Gaussian predictor
-    (default: loaded from ``config.predictor_weights``), so the goal gets the map's features."""
+    (default: loaded from ``config.predictor_weights``), so the goal gets the map's features.
+
+    Methods: "fft" (the exact correlation over every voxel and direction, FFT), "direct" (the same with torch
+    conv3d / conv2d: the reference), "cascade" (the default: an FFT pass at twice the voxel over the level-
+    ``proposal_level`` directions proposes ``proposals`` coarse cells; the exact level-``level`` activation is
+    then evaluated at the fine voxels inside them only, see :func:`score_at`)."""
 
     def __init__(self, config: Optional[CoarseConfig] = None, weights: Union[str, None] = "default",
                  predictor=None):
@@ -399,6 +464,8 @@ class CoarseLocalizer:
         self._fft = _FFTCorrelator(self.config.pad_multiple, self.config.chunk, self.config.cache_mb)
         self._kernel_cache: dict = {}
         self.dirs = search_directions(self.config.level, self.config.pitch_band_deg)
+        self.proposal_dirs = search_directions(min(self.config.proposal_level, self.config.level),
+                                               self.config.pitch_band_deg)
 
     @property
     def predictor(self):
@@ -416,113 +483,157 @@ class CoarseLocalizer:
             self._heads = load_heads(self.weights, feature_dim, c.out_dim, c.colour_weight, c.free_weight)
         return self._heads
 
-    def kernels(self, goal: GoalImage, feature_dim: int):
-        """``(K (N_total, C'+1, L, L, L), mass (N_total,), dir_index (N_total,), hyp_index, hyps)``, cached
-        per goal object."""
+    def kernels(self, goal: GoalImage, feature_dim: int, dirs: Optional[np.ndarray] = None,
+                voxel: Optional[float] = None, L: Optional[int] = None, tag: str = "main"):
+        """``(K (N_total, C'+1, L, L, L), mass (N_total,), dir_index (N_total,), hyp_index, hyps)`` over all
+        camera hypotheses, cached per goal object (and ``tag``)."""
         import torch
 
-        key = (id(goal), goal.name, feature_dim)
-        hit = self._kernel_cache.get("goal")
+        c = self.config
+        dirs = self.dirs if dirs is None else dirs
+        voxel = c.voxel if voxel is None else voxel
+        L = c.kernel_size if L is None else L
+        key = (id(goal), goal.name, feature_dim, tag)
+        hit = self._kernel_cache.get(tag)
         if hit is not None and hit[0] == key and hit[1] is goal:
             return hit[2]
-        c = self.config
-        hyps = goal_hypotheses(goal, self.predictor, c)
+        hyp_hit = self._kernel_cache.get("hyps")
+        if hyp_hit is not None and hyp_hit[0] == key[:3] and hyp_hit[1] is goal:
+            hyps = hyp_hit[2]
+        else:
+            hyps = goal_hypotheses(goal, self.predictor, c)
+            self._kernel_cache["hyps"] = (key[:3], goal, hyps)
         if hyps and hyps[0]["features"].shape[1] != feature_dim:
             raise DataError(f"goal features have {hyps[0]['features'].shape[1]} channels, the map "
                             f"{feature_dim}", f"goal '{goal.name}'", "the map's Gaussian predictor for the goal")
         heads = self.heads(feature_dim)
         Ks, masses, di, hi = [], [], [], []
         for j, hyp in enumerate(hyps):
-            K, mass = voxelize_kernels(hyp, self.dirs, c.voxel, c.kernel_size, heads)
+            K, mass = voxelize_kernels(hyp, dirs, voxel, L, heads)
             Ks.append(K)
             masses.append(mass)
-            di.append(np.arange(len(self.dirs)))
-            hi.append(np.full(len(self.dirs), j))
+            di.append(np.arange(len(dirs)))
+            hi.append(np.full(len(dirs), j))
         out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
-        self._kernel_cache["goal"] = (key, goal, out)
+        self._kernel_cache[tag] = (key, goal, out)
         return out
 
-    def activation(self, embedding: dict, goal: GoalImage, method: Optional[str] = None):
-        """The activation ``(N_total, X, Y, Zc)`` (normalised by kernel mass) over candidate heights ``z_idx``,
-        with everything needed to read it: returns a dict."""
+    def activation(self, embedding: dict, goal: GoalImage, method: Optional[str] = None, grid: Optional[dict] = None,
+                   tag: str = "main", dirs=None, voxel=None, L=None):
+        """The exact activation ``(N_total, X, Y, Z)`` (normalised by kernel mass) over every voxel of the
+        search grid, by FFT or direct convolution; returns a dict (A, grid, z_idx, dir_index, hyp_index, hyps)."""
         import torch
 
         c = self.config
-        grid = scene_grid(embedding, c.voxel, c.min_count)
+        voxel = c.voxel if voxel is None else voxel
+        grid = scene_grid(embedding, voxel, c.min_count) if grid is None else grid
         heads = self.heads(grid["feature_dim"])
-        K, mass, di, hi, hyps = self.kernels(goal, grid["feature_dim"])
+        K, mass, di, hi, hyps = self.kernels(goal, grid["feature_dim"], dirs, voxel, L, tag)
         with torch.no_grad():
             S = scene_tensor(grid, heads)
-        z_idx = np.arange(grid["occ"].shape[2])
-        method = method or c.method
-        if method == "fft":
-            A = self._fft(S, K, kernel_key=(id(goal), goal.name), variant=c.variant, z_out=z_idx)
-        else:
-            A = correlate_direct(S, K, c.variant, z_idx)
-        A = A / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]
-        return {"A": A, "grid": grid, "z_idx": z_idx, "dir_index": di, "hyp_index": hi, "hyps": hyps}
+            z_idx = np.arange(grid["occ"].shape[2])
+            method = method or ("fft" if c.method == "cascade" else c.method)
+            if method == "fft":
+                A = self._fft(S, K, kernel_key=(id(goal), goal.name, tag), variant=c.variant, z_out=z_idx)
+            else:
+                A = correlate_direct(S, K, c.variant, z_idx)
+            A = A / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]
+        return {"A": A, "grid": grid, "S": S, "z_idx": z_idx, "dir_index": di, "hyp_index": hi, "hyps": hyps}
 
     def search(self, embedding: dict, goal: GoalImage) -> CoarseResult:
-        import torch
-
         t0 = time.perf_counter()
         c = self.config
-        act = self.activation(embedding, goal)
-        A, grid = act["A"], act["grid"]
-        free = ~grid["occ"][:, :, act["z_idx"]]  # the camera sits in free space
-        best, arg = A.max(0)  # (X, Y, Zc) over directions
-        best = best.numpy()
-        arg = arg.numpy()
-        best = np.where(free, best, -np.inf)
+        if c.method == "cascade":
+            pos, score, arg, grid, bev_src, hyps, di = self._cascade(embedding, goal)
+        else:
+            act = self.activation(embedding, goal)
+            grid, hyps, di = act["grid"], act["hyps"], act["dir_index"]
+            best, argn = act["A"].max(0)  # (X, Y, Z) over directions
+            best = best.numpy()
+            best[grid["occ"]] = -np.inf  # the camera sits in free space
+            pos = np.argwhere(np.isfinite(best))
+            score = best[tuple(pos.T)]
+            arg = argn.numpy()[tuple(pos.T)]
+            bev_src = (best.max(2), grid)
         t_corr = time.perf_counter() - t0
-        cands = self._nms(best, arg, act, embedding)
-        bev, bev_origin, cell = self._bev(best, grid, embedding)
-        info = {"directions": int(len(self.dirs)), "kernels": int(A.shape[0]), "grid_shape": list(grid["occ"].shape),
-                "search_voxel": c.voxel, "kernel_size": c.kernel_size, "variant": c.variant, "method": c.method,
-                "goal_kind": act["hyps"][0]["kind"], "hfov_hypotheses_deg": [math.degrees(h["hfov"]) for h in
-                                                                             act["hyps"]],
+        cands = self._nms(pos, score, arg, di, grid, embedding)
+        bev, bev_origin, cell = self._bev(*bev_src, embedding)
+        info = {"directions": int(len(self.dirs)), "kernels": int(len(self.dirs) * len(hyps)),
+                "grid_shape": list(grid["occ"].shape), "search_voxel": c.voxel, "kernel_size": c.kernel_size,
+                "variant": c.variant, "method": c.method, "positions_scored": int(len(pos)),
+                "goal_kind": hyps[0]["kind"], "hfov_hypotheses_deg": [math.degrees(h["hfov"]) for h in hyps],
                 "kernel_transforms_cached": bool(self._fft.last_cached), "correlation_seconds": t_corr,
                 "heads": "trained" if getattr(self._heads, "trained", False) else "untrained"}
         return CoarseResult(cands, bev, bev_origin, cell, np.asarray(embedding["T_align"], np.float64),
                             time.perf_counter() - t0, info)
 
-    def _nms(self, best: np.ndarray, arg: np.ndarray, act: dict, embedding: dict) -> list[PoseCandidate]:
+    def _cascade(self, embedding: dict, goal: GoalImage):
+        """Proposal pass (FFT, voxel x2, proposal_level directions) -> exact scores at the fine free voxels of
+        the best ``proposals`` coarse cells."""
+        import torch
+
+        c = self.config
+        vc = 2 * c.voxel
+        Lc = (c.kernel_size // 2) // 2 * 2 + 1
+        coarse = self.activation(embedding, goal, method="fft", tag="proposal", dirs=self.proposal_dirs, voxel=vc,
+                                 L=Lc)
+        cb = coarse["A"].max(0).values.numpy()  # (Xc, Yc, Zc)
+        fine = scene_grid(embedding, c.voxel, c.min_count)
+        order = np.argsort(cb.reshape(-1))[::-1][:c.proposals]
+        cells = np.stack(np.unravel_index(order, cb.shape), 1)
+        centres = coarse["grid"]["origin"] + (cells + 0.5) * vc
+        sub = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * (c.voxel / 2)
+        pts = (centres[:, None] + sub[None]).reshape(-1, 3)
+        fi = np.floor((pts - fine["origin"]) / c.voxel).astype(np.int64)
+        shape = np.array(fine["occ"].shape)
+        ok = np.all((fi >= 0) & (fi < shape), 1)
+        fi = np.unique(fi[ok], axis=0)
+        fi = fi[~fine["occ"][tuple(fi.T)]]
+        K, mass, di, hi, hyps = self.kernels(goal, fine["feature_dim"])
+        hit = self._kernel_cache.get("sparse")
+        if hit is None or hit[0] is not K:
+            hit = (K, sparse_kernels(K))
+            self._kernel_cache["sparse"] = hit
+        with torch.no_grad():
+            S = scene_tensor(fine, self.heads(fine["feature_dim"]))
+            A = score_at(S, K, fi, hit[1]) / torch.from_numpy(mass.astype(np.float32))[:, None] if len(fi) else \
+                torch.zeros(len(K), 0)
+        if len(fi):
+            best, arg = A.max(0)
+            score, arg = best.numpy(), arg.numpy()
+        else:
+            score, arg = np.zeros(0), np.zeros(0, np.int64)
+        cbev = cb.max(2)
+        return fi, score, arg, fine, (cbev, coarse["grid"]), hyps, di
+
+    def _nms(self, pos: np.ndarray, score: np.ndarray, arg: np.ndarray, dir_index: np.ndarray, grid: dict,
+             embedding: dict) -> list[PoseCandidate]:
+        """Top-k camera voxels ``pos (M, 3)`` by ``score`` with non-maximum suppression in the ground plane."""
         from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw, rotation_from_direction
 
         c = self.config
-        grid = act["grid"]
-        bxy = best.max(2)
-        zarg = best.argmax(2)
-        valid = np.isfinite(bxy)
-        X, Y = bxy.shape
-        ii, jj = np.meshgrid(np.arange(X), np.arange(Y), indexing="ij")
-        T_al = np.asarray(embedding["T_align"], np.float64)
-        T_world_al = np.linalg.inv(T_al)
-        r2 = (c.nms_radius / c.voxel) ** 2
+        T_world_al = np.linalg.inv(np.asarray(embedding["T_align"], np.float64))
+        xy = grid["origin"][:2] + (pos[:, :2] + 0.5) * grid["voxel"]
+        live = np.isfinite(score).copy()
         out = []
-        score = np.where(valid, bxy, -np.inf)
         for _ in range(c.top_k):
-            k = int(np.argmax(score))
-            i, j = divmod(k, Y)
-            if not np.isfinite(score[i, j]):
+            if not live.any():
                 break
-            zc = int(zarg[i, j])
-            n = int(arg[i, j, zc])
-            d = self.dirs[act["dir_index"][n]]
-            p_al = grid["origin"] + (np.array([i, j, act["z_idx"][zc]]) + 0.5) * grid["voxel"]
+            m = int(np.flatnonzero(live)[np.argmax(score[live])])
+            d = self.dirs[dir_index[arg[m]]]
             T = np.eye(4)
             T[:3, :3] = rotation_from_direction(d)
-            T[:3, 3] = p_al
+            T[:3, 3] = grid["origin"] + (pos[m] + 0.5) * grid["voxel"]
             Tw = T_world_al @ T
             pitch, yaw = direction_to_pitch_yaw(d)
             out.append(PoseCandidate(float(Tw[0, 3]), float(Tw[1, 3]), float(Tw[2, 3]), float(pitch), float(yaw),
-                                     float(score[i, j]), Tw))
-            score[(ii - i) ** 2 + (jj - j) ** 2 <= r2] = -np.inf
+                                     float(score[m]), Tw))
+            live &= np.linalg.norm(xy - xy[m], axis=1) > c.nms_radius
         return out
 
-    def _bev(self, best: np.ndarray, grid: dict, embedding: dict):
-        """S_a on the embedding's grid (nearest search voxel), scaled to [0, 1] (0: no valid candidate)."""
-        b = best.max(2)
+    def _bev(self, b: np.ndarray, grid: dict, embedding: dict):
+        """S_a ``b (X', Y')`` (max over height and direction on a search grid) resampled to the embedding's grid
+        (nearest search cell), scaled to [0, 1] (0: no valid candidate)."""
         ok = np.isfinite(b)
         s = np.zeros_like(b, dtype=np.float32)
         if ok.any():
@@ -532,10 +643,8 @@ class CoarseLocalizer:
         X, Y = counts.shape[:2]
         cell = float(embedding["cell_size"])
         org = np.asarray(embedding["origin"], np.float64)[:2]
-        cx = org[0] + (np.arange(X) + 0.5) * cell
-        cy = org[1] + (np.arange(Y) + 0.5) * cell
-        gi = np.floor((cx - grid["origin"][0]) / grid["voxel"]).astype(int)
-        gj = np.floor((cy - grid["origin"][1]) / grid["voxel"]).astype(int)
+        gi = np.floor((org[0] + (np.arange(X) + 0.5) * cell - grid["origin"][0]) / grid["voxel"]).astype(int)
+        gj = np.floor((org[1] + (np.arange(Y) + 0.5) * cell - grid["origin"][1]) / grid["voxel"]).astype(int)
         oki = (gi >= 0) & (gi < s.shape[0])
         okj = (gj >= 0) & (gj < s.shape[1])
         bev = np.zeros((X, Y), np.float32)
