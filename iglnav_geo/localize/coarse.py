@@ -14,8 +14,8 @@ Steps of :meth:`CoarseLocalizer.search`:
      are rotated by the roll-free camera rotation of each direction and voxelized into kernels of one shared shape
      L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
      free-space channel holds ``-free_weight``;
-  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
-     |K_n| the kernel's surface weight), the camera at voxel p. Fast path: FFT (``torch.fft.rfftn``) over the
+  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K|`` (h = L // 2,
+     |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT (``torch.fft.rfftn``) over the
      padded grid, directions in chunks, the kernels' transforms cached for the next call while the padded grid
      shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
@@ -48,7 +48,7 @@ class CoarseConfig:
     kernel_size: int = 27                   # L: kernels are L x L x L voxels, the camera at the centre
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
-    proposal_level: int = 1                 # cascade: directions of the proposal pass (at twice the voxel)
+    proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
     proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
@@ -463,6 +463,7 @@ class CoarseLocalizer:
         self._heads = None
         self._fft = _FFTCorrelator(self.config.pad_multiple, self.config.chunk, self.config.cache_mb)
         self._kernel_cache: dict = {}
+        self._given_hyps = None
         self.dirs = search_directions(self.config.level, self.config.pitch_band_deg)
         self.proposal_dirs = search_directions(min(self.config.proposal_level, self.config.level),
                                                self.config.pitch_band_deg)
@@ -501,7 +502,7 @@ class CoarseLocalizer:
         if hyp_hit is not None and hyp_hit[0] == key[:3] and hyp_hit[1] is goal:
             hyps = hyp_hit[2]
         else:
-            hyps = goal_hypotheses(goal, self.predictor, c)
+            hyps = self._given_hyps if self._given_hyps is not None else goal_hypotheses(goal, self.predictor, c)
             self._kernel_cache["hyps"] = (key[:3], goal, hyps)
         if hyps and hyps[0]["features"].shape[1] != feature_dim:
             raise DataError(f"goal features have {hyps[0]['features'].shape[1]} channels, the map "
@@ -511,7 +512,9 @@ class CoarseLocalizer:
         for j, hyp in enumerate(hyps):
             K, mass = voxelize_kernels(hyp, dirs, voxel, L, heads)
             Ks.append(K)
-            masses.append(mass)
+            # one normaliser per hypothesis (its mean kernel mass): rounding merges points differently per
+            # direction, and a per-direction normaliser would favour directions whose kernels lost voxels
+            masses.append(np.full(len(mass), mass.mean()))
             di.append(np.arange(len(dirs)))
             hi.append(np.full(len(dirs), j))
         out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
@@ -540,9 +543,13 @@ class CoarseLocalizer:
             A = A / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]
         return {"A": A, "grid": grid, "S": S, "z_idx": z_idx, "dir_index": di, "hyp_index": hi, "hyps": hyps}
 
-    def search(self, embedding: dict, goal: GoalImage) -> CoarseResult:
+    def search(self, embedding: dict, goal: GoalImage, hypotheses: Optional[list] = None) -> CoarseResult:
+        """Top-k candidates and S_a of ``goal`` in the map ``embedding``. ``hypotheses`` (tests, training): goal
+        points already in the camera frame, as :func:`goal_hypotheses` returns them, used instead of lifting
+        the photo."""
         t0 = time.perf_counter()
         c = self.config
+        self._given_hyps = hypotheses
         if c.method == "cascade":
             pos, score, arg, grid, bev_src, hyps, di = self._cascade(embedding, goal)
         else:
@@ -579,7 +586,14 @@ class CoarseLocalizer:
                                  L=Lc)
         cb = coarse["A"].max(0).values.numpy()  # (Xc, Yc, Zc)
         fine = scene_grid(embedding, c.voxel, c.min_count)
-        order = np.argsort(cb.reshape(-1))[::-1][:c.proposals]
+        # a coarse cell can hold the camera only if one of its fine voxels is free
+        free_c = np.floor((fine["origin"] + (np.argwhere(~fine["occ"]) + 0.5) * c.voxel - coarse["grid"]["origin"])
+                          / vc).astype(np.int64)
+        free_c = free_c[np.all((free_c >= 0) & (free_c < cb.shape), 1)]
+        valid = np.zeros(cb.shape, bool)
+        valid[tuple(free_c.T)] = True
+        cb[~valid] = -np.inf
+        order = np.argsort(cb.reshape(-1))[::-1][:min(c.proposals, int(valid.sum()))]
         cells = np.stack(np.unravel_index(order, cb.shape), 1)
         centres = coarse["grid"]["origin"] + (cells + 0.5) * vc
         sub = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * (c.voxel / 2)

@@ -1,0 +1,286 @@
+"""Coarse 5-DoF search: a kernel cut from the scene itself is found at its own pose and direction (every level),
+the FFT and sparse fast paths equal direct convolution, the cascade agrees with the full search, real 7-Scenes
+goals, and the CLI's bad inputs."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from iglnav_geo.cli import main
+from iglnav_geo.localize import coarse as co
+from iglnav_geo.localize.types import GoalImage
+from iglnav_geo.networks.coarse_heads import CoarseHeads
+
+VOXEL = 0.2
+
+
+def _scene(rng, shape=(24, 24, 12), C=16, density=0.12):
+    counts = (rng.random(shape) < density).astype(np.int32) * 2
+    feats = rng.dirichlet(np.full(C, 0.3), size=shape).astype(np.float32)
+    feats[counts == 0] = 0
+    return {"features": feats, "counts": counts, "origin": np.zeros(3), "cell_size": VOXEL, "z_bin": VOXEL,
+            "T_align": np.eye(4)}
+
+
+def _cut(emb, p, d, L):
+    """Goal points in the camera frame of a camera at voxel p looking along d: the scene's own occupied voxels
+    inside the kernel ball (surface), its empty ones (free space)."""
+    from iglnav_geo.geometry.icosphere import rotation_from_direction
+
+    h = L // 2
+    R = rotation_from_direction(d)
+    cam = (np.asarray(p) + 0.5) * VOXEL
+    idx = np.argwhere(np.ones(emb["counts"].shape, bool))
+    off = idx - np.asarray(p)
+    ball = (np.linalg.norm(off, axis=1) <= h - 0.5) & np.any(off != 0, axis=1)
+    idx = idx[ball]
+    occ = emb["counts"][tuple(idx.T)] > 0
+    pc = ((idx + 0.5) * VOXEL - cam) @ R  # world offset -> camera frame (R^T x)
+    return [{"points": pc[occ], "features": emb["features"][tuple(idx[occ].T)], "weights": np.ones(occ.sum()),
+             "free": pc[~occ], "hfov": 1.0, "kind": "depth"}]
+
+
+@pytest.mark.parametrize("level", [1, 2, 3, pytest.param(4, marks=pytest.mark.slow)])
+def test_kernel_cut_from_scene_found_at_own_pose_and_direction(level):
+    rng = np.random.default_rng(level)
+    emb = _scene(rng)
+    p = (12, 11, 6)
+    emb["counts"][p] = 0
+    L = 11
+    cfg = co.CoarseConfig(level=level, voxel=VOXEL, kernel_size=L, method="fft", top_k=3, pitch_band_deg=(-90, 90))
+    loc = co.CoarseLocalizer(cfg, weights=None)
+    n_true = int(rng.integers(len(loc.dirs)))
+    d = loc.dirs[n_true]
+    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name=f"cut-{level}")
+    res = loc.search(emb, goal, hypotheses=_cut(emb, p, d, L))
+    best = res.candidates[0]
+    assert np.allclose([best.x, best.y, best.z], (np.array(p) + 0.5) * VOXEL, atol=1e-9)
+    from iglnav_geo.geometry.icosphere import pitch_yaw_to_direction
+
+    found = pitch_yaw_to_direction(best.pitch, best.yaw)
+    assert math.degrees(math.acos(min(1.0, float(found @ d)))) < 1e-6
+    # the pose matrix is the roll-free camera at that direction
+    assert np.allclose(best.T_world_cam[:3, 2], d, atol=1e-9)
+    assert res.bev_score.shape == emb["counts"].shape[:2]
+    assert res.bev_score.max() == pytest.approx(1.0)
+
+
+def test_fft_and_sparse_paths_equal_direct_convolution():
+    rng = np.random.default_rng(0)
+    emb = _scene(rng, (18, 16, 10))
+    grid = co.scene_grid(emb, VOXEL)
+    heads = CoarseHeads(16)
+    torch.nn.init.normal_(heads.f1.mlp[-1].weight, std=0.3)  # non-trivial heads: not only the base projection
+    torch.nn.init.normal_(heads.f2.mlp[-1].weight, std=0.3)
+    with torch.no_grad():
+        S = co.scene_tensor(grid, heads)
+    dirs = co.search_directions(1)
+    hyp = {"points": rng.normal(size=(400, 3)), "features": rng.dirichlet(np.ones(16), 400),
+           "weights": np.ones(400), "free": rng.normal(size=(200, 3)) * 0.4}
+    K, _ = co.voxelize_kernels(hyp, dirs, VOXEL, 9, heads)
+    ref = co.correlate_direct(S, K)
+    fft = co._FFTCorrelator(chunk=7)(S, K, None)
+    assert (fft - ref).abs().max().item() <= 1e-4
+    z = np.arange(2, 7)
+    ref2 = co.correlate_direct(S, K, "pillar", z)
+    assert (ref2 - ref[..., 2:7]).abs().max().item() <= 1e-4  # height folded into channels = the 3-D correlation
+    fft2 = co._FFTCorrelator()(S, K, None, "pillar", z)
+    assert (fft2 - ref2).abs().max().item() <= 1e-4
+    pos = np.stack([rng.integers(0, n, 50) for n in S.shape[1:]], 1)
+    sp = co.score_at(S, K, pos)
+    assert (sp - ref[:, pos[:, 0], pos[:, 1], pos[:, 2]]).abs().max().item() <= 1e-4
+    assert ref.abs().max().item() > 1.0  # the comparison is not between zeros
+
+
+def _room(rng, C=16):
+    """A structured scene on the 0.2 m grid: floor, four walls and a few boxes, each surface a colour with a
+    random texture."""
+    shape = (32, 28, 13)
+    counts = np.zeros(shape, np.int32)
+    feats = np.zeros(shape + (C,), np.float32)
+
+    def put(sl):
+        counts[sl] = 3
+        feats[sl] = rng.dirichlet(np.full(C, 0.3))  # the surface's colour
+
+
+    put(np.s_[:, :, 0])
+    put(np.s_[0, :, :])
+    put(np.s_[-1, :, :])
+    put(np.s_[:, 0, :])
+    put(np.s_[:, -1, :])
+    for _ in range(7):
+        x, y = rng.integers(2, 26), rng.integers(2, 22)
+        w, d, h = rng.integers(2, 6, 3)
+        put(np.s_[x:x + w, y:y + d, 1:1 + h])
+    # texture: half the voxels take a random colour of their own (a wall is not one flat colour)
+    tex = (rng.random(shape) < 0.5) & (counts > 0)
+    feats[tex] = rng.dirichlet(np.full(C, 0.3), size=int(tex.sum()))
+    return {"features": feats, "counts": counts, "origin": np.zeros(3), "cell_size": VOXEL, "z_bin": VOXEL,
+            "T_align": np.eye(4)}
+
+
+def _room_goal(emb, p, d, L):
+    """The room seen from voxel p along d: the first occupied voxel along each ray (surface) and the voxels
+    before it (free space), in the camera frame."""
+    from iglnav_geo.geometry.icosphere import rotation_from_direction
+
+    R = rotation_from_direction(d)
+    cam = (np.asarray(p) + 0.5) * VOXEL
+    u, v = np.meshgrid(np.linspace(-0.6, 0.6, 60), np.linspace(-0.45, 0.45, 45))
+    rays = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    surf, free = [], []
+    t = np.arange(0.05, (L // 2) * VOXEL, 0.05)
+    for r in rays:
+        pts = cam + (t[:, None] * r) @ R.T
+        idx = np.floor(pts / VOXEL).astype(int)
+        inside = np.all((idx >= 0) & (idx < emb["counts"].shape), 1)
+        hit = np.flatnonzero(inside & (emb["counts"][tuple(np.clip(idx, 0, np.array(emb["counts"].shape) - 1).T)]
+                                       > 0))
+        if len(hit):
+            surf.append((t[hit[0]] * r, emb["features"][tuple(idx[hit[0]])]))
+            free += [tt * r for tt in t[:hit[0]]]
+    P = np.array([s[0] for s in surf])
+    return [{"points": P, "features": np.array([s[1] for s in surf]), "weights": np.ones(len(P)),
+             "free": np.array(free).reshape(-1, 3), "hfov": 1.0, "kind": "depth"}]
+
+
+@pytest.mark.slow
+def test_cascade_agrees_with_full_search_and_reuses_transforms():
+    rng = np.random.default_rng(5)
+    emb = _room(rng)
+    out = {}
+    hits = 0
+    from scipy.ndimage import binary_dilation
+
+    clear = ~binary_dilation(emb["counts"] > 0, iterations=2)
+    cand = np.argwhere(clear)
+    loc_dirs = co.search_directions(2)
+    trials = 0
+    while trials < 3:
+        p = tuple(int(v) for v in cand[rng.integers(len(cand))])
+        d = loc_dirs[int(rng.integers(len(loc_dirs)))]
+        hyps = _room_goal(emb, p, d, 21)
+        if len(hyps[0]["points"]) < 1500:  # a view of mostly nothing: not a fair goal
+            continue
+        trials += 1
+        for method in ("fft", "cascade"):
+            loc = co.CoarseLocalizer(co.CoarseConfig(level=2, kernel_size=21, method=method), weights=None)
+            goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="room")
+            r1 = loc.search(emb, goal, hypotheses=hyps)
+            r2 = loc.search(emb, goal, hypotheses=hyps)
+            assert r2.info["kernel_transforms_cached"]
+            assert r2.candidates[0].score == pytest.approx(r1.candidates[0].score, abs=1e-5)
+            out[method] = r1.candidates[0]
+        a, b = out["fft"], out["cascade"]
+        assert b.score <= a.score + 1e-4  # the cascade scores exactly, a subset of the voxels
+        hits += np.allclose(a.T_world_cam, b.T_world_cam)
+        assert np.linalg.norm([a.x - (p[0] + 0.5) * VOXEL, a.y - (p[1] + 0.5) * VOXEL]) < 0.5
+    assert hits == 3
+
+
+def test_goals_without_depth_or_intrinsics_search_hypotheses():
+    from iglnav_geo.geometry.camera import Camera
+
+    rng = np.random.default_rng(1)
+    emb = _scene(rng, (20, 20, 10))
+    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    cfg = co.CoarseConfig(level=1, kernel_size=11, hfov_hypotheses_deg=(50.0, 90.0))
+    loc = co.CoarseLocalizer(cfg, weights=None)
+    r = loc.search(emb, GoalImage(rgb, None, None, name="nocam"))
+    assert r.info["goal_kind"] == "frustum" and len(r.info["hfov_hypotheses_deg"]) == 2
+    assert r.info["kernels"] == 2 * len(loc.dirs) and 1 <= len(r.candidates) <= cfg.top_k
+    r = loc.search(emb, GoalImage(rgb, np.full((48, 64), 1.5, np.float32), Camera.from_hfov(64, 48, 1.2), name="d"))
+    assert r.info["goal_kind"] == "depth" and len(r.info["hfov_hypotheses_deg"]) == 1
+    with pytest.raises(co.CameraError):
+        loc.search(emb, GoalImage(rgb, None, Camera.from_hfov(80, 48, 1.2), name="bad"))
+    with pytest.raises(co.DataError):
+        loc.search(emb, GoalImage(np.zeros((0, 0, 3), np.uint8), name="empty"))
+    with pytest.raises(co.ConfigError):
+        co.CoarseConfig(level=5).validate()
+    with pytest.raises(co.ConfigError):
+        co.search_directions(1, (89.0, 89.5))
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_7scenes_goal_found_within_1m(shared_data):
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.pipelines.eval_localization import EvalConfig, MapContext, build_map, coarse_stage, \
+        goal_from_frame, score_goal
+
+    ds = open_dataset(shared_data / "7scenes-redkitchen")
+    gmap = build_map([ds[i] for i in range(0, 120, 6) if abs(i - 60) > 10], EvalConfig())
+    ctx = MapContext(gmap, gmap.embedding(), "7scenes", [])
+    goal, T = goal_from_frame(ds[60], "frame-60")
+    err = score_goal(coarse_stage(ctx, goal, T, {"coarse": {"level": 2}, "coarse_weights": None}), T)
+    assert err["position_error_m"] < 1.0 and err["direction_error_deg"] < 30.0
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+@pytest.fixture
+def map_dir(tmp_path):
+    rng = np.random.default_rng(2)
+    emb = _scene(rng, (20, 20, 10))
+    d = tmp_path / "m"
+    d.mkdir()
+    np.savez(d / "embedding.npz", **emb)
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "goal.png"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    (tmp_path / "cam.json").write_text(json.dumps({"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 32,
+                                                   "cy": 24}))
+    (tmp_path / "badcam.json").write_text(json.dumps({"width": 80, "height": 48, "fx": 50, "fy": 50, "cx": 40,
+                                                      "cy": 24}))
+    (tmp_path / "empty.png").write_bytes(b"")
+    (tmp_path / "junk.png").write_bytes(b"not an image at all")
+    (tmp_path / "nomap").mkdir()
+    return tmp_path
+
+
+def test_cli_localize_coarse_writes_candidates(map_dir, capsys):
+    out = map_dir / "c.json"
+    rc = main(["localize-coarse", str(map_dir / "m"), "--goal-rgb", str(map_dir / "goal.png"), "--goal-camera",
+               str(map_dir / "cam.json"), "--level", "1", "--kernel-size", "11", "--weights", "none", "--out",
+               str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert 1 <= len(r["candidates"]) <= 5 and np.array(r["bev_score"]).shape == (20, 20)
+
+
+@pytest.mark.parametrize("args,what", [
+    (["--goal-rgb", "{d}/empty.png"], "empty"),
+    (["--goal-rgb", "{d}/junk.png"], "junk"),
+    (["--goal-rgb", "{d}/goal.png", "--goal-camera", "{d}/badcam.json"], "camera"),
+    (["--goal-rgb", "{d}/goal.png", "--level", "0"], "level"),
+    (["--goal-rgb", "{d}/goal.png", "--level", "5"], "level"),
+    (["--goal-rgb", "{d}/goal.png", "--pitch-band", "10:-10"], "pitch"),
+    (["--goal-rgb", "{d}/goal.png", "--pitch-band", "89:89.5", "--level", "1"], "pitch"),
+    (["--goal-rgb", "{d}/goal.png", "NOMAP"], "embedding"),
+])
+def test_cli_bad_inputs_one_line_exit_2_no_output(map_dir, capsys, args, what):
+    out = map_dir / "c.json"
+    mdir = str(map_dir / "m")
+    args = [a.format(d=map_dir) for a in args]
+    if "NOMAP" in args:
+        args.remove("NOMAP")
+        mdir = str(map_dir / "nomap")
+    rc = main(["localize-coarse", mdir, *args, "--weights", "none", "--kernel-size", "11", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error: ") and len(err.splitlines()) == 1, err
+    assert what in err.lower() or what in ("junk", "empty")
+    assert not out.exists()
+
+
+def test_cli_eval_bad_inputs(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    for extra in (["--level", "7"], ["--pitch-band", "40:-40"], ["--stage", "nope"]):
+        rc = main(["eval-localization", str(tmp_path), "--out", str(out), *extra])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and err.startswith("error: ") and len(err.splitlines()) == 1, err
+        assert not out.exists()
