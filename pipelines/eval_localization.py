@@ -65,8 +65,8 @@ class EvalConfig:
     coarse_weights: Optional[str] = "default"        # f1/f2 heads: "default", None (untrained) or a path
     map: dict = field(default_factory=dict)          # GaussianMapConfig fields
     options: dict = field(default_factory=dict)      # free-form options handed to the stage
-    explore_step_m: float = 0.5      # episodes: exploration sample spacing along the oracle path
-    explore_yaws: int = 8            # episodes: look-around yaws at each sample
+    explore_step_m: float = 1.0      # episodes: exploration sample spacing along the oracle path
+    explore_yaws: int = 6            # episodes: look-around yaws at each sample
     torch_threads: int = 2
 
 

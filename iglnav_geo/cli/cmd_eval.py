@@ -159,3 +159,43 @@ def localize_coarse_cmd(
             echo(f"({c.x:.2f}, {c.y:.2f}, {c.z:.2f}) m, pitch {math.degrees(c.pitch):.0f} deg, yaw "
                  f"{math.degrees(c.yaw):.0f} deg, score {c.score:.3f}")
         echo(f"{len(res.candidates)} candidates in {res.seconds:.2f} s; wrote {out}")
+
+
+from iglnav_geo.cli.cmd_map import train_app  # noqa: E402  (the `iglnav train` group lives with `iglnav map`)
+
+
+@train_app.command("coarse")
+def train_coarse_cmd(
+    out: str = typer.Option("networks/weights/coarse_heads.pt", "--out", help="weights file to write"),
+    steps: int = typer.Option(300, "--steps", help="optimisation steps (one goal each)"),
+    minutes: float = typer.Option(12.0, "--minutes", help="stop after this many minutes (data included)"),
+    scenes: str = typer.Option("101,102", "--scenes", help="builtin apartment seeds, comma separated"),
+    goals: int = typer.Option(30, "--goals", help="goal cameras per scene"),
+    level: int = typer.Option(1, "--level", help="icosphere level of the training directions"),
+    seed: int = typer.Option(0, "--seed", help="random seed"),
+    threads: int = typer.Option(2, "--threads", help="torch threads"),
+    json_out: bool = typer.Option(False, "--json", help="print the training summary as JSON"),
+) -> None:
+    """Train the coarse search's projections f1, f2 on simulator apartments (focal + cross-entropy loss).
+
+    Example: iglnav train coarse --steps 300 --minutes 12 --out networks/weights/coarse_heads.pt
+    """
+    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.pipelines.train_coarse import TrainCoarseConfig, run
+
+    try:
+        seeds = tuple(int(s) for s in scenes.split(","))
+    except ValueError:
+        raise ConfigError(f"scenes '{scenes}'", "--scenes", "comma-separated integers") from None
+    if steps < 1 or minutes <= 0 or goals < 1 or not 1 <= level <= 4:
+        raise ConfigError("steps, minutes, goals or level out of range", "--steps/--minutes/--goals/--level",
+                          "steps >= 1, minutes > 0, goals >= 1, level in 1..4")
+    res = run(out, TrainCoarseConfig(scenes=seeds, goals_per_scene=goals, level=level, steps=steps,
+                                     minutes=minutes, seed=seed, threads=threads), progress=progress)
+    if json_out:
+        print_json(res)
+    else:
+        echo(f"trained {res['steps']} steps on {res['goals']} goals in {res['seconds'] / 60:.1f} min: loss "
+             f"{res['loss_first']:.3f} -> {res['loss_last']:.3f}, train top-1 {res['train_top1_first']:.2f} -> "
+             f"{res['train_top1_last']:.2f}; wrote {res['out']}")
