@@ -1,9 +1,11 @@
 """Runner: evaluate goal localization (coarse, fine, full) on recorded data or simulator episodes.
 
-Steps: open the data -> split frames into map frames and goal frames (each goal's ``exclude_window`` neighbours
-are kept out of the map) -> build the Gaussian map from the map frames (ground-truth poses) -> for every goal:
-its photo (:func:`goal_from_frame`, one small function so the goal source can be swapped) -> the stage ->
-errors against the goal's true pose -> summary.
+Steps: open the data -> split frames into map frames and goal frames -> predict every map frame's Gaussians once
+(:class:`MapBuilder`) -> for every goal: its own map, the map frames outside ``[goal - W, goal + W]`` merged in
+frame order with ground-truth poses (with ``--goal-frames 5:300:20 --exclude-window 10`` the windows of all goals
+together cover every frame, so one map without all of them would be empty) -> the goal photo
+(:func:`goal_from_frame`, one small function so the goal source can be swapped) -> the stage -> errors against
+the goal's true pose -> summary.
 
 Stages are a registry: ``register_stage(name, fn)``; ``fn(ctx, goal, T_true, options) -> dict`` takes the
 :class:`MapContext` (the built map: ``gmap``, ``embedding``, ``predictor``, ``gaussians()``, a per-run ``cache``
