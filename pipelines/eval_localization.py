@@ -70,23 +70,34 @@ class EvalConfig:
     explore_step_m: float = 1.0      # episodes: exploration sample spacing along the oracle path
     explore_yaws: int = 6            # episodes: look-around yaws at each sample
     torch_threads: int = 2
+    map_cache: Optional[str] = None  # folder of per-goal embeddings (keyed by data, frames, map config) to reuse
 
 
-@dataclass
 class MapContext:
     """What a stage gets: the map built for this goal (``gmap``, its ``embedding``, the indices of the frames in
-    it) and ``cache``, a dict shared by every goal of the run (for localizers a stage wants to keep)."""
+    it, the ``predictor`` that made it) and ``cache``, a dict shared by every goal of the run (for localizers a
+    stage wants to keep). ``gmap`` may be given as a zero-argument callable: it is then built on first use (the
+    coarse stage needs only the embedding, which ``--map-cache`` can hold)."""
 
-    gmap: object
-    embedding: dict
-    source: str
-    map_frames: list
-    cache: dict = field(default_factory=dict)
-    _gaussians: object = None
+    def __init__(self, gmap, embedding: dict, source: str, map_frames: list, cache: Optional[dict] = None,
+                 predictor=None):
+        self._gmap = gmap
+        self.embedding = embedding
+        self.source = source
+        self.map_frames = map_frames
+        self.cache = {} if cache is None else cache
+        self._predictor = predictor
+        self._gaussians = None
+
+    @property
+    def gmap(self):
+        if callable(self._gmap) and not hasattr(self._gmap, "integrate"):
+            self._gmap = self._gmap()
+        return self._gmap
 
     @property
     def predictor(self):
-        return self.gmap.predictor
+        return self._predictor if self._predictor is not None else self.gmap.predictor
 
     def gaussians(self):
         """The map's live Gaussians (numpy :class:`~iglnav_geo.gaussians.types.Gaussians`), computed once."""
@@ -287,19 +298,50 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
     if not ds.has_poses:
         raise DataError("the dataset has no poses", str(data), "recorded data with ground-truth poses")
     map_idx, per_goal = split_frames(len(ds), cfg.map_frames, cfg.goal_frames, cfg.exclude_window)
-    t0 = time.perf_counter()
-    builder = MapBuilder(ds, map_idx, cfg, progress)
-    t_pred = time.perf_counter() - t0
-    shared: dict = {}
+    mcfg = _map_config(cfg)
+    state: dict = {}
     map_stats: list = []
+    shared: dict = {}
+
+    def builder() -> MapBuilder:
+        if "builder" not in state:
+            t0 = time.perf_counter()
+            state["builder"] = MapBuilder(ds, map_idx, cfg, progress)
+            state["predict_seconds"] = time.perf_counter() - t0
+        return state["builder"]
+
+    def predictor():
+        if "predictor" not in state:
+            from iglnav_geo.gaussians.map import GaussianMap
+
+            state["predictor"] = builder().predictor if "builder" in state else GaussianMap(mcfg).predictor
+        return state["predictor"]
+
+    def build(idx: list):
+        t = time.perf_counter()
+        gmap = builder().build(idx)
+        map_stats.append({"frames": len(idx), "gaussians": len(gmap), "seconds": time.perf_counter() - t})
+        return gmap
 
     def context(idx: list):
         def make():
-            t = time.perf_counter()
-            gmap = builder.build(idx)
-            ctx = MapContext(gmap, gmap.embedding(), str(data), idx, shared)
-            map_stats.append({"frames": len(idx), "gaussians": len(gmap), "seconds": time.perf_counter() - t})
-            return ctx
+            key = None
+            if cfg.map_cache:
+                import hashlib
+                import json
+
+                key = Path(cfg.map_cache) / (hashlib.sha1(json.dumps(
+                    [str(Path(data).resolve()), idx, mcfg.to_dict()]).encode()).hexdigest()[:20] + ".npz")
+                if key.is_file():
+                    from iglnav_geo.gaussians.embedding import load_embedding
+
+                    return MapContext(lambda: build(idx), load_embedding(key), str(data), idx, shared, predictor())
+            gmap = build(idx)
+            emb = gmap.embedding()
+            if key is not None:
+                key.parent.mkdir(parents=True, exist_ok=True)
+                gmap.grid.save(key)
+            return MapContext(gmap, emb, str(data), idx, shared, gmap.predictor)
         return make
 
     goals = []
@@ -307,12 +349,13 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
         goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
         goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx)}))
     rows = run_goals(goals, cfg, progress)
+    b = state.get("builder")
     return {"summary": summarize(rows), "goals": rows,
             "map": {"frames": len(map_idx), "per_goal": "map frames outside each goal's exclude window",
-                    "predict_seconds": t_pred, "build_seconds_median": float(np.median([m["seconds"] for m in
-                                                                                      map_stats])),
-                    "gaussians_median": float(np.median([m["gaussians"] for m in map_stats])),
-                    "alignment": builder.align_info},
+                    "predict_seconds": state.get("predict_seconds"), "maps_built": len(map_stats),
+                    "build_seconds_median": float(np.median([m["seconds"] for m in map_stats])) if map_stats
+                    else None, "gaussians_median": float(np.median([m["gaussians"] for m in map_stats]))
+                    if map_stats else None, "alignment": b.align_info if b is not None else "from --map-cache"},
             "config": {"data": str(data), **asdict(cfg)}}
 
 
@@ -387,7 +430,7 @@ def run_episodes(episodes_file: Union[str, Path], cfg: EvalConfig, progress=None
         t0 = time.perf_counter()
         frames = explore_frames(sim, eps, cfg.explore_step_m, cfg.explore_yaws)
         gmap = build_map(frames, cfg, progress)
-        ctx = MapContext(gmap, gmap.embedding(), scene_id, list(range(len(frames))), shared)
+        ctx = MapContext(gmap, gmap.embedding(), scene_id, list(range(len(frames))), shared, gmap.predictor)
         maps[scene_id] = {"frames": len(frames), "gaussians": len(gmap), "seconds": time.perf_counter() - t0,
                           "exploration": f"oracle path start->goal, every {cfg.explore_step_m} m, "
                                          f"{cfg.explore_yaws} look-around yaws"}

@@ -59,6 +59,8 @@ def eval_localization_cmd(
     no_goal_intrinsics: bool = typer.Option(False, "--no-goal-intrinsics",
                                             help="goals without intrinsics (HFOV hypotheses)"),
     threads: int = typer.Option(2, "--threads", help="torch threads"),
+    map_cache: Optional[str] = typer.Option(None, "--map-cache", help="folder to keep / reuse each goal's map "
+                                                                      "embedding (recorded data)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Localize goal photos in a map built from the other frames and compare with their true poses.
@@ -79,7 +81,7 @@ def eval_localization_cmd(
     cfg = EvalConfig(map_frames=map_frames, goal_frames=goal_frames, exclude_window=exclude_window, stage=stage,
                      goal_depth=not no_goal_depth, goal_intrinsics=not no_goal_intrinsics,
                      coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
-                     coarse_weights=_weights(weights), torch_threads=threads)
+                     coarse_weights=_weights(weights), torch_threads=threads, map_cache=map_cache)
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
     atomic_write_json(out, res)
     s = res["summary"]
