@@ -195,7 +195,7 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         top1.append(bool(target.reshape(-1)[int(A.reshape(-1).argmax())] > 0))
         steps_done += 1
     heads.trained = True
@@ -205,6 +205,6 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
             "loss_last": float(np.mean(losses[-k:])) if losses else None,
             "train_top1_first": float(np.mean(top1[:k])) if top1 else None,
             "train_top1_last": float(np.mean(top1[-k:])) if top1 else None,
-            "free_weight": float(heads.free_weight)}
+            "free_weight": float(heads.free_weight.detach())}
     heads.save(out, meta)
     return {"out": str(out), **meta}
