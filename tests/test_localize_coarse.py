@@ -215,9 +215,9 @@ def test_7scenes_goal_found_within_1m(shared_data):
         goal_from_frame, score_goal
 
     ds = open_dataset(shared_data / "7scenes-redkitchen")
-    gmap = build_map([ds[i] for i in range(0, 120, 6) if abs(i - 60) > 10], EvalConfig())
+    gmap = build_map([ds[i] for i in range(90, 210, 5) if abs(i - 145) > 10], EvalConfig())
     ctx = MapContext(gmap, gmap.embedding(), "7scenes", [])
-    goal, T = goal_from_frame(ds[60], "frame-60")
+    goal, T = goal_from_frame(ds[145], "frame-145")
     err = score_goal(coarse_stage(ctx, goal, T, {"coarse": {"level": 2}, "coarse_weights": None}), T)
     assert err["position_error_m"] < 1.0 and err["direction_error_deg"] < 30.0
 
