@@ -15,12 +15,14 @@ Steps of :meth:`CoarseLocalizer.search`:
      L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
      free-space channel holds ``-free_weight``;
   4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K|`` (h = L // 2,
-     |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT (``torch.fft.rfftn``) over the
-     padded grid, directions in chunks, the kernels' transforms cached for the next call while the padded grid
+     |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT
+     (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next call while the padded grid
      shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
      camera height;
+     Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes cells, the exact
+     sum is then evaluated only at their fine free voxels (:func:`score_at`);
   5. output: the camera must be in a free voxel; top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
      suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
      on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid).
@@ -31,7 +33,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Optional, Union
 
 import numpy as np
@@ -84,7 +86,8 @@ class CoarseConfig:
             ("depth_samples", self.depth_samples >= 1, ">= 1"),
             ("hfov_hypotheses_deg", len(self.hfov_hypotheses_deg) > 0
              and all(0 < h < 180 for h in self.hfov_hypotheses_deg), "angles in (0, 180) degrees"),
-            ("chunk", self.chunk >= 1, ">= 1"), ("free_band", self.free_band > 0, "> 0 metres"), ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
+            ("chunk", self.chunk >= 1, ">= 1"), ("free_band", self.free_band > 0, "> 0 metres"),
+            ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
         ]
         for name, ok, exp in checks:
             if not ok:
