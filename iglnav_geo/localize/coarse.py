@@ -16,12 +16,12 @@ Steps of :meth:`CoarseLocalizer.search`:
      free-space channel holds ``-free_weight``;
   4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K|`` (h = L // 2,
      |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT
-     (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next call while the padded grid
-     shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map keeps its shape for a while).
+     (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next
+     call while the padded grid shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map
+     keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
-     camera height;
-     Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes cells, the exact
+     camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes cells, the exact
      sum is then evaluated only at their fine free voxels (:func:`score_at`);
   5. output: the camera must be in a free voxel; top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
      suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
