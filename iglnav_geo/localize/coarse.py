@@ -21,8 +21,8 @@ Steps of :meth:`CoarseLocalizer.search`:
      keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
-     camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes cells, the exact
-     sum is then evaluated only at their fine free voxels (:func:`score_at`);
+     camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes
+     cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`);
   5. output: the camera must be in a free voxel; top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
      suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
      on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid).
