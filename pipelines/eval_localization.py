@@ -29,7 +29,9 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
+from iglnav_geo.config import config_from_dict
 from iglnav_geo.errors import ConfigError, DataError
+from iglnav_geo.gaussians.types import Gaussians
 from iglnav_geo.localize.types import GoalImage
 
 StageFn = Callable[["MapContext", GoalImage, np.ndarray, dict], dict]
@@ -50,7 +52,7 @@ def get_stage(name: str) -> StageFn:
         except ImportError:
             pass
     if name not in STAGES:
-        raise ConfigError(f"unknown or unavailable stage '{name}'", "--stage",
+        raise ConfigError(f"unknown or unavailable stage '{name}'", "stage",
                           f"one of {', '.join(sorted(STAGES)) or 'coarse'}")
     return STAGES[name]
 
@@ -112,7 +114,7 @@ def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: 
 
     loc = ctx.cache.get("coarse")
     if loc is None:
-        cfg = CoarseConfig(**options.get("coarse", {}))
+        cfg = config_from_dict(CoarseConfig, options.get("coarse", {}), "coarse options")
         loc = CoarseLocalizer(cfg, weights=options.get("coarse_weights", "default"), predictor=ctx.predictor)
         ctx.cache["coarse"] = loc
     res = loc.search(ctx.embedding, goal)
@@ -140,20 +142,20 @@ def goal_from_frame(frame, name: str, use_depth: bool = True, use_intrinsics: bo
 def split_frames(n: int, map_frames: str, goal_frames: str, exclude_window: int) -> tuple[list, dict]:
     """``(map frame indices, {goal index: the map frames of that goal's map})``: each goal gets the map frames
     outside ``[goal - W, goal + W]`` (so the goal itself is never in its map), inside ``range(n)``."""
-    from iglnav_geo.cli.common import parse_slice
+    from iglnav_geo.data.selection import parse_slice
 
     if exclude_window < 0:
-        raise ConfigError(f"--exclude-window is {exclude_window}", "--exclude-window", ">= 0 frames")
-    goals = list(range(n))[parse_slice(goal_frames, "--goal-frames")]
+        raise ConfigError(f"exclude_window is {exclude_window}", "exclude_window", ">= 0 frames")
+    goals = list(range(n))[parse_slice(goal_frames, "goal_frames")]
     if not goals:
-        raise ConfigError(f"goal range '{goal_frames}' selects no frames of {n}", "--goal-frames",
+        raise ConfigError(f"goal range '{goal_frames}' selects no frames of {n}", "goal_frames",
                           f"a range inside 0:{n}")
-    maps = list(range(n))[parse_slice(map_frames, "--map-frames")]
+    maps = list(range(n))[parse_slice(map_frames, "map_frames")]
     per_goal = {g: [i for i in maps if abs(i - g) > exclude_window] for g in goals}
     empty = [g for g, m in per_goal.items() if not m]
     if not maps or empty:
         raise ConfigError(f"map range '{map_frames}' keeps no frame outside the exclude window of goal "
-                          f"{empty[0] if empty else goals[0]}", "--map-frames", "map frames away from the goals")
+                          f"{empty[0] if empty else goals[0]}", "map_frames", "map frames away from the goals")
     return maps, per_goal
 
 
@@ -187,7 +189,7 @@ class MapBuilder:
 
         self.mcfg = _map_config(cfg)
         first = GaussianMap(self.mcfg)
-        self.predictor = first.predictor
+        self.predictor = first.load_predictor()
         self.cache: dict = {}
         it = indices if progress is None else progress(indices, total=len(indices), desc="predicting")
         for k, i in enumerate(it):
@@ -196,7 +198,7 @@ class MapBuilder:
                 first.integrate(f)
                 self.T_align = first.T_align
                 self.align_info = first.align_info
-            self.cache[i] = self.predictor.predict_frame(f.rgb, f.depth, f.camera.K, f.T_world_cam)
+            self.cache[i] = Gaussians(**self.predictor.predict_frame(f.rgb, f.depth, f.camera.K, f.T_world_cam))
 
     def build(self, indices: list):
         from iglnav_geo.gaussians.map import GaussianMap
@@ -286,7 +288,7 @@ def _setup(cfg: EvalConfig) -> None:
     get_stage(cfg.stage)  # fail early on an unknown stage
     from iglnav_geo.localize.coarse import CoarseConfig
 
-    CoarseConfig(**cfg.coarse).validate()
+    config_from_dict(CoarseConfig, cfg.coarse, "coarse options").validate()
 
 
 def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict:
@@ -314,7 +316,7 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
         if "predictor" not in state:
             from iglnav_geo.gaussians.map import GaussianMap
 
-            state["predictor"] = builder().predictor if "builder" in state else GaussianMap(mcfg).predictor
+            state["predictor"] = builder().predictor if "builder" in state else GaussianMap(mcfg).load_predictor()
         return state["predictor"]
 
     def build(idx: list):

@@ -109,11 +109,12 @@ class GaussianMap:
         """The frame predictor (None until the first :meth:`integrate` loads it, unless one was given)."""
         return self._predictor
 
-    def load_predictor(self) -> None:
-        """Load the predictor the config names, once. Trained weights fix C (the config follows them) and the SH
-        degree; the stride may still be chosen per map. Only an empty map may change its storage layout."""
+    def load_predictor(self):
+        """Load the predictor the config names, once, and return it. Trained weights fix C (the config follows
+        them) and the SH degree; the stride may still be chosen per map. Only an empty map may change its storage
+        layout."""
         if self._predictor is not None:
-            return
+            return self._predictor
         from iglnav_geo.networks.gaussian_predictor import PredictorConfig, load_predictor
 
         pred = load_predictor(self.config.weights, PredictorConfig(stride=self.config.stride,
@@ -129,6 +130,7 @@ class GaussianMap:
             self.sh_k = pred.config.sh_k
             self._alloc_arrays(self._cap)
         self._predictor = pred
+        return pred
 
     def _make_grid(self) -> None:
         self.grid = PillarGrid(self.config.feature_dim, self.config.embedding, self.T_align)

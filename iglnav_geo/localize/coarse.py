@@ -39,6 +39,7 @@ from typing import Optional, Union
 import numpy as np
 
 from iglnav_geo.errors import CameraError, ConfigError, DataError
+from iglnav_geo.gaussians.types import Gaussians
 from iglnav_geo.localize.types import CoarseResult, GoalImage, PoseCandidate
 
 
@@ -189,7 +190,7 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
     for cam in cams:
         if has_depth:
             depth = np.nan_to_num(np.asarray(goal.depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-            g = predictor.predict_frame(rgb, depth, cam.K, np.eye(4))
+            g = Gaussians(**predictor.predict_frame(rgb, depth, cam.K, np.eye(4)))
             P = np.asarray(g.means, np.float64)
             F = np.zeros((len(P), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
             r = np.linalg.norm(P, axis=1)
@@ -207,7 +208,7 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             prior = float(np.sqrt(cfg.depth_prior[0] * cfg.depth_prior[1]))
             s = max(cfg.stride, 8)
             flat = np.full(rgb.shape[:2], prior, np.float32)
-            g = predictor.predict_frame(rgb, flat, cam.K, np.eye(4))
+            g = Gaussians(**predictor.predict_frame(rgb, flat, cam.K, np.eye(4)))
             P0 = np.asarray(g.means, np.float64)
             F0 = np.zeros((len(P0), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
             keep = np.arange(0, len(P0), max(1, (s // cfg.stride) ** 2))
