@@ -11,6 +11,14 @@ Measured in one run on the shared 7-Scenes redkitchen frames (300, or 30 with ``
     threads, so its CPU time can exceed its wall time);
   - reference: Open3D ``t.geometry.VoxelBlockGrid`` TSDF integration (tsdf, weight, colour; same voxel size,
     same frames): median seconds per frame; ratios are ours / reference.
+Held-out views (:func:`view_quality`, key ``held_out_views``), on the validation segment
+``7scenes-redkitchen-300-499``: every 5th of frames 0..99 mapped, the colour camera (its own intrinsics, 525.5)
+rendered at its true pose (KinectFusion ground truth, ``T_world_depth @ inv(T_colour_depth)``) at 6 frames not in
+the map, compared with the real photo (PSNR and SSIM over the pixels where the frame's depth, splatted into the
+colour camera, is valid; a hole in a render counts as black). Maps: the default map of unregistered frames
+(``registration="none"``), of registered frames (``colour_to_depth``, ``depth_to_colour``), the appearance preset
+(:mod:`iglnav_geo.gaussians.appearance`), and the reference, an Open3D ``VoxelBlockGrid`` TSDF (1 cm voxels,
+colour) fused from the same registered frames and ray cast at the same views, in the same run.
 """
 from __future__ import annotations
 
@@ -18,6 +26,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -53,6 +62,112 @@ def _tsdf_reference(frames, voxel: float) -> tuple[list[float], list[float]]:
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return times, cpu
+
+
+VIEW_SEGMENT = "7scenes-redkitchen-300-499"
+VIEW_MAP_FRAMES = range(0, 100, 5)
+VIEW_HELD_OUT = (12, 27, 42, 57, 72, 87)
+
+
+def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[np.ndarray]:
+    """Colour ray casts ``(H, W, 3)`` uint8 of a colour TSDF fused from ``frames`` at ``views`` (camera, T)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    vbg = o3d.t.geometry.VoxelBlockGrid(attr_names=("tsdf", "weight", "color"),
+                                        attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+                                        attr_channels=((1), (1), (3)), voxel_size=voxel, block_resolution=16,
+                                        block_count=40000, device=o3c.Device("CPU:0"))
+    for f in frames:
+        K = o3c.Tensor(f.camera.K, o3c.float64)
+        E = o3c.Tensor(np.linalg.inv(f.T_world_cam), o3c.float64)
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(f.depth)))
+        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(f.rgb.astype(np.float32) / 255.0)))
+        coords = vbg.compute_unique_block_coordinates(depth, K, E, 1.0, max_depth)
+        vbg.integrate(coords, depth, color, K, K, E, 1.0, max_depth)
+    hm = vbg.hashmap()
+    keys = hm.key_tensor()[hm.active_buf_indices().to(o3c.int64)].numpy()
+    block = voxel * 16
+    out = []
+    for cam, T in views:
+        # the blocks in the view's frustum (ray casting every block of the grid stalled Open3D 0.20's range map)
+        Tcw = np.linalg.inv(T)
+        pc = ((keys + 0.5) * block) @ Tcw[:3, :3].T + Tcw[:3, 3]
+        z = np.maximum(pc[:, 2], 1e-6)
+        pad = block * cam.fx / np.maximum(pc[:, 2], 0.1)
+        u, v = cam.fx * pc[:, 0] / z + cam.cx, cam.fy * pc[:, 1] / z + cam.cy
+        sel = ((pc[:, 2] > -block) & (pc[:, 2] < max_depth + block) & (u > -pad) & (u < cam.width + pad)
+               & (v > -pad) & (v < cam.height + pad))
+        r = vbg.ray_cast(o3c.Tensor(np.ascontiguousarray(keys[sel])), o3c.Tensor(cam.K, o3c.float64),
+                         o3c.Tensor(Tcw, o3c.float64), cam.width, cam.height, render_attributes=["depth", "color"],
+                         depth_scale=1.0, depth_min=0.1, depth_max=max_depth, weight_threshold=1.0,
+                         range_map_down_factor=8)
+        out.append((np.clip(r["color"].numpy(), 0, 1) * 255 + 0.5).astype(np.uint8))
+    return out
+
+
+def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion") -> dict:
+    """Held-out-view PSNR / SSIM of Gaussian maps and the TSDF reference (see the module docstring)."""
+    import torch
+
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.gaussians.appearance import appearance_map, render_photo
+    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+    from iglnav_geo.image_metrics import psnr, ssim
+    from iglnav_geo.render import rasterize
+
+    seg = Path(segment) if segment is not None else _data_dir().parent / VIEW_SEGMENT
+    if not seg.is_dir():
+        raise DataError("benchmark data not found", str(seg), "the shared 7-Scenes validation segment")
+    held = VIEW_HELD_OUT[:3] if quick else VIEW_HELD_OUT
+    raw = open_dataset(seg, registration="none", ground_truth=ground_truth)
+    goals = [raw.goal_image(i, depth=True) for i in held]
+    views = [(g.camera, T) for g, T in goals]
+    masks = [g.depth > 0 for g, _ in goals]
+
+    def score(renders, seconds):
+        p = [psnr(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
+        s = [ssim(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
+        return {"psnr_db": p, "ssim": s, "psnr_median_db": float(np.median(p)), "ssim_median": float(np.median(s)),
+                "seconds": seconds}
+
+    def raw_render(g):
+        with torch.no_grad():
+            return [(rasterize(g, cam, T)[0].clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8) for cam, T in views]
+
+    out = {"segment": seg.name, "ground_truth": ground_truth, "map_frames": list(VIEW_MAP_FRAMES),
+           "held_out": list(held), "image": f"{views[0][0].width}x{views[0][0].height}",
+           "camera_fx": views[0][0].fx, "mask": "pixels with depth (splatted into the colour camera)"}
+    for name, reg, make, render in (
+            ("gaussian_unregistered", "none", lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
+            ("gaussian_registered", "colour_to_depth", lambda: GaussianMap(GaussianMapConfig(weights=None)),
+             raw_render),
+            ("gaussian_registered_depth_to_colour", "depth_to_colour",
+             lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
+            ("gaussian_appearance", "colour_to_depth", appearance_map,
+             lambda g: [render_photo(g, cam, T)[0] for cam, T in views])):
+        ds = open_dataset(seg, registration=reg, ground_truth=ground_truth)
+        t0 = time.perf_counter()
+        m = make()
+        for i in VIEW_MAP_FRAMES:
+            m.integrate(ds[i])
+        g = m.gaussians()
+        t1 = time.perf_counter()
+        out[name] = {**score(render(g), {"map": t1 - t0, "render": time.perf_counter() - t1}),
+                     "registration": reg, "gaussians": len(g), "voxel_size": m.config.voxel_size,
+                     "stride": m.config.stride}
+    ds = open_dataset(seg, registration="colour_to_depth", ground_truth=ground_truth)
+    t0 = time.perf_counter()
+    renders = _tsdf_views([ds[i] for i in VIEW_MAP_FRAMES], views)
+    out["reference_tsdf"] = {**score(renders, {"fuse_and_cast": time.perf_counter() - t0}),
+                             "what": "open3d.t.geometry.VoxelBlockGrid TSDF, 1 cm voxels, colour, ray cast",
+                             "registration": "colour_to_depth"}
+    ref = out["reference_tsdf"]
+    for name in ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_depth_to_colour",
+                 "gaussian_appearance"):
+        out[name]["psnr_minus_reference_db"] = out[name]["psnr_median_db"] - ref["psnr_median_db"]
+        out[name]["ssim_minus_reference"] = out[name]["ssim_median"] - ref["ssim_median"]
+    return out
 
 
 def run(quick: bool = False) -> dict:
@@ -144,4 +259,5 @@ def run(quick: bool = False) -> dict:
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": load,
+        "held_out_views": view_quality(quick=quick),
     }

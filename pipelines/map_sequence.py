@@ -24,6 +24,7 @@ class MapSequenceConfig:
     poses: str = "gt"            # "gt" | "kiss-icp"
     format: Optional[str] = None  # dataset format override (auto-detected when None)
     resume: Optional[str] = None  # a map directory to continue from
+    reader: dict = field(default_factory=dict)  # reader options (7-Scenes: registration, calibration, ground_truth)
     map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
 
 
@@ -81,7 +82,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         import torch
 
         torch.set_num_threads(cfg.map.torch_threads)  # per-frame tensors are small: threads only add sync cost
-    ds = open_dataset(data, format=cfg.format)
+    ds = open_dataset(data, format=cfg.format, **cfg.reader)
     view = select_frames(ds, cfg.frames)
     poses, odometry = sequence_poses(view, cfg.poses)
     gmap = GaussianMap.load(cfg.resume, cfg.map) if cfg.resume else GaussianMap(cfg.map)

@@ -16,6 +16,10 @@ def info(
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     check: bool = typer.Option(False, "--check", help="read and validate every frame (not only the first)"),
     max_depth: float = typer.Option(20.0, "--max-depth", help="depth beyond this (metres) counts as invalid"),
+    registration: Optional[str] = typer.Option(None, "--registration",
+                                               help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
+    calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="7-Scenes: kinectfusion | sfm"),
 ) -> None:
     """Describe an RGB-D dataset: format, frames, camera, poses. Reads the first frame (all with --check).
 
@@ -27,7 +31,10 @@ def info(
 
     if not max_depth > 0:
         raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
-    ds = open_dataset(data, format=format, max_depth=max_depth)
+    from iglnav_geo.data.sevenscenes import reader_options
+
+    ds = open_dataset(data, format=format, max_depth=max_depth,
+                      **reader_options(data, format, registration, calibration, ground_truth))
     if len(ds) == 0:
         raise DataError("dataset has no frames", data, "at least one frame")
     first = ds[0]
@@ -55,6 +62,16 @@ def info(
     echo(f"poses: {'yes' if ds.has_poses else 'no'}"
          + (f", path length {d['path_length']:.2f} m" if "path_length" in d else "")
          + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {ds.depth_scale:g}/m; world: {d['world']}")
+    if d.get("registration"):
+        r = d["registration"]
+        cal = r.get("calibration") or {}
+        cc = cal.get("colour_camera")
+        echo(f"registration: {r['model']}" + (f" (colour camera fx={cc['fx']:g}, calibration {cal['source']})"
+                                              if cc and r["model"] != "none" else ""))
+    if d.get("ground_truth") and d["ground_truth"]["source"] == "sfm":
+        res = d["ground_truth"]["residual_after_alignment"]
+        echo(f"ground truth: sfm aligned to kinectfusion, residual {100 * res['median_m']:.1f} cm / "
+             f"{res['median_deg']:.2f} deg (median)")
     fr = d["first_frame"]
     rng = fr["depth_range"]
     echo(f"frame 0: {100 * fr['valid_depth_fraction']:.1f}% valid depth"

@@ -26,6 +26,10 @@ def map_cmd(
     z_bin: float = typer.Option(0.10, "--z-bin", help="embedding height bin in metres"),
     resume: Optional[str] = typer.Option(None, "--resume", help="continue a saved map (its folder)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    registration: Optional[str] = typer.Option(None, "--registration",
+                                               help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
+    calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="7-Scenes: kinectfusion | sfm"),
 ) -> None:
     """Map an RGB-D sequence into a 3D Gaussian map (standard 3DGS PLY) and its pillar-grid embedding.
 
@@ -42,7 +46,10 @@ def map_cmd(
     mcfg = GaussianMapConfig(voxel_size=voxel, stride=stride, max_gaussians=max_gaussians,
                              weights=None if weights.lower() == "none" else weights, align=align,
                              embedding=PillarGridConfig(cell_size=cell, z_bin=z_bin)).validate()
-    cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, map=mcfg)
+    from iglnav_geo.data.sevenscenes import reader_options
+
+    cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, map=mcfg,
+                            reader=reader_options(data, fmt, registration, calibration, ground_truth))
     summary = run(data, out, cfg, progress=progress)
     if json_out:
         print_json(summary)

@@ -21,6 +21,8 @@ def odometry(
     align_first: bool = typer.Option(False, "--align-first",
                                      help="start at the first ground-truth pose instead of the identity"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth",
+                                               help="7-Scenes: kinectfusion (default) | sfm (aligned pseudo GT)"),
 ) -> None:
     """Estimate camera poses from RGB-D frames; with ground truth, report ATE RMSE (SE(3)-aligned) and RPE.
 
@@ -59,7 +61,10 @@ def odometry(
         if not max_range > cfg.kiss.min_range:
             raise ConfigError(f"max range {max_range}", "--max-range", f"more than min range {cfg.kiss.min_range} m")
         cfg.kiss.max_range = max_range
-    ds = open_dataset(data, format=format)[parse_slice(frames)]
+    from iglnav_geo.data.sevenscenes import reader_options
+
+    ds = open_dataset(data, format=format, **reader_options(data, format, ground_truth=ground_truth))
+    ds = ds[parse_slice(frames)]
     if len(ds) < 2:
         raise DataError(f"{len(ds)} frame(s) selected", data, "at least 2 frames")
     if align_first and not ds.has_poses:
@@ -76,6 +81,7 @@ def odometry(
         summary["rpe_m"] = rpe(res.poses, gt, 1)
         summary["rpe_rad"] = rpe(res.poses, gt, 1, part="rot")
         summary["gt_path_length_m"] = path_length(gt)
+        summary["ground_truth"] = ds.meta.get("ground_truth", {}).get("source", "dataset")
     side = Path(out).with_name(Path(out).stem + ".odometry.json")
     atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(),
                              "frames": [{"index": int(i), "timestamp": float(t), **h.to_dict()}

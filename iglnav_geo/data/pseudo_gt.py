@@ -96,19 +96,26 @@ def infer_frame_offset(data_path: Path, n_frames: int) -> int:
     return 0
 
 
-def align_similarity(src: np.ndarray, dst: np.ndarray, lever: float = LEVER_M) -> tuple[np.ndarray, np.ndarray, float]:
+def align_similarity(src: np.ndarray, dst: np.ndarray, lever: float = LEVER_M,
+                     iterations: int = 5) -> tuple[np.ndarray, np.ndarray, float]:
     """Umeyama Sim(3) ``(R, t, s)`` with ``dst ~= s R src + t`` from two ``(N, 4, 4)`` camera-to-world
-    trajectories: their centres and, per camera, the three points ``lever`` metres along its axes. (Centres alone
-    leave the rotation about a near-straight path loosely fixed: on 7-Scenes redkitchen 0..299 they let the
-    rotations disagree by 6 deg median; with the axis points at the scene's depth, 2 m, by 1.6 deg, and the scale
-    comes out 0.998-0.999 instead of 0.92-0.96.)"""
+    trajectories: their centres and, per camera, the three points ``lever`` metres (of ``dst``; ``lever / s`` in
+    ``src``'s units, ``s`` refined over ``iterations`` fits from the centres' fit) along its axes, so the fit is
+    a similarity of the poses: the axis points fix the rotation, the centres the scale and translation. (Centres
+    alone leave the rotation about a near-straight path loosely fixed: on 7-Scenes redkitchen 0..299 they let the
+    rotations disagree by 6.1 deg median; with the axis points at the scene's depth, 2 m, by 1.6 deg.)
+    """
     from iglnav_geo.odometry.traj_metrics import umeyama
 
-    def pts(T):
+    def pts(T, L):
         c = T[:, :3, 3]
-        return np.concatenate([c] + ([c + lever * T[:, :3, k] for k in range(3)] if lever > 0 else []))
+        return np.concatenate([c] + ([c + L * T[:, :3, k] for k in range(3)] if L > 0 else []))
 
-    return umeyama(pts(np.asarray(src, np.float64)), pts(np.asarray(dst, np.float64)), with_scale=True)
+    src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
+    R, t, s = umeyama(src[:, :3, 3], dst[:, :3, 3], with_scale=True)
+    for _ in range(iterations):   # the source's lever in its own units (lever / s): the fit stays a similarity
+        R, t, s = umeyama(pts(src, lever / s), pts(dst, lever), with_scale=True)
+    return R, t, s
 
 
 def apply_similarity(R: np.ndarray, t: np.ndarray, s: float, T: np.ndarray) -> np.ndarray:

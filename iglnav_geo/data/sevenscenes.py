@@ -272,3 +272,21 @@ def _read_gravity(path: Path) -> np.ndarray:
 
 
 register(Reader(NAME, EXPECTS, detect, open, aliases=("3dmatch", "sun3d", "7-scenes")))
+
+
+def reader_options(path, format: Optional[str] = None, registration: Optional[str] = None,
+                   calibration: Optional[str] = None, ground_truth: Optional[str] = None) -> dict:
+    """The ``open_dataset`` keyword arguments for the CLI's ``--registration``, ``--calibration`` and
+    ``--ground-truth`` (only those given); a :class:`ConfigError` when they are given for a format without them."""
+    from iglnav_geo.data.base import detect_format, get_reader
+
+    opts = {k: v for k, v in (("registration", registration), ("calibration", calibration),
+                              ("ground_truth", ground_truth)) if v is not None}
+    if not opts:
+        return opts
+    fmt = format or detect_format(path)
+    if fmt is not None and get_reader(fmt).name != NAME:
+        flag = "--" + next(iter(opts)).replace("_", "-")
+        raise ConfigError(f"{flag} applies to 7-Scenes / 3DMatch / SUN3D folders, not '{fmt}'", flag,
+                          "a 7scenes-format dataset")
+    return opts

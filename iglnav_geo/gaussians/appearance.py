@@ -1,0 +1,57 @@
+"""Map appearance for renders compared with real photos (held-out views, matcher input).
+
+Two pieces, both outside :meth:`GaussianMap.insert`:
+  - :func:`appearance_config`: map and predictor settings for photo-like renders: 1 cm voxels, one Gaussian per
+    2 x 2 pixel block, in-plane std at least 0.4 voxel, opacity 0.3 (several Gaussians along a ray blend instead
+    of the first disc hiding the rest: Kinect depth noise leaves 2-3 layers of 1 cm voxels on a surface, each
+    with colours of fewer frames). Measured on 7-Scenes redkitchen 0..99 (every 5th frame mapped, 3 held-out
+    colour views, 640x480, alpha-normalised): default map 20.9 dB / SSIM 0.66, 1 cm + stride 2 21.7 / 0.72,
+    + opacity 0.3 22.6 / 0.74; larger discs (0.7-1.4 voxel) and depth smoothing made it worse.
+  - :func:`render_photo`: the render divided by its alpha where alpha > ``min_alpha`` (colour of what was hit,
+    not darkened by partial coverage), as uint8.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Optional
+
+import numpy as np
+
+APPEARANCE_MAP = {"voxel_size": 0.01, "stride": 2, "min_scale_voxels": 0.4}
+APPEARANCE_OPACITY = 0.3
+
+
+def appearance_config(base=None):
+    """``(GaussianMapConfig, PredictorConfig)`` for photo-like maps, starting from ``base`` (a map config)."""
+    from iglnav_geo.gaussians.map import GaussianMapConfig
+    from iglnav_geo.networks.gaussian_predictor import PredictorConfig
+
+    cfg = replace(base or GaussianMapConfig(weights=None), **APPEARANCE_MAP)
+    return cfg, PredictorConfig(stride=cfg.stride, feature_dim=cfg.feature_dim, opacity=APPEARANCE_OPACITY)
+
+
+def appearance_map(base=None):
+    """A :class:`GaussianMap` with :func:`appearance_config` (geometric predictor at that opacity)."""
+    from iglnav_geo.gaussians.map import GaussianMap
+    from iglnav_geo.networks.gaussian_predictor import GaussianPredictor
+
+    cfg, pcfg = appearance_config(base)
+    return GaussianMap(cfg, predictor=GaussianPredictor(pcfg))
+
+
+def render_photo(gaussians, camera, T_world_cam, min_alpha: float = 0.05,
+                 background: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rgb uint8 (H, W, 3), depth (H, W), alpha (H, W))``: the alpha-normalised colour render (pixels with
+    alpha <= ``min_alpha`` keep the background, black by default)."""
+    import torch
+
+    from iglnav_geo.render import rasterize
+
+    with torch.no_grad():
+        rgb, depth, alpha, _ = rasterize(gaussians, camera, T_world_cam)
+    rgb, depth, alpha = rgb.numpy(), depth.numpy(), alpha.numpy()
+    hit = alpha > min_alpha
+    out = np.zeros_like(rgb) if background is None else np.broadcast_to(np.asarray(background, rgb.dtype),
+                                                                          rgb.shape).copy()
+    out[hit] = rgb[hit] / alpha[hit, None]
+    return (np.clip(out, 0, 1) * 255 + 0.5).astype(np.uint8), depth, alpha
