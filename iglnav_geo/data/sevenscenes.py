@@ -17,8 +17,10 @@ Options (all readers' commands pass them through ``open_dataset``):
     dropped), "depth_to_colour" (depth splatted into the colour camera with a z-buffer; frames, camera and poses
     become the colour camera's) or "none" (the raw pixel-by-pixel pairing). See :mod:`iglnav_geo.data.calibration`.
     The default was chosen by measurement: depth edges lie 1.0 px (median) from colour edges on both shared
-    segments with colour_to_depth, 1.0 / 1.4 px with depth_to_colour and 5.0 px with none; map colour PSNR: see
-    README. colour_to_depth also keeps the depth measurements themselves unresampled.
+    segments with colour_to_depth, 1.0 / 1.4 px with depth_to_colour and 5.0 px with none; held-out colour PSNR of
+    the default map (``iglnav bench map``; every 5th of frames 0..99, 6 views) 19.1 / 19.1 dB (0..299 / 300..499)
+    with colour_to_depth, 18.9 / 19.0 with depth_to_colour, 15.2 / 16.3 with none. colour_to_depth also keeps the
+    depth measurements unresampled (the poses and intrinsics stay the depth camera's).
   - ``calibration``: a colour-calibration JSON path; without it ``colour-calibration.json`` next to the data (the
     folder, its parent, a sibling ``*-pgt`` folder whose name starts the data folder's) is used, else the built-in
     7-Scenes values when the depth camera is 7-Scenes' (585, 320, 240, 640x480); otherwise no registration.

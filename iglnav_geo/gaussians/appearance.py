@@ -4,9 +4,13 @@ Two pieces, both outside :meth:`GaussianMap.insert`:
   - :func:`appearance_config`: map and predictor settings for photo-like renders: 1 cm voxels, one Gaussian per
     2 x 2 pixel block, in-plane std at least 0.4 voxel, opacity 0.3 (several Gaussians along a ray blend instead
     of the first disc hiding the rest: Kinect depth noise leaves 2-3 layers of 1 cm voxels on a surface, each
-    with colours of fewer frames). Measured on 7-Scenes redkitchen 0..99 (every 5th frame mapped, 3 held-out
-    colour views, 640x480, alpha-normalised): default map 20.9 dB / SSIM 0.66, 1 cm + stride 2 21.7 / 0.72,
-    + opacity 0.3 22.6 / 0.74; larger discs (0.7-1.4 voxel) and depth smoothing made it worse.
+    with colours of fewer frames). Measured by ``iglnav bench map`` (``held_out_views``: every 5th of frames
+    0..99 mapped, the colour camera rendered at 6 held-out frames, 640x480, against the photo; Open3D TSDF of the
+    same registered frames, 1 cm, ray cast in the same run): validation segment 7scenes-redkitchen-300-499
+    26.3 dB / SSIM 0.830 vs the TSDF's 24.6 / 0.826 (default map of registered frames 19.1 / 0.580, of
+    unregistered frames 16.3 / 0.468); tuning segment 0..299 22.6 / 0.741 vs the TSDF's 23.7 / 0.757. Tried on
+    the tuning segment and rejected: larger discs (0.7-1.4 voxel), depth smoothing (bilateral), opacity from the
+    observation count.
   - :func:`render_photo`: the render divided by its alpha where alpha > ``min_alpha`` (colour of what was hit,
     not darkened by partial coverage), as uint8.
 """
