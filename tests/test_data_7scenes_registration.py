@@ -10,7 +10,7 @@ import pytest
 
 from conftest import shared_path
 from iglnav_geo.data import open_dataset
-from iglnav_geo.data.calibration import (calibration_from_dict, edge_distance, load_calibration, register_frame,
+from iglnav_geo.data.calibration import (calibration_from_dict, edge_distance, load_calibration,
                                          sevenscenes_default, SEVENSCENES)
 from iglnav_geo.data.pseudo_gt import read_sfm_poses, sfm_depth_poses, trajectory_agreement
 from iglnav_geo.errors import DataError, PoseError

@@ -32,8 +32,9 @@ GROUND_TRUTH = "kinectfusion"                 # the .pose.txt poses; "sfm" is me
 @pytest.mark.parametrize("polish", [False, True], ids=["icp", "icp+photometric"])
 def test_7scenes_render_and_pose_refinement(polish):
     """Registered frames (colour sampled into the depth camera), validation segment, KinectFusion ground truth.
-    Measured (issue 12): PSNR 21.4-24.4 dB (median 22.2), depth error 5.2-11.6 mm (median 6.6); ICP alone 0.81 cm / 0.37 deg median, 7 of 10 within 1 cm / 0.5 deg, worst 2.4 cm /
-    0.86 deg; with the photometric polish after ICP 0.93 cm / 0.47 deg, 4 of 10, worst 3.0 cm / 0.91 deg: with
+    Measured (issue 12): PSNR 21.4-24.4 dB (median 22.2), depth error 5.2-11.6 mm (median 6.6); ICP alone
+    0.81 cm / 0.37 deg median, 7 of 10 within 1 cm / 0.5 deg, worst 2.4 cm / 0.86 deg; with the photometric
+    polish after ICP 0.93 cm / 0.47 deg, 4 of 10, worst 3.0 cm / 0.91 deg: with
     registered colour the polish no longer costs centimetres, but it still does not beat ICP against this ground
     truth (whose poses disagree with each other by about 1 cm: the last test below)."""
     from iglnav_geo.data import open_dataset

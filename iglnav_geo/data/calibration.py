@@ -275,7 +275,8 @@ def register_frame(rgb: np.ndarray, depth: np.ndarray, T_world_depth: Optional[n
 def edge_distance(rgb: np.ndarray, depth: np.ndarray, jump: float = 0.05, min_depth_px: int = 200,
                   canny: tuple = (30, 90)) -> float:
     """Median distance (pixels) from the depth image's discontinuities (a relative jump > ``jump`` between
-    neighbours, on the near side) to the nearest colour edge (Canny with thresholds ``canny`` on the blurred grey image).
+    neighbours, on the near side) to the nearest colour edge (Canny with thresholds ``canny`` on the blurred grey
+    image).
     NaN when the depth image has fewer than ``min_depth_px`` edge pixels."""
     import cv2
 

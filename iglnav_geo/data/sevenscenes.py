@@ -104,17 +104,21 @@ def goal_image(ds: Dataset, i: int, name: Optional[str] = None, depth: bool = Fa
 
     The photo keeps its own camera (7-Scenes: fx = fy = 525.5) and its pose is the colour camera's,
     ``T_world_depth @ inv(T_colour_depth)``, in the dataset's world (the ground truth ``ds`` was opened with).
-    ``depth=True`` adds the depth splatted into the colour camera (z-buffer), else ``depth`` is None."""
-    from iglnav_geo.data.calibration import depth_to_colour, sevenscenes_default
+    ``depth=True`` adds the depth splatted into the colour camera (z-buffer), else ``depth`` is None. Without a
+    calibration (a 3DMatch / SUN3D folder with none found or given) the photo keeps the dataset's camera and pose."""
+    from iglnav_geo.data.calibration import depth_to_colour
     from iglnav_geo.data.images import read_color, read_depth
     from iglnav_geo.localize.types import GoalImage
 
     rec = ds.records[i] if i >= 0 else ds.records[len(ds) + i]
-    cal = getattr(ds, "calibration", None) or sevenscenes_default()
+    cal = getattr(ds, "calibration", None)
     reg = getattr(ds, "registration", "none")
     rgb = read_color(rec.color)
-    cal.check_size(rgb.shape[1], rgb.shape[0], str(rec.color))
     T = rec.T_world_cam
+    if cal is None:          # no calibration known (not 7-Scenes, none given): the photo is the dataset's camera
+        d = read_depth(rec.depth, ds.depth_scale, ds.max_depth) if depth else None
+        return GoalImage(rgb=rgb, depth=d, camera=ds.camera, name=name or rec.color.name), T
+    cal.check_size(rgb.shape[1], rgb.shape[0], str(rec.color))
     if T is not None and reg != "depth_to_colour":      # the records hold depth-camera poses
         T = cal.colour_pose(T)
     d = None
