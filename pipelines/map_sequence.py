@@ -27,6 +27,7 @@ class MapSequenceConfig:
     format: Optional[str] = None  # dataset format override (auto-detected when None)
     resume: Optional[str] = None  # a map directory to continue from
     keep_lost: bool = False      # fuse frames that odometry reports lost (default: skip them)
+    reader: dict = field(default_factory=dict)  # reader options (7-Scenes: registration, calibration, ground_truth)
     map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
 
 
@@ -164,7 +165,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         import torch
 
         torch.set_num_threads(cfg.map.torch_threads)  # per-frame tensors are small: threads only add sync cost
-    ds = open_dataset(data, format=cfg.format)
+    ds = open_dataset(data, format=cfg.format, **cfg.reader)
     view = select_frames(ds, cfg.frames)
     saved = resume_settings(cfg.resume) if cfg.resume else None
     unchecked = check_resume(saved, data, ds, cfg.map) if saved else []

@@ -19,6 +19,10 @@ def info(
     camera_json: Optional[str] = typer.Option(None, "--camera-json",
                                               help="also write the dataset's camera as a CAMERA JSON file "
                                                    "(for render --camera, localize --goal-camera)"),
+    registration: Optional[str] = typer.Option(None, "--registration",
+                                               help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
+    calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="7-Scenes: kinectfusion | sfm"),
 ) -> None:
     """Describe an RGB-D dataset: format, frames, camera, poses. Reads the first frame (all with --check).
 
@@ -34,7 +38,10 @@ def info(
         raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
     if camera_json is not None:
         check_out_file(camera_json, "--camera-json", (".json",))
-    ds = open_dataset(data, format=format, max_depth=max_depth)
+    from iglnav_geo.data.sevenscenes import reader_options
+
+    ds = open_dataset(data, format=format, max_depth=max_depth,
+                      **reader_options(data, format, registration, calibration, ground_truth))
     if len(ds) == 0:
         raise DataError("dataset has no frames", data, "at least one frame")
     first = ds[0]
@@ -65,6 +72,16 @@ def info(
     echo(f"poses: {'yes' if ds.has_poses else 'no'}"
          + (f", path length {d['path_length']:.2f} m" if "path_length" in d else "")
          + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {ds.depth_scale:g}/m; world: {d['world']}")
+    if d.get("registration"):
+        r = d["registration"]
+        cal = r.get("calibration") or {}
+        cc = cal.get("colour_camera")
+        echo(f"registration: {r['model']}" + (f" (colour camera fx={cc['fx']:g}, calibration {cal['source']})"
+                                              if cc and r["model"] != "none" else ""))
+    if d.get("ground_truth") and d["ground_truth"]["source"] == "sfm":
+        res = d["ground_truth"]["residual_after_alignment"]
+        echo(f"ground truth: sfm aligned to kinectfusion, residual {100 * res['median_m']:.1f} cm / "
+             f"{res['median_deg']:.2f} deg (median)")
     fr = d["first_frame"]
     rng = fr["depth_range"]
     echo(f"First frame: {100 * fr['valid_depth_fraction']:.1f}% valid depth"

@@ -37,6 +37,10 @@ def map_cmd(
                                               "dataset; other voxel, stride, weights or embedding settings are "
                                               "refused"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    registration: Optional[str] = typer.Option(None, "--registration",
+                                               help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
+    calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="7-Scenes: kinectfusion | sfm"),
 ) -> None:
     """Map an RGB-D sequence into a 3D Gaussian map (standard 3DGS PLY) and its pillar-grid embedding.
 
@@ -81,8 +85,11 @@ def map_cmd(
     mcfg.stride = mcfg.stride if stride is None else stride
     mcfg.weights = mcfg.weights if weights is None else (None if weights.lower() == "none" else weights)
     mcfg.max_gaussians, mcfg.align = max_gaussians, align
+    from iglnav_geo.data.sevenscenes import reader_options
+
     cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, keep_lost=keep_lost,
-                            map=mcfg.validate())
+                            map=mcfg.validate(), reader=reader_options(data, fmt, registration, calibration,
+                                                                       ground_truth))
     summary = run(data, out, cfg, progress=progress)
     if json_out:
         print_json(summary)
