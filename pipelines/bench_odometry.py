@@ -1,14 +1,24 @@
-"""``iglnav bench odometry``: our KISS-ICP and Open3D odometry against the peers used as they come, same run.
+"""``iglnav bench odometry``: every odometry method on the same frames in one run, against the peers used as they
+come: ATE RMSE (SE(3)-aligned), RPE (1 frame), seconds per frame (median and mean of the per-frame odometry time,
+image decoding excluded, map integration excluded for ``slam``), and peak memory per method.
 
-Data: the shared 7-Scenes redkitchen frames (300; 60 with ``quick``), read into memory first so image decoding is
-not timed. Figures: ATE RMSE (SE(3)-aligned) and RPE (1 frame) in metres, seconds per frame (mean and median of
-the per-frame odometry time), the ratio of our time to the reference's, and the machine load during the run.
+Segments (frames read into memory first):
+- ``7scenes-300-499``: the shared 7-Scenes redkitchen frames 300..499, the VALIDATION segment (nothing here was
+  tuned on it; the methods were tuned on frames 0..299). ``quick``: its first 60 frames.
+- ``replica-sim``: the Replica office0 scan rendered by the simulator's sensor along the first ``replica_frames``
+  poses of ``office0/traj.txt`` (600x340), with Kinect-like sensor noise: axial depth noise
+  ``sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2`` m (Nguyen, Izadi & Lovell, 3DIMPVT 2012), depth quantised to 1 mm,
+  2 % of the depth pixels dropped, Gaussian colour noise of 3/255; seeded. Skipped with ``quick``.
 
 References, measured in the same run on the same frames:
 - ``kiss_icp_as_is``: ``kiss_icp.kiss_icp.KissICP`` 1.x with its default config except a 5 cm voxel and no deskew
   (an RGB-D frame has no per-point times), on the full-resolution point cloud.
 - ``open3d_legacy_hybrid``: ``open3d.pipelines.odometry.compute_rgbd_odometry`` with the hybrid Jacobian and default
-  options at full resolution, frame to frame (skipped with ``quick``).
+  options at full resolution, frame to frame.
+
+Peak memory: each method runs in a forked child; ``peak_rss_mb`` is the child's high-water resident memory
+(``VmHWM``, reset at the start through ``/proc/self/clear_refs``), ``peak_extra_mb`` that minus the resident memory
+it started with (the frames already loaded).
 """
 from __future__ import annotations
 
@@ -20,47 +30,48 @@ import numpy as np
 
 from iglnav_geo.errors import DataError
 
+OURS = ("kiss-icp", "open3d", "combined", "slam")
+
 
 def _data_root() -> Path:
     root = Path(os.environ.get("IGLNAV_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
-    p = root / "7scenes-redkitchen"
-    if not p.is_dir():
-        raise DataError("7-Scenes frames not found", str(p), "the shared data (../shared/data/7scenes-redkitchen)")
-    return p
+    if not root.is_dir():
+        raise DataError("shared data not found", str(root), "the shared data (../shared/data)")
+    return root
 
 
 def _stats(poses, gt, times) -> dict:
     from iglnav_geo.odometry import ate_rmse, rpe
 
     t = np.asarray(times, dtype=np.float64)
-    return {"ate_rmse_m": ate_rmse(poses, gt), "rpe_m": rpe(poses, gt, 1),
+    return {"ate_rmse_m": ate_rmse(poses, gt), "rpe_m": rpe(poses, gt, 1), "rpe_rad": rpe(poses, gt, 1, "rot"),
             "seconds_per_frame_mean": float(t.mean()), "seconds_per_frame_median": float(np.median(t))}
 
 
-def _ours(frames, method):
-    from iglnav_geo.odometry import run_odometry
+def _ours(frames, method) -> dict:
+    from iglnav_geo.odometry import Tracker
 
-    times = []
+    tr = Tracker(method)
+    poses, times, status = [], [], []
+    for f in frames:
+        t0 = time.perf_counter()
+        T, h = tr.track(f)
+        dt = time.perf_counter() - t0
+        poses.append(T)
+        status.append(h.status)
+        times.append(dt)
+    out: dict = {"tracking": {s: status.count(s) for s in ("ok", "degraded", "lost")}}
+    if tr.slam is not None:
+        times = tr.slam.frame_seconds  # map integration excluded
+        poses = list(tr.slam.trajectory())
+        rep = tr.slam.report()
+        out["slam"] = {"keyframes": len(rep["keyframes"]), "loop_closures": len(rep["loop_closures"]),
+                       "counts": rep["counts"], "stage_seconds": rep["seconds"],
+                       "map_gaussians": rep["map_gaussians"], "keyframe_bytes": rep["keyframe_bytes"]}
+    return {"poses": np.stack(poses), "times": times, **out}
 
-    class Timed:
-        def __len__(self):
-            return len(frames)
 
-        def __iter__(self):
-            last = None
-            for f in frames:
-                now = time.perf_counter()
-                if last is not None:
-                    times.append(now - last)
-                last = now
-                yield f
-            times.append(time.perf_counter() - last)
-
-    res = run_odometry(Timed(), method=method)
-    return res, times
-
-
-def _kiss_as_is(frames):
+def _kiss_as_is(frames) -> dict:
     from kiss_icp.config import KISSConfig
     from kiss_icp.kiss_icp import KissICP
 
@@ -75,10 +86,10 @@ def _kiss_as_is(frames):
         odo.register_frame(pts, np.zeros(len(pts)))
         times.append(time.perf_counter() - t0)
         poses.append(odo.last_pose.copy())
-    return np.stack(poses), times
+    return {"poses": np.stack(poses), "times": times}
 
 
-def _open3d_legacy(frames):
+def _open3d_legacy(frames) -> dict:
     import open3d as o3d
 
     c = frames[0].camera
@@ -99,36 +110,138 @@ def _open3d_legacy(frames):
             poses.append(T.copy())
         times.append(time.perf_counter() - t0)
         prev = cur
-    return np.stack(poses), times
+    return {"poses": np.stack(poses), "times": times}
 
 
-def run(quick: bool = False) -> dict:
+def _rss_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    return 0
+
+
+def _child(fn, frames, conn) -> None:
+    try:
+        try:
+            Path("/proc/self/clear_refs").write_text("5")  # reset VmHWM to the current RSS
+        except OSError:
+            pass
+        rss0 = _rss_kb("VmRSS")
+        res = fn(frames)
+        res["peak_rss_mb"] = _rss_kb("VmHWM") / 1024.0
+        res["peak_extra_mb"] = (_rss_kb("VmHWM") - rss0) / 1024.0
+        conn.send(res)
+    except Exception as e:  # reported in the results, the other methods still run
+        conn.send({"error": f"{type(e).__name__}: {e}"})
+    finally:
+        conn.close()
+
+
+def _measure(fn, frames) -> dict:
+    """Run ``fn(frames)`` in a forked child (its own peak memory); falls back to in-process without fork."""
+    import multiprocessing as mp
+
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:
+        res = fn(frames)
+        res["peak_rss_mb"] = _rss_kb("VmHWM") / 1024.0
+        return res
+    a, b = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_child, args=(fn, frames, b))
+    p.start()
+    b.close()
+    res = a.recv()
+    p.join()
+    return res
+
+
+def sensor_noise(frame, rng: np.random.Generator):
+    """A copy of ``frame`` with the Kinect-like noise of the module docstring."""
+    from dataclasses import replace
+
+    d = frame.depth.astype(np.float64)
+    ok = d > 0
+    sig = 0.0012 + 0.0019 * (d - 0.4) ** 2
+    d = np.where(ok, d + rng.normal(size=d.shape) * sig, 0.0)
+    d = np.round(d * 1000.0) / 1000.0
+    d[rng.random(d.shape) < 0.02] = 0.0
+    d[d < 0] = 0.0
+    rgb = np.clip(frame.rgb.astype(np.float64) + rng.normal(0.0, 3.0, frame.rgb.shape), 0, 255).astype(np.uint8)
+    return replace(frame, rgb=rgb, depth=d.astype(np.float32))
+
+
+def replica_frames(n: int, scale: float = 0.5, seed: int = 0, step: int = 1) -> tuple[list, np.ndarray]:
+    """The Replica office0 mesh rendered along ``traj.txt`` (every ``step``-th of the first ``n * step`` poses)
+    with sensor noise: ``(frames, gt poses (n, 4, 4))``."""
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.data.frame import RGBDFrame
+    from iglnav_geo.data.poses import read_flat_matrices
+    from iglnav_geo.sim.scenes import load_scene
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    root = _data_root() / "replica-office0"
+    if not root.is_dir():
+        raise DataError("Replica office0 not found", str(root), "the shared data's replica-office0")
+    cam = open_dataset(root).camera.scaled(scale)
+    traj = read_flat_matrices(root / "office0" / "traj.txt")[: n * step: step]
+    scene = load_scene(root / "office0_mesh.ply", up_axis="z")
+    rng = np.random.default_rng(seed)
+    frames = []
+    for i, T in enumerate(traj):
+        rgb, depth = render_rgbd(scene, cam, T)
+        frames.append(sensor_noise(RGBDFrame(rgb, depth, cam, T, timestamp=i * step / 30.0, index=i), rng))
+    return frames, np.asarray(traj)
+
+
+def bench_segment(frames: list, gt: np.ndarray, methods=OURS, references: bool = True,
+                  progress=None) -> dict:
+    out: dict = {}
+    runs = [(m, (lambda fr, m=m: _ours(fr, m))) for m in methods]
+    if references:
+        runs += [("kiss_icp_as_is", _kiss_as_is), ("open3d_legacy_hybrid", _open3d_legacy)]
+    for name, fn in runs:
+        t0 = time.perf_counter()
+        res = _measure(fn, frames)
+        if "error" in res:
+            out[name] = res
+            continue
+        row = _stats(res.pop("poses"), gt, res.pop("times"))
+        row.update(res)
+        row["wall_seconds"] = time.perf_counter() - t0
+        out[name] = row
+        if progress is not None:
+            progress(name, row)
+    ok = {k: v for k, v in out.items() if "ate_rmse_m" in v}
+    if "slam" in ok:
+        out["slam_better_than"] = {k: ok["slam"]["ate_rmse_m"] < v["ate_rmse_m"] for k, v in ok.items()
+                                   if k != "slam"}
+    if "kiss_icp_as_is" in ok:
+        ref = ok["kiss_icp_as_is"]["seconds_per_frame_median"]
+        out["time_ratio_vs_kiss_icp_as_is"] = {k: v["seconds_per_frame_median"] / ref for k, v in ok.items()}
+    return out
+
+
+def run(quick: bool = False, replica_frames_n: int = 300, progress=None) -> dict:
     from iglnav_geo.data import open_dataset
 
-    n = 60 if quick else 300
-    ds = open_dataset(_data_root())[:n]
-    frames = list(ds)
-    gt = ds.poses()
     load0 = os.getloadavg()
-    out: dict = {"data": f"7scenes-redkitchen frames 0..{n - 1}", "frames": n, "cpu_count": os.cpu_count(),
-                 "quick": quick}
-    res, t = _ours(frames, "kiss-icp")
-    out["kiss_icp"] = {**_stats(res.poses, gt, t), "tracking": res.health_summary()["tracking"],
-                       "config": res.config.kiss.to_dict()}
-    P, t = _kiss_as_is(frames)
-    out["kiss_icp_as_is"] = _stats(P, gt, t)
-    res, t = _ours(frames, "open3d")
-    out["open3d"] = {**_stats(res.poses, gt, t), "tracking": res.health_summary()["tracking"]}
-    res, t = _ours(frames, "combined")
-    out["combined"] = {**_stats(res.poses, gt, t), "tracking": res.health_summary()["tracking"],
-                       "pose_sources": res.health_summary()["pose_sources"]}
+    root = _data_root()
+    val = root / "7scenes-redkitchen-300-499"
+    if not val.is_dir():
+        raise DataError("7-Scenes validation frames not found", str(val), "the shared 7scenes-redkitchen-300-499")
+    ds = open_dataset(val)
+    if quick:
+        ds = ds[:60]
+    out: dict = {"cpu_count": os.cpu_count(), "quick": quick, "segments": {}}
+    frames = list(ds)
+    seg = bench_segment(frames, ds.poses(), progress=progress)
+    out["segments"]["7scenes-300-499"] = {"data": f"7scenes-redkitchen frames 300..{300 + len(ds) - 1} "
+                                                  "(validation: not tuned on)", "frames": len(ds), **seg}
     if not quick:
-        P, t = _open3d_legacy(frames)
-        out["open3d_legacy_hybrid"] = _stats(P, gt, t)
-    ref = out["kiss_icp_as_is"]["seconds_per_frame_median"]
-    out["kiss_icp_time_ratio_vs_as_is"] = out["kiss_icp"]["seconds_per_frame_median"] / ref
-    if "open3d_legacy_hybrid" in out:
-        out["open3d_time_ratio_vs_legacy"] = (out["open3d"]["seconds_per_frame_median"]
-                                              / out["open3d_legacy_hybrid"]["seconds_per_frame_median"])
+        fr, gt = replica_frames(replica_frames_n)
+        seg = bench_segment(fr, gt, progress=progress)
+        out["segments"]["replica-sim"] = {"data": f"Replica office0 rendered along traj.txt 0..{len(fr) - 1}, "
+                                                  "600x340, Kinect-like sensor noise", "frames": len(fr), **seg}
     out["load_average_1min"] = [load0[0], os.getloadavg()[0]]
     return out

@@ -21,7 +21,7 @@ from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 @dataclass
 class MapSequenceConfig:
     frames: str = ""             # START:STOP:STEP (empty: all)
-    poses: str = "gt"            # "gt" | "kiss-icp"
+    poses: str = "gt"            # "gt" | "kiss-icp" | "slam"
     format: Optional[str] = None  # dataset format override (auto-detected when None)
     resume: Optional[str] = None  # a map directory to continue from
     map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
@@ -48,9 +48,9 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
     (ok / degraded / lost frames and stretches - never silent), seconds per frame, ATE against ground truth if any."""
     if method == "gt":
         if not view.has_poses:
-            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses kiss-icp")
+            raise DataError("the dataset has no poses", "DATA", "a dataset with poses, or --poses slam")
         return np.asarray(view.poses(), np.float64), None
-    if method == "kiss-icp":
+    if method in ("kiss-icp", "slam"):
         try:
             from iglnav_geo.odometry import run_odometry
         except ImportError:
@@ -58,15 +58,17 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict]]:
                               "gt (iglnav_geo.odometry.run_odometry is missing)") from None
         # anchored at the first ground-truth pose when there is one (the map then lives in the dataset's z-up
         # world); otherwise the first camera is the world and the map's "auto" alignment finds gravity
-        res = run_odometry(view, method="kiss-icp", align_first_to="gt" if view.has_poses else None)
+        res = run_odometry(view, method=method, align_first_to="gt" if view.has_poses else None)
         poses = np.asarray(res.poses, np.float64)
-        report = {"method": "kiss-icp", "seconds_per_frame": float(res.seconds_per_frame), **res.health_summary()}
+        report = {"method": method, "seconds_per_frame": float(res.seconds_per_frame), **res.health_summary()}
+        if res.slam is not None:
+            report.update(keyframes=len(res.slam["keyframes"]), loop_closures=len(res.slam["loop_closures"]))
         if view.has_poses:
             from iglnav_geo.odometry import ate_rmse
 
             report["ate_rmse_m"] = ate_rmse(poses, np.asarray(view.poses(), np.float64))
         return poses, report
-    raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt or kiss-icp")
+    raise ConfigError(f"unknown pose source '{method}'", "--poses", "gt, slam or kiss-icp")
 
 
 def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSequenceConfig] = None,

@@ -13,7 +13,7 @@ def map_cmd(
     data: str = typer.Argument(..., help="dataset folder or file (any format `iglnav info` knows)"),
     out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, trajectory.txt, summary.json"),
     frames: str = typer.Option("", "--frames", help="START:STOP:STEP frame range (default: all)"),
-    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses) or kiss-icp (odometry)"),
+    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses), slam (tracking against the map, loop closures) or kiss-icp"),
     fmt: Optional[str] = typer.Option(None, "--format", help="dataset format (default: detected)"),
     voxel: float = typer.Option(0.02, "--voxel", help="voxel size in metres (one Gaussian per voxel)"),
     stride: int = typer.Option(4, "--stride", help="pixel subsampling: one Gaussian per STRIDE x STRIDE block"),
@@ -37,8 +37,8 @@ def map_cmd(
     from iglnav_geo.gaussians.map import GaussianMapConfig
     from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, run
 
-    if poses not in ("gt", "kiss-icp"):
-        raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt or kiss-icp")
+    if poses not in ("gt", "kiss-icp", "slam"):
+        raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt, slam or kiss-icp")
     mcfg = GaussianMapConfig(voxel_size=voxel, stride=stride, max_gaussians=max_gaussians,
                              weights=None if weights.lower() == "none" else weights, align=align,
                              embedding=PillarGridConfig(cell_size=cell, z_bin=z_bin)).validate()

@@ -1,4 +1,5 @@
-"""``iglnav odometry DATA``: KISS-ICP / Open3D RGB-D / combined odometry -> TUM trajectory, health, ATE and RPE."""
+"""``iglnav odometry DATA``: KISS-ICP / Open3D RGB-D / combined odometry or SLAM (tracking against the Gaussian map,
+loop closures) -> TUM trajectory, health, keyframes and loops, ATE and RPE."""
 from __future__ import annotations
 
 from typing import Optional
@@ -12,7 +13,8 @@ from iglnav_geo.cli.app import app
 def odometry(
     data: str = typer.Argument(..., help="dataset folder (any format `iglnav info` reads)"),
     out: str = typer.Option(..., "--out", "-o", help="trajectory file to write (TUM: t tx ty tz qx qy qz qw)"),
-    method: str = typer.Option("kiss-icp", "--method", "-m", help="kiss-icp | open3d | combined"),
+    method: str = typer.Option("slam", "--method", "-m",
+                                help="slam (default: best on unseen data) | kiss-icp | open3d | combined"),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP of the dataset's frames"),
     format: Optional[str] = typer.Option(None, "--format", "-f", help="skip auto-detection: the format name"),
     config: Optional[str] = typer.Option(None, "--config", help="JSON odometry config (as written next to --out)"),
@@ -25,7 +27,8 @@ def odometry(
     """Estimate camera poses from RGB-D frames; with ground truth, report ATE RMSE (SE(3)-aligned) and RPE.
 
     Writes OUT (TUM) and OUT's stem + ".odometry.json" (resolved config, per-frame health, summary).
-    Tracking that degrades (weak geometry, low overlap, jumps, fast motion) is reported, frame by frame.
+    Tracking that degrades (weak geometry, low overlap, jumps, fast motion) is reported, frame by frame; with
+    --method slam the side file also lists the keyframes, the verified loop closures and the optimisations.
 
     Example: iglnav odometry ../shared/data/7scenes-redkitchen --method kiss-icp --out runs/traj.txt --json
     """
@@ -77,7 +80,12 @@ def odometry(
         summary["rpe_rad"] = rpe(res.poses, gt, 1, part="rot")
         summary["gt_path_length_m"] = path_length(gt)
     side = Path(out).with_name(Path(out).stem + ".odometry.json")
-    atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(),
+    if res.slam is not None:
+        summary["keyframes"] = len(res.slam["keyframes"])
+        summary["loop_closures"] = len(res.slam["loop_closures"])
+        summary["relocalized"] = res.slam["counts"]["relocalized"]
+        summary["seconds_per_frame_median"] = res.slam["seconds_per_frame_median"]
+    atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(), "slam": res.slam,
                              "frames": [{"index": int(i), "timestamp": float(t), **h.to_dict()}
                                         for i, t, h in zip(res.indices, res.timestamps, res.health)]})
     summary["details"] = str(side)

@@ -17,7 +17,9 @@ def run_robot_cmd(
     out: str = typer.Option(..., "--out", "-o", help="output folder: trajectory.txt (TUM), run.json"),
     agent: str = typer.Option("random", "--agent", help="agent name (random; oracle needs sim:)"),
     steps: int = typer.Option(100, "--steps", help="at most this many actions"),
-    odometry: str = typer.Option("kiss-icp", "--odometry", help="kiss-icp | open3d | combined | none"),
+    odometry: str = typer.Option("auto", "--odometry",
+                                 help="auto (slam when the source gives no poses, else its poses) | slam | "
+                                      "kiss-icp | open3d | combined | none"),
     seed: int = typer.Option(0, "--seed", help="agent / simulator seed"),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP (dataset replay only)"),
     color_topic: Optional[str] = typer.Option(None, "--color-topic", help="bag colour topic"),
@@ -46,8 +48,8 @@ def run_robot_cmd(
 
     if steps < 1:
         raise ConfigError(f"{steps} steps", "--steps", "a positive number")
-    if odometry != "none" and odometry not in METHODS:
-        raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "none")))
+    if odometry not in ("none", "auto") and odometry not in METHODS:
+        raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "auto", "none")))
     pr = get_protocol("nrns")
     gt_for_score = None
     if source.startswith("sim:"):
@@ -68,6 +70,8 @@ def run_robot_cmd(
         motion = None
     try:
         first = robot.observe()
+        if odometry == "auto":
+            odometry = "slam" if first.T_world_cam is None else "none"
         goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
         ag = make_agent(agent, pr, seed=seed)
         if getattr(ag, "privileged", False):
@@ -111,7 +115,7 @@ def odometry_drift(
     steps: int = typer.Option(60, "--steps", help="random-agent actions per episode"),
     seed: int = typer.Option(0, "--seed", help="seed of starts, agent and noise"),
     noise: float = typer.Option(1.0, "--noise", help="actuation-noise multiplier (1 = LoCoBot-like)"),
-    methods: str = typer.Option("kiss-icp", "--methods", help="comma-separated odometry methods"),
+    methods: str = typer.Option("kiss-icp,slam", "--methods", help="comma-separated odometry methods"),
     min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
     out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),

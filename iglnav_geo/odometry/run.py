@@ -19,8 +19,9 @@ from iglnav_geo.errors import ConfigError, DataError
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 from iglnav_geo.odometry.kiss import KissConfig
 from iglnav_geo.odometry.rgbd import RgbdConfig
+from iglnav_geo.odometry.slam import SlamConfig
 
-METHODS = ("kiss-icp", "open3d", "combined")
+METHODS = ("kiss-icp", "open3d", "combined", "slam")
 
 
 @dataclass
@@ -31,6 +32,7 @@ class OdometryConfig:
     kiss: KissConfig = field(default_factory=KissConfig)
     rgbd: RgbdConfig = field(default_factory=RgbdConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
+    slam: SlamConfig = field(default_factory=SlamConfig)
     nominal_fps: float = 30.0  # used for the speed checks when frames carry no increasing timestamps
 
     def validate(self) -> "OdometryConfig":
@@ -42,7 +44,7 @@ class OdometryConfig:
 
     def to_dict(self) -> dict:
         return {"method": self.method, "kiss": self.kiss.to_dict(), "rgbd": self.rgbd.to_dict(),
-                "health": self.health.to_dict(), "nominal_fps": self.nominal_fps}
+                "health": self.health.to_dict(), "slam": self.slam.to_dict(), "nominal_fps": self.nominal_fps}
 
     @classmethod
     def from_dict(cls, d: dict) -> "OdometryConfig":
@@ -52,6 +54,7 @@ class OdometryConfig:
                 rg["iterations"] = tuple(rg["iterations"])
             return cls(method=d.get("method", "kiss-icp"), kiss=KissConfig(**d.get("kiss", {})),
                        rgbd=RgbdConfig(**rg), health=HealthConfig(**d.get("health", {})),
+                       slam=SlamConfig.from_dict(d.get("slam", {})),
                        nominal_fps=float(d.get("nominal_fps", 30.0))).validate()
         except TypeError as e:
             raise ConfigError(f"odometry config has an unknown field ({e})", "odometry config",
@@ -67,6 +70,7 @@ class OdometryResult:
     method: str = "kiss-icp"
     indices: Optional[np.ndarray] = None  # (N,) dataset frame numbers
     config: Optional[OdometryConfig] = None
+    slam: Optional[dict] = None     # method "slam": keyframes, loop closures, optimisations, stage times
 
     @property
     def status(self) -> np.ndarray:
@@ -119,10 +123,15 @@ class Tracker:
         self.method = method
         self.kiss = None
         self.rgbd = None
-        if method in ("kiss-icp", "combined"):
+        self.slam = None
+        if method in ("kiss-icp", "combined", "slam"):
             from iglnav_geo.odometry.kiss import KissOdometry
 
             self.kiss = KissOdometry(config.kiss, config.health)
+        if method == "slam":
+            from iglnav_geo.odometry.slam import Slam
+
+            self.slam = Slam(config.slam, kiss=self.kiss)
         self.T = np.eye(4)
         self.last_rel = np.eye(4)
         self.n = 0
@@ -130,7 +139,6 @@ class Tracker:
         self.seconds = 0.0
 
     def track(self, fr, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
-        from iglnav_geo.geometry.se3 import rotation_angle
         from iglnav_geo.odometry.kiss import depth_to_points
 
         t0 = time.perf_counter()
@@ -140,6 +148,11 @@ class Tracker:
 
             self.rgbd = RgbdOdometry(fr.camera, cfg.rgbd)
         prev_T = self.T.copy()
+        if self.slam is not None:
+            self.T, h = self.slam.track(fr, prior)
+            self._finish(fr, h, prev_T)
+            self.seconds = float(np.sum(self.slam.frame_seconds))  # map integration excluded
+            return self.T.copy(), h
         pts, grid = depth_to_points(fr.depth, fr.camera, cfg.kiss.pixel_stride)
         if self.method == "open3d":
             cond = geometry_conditioning(grid, hc.normal_stride)
@@ -173,6 +186,15 @@ class Tracker:
                     if _rank(h2) < _rank(h) or (h.weak_geometry and _rank(h2)[:2] <= _rank(h)[:2]):
                         pose, h = alt, h2
             self.T = kiss.commit(prop, pose)
+        self._finish(fr, h, prev_T)
+        self.seconds += time.perf_counter() - t0
+        return self.T.copy(), h
+
+    def _finish(self, fr, h: FrameHealth, prev_T: np.ndarray) -> None:
+        """Motion checks against the frame interval; advances the frame counter."""
+        from iglnav_geo.geometry.se3 import rotation_angle
+
+        cfg, hc, i = self.config, self.config.health, self.n
         t = float(fr.timestamp)
         if i > 0:
             step = np.linalg.inv(prev_T) @ self.T
@@ -180,8 +202,6 @@ class Tracker:
             h.add_motion(hc, float(np.linalg.norm(step[:3, 3])), float(rotation_angle(step[:3, :3])), dt)
         self._last_t = t
         self.n += 1
-        self.seconds += time.perf_counter() - t0
-        return self.T.copy(), h
 
 
 def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Union[OdometryConfig, dict]] = None,
@@ -206,9 +226,18 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
     tracker = Tracker(method, config)
     poses, health, ts, idx = [], [], [], []
     first_gt = None
+    last_t = None
     for i, fr in enumerate(it):
         if i == 0:
             first_gt = fr.T_world_cam
+            if fr.depth is None or not np.any(fr.depth > 0):
+                raise DataError("the first frame has no valid depth", f"frame {fr.index}",
+                                "RGB-D frames with depth (odometry registers depth)")
+        t = float(fr.timestamp)
+        if last_t is not None and t < last_t:
+            raise DataError(f"timestamps go backwards ({last_t:.6f} s then {t:.6f} s)", f"frame {fr.index}",
+                            "non-decreasing frame timestamps")
+        last_t = t
         T, h = tracker.track(fr)
         ts.append(float(fr.timestamp))
         idx.append(int(fr.index))
@@ -218,6 +247,10 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
         raise DataError(f"the frame sequence gave {len(poses)} frames but has length {n}", "odometry input",
                         "a sequence whose iteration matches its length")
     P = np.stack(poses)
+    slam = None
+    if tracker.slam is not None:
+        P = tracker.slam.trajectory()  # every frame after the last pose-graph optimisation
+        slam = tracker.slam.report()
     if align_first_to is not None:
         if isinstance(align_first_to, str):
             if align_first_to != "gt" or first_gt is None:
@@ -228,7 +261,7 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
         P = A @ P
     return OdometryResult(poses=P, timestamps=np.asarray(ts), health=health,
                           seconds_per_frame=tracker.seconds / n, method=method, indices=np.asarray(idx),
-                          config=config)
+                          config=config, slam=slam)
 
 
 def _rank(h: FrameHealth) -> tuple:

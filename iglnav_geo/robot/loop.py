@@ -104,6 +104,8 @@ def run_robot(robot, agent, goal, max_steps: int = 500, odometry: Optional[str] 
         prior = action_motion(action, *motion) if motion is not None else None
     if tracker is not None:
         run.odometry_seconds = tracker.seconds
+        if tracker.slam is not None and len(run.poses):  # poses after the last loop-closure optimisation
+            run.poses = list(tracker.slam.trajectory())
     return run
 
 
@@ -181,7 +183,7 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
                 T, h = tr.track(f, prior)
                 est.append(gt[0] @ T)
                 status.append(h.status)
-            est = np.stack(est)
+            est = np.stack(est) if tr.slam is None else gt[0] @ tr.slam.trajectory()
             row[m] = {"final_error_m": float(np.linalg.norm(est[-1][:2, 3] - gt[-1][:2, 3])),
                       "ate_rmse_m": ate_rmse(est, gt), "seconds_per_frame": tr.seconds / len(frames),
                       "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost")}

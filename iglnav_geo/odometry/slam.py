@@ -1,0 +1,305 @@
+"""RGB-D SLAM on the project's own Gaussian map: poses that hold without ground truth.
+
+One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per frame:
+  1. predict: KISS-ICP on the depth cloud (its local map, adaptive threshold; seeded by the source's motion prior
+     when there is one, else constant velocity);
+  2. refine against the map (:class:`~iglnav_geo.odometry.tracking.MapTracker`): render colour and depth from the
+     Gaussian map at the prediction, point-to-plane ICP plus a photometric term against the render, coarse to fine;
+     the refined pose goes back into KISS-ICP's local map and motion model;
+  3. keyframe when the frame's overlap with the last keyframe (its depth reprojected) falls below
+     ``keyframe_overlap`` (or ``keyframe_max_frames`` passed): a node of the GTSAM pose graph, joined to the last
+     keyframe by the tracked motion and, when the source gives (noisy) poses, by their motion with their noise;
+  4. loop closure at each keyframe: candidates by distance and by pooled ORB appearance, verified by PnP RANSAC and
+     ICP, added as Huber-robust ``BetweenFactorPose3``; batch Levenberg-Marquardt on closure, then the Gaussians
+     re-anchor to their corrected keyframes and KISS-ICP's local map moves with the current keyframe;
+  5. lost tracking (KISS-ICP lost and the map refinement rejected): relocalize against the keyframes by
+     appearance + PnP + ICP (counted in :meth:`Slam.report`);
+  6. integrate the frame into the Gaussian map at the refined pose (every keyframe and every ``integrate_every``
+     frames; timed apart from tracking).
+Every frame's pose is stored relative to its keyframe, so the trajectory follows the optimised graph.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.odometry.health import FrameHealth
+from iglnav_geo.odometry.loops import LoopConfig
+from iglnav_geo.odometry.tracking import TrackConfig
+
+
+def _default_map_config():
+    from iglnav_geo.gaussians.map import GaussianMapConfig
+
+    # tracking needs geometry and colour, not the embedding's features (one channel: the predictor's reshape
+    # fails with none); 2 cm voxels, a bounded budget
+    return GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=1, max_gaussians=400_000, align="world",
+                             torch_threads=0)
+
+
+@dataclass
+class SlamConfig:
+    """See the module docstring for the stages. Sigmas are per keyframe step (rad, m); the motion prior's grow
+    with the square root of the number of frames it spans."""
+
+    track: TrackConfig = field(default_factory=TrackConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    map: Optional[object] = None          # GaussianMapConfig (None: _default_map_config())
+    integrate_every: int = 3
+    keyframe_overlap: float = 0.8
+    keyframe_max_frames: int = 30
+    odom_sigma_rot: float = 0.003
+    odom_sigma_trans: float = 0.005
+    prior_sigma_rot: float = 0.01         # noisy source poses (wheel odometry, actuation noise), per frame
+    prior_sigma_trans: float = 0.02
+    loops: bool = True
+    relocalize: bool = True
+
+    def to_dict(self) -> dict:
+        from iglnav_geo.gaussians.map import GaussianMapConfig
+
+        m = self.map if self.map is not None else _default_map_config()
+        return {"track": self.track.to_dict(), "loop": self.loop.to_dict(),
+                "map": m.to_dict() if isinstance(m, GaussianMapConfig) else dict(m),
+                **{k: v for k, v in asdict(self).items() if k not in ("track", "loop", "map")}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SlamConfig":
+        from iglnav_geo.gaussians.map import GaussianMapConfig
+
+        d = dict(d)
+        tr = dict(d.pop("track", {}))
+        if "iterations" in tr:
+            tr["iterations"] = tuple(tr["iterations"])
+        m = d.pop("map", None)
+        return cls(track=TrackConfig(**tr), loop=LoopConfig(**d.pop("loop", {})),
+                   map=None if m is None else GaussianMapConfig.from_dict(m), **d)
+
+
+class Slam:
+    """``track(frame, prior=None) -> (T_world_cam, FrameHealth)``; ``trajectory()`` gives every frame's pose after
+    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end."""
+
+    def __init__(self, config: Optional[SlamConfig] = None, kiss=None):
+        from iglnav_geo.gaussians.map import GaussianMap
+        from iglnav_geo.odometry.kiss import KissOdometry
+        from iglnav_geo.odometry.posegraph import PoseGraph
+        from iglnav_geo.odometry.tracking import KeyframeAnchors
+
+        self.config = config or SlamConfig()
+        self.kiss = kiss or KissOdometry()
+        self.map = GaussianMap(self.config.map if self.config.map is not None else _default_map_config())
+        self.anchors = KeyframeAnchors(self.map)
+        self.graph = PoseGraph()
+        self.keyframes: list = []
+        self.tracker = None
+        self._g = None                       # the map as torch Gaussians for rendering (rebuilt after integration)
+        self._frames: list = []              # (keyframe id, T_kf_frame) per frame
+        self._since_kf = 0
+        self._prior_chain: Optional[np.ndarray] = None   # product of source priors since the last keyframe
+        self._prior_frames = 0
+        self.n = 0
+        self.seconds = {"front_end": 0.0, "render_refine": 0.0, "keyframes_loops": 0.0, "integration": 0.0}
+        self.frame_seconds: list = []         # per frame, integration excluded
+        self.loop_log: list = []
+        self.optimisations: list = []
+        self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
+                       "reanchored_gaussians": 0, "loop_tries": 0}
+
+    # ------------------------------------------------------------------ per frame
+    def track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
+        from iglnav_geo.odometry.kiss import depth_to_points
+        from iglnav_geo.odometry.tracking import MapTracker
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        if self.tracker is None:
+            self.tracker = MapTracker(frame.camera, cfg.track)
+        pts, grid = depth_to_points(frame.depth, frame.camera, self.kiss.config.pixel_stride)
+        prop = self.kiss.propose(pts, grid, prior)
+        t1 = time.perf_counter()
+        T, h = prop.pose, prop.health
+        if self._g is not None:
+            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose)
+            if info["accepted"]:
+                T = T_ref
+                h = self.kiss.reassess(prop, T, "slam")
+                self.counts["refined"] += 1
+            else:
+                h.source = "slam"
+                if info.get("reason") != "map_not_covering":
+                    self.counts["refine_rejected"] += 1
+                    h.flag("map_refine_rejected", "degraded" if h.status != "lost" else "lost")
+        else:
+            h.source = "slam"
+        t2 = time.perf_counter()
+        if h.status == "lost":
+            self.counts["lost"] += 1
+            if cfg.relocalize and self.keyframes:
+                T_rel = self._relocalize(frame, T)
+                if T_rel is not None:
+                    T = T_rel
+                    h.flag("relocalized", "degraded")
+                    h.status = "degraded"
+        T = self.kiss.commit(prop, T)
+        if prior is not None:
+            P = np.asarray(prior, np.float64)
+            self._prior_chain = P if self._prior_chain is None else self._prior_chain @ P
+            self._prior_frames += 1
+        self._since_kf += 1
+        is_kf = not self.keyframes or self._since_kf >= cfg.keyframe_max_frames or \
+            self._overlap(frame, T) < cfg.keyframe_overlap
+        if is_kf:
+            T = self._new_keyframe(frame, T)
+        kf = len(self.keyframes) - 1
+        self._frames.append((kf, np.linalg.inv(self.graph.poses[kf]) @ T))
+        t3 = time.perf_counter()
+        self.seconds["front_end"] += t1 - t0
+        self.seconds["render_refine"] += t2 - t1
+        self.seconds["keyframes_loops"] += t3 - t2
+        self.frame_seconds.append(t3 - t0)
+        if is_kf or self.n % cfg.integrate_every == 0:
+            self._integrate(frame, T, kf)
+        self.seconds["integration"] += time.perf_counter() - t3
+        self.n += 1
+        return T.copy(), h
+
+    def _integrate(self, frame, T: np.ndarray, kf: int) -> None:
+        self.map.integrate(replace(frame, T_world_cam=T))
+        self.anchors.after_integrate(kf)
+        self._g = self.map.gaussians().to_torch() if len(self.map) else None
+
+    def _small_depth(self, frame) -> np.ndarray:
+        return self.tracker.small(frame.rgb, frame.depth)[1]
+
+    def _overlap(self, frame, T: np.ndarray) -> float:
+        """Fraction of the frame's (tracking-resolution) depth points that the last keyframe saw at the same depth
+        (within 5 % of the range)."""
+        kf = self.keyframes[-1]
+        cam = self.tracker.camera
+        d = self._small_depth(frame)[::2, ::2]
+        v, u = np.nonzero(d > 0)
+        if len(v) == 0:
+            return 0.0
+        z = d[v, u].astype(np.float64)
+        p = np.stack([(2 * u - cam.cx) / cam.fx * z, (2 * v - cam.cy) / cam.fy * z, z], 1)
+        R = np.linalg.inv(self.graph.poses[kf.id]) @ T
+        q = p @ R[:3, :3].T + R[:3, 3]
+        zq = q[:, 2]
+        good = zq > 0.1
+        uq = np.round(q[good, 0] / zq[good] * cam.fx + cam.cx).astype(int)
+        vq = np.round(q[good, 1] / zq[good] * cam.fy + cam.cy).astype(int)
+        inside = (uq >= 0) & (uq < cam.width) & (vq >= 0) & (vq < cam.height)
+        dk = np.zeros(len(uq))
+        dk[inside] = kf.small_depth[vq[inside], uq[inside]]
+        hit = inside & (dk > 0) & (np.abs(dk - zq[good]) < 0.05 * zq[good])
+        return float(hit.sum() / len(z))
+
+    def _new_keyframe(self, frame, T: np.ndarray) -> np.ndarray:
+        from iglnav_geo.odometry.loops import enforce_budget, make_keyframe
+
+        cfg = self.config
+        kid = len(self.keyframes)
+        kf = make_keyframe(kid, self.n, frame.rgb, frame.depth, frame.camera, cfg.loop, self._small_depth(frame))
+        self.keyframes.append(kf)
+        self.graph.add_node(T)
+        if kid > 0:
+            steps = max(self._since_kf, 1)
+            prev = self.graph.poses[kid - 1]
+            s = np.sqrt(steps / 10.0)  # sigmas are per ~10-frame keyframe step
+            self.graph.add_edge(kid - 1, kid, np.linalg.inv(prev) @ T, cfg.odom_sigma_rot * max(s, 0.5),
+                                cfg.odom_sigma_trans * max(s, 0.5), "odometry")
+            if self._prior_chain is not None and self._prior_frames == steps:
+                r = np.sqrt(self._prior_frames)
+                self.graph.add_edge(kid - 1, kid, self._prior_chain, cfg.prior_sigma_rot * r,
+                                    cfg.prior_sigma_trans * r, "prior", robust=True)
+        self._since_kf = 0
+        self._prior_chain, self._prior_frames = None, 0
+        if cfg.loops and kid > 0:
+            T = self._close_loops(kf, frame.camera, T)
+        enforce_budget(self.keyframes, self.graph.poses, cfg.loop)
+        return T
+
+    def _close_loops(self, kf, camera, T: np.ndarray) -> np.ndarray:
+        from iglnav_geo.odometry.loops import candidates, verify
+
+        cfg = self.config.loop
+        found = False
+        for cid in candidates(kf, self.keyframes, self.graph.poses, cfg):
+            self.counts["loop_tries"] += 1
+            T_c_q, info = verify(kf, self.keyframes[cid], camera, cfg)
+            info.update(query=kf.id, frame=kf.frame, candidate_frame=self.keyframes[cid].frame)
+            self.loop_log.append(info)
+            if T_c_q is None:
+                continue
+            self.graph.add_edge(cid, kf.id, T_c_q, cfg.sigma_rot, cfg.sigma_trans, "loop", robust=True)
+            found = True
+        if not found:
+            return T
+        return self._optimise(T)
+
+    def _optimise(self, T_current: np.ndarray) -> np.ndarray:
+        """Batch LM over the keyframe graph; the map re-anchors; KISS-ICP's local map and motion model follow the
+        current keyframe's correction. Returns the current (keyframe) pose after optimisation."""
+        from iglnav_geo.odometry.posegraph import pose_delta
+
+        old = [P.copy() for P in self.graph.poses]
+        rep = self.graph.optimize()
+        deltas = np.stack([pose_delta(a, b) for a, b in zip(old, self.graph.poses)])
+        rep["reanchored_gaussians"] = self.anchors.reanchor(deltas)
+        self.counts["reanchored_gaussians"] += rep["reanchored_gaussians"]
+        if self.map is not None and len(self.map):
+            self._g = self.map.gaussians().to_torch()
+        D = deltas[-1]
+        km = self.kiss.local_map
+        pts = np.asarray(km.point_cloud())
+        if len(pts):
+            km.clear()
+            km.add_points(pts @ D[:3, :3].T + D[:3, 3])
+        self.kiss.last_pose = D @ self.kiss.last_pose
+        self.kiss._occ = np.empty(0, dtype=np.int64)
+        rep["frame"] = self.n
+        rep["max_correction_m"] = float(np.linalg.norm(deltas[:, :3, 3], axis=1).max())
+        self.optimisations.append(rep)
+        return D @ T_current
+
+    def _relocalize(self, frame, T_guess: np.ndarray) -> Optional[np.ndarray]:
+        """Pose of a lost frame from the keyframes most similar in appearance (PnP + ICP), or None."""
+        from iglnav_geo.odometry.loops import make_keyframe, verify
+
+        cfg = self.config.loop
+        self.counts["relocalize_tries"] += 1
+        q = make_keyframe(-1, self.n, frame.rgb, frame.depth, frame.camera, cfg, self._small_depth(frame))
+        kfs = [k for k in self.keyframes if k.has_data]
+        sims = np.array([float(q.pooled @ k.pooled) for k in kfs])
+        for i in np.argsort(-sims)[:cfg.max_candidates]:
+            T_c_q, _ = verify(q, kfs[i], frame.camera, cfg)
+            if T_c_q is not None:
+                self.counts["relocalized"] += 1
+                return self.graph.poses[kfs[i].id] @ T_c_q
+        return None
+
+    # ------------------------------------------------------------------ results
+    def trajectory(self) -> np.ndarray:
+        """``(N, 4, 4)`` every tracked frame's ``T_world_cam`` after the latest optimisation."""
+        P = self.graph.poses
+        return np.stack([P[k] @ rel for k, rel in self._frames]) if self._frames else np.zeros((0, 4, 4))
+
+    def report(self) -> dict:
+        ft = np.asarray(self.frame_seconds) if self.frame_seconds else np.zeros(1)
+        verified = [x for x in self.loop_log if x.get("reason") == "verified"]
+        return {
+            "keyframes": [{"id": k.id, "frame": int(k.frame), "has_data": bool(k.has_data)} for k in self.keyframes],
+            "loop_closures": [{k: v for k, v in x.items()} for x in verified],
+            "loop_candidates_tried": len(self.loop_log),
+            "optimisations": self.optimisations,
+            "counts": dict(self.counts),
+            "seconds": dict(self.seconds),
+            "seconds_per_frame_median": float(np.median(ft)),
+            "seconds_per_frame_mean": float(np.mean(ft)),
+            "map_gaussians": len(self.map),
+            "keyframe_bytes": int(sum(k.nbytes for k in self.keyframes)),
+        }

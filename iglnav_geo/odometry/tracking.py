@@ -1,0 +1,202 @@
+"""Tracking against the project's own Gaussian map (frame-to-model, as KinectFusion / ElasticFusion): render depth
+and colour from the map at the predicted pose with :func:`iglnav_geo.render.rasterize`, then refine the pose with
+Open3D's multi-scale RGB-D odometry of the frame against that render (the "hybrid" term: point-to-plane ICP plus a
+photometric term, coarse to fine over an image pyramid).
+
+And :class:`KeyframeAnchors`: every Gaussian remembers the keyframe it was first seen from, so that after a pose
+graph optimisation the map follows the corrected keyframe poses (a wrapper around :class:`GaussianMap`: it reads
+the map's per-slot ``first_seen`` after each integration and re-inserts moved Gaussians through the map's own
+``remove`` / ``insert``, so voxel hash, embedding and budget stay consistent).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.geometry.camera import Camera
+
+
+@dataclass
+class TrackConfig:
+    """``scale``: render and match at this fraction of the frame's resolution (0.25: 160x120 for 640x480; the
+    render costs ~15 ms there on one core). ``iterations``: per pyramid level, coarse to fine. ``min_alpha``:
+    rendered pixels less covered than this are holes (no depth, no colour). ``min_coverage``: fraction of the
+    render that must be covered to track against it at all. A refinement is rejected (the prediction kept) when
+    its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
+    ``max_correction_rad``."""
+
+    scale: float = 0.25
+    iterations: tuple = (6, 4, 3)
+    depth_max: float = 4.0
+    depth_outlier_trunc: float = 0.05
+    depth_huber_delta: float = 0.03
+    intensity_huber_delta: float = 0.1
+    method: str = "hybrid"
+    min_alpha: float = 0.6
+    min_coverage: float = 0.3
+    min_fitness: float = 0.3
+    max_correction_m: float = 0.08
+    max_correction_rad: float = 0.12
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["iterations"] = list(self.iterations)
+        return d
+
+
+class MapTracker:
+    """``refine(gaussians, rgb, depth, T_pred) -> (T, info)``: the frame's pose refined against the map render."""
+
+    def __init__(self, camera: Camera, config: Optional[TrackConfig] = None):
+        import open3d as o3d
+
+        self.config = config or TrackConfig()
+        c = self.config
+        self._o3d = o3d
+        self.camera = camera.resized(max(8, int(round(camera.width * c.scale))),
+                                     max(8, int(round(camera.height * c.scale))))
+        odo = o3d.t.pipelines.odometry
+        self._K = o3d.core.Tensor(self.camera.K, dtype=o3d.core.Dtype.Float64)
+        self._method = {"hybrid": odo.Method.Hybrid, "intensity": odo.Method.Intensity,
+                        "point_to_plane": odo.Method.PointToPlane}[c.method]
+        self._criteria = [odo.OdometryConvergenceCriteria(int(i)) for i in c.iterations]
+        self._params = odo.OdometryLossParams(c.depth_outlier_trunc, c.depth_huber_delta, c.intensity_huber_delta)
+
+    def small(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The frame at the tracking resolution: colour averaged, depth nearest (no mixed depths at edges)."""
+        import cv2
+
+        size = (self.camera.width, self.camera.height)
+        if rgb.shape[1] == size[0] and rgb.shape[0] == size[1]:
+            return rgb, depth
+        return (cv2.resize(rgb, size, interpolation=cv2.INTER_AREA),
+                cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST))
+
+    def render(self, gaussians, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Colour ``(h, w, 3)`` float32 in [0, 1], depth ``(h, w)`` float32 (0: hole) and the covered fraction."""
+        import torch
+
+        from iglnav_geo.render import rasterize
+
+        with torch.no_grad():
+            rgb, depth, alpha, _ = rasterize(gaussians, self.camera, T_world_cam)
+        a = alpha.numpy()
+        ok = a >= self.config.min_alpha
+        col = np.where(ok[..., None], rgb.numpy() / np.maximum(a, 1e-6)[..., None], 0.0).clip(0, 1)
+        d = np.where(ok, depth.numpy(), 0.0)
+        return col.astype(np.float32), d.astype(np.float32), float(ok.mean())
+
+    def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred``;
+        ``info["accepted"]`` says whether the refinement was kept."""
+        from iglnav_geo.geometry.se3 import rotation_angle
+
+        o3d = self._o3d
+        c = self.config
+        r_col, r_d, cover = self.render(gaussians, T_pred)
+        info = {"coverage": cover, "accepted": False}
+        if cover < c.min_coverage:
+            info["reason"] = "map_not_covering"
+            return T_pred, info
+        s_rgb, s_d = self.small(rgb, depth)
+        src = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(s_rgb.astype(np.float32) / 255.0)),
+                                       o3d.t.geometry.Image(np.ascontiguousarray(s_d.astype(np.float32))))
+        tgt = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(r_col)),
+                                       o3d.t.geometry.Image(np.ascontiguousarray(r_d)))
+        try:
+            res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
+                src, tgt, self._K, o3d.core.Tensor(np.eye(4)), 1.0, c.depth_max, self._criteria, self._method,
+                self._params)
+        except RuntimeError:  # a pyramid level without valid correspondences
+            info["reason"] = "no_correspondence"
+            return T_pred, info
+        D = res.transformation.numpy().astype(np.float64)  # T_pred_cur
+        fit = float(res.fitness)
+        info.update(fitness=fit, inlier_rmse=float(res.inlier_rmse),
+                    correction_m=float(np.linalg.norm(D[:3, 3])), correction_rad=float(rotation_angle(D[:3, :3])))
+        if not np.all(np.isfinite(D)) or fit < c.min_fitness:
+            info["reason"] = "low_fitness"
+            return T_pred, info
+        if info["correction_m"] > c.max_correction_m or info["correction_rad"] > c.max_correction_rad:
+            info["reason"] = "correction_too_large"
+            return T_pred, info
+        info["accepted"] = True
+        return T_pred @ D, info
+
+
+def _quat_mul_wxyz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
+
+
+def _rot_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    from iglnav_geo.geometry.se3 import rot_to_quat
+
+    q = rot_to_quat(R)  # xyzw (TUM order)
+    return np.concatenate([q[..., 3:], q[..., :3]], -1)
+
+
+class KeyframeAnchors:
+    """Per-slot keyframe ids for a :class:`GaussianMap`; ``after_integrate(kf)`` labels the Gaussians the last
+    integration created, ``reanchor(deltas)`` moves every Gaussian by its keyframe's world correction."""
+
+    def __init__(self, gmap):
+        self.gmap = gmap
+        self.kf = np.full(0, -1, np.int32)
+
+    def _grow(self) -> None:
+        n = self.gmap._n
+        if len(self.kf) < n:
+            self.kf = np.concatenate([self.kf, np.full(max(n - len(self.kf), len(self.kf)), -1, np.int32)])
+
+    def after_integrate(self, kf_id: int) -> None:
+        g = self.gmap
+        self._grow()
+        n = g._n
+        # slots created by this integration (new, or re-used from the free list) carry its frame as first_seen
+        self.kf[:n][g.active[:n] & (g.first_seen[:n] == g.frames - 1)] = kf_id
+
+    def reanchor(self, deltas: np.ndarray, min_move_m: float = 1e-4, min_move_rad: float = 1e-5) -> int:
+        """Apply ``deltas[k]`` ((K, 4, 4) world corrections ``T_new T_old^-1``) to the Gaussians of keyframe ``k``.
+        Returns how many Gaussians moved."""
+        from iglnav_geo.gaussians.types import Gaussians
+        from iglnav_geo.geometry.se3 import rotation_angle
+
+        g = self.gmap
+        self._grow()
+        deltas = np.asarray(deltas, np.float64)
+        moving_kf = (np.linalg.norm(deltas[:, :3, 3], axis=1) > min_move_m) | \
+                    (rotation_angle(deltas[:, :3, :3]) > min_move_rad)
+        live = np.flatnonzero(g.active[:g._n])
+        k = self.kf[live]
+        sel = (k >= 0) & (k < len(deltas))
+        sel[sel] &= moving_kf[k[sel]]
+        s, k = live[sel], k[sel]
+        if len(s) == 0:
+            return 0
+        lay = g._lay
+        D = deltas[k]
+        means = np.einsum("nij,nj->ni", D[:, :3, :3], g.means[s].astype(np.float64)) + D[:, :3, 3]
+        quats = _quat_mul_wxyz(_rot_to_quat_wxyz(D[:, :3, :3]), g.quats[s].astype(np.float64))
+        sh = g.data[s, lay["sh"]].reshape(len(s), g.sh_k, 3).copy()
+        feat = g.feat[s].copy() if g.config.feature_dim else None
+        moved = Gaussians(means, quats.astype(np.float32), np.sqrt(g.scales2[s]).astype(np.float32),
+                          g.opac[s].copy(), sh, feat)
+        weight, var = g.weight[s].copy(), g.var[s].copy()
+        first, last = g.first_seen[s].copy(), g.last_seen[s].copy()
+        g.remove(s)
+        g.insert(moved, weights=weight, var=var)
+        # the re-inserted Gaussians keep their keyframe and their age
+        keys = np.floor(means / g.config.voxel_size).astype(np.int32)
+        buf, found = g._hash.find(g._o3d.core.Tensor(keys))
+        found = found.numpy().astype(bool)
+        slots = g._hash.value_tensor().numpy()[buf.numpy()[found], 0]
+        self._grow()
+        self.kf[slots] = k[found]
+        g.first_seen[slots] = first[found]
+        g.last_seen[slots] = last[found]
+        return int(len(s))

@@ -1,0 +1,208 @@
+"""SLAM (iglnav_geo.odometry.slam / tracking / loops / posegraph): the pose graph undoes injected drift, loops are
+found and verified on simulator frames, the Gaussians re-anchor to corrected keyframes, tracking against the map
+recovers a known trajectory, and bad input fails in one line."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from iglnav_geo.geometry.se3 import make_pose, so3_exp
+
+
+def _ate(P, G):
+    from iglnav_geo.odometry import ate_rmse
+
+    return ate_rmse(np.asarray(P), np.asarray(G))
+
+
+def _drifted(gt: np.ndarray, yaw_per_step: float, trans_per_step: float, rng) -> np.ndarray:
+    """Dead reckoning of ``gt``'s relative motions, each corrupted by a constant yaw bias and a sideways slip."""
+    out = [gt[0]]
+    for a, b in zip(gt[:-1], gt[1:]):
+        rel = np.linalg.inv(a) @ b
+        err = make_pose(so3_exp([0.0, yaw_per_step, 0.0]), [trans_per_step, 0.0, 0.0])  # camera y is down
+        err[:3, 3] += rng.normal(0.0, 1e-4, 3)
+        out.append(out[-1] @ rel @ err)
+    return np.stack(out)
+
+
+def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
+    pytest.importorskip("gtsam")
+    from iglnav_geo.odometry.posegraph import PoseGraph
+
+    n = 30
+    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
+                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
+                   for i in range(n)])
+    est = _drifted(gt, 0.02, 0.005, rng)
+    g = PoseGraph()
+    for T in est:
+        g.add_node(T)
+    for i in range(n - 1):
+        g.add_edge(i, i + 1, np.linalg.inv(est[i]) @ est[i + 1], 0.01, 0.01)
+    g.add_edge(0, n - 1, np.linalg.inv(gt[0]) @ gt[-1], 0.01, 0.01, "loop", robust=True)
+    g.add_edge(5, 20, make_pose(np.eye(3), [0.5, 0, 0]), 0.01, 0.01, "loop", robust=True)  # a wrong closure
+    before = _ate(est, gt)
+    rep = g.optimize()
+    after = _ate(g.poses, gt)
+    assert rep["error_after"] < rep["error_before"]
+    assert before > 0.2 and after < before / 3, (before, after)
+
+
+def _sim_loop_frames(n=48, radius=0.25, seed=0):
+    """A camera on a circle in a built-in apartment, looking outwards, back to its start: frames and truth."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.sim import get_protocol, load_scene
+    from iglnav_geo.sim.motion import camera_pose
+    from iglnav_geo.sim.navigable import build_navgrid
+    from iglnav_geo.sim.sensor import render_frame
+
+    pr = get_protocol("nrns")
+    scene = load_scene("builtin:apartment-0")
+    grid = build_navgrid(scene, 0.1, pr.agent_height_m)
+    r = np.random.default_rng(seed)
+    comp = grid.largest_component()
+    for _ in range(200):
+        c = grid.sample_navigable(r, comp)
+        ring = c + radius * np.stack([np.cos(np.linspace(0, 2 * np.pi, 16)), np.sin(np.linspace(0, 2 * np.pi, 16))], 1)
+        if grid.is_navigable(ring).all() and grid.signed_distance(c[None])[0] > radius + 0.4:
+            break
+    cam = Camera(320, 240, 260.0, 260.0, 159.5, 119.5)
+    frames, poses = [], []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        p = np.array([c[0] + radius * math.cos(a), c[1] + radius * math.sin(a), grid.floor_z])
+        T = camera_pose(p, a, pr.camera_height_m)
+        frames.append(render_frame(scene, cam, T, index=i, timestamp=i / 10.0))
+        poses.append(T)
+    return frames, np.stack(poses)
+
+
+@pytest.fixture(scope="module")
+def sim_loop():
+    pytest.importorskip("open3d")
+    return _sim_loop_frames()
+
+
+def test_loop_found_and_verified_on_simulator_frames_with_injected_drift(sim_loop):
+    """Keyframes every 4th frame of a closed loop; the keyframe poses carry injected drift (a yaw bias of 0.6 deg
+    and 1 cm of slip per frame: ~29 deg and ~0.5 m by the end). Loop candidates (distance + pooled ORB), PnP + ICP
+    verification and the robust pose graph must find the closure and cut the ATE at least three-fold."""
+    pytest.importorskip("gtsam")
+    from iglnav_geo.odometry.loops import LoopConfig, candidates, make_keyframe, verify
+    from iglnav_geo.odometry.posegraph import PoseGraph
+
+    frames, gt = sim_loop
+    est = _drifted(gt, math.radians(0.6), 0.01, np.random.default_rng(1))
+    cfg = LoopConfig(min_gap_keyframes=6)
+    kf_idx = list(range(0, len(frames), 4))
+    g = PoseGraph()
+    kfs = []
+    found = []
+    for k, i in enumerate(kf_idx):
+        f = frames[i]
+        kfs.append(make_keyframe(k, i, f.rgb, f.depth, f.camera, cfg, f.depth[::4, ::4]))
+        g.add_node(est[i])
+        if k:
+            g.add_edge(k - 1, k, np.linalg.inv(est[kf_idx[k - 1]]) @ est[i], 0.003, 0.005)
+        for c in candidates(kfs[-1], kfs, g.poses, cfg):
+            T, info = verify(kfs[-1], kfs[c], f.camera, cfg)
+            if T is not None:
+                g.add_edge(c, k, T, cfg.sigma_rot, cfg.sigma_trans, "loop", robust=True)
+                found.append((c, k, info))
+    assert found, "no loop closure found"
+    # a verified closure is right: its relative pose matches the truth within 2 cm / 1 deg
+    for c, k, _ in found:
+        true = np.linalg.inv(gt[kf_idx[c]]) @ gt[kf_idx[k]]
+        T = [e.T_ij for e in g.edges if e.kind == "loop" and (e.i, e.j) == (c, k)][0]
+        err = np.linalg.inv(true) @ T
+        assert np.linalg.norm(err[:3, 3]) < 0.02 and np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2,
+                                                                                   -1, 1))) < 1.0
+    before = _ate(est[kf_idx], gt[kf_idx])
+    g.optimize()
+    after = _ate(g.poses, gt[kf_idx])
+    print(f"loops {[(c, k) for c, k, _ in found]}, ATE before {100 * before:.1f} cm after {100 * after:.1f} cm")
+    assert after <= before / 3, (before, after)
+
+
+def test_slam_tracks_the_simulator_loop_and_reports_keyframes(sim_loop):
+    """The whole method on the simulator loop (exact depth): ATE under 2 cm, the map refinement used, keyframes."""
+    pytest.importorskip("kiss_icp")
+    from iglnav_geo.odometry import run_odometry
+
+    frames, gt = sim_loop
+    res = run_odometry(frames, method="slam", align_first_to="gt")
+    ate = _ate(res.poses, gt)
+    s = res.slam
+    print(f"ATE {100 * ate:.2f} cm, counts {s['counts']}, keyframes {len(s['keyframes'])}, "
+          f"loops {len(s['loop_closures'])}")
+    assert ate < 0.02
+    assert s["counts"]["refined"] >= len(frames) // 2
+    assert 2 <= len(s["keyframes"]) < len(frames)
+    assert res.seconds_per_frame > 0 and s["seconds"]["integration"] > 0
+
+
+def test_gaussians_reanchor_to_their_corrected_keyframe(sim_loop):
+    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+    from iglnav_geo.odometry.tracking import KeyframeAnchors
+
+    frames, gt = sim_loop
+    m = GaussianMap(GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=1, align="world"))
+    a = KeyframeAnchors(m)
+    for k, i in enumerate((0, 24)):  # two views half a turn apart: little overlap
+        m.integrate(frames[i])
+        a.after_integrate(k)
+    live = np.flatnonzero(m.active[:m._n])
+    n1 = int((a.kf[live] == 1).sum())
+    assert n1 > 100 and int((a.kf[live] == 0).sum()) > 100
+    kf0_before = np.sort(m.means[live[a.kf[live] == 0]], axis=0)
+    c1_before = m.means[live[a.kf[live] == 1]].mean(0)
+    D = make_pose(so3_exp([0, 0, 0.05]), [0.10, -0.05, 0.0])
+    moved = a.reanchor(np.stack([np.eye(4), D]))
+    assert moved == n1
+    live = np.flatnonzero(m.active[:m._n])
+    np.testing.assert_allclose(np.sort(m.means[live[a.kf[live] == 0]], axis=0), kf0_before, atol=1e-6)
+    c1_after = m.means[live[a.kf[live] == 1]].mean(0)
+    np.testing.assert_allclose(c1_after, D[:3, :3] @ c1_before + D[:3, 3], atol=3e-3)  # voxel merges: mm
+    assert abs(int((a.kf[live] == 1).sum()) - n1) <= 0.02 * n1
+    # the hash follows: every live Gaussian is found at its own voxel
+    keys = np.floor(m.means[live].astype(np.float64) / m.config.voxel_size).astype(np.int32)
+    _, found = m._hash.find(m._o3d.core.Tensor(keys))
+    assert found.numpy().all()
+
+
+def test_bad_input_timestamps_and_depthless_frames():
+    from dataclasses import replace
+
+    from iglnav_geo.data.frame import RGBDFrame
+    from iglnav_geo.errors import DataError
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.odometry import run_odometry
+
+    cam = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
+    f = RGBDFrame(np.zeros((24, 32, 3), np.uint8), np.full((24, 32), 1.0, np.float32), cam, timestamp=1.0)
+    with pytest.raises(DataError, match="backwards"):
+        run_odometry([f, replace(f, timestamp=0.5, index=1)], method="slam")
+    with pytest.raises(DataError, match="no valid depth"):
+        run_odometry([replace(f, depth=np.zeros((24, 32), np.float32))] * 2, method="slam")
+
+
+def test_cli_depthless_frames_one_line_nothing_written(tmp_path, capsys):
+    import cv2
+
+    from iglnav_geo.cli import main
+
+    root = tmp_path / "seq"
+    root.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(root / f"frame-{i:06d}.color.png"), np.full((48, 64, 3), 100, np.uint8))
+        cv2.imwrite(str(root / f"frame-{i:06d}.depth.png"), np.full((48, 64), 65535, np.uint16))
+        np.savetxt(root / f"frame-{i:06d}.pose.txt", np.eye(4))
+    (root / "camera-intrinsics.txt").write_text("50 0 31.5\n0 50 23.5\n0 0 1\n")
+    out = tmp_path / "o" / "traj.txt"
+    rc = main(["odometry", str(root), "--method", "slam", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "depth" in err, err
+    assert not out.exists() and not (tmp_path / "o" / "traj.odometry.json").exists()
