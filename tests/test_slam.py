@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from iglnav_geo.geometry.se3 import make_pose, so3_exp
+from tests.conftest import shared_path
 
 
 def _ate(P, G):
@@ -64,11 +65,8 @@ def _sim_loop_frames(n=48, radius=0.25, seed=0):
     grid = build_navgrid(scene, 0.1, pr.agent_height_m)
     r = np.random.default_rng(seed)
     comp = grid.largest_component()
-    for _ in range(200):
-        c = grid.sample_navigable(r, comp)
-        ring = c + radius * np.stack([np.cos(np.linspace(0, 2 * np.pi, 16)), np.sin(np.linspace(0, 2 * np.pi, 16))], 1)
-        if grid.is_navigable(ring).all() and grid.signed_distance(c[None])[0] > radius + 0.4:
-            break
+    cs = np.stack([grid.sample_navigable(r, comp) for _ in range(300)])
+    c = cs[np.argmax(grid.signed_distance(cs))]  # the most open spot: the walls are far, the views differ
     cam = Camera(320, 240, 260.0, 260.0, 159.5, 119.5)
     frames, poses = [], []
     for i in range(n):
@@ -86,44 +84,48 @@ def sim_loop():
     return _sim_loop_frames()
 
 
-def test_loop_found_and_verified_on_simulator_frames_with_injected_drift(sim_loop):
-    """Keyframes every 4th frame of a closed loop; the keyframe poses carry injected drift (a yaw bias of 0.6 deg
-    and 1 cm of slip per frame: ~29 deg and ~0.5 m by the end). Loop candidates (distance + pooled ORB), PnP + ICP
-    verification and the robust pose graph must find the closure and cut the ATE at least three-fold."""
+@pytest.mark.shared_data
+def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected_drift():
+    """Real 7-Scenes frames 0..60 played forward then 56..0 back (a loop with real images and true poses); keyframes
+    every 5th frame, their poses carrying injected drift (a yaw bias of 0.5 deg and 5 mm of slip per frame: ~60 deg
+    and ~0.6 m by the end). Loop candidates (distance + pooled ORB), PnP + ICP verification and the robust pose
+    graph must find the closure and cut the ATE at least three-fold."""
     pytest.importorskip("gtsam")
+    from iglnav_geo.data import open_dataset
     from iglnav_geo.odometry.loops import LoopConfig, candidates, make_keyframe, verify
     from iglnav_geo.odometry.posegraph import PoseGraph
 
-    frames, gt = sim_loop
-    est = _drifted(gt, math.radians(0.6), 0.01, np.random.default_rng(1))
-    cfg = LoopConfig(min_gap_keyframes=6)
-    kf_idx = list(range(0, len(frames), 4))
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    order = list(range(0, 61)) + list(range(56, -1, -1))  # back keyframes 52, 47, ..: not the forward images
+    kf_idx = order[::5]
+    P = ds.poses()
+    gt = P[order]
+    est = _drifted(gt, math.radians(0.5), 0.005, np.random.default_rng(1))[::5]
+    gt_kf = P[kf_idx]
+    cfg = LoopConfig(min_gap_keyframes=6, radius_m=3.0, max_angle_rad=2.0)
     g = PoseGraph()
-    kfs = []
-    found = []
+    kfs, found = [], []
     for k, i in enumerate(kf_idx):
-        f = frames[i]
+        f = ds[i]
         kfs.append(make_keyframe(k, i, f.rgb, f.depth, f.camera, cfg, f.depth[::4, ::4]))
-        g.add_node(est[i])
+        g.add_node(est[k])
         if k:
-            g.add_edge(k - 1, k, np.linalg.inv(est[kf_idx[k - 1]]) @ est[i], 0.003, 0.005)
+            g.add_edge(k - 1, k, np.linalg.inv(est[k - 1]) @ est[k], 0.003, 0.005)
         for c in candidates(kfs[-1], kfs, g.poses, cfg):
             T, info = verify(kfs[-1], kfs[c], f.camera, cfg)
             if T is not None:
                 g.add_edge(c, k, T, cfg.sigma_rot, cfg.sigma_trans, "loop", robust=True)
-                found.append((c, k, info))
+                found.append((c, k, T))
     assert found, "no loop closure found"
     # a verified closure is right: its relative pose matches the truth within 2 cm / 1 deg
-    for c, k, _ in found:
-        true = np.linalg.inv(gt[kf_idx[c]]) @ gt[kf_idx[k]]
-        T = [e.T_ij for e in g.edges if e.kind == "loop" and (e.i, e.j) == (c, k)][0]
-        err = np.linalg.inv(true) @ T
-        assert np.linalg.norm(err[:3, 3]) < 0.02 and np.degrees(np.arccos(np.clip((np.trace(err[:3, :3]) - 1) / 2,
-                                                                                   -1, 1))) < 1.0
-    before = _ate(est[kf_idx], gt[kf_idx])
-    g.optimize()
-    after = _ate(g.poses, gt[kf_idx])
-    print(f"loops {[(c, k) for c, k, _ in found]}, ATE before {100 * before:.1f} cm after {100 * after:.1f} cm")
+    for c, k, T in found:
+        err = np.linalg.inv(np.linalg.inv(gt_kf[c]) @ gt_kf[k]) @ T
+        ang = math.degrees(math.acos(np.clip((np.trace(err[:3, :3]) - 1) / 2, -1, 1)))
+        assert np.linalg.norm(err[:3, 3]) < 0.02 and ang < 1.0, (c, k, err)
+    before = _ate(est, gt_kf)
+    rep = g.optimize()
+    after = _ate(g.poses, gt_kf)
+    print(f"{len(found)} loops, {len(rep['rejected_loops'])} rejected; ATE {100 * before:.1f} -> {100 * after:.1f} cm")
     assert after <= before / 3, (before, after)
 
 

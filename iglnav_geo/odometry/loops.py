@@ -22,8 +22,10 @@ from iglnav_geo.geometry.camera import Camera
 
 @dataclass
 class LoopConfig:
-    n_features: int = 600             # ORB keypoints per keyframe
+    feature: str = "orb"              # "orb" (binary, Hamming) or "sift" (wider baselines; stored as uint8)
+    n_features: int = 600             # keypoints per keyframe
     orb_scale: float = 1.0            # ORB on the frame resized by this factor
+    fast_threshold: int = 10          # FAST corner threshold (OpenCV's default 20 finds little on weak texture)
     min_gap_keyframes: int = 6        # a candidate is at least this many keyframes older than the query
     radius_m: float = 1.0             # distance candidates: within this of the query's current estimate ...
     max_angle_rad: float = 1.2        # ... and viewing directions within this angle
@@ -63,7 +65,7 @@ class Keyframe:
     def drop_data(self) -> None:
         for name in ("uv", "xyz", "cloud", "normals"):
             setattr(self, name, np.zeros((0, getattr(self, name).shape[1]), np.float32))
-        self.desc = np.zeros((0, 32), np.uint8)
+        self.desc = np.zeros((0, self.desc.shape[1]), np.uint8)
         self.has_data = False
 
     @property
@@ -73,7 +75,14 @@ class Keyframe:
 
 
 def pooled_descriptor(desc: np.ndarray) -> np.ndarray:
-    """``(N, 32)`` uint8 ORB descriptors -> ``(256,)`` unit vector of centred bit frequencies."""
+    """``(N, 32)`` uint8 ORB descriptors -> ``(256,)`` unit vector of centred bit frequencies; ``(N, 128)`` SIFT
+    -> ``(128,)`` unit vector of the centred mean descriptor."""
+    if desc.shape[1] != 32:
+        if len(desc) == 0:
+            return np.zeros(desc.shape[1], np.float32)
+        v = desc.astype(np.float32).mean(0)
+        v -= v.mean()
+        return (v / max(float(np.linalg.norm(v)), 1e-9)).astype(np.float32)
     if len(desc) == 0:
         return np.zeros(256, np.float32)
     bits = np.unpackbits(desc, axis=1).astype(np.float32)
@@ -89,13 +98,18 @@ def make_keyframe(kf_id: int, frame_pos: int, rgb: np.ndarray, depth: np.ndarray
     s = cfg.orb_scale
     if s != 1.0:
         grey = cv2.resize(grey, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    orb = cv2.ORB_create(nfeatures=cfg.n_features)
-    kps, desc = orb.detectAndCompute(grey, None)
+    if cfg.feature == "sift":
+        det = cv2.SIFT_create(nfeatures=cfg.n_features)
+    else:
+        det = cv2.ORB_create(nfeatures=cfg.n_features, fastThreshold=cfg.fast_threshold)
+    kps, desc = det.detectAndCompute(grey, None)
+    width = 128 if cfg.feature == "sift" else 32
     if desc is None or not kps:
         uv = np.zeros((0, 2), np.float32)
-        desc = np.zeros((0, 32), np.uint8)
+        desc = np.zeros((0, width), np.uint8)
     else:
         uv = (np.array([k.pt for k in kps], np.float32) / s).astype(np.float32)
+        desc = np.clip(np.round(desc), 0, 255).astype(np.uint8)  # SIFT's values are 0..255 already
     h, w = depth.shape
     ui = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
     vi = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
@@ -164,8 +178,11 @@ def verify(query: Keyframe, cand: Keyframe, camera: Camera, cfg: LoopConfig,
     if len(query.desc) < cfg.min_matches or len(cand.desc) < cfg.min_matches:
         info["reason"] = "few_features"
         return None, info
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
-    knn = bf.knnMatch(query.desc, cand.desc, k=2)
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING if query.desc.shape[1] == 32 else cv2.NORM_L2)
+    if query.desc.shape[1] == 32:
+        knn = bf.knnMatch(query.desc, cand.desc, k=2)
+    else:
+        knn = bf.knnMatch(query.desc.astype(np.float32), cand.desc.astype(np.float32), k=2)
     pairs = [(m.queryIdx, m.trainIdx) for m, *rest in (x for x in knn if len(x) >= 1)
              if not rest or m.distance < cfg.ratio * rest[0].distance]
     pairs = [(q, c) for q, c in pairs if np.isfinite(cand.xyz[c]).all()]
