@@ -16,6 +16,9 @@ References, measured in the same run on the same frames:
 - ``open3d_legacy_hybrid``: ``open3d.pipelines.odometry.compute_rgbd_odometry`` with the hybrid Jacobian and default
   options at full resolution, frame to frame.
 
+``memory``: ``slam`` on ``memory_frames`` simulated frames (1000; 60 with ``quick``), resident memory sampled along
+the way and its slope (see :func:`memory_profile`).
+
 Peak memory: each method runs in a forked child; ``peak_rss_mb`` is the child's high-water resident memory
 (``VmHWM``, reset at the start through ``/proc/self/clear_refs``), ``peak_extra_mb`` that minus the resident memory
 it started with (the frames already loaded).
@@ -222,7 +225,7 @@ def bench_segment(frames: list, gt: np.ndarray, methods=OURS, references: bool =
     return out
 
 
-def run(quick: bool = False, replica_frames_n: int = 300, progress=None) -> dict:
+def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1000, progress=None) -> dict:
     from iglnav_geo.data import open_dataset
 
     load0 = os.getloadavg()
@@ -243,5 +246,65 @@ def run(quick: bool = False, replica_frames_n: int = 300, progress=None) -> dict
         seg = bench_segment(fr, gt, progress=progress)
         out["segments"]["replica-sim"] = {"data": f"Replica office0 rendered along traj.txt 0..{len(fr) - 1}, "
                                                   "600x340, Kinect-like sensor noise", "frames": len(fr), **seg}
+    out["memory"] = memory_profile(60 if quick else memory_frames, sample_every=20 if quick else 100)
     out["load_average_1min"] = [load0[0], os.getloadavg()[0]]
     return out
+
+
+def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "builtin:apartment-0", seed: int = 0,
+                   progress=None) -> dict:
+    """``slam`` on ``n_frames`` simulated frames (a random agent with actuation noise, its commanded steps as the
+    motion prior) in this process: resident memory every ``sample_every`` frames, the peak, and the slope over the
+    second half (MB per 1000 frames; constant memory: ~0), with the keyframe store and the map against their
+    budgets."""
+    import math
+    from dataclasses import replace
+
+    from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
+    from iglnav_geo.odometry import Tracker
+    from iglnav_geo.robot.base import SimRobot
+    from iglnav_geo.robot.loop import action_motion
+    from iglnav_geo.sim import ActuationNoise, Simulator, get_protocol, load_scene
+
+    pr = get_protocol("nrns")
+    pr = replace(pr, max_steps=n_frames + 1)
+    sim = Simulator(load_scene(scene), pr, noise=ActuationNoise(), seed=seed)
+    rng = np.random.default_rng(seed)
+    start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
+    sim.reset(np.array([start[0], start[1], 0.0]), float(rng.uniform(-math.pi, math.pi)))
+    robot = SimRobot(sim)
+    agent = make_agent("random", pr, seed=seed)
+    agent.reset(EpisodeGoal(rgb=np.zeros((pr.agent_height_px, pr.agent_width, 3), np.uint8),
+                            camera=pr.agent_camera(), protocol=pr, episode_id="memory"))
+    tr = Tracker("slam")
+    samples, prior, t0 = [], None, time.perf_counter()
+    for k in range(n_frames):
+        f = robot.observe()
+        tr.track(f, prior)
+        if k % sample_every == 0 or k == n_frames - 1:
+            samples.append({"frame": k, "rss_mb": _rss_kb("VmRSS") / 1024.0, "keyframes": len(tr.slam.keyframes),
+                            "map_gaussians": len(tr.slam.map)})
+            if progress is not None:
+                progress("memory", samples[-1])
+        if robot.done:
+            break
+        a = agent.act(Observation(frame=f, step=k))
+        if a == "stop":
+            a = "turn_left"
+        robot.act(a)
+        prior = action_motion(a, pr.forward_step_m, pr.turn_angle)
+    half = [s for s in samples if s["frame"] >= samples[-1]["frame"] / 2]
+    slope = None
+    if len(half) >= 2:
+        x = np.array([s["frame"] for s in half], np.float64)
+        y = np.array([s["rss_mb"] for s in half])
+        slope = float(np.polyfit(x, y, 1)[0] * 1000.0)
+    rep = tr.slam.report()
+    return {"frames": samples[-1]["frame"] + 1, "scene": scene, "samples": samples,
+            "peak_rss_mb": _rss_kb("VmHWM") / 1024.0, "rss_slope_mb_per_1000_frames_second_half": slope,
+            "keyframes": len(rep["keyframes"]), "keyframe_bytes": rep["keyframe_bytes"],
+            "keyframes_with_data": sum(k["has_data"] for k in rep["keyframes"]),
+            "keyframe_budget": tr.slam.config.loop.max_keyframes_with_data,
+            "map_gaussians": rep["map_gaussians"], "map_budget": tr.slam.map.config.max_gaussians,
+            "loop_closures": len(rep["loop_closures"]), "seconds": time.perf_counter() - t0,
+            "slam_seconds_per_frame_median": rep["seconds_per_frame_median"]}

@@ -27,7 +27,8 @@ def test_odometry_cli_json_and_the_same_ate_in_evo(tmp_path, capsys):
 
     data = shared_path("7scenes-redkitchen")
     out = tmp_path / "traj.txt"
-    rc, stdout, err = _run(capsys, "odometry", str(data), "--frames", "0:40", "--out", str(out), "--json")
+    rc, stdout, err = _run(capsys, "odometry", str(data), "--frames", "0:40", "--method", "kiss-icp", "--out", str(out),
+                           "--json")
     assert rc == 0, err
     d = json.loads(stdout)
     for k in ("frames", "ate_rmse_m", "rpe_m", "seconds_per_frame", "tracking", "method"):
@@ -76,6 +77,7 @@ def test_run_robot_cli_on_a_bag(tmp_path, capsys):
     assert rc == 0, err
     d = json.loads(out)
     assert d["frames"] == 8 and d["steps"] == 7 and d["tracking"]["lost"] == 0
+    assert d["odometry"] == "slam"  # the default when the source gives no poses
     from iglnav_geo.data import read_tum_trajectory
 
     t, P = read_tum_trajectory(tmp_path / "run" / "trajectory.txt")
@@ -83,6 +85,9 @@ def test_run_robot_cli_on_a_bag(tmp_path, capsys):
     assert len(json.loads((tmp_path / "run" / "run.json").read_text())["actions"]) == 7
     rc, out, err = _run(capsys, "run-robot", str(tmp_path / "bag"), "--out", str(tmp_path / "r2"))
     assert rc == 2 and "topic" in err and "--color-topic" in err
+    rc, out, err = _run(capsys, "run-robot", str(tmp_path / "bag"), "--color-topic", "/c", "--depth-topic", "/depth",
+                        "--info-topic", "/i", "--out", str(tmp_path / "r3"))  # a bag without that depth topic
+    assert rc == 2 and err.count("\n") == 1 and "--depth-topic" in err and not (tmp_path / "r3").exists()
 
 
 def test_help_has_examples(capsys):

@@ -43,7 +43,7 @@ class LoopConfig:
     max_pnp_icp_disagreement_m: float = 0.1  # ICP must stay near the PnP pose
     sigma_rot: float = 0.01           # loop factor sigmas (rad, m) before the Huber kernel
     sigma_trans: float = 0.01
-    max_keyframes_with_data: int = 600
+    max_keyframes_with_data: int = 400  # ~60-100 kB each: the keyframe store stays under ~40 MB
 
     def to_dict(self) -> dict:
         return asdict(self)

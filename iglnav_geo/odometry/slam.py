@@ -204,6 +204,8 @@ class Slam:
         cfg = self.config
         kid = len(self.keyframes)
         kf = make_keyframe(kid, self.n, frame.rgb, frame.depth, frame.camera, cfg.loop, self._small_depth(frame))
+        if self.keyframes:  # only the newest keyframe's depth serves the overlap test
+            self.keyframes[-1].small_depth = np.zeros((0, 0), np.float32)
         self.keyframes.append(kf)
         self.graph.add_node(T)
         if kid > 0:
