@@ -52,7 +52,7 @@ def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
     assert before > 0.2 and after < before / 3, (before, after)
 
 
-def _sim_loop_frames(n=48, radius=0.25, seed=0):
+def _sim_loop_frames(n=120, radius=0.25, seed=0):
     """A camera on a circle in a built-in apartment, looking outwards, back to its start: frames and truth."""
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.sim import get_protocol, load_scene
@@ -129,20 +129,24 @@ def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected
     assert after <= before / 3, (before, after)
 
 
-def test_slam_tracks_the_simulator_loop_and_reports_keyframes(sim_loop):
-    """The whole method on the simulator loop (exact depth): ATE under 2 cm, the map refinement used, keyframes."""
+def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
+    """The whole method on the textured box room of tests/test_odometry.py (2 mm depth noise, known poses), at
+    320x240: ATE under 1 cm, the map refinement used on most frames, keyframes fewer than frames."""
     pytest.importorskip("kiss_icp")
+    from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import run_odometry
+    from tests.test_odometry import _render, _room, _room_path
 
-    frames, gt = sim_loop
+    gt = _room_path(60)
+    frames = _render(_room(), gt, cam=Camera(320, 240, 240.0, 240.0, 159.5, 119.5))
     res = run_odometry(frames, method="slam", align_first_to="gt")
     ate = _ate(res.poses, gt)
     s = res.slam
     print(f"ATE {100 * ate:.2f} cm, counts {s['counts']}, keyframes {len(s['keyframes'])}, "
           f"loops {len(s['loop_closures'])}")
-    assert ate < 0.02
+    assert ate < 0.01
     assert s["counts"]["refined"] >= len(frames) // 2
-    assert 2 <= len(s["keyframes"]) < len(frames)
+    assert 2 <= len(s["keyframes"]) < len(frames) // 2
     assert res.seconds_per_frame > 0 and s["seconds"]["integration"] > 0
 
 
@@ -153,7 +157,7 @@ def test_gaussians_reanchor_to_their_corrected_keyframe(sim_loop):
     frames, gt = sim_loop
     m = GaussianMap(GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=1, align="world"))
     a = KeyframeAnchors(m)
-    for k, i in enumerate((0, 24)):  # two views half a turn apart: little overlap
+    for k, i in enumerate((0, 60)):  # two views half a turn apart: little overlap
         m.integrate(frames[i])
         a.after_integrate(k)
     live = np.flatnonzero(m.active[:m._n])

@@ -20,20 +20,22 @@ from iglnav_geo.geometry.camera import Camera
 
 @dataclass
 class TrackConfig:
-    """``scale``: render and match at this fraction of the frame's resolution (0.25: 160x120 for 640x480; the
-    render costs ~15 ms there on one core). ``iterations``: per pyramid level, coarse to fine. ``min_alpha``:
+    """``stride``: render and match every ``stride``-th pixel of the frame (4: 160x120 for 640x480; the render costs
+    ~15 ms there on one core). The small image samples the frame's pixels 0, stride, 2 stride, .. exactly (colour
+    blurred first), with the intrinsics divided by the stride: a centre-aligned resize (cv2 INTER_AREA) against a
+    nearest-pixel depth would misplace one by 3/8 of a small pixel, a rotation bias that accumulates. ``iterations``: per pyramid level, coarse to fine. ``min_alpha``:
     rendered pixels less covered than this are holes (no depth, no colour). ``min_coverage``: fraction of the
     render that must be covered to track against it at all. A refinement is rejected (the prediction kept) when
     its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
     ``max_correction_rad``."""
 
-    scale: float = 0.25
+    stride: int = 2
     iterations: tuple = (6, 4, 3)
     depth_max: float = 4.0
     depth_outlier_trunc: float = 0.05
     depth_huber_delta: float = 0.03
     intensity_huber_delta: float = 0.1
-    method: str = "hybrid"
+    method: str = "point_to_plane"
     min_alpha: float = 0.6
     min_coverage: float = 0.3
     min_fitness: float = 0.3
@@ -55,8 +57,9 @@ class MapTracker:
         self.config = config or TrackConfig()
         c = self.config
         self._o3d = o3d
-        self.camera = camera.resized(max(8, int(round(camera.width * c.scale))),
-                                     max(8, int(round(camera.height * c.scale))))
+        st = self.stride = max(1, int(c.stride))
+        self.camera = Camera(-(-camera.width // st), -(-camera.height // st), camera.fx / st, camera.fy / st,
+                             camera.cx / st, camera.cy / st)
         odo = o3d.t.pipelines.odometry
         self._K = o3d.core.Tensor(self.camera.K, dtype=o3d.core.Dtype.Float64)
         self._method = {"hybrid": odo.Method.Hybrid, "intensity": odo.Method.Intensity,
@@ -65,14 +68,14 @@ class MapTracker:
         self._params = odo.OdometryLossParams(c.depth_outlier_trunc, c.depth_huber_delta, c.intensity_huber_delta)
 
     def small(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The frame at the tracking resolution: colour averaged, depth nearest (no mixed depths at edges)."""
+        """The frame at the tracking resolution: every ``stride``-th pixel, colour low-passed first (no aliasing),
+        depth as measured (no mixed depths at edges)."""
         import cv2
 
-        size = (self.camera.width, self.camera.height)
-        if rgb.shape[1] == size[0] and rgb.shape[0] == size[1]:
+        st = self.stride
+        if st == 1:
             return rgb, depth
-        return (cv2.resize(rgb, size, interpolation=cv2.INTER_AREA),
-                cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST))
+        return cv2.GaussianBlur(rgb, (0, 0), st / 2.0)[::st, ::st], depth[::st, ::st]
 
     def render(self, gaussians, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """Colour ``(h, w, 3)`` float32 in [0, 1], depth ``(h, w)`` float32 (0: hole) and the covered fraction."""
