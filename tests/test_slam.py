@@ -52,7 +52,7 @@ def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
     assert before > 0.2 and after < before / 3, (before, after)
 
 
-def _sim_loop_frames(n=120, radius=0.25, seed=0):
+def _sim_loop_frames(n=2, radius=0.25, seed=0):
     """A camera on a circle in a built-in apartment, looking outwards, back to its start: frames and truth."""
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.sim import get_protocol, load_scene
@@ -76,12 +76,6 @@ def _sim_loop_frames(n=120, radius=0.25, seed=0):
         frames.append(render_frame(scene, cam, T, index=i, timestamp=i / 10.0))
         poses.append(T)
     return frames, np.stack(poses)
-
-
-@pytest.fixture(scope="module")
-def sim_loop():
-    pytest.importorskip("open3d")
-    return _sim_loop_frames()
 
 
 @pytest.mark.shared_data
@@ -150,14 +144,15 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     assert res.seconds_per_frame > 0 and s["seconds"]["integration"] > 0
 
 
-def test_gaussians_reanchor_to_their_corrected_keyframe(sim_loop):
+def test_gaussians_reanchor_to_their_corrected_keyframe():
+    pytest.importorskip("open3d")
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
     from iglnav_geo.odometry.tracking import KeyframeAnchors
 
-    frames, gt = sim_loop
+    frames, gt = _sim_loop_frames(n=2)
     m = GaussianMap(GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=1, align="world"))
     a = KeyframeAnchors(m)
-    for k, i in enumerate((0, 60)):  # two views half a turn apart: little overlap
+    for k, i in enumerate((0, 1)):  # two views half a turn apart: little overlap
         m.integrate(frames[i])
         a.after_integrate(k)
     live = np.flatnonzero(m.active[:m._n])
@@ -177,6 +172,17 @@ def test_gaussians_reanchor_to_their_corrected_keyframe(sim_loop):
     keys = np.floor(m.means[live].astype(np.float64) / m.config.voxel_size).astype(np.int32)
     _, found = m._hash.find(m._o3d.core.Tensor(keys))
     assert found.numpy().all()
+
+
+def test_slam_config_round_trip():
+    from iglnav_geo.odometry import OdometryConfig
+
+    cfg = OdometryConfig()
+    cfg.slam.track.stride = 3
+    cfg.slam.loop.radius_m = 0.7
+    back = OdometryConfig.from_dict(cfg.to_dict())
+    assert back.slam.track.stride == 3 and back.slam.loop.radius_m == 0.7
+    assert back.slam.to_dict() == cfg.slam.to_dict()
 
 
 def test_bad_input_timestamps_and_depthless_frames():
