@@ -124,16 +124,18 @@ def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected
 
 
 def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
-    """The whole method on the textured box room of tests/test_odometry.py (2 mm depth noise, known poses), at
-    320x240: ATE under 1 cm, the map refinement used on most frames, keyframes fewer than frames."""
+    """The whole method (geometric refinement) on the textured box room of tests/test_odometry.py (2 mm depth
+    noise, known poses), at 320x240: ATE under 1 cm (measured 0.56 cm), the map refinement used on most frames, keyframes fewer than frames."""
     pytest.importorskip("kiss_icp")
     from iglnav_geo.geometry.camera import Camera
-    from iglnav_geo.odometry import run_odometry
+    from iglnav_geo.odometry import OdometryConfig, run_odometry
     from tests.test_odometry import _render, _room, _room_path
 
     gt = _room_path(60)
     frames = _render(_room(), gt, cam=Camera(320, 240, 240.0, 240.0, 159.5, 119.5))
-    res = run_odometry(frames, method="slam", align_first_to="gt")
+    cfg = OdometryConfig()
+    cfg.slam.track.method = "point_to_plane"  # the procedural texture is sharper than the map: see TrackConfig
+    res = run_odometry(frames, method="slam", config=cfg, align_first_to="gt")
     ate = _ate(res.poses, gt)
     s = res.slam
     print(f"ATE {100 * ate:.2f} cm, counts {s['counts']}, keyframes {len(s['keyframes'])}, "

@@ -23,11 +23,16 @@ class TrackConfig:
     """``stride``: render and match every ``stride``-th pixel of the frame (4: 160x120 for 640x480; the render costs
     ~15 ms there on one core). The small image samples the frame's pixels 0, stride, 2 stride, .. exactly (colour
     blurred first), with the intrinsics divided by the stride: a centre-aligned resize (cv2 INTER_AREA) against a
-    nearest-pixel depth would misplace one by 3/8 of a small pixel, a rotation bias that accumulates. ``iterations``: per pyramid level, coarse to fine. ``min_alpha``:
-    rendered pixels less covered than this are holes (no depth, no colour). ``min_coverage``: fraction of the
+    nearest-pixel depth would misplace one by 3/8 of a small pixel, a rotation bias that accumulates.
+    ``iterations``: per pyramid level, coarse to fine. ``min_alpha``: rendered pixels less covered than this are holes (no depth, no colour). ``min_coverage``: fraction of the
     render that must be covered to track against it at all. A refinement is rejected (the prediction kept) when
     its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
-    ``max_correction_rad``."""
+    ``max_correction_rad``.
+
+    ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
+    (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
+    photometric term is biased (15-20 mm from the true pose where point-to-plane alone is off by 4 mm): the map's
+    colours are blurrier than the frames."""
 
     stride: int = 2
     iterations: tuple = (6, 4, 3)
@@ -35,7 +40,7 @@ class TrackConfig:
     depth_outlier_trunc: float = 0.05
     depth_huber_delta: float = 0.03
     intensity_huber_delta: float = 0.1
-    method: str = "point_to_plane"
+    method: str = "hybrid"
     min_alpha: float = 0.6
     min_coverage: float = 0.3
     min_fitness: float = 0.3
