@@ -75,7 +75,7 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
                 T, h = tr.track(f, prior)
                 est.append(gt[0] @ T)
                 status.append(h.status)
-            est = np.stack(est)
+            est = np.stack(est) if tr.slam is None else gt[0] @ tr.slam.trajectory()
             row[m] = {"final_error_m": float(np.linalg.norm(est[-1][:2, 3] - gt[-1][:2, 3])),
                       "ate_rmse_m": ate_rmse(est, gt), "seconds_per_frame": tr.seconds / len(frames),
                       "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost")}

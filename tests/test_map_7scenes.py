@@ -118,7 +118,7 @@ def test_cli_map_bad_input(tmp_path, capsys):
     data = shared_path("7scenes-redkitchen")
     assert main(["map", str(data), "--frames", "400:500", "--out", str(tmp_path / "x")]) == 2
     assert main(["map", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
-    assert main(["map", str(data), "--out", str(tmp_path / "x"), "--poses", "slam"]) == 2
+    assert main(["map", str(data), "--out", str(tmp_path / "x"), "--poses", "bogus"]) == 2
     err = capsys.readouterr().err
     assert err.count("error:") == 3 and "Traceback" not in err
 

@@ -14,9 +14,9 @@ def map_cmd(
     out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, trajectory.txt, summary.json"),
     frames: str = typer.Option("", "--frames", help="START:STOP:STEP of the dataset's own frame numbers "
                                                     "(default: all; a gap in the numbering selects nothing)"),
-    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses) or kiss-icp (odometry)"),
+    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses), slam (tracking against the map, loop closures) or kiss-icp"),
     keep_lost: bool = typer.Option(False, "--keep-lost",
-                                   help="with --poses kiss-icp, also fuse frames its tracking reports lost "
+                                   help="with --poses kiss-icp or slam, also fuse frames its tracking reports lost "
                                         "(default: skip them, and say how many)"),
     fmt: Optional[str] = typer.Option(None, "--format", help="dataset format (default: detected)"),
     voxel: Optional[float] = typer.Option(None, "--voxel", help="voxel size in metres, one Gaussian per voxel "
@@ -54,10 +54,10 @@ def map_cmd(
     from iglnav_geo.gaussians.map import GaussianMapConfig
     from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, resume_settings, run
 
-    if poses not in ("gt", "kiss-icp"):
-        raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt or kiss-icp")
-    if keep_lost and poses != "kiss-icp":
-        raise ConfigError("--keep-lost applies to odometry only", "--keep-lost", "--poses kiss-icp")
+    if poses not in ("gt", "kiss-icp", "slam"):
+        raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt, slam or kiss-icp")
+    if keep_lost and poses == "gt":
+        raise ConfigError("--keep-lost applies to odometry only", "--keep-lost", "--poses kiss-icp or slam")
     for flag, v, ok, exp in (("--voxel", voxel, lambda x: x > 0, "a size > 0 metres"),
                              ("--stride", stride, lambda x: x >= 1, "an integer >= 1"),
                              ("--cell", cell, lambda x: x > 0, "a cell size > 0 metres"),

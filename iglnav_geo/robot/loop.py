@@ -102,6 +102,8 @@ def run_robot(robot, agent, goal, max_steps: int = 500, odometry: Optional[str] 
         prior = action_motion(action, *motion) if motion is not None else None
     if tracker is not None:
         run.odometry_seconds = tracker.seconds
+        if tracker.slam is not None and len(run.poses):  # poses after the last loop-closure optimisation
+            run.poses = list(tracker.slam.trajectory())
     return run
 
 
