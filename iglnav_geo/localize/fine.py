@@ -1,0 +1,569 @@
+"""Fine goal localization: the goal photo's 6-DoF pose from matches with views rendered from the Gaussian map.
+
+The loop (IGL-Nav Sec. 3.3, "matching-constrained optimisation"), from an initial pose ``T``:
+  1. render colour + depth from the map at ``T`` and at ``n_viewpoints - 1`` viewpoints around it, all with the
+     goal camera's intrinsics (:func:`render_view`);
+  2. match the goal photo with each render (:mod:`iglnav_geo.localize.matching`);
+  3. lift each match: with goal depth to a 3D pair (goal pixel + goal depth in the goal camera, rendered pixel +
+     rendered depth in the world); without goal depth to a 2D-3D pair;
+  4. with goal depth: a rigid RANSAC on the 3D pairs, then a GTSAM graph: the goal pose ``X`` and one pose per
+     rendered viewpoint ``V_k`` (tight priors: a render's pose is exact), one robust (Huber / Cauchy)
+     :func:`point_pair_factor` per pair between ``X`` and its ``V_k``, solved by Levenberg-Marquardt;
+     without goal depth: pycolmap absolute pose (LO-RANSAC + refinement) on the 2D-3D pairs, the focal length
+     estimated and refined too when the goal camera is unknown;
+  5. re-render at the new estimate and repeat until the pose moves less than ``converge_m`` / ``converge_deg``.
+Optional last step (``polish``): photometric + depth descent through the differentiable renderer
+(:func:`iglnav_geo.render.pose_refine_photometric`), kept only where it lowers the match error at a fresh render.
+
+Failure is an answer: too few verified pairs, no convergence, or a large residual give ``status="not_localized"``
+with the reason; the pose is then the best guess and ``confidence`` is 0.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.errors import CameraError, ConfigError, DataError
+from iglnav_geo.geometry import se3
+from iglnav_geo.geometry.camera import Camera
+from iglnav_geo.localize.types import FineResult, GoalImage
+
+
+@dataclass
+class FineConfig:
+    matcher: str = "orb"              # "orb" | "sift" (ORB: more inliers on 7-Scenes renders, see the README)
+    matcher_options: dict = field(default_factory=dict)
+    render_scale: float = 1.0         # render and match at this fraction of the goal photo's resolution
+    max_iterations: int = 8
+    n_viewpoints: int = 3             # renders per iteration: the estimate and n-1 around it (one pose graph)
+    viewpoint_offset_m: float = 0.15  # sideways offset of the extra viewpoints, turned to look at the same point
+    orbit_radius_m: float = 2.0       # ... this far ahead of the camera
+    robust: str = "huber"             # "huber" | "cauchy": the point-pair factors' M-estimator
+    robust_k: float = 1.345           # its threshold, in sigmas
+    sigma_px: float = 1.5             # point-pair noise across the goal pixel's ray (pixels) ...
+    sigma_depth_m: float = 0.02       # ... and along it (metres: goal depth noise + rendered depth error)
+    ransac_m: float = 0.05            # rigid RANSAC inlier distance on the 3D pairs (metres)
+    ransac_iterations: int = 300
+    pnp_px: float = 4.0               # pycolmap absolute pose inlier threshold (pixels, at the matched scale)
+    min_inliers: int = 15             # fewer verified pairs: not localized
+    converge_m: float = 0.002         # the loop stops when the pose moves less than this ...
+    converge_deg: float = 0.1         # ... and this
+    max_residual_m: float = 0.03      # median point-pair residual above this at the end: not localized
+    max_reprojection_px: float = 3.0  # (without goal depth) median reprojection error above this: not localized
+    max_depth_jump_m: float = 0.05    # a lifted pixel's 3x3 neighbourhood must agree in depth within this
+    min_alpha: float = 0.5            # rendered pixels covered less than this are not matched
+    cull_margin: Optional[float] = 0.6  # render only Gaussians inside the view at T_init widened by this (rad)
+    default_hfov_deg: float = 60.0    # goal camera unknown and no hint: start from this field of view
+    polish: bool = False              # photometric + depth polish at the end, kept only when it lowers the error
+    baseline: bool = True             # also run pycolmap absolute pose on the first matches (no re-rendering)
+    backend: str = "auto"
+    depth_mode: str = "surface"
+    seed: int = 0
+
+    def validate(self) -> "FineConfig":
+        from iglnav_geo.localize.matching import MATCHERS
+
+        if self.matcher not in MATCHERS:
+            raise ConfigError(f"unknown matcher '{self.matcher}'", "FineConfig.matcher", f"one of {list(MATCHERS)}")
+        if self.robust not in ("huber", "cauchy"):
+            raise ConfigError(f"unknown robust loss '{self.robust}'", "FineConfig.robust", "huber or cauchy")
+        if not 0 < self.render_scale <= 1:
+            raise ConfigError(f"render scale {self.render_scale}", "FineConfig.render_scale", "in (0, 1]")
+        if self.n_viewpoints < 1 or self.max_iterations < 1 or self.min_inliers < 4:
+            raise ConfigError("n_viewpoints / max_iterations / min_inliers too small", "FineConfig",
+                              "n_viewpoints >= 1, max_iterations >= 1, min_inliers >= 4")
+        for k in ("sigma_px", "sigma_depth_m", "ransac_m", "pnp_px", "converge_m", "converge_deg", "robust_k", "default_hfov_deg"):
+            if not getattr(self, k) > 0:
+                raise ConfigError(f"{k} is {getattr(self, k)}", f"FineConfig.{k}", "> 0")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------------------------------- shared helpers
+def goal_camera(goal: GoalImage, default_hfov_deg: float = 60.0) -> tuple[Camera, bool]:
+    """The goal photo's camera and whether it is known. Unknown: centred, square pixels, the hint's (or the
+    default) horizontal field of view."""
+    rgb = check_goal(goal)
+    h, w = rgb.shape[:2]
+    if goal.camera is not None:
+        if (goal.camera.width, goal.camera.height) != (w, h):
+            raise CameraError(f"goal camera is {goal.camera.width}x{goal.camera.height} but the photo is {w}x{h}",
+                              f"goal '{goal.name}' camera", "the photo's size")
+        return goal.camera, True
+    hfov = goal.hfov_hint if goal.hfov_hint is not None else math.radians(default_hfov_deg)
+    return Camera.from_hfov(w, h, float(hfov)), False
+
+
+def check_goal(goal: GoalImage) -> np.ndarray:
+    rgb = np.asarray(goal.rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.size == 0 or rgb.dtype != np.uint8:
+        raise DataError(f"goal photo has shape {rgb.shape} and dtype {rgb.dtype}", f"goal '{goal.name}'",
+                        "an (H, W, 3) uint8 RGB image")
+    if goal.depth is not None and np.asarray(goal.depth).shape != rgb.shape[:2]:
+        raise DataError(f"goal depth is {np.asarray(goal.depth).shape[::-1]} but the photo is {rgb.shape[1::-1]}",
+                        f"goal '{goal.name}' depth", "a depth image of the photo's size")
+    return rgb
+
+
+def as_render_gaussians(gaussians):
+    """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes)."""
+    import torch
+
+    g = gaussians if isinstance(gaussians.means, torch.Tensor) else gaussians.to_torch()
+    return type(g)(**{k: (None if v is None else v.detach().float()) for k, v in vars(g).items()})
+
+
+def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto", depth_mode: str = "surface",
+                min_alpha: float = 0.5):
+    """Render at ``T_world_cam``: (rgb (H, W, 3) uint8, depth (H, W) float32 metres with 0 where the map covers
+    less than ``min_alpha``, coverage mask (H, W) bool)."""
+    import torch
+
+    from iglnav_geo.render import rasterize
+
+    with torch.no_grad():
+        rgb, depth, alpha, _ = rasterize(g, camera, torch.as_tensor(np.asarray(T_world_cam), dtype=torch.float32),
+                                         backend=backend, depth_mode=depth_mode)
+    cover = alpha.numpy() >= min_alpha
+    d = np.where(cover, depth.numpy(), 0.0).astype(np.float32)
+    rgb8 = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
+    return rgb8, d, cover & (d > 0)
+
+
+def resize_goal(rgb: np.ndarray, depth: Optional[np.ndarray], camera: Camera, scale: float):
+    import cv2
+
+    if scale == 1.0:
+        return rgb, depth, camera
+    cam = camera.scaled(scale)
+    rgb = cv2.resize(rgb, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    if depth is not None:
+        depth = cv2.resize(np.asarray(depth, np.float32), (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+    return rgb, depth, cam
+
+
+def sample_depth(depth: np.ndarray, uv: np.ndarray, max_jump: float) -> np.ndarray:
+    """Depth at the nearest pixel of each ``uv`` (N, 2); 0 where invalid, outside, or where the 3x3 neighbourhood
+    spans more than ``max_jump`` metres (a depth edge: the match may sit on either surface)."""
+    h, w = depth.shape
+    iu = np.rint(uv[:, 0]).astype(int)
+    iv = np.rint(uv[:, 1]).astype(int)
+    ok = (iu >= 1) & (iu < w - 1) & (iv >= 1) & (iv < h - 1)
+    out = np.zeros(len(uv), np.float64)
+    if not ok.any():
+        return out
+    iu, iv = iu[ok], iv[ok]
+    win = np.stack([depth[iv + dv, iu + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1).astype(np.float64)
+    valid = (win > 0).all(1) & (win.max(1) - win.min(1) <= max_jump)
+    out[np.flatnonzero(ok)[valid]] = win[valid, 4]
+    return out
+
+
+def viewpoints_around(T: np.ndarray, n: int, offset: float, radius: float) -> list[np.ndarray]:
+    """``T`` and ``n - 1`` viewpoints sideways / up-down of it, each turned to look at the point ``radius`` ahead."""
+    out = [np.asarray(T, np.float64)]
+    dirs = [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.7, 0.7), (-0.7, -0.7)]
+    ang = math.atan2(offset, radius)
+    for k in range(n - 1):
+        dx, dy = dirs[k % len(dirs)]
+        # camera moves by (dx, dy) * offset in its own x / y, and turns back towards the point on its axis:
+        # a move along +x needs a rotation about -y, a move along +y one about +x
+        xi = np.array([dx * offset, dy * offset, 0.0, dy * ang, -dx * ang, 0.0])
+        out.append(out[0] @ se3.se3_exp(xi))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- GTSAM factor
+def point_pair_error(X: np.ndarray, V: np.ndarray, p: np.ndarray, q: np.ndarray, jacobians: bool = False):
+    """Residual ``p - X^-1 V q`` (3,), in the GOAL camera frame, of a goal point ``p`` (goal camera frame, from the
+    goal depth) and a rendered point ``q`` (the viewpoint's camera frame, from the rendered depth); poses
+    ``X = T_world_goal``, ``V = T_world_view`` (4x4). In the goal camera frame the noise is anisotropic and fixed:
+    tight across the goal pixel's ray (pixel precision), loose along it (depth noise). With ``jacobians``: also the
+    (3, 6) derivatives w.r.t. right perturbations ``X Exp(xi)``, ``V Exp(xi)`` in GTSAM's tangent order
+    (rotation, translation)."""
+    RX, RV = X[:3, :3], V[:3, :3]
+    w = RV @ q + V[:3, 3]
+    c = RX.T @ (w - X[:3, 3])
+    e = p - c
+    if not jacobians:
+        return e
+    HX = np.hstack([-se3.hat(c), np.eye(3)])
+    RXV = RX.T @ RV
+    HV = np.hstack([RXV @ se3.hat(q), -RXV])
+    return e, HX, HV
+
+
+def pair_covariance(p: np.ndarray, sigma_px: float, focal: float, sigma_depth: float) -> np.ndarray:
+    """(3, 3) covariance of a goal point ``p`` (camera frame): ``sigma_px`` pixels across its ray (at its depth and
+    ``focal``), ``sigma_depth`` metres along it."""
+    r = p / max(np.linalg.norm(p), 1e-9)
+    lat = (sigma_px * p[2] / focal) ** 2
+    return lat * (np.eye(3) - np.outer(r, r)) + sigma_depth ** 2 * np.outer(r, r)
+
+
+def point_pair_factor(key_x: int, key_v: int, p: np.ndarray, q: np.ndarray, noise):
+    """GTSAM factor between the goal pose ``key_x`` and a viewpoint pose ``key_v``: :func:`point_pair_error`."""
+    import gtsam
+
+    p = np.asarray(p, np.float64)
+    q = np.asarray(q, np.float64)
+
+    def error(this, values, H):
+        X = values.atPose3(this.keys()[0]).matrix()
+        V = values.atPose3(this.keys()[1]).matrix()
+        if H is None:
+            return point_pair_error(X, V, p, q)
+        e, HX, HV = point_pair_error(X, V, p, q, True)
+        H[0] = HX
+        H[1] = HV
+        return e
+
+    return gtsam.CustomFactor(noise, [key_x, key_v], error)
+
+
+def solve_pose_graph(T0: np.ndarray, views: list[np.ndarray], pairs: list[tuple[int, np.ndarray, np.ndarray]],
+                     covariances: list[np.ndarray], robust: str = "huber", k: float = 1.345,
+                     view_sigma: float = 1e-4):
+    """Goal pose from point pairs in one GTSAM graph: ``X`` (initial ``T0``) and the rendered viewpoints
+    ``views[k]`` (tight priors: a render's pose is exact), one robust :func:`point_pair_factor` per
+    ``(k, p_goal, q_view)`` in ``pairs`` with Gaussian noise ``covariances[i]`` (goal camera frame), solved by
+    Levenberg-Marquardt. Returns (T_world_goal (4, 4), whitened residual norms per pair)."""
+    import gtsam
+
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    X = gtsam.symbol("x", 0)
+    values.insert(X, gtsam.Pose3(np.asarray(T0, np.float64)))
+    prior = gtsam.noiseModel.Isotropic.Sigma(6, view_sigma)
+    for j, V in enumerate(views):
+        key = gtsam.symbol("v", j)
+        values.insert(key, gtsam.Pose3(np.asarray(V, np.float64)))
+        graph.add(gtsam.PriorFactorPose3(key, gtsam.Pose3(np.asarray(V, np.float64)), prior))
+    est = gtsam.noiseModel.mEstimator
+    whiten = []
+    for (j, p, q), C in zip(pairs, covariances):
+        m = est.Huber.Create(k) if robust == "huber" else est.Cauchy.Create(k)
+        noise = gtsam.noiseModel.Robust.Create(m, gtsam.noiseModel.Gaussian.Covariance(np.asarray(C, np.float64)))
+        graph.add(point_pair_factor(X, gtsam.symbol("v", j), p, q, noise))
+        whiten.append(np.linalg.cholesky(np.linalg.inv(C)).T)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(30)
+    params.setRelativeErrorTol(1e-7)
+    res = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    T = res.atPose3(X).matrix()
+    r = np.array([np.linalg.norm(Wh @ point_pair_error(T, res.atPose3(gtsam.symbol("v", j)).matrix(), p, q))
+                  for (j, p, q), Wh in zip(pairs, whiten)])
+    return T, r
+
+
+def kabsch(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rigid ``T`` (4, 4) minimising ``sum |T p_i - q_i|^2`` (p, q (N, 3), N >= 3)."""
+    mp, mq = p.mean(0), q.mean(0)
+    U, _, Vt = np.linalg.svd((p - mp).T @ (q - mq))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return se3.make_pose(R, mq - R @ mp)
+
+
+def ransac_rigid(p: np.ndarray, q: np.ndarray, thresh: float, iterations: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid RANSAC on 3D pairs: (T (4, 4), inlier mask (N,)); the best minimal model refitted on its inliers."""
+    n = len(p)
+    best = np.zeros(n, bool)
+    if n < 3:
+        return np.eye(4), best
+    for _ in range(iterations):
+        idx = rng.choice(n, 3, replace=False)
+        if np.linalg.matrix_rank(p[idx] - p[idx].mean(0), tol=1e-3) < 2:
+            continue
+        T = kabsch(p[idx], q[idx])
+        inl = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < thresh
+        if inl.sum() > best.sum():
+            best = inl
+    if best.sum() < 3:
+        return np.eye(4), best
+    for _ in range(2):  # refit on the inliers, re-select
+        T = kabsch(p[best], q[best])
+        inl = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < thresh
+        if inl.sum() < 3:
+            break
+        best = inl
+    return kabsch(p[best], q[best]), best
+
+
+def absolute_pose(uv: np.ndarray, X_world: np.ndarray, camera: Camera, max_error_px: float, refine_focal: bool,
+                  seed: int = 0):
+    """pycolmap LO-RANSAC + refinement of a camera pose from 2D-3D pairs. Returns (T_world_cam, camera, inlier
+    mask) or None when it fails. ``refine_focal``: a SIMPLE_PINHOLE camera whose focal is estimated and refined."""
+    import pycolmap
+
+    if len(uv) < 6:
+        return None
+    if refine_focal:
+        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=camera.width, height=camera.height,
+                              params=[0.5 * (camera.fx + camera.fy), camera.cx, camera.cy])
+    else:
+        cam = pycolmap.Camera(model="PINHOLE", width=camera.width, height=camera.height,
+                              params=[camera.fx, camera.fy, camera.cx, camera.cy])
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.estimate_focal_length = bool(refine_focal)
+    est.ransac.max_error = float(max_error_px)
+    est.ransac.random_seed = int(seed)
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.refine_focal_length = bool(refine_focal)
+    out = pycolmap.estimate_and_refine_absolute_pose(np.asarray(uv, np.float64), np.asarray(X_world, np.float64),
+                                                     cam, est, ref)
+    if out is None:
+        return None
+    T = se3.inverse(np.vstack([np.asarray(out["cam_from_world"].matrix(), np.float64).reshape(3, 4), [0, 0, 0, 1]]))
+    if refine_focal:
+        f, cx, cy = (float(v) for v in cam.params)
+        if not (f > 0 and math.isfinite(f)):
+            return None
+        camera = Camera(camera.width, camera.height, f, f, cx, cy)
+    return T, camera, np.asarray(out["inlier_mask"], bool)
+
+
+def reprojection_px(T: np.ndarray, camera: Camera, uv: np.ndarray, X_world: np.ndarray) -> np.ndarray:
+    pc = (X_world - T[:3, 3]) @ T[:3, :3]
+    pix, z = camera.project(pc)
+    err = np.linalg.norm(pix - uv, axis=1)
+    return np.where(z > 0, err, np.inf)
+
+
+# ---------------------------------------------------------------------------------------------- the localizer
+class FineLocalizer:
+    """``FineLocalizer(gaussians, config).localize(goal, T_init) -> FineResult`` (see the module docstring)."""
+
+    def __init__(self, gaussians, config: Optional[FineConfig] = None):
+        from iglnav_geo.localize.matching import make_matcher
+
+        self.config = (config or FineConfig()).validate()
+        self.g = as_render_gaussians(gaussians)
+        if len(self.g.means) == 0:
+            raise DataError("the map has no Gaussians", "FineLocalizer", "a map with Gaussians")
+        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **self.config.matcher_options)
+
+    # one render + match + lift per viewpoint
+    def _observe(self, g, cam, views, rgb, depth, first_id=0):
+        cfg = self.config
+        obs = []
+        for k, V in enumerate(views):
+            r_rgb, r_depth, r_mask = render_view(g, cam, V, cfg.backend, cfg.depth_mode, cfg.min_alpha)
+            m = self.matcher.match(rgb, r_rgb, None if depth is None else depth > 0, r_mask)
+            keep = m.inliers
+            zr = sample_depth(r_depth, m.uv_b[keep], cfg.max_depth_jump_m)
+            ok = zr > 0
+            zg = None
+            if depth is not None:
+                zg = sample_depth(depth, m.uv_a[keep], cfg.max_depth_jump_m)
+                ok &= zg > 0
+            uv_a, uv_b = m.uv_a[keep][ok], m.uv_b[keep][ok]
+            q_cam = cam.backproject(uv_b, zr[ok])
+            obs.append({"view": first_id + k, "T_view": V, "uv_goal": uv_a, "uv_render": uv_b, "q_cam": q_cam,
+                        "X_world": q_cam @ V[:3, :3].T + V[:3, 3], "z_goal": None if zg is None else zg[ok],
+                        "matches": len(m), "verified": m.n_inliers, "render": (r_rgb, r_mask) if k == 0 else None})
+        return obs
+
+    def localize(self, goal: GoalImage, T_init: np.ndarray) -> FineResult:
+        cfg = self.config
+        t_start = time.perf_counter()
+        rgb = check_goal(goal)
+        T = se3.validate_pose(np.asarray(T_init, np.float64), "T_init")
+        cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
+        depth = None if goal.depth is None else np.asarray(goal.depth, np.float32)
+        rgb_s, depth_s, cam = resize_goal(rgb, depth, cam_full, cfg.render_scale)
+        rng = np.random.default_rng(cfg.seed)
+        g = self.g
+        if cfg.cull_margin is not None:
+            from iglnav_geo.render.refine import _cull
+
+            g = _cull(g, cam, T, float(cfg.cull_margin))
+        iterations: list[dict] = []
+        info: dict = {"config": cfg.to_dict(), "camera_known": known, "goal_depth": depth is not None}
+        refine_focal = not known
+        status, reason, last = "not_localized", "", None
+        pool: list[dict] = []
+        for it in range(cfg.max_iterations):
+            t0 = time.perf_counter()
+            # unknown focal: 2D-3D (pycolmap) until the focal settles, then 3D pairs if the goal has depth
+            use_depth = depth_s is not None and not refine_focal
+            views = viewpoints_around(T, cfg.n_viewpoints, cfg.viewpoint_offset_m, cfg.orbit_radius_m)
+            obs = self._observe(g, cam, views, rgb_s, depth_s, len(pool))
+            pool.extend(obs)   # every render so far is an exact view of the map: all of them form one graph
+            if it == 0:
+                info["first_matches"] = {"uv_goal": np.concatenate([o["uv_goal"] for o in obs]),
+                                         "X_world": np.concatenate([o["X_world"] for o in obs]),
+                                         "camera": cam.to_dict()}
+                if cfg.baseline:
+                    info["baseline"] = self._baseline(info["first_matches"], cam, not known)
+            rec = {"iteration": it, "mode": "3d-3d" if use_depth else "2d-3d", "matches": sum(o["matches"] for o in obs),
+                   "verified": sum(o["verified"] for o in obs), "lifted": sum(len(o["uv_goal"]) for o in obs)}
+            step = self._step_3d(T, cam, pool, rng, it) if use_depth else self._step_2d(T, cam, pool, refine_focal)
+            rec.update(step["record"])
+            rec["seconds"] = time.perf_counter() - t0
+            iterations.append(rec)
+            last = (obs, step, len(pool) - len(obs))
+            if step["T"] is None:
+                reason = step["reason"]
+                break
+            dt, dr = se3.pose_error(step["T"], T)
+            rec["step_m"], rec["step_deg"] = dt, math.degrees(dr)
+            T = step["T"]
+            if not use_depth and refine_focal:
+                cam = step["camera"]
+                rec["focal_px"] = cam.fx
+                if dt < cfg.converge_m * 5 and math.degrees(dr) < cfg.converge_deg * 5:
+                    refine_focal = False          # focal settled: keep it fixed from now on
+                    if depth_s is not None:
+                        continue                   # switch to 3D pairs: not converged yet in that mode
+            if dt < cfg.converge_m and math.degrees(dr) < cfg.converge_deg and not refine_focal:
+                status = "localized"
+                break
+        else:
+            d = iterations[-1]
+            reason = (f"did not converge in {cfg.max_iterations} iterations (last step "
+                      f"{100 * d.get('step_m', float('nan')):.1f} cm, {d.get('step_deg', float('nan')):.2f} deg)")
+        if status == "localized":
+            status, reason = self._accept(iterations[-1])
+        if status == "localized" and cfg.polish:
+            T = self._polish(g, cam, T, rgb_s, depth_s, iterations, info)
+        cam_out = cam if cfg.render_scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
+        conf = self._confidence(iterations[-1]) if status == "localized" else 0.0
+        info["camera"] = cam_out.to_dict()
+        if last is not None and last[0][0]["render"] is not None:
+            o = last[0][0]
+            masks = last[1].get("inlier_masks")
+            info["last_render"] = {"rgb": o["render"][0], "uv_goal": o["uv_goal"], "uv_render": o["uv_render"],
+                                   "inliers": None if masks is None else masks[last[2]], "scale": cfg.render_scale}
+        return FineResult(status, T, conf, reason, iterations, time.perf_counter() - t_start, info)
+
+    # ------------------------------------------------------------------ steps
+    def _step_3d(self, T, cam, obs, rng, it):
+        cfg = self.config
+        p = [cam.backproject(o["uv_goal"], o["z_goal"]) for o in obs]
+        P = np.concatenate(p)
+        Q = np.concatenate([o["X_world"] for o in obs])
+        n = len(P)
+        rec = {"pairs": n}
+        if n < cfg.min_inliers:
+            return {"T": None, "record": rec, "reason": f"too few matches: {n} verified 3D pairs at iteration {it} "
+                                                        f"(need {cfg.min_inliers})"}
+        T_r, inl = ransac_rigid(P, Q, cfg.ransac_m, cfg.ransac_iterations, rng)
+        rec["ransac_inliers"] = int(inl.sum())
+        if inl.sum() < cfg.min_inliers:
+            return {"T": None, "record": rec, "reason": f"too few consistent matches: {int(inl.sum())} of {n} 3D "
+                                                        f"pairs agree on one pose (need {cfg.min_inliers})"}
+        # start from the RANSAC pose only where the current estimate is worse on the inliers
+        e_cur = np.median(np.linalg.norm(P[inl] @ T[:3, :3].T + T[:3, 3] - Q[inl], axis=1))
+        e_r = np.median(np.linalg.norm(P[inl] @ T_r[:3, :3].T + T_r[:3, 3] - Q[inl], axis=1))
+        T0 = T_r if e_r < e_cur else T
+        views = {o["view"]: o["T_view"] for o in obs}
+        ids = sorted(views)
+        slot = {v: i for i, v in enumerate(ids)}
+        pairs, covs, masks, off = [], [], [], 0
+        focal = 0.5 * (cam.fx + cam.fy)
+        for o, pp in zip(obs, p):
+            m = inl[off:off + len(pp)]
+            masks.append(m)
+            off += len(pp)
+            for a, b in zip(pp[m], o["q_cam"][m]):
+                pairs.append((slot[o["view"]], a, b))
+                covs.append(pair_covariance(a, cfg.sigma_px, focal, cfg.sigma_depth_m))
+        T_new, r = solve_pose_graph(T0, [views[v] for v in ids], pairs, covs, cfg.robust, cfg.robust_k)
+        Pi, Qi = P[inl], Q[inl]
+        res_m = np.linalg.norm(Pi @ T_new[:3, :3].T + T_new[:3, 3] - Qi, axis=1)
+        rec.update({"factors": len(pairs), "views": len(ids), "median_residual_m": float(np.median(res_m)),
+                    "factor_inliers": int((r < 3.0).sum())})
+        return {"T": T_new, "record": rec, "inlier_masks": masks}
+
+    def _step_2d(self, T, cam, obs, refine_focal):
+        cfg = self.config
+        uv = np.concatenate([o["uv_goal"] for o in obs])
+        X = np.concatenate([o["X_world"] for o in obs])
+        rec = {"pairs": len(uv)}
+        if len(uv) < cfg.min_inliers:
+            return {"T": None, "record": rec, "reason": f"too few matches: {len(uv)} verified 2D-3D pairs "
+                                                        f"(need {cfg.min_inliers})"}
+        out = absolute_pose(uv, X, cam, cfg.pnp_px, refine_focal, cfg.seed)
+        if out is None or out[2].sum() < cfg.min_inliers:
+            k = 0 if out is None else int(out[2].sum())
+            return {"T": None, "record": rec, "reason": f"absolute pose failed: {k} of {len(uv)} 2D-3D pairs agree "
+                                                        f"(need {cfg.min_inliers})"}
+        T_new, cam_new, inl = out
+        err = reprojection_px(T_new, cam_new, uv[inl], X[inl])
+        rec.update({"pnp_inliers": int(inl.sum()), "median_reprojection_px": float(np.median(err))})
+        masks, off = [], 0
+        for o in obs:
+            masks.append(inl[off:off + len(o["uv_goal"])])
+            off += len(o["uv_goal"])
+        return {"T": T_new, "camera": cam_new, "record": rec, "inlier_masks": masks}
+
+    def _accept(self, rec) -> tuple[str, str]:
+        cfg = self.config
+        if rec["mode"] == "3d-3d":
+            if rec["median_residual_m"] > cfg.max_residual_m:
+                return "not_localized", (f"median point-pair residual {100 * rec['median_residual_m']:.1f} cm "
+                                         f"above {100 * cfg.max_residual_m:.1f} cm")
+        elif rec["median_reprojection_px"] > cfg.max_reprojection_px:
+            return "not_localized", (f"median reprojection error {rec['median_reprojection_px']:.1f} px above "
+                                     f"{cfg.max_reprojection_px:.1f} px")
+        return "localized", ""
+
+    def _confidence(self, rec) -> float:
+        """In (0, 1): grows with the inlier count (half at 2 x min_inliers), falls with the residual."""
+        cfg = self.config
+        n = rec.get("ransac_inliers", rec.get("pnp_inliers", 0))
+        c = n / (n + 2.0 * cfg.min_inliers)
+        if rec["mode"] == "3d-3d":
+            c *= math.exp(-(rec["median_residual_m"] / cfg.max_residual_m) ** 2)
+        else:
+            c *= math.exp(-(rec["median_reprojection_px"] / cfg.max_reprojection_px) ** 2)
+        return float(c)
+
+    def _baseline(self, first, cam, refine_focal):
+        """pycolmap absolute pose on the first iteration's 2D-3D matches, no re-rendering."""
+        t0 = time.perf_counter()
+        out = absolute_pose(first["uv_goal"], first["X_world"], cam, self.config.pnp_px, refine_focal,
+                            self.config.seed)
+        ok = out is not None and out[2].sum() >= self.config.min_inliers
+        return {"status": "localized" if ok else "not_localized",
+                "T_world_cam": None if out is None else out[0].tolist(),
+                "inliers": 0 if out is None else int(out[2].sum()), "pairs": int(len(first["uv_goal"])),
+                "seconds": time.perf_counter() - t0}
+
+    def _polish(self, g, cam, T, rgb, depth, iterations, info):
+        """Photometric + depth descent from ``T``; kept only when it lowers the truncated mean point-pair residual
+        (reprojection error without goal depth) of fresh matches rendered at the polished pose."""
+        from iglnav_geo.render import pose_refine_photometric
+
+        T_p, _ = pose_refine_photometric(g, cam, T, rgb, depth)
+        views = viewpoints_around(T_p, self.config.n_viewpoints, self.config.viewpoint_offset_m,
+                                  self.config.orbit_radius_m)
+        obs = self._observe(g, cam, views, rgb, depth)
+        if depth is not None:
+            P = np.concatenate([cam.backproject(o["uv_goal"], o["z_goal"]) for o in obs])
+            Q = np.concatenate([o["X_world"] for o in obs])
+
+            def err(Tc):
+                r = np.linalg.norm(P @ Tc[:3, :3].T + Tc[:3, 3] - Q, axis=1)
+                return float(np.mean(np.minimum(r, self.config.ransac_m)))   # truncated: outliers count the cap
+        else:
+            uv = np.concatenate([o["uv_goal"] for o in obs])
+            X = np.concatenate([o["X_world"] for o in obs])
+
+            def err(Tc):
+                return float(np.mean(np.minimum(reprojection_px(Tc, cam, uv, X), self.config.pnp_px)))
+        if not len(obs) or sum(len(o["uv_goal"]) for o in obs) < self.config.min_inliers:
+            info["polish"] = {"kept": False, "reason": "too few matches at the polished pose"}
+            return T
+        before, after = err(T), err(T_p)
+        kept = after < before
+        info["polish"] = {"kept": bool(kept), "error_before": before, "error_after": after,
+                          "moved_m": se3.pose_error(T_p, T)[0]}
+        return T_p if kept else T

@@ -1,0 +1,209 @@
+"""Feature matching between a goal photo and a rendered view, behind a small interface.
+
+``Matcher.match(img_a, img_b, mask_a=None, mask_b=None) -> Matches``: putative matches (mutual nearest neighbours
+that pass Lowe's ratio test) and an inlier mask from a two-view geometric check (fundamental matrix, MAGSAC++).
+``OrbMatcher`` and ``SiftMatcher`` are OpenCV; a learned matcher (LoFTR, LightGlue) plugs in by subclassing
+``Matcher`` and implementing ``_putative`` (or ``match`` itself) where its weights exist.
+
+Images: (H, W, 3) uint8 RGB or float in [0, 1], or (H, W) grey. Masks: (H, W) bool/uint8, nonzero = usable
+(e.g. where the map covers the render); keypoints are only detected there. Pixel coordinates are OpenCV's (pixel
+centres at integers).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError, DataError
+
+
+@dataclass
+class Matches:
+    """``uv_a`` (N, 2), ``uv_b`` (N, 2) float64 pixel coordinates of N putative matches; ``inliers`` (N,) bool:
+    those consistent with one two-view geometry; ``distance`` (N,) descriptor distances; ``info``: keypoint counts
+    and timings."""
+
+    uv_a: np.ndarray
+    uv_b: np.ndarray
+    inliers: np.ndarray
+    distance: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.uv_a.shape[0])
+
+    @property
+    def n_inliers(self) -> int:
+        return int(np.count_nonzero(self.inliers))
+
+    def subset(self, keep) -> "Matches":
+        return Matches(self.uv_a[keep], self.uv_b[keep], self.inliers[keep], self.distance[keep], dict(self.info))
+
+    @classmethod
+    def empty(cls, info: Optional[dict] = None) -> "Matches":
+        z = np.zeros((0, 2))
+        return cls(z, z.copy(), np.zeros(0, bool), np.zeros(0), dict(info or {}))
+
+
+def to_grey(img, what: str = "image") -> np.ndarray:
+    """(H, W, 3) RGB uint8 / float [0, 1], or (H, W) -> (H, W) uint8 grey."""
+    import cv2
+
+    a = np.asarray(img)
+    if a.ndim not in (2, 3) or a.size == 0 or (a.ndim == 3 and a.shape[2] not in (1, 3)):
+        raise DataError(f"{what} has shape {a.shape}", what, "an (H, W, 3) RGB or (H, W) grey image")
+    if a.dtype != np.uint8:
+        a = (np.clip(np.nan_to_num(a.astype(np.float32)), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    if a.ndim == 3:
+        a = a[..., 0] if a.shape[2] == 1 else cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY)
+    return np.ascontiguousarray(a)
+
+
+def _mask_u8(mask, shape, what: str) -> Optional[np.ndarray]:
+    if mask is None:
+        return None
+    m = np.asarray(mask)
+    if m.shape != shape:
+        raise DataError(f"{what} is {m.shape[1::-1]}", what, f"the image's size {shape[::-1]}")
+    return np.ascontiguousarray((m != 0).astype(np.uint8) * 255)
+
+
+class Matcher:
+    """Interface: ``match(img_a, img_b, mask_a=None, mask_b=None) -> Matches``.
+
+    Subclasses implement ``_putative(grey_a, grey_b, mask_a, mask_b) -> (uv_a, uv_b, distance, info)``; the
+    geometric check (``verify``) is shared. ``ransac_px``: the fundamental matrix's inlier threshold (pixels, at the
+    images' resolution); fewer than ``min_verify`` putative matches are all outliers (too few to verify).
+    """
+
+    name = "base"
+
+    def __init__(self, ratio: float = 0.8, ransac_px: float = 2.0, min_verify: int = 12, seed: int = 0):
+        if not 0.0 < ratio <= 1.0:
+            raise ConfigError(f"ratio {ratio}", "Matcher.ratio", "0 < ratio <= 1")
+        if not ransac_px > 0:
+            raise ConfigError(f"ransac_px {ransac_px}", "Matcher.ransac_px", "> 0 pixels")
+        self.ratio = float(ratio)
+        self.ransac_px = float(ransac_px)
+        self.min_verify = int(min_verify)
+        self.seed = int(seed)
+
+    def match(self, img_a, img_b, mask_a=None, mask_b=None) -> Matches:
+        import time
+
+        import cv2
+
+        t0 = time.perf_counter()
+        ga, gb = to_grey(img_a, "image a"), to_grey(img_b, "image b")
+        ma, mb = _mask_u8(mask_a, ga.shape, "mask a"), _mask_u8(mask_b, gb.shape, "mask b")
+        cv2.setRNGSeed(self.seed)
+        uv_a, uv_b, dist, info = self._putative(ga, gb, ma, mb)
+        info = {"matcher": self.name, **info, "putative": int(len(uv_a))}
+        m = Matches(uv_a, uv_b, np.zeros(len(uv_a), bool), dist, info)
+        m.inliers = self.verify(uv_a, uv_b)
+        m.info["inliers"] = m.n_inliers
+        m.info["seconds"] = time.perf_counter() - t0
+        return m
+
+    def verify(self, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
+        """Inlier mask of the matches under one fundamental matrix (MAGSAC++, ``ransac_px``)."""
+        import cv2
+
+        n = len(uv_a)
+        if n < max(self.min_verify, 8):
+            return np.zeros(n, bool)
+        cv2.setRNGSeed(self.seed)
+        F, mask = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.USAC_MAGSAC,
+                                         self.ransac_px, 0.999, 5000)
+        if F is None or mask is None:
+            return np.zeros(n, bool)
+        return mask.reshape(-1).astype(bool)
+
+    def _putative(self, ga, gb, ma, mb):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def _ratio_mutual(self, da, db, ka, kb, norm):
+        """Lowe's ratio test a->b plus a mutual nearest-neighbour check -> (uv_a, uv_b, distance)."""
+        import cv2
+
+        if da is None or db is None or len(da) < 2 or len(db) < 2:
+            z = np.zeros((0, 2))
+            return z, z.copy(), np.zeros(0)
+        bf = cv2.BFMatcher(norm)
+        fwd = bf.knnMatch(da, db, k=2)
+        bwd = bf.match(db, da)
+        back = {m.queryIdx: m.trainIdx for m in bwd}
+        ia, ib, dd = [], [], []
+        for pair in fwd:
+            if len(pair) < 2:
+                continue
+            m, n2 = pair
+            if m.distance < self.ratio * n2.distance and back.get(m.trainIdx) == m.queryIdx:
+                ia.append(m.queryIdx)
+                ib.append(m.trainIdx)
+                dd.append(m.distance)
+        pa = np.array([ka[i].pt for i in ia], np.float64).reshape(-1, 2)
+        pb = np.array([kb[i].pt for i in ib], np.float64).reshape(-1, 2)
+        return pa, pb, np.asarray(dd, np.float64)
+
+
+class OrbMatcher(Matcher):
+    """ORB (oriented FAST + rotated BRIEF), Hamming distance."""
+
+    name = "orb"
+
+    def __init__(self, n_features: int = 3000, fast_threshold: int = 10, **kw):
+        super().__init__(**kw)
+        self.n_features = int(n_features)
+        self.fast_threshold = int(fast_threshold)
+
+    def _putative(self, ga, gb, ma, mb):
+        import cv2
+
+        orb = cv2.ORB_create(nfeatures=self.n_features, fastThreshold=self.fast_threshold, edgeThreshold=15,
+                             patchSize=15)
+        ka, da = orb.detectAndCompute(ga, ma)
+        kb, db = orb.detectAndCompute(gb, mb)
+        pa, pb, d = self._ratio_mutual(da, db, ka, kb, cv2.NORM_HAMMING)
+        return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb)}
+
+
+class SiftMatcher(Matcher):
+    """SIFT (difference of Gaussians), RootSIFT descriptors (Hellinger kernel), L2 distance."""
+
+    name = "sift"
+
+    def __init__(self, n_features: int = 3000, contrast_threshold: float = 0.02, **kw):
+        super().__init__(**kw)
+        self.n_features = int(n_features)
+        self.contrast_threshold = float(contrast_threshold)
+
+    def _putative(self, ga, gb, ma, mb):
+        import cv2
+
+        sift = cv2.SIFT_create(nfeatures=self.n_features, contrastThreshold=self.contrast_threshold)
+        ka, da = sift.detectAndCompute(ga, ma)
+        kb, db = sift.detectAndCompute(gb, mb)
+        pa, pb, d = self._ratio_mutual(_root_sift(da), _root_sift(db), ka, kb, cv2.NORM_L2)
+        return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb)}
+
+
+def _root_sift(d):
+    if d is None or len(d) == 0:
+        return d
+    d = d / np.maximum(np.abs(d).sum(1, keepdims=True), 1e-12)
+    return np.sqrt(d).astype(np.float32)
+
+
+MATCHERS = {"orb": OrbMatcher, "sift": SiftMatcher}
+
+
+def make_matcher(name: str, **kw) -> Matcher:
+    """A matcher by name (``orb`` | ``sift``)."""
+    try:
+        cls = MATCHERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown matcher '{name}'", "matcher", f"one of {', '.join(MATCHERS)}") from None
+    return cls(**kw)
