@@ -32,13 +32,22 @@ from iglnav_geo.localize.types import GoalImage
 
 StageFn = Callable[["MapContext", GoalImage, np.ndarray, dict], dict]
 STAGES: dict[str, StageFn] = {}
+REPORTS: dict[str, Callable[[list], dict]] = {}   # stage -> rows -> the result's top-level entries (summary, ...)
 SUMMARY_KEYS = ("goals", "recall_1m", "recall_1m_30deg", "top5_recall_1m", "median_position_error_m",
                 "median_direction_error_deg", "seconds_per_goal")
 
 
-def register_stage(name: str, fn: StageFn) -> None:
-    """Add (or replace) a stage: ``fn(ctx, goal, T_true, options) -> {"T_world_cam": 4x4, ...}``."""
+def register_stage(name: str, fn: StageFn, report: Optional[Callable[[list], dict]] = None) -> None:
+    """Add (or replace) a stage: ``fn(ctx, goal, T_true, options) -> {"T_world_cam": 4x4, ...}``; ``report(rows)``
+    (optional) gives the result's top-level entries instead of ``{"summary": summarize(rows)}``."""
     STAGES[name] = fn
+    if report is not None:
+        REPORTS[name] = report
+
+
+def report_rows(stage: str, rows: list) -> dict:
+    fn = REPORTS.get(stage)
+    return fn(rows) if fn is not None else {"summary": summarize(rows)}
 
 
 def get_stage(name: str) -> StageFn:
@@ -68,6 +77,9 @@ class EvalConfig:
     explore_step_m: float = 0.5      # episodes: exploration sample spacing along the oracle path
     explore_yaws: int = 8            # episodes: look-around yaws at each sample
     torch_threads: int = 2
+    dataset: dict = field(default_factory=dict)      # open_dataset options (e.g. registration, ground_truth)
+    goal_source: str = "frame"       # "frame": the reader's frame; "colour": the dataset's goal_image (its own
+    #                                  colour camera and pose) where the reader has one
 
 
 @dataclass
@@ -281,7 +293,7 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
     from iglnav_geo.data import open_dataset
 
     _setup(cfg)
-    ds = open_dataset(data)
+    ds = open_dataset(data, **cfg.dataset)
     if not ds.has_poses:
         raise DataError("the dataset has no poses", str(data), "recorded data with ground-truth poses")
     map_idx, per_goal = split_frames(len(ds), cfg.map_frames, cfg.goal_frames, cfg.exclude_window)
@@ -302,10 +314,16 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
 
     goals = []
     for i, idx in per_goal.items():
-        goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
+        if cfg.goal_source == "colour" and hasattr(ds, "goal_image"):
+            goal, T = ds.goal_image(i, name=f"frame-{i:06d}", depth=cfg.goal_depth)
+            if not cfg.goal_intrinsics:
+                goal.camera = None
+            T = np.asarray(T, np.float64)
+        else:
+            goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
         goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx)}))
     rows = run_goals(goals, cfg, progress)
-    return {"summary": summarize(rows), "goals": rows,
+    return {**report_rows(cfg.stage, rows), "goals": rows,
             "map": {"frames": len(map_idx), "per_goal": "map frames outside each goal's exclude window",
                     "predict_seconds": t_pred, "build_seconds_median": float(np.median([m["seconds"] for m in
                                                                                       map_stats])),
@@ -402,5 +420,6 @@ def run_episodes(episodes_file: Union[str, Path], cfg: EvalConfig, progress=None
                            "hfov_deg": math.degrees(gc.camera.hfov), "mapped_fraction": frac}))
         rows += run_goals(goals, cfg, progress)
     half = [r for r in rows if r["mapped_fraction"] >= 0.5]
-    return {"summary": summarize(rows), "summary_half_mapped": summarize(half), "goals": rows, "maps": maps,
+    rep = report_rows(cfg.stage, rows)
+    return {**rep, "summary_half_mapped": report_rows(cfg.stage, half)["summary"], "goals": rows, "maps": maps,
             "config": {"episodes": str(episodes_file), **asdict(cfg)}}

@@ -59,12 +59,27 @@ def eval_localization_cmd(
     no_goal_intrinsics: bool = typer.Option(False, "--no-goal-intrinsics",
                                             help="goals without intrinsics (HFOV hypotheses)"),
     threads: int = typer.Option(2, "--threads", help="torch threads"),
+    init: Optional[str] = typer.Option(None, "--init", help="fine stage start: perturb:<m>m,<deg>deg, a seeded "
+                                                            "perturbation of the true pose (default for --stage "
+                                                            "fine: perturb:0.5m,20deg)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the --init perturbations"),
+    matcher: str = typer.Option("orb", "--matcher", help="fine stage matcher: orb | sift"),
+    map_voxel: Optional[float] = typer.Option(None, "--map-voxel", help="map voxel in metres (default: the map's; "
+                                                                        "fine / full: 0.01)"),
+    map_stride: Optional[int] = typer.Option(None, "--map-stride", help="map pixel stride (default: the map's; "
+                                                                        "fine / full: 2)"),
+    goal_source: str = typer.Option("frame", "--goal-source", help="frame (the reader's frame) or colour (the "
+                                                                   "colour photo with its own camera and pose, "
+                                                                   "where the reader has one)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Localize goal photos in a map built from the other frames and compare with their true poses.
 
     Example: iglnav eval-localization ../shared/data/7scenes-redkitchen --map-frames 0:300:3
     --goal-frames 5:300:20 --exclude-window 10 --stage coarse --out r.json
+
+    Fine: iglnav eval-localization ../shared/data/7scenes-redkitchen --stage fine --init perturb:0.5m,20deg
+    [--no-goal-depth] --out R.json (R.json: summary, baseline = pycolmap on the first matches, goals)
     """
     from iglnav_geo.cli.common import echo, print_json, progress
     from iglnav_geo.errors import ConfigError
@@ -76,15 +91,50 @@ def eval_localization_cmd(
     if not out.endswith(".json"):
         raise ConfigError(f"output '{out}'", "--out", "a .json file name")
     get_stage(stage)
+    fine = stage in ("fine", "full")
+    options: dict = {}
+    map_opts: dict = {}
+    if fine:
+        from iglnav_geo.localize.fine import FineConfig
+        from iglnav_geo.pipelines.eval_fine import parse_init
+
+        if stage == "fine":
+            init = init or "perturb:0.5m,20deg"
+        parse_init(init)
+        options = {"init": init, "seed": seed, "fine": {"matcher": matcher}}
+        FineConfig(matcher=matcher).validate()
+        map_voxel = 0.01 if map_voxel is None else map_voxel
+        map_stride = 2 if map_stride is None else map_stride
+    elif init is not None:
+        raise ConfigError("--init applies to the fine stage", "--init", "--stage fine (or leave --init out)")
+    if map_voxel is not None:
+        map_opts["voxel_size"] = map_voxel
+    if map_stride is not None:
+        map_opts["stride"] = map_stride
+    if goal_source not in ("frame", "colour"):
+        raise ConfigError(f"goal source '{goal_source}'", "--goal-source", "frame or colour")
     cfg = EvalConfig(map_frames=map_frames, goal_frames=goal_frames, exclude_window=exclude_window, stage=stage,
                      goal_depth=not no_goal_depth, goal_intrinsics=not no_goal_intrinsics,
                      coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
-                     coarse_weights=_weights(weights), torch_threads=threads)
+                     coarse_weights=_weights(weights), torch_threads=threads, options=options, map=map_opts,
+                     goal_source=goal_source)
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
     atomic_write_json(out, res)
     s = res["summary"]
     if json_out:
-        print_json(s)
+        print_json({k: res[k] for k in ("summary", "baseline") if k in res})
+    elif fine:
+        b = res["baseline"]
+
+        def fmt(d):
+            mt, mr = d["median_translation_cm"], d["median_rotation_deg"]
+            return (f"median {'-' if mt is None else f'{mt:.2f}'} cm / {'-' if mr is None else f'{mr:.2f}'} deg, "
+                    f"within 5 cm 5 deg {100 * d['recall_5cm_5deg']:.0f}%, within 2 cm 2 deg "
+                    f"{100 * d['recall_2cm_2deg']:.0f}%, {d['seconds_per_goal']:.2f} s per goal")
+
+        echo(f"{s['goals']} goals ({stage}, {'no ' if no_goal_depth else ''}goal depth): {fmt(s)}")
+        echo(f"baseline (pycolmap on the first matches): {fmt(b)}")
+        echo(f"wrote {out}")
     else:
         echo(f"{s['goals']} goals ({stage}): top-1 within 1 m {100 * s['recall_1m']:.0f}%, within 1 m and 30 deg "
              f"{100 * s['recall_1m_30deg']:.0f}%, top-5 within 1 m {100 * s['top5_recall_1m']:.0f}%; median error "

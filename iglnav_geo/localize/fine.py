@@ -48,6 +48,8 @@ class FineConfig:
     sigma_depth_m: float = 0.02       # ... and along it (metres: goal depth noise + rendered depth error)
     ransac_m: float = 0.05            # rigid RANSAC inlier distance on the 3D pairs (metres)
     ransac_iterations: int = 300
+    max_factors: int = 400            # at most this many point pairs in the graph (a seeded random subset of the
+    #                                   RANSAC inliers; GTSAM's Python factors cost ~50 us each per evaluation)
     pnp_px: float = 4.0               # pycolmap absolute pose inlier threshold (pixels, at the matched scale)
     min_inliers: int = 15             # fewer verified pairs: not localized
     converge_m: float = 0.002         # the loop stops when the pose moves less than this ...
@@ -468,11 +470,16 @@ class FineLocalizer:
         slot = {v: i for i, v in enumerate(ids)}
         pairs, covs, masks, off = [], [], [], 0
         focal = 0.5 * (cam.fx + cam.fy)
+        use = inl.copy()
+        if inl.sum() > cfg.max_factors:
+            use[:] = False
+            use[rng.choice(np.flatnonzero(inl), cfg.max_factors, replace=False)] = True
         for o, pp in zip(obs, p):
             m = inl[off:off + len(pp)]
+            u = use[off:off + len(pp)]
             masks.append(m)
             off += len(pp)
-            for a, b in zip(pp[m], o["q_cam"][m]):
+            for a, b in zip(pp[u], o["q_cam"][u]):
                 pairs.append((slot[o["view"]], a, b))
                 covs.append(pair_covariance(a, cfg.sigma_px, focal, cfg.sigma_depth_m))
         T_new, r = solve_pose_graph(T0, [views[v] for v in ids], pairs, covs, cfg.robust, cfg.robust_k)

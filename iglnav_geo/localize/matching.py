@@ -115,8 +115,11 @@ class Matcher:
         if n < max(self.min_verify, 8):
             return np.zeros(n, bool)
         cv2.setRNGSeed(self.seed)
-        F, mask = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.USAC_MAGSAC,
-                                         self.ransac_px, 0.999, 5000)
+        try:
+            F, mask = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.USAC_MAGSAC,
+                                             self.ransac_px, 0.999, 5000)
+        except cv2.error:  # USAC asserts when no model survives (e.g. all matches on one line): none verified
+            return np.zeros(n, bool)
         if F is None or mask is None:
             return np.zeros(n, bool)
         return mask.reshape(-1).astype(bool)

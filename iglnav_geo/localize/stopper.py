@@ -1,0 +1,107 @@
+"""The rendering-based stopper: is the goal in view from the agent's current pose?
+
+Render colour from the map at the agent's pose with the GOAL camera's intrinsics (what the goal camera would see
+standing where the agent stands), match it with the goal photo, and count the matches a fundamental matrix
+verifies (MAGSAC++). The goal is "in view" when that count exceeds ``tau``. ``tau`` is calibrated on simulator
+episodes (see the README for its precision and recall).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError
+from iglnav_geo.localize.types import GoalImage
+
+
+@dataclass
+class StopperConfig:
+    tau: int = 25                  # fire when the verified inliers exceed this (calibrated; see the README)
+    matcher: str = "orb"
+    matcher_options: dict = field(default_factory=dict)
+    render_scale: float = 0.5      # render and match at this fraction of the goal photo's resolution
+    min_alpha: float = 0.5
+    min_coverage: float = 0.05     # the render covers less of the image than this: nothing to match, silent
+    default_hfov_deg: float = 60.0
+    backend: str = "auto"
+    seed: int = 0
+
+    def validate(self) -> "StopperConfig":
+        if self.tau < 0:
+            raise ConfigError(f"tau {self.tau}", "StopperConfig.tau", ">= 0 inliers")
+        if not 0 < self.render_scale <= 1:
+            raise ConfigError(f"render scale {self.render_scale}", "StopperConfig.render_scale", "in (0, 1]")
+        return self
+
+
+@dataclass
+class StopDecision:
+    fire: bool
+    inliers: int
+    matches: int
+    info: dict = field(default_factory=dict)
+
+
+class Stopper:
+    """``Stopper(gaussians, config).check(goal, T_world_cam) -> StopDecision``."""
+
+    def __init__(self, gaussians, config: Optional[StopperConfig] = None):
+        from iglnav_geo.localize.fine import as_render_gaussians
+        from iglnav_geo.localize.matching import make_matcher
+
+        self.config = (config or StopperConfig()).validate()
+        self.g = as_render_gaussians(gaussians)
+        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **self.config.matcher_options)
+
+    def check(self, goal: GoalImage, T_world_cam: np.ndarray) -> StopDecision:
+        from iglnav_geo.geometry import se3
+        from iglnav_geo.localize.fine import check_goal, goal_camera, render_view, resize_goal
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        rgb = check_goal(goal)
+        T = se3.validate_pose(np.asarray(T_world_cam, np.float64), "T_world_cam")
+        cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
+        rgb_s, _, cam = resize_goal(rgb, None, cam_full, cfg.render_scale)
+        info = {"camera_known": known, "tau": cfg.tau}
+        if len(self.g.means) == 0:
+            return StopDecision(False, 0, 0, {**info, "reason": "empty map", "seconds": time.perf_counter() - t0})
+        r_rgb, _, r_mask = render_view(self.g, cam, T, cfg.backend, "surface", cfg.min_alpha)
+        cover = float(r_mask.mean())
+        info["coverage"] = cover
+        if cover < cfg.min_coverage:
+            return StopDecision(False, 0, 0, {**info, "reason": "the map covers too little of the view",
+                                              "seconds": time.perf_counter() - t0})
+        m = self.matcher.match(rgb_s, r_rgb, None, r_mask)
+        info.update({"match": m.info, "seconds": time.perf_counter() - t0})
+        return StopDecision(m.n_inliers > cfg.tau, m.n_inliers, len(m), info)
+
+    def to_dict(self) -> dict:
+        return asdict(self.config)
+
+
+def goal_in_view(T_goal: np.ndarray, T_agent: np.ndarray, goal_depth: np.ndarray, goal_cam, agent_cam,
+                 max_distance_m: float = 2.0, min_overlap: float = 0.3, step: int = 8) -> tuple[bool, float, float]:
+    """Ground truth for the stopper: (in view, distance m, overlap) where "in view" means the goal position is
+    within ``max_distance_m`` of the agent's and at least ``min_overlap`` of the goal view's valid depth pixels
+    (every ``step``-th) project into the agent's image in front of it (the agent camera, at the agent pose)."""
+    d = float(np.linalg.norm(np.asarray(T_goal)[:3, 3] - np.asarray(T_agent)[:3, 3]))
+    D = np.asarray(goal_depth)[::step, ::step]
+    v, u = np.mgrid[0:goal_depth.shape[0]:step, 0:goal_depth.shape[1]:step]
+    ok = D > 0
+    if not ok.any():
+        return False, d, 0.0
+    uv = np.stack([u[ok], v[ok]], 1).astype(np.float64)
+    P = goal_cam.backproject(uv, D[ok])
+    Pw = P @ np.asarray(T_goal)[:3, :3].T + np.asarray(T_goal)[:3, 3]
+    Ta = np.asarray(T_agent)
+    Pa = (Pw - Ta[:3, 3]) @ Ta[:3, :3]
+    pix, z = agent_cam.project(Pa)
+    inside = (z > 0.05) & agent_cam.in_image(pix)
+    ov = float(inside.mean())
+    return (d <= max_distance_m and ov >= min_overlap), d, ov
+
+

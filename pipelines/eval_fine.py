@@ -1,0 +1,177 @@
+"""Stages ``fine`` and ``full`` of ``iglnav eval-localization`` (registered into
+:mod:`iglnav_geo.pipelines.eval_localization` on import), and their summary.
+
+- ``fine``: :class:`~iglnav_geo.localize.fine.FineLocalizer` from ``options["init"]``: ``"perturb:0.5m,20deg"``
+  perturbs the true pose by a translation and a rotation drawn uniformly up to those bounds in uniformly random
+  directions, seeded by ``options["seed"]`` and the goal's name (the same goal gets the same start in every run).
+- ``full``: the coarse search first (stage ``coarse``), then the fine stage from its candidates, best first, until
+  one is localized (at most ``options["full_candidates"]``).
+Both also report the ``baseline``: pycolmap absolute pose (LO-RANSAC + refinement) on the fine stage's first
+matches, without re-rendering (computed inside the localizer from the same renders and matches).
+
+Summary (``R.json``): ``{"summary": {goals, median_translation_cm, median_rotation_deg, recall_2cm_2deg,
+recall_5cm_5deg, seconds_per_goal}, "baseline": {same keys}, "summary_extra": {...}, "goals": [...]}``. A goal
+that is not localized counts as a failure: infinite error (it lowers the recalls, and the medians once more than
+half fail). Rotation error: the angle of the relative rotation; translation: the camera centres' distance.
+"""
+from __future__ import annotations
+
+import math
+import re
+import time
+import zlib
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError
+from iglnav_geo.geometry import se3
+
+FINE_KEYS = ("goals", "median_translation_cm", "median_rotation_deg", "recall_2cm_2deg", "recall_5cm_5deg",
+             "seconds_per_goal")
+_PERTURB = re.compile(r"^perturb:\s*([0-9.]+)\s*m\s*,\s*([0-9.]+)\s*deg$")
+
+
+def parse_init(text: Optional[str]) -> Optional[tuple[float, float]]:
+    """``"perturb:0.5m,20deg"`` -> (0.5 metres, 20 degrees); None / "" / "coarse" -> None (start from coarse)."""
+    if text is None or text.strip() in ("", "coarse"):
+        return None
+    m = _PERTURB.match(text.strip())
+    if not m:
+        raise ConfigError(f"init '{text}'", "--init", "perturb:<metres>m,<degrees>deg, e.g. perturb:0.5m,20deg")
+    return float(m.group(1)), float(m.group(2))
+
+
+def perturb(T: np.ndarray, max_m: float, max_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """``T @ exp(xi)``: translation |rho| ~ U(0, max_m), rotation |phi| ~ U(0, max_deg), random directions."""
+    xi = np.zeros(6)
+    for sl, mag in ((slice(0, 3), rng.uniform(0.0, max_m)), (slice(3, 6), math.radians(rng.uniform(0.0, max_deg)))):
+        d = rng.normal(size=3)
+        xi[sl] = d / np.linalg.norm(d) * mag
+    return np.asarray(T, np.float64) @ se3.se3_exp(xi)
+
+
+def goal_rng(seed: int, name: str) -> np.random.Generator:
+    return np.random.default_rng([int(seed), zlib.crc32(name.encode())])
+
+
+def fine_errors(T_est, T_true) -> tuple[float, float]:
+    """(translation cm, rotation deg); (inf, inf) without an estimate."""
+    if T_est is None:
+        return math.inf, math.inf
+    dt, dr = se3.pose_error(np.asarray(T_est, np.float64), np.asarray(T_true, np.float64))
+    return 100.0 * dt, math.degrees(dr)
+
+
+def _fine_config(options: dict):
+    from iglnav_geo.localize.fine import FineConfig
+
+    return FineConfig(**options.get("fine", {})).validate()
+
+
+def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
+    from iglnav_geo.localize.fine import FineLocalizer
+
+    t0 = time.perf_counter()
+    res = FineLocalizer(gaussians, _fine_config(options)).localize(goal, T_init)
+    sec = time.perf_counter() - t0
+    ok = res.status == "localized"
+    t_cm, r_deg = fine_errors(res.T_world_cam if ok else None, T_true)
+    b = res.info.get("baseline") or {}
+    b_ok = b.get("status") == "localized"
+    bt, br = fine_errors(b.get("T_world_cam") if b_ok else None, T_true)
+    first = res.iterations[0]["seconds"] if res.iterations else 0.0
+    return {"T_world_cam": res.T_world_cam, "status": res.status, "reason": res.reason,
+            "confidence": res.confidence, "translation_cm": t_cm, "rotation_deg": r_deg,
+            "init_translation_cm": fine_errors(T_init, T_true)[0], "init_rotation_deg": fine_errors(T_init, T_true)[1],
+            "iterations": res.iterations, "fine_seconds": sec, "camera": res.info.get("camera"),
+            "polish": res.info.get("polish"),
+            "baseline": {"status": b.get("status", "not_run"), "T_world_cam": b.get("T_world_cam"),
+                         "translation_cm": bt, "rotation_deg": br, "inliers": b.get("inliers"),
+                         "seconds": first + b.get("seconds", 0.0)}}
+
+
+def fine_stage(ctx, goal, T_true, options: dict) -> dict:
+    init = parse_init(options.get("init", "perturb:0.5m,20deg"))
+    if init is None:
+        raise ConfigError("stage fine needs a perturbed start", "--init", "perturb:<m>m,<deg>deg (or --stage full)")
+    T_init = perturb(T_true, init[0], init[1], goal_rng(options.get("seed", 0), goal.name))
+    return _run_fine(ctx.gaussians(), goal, T_init, T_true, options)
+
+
+def full_stage(ctx, goal, T_true, options: dict) -> dict:
+    from iglnav_geo.pipelines.eval_localization import coarse_stage
+
+    t0 = time.perf_counter()
+    coarse = coarse_stage(ctx, goal, T_true, options)
+    cands = coarse.get("candidates") or []
+    tried = []
+    best = None
+    for T0 in cands[: int(options.get("full_candidates", 3))]:
+        out = _run_fine(ctx.gaussians(), goal, np.asarray(T0), T_true, options)
+        tried.append({"T_init": np.asarray(T0).tolist(), "status": out["status"], "reason": out["reason"],
+                      "confidence": out["confidence"]})
+        if best is None or (out["status"] == "localized" and best["status"] != "localized"):
+            best = out
+        if out["status"] == "localized":
+            break
+    if best is None:
+        best = {"T_world_cam": None, "status": "not_localized", "reason": "the coarse search gave no candidate",
+                "translation_cm": math.inf, "rotation_deg": math.inf,
+                "baseline": {"status": "not_run", "translation_cm": math.inf, "rotation_deg": math.inf,
+                             "seconds": 0.0}}
+    best = dict(best)
+    best["coarse_candidates_tried"] = tried
+    best["coarse_seconds"] = coarse.get("seconds")
+    best["candidates"] = cands
+    best["stage_seconds"] = time.perf_counter() - t0
+    return best
+
+
+def _table(t_cm: np.ndarray, r_deg: np.ndarray, seconds: np.ndarray) -> dict:
+    n = len(t_cm)
+    if n == 0:
+        return {k: (0 if k == "goals" else None) for k in FINE_KEYS}
+    med_t, med_r = float(np.median(t_cm)), float(np.median(r_deg))
+    return {"goals": n,
+            "median_translation_cm": med_t if math.isfinite(med_t) else None,
+            "median_rotation_deg": med_r if math.isfinite(med_r) else None,
+            "recall_2cm_2deg": float(np.mean((t_cm <= 2.0) & (r_deg <= 2.0))),
+            "recall_5cm_5deg": float(np.mean((t_cm <= 5.0) & (r_deg <= 5.0))),
+            "seconds_per_goal": float(np.median(seconds))}
+
+
+def fine_report(rows: list[dict]) -> dict:
+    """The result's top-level entries for stages fine / full: summary, baseline (same keys), summary_extra
+    (localized fraction, medians over localized goals only, the initial errors)."""
+    def col(key, src=None):  # rows hold None for an infinite error (JSON): a failure
+        vals = [(r if src is None else (r.get(src) or {})).get(key) for r in rows]
+        return np.array([math.inf if v is None else v for v in vals], float)
+
+    sec = np.array([r.get("seconds", 0.0) for r in rows], float)
+    summary = _table(col("translation_cm"), col("rotation_deg"), sec)
+    baseline = _table(col("translation_cm", "baseline"), col("rotation_deg", "baseline"),
+                      col("seconds", "baseline"))
+    loc = [r for r in rows if r.get("status") == "localized"]
+    extra = {"localized_fraction": len(loc) / len(rows) if rows else 0.0,
+             "median_translation_cm_localized": float(np.median([r["translation_cm"] for r in loc])) if loc else None,
+             "median_rotation_deg_localized": float(np.median([r["rotation_deg"] for r in loc])) if loc else None,
+             "median_init_translation_cm": float(np.median(col("init_translation_cm"))) if rows else None,
+             "median_init_rotation_deg": float(np.median(col("init_rotation_deg"))) if rows else None,
+             "median_iterations": float(np.median([len(r.get("iterations") or []) for r in rows])) if rows else None,
+             "seconds_per_goal_mean": float(np.mean(sec)) if rows else None,
+             "wrong_but_localized": int(sum(1 for r in loc if not (r["translation_cm"] <= 10.0
+                                                                    and r["rotation_deg"] <= 5.0))),
+             "baseline_localized_fraction": (float(np.mean([(r.get("baseline") or {}).get("status") == "localized"
+                                                            for r in rows])) if rows else 0.0)}
+    return {"summary": summary, "baseline": baseline, "summary_extra": extra}
+
+
+def _register() -> None:
+    from iglnav_geo.pipelines.eval_localization import register_stage
+
+    register_stage("fine", fine_stage, report=fine_report)
+    register_stage("full", full_stage, report=fine_report)
+
+
+_register()

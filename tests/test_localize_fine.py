@@ -1,0 +1,171 @@
+"""Fine goal localization (issue 14): the GTSAM point-pair factor's Jacobians, the lifting, and pose recovery on
+synthetic renders with known poses (with and without goal depth, with unknown intrinsics), failure as an answer."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _synthetic_room import corner_room, looking_into, render_goal
+
+
+@pytest.fixture(scope="module")
+def room():
+    from iglnav_geo.geometry.camera import Camera
+
+    g = corner_room(0)
+    cam = Camera.from_hfov(320, 240, math.radians(70))
+    T = looking_into()
+    rgb, depth = render_goal(g, cam, T)
+    return g, cam, T, rgb, depth
+
+
+def _perturbations(n, t_m, r_deg, seed):
+    from iglnav_geo.geometry import se3
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        xi = rng.normal(size=6)
+        xi[:3] *= t_m / np.linalg.norm(xi[:3])
+        xi[3:] *= math.radians(r_deg) / np.linalg.norm(xi[3:])
+        out.append(se3.se3_exp(xi))
+    return out
+
+
+def test_point_pair_factor_jacobians_match_finite_differences():
+    import gtsam
+
+    from iglnav_geo.localize.fine import point_pair_factor
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        X = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        V = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        p, q = rng.normal(size=3) + [0, 0, 2], rng.normal(size=3) + [0, 0, 2]
+        kx, kv = gtsam.symbol("x", 0), gtsam.symbol("v", 0)
+        f = point_pair_factor(kx, kv, p, q, gtsam.noiseModel.Unit.Create(3))
+        vals = gtsam.Values()
+        vals.insert(kx, X)
+        vals.insert(kv, V)
+        lin = f.linearize(vals)
+        A, b = lin.jacobian()
+        assert A.shape == (3, 12)
+        e0 = f.unwhitenedError(vals)
+        np.testing.assert_allclose(b, -e0, atol=1e-12)
+        h = 1e-6
+        num = np.zeros((3, 12))
+        for j, (key, pose) in enumerate(((kx, X), (kv, V))):
+            for k in range(6):
+                d = np.zeros(6)
+                d[k] = h
+                vp, vm = gtsam.Values(vals), gtsam.Values(vals)
+                vp.update(key, pose.retract(d))
+                vm.update(key, pose.retract(-d))
+                num[:, 6 * j + k] = (f.unwhitenedError(vp) - f.unwhitenedError(vm)) / (2 * h)
+        np.testing.assert_allclose(A, num, atol=1e-6)
+
+
+def test_pose_graph_recovers_a_known_pose_from_noisy_pairs_with_outliers():
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import pair_covariance, solve_pose_graph, viewpoints_around
+
+    rng = np.random.default_rng(0)
+    T_true = se3.make_pose(se3.so3_exp([0.1, -0.2, 0.3]), [1.0, 2.0, 0.5])
+    views = viewpoints_around(T_true @ se3.se3_exp([0.05, 0, 0, 0, 0.02, 0]), 3, 0.15, 2.0)
+    pairs, covs = [], []
+    for i in range(300):
+        p = np.array([rng.uniform(-1, 1), rng.uniform(-0.8, 0.8), rng.uniform(1, 3)])
+        w = T_true[:3, :3] @ p + T_true[:3, 3]
+        k = i % 3
+        V = views[k]
+        q = V[:3, :3].T @ (w - V[:3, 3])
+        if i % 10 == 0:
+            q = q + rng.normal(size=3) * 0.3     # 10% gross outliers
+        else:
+            q = q + rng.normal(size=3) * 0.002
+        pairs.append((k, p, q))
+        covs.append(pair_covariance(p, 1.5, 500.0, 0.02))
+    T0 = T_true @ se3.se3_exp([0.1, -0.05, 0.08, 0.05, 0.03, -0.04])
+    T, r = solve_pose_graph(T0, views, pairs, covs, "cauchy", 2.0)
+    dt, dr = se3.pose_error(T, T_true)
+    assert dt < 0.002 and math.degrees(dr) < 0.1, (dt, math.degrees(dr))
+    assert np.median(r[::10]) > 5 * np.median(r[1::10])   # the outliers stand out after the solve
+
+
+def test_sample_depth_rejects_edges_and_invalid_pixels():
+    from iglnav_geo.localize.fine import sample_depth
+
+    d = np.full((10, 10), 2.0, np.float32)
+    d[:, 5:] = 3.0
+    d[8, 1] = 0.0
+    z = sample_depth(d, np.array([[2.0, 2.0], [4.6, 3.0], [7.2, 3.1], [1.0, 7.0], [0.0, 0.0], [20.0, 3.0]]), 0.05)
+    np.testing.assert_allclose(z, [2.0, 0.0, 3.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("with_depth", [True, False])
+def test_fine_recovers_synthetic_render_pose(room, with_depth):
+    """Goal = a render of the synthetic corner at a known pose; start 30 cm / 10 deg away: recovered within
+    5 mm / 0.2 deg (measured: 0.8-2 mm, 0.04-0.07 deg), and better than the no-re-rendering baseline's start."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    loc = FineLocalizer(g, FineConfig(matcher="orb"))
+    for dT in _perturbations(1, 0.3, 10.0, seed=1 + with_depth):
+        res = loc.localize(GoalImage(rgb, depth if with_depth else None, cam), T @ dT)
+        dt, dr = se3.pose_error(res.T_world_cam, T)
+        assert res.status == "localized", res.reason
+        assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
+        assert 0.5 < res.confidence <= 1.0
+        it0 = res.iterations[0]
+        assert it0["mode"] == ("3d-3d" if with_depth else "2d-3d") and it0["matches"] >= it0["verified"] > 0
+        assert res.info["baseline"]["status"] == "localized"
+
+
+def test_fine_unknown_intrinsics_refines_the_focal(room):
+    """No camera, a 60 deg hint for a 70 deg photo: the focal is refined (to within 1%) and the pose recovered."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    (dT,) = _perturbations(1, 0.1, 4.0, seed=7)
+    res = FineLocalizer(g).localize(GoalImage(rgb, depth, None, math.radians(60.0)), T @ dT)
+    assert res.status == "localized", res.reason
+    assert abs(res.info["camera"]["fx"] - cam.fx) < 0.01 * cam.fx
+    dt, dr = se3.pose_error(res.T_world_cam, T)
+    assert dt < 0.01 and math.degrees(dr) < 0.3, (dt, math.degrees(dr))
+    assert any(it.get("focal_px") for it in res.iterations) and res.iterations[-1]["mode"] == "3d-3d"
+
+
+def test_fine_says_not_localized_on_a_view_the_map_does_not_hold(room):
+    """The goal photo is of another room (other texture): too few consistent matches, confidence 0."""
+    from iglnav_geo.localize.fine import FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, _, _ = room
+    other = corner_room(5)
+    rgb, depth = render_goal(other, cam, T)
+    res = FineLocalizer(g).localize(GoalImage(rgb, depth, cam), T)
+    assert res.status == "not_localized" and res.confidence == 0.0
+    assert "too few" in res.reason
+
+
+def test_fine_rejects_bad_inputs(room):
+    from iglnav_geo.errors import ConfigError, DataError, PoseError
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    loc = FineLocalizer(g)
+    with pytest.raises(DataError):
+        loc.localize(GoalImage(rgb, depth[:-1], cam), T)
+    bad = T.copy()
+    bad[:3, :3] *= 2.0
+    with pytest.raises(PoseError):
+        loc.localize(GoalImage(rgb, depth, cam), bad)
+    with pytest.raises(ConfigError):
+        FineConfig(matcher="loftr").validate()
