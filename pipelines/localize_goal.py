@@ -1,0 +1,129 @@
+"""Runner: localize one goal photo in a saved map -> ``pose.json`` + ``pose.png``.
+
+Steps: load the map (``map.ply``; ``embedding.npz`` for the coarse stage) -> starting poses (``T_init``, or the
+coarse search's candidates, best first) -> the fine stage from each start until one is localized -> the result
+(status, pose, confidence, coarse candidates tried, per-iteration match / inlier counts, timings, resolved config)
+and the picture (goal photo | render at the found pose, inlier matches drawn).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional, Union
+
+import numpy as np
+
+from iglnav_geo.errors import DataError
+from iglnav_geo.localize.types import GoalImage
+
+
+@dataclass
+class LocalizeConfig:
+    fine: dict = field(default_factory=dict)      # FineConfig fields
+    coarse: dict = field(default_factory=dict)    # CoarseConfig fields
+    coarse_weights: Optional[str] = "default"
+    max_candidates: int = 3                      # coarse candidates the fine stage tries, best first
+
+
+def map_paths(map_dir: Union[str, Path]) -> dict:
+    """``{"ply", "embedding", "config"}`` of a map folder; a :class:`DataError` without ``map.ply``."""
+    mp = Path(map_dir)
+    ply = mp / "map.ply"
+    if not mp.is_dir() or not ply.is_file():
+        raise DataError("map folder has no map.ply", str(mp), "a folder written by `iglnav map` (map.ply, "
+                                                               "embedding.npz)")
+    return {"ply": ply, "embedding": mp / "embedding.npz", "config": mp / "config.json"}
+
+
+def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig) -> tuple[list[np.ndarray], dict]:
+    from iglnav_geo.gaussians.embedding import load_embedding
+    from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
+
+    if not paths["embedding"].is_file():
+        raise DataError("map folder has no embedding.npz (needed without --init)", str(paths["embedding"]),
+                        "a folder written by `iglnav map`, or --init POSE")
+    pred = None
+    if paths["config"].is_file():
+        pred = json.loads(paths["config"].read_text()).get("map", {}).get("weights")
+    loc = CoarseLocalizer(CoarseConfig(**{"predictor_weights": pred, **cfg.coarse}), weights=cfg.coarse_weights)
+    res = loc.search(load_embedding(paths["embedding"]), goal)
+    cands = [c.to_dict() for c in res.candidates]
+    return [np.asarray(c.T_world_cam, np.float64) for c in res.candidates], {"candidates": cands,
+                                                                              "seconds": res.seconds}
+
+
+def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray] = None,
+        config: Optional[LocalizeConfig] = None, progress=None) -> tuple[dict, Optional[np.ndarray]]:
+    """Localize ``goal`` in the map; returns ``(result dict for pose.json, picture (H, W2, 3) uint8 or None)``."""
+    from iglnav_geo.gaussians.ply import load_ply
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+
+    cfg = config or LocalizeConfig()
+    fcfg = FineConfig(**cfg.fine).validate()
+    t0 = time.perf_counter()
+    paths = map_paths(map_dir)
+    g = load_ply(paths["ply"])
+    if len(g) == 0:
+        raise DataError("map has no Gaussians", str(paths["ply"]), "a map with at least one Gaussian")
+    t_load = time.perf_counter() - t0
+    coarse = None
+    if T_init is not None:
+        starts = [np.asarray(T_init, np.float64)]
+    else:
+        starts, coarse = coarse_starts(paths, goal, cfg)
+        starts = starts[: cfg.max_candidates]
+    loc = FineLocalizer(g, fcfg)
+    tried, best = [], None
+    it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
+    for k, T0 in enumerate(it):
+        res = loc.localize(goal, T0)
+        tried.append({"candidate": k, "T_init": T0.tolist(), "status": res.status, "reason": res.reason,
+                      "confidence": res.confidence, "iterations": len(res.iterations), "seconds": res.seconds})
+        if best is None or (res.localized and not best.localized):
+            best = res
+        if res.localized:
+            break
+    out = {"status": best.status if best else "not_localized",
+           "reason": (best.reason if best else "the coarse search gave no candidate"),
+           "T_world_cam": None if best is None else np.asarray(best.T_world_cam).tolist(),
+           "confidence": 0.0 if best is None else best.confidence,
+           "camera": None if best is None else best.info.get("camera"),
+           "init": "given" if T_init is not None else "coarse",
+           "coarse": None if coarse is None else {**coarse, "tried": tried},
+           "candidates_tried": tried,
+           "iterations": [] if best is None else best.iterations,
+           "baseline": None if best is None else {k: v for k, v in (best.info.get("baseline") or {}).items()},
+           "timings": {"load_s": t_load, "coarse_s": None if coarse is None else coarse["seconds"],
+                       "fine_s": float(sum(t["seconds"] for t in tried)), "total_s": time.perf_counter() - t0},
+           "map": str(paths["ply"]), "goal": goal.name,
+           "config": {**asdict(cfg), "fine": fcfg.to_dict()}}
+    pic = None if best is None else match_picture(goal.rgb, best.info.get("last_render"))
+    return out, pic
+
+
+def match_picture(goal_rgb: np.ndarray, last: Optional[dict], max_lines: int = 150) -> Optional[np.ndarray]:
+    """Goal photo | render at the final estimate (the goal's size), the inlier matches as lines."""
+    import cv2
+
+    if not last:
+        return None
+    h, w = goal_rgb.shape[:2]
+    r = cv2.resize(last["rgb"], (w, h), interpolation=cv2.INTER_LINEAR)
+    pic = np.ascontiguousarray(np.concatenate([goal_rgb, r], 1))
+    s = 1.0 / float(last.get("scale", 1.0))
+    inl = last.get("inliers")
+    ua, ub = np.asarray(last["uv_goal"]), np.asarray(last["uv_render"])
+    if inl is not None and len(inl) == len(ua):
+        ua, ub = ua[inl], ub[inl]
+    rng = np.random.default_rng(0)
+    idx = np.arange(len(ua)) if len(ua) <= max_lines else rng.choice(len(ua), max_lines, replace=False)
+    for i in idx:
+        a = tuple(int(round(v)) for v in (ua[i] + 0.5) * s - 0.5)
+        b = tuple(int(round(v)) for v in (ub[i] + 0.5) * s - 0.5)
+        col = tuple(int(c) for c in rng.integers(64, 256, 3))
+        cv2.line(pic, a, (b[0] + w, b[1]), col, 1, cv2.LINE_AA)
+        cv2.circle(pic, a, 2, col, -1)
+        cv2.circle(pic, (b[0] + w, b[1]), 2, col, -1)
+    return pic
