@@ -52,8 +52,8 @@ class FineConfig:
     #                                   RANSAC inliers; GTSAM's Python factors cost ~50 us each per evaluation)
     pnp_px: float = 4.0               # pycolmap absolute pose inlier threshold (pixels, at the matched scale)
     min_inliers: int = 15             # fewer verified pairs: not localized
-    converge_m: float = 0.002         # the loop stops when the pose moves less than this ...
-    converge_deg: float = 0.1         # ... and this
+    converge_m: float = 0.003         # the loop stops when the pose moves less than this ...
+    converge_deg: float = 0.15        # ... and this
     max_residual_m: float = 0.03      # median point-pair residual above this at the end: not localized
     max_reprojection_px: float = 3.0  # (without goal depth) median reprojection error above this: not localized
     max_depth_jump_m: float = 0.05    # a lifted pixel's 3x3 neighbourhood must agree in depth within this

@@ -1,0 +1,70 @@
+"""The rendering-based stopper (issue 14 item 1): fires on an in-view goal, stays silent on a view from another
+room and where the map covers nothing; the in-view truth used to calibrate tau."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _synthetic_room import corner_room, looking_into, render_goal
+
+
+@pytest.fixture(scope="module")
+def two_rooms():
+    from iglnav_geo.gaussians.types import concat
+    from iglnav_geo.geometry.camera import Camera
+
+    far = (20.0, 0.0, 0.0)
+    g = concat([corner_room(0), corner_room(5, origin=far)])
+    cam = Camera.from_hfov(320, 240, math.radians(70))
+    T_goal = looking_into()
+    rgb, depth = render_goal(g, cam, T_goal)
+    return g, cam, T_goal, rgb, depth, far
+
+
+def test_stopper_fires_in_view_and_is_silent_in_another_room(two_rooms):
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.stopper import Stopper
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T_goal, rgb, _, far = two_rooms
+    st = Stopper(g)
+    goal = GoalImage(rgb, None, cam)
+    near = T_goal @ se3.se3_exp([0.25, -0.1, 0.2, 0.0, math.radians(12), 0.0])   # 33 cm, 12 deg off the goal
+    d_in = st.check(goal, near)
+    assert d_in.fire and d_in.inliers > 4 * st.config.tau, d_in
+    other = looking_into(origin=far)                                               # the same view of room B
+    d_out = st.check(goal, other)
+    assert not d_out.fire and d_out.inliers <= st.config.tau, d_out
+    away = T_goal @ se3.se3_exp([0, 0, 0, 0, math.pi, 0])                           # facing away: nothing mapped
+    d_away = st.check(goal, away)
+    assert not d_away.fire and d_away.inliers == 0
+    # the unknown-intrinsics path renders with the hint's field of view
+    d_hint = st.check(GoalImage(rgb, None, None, math.radians(70)), near)
+    assert d_hint.fire and not d_hint.info["camera_known"]
+
+
+def test_goal_in_view_truth(two_rooms):
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.stopper import goal_in_view
+
+    _, cam, T_goal, _, depth, far = two_rooms
+    ok, d, ov = goal_in_view(T_goal, T_goal, depth, cam, cam)
+    assert ok and d == 0.0 and ov > 0.99
+    ok, d, ov = goal_in_view(T_goal, T_goal @ se3.se3_exp([0, 0, 0, 0, math.pi, 0]), depth, cam, cam)
+    assert not ok and ov == 0.0
+    ok, d, _ = goal_in_view(T_goal, looking_into(origin=far), depth, cam, cam)
+    assert not ok and d > 19.0
+
+
+def test_stopper_tau_sweep_and_choice():
+    from iglnav_geo.pipelines.calibrate_stopper import choose_tau, evaluate, sweep
+
+    rows = ([{"inliers": v, "in_view": True, "seconds": 0.1} for v in (40, 60, 80, 15)]
+            + [{"inliers": v, "in_view": False, "seconds": 0.1} for v in (0, 5, 12, 30)])
+    tab = sweep(rows, range(0, 90))
+    t = choose_tau(tab, min_precision=0.9)
+    assert t["tau"] == 30 and t["precision"] == 1.0 and t["recall"] == 0.75
+    e = evaluate(rows, 30)
+    assert e["samples"] == 8 and e["in_view"] == 4 and e["fires"] == 3
