@@ -37,7 +37,9 @@ from iglnav_geo.localize.types import FineResult, GoalImage
 class FineConfig:
     matcher: str = "orb"              # "orb" | "sift" (ORB: more inliers on 7-Scenes renders, see the README)
     matcher_options: dict = field(default_factory=dict)
-    render_scale: float = 1.0         # render and match at this fraction of the goal photo's resolution
+    match_width: int = 320            # render and match at most this wide (pixels; the goal photo is scaled down):
+    #                                   on 7-Scenes 320 (of 640) gave more inliers than 640: 3 of 5 vs 2 of 5 goals
+    #                                   localized, at half the time
     max_iterations: int = 8
     n_viewpoints: int = 3             # renders per iteration: the estimate and n-1 around it (one pose graph)
     viewpoint_offset_m: float = 0.15  # sideways offset of the extra viewpoints, turned to look at the same point
@@ -73,8 +75,8 @@ class FineConfig:
             raise ConfigError(f"unknown matcher '{self.matcher}'", "FineConfig.matcher", f"one of {list(MATCHERS)}")
         if self.robust not in ("huber", "cauchy"):
             raise ConfigError(f"unknown robust loss '{self.robust}'", "FineConfig.robust", "huber or cauchy")
-        if not 0 < self.render_scale <= 1:
-            raise ConfigError(f"render scale {self.render_scale}", "FineConfig.render_scale", "in (0, 1]")
+        if self.match_width < 16:
+            raise ConfigError(f"match width {self.match_width}", "FineConfig.match_width", ">= 16 pixels")
         if self.n_viewpoints < 1 or self.max_iterations < 1 or self.min_inliers < 4:
             raise ConfigError("n_viewpoints / max_iterations / min_inliers too small", "FineConfig",
                               "n_viewpoints >= 1, max_iterations >= 1, min_inliers >= 4")
@@ -379,7 +381,8 @@ class FineLocalizer:
         T = se3.validate_pose(np.asarray(T_init, np.float64), "T_init")
         cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
         depth = None if goal.depth is None else np.asarray(goal.depth, np.float32)
-        rgb_s, depth_s, cam = resize_goal(rgb, depth, cam_full, cfg.render_scale)
+        scale = min(1.0, cfg.match_width / rgb.shape[1])
+        rgb_s, depth_s, cam = resize_goal(rgb, depth, cam_full, scale)
         rng = np.random.default_rng(cfg.seed)
         g = self.g
         if cfg.cull_margin is not None:
@@ -435,14 +438,14 @@ class FineLocalizer:
             status, reason = self._accept(iterations[-1])
         if status == "localized" and cfg.polish:
             T = self._polish(g, cam, T, rgb_s, depth_s, iterations, info)
-        cam_out = cam if cfg.render_scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
+        cam_out = cam if scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
         conf = self._confidence(iterations[-1]) if status == "localized" else 0.0
         info["camera"] = cam_out.to_dict()
         if last is not None and last[0][0]["render"] is not None:
             o = last[0][0]
             masks = last[1].get("inlier_masks")
             info["last_render"] = {"rgb": o["render"][0], "uv_goal": o["uv_goal"], "uv_render": o["uv_render"],
-                                   "inliers": None if masks is None else masks[last[2]], "scale": cfg.render_scale}
+                                   "inliers": None if masks is None else masks[last[2]], "scale": scale}
         return FineResult(status, T, conf, reason, iterations, time.perf_counter() - t_start, info)
 
     # ------------------------------------------------------------------ steps

@@ -22,7 +22,7 @@ class StopperConfig:
     tau: int = 25                  # fire when the verified inliers exceed this (calibrated; see the README)
     matcher: str = "orb"
     matcher_options: dict = field(default_factory=dict)
-    render_scale: float = 0.5      # render and match at this fraction of the goal photo's resolution
+    match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
     min_alpha: float = 0.5
     min_coverage: float = 0.05     # the render covers less of the image than this: nothing to match, silent
     default_hfov_deg: float = 60.0
@@ -32,8 +32,8 @@ class StopperConfig:
     def validate(self) -> "StopperConfig":
         if self.tau < 0:
             raise ConfigError(f"tau {self.tau}", "StopperConfig.tau", ">= 0 inliers")
-        if not 0 < self.render_scale <= 1:
-            raise ConfigError(f"render scale {self.render_scale}", "StopperConfig.render_scale", "in (0, 1]")
+        if self.match_width < 16:
+            raise ConfigError(f"match width {self.match_width}", "StopperConfig.match_width", ">= 16 pixels")
         return self
 
 
@@ -65,7 +65,7 @@ class Stopper:
         rgb = check_goal(goal)
         T = se3.validate_pose(np.asarray(T_world_cam, np.float64), "T_world_cam")
         cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
-        rgb_s, _, cam = resize_goal(rgb, None, cam_full, cfg.render_scale)
+        rgb_s, _, cam = resize_goal(rgb, None, cam_full, min(1.0, cfg.match_width / rgb.shape[1]))
         info = {"camera_known": known, "tau": cfg.tau}
         if len(self.g.means) == 0:
             return StopDecision(False, 0, 0, {**info, "reason": "empty map", "seconds": time.perf_counter() - t0})
