@@ -80,7 +80,8 @@ class FineConfig:
         if self.n_viewpoints < 1 or self.max_iterations < 1 or self.min_inliers < 4:
             raise ConfigError("n_viewpoints / max_iterations / min_inliers too small", "FineConfig",
                               "n_viewpoints >= 1, max_iterations >= 1, min_inliers >= 4")
-        for k in ("sigma_px", "sigma_depth_m", "ransac_m", "pnp_px", "converge_m", "converge_deg", "robust_k", "default_hfov_deg"):
+        for k in ("sigma_px", "sigma_depth_m", "ransac_m", "pnp_px", "converge_m", "converge_deg", "robust_k",
+                  "default_hfov_deg"):
             if not getattr(self, k) > 0:
                 raise ConfigError(f"{k} is {getattr(self, k)}", f"FineConfig.{k}", "> 0")
         return self
@@ -407,7 +408,8 @@ class FineLocalizer:
                                          "camera": cam.to_dict()}
                 if cfg.baseline:
                     info["baseline"] = self._baseline(info["first_matches"], cam, not known)
-            rec = {"iteration": it, "mode": "3d-3d" if use_depth else "2d-3d", "matches": sum(o["matches"] for o in obs),
+            rec = {"iteration": it, "mode": "3d-3d" if use_depth else "2d-3d",
+                   "matches": sum(o["matches"] for o in obs),
                    "verified": sum(o["verified"] for o in obs), "lifted": sum(len(o["uv_goal"]) for o in obs)}
             step = self._step_3d(T, cam, pool, rng, it) if use_depth else self._step_2d(T, cam, pool, refine_focal)
             rec.update(step["record"])
