@@ -62,7 +62,8 @@ def test_full_stage_falls_through_coarse_candidates(monkeypatch):
     near = T @ se3.se3_exp([0.08, -0.04, 0.05, 0.02, 0.03, -0.02])
     monkeypatch.setattr(ev, "coarse_stage", lambda ctx, goal, T_true, options: {
         "T_world_cam": wrong, "candidates": [wrong, near], "status": "ok", "seconds": 0.01})
-    ctx = ev.MapContext(gmap=None, embedding={}, source="synthetic", map_frames=[], _gaussians=g)
+    ctx = ev.MapContext(None, {}, "synthetic", [])
+    ctx._gaussians = g
     out = full_stage(ctx, GoalImage(rgb, depth, cam, name="g"), T, {"fine": {"match_width": 320}})
     assert [t["status"] for t in out["coarse_candidates_tried"]] == ["not_localized", "localized"]
     assert out["status"] == "localized" and out["translation_cm"] < 0.5 and out["rotation_deg"] < 0.2
