@@ -19,7 +19,10 @@ from iglnav_geo.localize.types import GoalImage
 
 @dataclass
 class StopperConfig:
-    tau: int = 25                  # fire when the verified inliers exceed this (calibrated; see the README)
+    tau: int = 15                  # fire when the verified inliers exceed this. Calibrated (pipelines/
+    #                                calibrate_stopper.py) on 12 free-view-wide episodes of builtin:apartment-0
+    #                                (the smallest tau with precision >= 0.9); on 12 of builtin:apartment-1:
+    #                                precision 0.93, recall 0.20 (288 poses, 64 in view; 2 cm map voxels)
     matcher: str = "orb"
     matcher_options: dict = field(default_factory=dict)
     match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
