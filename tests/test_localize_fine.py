@@ -169,3 +169,20 @@ def test_fine_rejects_bad_inputs(room):
         loc.localize(GoalImage(rgb, depth, cam), bad)
     with pytest.raises(ConfigError):
         FineConfig(matcher="loftr").validate()
+
+
+@pytest.mark.slow
+def test_photometric_polish_is_kept_only_when_it_lowers_the_error(room):
+    """Without goal depth the photometric polish lowers the match error on the exact synthetic render and is kept
+    (measured: 0.6 mm -> 0.02 mm); with depth its ICP stage moved the pose 5 mm and raised the error: rejected."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    (dT,) = _perturbations(1, 0.12, 4.0, seed=11)
+    for d in (None, depth):
+        res = FineLocalizer(g, FineConfig(polish=True)).localize(GoalImage(rgb, d, cam), T @ dT)
+        p = res.info["polish"]
+        assert p["kept"] == (p["error_after"] < p["error_before"])
+        assert se3.pose_error(res.T_world_cam, T)[0] < 0.005
