@@ -19,10 +19,12 @@ from iglnav_geo.localize.types import GoalImage
 
 @dataclass
 class StopperConfig:
-    tau: int = 15                  # fire when the verified inliers exceed this. Calibrated (pipelines/
-    #                                calibrate_stopper.py) on 12 free-view-wide episodes of builtin:apartment-0
-    #                                (the smallest tau with precision >= 0.9); on 12 of builtin:apartment-1:
-    #                                precision 0.93, recall 0.20 (288 poses, 64 in view; 2 cm map voxels)
+    tau: int = 20                  # fire when the verified inliers exceed this. Measured (pipelines/
+    #                                calibrate_stopper.py, 2 cm map voxels) on 12 free-view-wide episodes each of
+    #                                builtin:apartment-0 / -1 (288 poses each, 66 / 64 in view): wrong views reach
+    #                                9 (median) to 14 (99th percentile) inliers, so tau sits above that floor:
+    #                                precision 1.0 / 1.0, recall 0.03 / 0.16 (tau 15: precision 1.0 / 0.93,
+    #                                recall 0.08 / 0.20, and a wrong synthetic room reached 16)
     matcher: str = "orb"
     matcher_options: dict = field(default_factory=dict)
     match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
