@@ -38,7 +38,7 @@ def parse_init(text: Optional[str]) -> Optional[tuple[float, float]]:
         return None
     m = _PERTURB.match(text.strip())
     if not m:
-        raise ConfigError(f"init '{text}'", "--init", "perturb:<metres>m,<degrees>deg, e.g. perturb:0.5m,20deg")
+        raise ConfigError(f"init '{text}'", "init", "perturb:<metres>m,<degrees>deg, e.g. perturb:0.5m,20deg")
     return float(m.group(1)), float(m.group(2))
 
 
@@ -94,7 +94,7 @@ def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
 def fine_stage(ctx, goal, T_true, options: dict) -> dict:
     init = parse_init(options.get("init", "perturb:0.5m,20deg"))
     if init is None:
-        raise ConfigError("stage fine needs a perturbed start", "--init", "perturb:<m>m,<deg>deg (or --stage full)")
+        raise ConfigError("stage fine needs a perturbed start", "init", "perturb:<m>m,<deg>deg (or --stage full)")
     T_init = perturb(T_true, init[0], init[1], goal_rng(options.get("seed", 0), goal.name))
     return _run_fine(ctx.gaussians(), goal, T_init, T_true, options)
 
