@@ -56,7 +56,7 @@ def test_render_cli_writes_colour_and_depth(tmp_path, rng, capsys):
                str(tmp_path / "cam.json"), "--out", str(tmp_path / "b.png"), "--depth-out", str(tmp_path / "bd.png")])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert "rendered 6400 Gaussians" in cap.out
+    assert "of the map's 6400 Gaussians" in cap.out
     dep = cv2.imread(str(tmp_path / "bd.png"), cv2.IMREAD_UNCHANGED)
     assert abs(int(np.median(dep)) - 3000) <= 2
 
