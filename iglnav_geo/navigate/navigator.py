@@ -1,0 +1,193 @@
+"""The navigator core the agents share: the occupancy map, frontier and target choice, FMM actions, recovery.
+
+One step (``Navigator.observe`` then ``Navigator.step_towards`` / ``Navigator.explore``):
+  1. the posed depth frame updates the BEV occupancy (``navigate.occupancy``);
+  2. a collision after ``move_forward`` marks the cells in front of the agent as blocked (the depth may not see
+     a low or thin obstacle); three collisions in a row start an escape (turn away 90 degrees, then go);
+  3. the target (given by the agent: a coarse-search location, a goal estimate, else the nearest frontier) is
+     planned to by Fast Marching; a target that cannot be reached, or one the agent makes no progress towards
+     for ``no_progress_steps`` steps, is given up (a disc of ``give_up_m`` is blacklisted) and the next one taken.
+The agent pose comes from the frame (``T_world_cam``, as the protocol's ``agent_pose`` declares): position = the
+camera's XY, heading = its optical axis in the ground plane.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.navigate.frontiers import find_frontiers
+from iglnav_geo.navigate.occupancy import OccupancyConfig, OccupancyMap
+from iglnav_geo.navigate.planner import FMMPlanner, PlannerConfig, plan_grid, snap_to_open
+
+
+@dataclass
+class NavigatorConfig:
+    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    frontier_min_cells: int = 6
+    initial_spin: bool = True        # look around once at the start (360 degrees of turns)
+    no_progress_steps: int = 30      # give a target up after this many steps ...
+    no_progress_m: float = 0.25      # ... without getting this much closer to it
+    give_up_m: float = 0.6           # radius blacklisted around a given-up target
+    escape_after: int = 3            # collisions in a row before the escape manoeuvre
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def pose_xy_yaw(T_world_cam: np.ndarray) -> tuple[np.ndarray, float]:
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    return T[:2, 3].copy(), math.atan2(T[1, 2], T[0, 2])
+
+
+class Navigator:
+    def __init__(self, protocol, config: Optional[NavigatorConfig] = None):
+        self.protocol = protocol
+        self.config = config or NavigatorConfig()
+        oc = self.config.occupancy
+        oc.camera_height_m = protocol.camera_height_m
+        oc.agent_height_m = protocol.agent_height_m
+        self.occ = OccupancyMap(oc)
+        self.blocked = np.zeros(self.occ.shape, dtype=bool)  # given-up targets
+        self.xy = np.zeros(2)
+        self.yaw = 0.0
+        self.steps = 0
+        self.collisions_in_row = 0
+        self.queue: deque = deque()
+        spin = int(round(2 * math.pi / protocol.turn_angle)) if self.config.initial_spin else 0
+        self.queue.extend(["turn_left"] * spin)
+        self.target: Optional[np.ndarray] = None
+        self.target_kind = ""
+        self._best_d = math.inf
+        self._best_step = 0
+        self.grid = None
+        self.field = None
+        self.events: list = []  # recovery decisions (step, what)
+        self.last_action = ""
+        self.trajectory: list = []
+
+    # ------------------------------------------------------------------ sensing
+    def observe(self, frame, collided: bool = False) -> None:
+        self.xy, self.yaw = pose_xy_yaw(frame.T_world_cam)
+        self.trajectory.append(self.xy.copy())
+        self.occ.update(frame.depth, frame.camera, frame.T_world_cam)
+        if collided and self.last_action == "move_forward":
+            self.collisions_in_row += 1
+            self._mark_bump()
+            if self.collisions_in_row >= self.config.escape_after and not self.queue:
+                n = int(round((math.pi / 2) / self.protocol.turn_angle))
+                side = "turn_left" if (self.steps // 7) % 2 == 0 else "turn_right"
+                self.queue.extend([side] * n + ["move_forward"] * 2)
+                self.events.append({"step": self.steps, "event": "escape"})
+                self.collisions_in_row = 0
+        elif self.last_action == "move_forward":
+            self.collisions_in_row = 0
+        self.grid = None  # replan on the new map
+
+    def _mark_bump(self) -> None:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        ahead = self.protocol.agent_radius_m + 0.1
+        side = np.array([-s, c])
+        pts = [self.xy + ahead * np.array([c, s]) + o * side for o in (-0.1, -0.05, 0.0, 0.05, 0.1)]
+        self.occ.mark(self.occ.world_to_cell(np.array(pts)), layer="bumped")
+
+    # ------------------------------------------------------------------ targets
+    def give_up(self, xy: np.ndarray, why: str) -> None:
+        ij = self.occ.world_to_cell(np.asarray(xy)[None])[0]
+        r = int(np.ceil(self.config.give_up_m / self.occ.cell))
+        i0, j0 = max(0, ij[0] - r), max(0, ij[1] - r)
+        ii, jj = np.mgrid[i0:min(self.occ.n, ij[0] + r + 1), j0:min(self.occ.n, ij[1] + r + 1)]
+        m = (ii - ij[0]) ** 2 + (jj - ij[1]) ** 2 <= r * r
+        self.blocked[ii[m], jj[m]] = True
+        self.events.append({"step": self.steps, "event": f"give_up_{self.target_kind or 'target'}", "why": why,
+                            "xy": [float(v) for v in xy]})
+        self.target = None
+
+    def is_blocked(self, xy: np.ndarray) -> bool:
+        ij = self.occ.world_to_cell(np.asarray(xy)[None])[0]
+        return bool(self.occ.inside(ij) and self.blocked[ij[0], ij[1]])
+
+    def planning_grid(self, extra_xy: Optional[np.ndarray] = None):
+        if self.grid is None or extra_xy is not None:
+            pts = [self.xy] + ([] if extra_xy is None else list(np.asarray(extra_xy).reshape(-1, 2)))
+            self.grid = plan_grid(self.occ, self.config.planner, include_xy=np.array(pts))
+        return self.grid
+
+    def nearest_frontier(self) -> Optional[np.ndarray]:
+        """World XY of the frontier cell nearest to the agent along the FMM distance (None: no reachable one)."""
+        fr = find_frontiers(self.occ.explored, self.occ.occupied, self.config.frontier_min_cells, self.blocked)
+        if not fr:
+            return None
+        grid = self.planning_grid()
+        start = snap_to_open(grid, self.xy, 0.3)
+        if start is None:
+            return None
+        from_agent = grid.geodesic(start)
+        best, best_d = None, math.inf
+        for f in fr:
+            xy = self.occ.cell_to_world(f.cells.astype(np.float64))
+            d = from_agent.at(xy)
+            k = int(np.argmin(d))
+            if d[k] < best_d:
+                best, best_d = xy[k], float(d[k])
+        return best if np.isfinite(best_d) else None
+
+    # ------------------------------------------------------------------ acting
+    def set_target(self, xy: np.ndarray, kind: str) -> None:
+        xy = np.asarray(xy, dtype=np.float64)[:2]
+        if self.target is None or np.linalg.norm(xy - self.target) > 0.3 or kind != self.target_kind:
+            self._best_d, self._best_step = math.inf, self.steps
+        self.target, self.target_kind = xy, kind
+
+    def step_towards(self, xy: np.ndarray, kind: str) -> str:
+        """One action towards ``xy``: a motion action, or "arrived" / "unreachable" / "stuck" (the target is
+        then given up, except after "arrived")."""
+        if self.queue:
+            return self._emit(self.queue.popleft())
+        self.set_target(xy, kind)
+        grid = self.planning_grid(extra_xy=self.target)
+        goal = snap_to_open(grid, self.target, 0.6)
+        if goal is None:
+            self.give_up(self.target, "blocked")
+            return "unreachable"
+        planner = FMMPlanner(grid, self.config.planner)
+        action, info = planner.next_action(self.xy, self.yaw, goal, self.protocol.turn_angle)
+        if action == "arrived":
+            return action
+        if action == "unreachable":
+            self.give_up(self.target, "unreachable")
+            return action
+        d = info["distance_m"]
+        if d < self._best_d - self.config.no_progress_m:
+            self._best_d, self._best_step = d, self.steps
+        elif self.steps - self._best_step > self.config.no_progress_steps:
+            self.give_up(self.target, "no_progress")
+            return "stuck"
+        return self._emit(action)
+
+    def explore(self) -> str:
+        """One action of frontier exploration (nearest frontier; turn in place when none is left)."""
+        if self.queue:
+            return self._emit(self.queue.popleft())
+        for _ in range(4):
+            if self.target is None or self.target_kind != "frontier" or self.is_blocked(self.target):
+                self.target = self.nearest_frontier()
+                self.target_kind = "frontier"
+                self._best_d, self._best_step = math.inf, self.steps
+            if self.target is None:
+                break
+            a = self.step_towards(self.target, "frontier")
+            if a in ("move_forward", "turn_left", "turn_right"):
+                return a
+            if a == "arrived":
+                self.give_up(self.target, "explored")
+        return self._emit("turn_left")
+
+    def _emit(self, action: str) -> str:
+        self.last_action = action
+        self.steps += 1
+        return action

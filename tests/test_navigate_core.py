@@ -1,0 +1,121 @@
+"""Navigator pieces: frontiers on a known grid, the FMM planner through a synthetic maze, occupancy from depth."""
+import math
+
+import numpy as np
+import pytest
+
+from iglnav_geo.navigate.frontiers import find_frontiers, frontier_mask
+from iglnav_geo.navigate.occupancy import OccupancyConfig, OccupancyMap
+from iglnav_geo.navigate.planner import FMMPlanner, PlannerConfig, plan_grid
+
+
+def test_frontiers_on_a_known_grid():
+    explored = np.zeros((20, 30), bool)
+    explored[5:15, 5:20] = True          # a 10 x 15 explored room
+    occupied = np.zeros_like(explored)
+    occupied[5:15, 5] = True             # its west side is a wall
+    occupied[5, 5:20] = True             # north side wall
+    m = frontier_mask(explored, occupied)
+    expect = np.zeros_like(explored)
+    expect[14, 6:20] = True              # south row (free, touches unexplored row 15)
+    expect[6:15, 19] = True              # east column
+    assert np.array_equal(m, expect)
+    fr = find_frontiers(explored, occupied, min_cells=3)
+    assert len(fr) == 1 and fr[0].size == int(expect.sum())
+    # a wall cutting the south frontier splits it in two clusters; tiny ones are dropped
+    occupied[14, 10] = True
+    occupied[6:15, 19] = True
+    fr = find_frontiers(explored, occupied, min_cells=3)
+    assert sorted(f.size for f in fr) == [4, 8]
+    assert len(find_frontiers(explored, occupied, min_cells=5)) == 1
+    blocked = np.zeros_like(explored)
+    blocked[14, 11:19] = True
+    assert len(find_frontiers(explored, occupied, min_cells=3, blocked=blocked)) == 1
+
+
+def _maze_map():
+    """A 6 x 6 m maze on a 0.05 m occupancy map: outer walls and two staggered inner walls with gaps at
+    opposite ends, so the path from the south-west to the north-west corner snakes (geodesic >> Euclidean)."""
+    occ = OccupancyMap(OccupancyConfig(cell_m=0.05, size_m=8.0, min_hits=1))
+    occ.origin = np.array([-1.0, -1.0])
+    occ.floor_z = 0.0
+    walls = np.zeros(occ.shape, bool)
+
+    def box(x0, x1, y0, y1):
+        i0, j0 = occ.world_to_cell(np.array([x0, y0]))
+        i1, j1 = occ.world_to_cell(np.array([x1, y1]))
+        walls[i0:i1 + 1, j0:j1 + 1] = True
+
+    box(0, 6, 0, 0.1), box(0, 6, 5.9, 6), box(0, 0.1, 0, 6), box(5.9, 6, 0, 6)
+    box(0, 4.8, 1.95, 2.05)              # gap at the east end
+    box(1.2, 6, 3.95, 4.05)              # gap at the west end
+    occ.hits[walls] = 5
+    occ.explored[:] = True
+    return occ, walls
+
+
+def test_planner_reaches_a_goal_in_a_synthetic_maze():
+    occ, walls = _maze_map()
+    cfg = PlannerConfig(inflate_m=0.2)
+    grid = plan_grid(occ, cfg, include_xy=np.array([[0.5, 0.5]]))
+    planner = FMMPlanner(grid, cfg)
+    start, goal = np.array([0.6, 0.6]), np.array([0.6, 5.2])
+    field_ = planner.distance_field(goal)
+    geo = float(field_.at(start))
+    assert geo > 2.0 * np.linalg.norm(goal - start)  # it really snakes
+    xy, yaw = start.copy(), 0.0
+    turn, fwd = math.radians(15), 0.25
+    path = 0.0
+    for step in range(400):
+        a, info = planner.next_action(xy, yaw, goal, turn, field_=field_)
+        if a == "arrived":
+            break
+        assert a in ("move_forward", "turn_left", "turn_right"), a
+        if a == "move_forward":
+            nxt = xy + fwd * np.array([math.cos(yaw), math.sin(yaw)])
+            # the true maze with the agent's radius (0.1 m): the planner must never drive into a wall
+            for t in np.linspace(0, 1, 6):
+                p = xy + t * (nxt - xy)
+                ij = occ.world_to_cell(p)
+                r = 2  # cells = 0.1 m
+                assert not walls[ij[0] - r:ij[0] + r + 1, ij[1] - r:ij[1] + r + 1].any(), f"hit a wall at {p}"
+            path += fwd
+            xy = nxt
+        else:
+            yaw += turn if a == "turn_left" else -turn
+    assert a == "arrived", f"not arrived after {step} steps, at {xy}"
+    assert np.linalg.norm(xy - goal) < 0.35
+    assert path < 1.3 * geo  # close to the geodesic
+
+
+def test_planner_reports_an_unreachable_target():
+    occ, walls = _maze_map()
+    cfg = PlannerConfig()
+    grid = plan_grid(occ, cfg, include_xy=np.array([[0.5, 0.5]]))
+    a, _ = FMMPlanner(grid, cfg).next_action(np.array([0.6, 0.6]), 0.0, np.array([7.5, 7.5]), math.radians(15))
+    assert a == "unreachable"
+
+
+def test_occupancy_from_posed_depth():
+    """A camera 1.25 m up in front of a wall 3 m away: the wall's cells are occupied, the floor between is
+    explored free, behind the wall stays unexplored."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.sim.motion import camera_pose
+
+    cam = Camera.from_hfov(160, 120, math.radians(90))
+    T = camera_pose(np.array([0.0, 0.0, 0.0]), 0.0, 1.25)  # looking along +x
+    vv, uu = np.mgrid[0:120, 0:160].astype(np.float64)
+    rx = (uu - cam.cx) / cam.fx
+    ry = (vv - cam.cy) / cam.fy
+    dirs = np.stack([rx, ry, np.ones_like(rx)], -1) @ T[:3, :3].T  # world ray per pixel (z = 1 in camera)
+    t_wall = 3.0 / dirs[..., 0]
+    t_floor = np.where(dirs[..., 2] < -1e-9, -1.25 / np.minimum(dirs[..., 2], -1e-9), np.inf)
+    depth = np.minimum(t_wall, t_floor).astype(np.float32)  # camera z of the hit = ray parameter (z_cam = 1)
+    occ = OccupancyMap(OccupancyConfig(size_m=10.0, stride=2, max_range_m=6.0))
+    occ.update(depth, cam, T)
+    c = lambda x, y: tuple(occ.world_to_cell(np.array([x, y])))  # noqa: E731
+    near = lambda x, y: occ.occupied[c(x, y)[0] - 1:c(x, y)[0] + 2, c(x, y)[1] - 1:c(x, y)[1] + 2].any()  # noqa
+    assert near(3.0, 0.0) and near(3.0, 0.5) and near(3.0, -1.0)
+    assert occ.free[c(1.5, 0.0)] and occ.free[c(2.5, 0.3)]
+    assert not occ.explored[c(4.0, 0.0)] and not occ.explored[c(-2.0, 0.0)]
+    assert not occ.occupied[c(1.5, 0.0)]
