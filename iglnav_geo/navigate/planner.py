@@ -18,7 +18,7 @@ import numpy as np
 
 @dataclass
 class PlannerConfig:
-    inflate_m: float = 0.2           # obstacles grown by this (agent radius 0.1 m + a margin)
+    inflate_m: float = 0.15          # obstacles grown by this (agent radius 0.1 m + a margin)
     lookahead_m: float = 1.0         # waypoint at most this far along the path
     window_margin_m: float = 1.5     # plan on the explored box grown by this
     arrive_m: float = 0.3            # within this geodesic distance the target is reached
@@ -94,6 +94,8 @@ class FMMPlanner:
         seg = np.linalg.norm(np.diff(np.vstack([xy[None], path]), axis=0), axis=1)
         along = np.cumsum(seg)
         best = path[0]
+        if not self.grid.is_navigable(xy):
+            return best
         for k in range(len(path)):
             if along[k] > self.config.lookahead_m and k > 0:
                 break
@@ -107,16 +109,17 @@ class FMMPlanner:
         when the target cannot be reached on this grid, else one of move_forward / turn_left / turn_right."""
         xy = np.asarray(xy, dtype=np.float64)[:2]
         f = field_ if field_ is not None else self.distance_field(target_xy)
+        start = xy
         d = float(f.at(xy))
+        if not self.grid.is_navigable(xy):
+            # the agent's own cell may be blocked by inflation next to a wall: plan from the nearest open cell
+            start = snap_to_open(self.grid, xy, 0.4)
+            d = float(f.at(start)) if start is not None else math.inf
         if not np.isfinite(d):
-            # the agent's own cell may be blocked by inflation next to a wall: try the nearest open cell
-            near = snap_to_open(self.grid, xy, 0.3)
-            d = float(f.at(near)) if near is not None else math.inf
-            if not np.isfinite(d):
-                return "unreachable", {"distance_m": d}
+            return "unreachable", {"distance_m": d}
         if d <= self.config.arrive_m:
             return "arrived", {"distance_m": d}
-        wp = self.waypoint(f, xy)
+        wp = self.waypoint(f, start)
         if wp is None:
             return "unreachable", {"distance_m": d}
         v = wp - xy
