@@ -4,8 +4,16 @@ Layout (world z-up, metres, floor at z = 0): a corridor along +x, rooms on both 
 corridor through a doorway; some neighbouring rooms also share a doorway. Walls are 0.1 m thick boxes, 2.6 m high,
 doorways 0.9-1.1 m wide and 2.1 m high (a lintel above). Each room has its own floor (wood or tiles) and wallpaper,
 furniture (tables on legs, beds/sofas, cabinets, boxes) kept clear of the doorways, and unique 'paintings' on its
-walls so that views are distinctive. Everything is UV-textured with generated images (``sim.textures``); the same
-seed gives the same apartment.
+walls so that views are distinctive. Everything is UV-textured (``sim.textures``); the same seed gives the same
+apartment.
+
+Texture (``textures="photo"``, the default): floors, furniture wood, fabric, pictures on the walls (2-5 per room
+and on the corridor walls) and clutter on tables and cabinets (books, boxes) are cut from real photographs that
+ship inside installed packages (:func:`iglnav_geo.sim.textures.photo_library`); painted walls carry a faint
+large-scale photo luminance and no fine grain. Procedural noise made ORB corners out of grain that no map render
+reproduces. ``textures="procedural"`` builds the earlier, purely procedural look. The layout is the same in both:
+the layout generator draws the procedural textures either way (so its random stream is unchanged) and the photo
+textures, extra pictures and clutter come from a second stream seeded ``(seed, 1)``.
 """
 from __future__ import annotations
 
@@ -28,6 +36,14 @@ class _Builder:
     mats: list = field(default_factory=list)
     textures: list = field(default_factory=list)
     tex_scale: list = field(default_factory=list)  # metres covered by one texture repeat
+    trng: object = None  # the photo-texture stream (None: procedural textures only)
+
+    def tex(self, procedural: np.ndarray, photo_fn, *args) -> np.ndarray:
+        """The photo texture ``photo_fn(trng, *args)`` when photo textures are on and photos exist, else the
+        procedural image (always drawn by the caller, so that the layout stream stays the same)."""
+        if self.trng is None or not tx.photo_paths():
+            return procedural
+        return photo_fn(self.trng, *args)
 
     def material(self, img: np.ndarray, scale_m: float) -> int:
         self.textures.append(img)
@@ -120,6 +136,7 @@ def _split(rng: np.random.Generator, length: float, lo: float, hi: float) -> lis
 def _furnish(b: _Builder, rng: np.random.Generator, room: Room, mats: dict, keep_clear: list) -> None:
     """Place 2-4 pieces of furniture in ``room`` avoiding ``keep_clear`` rectangles (x0, x1, y0, y1)."""
     placed = list(keep_clear)
+    tops = []  # (x0, x1, y0, y1, z) of table and cabinet tops: places for clutter
     m = WALL_T / 2 + 0.02
     ix0, ix1, iy0, iy1 = room.x0 + m, room.x1 - m, room.y0 + m, room.y1 - m
     kinds = ["cabinet", "bed", "table", "box", "table", "cabinet"]
@@ -158,26 +175,44 @@ def _furnish(b: _Builder, rng: np.random.Generator, room: Room, mats: dict, keep
             if kind == "table":
                 top, leg = rng.uniform(0.7, 0.78), 0.05
                 b.box((x, y, top - 0.04), (x + w, y + d, top), mats["wood"], skip=())
+                tops.append((x, x + w, y, y + d, top))
                 for lx, ly in ((x, y), (x + w - leg, y), (x, y + d - leg), (x + w - leg, y + d - leg)):
                     b.box((lx, ly, 0.0), (lx + leg, ly + leg, top - 0.04), mats["wood"], skip=("-z", "+z"))
             elif kind == "cabinet":
-                b.box((x, y, 0.0), (x + w, y + d, rng.uniform(1.2, 1.9)), mats["wood"])
+                hc = rng.uniform(1.2, 1.9)
+                b.box((x, y, 0.0), (x + w, y + d, hc), mats["wood"])
+                tops.append((x, x + w, y, y + d, hc))
             elif kind == "bed":
                 h = rng.uniform(0.45, 0.6)
                 b.box((x, y, 0.0), (x + w, y + d, h), mats["fabric"])
             else:
                 b.box((x, y, 0.0), (x + w, y + d, rng.uniform(0.4, 0.9)), mats["box"])
             break
+    return tops
 
 
-def _paintings(b: _Builder, rng: np.random.Generator, room: Room) -> None:
-    """One or two unique paintings on the room's walls, clear of doorways, 1 cm in front of the wall."""
-    walls = [("x", room.y0 + WALL_T / 2 + 0.01, room.x0, room.x1, +1), ("x", room.y1 - WALL_T / 2 - 0.01, room.x0,
-             room.x1, -1), ("y", room.x0 + WALL_T / 2 + 0.01, room.y0, room.y1, +1),
-             ("y", room.x1 - WALL_T / 2 - 0.01, room.y0, room.y1, -1)]
+def _clutter(b: _Builder, rng: np.random.Generator, tops: list) -> None:
+    """Books and boxes (photo-textured, each its own crop) standing on table and cabinet tops."""
+    for x0, x1, y0, y1, z in tops:
+        for _ in range(int(rng.integers(1, 4))):
+            w, d, h = rng.uniform(0.1, 0.35), rng.uniform(0.08, 0.3), rng.uniform(0.05, 0.35)
+            if x1 - x0 < w + 0.04 or y1 - y0 < d + 0.04:
+                continue
+            x, y = rng.uniform(x0 + 0.02, x1 - w - 0.02), rng.uniform(y0 + 0.02, y1 - d - 0.02)
+            m = b.material(tx.photo_crop(rng, 128), max(w, d, h))
+            b.box((x, y, z), (x + w, y + d, z + h), m)
+
+
+def _paintings(b: _Builder, rng: np.random.Generator, room: Room, gap: float = 0.01) -> None:
+    """Two or three unique paintings on the room's walls, clear of doorways, ``gap`` in front of the wall."""
+    o = WALL_T / 2 + gap
+    walls = [("x", room.y0 + o, room.x0, room.x1, +1), ("x", room.y1 - o, room.x0, room.x1, -1),
+             ("y", room.x0 + o, room.y0, room.y1, +1), ("y", room.x1 - o, room.y0, room.y1, -1)]
     for k in rng.permutation(4)[: int(rng.integers(2, 4))]:
         axis, c, a0, a1, _ = walls[k]
         w, h = rng.uniform(0.5, 1.0), rng.uniform(0.4, 0.8)
+        if a1 - a0 - 0.6 < w:  # a short wall (the corridor's ends)
+            continue
         for _ in range(20):
             a = rng.uniform(a0 + 0.3, a1 - 0.3 - w)
             if a < a0 + 0.3:
@@ -189,7 +224,7 @@ def _paintings(b: _Builder, rng: np.random.Generator, room: Room) -> None:
                 continue
             z0 = rng.uniform(1.0, 1.5)
             z1 = min(z0 + h, WALL_H - 0.2)
-            m = b.material(tx.painting(rng, 256), 1.0)
+            m = b.material(b.tex(tx.painting(rng, 256), tx.photo_painting, 256, w / max(h, 1e-6)), 1.0)
             if axis == "x":
                 p = [(a, c, z1), (a + w, c, z1), (a + w, c, z0), (a, c, z0)]
             else:
@@ -198,22 +233,27 @@ def _paintings(b: _Builder, rng: np.random.Generator, room: Room) -> None:
             break
 
 
-def build_apartment(seed: int) -> dict:
+def build_apartment(seed: int, textures: str = "photo") -> dict:
     """Build the apartment for ``seed``: a dict with vertices, triangles, triangle_uvs, triangle_material,
-    textures and meta (rooms, doorways). Deterministic in ``seed``."""
+    textures and meta (rooms, doorways, photos used). Deterministic in ``seed`` (and the installed photos)."""
+    from iglnav_geo.errors import ConfigError
+
+    if textures not in ("photo", "procedural"):
+        raise ConfigError(f"unknown apartment textures '{textures}'", "textures", "photo or procedural")
     rng = np.random.default_rng(int(seed))
-    b = _Builder()
+    b = _Builder(trng=np.random.default_rng([int(seed), 1]) if textures == "photo" else None)
     L = rng.uniform(8.0, 12.0)
     Wc = rng.uniform(1.3, 1.7)
     Ds, Dn = rng.uniform(3.0, 4.5), rng.uniform(3.0, 4.5)
     cut_s = _split(rng, L, 2.8, 4.5)
     cut_n = _split(rng, L, 2.8, 4.5)
 
-    corridor_floor = b.material(tx.tiles(rng, 512, 4), 1.2)
-    corridor_wall = b.material(tx.wallpaper(rng, 512), 2.0)
+    corridor_floor = b.material(b.tex(tx.tiles(rng, 512, 4), tx.photo_wood, 512, 4), 1.2)
+    corridor_wall = b.material(b.tex(tx.wallpaper(rng, 512), tx.photo_wall, 512), 2.0)
     ceiling = b.material(tx.wallpaper(rng, 256), 3.0)
-    furn = {"wood": b.material(tx.wood(rng, 256, 2), 1.0), "fabric": b.material(tx.fabric(rng, 256), 0.8),
-            "box": b.material(tx.tiles(rng, 256, 2), 0.6)}
+    furn = {"wood": b.material(b.tex(tx.wood(rng, 256, 2), tx.photo_wood, 256, 2), 1.0),
+            "fabric": b.material(b.tex(tx.fabric(rng, 256), tx.photo_fabric, 256), 0.8),
+            "box": b.material(b.tex(tx.tiles(rng, 256, 2), tx.photo_fabric, 256), 0.6)}
     outer = b.material(tx.wallpaper(rng, 512), 2.0)
 
     rooms: list[Room] = []
@@ -223,9 +263,11 @@ def build_apartment(seed: int) -> dict:
     room_floor = {}
     room_wall = {}
     for r in rooms:
-        room_floor[r.name] = b.material(tx.wood(rng, 512, 4) if rng.random() < 0.6 else tx.tiles(rng, 512, 4),
-                                        rng.uniform(1.0, 2.0))
-        room_wall[r.name] = b.material(tx.wallpaper(rng, 512), rng.uniform(1.5, 2.5))
+        proc = tx.wood(rng, 512, 4) if rng.random() < 0.6 else tx.tiles(rng, 512, 4)
+        room_floor[r.name] = b.material(b.tex(proc, tx.photo_wood, 512, 4), rng.uniform(1.0, 2.0))
+        proc = tx.wallpaper(rng, 512)
+        room_wall[r.name] = b.material(b.tex(proc, tx.photo_wall, 512) if b.trng is None or b.trng.random() < 0.7
+                                       else proc, rng.uniform(1.5, 2.5))
 
     # doorways onto the corridor
     gaps_y0, gaps_yW = [], []
@@ -290,8 +332,15 @@ def build_apartment(seed: int) -> dict:
                 clear.append((a0 - 0.2, a1 + 0.2, c - 1.2, c + 1.2))
             else:
                 clear.append((c - 1.2, c + 1.2, a0 - 0.2, a1 + 0.2))
-        _furnish(b, rng, r, furn, clear)
+        tops = _furnish(b, rng, r, furn, clear)
         _paintings(b, rng, r)
+        if b.trng is not None and tx.photo_paths():
+            _clutter(b, b.trng, tops)
+            _paintings(b, b.trng, r, gap=0.018)  # more pictures (from the photo stream: the layout stays)
+    if b.trng is not None and tx.photo_paths():
+        corridor = Room("corridor", 0.0, L, 0.0, Wc,
+                        doors=[d for r in rooms for d in r.doors if d[0] == "x"])
+        _paintings(b, b.trng, corridor, gap=0.018)
 
     return {
         "vertices": np.asarray(b.vertices, dtype=np.float64),
@@ -301,5 +350,7 @@ def build_apartment(seed: int) -> dict:
         "textures": b.textures,
         "meta": {"rooms": [{"name": r.name, "bounds": [r.x0, r.x1, r.y0, r.y1],
                             "doors": [list(d) for d in r.doors]} for r in rooms],
-                 "corridor": [0.0, L, 0.0, Wc], "wall_height": WALL_H, "floor_z": 0.0},
+                 "corridor": [0.0, L, 0.0, Wc], "wall_height": WALL_H, "floor_z": 0.0, "textures": textures,
+                 "photos": [p.rsplit("site-packages/", 1)[-1] for p in tx.photo_paths()] if b.trng is not None
+                 else []},
     }

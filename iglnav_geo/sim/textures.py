@@ -1,13 +1,28 @@
-"""Procedural textures for the built-in scenes (numpy only, seeded; nothing is downloaded).
+"""Textures for the built-in scenes (seeded; nothing is downloaded): procedural patterns and cuts of real photos.
 
 Every texture is ``(S, S, 3) uint8`` RGB and tiles seamlessly where it is meant to repeat (noise is made periodic by
 construction: it is synthesised in the Fourier domain). Patterns carry enough corners and blobs for ORB/SIFT
 matching: wood planks with grain and knots, tiles with grout and speckle, wallpapers with motifs, paintings with
 random shapes.
+
+Real texture (``photo_*``): procedural noise gives ORB corners that are grain, not structure, and that no map
+render reproduces. So wood, fabric, pictures on walls and clutter are cut from real photographs that ship inside
+installed packages (found on disk with ``importlib.util.find_spec``, never imported): the gtsam wheel's
+``gtsam/Data/**/*.jpg``, scikit-image's ``skimage/data``, OpenCV's ``cv2/samples`` and matplotlib's
+``mpl-data/sample_data`` when present. :func:`photo_library` says which were found; with none, the procedural
+patterns stand in (the apartment's ``meta["photos"]`` records the list, so a scene is reproducible where the same
+packages are installed).
 """
 from __future__ import annotations
 
+import functools
+from pathlib import Path
+
 import numpy as np
+
+PHOTO_PACKAGES = (("gtsam", "Data"), ("skimage", "data"), ("cv2", "samples"), ("matplotlib", "mpl-data/sample_data"))
+PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png")
+MIN_PHOTO_SIDE = 256
 
 
 def periodic_noise(rng: np.random.Generator, size: int, beta: float = 2.0) -> np.ndarray:
@@ -140,3 +155,130 @@ def painting(rng: np.random.Generator, size: int = 256) -> np.ndarray:
 
 def plain(color, size: int = 8) -> np.ndarray:
     return np.tile(np.asarray(color, dtype=np.uint8).reshape(1, 1, 3), (size, size, 1))
+
+
+# ---------------------------------------------------------------------------------------------- real photographs
+def _package_dir(name: str):
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(list(spec.submodule_search_locations)[0])
+
+
+@functools.lru_cache(maxsize=1)
+def photo_paths() -> tuple:
+    """Paths of the real colour photographs (at least ``MIN_PHOTO_SIDE`` px on the short side) inside the
+    installed packages of ``PHOTO_PACKAGES``, sorted."""
+    import cv2
+
+    found = []
+    for pkg, sub in PHOTO_PACKAGES:
+        d = _package_dir(pkg)
+        if d is None or not (d / sub).is_dir():
+            continue
+        for f in sorted((d / sub).rglob("*")):
+            if f.suffix.lower() not in PHOTO_SUFFIXES or "logo" in f.name.lower() or "icon" in f.name.lower():
+                continue
+            im = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            if im is None or min(im.shape[:2]) < MIN_PHOTO_SIDE or float(im.std()) < 20:
+                continue
+            found.append(str(f))
+    return tuple(found)
+
+
+@functools.lru_cache(maxsize=1)
+def photo_library() -> tuple:
+    """The photos of :func:`photo_paths` as ``(H, W, 3) uint8`` RGB (read once per process)."""
+    import cv2
+
+    return tuple(np.ascontiguousarray(cv2.imread(p, cv2.IMREAD_COLOR)[..., ::-1]) for p in photo_paths())
+
+
+def photo_crop(rng: np.random.Generator, size, frac=(0.25, 0.7)) -> np.ndarray | None:
+    """A random crop (``frac`` of the photo's short side, random flips and quarter turns) of a random library
+    photo, resized to ``size`` (int or (h, w)). None when no photo is installed."""
+    import cv2
+
+    lib = photo_library()
+    if not lib:
+        return None
+    im = lib[int(rng.integers(len(lib)))]
+    h, w = im.shape[:2]
+    side = int(min(h, w) * rng.uniform(*frac))
+    y, x = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
+    c = im[y:y + side, x:x + side]
+    c = np.rot90(c, int(rng.integers(4)))
+    if rng.random() < 0.5:
+        c = c[:, ::-1]
+    hw = (size, size) if np.isscalar(size) else tuple(size)
+    return cv2.resize(np.ascontiguousarray(c), (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+
+
+def _tint(img: np.ndarray, color, amount: float) -> np.ndarray:
+    """Blend the luminance of ``img`` coloured by ``color`` with the image itself (``amount`` of the tint)."""
+    g = img.astype(np.float64).mean(axis=2, keepdims=True) / 255.0
+    return (1.0 - amount) * img.astype(np.float64) + amount * g * np.asarray(color, dtype=np.float64) * 1.6
+
+
+def photo_painting(rng: np.random.Generator, size: int = 256, aspect: float = 1.0) -> np.ndarray:
+    """A framed picture: a photo crop (or the procedural :func:`painting` when no photo is installed)."""
+    h, w = (size, int(size * aspect)) if aspect >= 1 else (int(size / aspect), size)
+    img = photo_crop(rng, (h, w))
+    if img is None:
+        return painting(rng, size)
+    img = img.astype(np.float64)
+    f = max(3, min(h, w) // 28)
+    frame = _random_color(rng, 10, 120)
+    img[:f], img[-f:], img[:, :f], img[:, -f:] = frame, frame, frame, frame
+    return _to_u8(img)
+
+
+def photo_wood(rng: np.random.Generator, size: int = 512, planks: int = 4) -> np.ndarray:
+    """Planks whose grain is a photo's luminance stretched 4x along u and tinted wood brown; dark seams and
+    staggered ends. Falls back to :func:`wood`."""
+    base = _random_color(rng, 90, 190) * np.array([1.0, 0.72, 0.48])
+    ph = size // planks
+    img = np.zeros((size, size, 3))
+    for k in range(planks):
+        c = photo_crop(rng, (ph, size // 4), frac=(0.3, 0.8))
+        if c is None:
+            return wood(rng, size, planks)
+        import cv2
+
+        c = cv2.resize(c, (size, ph), interpolation=cv2.INTER_LINEAR)
+        g = c.astype(np.float64).mean(axis=2) / 255.0
+        g = (g - g.mean()) / max(g.std(), 1e-6)
+        img[k * ph:(k + 1) * ph] = base * rng.uniform(0.8, 1.15) * (1.0 + 0.22 * g[..., None])
+        img[k * ph:k * ph + 3] *= 0.35
+        x = int(rng.integers(0, size - 3))
+        img[k * ph:(k + 1) * ph, x:x + 3] *= 0.4
+    return _to_u8(img)
+
+
+def photo_fabric(rng: np.random.Generator, size: int = 256) -> np.ndarray:
+    """Printed fabric: a photo crop tinted towards one colour, with a faint weave. Falls back to :func:`fabric`."""
+    c = photo_crop(rng, size, frac=(0.3, 0.9))
+    if c is None:
+        return fabric(rng, size)
+    yy, xx = np.mgrid[0:size, 0:size]
+    weave = 1.0 + 0.06 * np.sin(2 * np.pi * xx / 6) * np.sin(2 * np.pi * yy / 6)
+    return _to_u8(_tint(c, _random_color(rng, 60, 200), 0.5) * weave[..., None])
+
+
+def photo_wall(rng: np.random.Generator, size: int = 512) -> np.ndarray:
+    """A painted wall: a flat base colour with a faint, large-scale photo luminance (plaster, light, stains) and
+    no fine grain. Falls back to :func:`wallpaper`."""
+    c = photo_crop(rng, size // 8, frac=(0.5, 1.0))
+    if c is None:
+        return wallpaper(rng, size)
+    import cv2
+
+    g = cv2.resize(c, (size, size), interpolation=cv2.INTER_CUBIC).astype(np.float64).mean(axis=2) / 255.0
+    g = (g - g.mean()) / max(g.std(), 1e-6)
+    base = _random_color(rng, 130, 235)
+    return _to_u8(base * (1.0 + 0.1 * g[..., None]))

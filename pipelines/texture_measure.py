@@ -1,0 +1,89 @@
+"""How much a feature matcher can see in a scene source: ORB inliers between a goal photo and a nearby view.
+
+The measure of issue 16 item 8: ORB (3000 features), Lowe ratio 0.8, fundamental-matrix RANSAC at 2 px; the
+number of RANSAC inliers per image pair, median per source.
+
+Sources:
+* ``builtin:apartment-SEED``: free-view goal photos of generated episodes, each against the view of the same
+  camera 1 m behind it along its optical axis (no map involved);
+* a mesh (the Replica office0 scan): the same test, goals from generated episodes;
+* a real RGB-D folder (7-Scenes): colour frames ``gap`` apart.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+
+def orb_inliers(img_a: np.ndarray, img_b: np.ndarray, n_features: int = 3000, ratio: float = 0.8,
+                ransac_px: float = 2.0) -> int:
+    """RANSAC inliers of a fundamental matrix fitted to ratio-tested ORB matches between two RGB images."""
+    import cv2
+
+    orb = cv2.ORB_create(nfeatures=n_features)
+    ga = cv2.cvtColor(np.ascontiguousarray(img_a), cv2.COLOR_RGB2GRAY)
+    gb = cv2.cvtColor(np.ascontiguousarray(img_b), cv2.COLOR_RGB2GRAY)
+    ka, da = orb.detectAndCompute(ga, None)
+    kb, db = orb.detectAndCompute(gb, None)
+    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+        return 0
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(da, db, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    if len(good) < 8:
+        return 0
+    pa = np.float32([ka[m.queryIdx].pt for m in good])
+    pb = np.float32([kb[m.trainIdx].pt for m in good])
+    F, mask = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, ransac_px, 0.999)
+    return 0 if mask is None else int(mask.sum())
+
+
+def _behind(T: np.ndarray, metres: float) -> np.ndarray:
+    T2 = np.array(T, dtype=np.float64)
+    T2[:3, 3] -= metres * T2[:3, 2]
+    return T2
+
+
+def scene_pairs(scene_spec: str, n: int = 20, seed: int = 0, protocol: str = "freeview-wide",
+                behind_m: float = 1.0) -> list[int]:
+    """Inliers of ``n`` episode goal photos of ``scene_spec`` against the view ``behind_m`` behind each."""
+    from iglnav_geo.sim.episodes import generate_episodes
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    pr = get_protocol(protocol)
+    scene = load_scene(scene_spec)
+    eps = generate_episodes(scene, pr, n, seed, scene_id=scene_spec)
+    out = []
+    for ep in eps.episodes:
+        gc = ep.goal_camera
+        a, _ = render_rgbd(scene, gc.camera, gc.T_world_cam, pr.max_depth_m)
+        b, _ = render_rgbd(scene, gc.camera, _behind(gc.T_world_cam, behind_m), pr.max_depth_m)
+        out.append(orb_inliers(a, b))
+    return out
+
+
+def real_pairs(folder: str, gap: int = 12, n: int = 20, step: Optional[int] = None) -> list[int]:
+    """Inliers of colour frames ``gap`` apart in an RGB-D folder (any reader ``iglnav info`` knows)."""
+    from iglnav_geo.data import open_dataset
+
+    ds = open_dataset(folder)
+    total = len(ds)
+    step = step or max(1, (total - gap) // n)
+    out = []
+    for i in range(0, total - gap, step)[:n]:
+        out.append(orb_inliers(ds[i].rgb, ds[i + gap].rgb))
+    return out
+
+
+def measure(sources: dict, n: int = 20, seed: int = 0) -> dict:
+    """``sources``: name -> scene spec or ``real:FOLDER``. Returns name -> {median, mean, min, max, n, values}."""
+    res = {}
+    for name, spec in sources.items():
+        vals = real_pairs(spec[5:], n=n) if spec.startswith("real:") else scene_pairs(spec, n=n, seed=seed)
+        v = np.asarray(vals, dtype=np.float64)
+        res[name] = {"source": spec, "pairs": int(len(v)), "median": float(np.median(v)) if len(v) else None,
+                     "mean": float(v.mean()) if len(v) else None, "min": int(v.min()) if len(v) else None,
+                     "max": int(v.max()) if len(v) else None, "values": [int(x) for x in v]}
+    return res
