@@ -1,4 +1,4 @@
-"""``iglnav navigate``: run an agent through an episode file and measure it."""
+"""``iglnav navigate``: run an agent through an episode file, in parallel, and measure it."""
 from __future__ import annotations
 
 from typing import Optional
@@ -11,26 +11,35 @@ from iglnav_geo.cli.app import app
 @app.command()
 def navigate(
     episodes: str = typer.Argument(..., help="episode file (.json / .json.gz) from `iglnav episodes`"),
-    agent: str = typer.Option(..., "--agent", "-a", help="agent name: oracle | random (later: igl, frontier, ...)"),
-    out: str = typer.Option(..., "--out", "-o", help="output folder for results.json and config.json"),
-    seed: int = typer.Option(0, "--seed", help="seed of the agent and of actuation noise"),
+    agent: str = typer.Option(..., "--agent", "-a", help="agent name: igl | frontier | match-only | oracle | random"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder (results.json, summary.md, episodes/ID.png)"),
+    workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address",
+                                              help="run on Ray: HOST:PORT of a running head, or 'local'"),
+    resume: bool = typer.Option(False, "--resume", help="continue a killed run in OUT: skip finished episodes"),
+    seed: int = typer.Option(0, "--seed", help="seed of the agents and of actuation noise (per episode)"),
     success_distance: Optional[float] = typer.Option(None, "--success-distance",
                                                      help="override the protocol's success radius (metres)"),
     noise: bool = typer.Option(False, "--noise", help="Habitat-style actuation noise on every action"),
     limit: Optional[int] = typer.Option(None, "--limit", help="run only the first N episodes"),
+    no_plots: bool = typer.Option(False, "--no-plots", help="skip the per-episode trajectory PNGs"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ) -> None:
-    """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics).
+    """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics),
+    DIR/summary.json and DIR/summary.md (tables by protocol, difficulty, path type, FOV split, scene source) and
+    DIR/episodes/ID.json + ID.png. Same seed, same results, whatever --workers or --ray-address.
 
-    Example: iglnav navigate e.json.gz --agent oracle --out runs/oracle
+    Example: iglnav navigate e.json.gz --agent igl --out runs/igl --workers 2
     """
     from iglnav_geo.cli.common import echo, print_json, progress, require_file
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.agents import agent_names
-    from iglnav_geo.pipelines.episodes import navigate as run_nav
+    from iglnav_geo.pipelines.navigate_eval import evaluate
 
     if agent not in agent_names():
         raise ConfigError(f"unknown agent '{agent}'", "--agent", f"one of {', '.join(agent_names())}")
+    if workers < 1:
+        raise ConfigError(f"--workers is {workers}", "--workers", "a number of worker processes >= 1")
     if limit is not None and limit <= 0:
         raise ConfigError(f"--limit is {limit}", "--limit", "a positive number")
     require_file(episodes, "episode file", "a .json or .json.gz episode file")
@@ -39,8 +48,9 @@ def navigate(
     total = len(load_episodes(episodes).episodes)
     bar = progress(None, total=min(total, limit or total), desc=f"navigate ({agent})")
     try:
-        res = run_nav(episodes, agent, out, seed=seed, success_distance=success_distance, noise=noise, limit=limit,
-                      progress=bar.update)
+        res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
+                       success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
+                       progress=bar.update)
     finally:
         bar.close()
     s = res["summary"]
@@ -51,9 +61,10 @@ def navigate(
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
-    echo(f"{s['episodes']} episodes, agent {agent}, protocol {s['protocol']} (success < {s['success_distance_m']} m "
-         f"{s['success_metric']}, STOP {'required' if s['stop_required'] else 'not needed'})")
+    echo(f"{s['episodes']} episodes ({s['errors']} errors, {s['resumed']} resumed), agent {agent}, protocol "
+         f"{s['protocol']} (success < {s['success_distance_m']} m {s['success_metric']}, STOP "
+         f"{'required' if s['stop_required'] else 'not needed'}), {s['engine']} x {s['workers']}")
     echo(f"  SR {f(s['success_rate'])}  SPL {f(s['spl'])}  final distance {f(s['distance_to_goal'])} m")
     for name, b in s["by_difficulty"].items():
         echo(f"  {name:<8} {b['episodes']:>4} episodes  SR {f(b['success_rate'])}  SPL {f(b['spl'])}")
-    echo(f"results: {out}/results.json")
+    echo(f"results: {out}/results.json, tables: {out}/summary.md")

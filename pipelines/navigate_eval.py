@@ -1,0 +1,381 @@
+"""Parallel evaluation of an agent over an episode file: local processes or a Ray cluster, one code path.
+
+``evaluate`` reads as its list of steps:
+  1. load the episode file, resolve the protocol and the config; with ``resume`` check that DIR was made by the
+     same config, and skip every episode whose ``DIR/episodes/ID.json`` exists (written atomically, so a killed
+     run leaves whole files or none);
+  2. run the remaining episodes through the existing episode runner (``run_episode``), each as an independent
+     task: a fresh agent seeded from ``(seed, episode index)`` and a fresh simulator seeded the same way, so the
+     results do not depend on the number of workers, on the engine or on the order;
+     tasks go to ``workers`` local processes (``concurrent.futures``, spawn) or, with ``ray_address``, to Ray
+     (``"local"`` starts a private Ray instance on this machine; anything else is ``ray.init(address=...)``);
+  3. a task that raises is recorded as an error row (its message and the exception type) and the others go on;
+  4. per episode: ``DIR/episodes/ID.json`` (metrics, agent report, seconds) and ``DIR/episodes/ID.png``
+     (trajectory on the agent's BEV map, with frontiers, the S_a heat map, the goal and the estimated goal);
+  5. ``DIR/results.json`` (summary + every row + config), ``DIR/summary.json`` and ``DIR/summary.md`` (tables by
+     protocol, difficulty, path type, FOV split, scene source). ``DIR/run.json`` says ``running`` until the end,
+     then ``complete``: a partial directory is never mistaken for a finished one.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from iglnav_geo.errors import ConfigError, IglnavError
+
+RESULTS_VERSION = 1
+
+
+def _runner():
+    """The episode runner (``run_episode``); it is moving from ``sim.runner`` to ``pipelines.run_episodes``."""
+    try:
+        from iglnav_geo.pipelines.run_episodes import run_episode
+    except ImportError:
+        from iglnav_geo.sim.runner import run_episode
+    return run_episode
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The per-episode seed: the same whatever the worker that runs it."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def scene_source(scene_id: str) -> str:
+    """``procedural`` for built-in apartments, else the mesh's file stem (``office0_mesh`` for Replica)."""
+    if scene_id.startswith("builtin:"):
+        return "procedural"
+    return Path(scene_id).stem
+
+
+# ---------------------------------------------------------------------------------------------- one task
+_CACHE: dict = {}
+
+
+def _episode_set(path: str):
+    from iglnav_geo.sim.episodes import load_episodes
+
+    key = ("episodes", path)
+    if key not in _CACHE:
+        _CACHE[key] = load_episodes(path)
+    return _CACHE[key]
+
+
+def _scene(scene_id: str, up_axis):
+    from iglnav_geo.sim.scenes import load_scene
+
+    key = ("scene", scene_id)
+    if key not in _CACHE:
+        _CACHE[key] = load_scene(scene_id, up_axis=up_axis if not scene_id.startswith("builtin:") else None)
+    return _CACHE[key]
+
+
+def goal_error(T_est, T_true) -> dict:
+    """Position (3D and ground-plane) and rotation error of an estimated goal camera pose."""
+    T_est, T_true = np.asarray(T_est, float), np.asarray(T_true, float)
+    dR = T_est[:3, :3].T @ T_true[:3, :3]
+    ang = math.degrees(math.acos(float(np.clip((np.trace(dR) - 1) / 2, -1, 1))))
+    return {"position_m": float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])),
+            "xy_m": float(np.linalg.norm(T_est[:2, 3] - T_true[:2, 3])), "rotation_deg": ang}
+
+
+def run_task(task: dict) -> dict:
+    """Run one episode (``task``: episodes path, index, agent, seed, options, out dir). Never raises: an error
+    becomes a row with ``error``. Writes ``episodes/ID.json`` and ``ID.png``; returns the row."""
+    from iglnav_geo.io_utils import atomic_write_json
+
+    t0 = time.perf_counter()
+    k = task["index"]
+    out = Path(task["out"]) / "episodes"
+    row = {"index": k, "episode_id": task["episode_id"]}
+    try:
+        import torch
+
+        torch.set_num_threads(int(task.get("torch_threads", 1)))
+        from iglnav_geo.navigate.agents import make_agent
+        from iglnav_geo.sim.motion import Simulator
+        from iglnav_geo.sim.protocols import ActuationNoise, Protocol
+
+        eps = _episode_set(task["episodes"])
+        ep = eps.episodes[k]
+        protocol = Protocol.from_dict(task["protocol"])
+        s = episode_seed(task["seed"], k)
+        scene = _scene(ep.scene_id, eps.meta.get("up_axis"))
+        sim = Simulator(scene, protocol, noise=ActuationNoise() if task["noise"] else None, seed=s)
+        agent = make_agent(task["agent"], protocol, seed=s, **(task.get("agent_options") or {}))
+        run = _runner()(sim, agent, ep, where=f"{task['episodes']}: episodes[{k}]")
+        row.update(run.row)
+        row["scene_source"] = scene_source(ep.scene_id)
+        report = agent.report() if hasattr(agent, "report") else {}
+        est = report.pop("goal_T_world_cam", None)
+        row["agent"] = report
+        row["goal_localization_error"] = goal_error(est, ep.goal_camera.T_world_cam) if est is not None else None
+        row["error"] = None
+        row["seconds"] = time.perf_counter() - t0
+        out.mkdir(parents=True, exist_ok=True)
+        if task.get("plots", True):
+            plot_episode(out / f"{ep.episode_id}.png", sim.grid, run.trajectory, ep, agent, est)
+    except Exception as e:  # one raising episode must not stop the others: it is recorded
+        if isinstance(e, IglnavError):
+            row["error_args"] = [e.what, e.where, e.expected]
+        row.update({"error": f"{type(e).__name__}: {e}", "error_type": type(e).__name__,
+                    "traceback": traceback.format_exc(limit=6), "success": None, "spl": None,
+                    "distance_to_goal": None, "seconds": time.perf_counter() - t0})
+        try:
+            ep = _episode_set(task["episodes"]).episodes[k]
+            row.update({"difficulty": ep.difficulty, "path_type": ep.path_type, "fov_split": ep.fov_split,
+                        "scene_id": ep.scene_id, "scene_source": scene_source(ep.scene_id)})
+        except Exception:  # the episode file itself is unreadable here: the row keeps what it has
+            pass
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / f"{task['episode_id']}.json", row)
+    return row
+
+
+# ---------------------------------------------------------------------------------------------- plotting
+def plot_episode(path, grid, trajectory, episode, agent, est_T=None, scale: int = 4) -> None:
+    """Top-down PNG: the agent's own BEV map (unexplored white, free light grey, occupied dark) when the agent
+    has one, else the simulator's; frontiers cyan; S_a heat map in red tones; trajectory orange; start green;
+    goal red with its viewing direction; the estimated goal magenta."""
+    import cv2
+
+    from iglnav_geo.pipelines.episodes import topdown_image, write_png
+
+    img = topdown_image(grid, trajectory=trajectory, start=episode.start_position, goal=episode.goal_position,
+                        goal_T_world_cam=episode.goal_camera.T_world_cam, scale=scale)[::-1].copy()
+    H, W = grid.shape
+
+    def cells_of(xy):  # world XY (N, 2) -> pixel (col, row) in the un-flipped image
+        f = (np.asarray(xy, float)[..., :2] - grid.origin) / grid.cell
+        return np.round(f * scale + scale / 2).astype(np.int32)
+
+    nav = getattr(agent, "navigator", None)
+    if nav is not None and nav.occ.origin is not None:
+        occ = nav.occ
+        jj, ii = np.meshgrid(np.arange(W), np.arange(H))
+        xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], -1)
+        oc = occ.world_to_cell(xy)
+        ok = occ.inside(oc)
+        oc = np.clip(oc, 0, occ.n - 1)
+        exp = ok & occ.explored[oc[..., 0], oc[..., 1]]
+        occd = ok & occ.occupied[oc[..., 0], oc[..., 1]]
+        layer = np.full((H, W, 3), 255, np.uint8)
+        layer[exp] = (225, 225, 225)
+        layer[occd] = (60, 60, 60)
+        from iglnav_geo.navigate.frontiers import frontier_mask
+
+        fm = frontier_mask(occ.explored, occ.occupied)
+        layer[ok & fm[oc[..., 0], oc[..., 1]]] = (0, 200, 220)
+        big = np.repeat(np.repeat(layer, scale, 0), scale, 1)
+        img = cv2.addWeighted(img, 0.45, big, 0.55, 0)
+    heat = getattr(agent, "last_bev_score", None)
+    if heat is not None:
+        sa, origin, cell = heat
+        jj, ii = np.meshgrid(np.arange(W), np.arange(H))
+        xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], -1)
+        a = np.floor((xy - np.asarray(origin)[:2]) / cell).astype(np.int64)
+        ok = (a[..., 0] >= 0) & (a[..., 0] < sa.shape[0]) & (a[..., 1] >= 0) & (a[..., 1] < sa.shape[1])
+        v = np.zeros((H, W))
+        v[ok] = sa[a[ok][:, 0], a[ok][:, 1]]
+        if np.nanmax(v) > np.nanmin(v):
+            v = (v - np.nanmin(v)) / (np.nanmax(v) - np.nanmin(v))
+            v = np.repeat(np.repeat(np.nan_to_num(v), scale, 0), scale, 1)[..., None]
+            img = (img * (1 - 0.5 * v) + np.array([255, 0, 0]) * 0.5 * v).astype(np.uint8)
+    if trajectory:
+        pts = cells_of(np.array([s.position[:2] for s in trajectory])).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], False, (245, 140, 20), max(1, scale // 2), cv2.LINE_AA)
+    r = max(3, int(round(0.15 / grid.cell * scale)))
+    cv2.circle(img, tuple(int(v) for v in cells_of(episode.start_position)), r, (40, 170, 60), -1)
+    cv2.circle(img, tuple(int(v) for v in cells_of(episode.goal_position)), r, (220, 40, 40), -1)
+    if est_T is not None:
+        c = tuple(int(v) for v in cells_of(np.asarray(est_T)[:2, 3]))
+        cv2.drawMarker(img, c, (200, 0, 200), cv2.MARKER_TILTED_CROSS, 3 * r, max(1, scale // 2))
+    write_png(path, np.ascontiguousarray(img[::-1]))
+
+
+# ---------------------------------------------------------------------------------------------- engines
+def _map_local(tasks: list, workers: int):
+    if workers == 1:
+        for t in tasks:
+            yield run_task(t)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(run_task, t) for t in tasks]
+        for f in as_completed(futs):
+            yield f.result()
+
+
+def ray_init(address: str, workers: int):
+    """Connect to (or, for ``"local"``, start) Ray. Raises :class:`ConfigError` when Ray is missing or the
+    address cannot be reached."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("Ray is not installed", "--ray-address", "pip install -e '.[ray]'") from None
+    if ray.is_initialized():
+        return ray
+    try:
+        if address == "local":
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+        else:
+            ray.init(address=address, log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
+        raise ConfigError(f"cannot reach the Ray cluster ({str(e).splitlines()[0][:160]})", "--ray-address",
+                          "a running Ray head (ray start --head) as HOST:PORT or ray://HOST:PORT, or 'local'") from None
+    return ray
+
+
+def _map_ray(tasks: list, address: str, workers: int):
+    ray = ray_init(address, workers)
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+    pending = [remote.remote(t) for t in tasks]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for d in done:
+                yield ray.get(d)
+    finally:
+        if address == "local":
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------- tables
+def summarize(rows: list, protocol_name: str) -> dict:
+    """:func:`iglnav_geo.metrics.aggregate` over the episodes that ran (by difficulty, path type, FOV split),
+    plus ``errors`` and tables by protocol and by scene source."""
+    from iglnav_geo.metrics import aggregate
+
+    ok = [r for r in rows if r.get("error") is None]
+    out = {**aggregate(ok), "errors": len(rows) - len(ok)}
+    flat = ("episodes", "success_rate", "spl", "distance_to_goal")
+    out["by_protocol"] = {protocol_name: {k: out[k] for k in flat}}
+    sources = sorted({r.get("scene_source") for r in ok if r.get("scene_source")})
+    out["by_scene_source"] = {src: {k: v for k, v in aggregate([r for r in ok if r.get("scene_source") == src]).items()
+                                    if k in flat} for src in sources}
+    return out
+
+
+def summary_markdown(summary: dict, title: str) -> str:
+    def f(v, pct=False):
+        return "-" if v is None else (f"{100 * v:.1f}" if pct else f"{v:.3f}")
+
+    lines = [f"# {title}", "", f"{summary['episodes']} episodes ran, {summary['errors']} raised an error.", ""]
+    overall = {k: summary[k] for k in ("episodes", "success_rate", "spl", "distance_to_goal")}
+    for section, blocks in [("overall", {"all": overall})] + \
+            [(k, v) for k, v in summary.items() if k.startswith("by_")]:
+        lines += [f"## {section.replace('_', ' ')}", "", "| | episodes | SR % | SPL | final distance m |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, b in blocks.items():
+            lines.append(f"| {name} | {b['episodes']} | {f(b['success_rate'], True)} | {f(b['spl'])} | "
+                         f"{f(b['distance_to_goal'])} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------- the run
+def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray_address: Optional[str] = None,
+             resume: bool = False, seed: int = 0, success_distance: Optional[float] = None, noise: bool = False,
+             limit: Optional[int] = None, agent_options: Optional[dict] = None, plots: bool = True,
+             progress: Optional[Callable] = None) -> dict:
+    """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object."""
+    from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
+    from iglnav_geo.navigate.agents import agent_names
+    from iglnav_geo.sim.episodes import load_episodes
+    from iglnav_geo.sim.protocols import get_protocol
+
+    if agent not in agent_names():
+        raise ConfigError(f"unknown agent '{agent}'", "--agent", f"one of {', '.join(agent_names())}")
+    if workers < 1:
+        raise ConfigError(f"--workers is {workers}", "--workers", "a number of worker processes >= 1")
+    if limit is not None and limit < 1:
+        raise ConfigError(f"--limit is {limit}", "--limit", "a positive number")
+    episodes_path = str(Path(episodes_path).resolve())
+    eps = load_episodes(episodes_path)
+    protocol = (eps.protocol if "protocol" in eps.meta else get_protocol("nrns")).with_success_distance(
+        success_distance)
+    chosen = eps.episodes[:limit] if limit else eps.episodes
+    ids = [str(e.episode_id) for e in chosen]
+    if len(set(ids)) != len(ids):
+        raise ConfigError("episode ids are not unique", episodes_path, "one id per episode (results are per id)")
+    out = Path(out_dir)
+    config = {"version": RESULTS_VERSION, "agent": agent, "episodes_file": episodes_path, "seed": int(seed),
+              "protocol": protocol.to_dict(), "actuation_noise": bool(noise), "limit": limit,
+              "agent_options": agent_options or {}, "agent_pose": "gt"}
+    cfg_path = out / "config.json"
+    if cfg_path.exists():
+        import json
+
+        old = json.loads(cfg_path.read_text())
+        if not resume:
+            raise ConfigError("output folder holds an earlier run", str(out),
+                              "a new folder, or --resume to continue that run")
+        if {k: v for k, v in old.items() if k != "limit"} != {k: v for k, v in config.items() if k != "limit"}:
+            raise ConfigError("--resume with a different configuration", str(cfg_path),
+                              "the same agent, episode file, seed, protocol and options as the earlier run")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "episodes").mkdir(exist_ok=True)
+    atomic_write_json(cfg_path, config)
+    atomic_write_json(out / "run.json", {"status": "running", "episodes": len(ids)})
+    done: dict = {}
+    if resume:
+        import json
+
+        for k, i in enumerate(ids):
+            p = out / "episodes" / f"{i}.json"
+            if p.exists():
+                try:
+                    done[i] = json.loads(p.read_text())
+                except ValueError:  # cannot happen with atomic writes; a hand-damaged file is re-run
+                    pass
+    tasks = [{"episodes": episodes_path, "index": k, "episode_id": i, "agent": agent, "seed": int(seed),
+              "protocol": protocol.to_dict(), "noise": bool(noise), "agent_options": agent_options or {},
+              "out": str(out), "plots": plots} for k, i in enumerate(ids) if i not in done]
+    t0 = time.perf_counter()
+    stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
+    for row in stream:
+        done[row["episode_id"]] = row
+        if progress is not None:
+            progress(1)
+    rows = [done[i] for i in ids]
+    failed = [r for r in rows if r.get("error")]
+    if failed and len(failed) == len(rows) and failed[0].get("error_args"):
+        # nothing ran: the input is at fault (unreachable goals, a scene that cannot be loaded): say so once
+        import iglnav_geo.errors as errors
+
+        atomic_write_json(out / "run.json", {"status": "failed", "episodes": len(ids), "error": failed[0]["error"]})
+        raise getattr(errors, failed[0]["error_type"], IglnavError)(*failed[0]["error_args"])
+    summary = summarize(rows, protocol.name)
+    head = {"agent": agent, "protocol": protocol.name, "episodes": len(rows),
+            "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
+            "stop_required": protocol.stop_required, "resumed": len(ids) - len(tasks),
+            "workers": workers, "engine": "ray" if ray_address else "local", "wall_seconds": time.perf_counter() - t0}
+    results = {"summary": {**summary, **head}, "episodes": rows, "config": config}
+    atomic_write_json(out / "summary.json", results["summary"])
+    atomic_write_text(out / "summary.md", summary_markdown(summary, f"{agent} on {Path(episodes_path).name} "
+                                                                    f"({protocol.name}, {len(rows)} episodes)"))
+    atomic_write_json(out / "results.json", results)
+    atomic_write_json(out / "run.json", {"status": "complete", "episodes": len(ids)})
+    return results
+
+
+def is_complete(out_dir) -> bool:
+    """True only for a folder whose run finished (``run.json`` says complete and ``results.json`` exists)."""
+    import json
+
+    p = Path(out_dir) / "run.json"
+    try:
+        return json.loads(p.read_text()).get("status") == "complete" and (Path(out_dir) / "results.json").exists()
+    except (OSError, ValueError):
+        return False
+
+
+__all__ = ["evaluate", "run_task", "summarize", "summary_markdown", "is_complete", "episode_seed", "IglnavError"]
