@@ -161,7 +161,10 @@ AGENTS: dict[str, Callable] = {
     "random": lambda protocol, seed=0, **kw: RandomAgent(protocol, seed=seed, **kw),
 }
 # lazily imported agents of later stages: name -> "module:callable" (callable(protocol, seed, **options) -> Agent)
-AGENT_MODULES: dict[str, str] = {}
+AGENT_MODULES: dict[str, str] = {"igl": "iglnav_geo.navigate.igl:make_igl",
+                                  "frontier": "iglnav_geo.navigate.igl:make_frontier",
+                                  "match-only": "iglnav_geo.navigate.igl:make_match_only",
+                                  "explore": "iglnav_geo.navigate.igl:make_explore"}
 
 
 def register_agent(name: str, factory: Callable) -> None:

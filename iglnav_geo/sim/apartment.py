@@ -250,7 +250,7 @@ def build_apartment(seed: int, textures: str = "photo") -> dict:
 
     corridor_floor = b.material(b.tex(tx.tiles(rng, 512, 4), tx.photo_wood, 512, 4), 1.2)
     corridor_wall = b.material(b.tex(tx.wallpaper(rng, 512), tx.photo_wall, 512), 2.0)
-    ceiling = b.material(tx.wallpaper(rng, 256), 3.0)
+    ceiling = b.material(b.tex(tx.wallpaper(rng, 256), tx.photo_wall, 512, 0.12), 3.0)
     furn = {"wood": b.material(b.tex(tx.wood(rng, 256, 2), tx.photo_wood, 256, 2), 1.0),
             "fabric": b.material(b.tex(tx.fabric(rng, 256), tx.photo_fabric, 256), 0.8),
             "box": b.material(b.tex(tx.tiles(rng, 256, 2), tx.photo_fabric, 256), 0.6)}

@@ -1,0 +1,377 @@
+"""The IGL-Nav agent and its baselines, behind the simulator's :class:`~iglnav_geo.navigate.agents.Agent`
+interface; no privileged input (the goal photo and its intrinsics, the agent's own posed RGB-D frames).
+
+``igl`` (paper Sec. 3.4), per step:
+  1. the frame goes into the Gaussian map (every ``map_every`` steps) and into the BEV occupancy (every step);
+  2. every ``coarse_every`` steps (and right after the initial look-around) the coarse search runs on the map's
+     embedding: S_a is its BEV score; a location survives when its peak stands ``sigma_a`` standard deviations
+     above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
+  3. target: the best surviving S_a location (not given up), else the nearest frontier (S_f); Fast Marching
+     gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
+     compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
+  4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
+     at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
+     localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
+     becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
+  5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best S_a location and stays.
+Rates: the map every step (it is the slow part of nothing: ~10-25 ms at 320x240), the coarse search every 10
+steps (it costs the most and S_a changes only as the map grows), the stopper every 4 steps (every step near an
+S_a target, where it matters).
+
+``frontier`` is ``igl`` without stopper and fine stage: it drives to the best S_a location and stops there
+(the paper's "without stopper" row). ``match-only`` (SLING-like) keeps the exploration but never renders from the
+map: it matches each raw observation with the goal photo (ORB) and, with enough inliers, solves the goal camera
+by PnP from the observation's own depth, then drives there.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.navigate.navigator import Navigator, NavigatorConfig, pose_xy_yaw
+
+MOTIONS = ("move_forward", "turn_left", "turn_right")
+
+
+@dataclass
+class IglConfig:
+    navigator: NavigatorConfig = field(default_factory=NavigatorConfig)
+    use_coarse: bool = True
+    use_stopper: bool = True
+    use_fine: bool = True
+    map_every: int = 1
+    coarse_every: int = 10
+    stopper_every: int = 4
+    near_m: float = 2.0
+    sigma_a: float = 3.0            # z-score of the S_a peak over the observed cells
+    confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
+    arrive_goal_m: float = 0.5      # geodesic distance to the localized goal XY at which to STOP
+    endgame_steps: int = 60
+    coarse_weights: Optional[str] = "default"
+    map_weights: Optional[str] = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _goal_image(goal):
+    from iglnav_geo.localize.types import GoalImage
+
+    return GoalImage(rgb=goal.rgb, depth=None, camera=goal.camera, name=goal.episode_id or "goal")
+
+
+class IglAgent:
+    """``igl`` (all stages) and, with ``use_stopper=False, use_fine=False``, ``frontier``."""
+
+    privileged = False
+    needs_frames = True
+
+    def __init__(self, protocol, seed: int = 0, config: Optional[IglConfig] = None, **options):
+        self.protocol = protocol
+        self.config = config or IglConfig(**options)
+        self.seed = seed
+        self._coarse = None
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, goal) -> None:
+        c = self.config
+        self.goal = _goal_image(goal)
+        self.navigator = Navigator(self.protocol, _copy_nav(c.navigator))
+        self.map = None
+        if c.use_coarse or c.use_stopper:
+            from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+
+            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=0))
+        self.steps = 0
+        self.sa_target = None          # (xy, yaw, score)
+        self.sa_arrived_step = None
+        self.goal_xy: Optional[np.ndarray] = None
+        self.goal_T: Optional[np.ndarray] = None
+        self.last_bev_score = None
+        self.last_coarse = None
+        self.stopper_log: list = []
+        self.fine_log: list = []
+        self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "step": []}
+        self._gauss_cache = None
+
+    @property
+    def coarse(self):
+        if self._coarse is None:
+            from iglnav_geo.localize.coarse import CoarseLocalizer
+
+            self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
+        return self._coarse
+
+    # ------------------------------------------------------------------ stages
+    def _coarse_search(self) -> None:
+        t = time.perf_counter()
+        res = self.coarse.search(self.map.embedding(), self.goal)
+        self.timing["coarse"].append(time.perf_counter() - t)
+        self.last_coarse = res
+        sa = np.asarray(res.bev_score, dtype=np.float64)
+        self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
+        self.sa_target = None
+        vals = sa[np.isfinite(sa) & (sa != 0)]
+        if len(vals) < 4 or not res.candidates:
+            return
+        mu, sd = float(vals.mean()), float(vals.std())
+        for cand in res.candidates:  # best first
+            z = (cand.score - mu) / max(sd, 1e-9)
+            xy = np.array([cand.x, cand.y])
+            if z < self.config.sigma_a:
+                break
+            if not self.navigator.is_blocked(xy):
+                self.sa_target = (xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam))
+                return
+
+    def _gaussians(self):
+        if self._gauss_cache is None or self._gauss_cache[0] != self.steps:
+            self._gauss_cache = (self.steps, self.map.gaussians())
+        return self._gauss_cache[1]
+
+    def _stopper(self, T_world_cam: np.ndarray) -> bool:
+        from iglnav_geo.localize.stopper import Stopper
+
+        t = time.perf_counter()
+        dec = Stopper(self._gaussians()).check(self.goal, T_world_cam)
+        self.timing["stopper"].append(time.perf_counter() - t)
+        self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
+                                 "matches": int(dec.matches)})
+        return bool(dec.fire)
+
+    def _fine(self, T_world_cam: np.ndarray) -> bool:
+        from iglnav_geo.localize.fine import FineLocalizer
+
+        t = time.perf_counter()
+        fine = FineLocalizer(self._gaussians())
+        inits = [T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else [])
+        for T0 in inits:
+            r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
+            self.fine_log.append({"step": self.steps, "status": r.status, "confidence": float(r.confidence),
+                                  "reason": r.reason, "seconds": float(r.seconds)})
+            if r.localized:
+                self.goal_T = np.asarray(r.T_world_cam, dtype=np.float64)
+                self.goal_xy = self.goal_T[:2, 3].copy()
+                break
+        self.timing["fine"].append(time.perf_counter() - t)
+        return self.goal_xy is not None
+
+    # ------------------------------------------------------------------ acting
+    def act(self, obs) -> str:
+        t0 = time.perf_counter()
+        c = self.config
+        frame = obs.frame
+        nav = self.navigator
+        nav.observe(frame, obs.collided)
+        if (c.use_coarse or c.use_stopper) and self.steps % c.map_every == 0:
+            t = time.perf_counter()
+            self.map.integrate(frame)
+            self.timing["map"].append(time.perf_counter() - t)
+        spinning = bool(nav.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
+        if c.use_coarse and not spinning and self.goal_xy is None and \
+                (self.steps % c.coarse_every == 0 or self.last_coarse is None):
+            self._coarse_search()
+        fine_t = sum(self.timing["fine"])
+        if c.use_stopper and self.goal_xy is None and not spinning:
+            near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
+            if self.steps % c.stopper_every == 0 or near:
+                if self._stopper(frame.T_world_cam) and c.use_fine:
+                    self._fine(frame.T_world_cam)
+        t = time.perf_counter()
+        action = self._decide(nav)
+        self.timing["plan"].append(time.perf_counter() - t)
+        self.steps += 1
+        self.timing["step"].append(time.perf_counter() - t0 - (sum(self.timing["fine"]) - fine_t))
+        return action
+
+    def _decide(self, nav) -> str:
+        c = self.config
+        left = self.protocol.max_steps - self.steps
+        if self.goal_xy is not None:
+            a = nav.step_towards(self.goal_xy, "goal")
+            if a in MOTIONS:
+                return a
+            if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
+                return "stop"
+            self.goal_xy = None  # the estimate cannot be reached: search on
+        if self.sa_target is not None:
+            xy, yaw, _, _ = self.sa_target
+            a = nav.step_towards(xy, "coarse")
+            if a in MOTIONS:
+                return a
+            if a == "arrived":
+                if not c.use_stopper:
+                    return "stop"  # frontier baseline: the coarse estimate is its answer
+                err = (yaw - nav.yaw + math.pi) % (2 * math.pi) - math.pi
+                if abs(err) > self.protocol.turn_angle / 2:
+                    return nav._emit("turn_left" if err > 0 else "turn_right")
+                if self.sa_arrived_step is None:
+                    self.sa_arrived_step = self.steps
+                if left <= c.endgame_steps:
+                    return "stop"  # out of time: the coarse estimate is the best answer left
+                if self.steps - self.sa_arrived_step < c.confirm_steps:
+                    return nav._emit("turn_left")  # look around here while the stopper checks
+                nav.give_up(xy, "not_confirmed")
+            self.sa_target, self.sa_arrived_step = None, None
+        return nav.explore()
+
+    # ------------------------------------------------------------------ results
+    def report(self) -> dict:
+        med = {k: (float(np.median(v)) if v else None) for k, v in self.timing.items()}
+        out = {"stopper_decisions": self.stopper_log, "stopper_fired": any(d["fire"] for d in self.stopper_log),
+               "fine": self.fine_log, "goal_localized": self.goal_T is not None,
+               "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
+               "recovery_events": self.navigator.events[-50:]}
+        if self.goal_T is not None:
+            out["goal_T_world_cam"] = self.goal_T.tolist()
+        return out
+
+
+def _copy_nav(cfg: NavigatorConfig) -> NavigatorConfig:
+    import copy
+
+    return copy.deepcopy(cfg)
+
+
+def _bev_origin_world(res) -> np.ndarray:
+    """World XY of S_a cell (0, 0)'s corner (T_align is a rotation about z and a shift for z-up maps)."""
+    Ti = np.linalg.inv(np.asarray(res.T_align, dtype=np.float64))
+    p = Ti @ np.array([res.bev_origin[0], res.bev_origin[1], 0.0, 1.0])
+    return p[:2]
+
+
+class MatchOnlyAgent:
+    """``match-only`` (SLING-like): frontier exploration; each observation is matched with the goal photo (ORB)
+    and, with at least ``min_inliers`` geometric inliers, the goal camera is solved by RANSAC PnP from the
+    observation's depth (no map rendering); the estimate's XY becomes the destination."""
+
+    privileged = False
+    needs_frames = True
+
+    def __init__(self, protocol, seed: int = 0, navigator: Optional[NavigatorConfig] = None, match_every: int = 2,
+                 min_inliers: int = 25, arrive_goal_m: float = 0.5, **_):
+        self.protocol = protocol
+        self.nav_config = navigator or NavigatorConfig()
+        self.match_every = int(match_every)
+        self.min_inliers = int(min_inliers)
+        self.arrive_goal_m = float(arrive_goal_m)
+        self.seed = seed
+
+    def reset(self, goal) -> None:
+        from iglnav_geo.localize.matching import OrbMatcher
+
+        self.goal = _goal_image(goal)
+        self.navigator = Navigator(self.protocol, _copy_nav(self.nav_config))
+        self.matcher = OrbMatcher(n_features=3000, seed=self.seed)
+        self.steps = 0
+        self.goal_T = None
+        self.goal_xy = None
+        self.log: list = []
+        self.timing = {"match": [], "step": []}
+
+    def solve(self, frame) -> Optional[np.ndarray]:
+        """Goal camera ``T_world_cam`` from one observation, or None."""
+        import cv2
+
+        m = self.matcher.match(frame.rgb, self.goal.rgb)
+        inl = np.asarray(m.inliers, dtype=bool) if len(m) else np.zeros(0, bool)
+        entry = {"step": self.steps, "matches": int(len(m)), "inliers": int(inl.sum())}
+        self.log.append(entry)
+        if inl.sum() < self.min_inliers:
+            return None
+        uv_o, uv_g = np.asarray(m.uv_a)[inl], np.asarray(m.uv_b)[inl]
+        cam = frame.camera
+        ui = np.clip(np.rint(uv_o).astype(int), 0, [cam.width - 1, cam.height - 1])
+        z = frame.depth[ui[:, 1], ui[:, 0]].astype(np.float64)
+        ok = z > 0
+        if ok.sum() < max(8, self.min_inliers // 2):
+            return None
+        pc = np.stack([(uv_o[ok, 0] - cam.cx) / cam.fx * z[ok], (uv_o[ok, 1] - cam.cy) / cam.fy * z[ok], z[ok]], 1)
+        T = np.asarray(frame.T_world_cam, dtype=np.float64)
+        pw = pc @ T[:3, :3].T + T[:3, 3]
+        K = np.asarray(self.goal.camera.K, dtype=np.float64)
+        good, rvec, tvec, idx = cv2.solvePnPRansac(pw, uv_g[ok].astype(np.float64), K, None,
+                                                   reprojectionError=4.0, iterationsCount=500,
+                                                   flags=cv2.SOLVEPNP_EPNP)
+        if not good or idx is None or len(idx) < max(8, self.min_inliers // 2):
+            return None
+        R, _ = cv2.Rodrigues(rvec)
+        T_cw = np.eye(4)
+        T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()
+        entry["pnp_inliers"] = int(len(idx))
+        return np.linalg.inv(T_cw)
+
+    def act(self, obs) -> str:
+        t0 = time.perf_counter()
+        nav = self.navigator
+        nav.observe(obs.frame, obs.collided)
+        if self.goal_xy is None and self.steps % self.match_every == 0:
+            t = time.perf_counter()
+            T = self.solve(obs.frame)
+            self.timing["match"].append(time.perf_counter() - t)
+            if T is not None:
+                self.goal_T, self.goal_xy = T, T[:2, 3].copy()
+        self.steps += 1
+        a = None
+        if self.goal_xy is not None:
+            a = nav.step_towards(self.goal_xy, "goal")
+            if a not in MOTIONS:
+                if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
+                    a = "stop"
+                else:
+                    self.goal_xy, a = None, None
+        if a is None:
+            a = nav.explore()
+        self.timing["step"].append(time.perf_counter() - t0)
+        return a
+
+    def report(self) -> dict:
+        out = {"matches": self.log[-100:], "goal_localized": self.goal_T is not None,
+               "median_seconds": {k: (float(np.median(v)) if v else None) for k, v in self.timing.items()},
+               "recovery_events": self.navigator.events[-50:]}
+        if self.goal_T is not None:
+            out["goal_T_world_cam"] = self.goal_T.tolist()
+        return out
+
+
+def _require(agent: str, *modules: str) -> None:
+    """Fail at construction (one line at the CLI), not in every episode, when a stage is not in this build."""
+    import importlib
+
+    from iglnav_geo.errors import ConfigError
+
+    for m in modules:
+        try:
+            importlib.import_module(m)
+        except ModuleNotFoundError as e:
+            if e.name and m.startswith(e.name):
+                raise ConfigError(f"agent '{agent}' needs {m}, which is not in this build", "--agent",
+                                  "an agent whose stages are installed (oracle, random)") from None
+            raise
+
+
+def make_igl(protocol, seed: int = 0, **options):
+    _require("igl", "iglnav_geo.localize.coarse", "iglnav_geo.localize.stopper", "iglnav_geo.localize.fine")
+    return IglAgent(protocol, seed=seed, **options)
+
+
+def make_frontier(protocol, seed: int = 0, **options):
+    _require("frontier", "iglnav_geo.localize.coarse")
+    return IglAgent(protocol, seed=seed, **{"use_stopper": False, "use_fine": False, **options})
+
+
+def make_explore(protocol, seed: int = 0, **options):
+    """Frontier exploration alone (no map, no goal photo used): the floor every other agent stands on."""
+    return IglAgent(protocol, seed=seed, **{"use_coarse": False, "use_stopper": False, "use_fine": False, **options})
+
+
+def make_match_only(protocol, seed: int = 0, **options):
+    _require("match-only", "iglnav_geo.localize.matching")
+    return MatchOnlyAgent(protocol, seed=seed, **options)
+
+
+__all__ = ["IglAgent", "IglConfig", "MatchOnlyAgent", "make_igl", "make_frontier", "make_match_only", "pose_xy_yaw"]
