@@ -94,9 +94,6 @@ def run_task(task: dict) -> dict:
     out = Path(task["out"]) / "episodes"
     row = {"index": k, "episode_id": task["episode_id"]}
     try:
-        import torch
-
-        torch.set_num_threads(int(task.get("torch_threads", 1)))
         from iglnav_geo.navigate.agents import make_agent
         from iglnav_geo.sim.motion import Simulator
         from iglnav_geo.sim.protocols import ActuationNoise, Protocol
@@ -207,10 +204,16 @@ def _map_local(tasks: list, workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_one_thread) as ex:
         futs = [ex.submit(run_task, t) for t in tasks]
         for f in as_completed(futs):
             yield f.result()
+
+
+def _one_thread() -> None:
+    """Worker set-up: one thread per process (the workers are the parallelism)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["NUMBA_NUM_THREADS"] = "1"
 
 
 def ray_init(address: str, workers: int):
@@ -222,12 +225,15 @@ def ray_init(address: str, workers: int):
         raise ConfigError("Ray is not installed", "--ray-address", "pip install -e '.[ray]'") from None
     if ray.is_initialized():
         return ray
+    import logging
+
+    logging.getLogger("ray").setLevel(logging.ERROR)
     try:
         if address == "local":
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
+                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}})
         else:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
         raise ConfigError(f"cannot reach the Ray cluster ({str(e).splitlines()[0][:160]})", "--ray-address",
                           "a running Ray head (ray start --head) as HOST:PORT or ray://HOST:PORT, or 'local'") from None
@@ -310,10 +316,13 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     config = {"version": RESULTS_VERSION, "agent": agent, "episodes_file": episodes_path, "seed": int(seed),
               "protocol": protocol.to_dict(), "actuation_noise": bool(noise), "limit": limit,
               "agent_options": agent_options or {}, "agent_pose": "gt"}
+    import json
+
+    from iglnav_geo.io_utils import _json_default
+
+    config = json.loads(json.dumps(config, default=_json_default))  # as it reads back from config.json
     cfg_path = out / "config.json"
     if cfg_path.exists():
-        import json
-
         old = json.loads(cfg_path.read_text())
         if not resume:
             raise ConfigError("output folder holds an earlier run", str(out),
@@ -327,8 +336,6 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     atomic_write_json(out / "run.json", {"status": "running", "episodes": len(ids)})
     done: dict = {}
     if resume:
-        import json
-
         for k, i in enumerate(ids):
             p = out / "episodes" / f"{i}.json"
             if p.exists():

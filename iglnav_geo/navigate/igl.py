@@ -51,6 +51,7 @@ class IglConfig:
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     arrive_goal_m: float = 0.5      # geodesic distance to the localized goal XY at which to STOP
     endgame_steps: int = 60
+    give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     coarse_weights: Optional[str] = "default"
     map_weights: Optional[str] = None
 
@@ -85,7 +86,7 @@ class IglAgent:
         if c.use_coarse or c.use_stopper:
             from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
-            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=0))
+            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=1))
         self.steps = 0
         self.sa_target = None          # (xy, yaw, score)
         self.sa_arrived_step = None
@@ -190,6 +191,8 @@ class IglAgent:
 
     def _decide(self, nav) -> str:
         c = self.config
+        if c.give_up_after is not None and self.steps >= c.give_up_after:
+            return "stop"
         left = self.protocol.max_steps - self.steps
         if self.goal_xy is not None:
             a = nav.step_towards(self.goal_xy, "goal")
