@@ -32,13 +32,19 @@ from iglnav_geo.errors import ConfigError, IglnavError
 RESULTS_VERSION = 1
 
 
-def _runner():
-    """The episode runner (``run_episode``); it is moving from ``sim.runner`` to ``pipelines.run_episodes``."""
+def runner_module():
+    """The episode runner's module (``run_episode``, ``goal_for``); it is moving from ``sim.runner`` to
+    ``pipelines.run_episodes``."""
+    import importlib
+
     try:
-        from iglnav_geo.pipelines.run_episodes import run_episode
+        return importlib.import_module("iglnav_geo.pipelines.run_episodes")
     except ImportError:
-        from iglnav_geo.sim.runner import run_episode
-    return run_episode
+        return importlib.import_module("iglnav_geo.sim.runner")
+
+
+def _runner():
+    return runner_module().run_episode
 
 
 def episode_seed(seed: int, index: int) -> int:

@@ -15,6 +15,7 @@ BENCHES = {
     "render": "iglnav_geo.pipelines.bench_render:run",
     "map": "iglnav_geo.pipelines.bench_map:run",
     "odometry": "iglnav_geo.pipelines.bench_odometry:run",
+    "step": "iglnav_geo.pipelines.bench_step:run",
 }
 
 
