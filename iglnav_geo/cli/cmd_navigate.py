@@ -68,3 +68,43 @@ def navigate(
     for name, b in s["by_difficulty"].items():
         echo(f"  {name:<8} {b['episodes']:>4} episodes  SR {f(b['success_rate'])}  SPL {f(b['spl'])}")
     echo(f"results: {out}/results.json, tables: {out}/summary.md")
+
+
+@app.command()
+def benchmark(
+    out: str = typer.Option(..., "--out", "-o", help="output folder (episodes/, runs/, benchmark.json, .md)"),
+    agents: str = typer.Option("igl,frontier,match-only,oracle", "--agents", help="comma-separated agent names"),
+    n_per: int = typer.Option(12, "--n", help="free-view episodes per scene and FOV split"),
+    habitat_n: int = typer.Option(6, "--habitat-n", help="Habitat ImageNav episodes per scene (0: none)"),
+    replica: Optional[str] = typer.Option(None, "--replica", help="Replica mesh to add (office0_mesh.ply)"),
+    workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="HOST:PORT of a Ray head, or 'local'"),
+    resume: bool = typer.Option(False, "--resume", help="continue a killed benchmark in OUT"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="only the first N episodes of every file"),
+    agent_pose: str = typer.Option("gt", "--agent-pose", help="gt (as in the paper); none is not wired yet"),
+    json_out: bool = typer.Option(False, "--json", help="print the tables as one JSON object"),
+) -> None:
+    """Run every agent on the regenerable free-view benchmark (3 procedural apartments, plus Replica office0
+    with --replica; narrow and wide FOV; all difficulties) and the Habitat ImageNav protocol; write
+    DIR/benchmark.json and DIR/benchmark.md (the paper's Easy / Medium / Hard / Overall x SR / SPL layout).
+
+    Example: iglnav benchmark --out runs/bench --replica ../shared/data/replica-office0/office0_mesh.ply -j 2
+    """
+    from iglnav_geo.cli.common import echo, print_json
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.pipelines.benchmark import run
+
+    names = [a.strip() for a in agents.split(",") if a.strip()]
+    if not names:
+        raise ConfigError("no agents given", "--agents", "comma-separated names such as igl,frontier")
+    if workers < 1 or n_per < 1 or habitat_n < 0:
+        raise ConfigError("--workers and --n must be >= 1, --habitat-n >= 0", "--workers/--n/--habitat-n",
+                          "positive counts")
+    res = run(out, agents=names, n_per=n_per, habitat_n=habitat_n, replica=replica, workers=workers,
+              ray_address=ray_address, resume=resume, limit=limit, agent_pose=agent_pose)
+    if json_out:
+        print_json(res)
+        return
+    from pathlib import Path
+
+    echo((Path(out) / "benchmark.md").read_text())

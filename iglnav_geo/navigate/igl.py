@@ -14,9 +14,10 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
      becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
   5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best S_a location and stays.
-Rates: the map every step (it is the slow part of nothing: ~10-25 ms at 320x240), the coarse search every 10
-steps (it costs the most and S_a changes only as the map grows), the stopper every 4 steps (every step near an
-S_a target, where it matters).
+Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
+much as the rest of the step), the coarse search every 20 steps and right after the look-around (it costs the
+most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), the stopper every 4 steps
+(every step near an S_a target, where it matters).
 
 ``frontier`` is ``igl`` without stopper and fine stage: it drives to the best S_a location and stops there
 (the paper's "without stopper" row). ``match-only`` (SLING-like) keeps the exploration but never renders from the
@@ -43,11 +44,11 @@ class IglConfig:
     use_coarse: bool = True
     use_stopper: bool = True
     use_fine: bool = True
-    map_every: int = 1
-    coarse_every: int = 10
+    map_every: int = 2
+    coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
-    sigma_a: float = 3.0            # z-score of the S_a peak over the observed cells
+    sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     arrive_goal_m: float = 0.5      # geodesic distance to the localized goal XY at which to STOP
     endgame_steps: int = 60
@@ -95,6 +96,7 @@ class IglAgent:
         self.last_bev_score = None
         self.last_coarse = None
         self.stopper_log: list = []
+        self.coarse_log: list = []
         self.fine_log: list = []
         self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "step": []}
         self._gauss_cache = None
@@ -116,17 +118,18 @@ class IglAgent:
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
         self.sa_target = None
-        vals = sa[np.isfinite(sa) & (sa != 0)]
-        if len(vals) < 4 or not res.candidates:
+        valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
+        if valid.sum() < 4 or not res.candidates:
             return
-        mu, sd = float(vals.mean()), float(vals.std())
+        mu, sd = float(sa[valid].mean()), float(sa[valid].std())
         for cand in res.candidates:  # best first
-            z = (cand.score - mu) / max(sd, 1e-9)
             xy = np.array([cand.x, cand.y])
+            z = (_sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
             if z < self.config.sigma_a:
-                break
+                continue
             if not self.navigator.is_blocked(xy):
                 self.sa_target = (xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam))
+                self.coarse_log.append({"step": self.steps, "xy": xy.tolist(), "z": float(z)})
                 return
 
     def _gaussians(self):
@@ -173,7 +176,7 @@ class IglAgent:
             self.map.integrate(frame)
             self.timing["map"].append(time.perf_counter() - t)
         spinning = bool(nav.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
-        if c.use_coarse and not spinning and self.goal_xy is None and \
+        if c.use_coarse and not spinning and self.goal_xy is None and self.map is not None and len(self.map) and \
                 (self.steps % c.coarse_every == 0 or self.last_coarse is None):
             self._coarse_search()
         fine_t = sum(self.timing["fine"])
@@ -225,7 +228,7 @@ class IglAgent:
     # ------------------------------------------------------------------ results
     def report(self) -> dict:
         med = {k: (float(np.median(v)) if v else None) for k, v in self.timing.items()}
-        out = {"stopper_decisions": self.stopper_log, "stopper_fired": any(d["fire"] for d in self.stopper_log),
+        out = {"coarse_targets": self.coarse_log[-50:], "stopper_decisions": self.stopper_log, "stopper_fired": any(d["fire"] for d in self.stopper_log),
                "fine": self.fine_log, "goal_localized": self.goal_T is not None,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
@@ -238,6 +241,15 @@ def _copy_nav(cfg: NavigatorConfig) -> NavigatorConfig:
     import copy
 
     return copy.deepcopy(cfg)
+
+
+def _sa_at(res, sa: np.ndarray, xy: np.ndarray) -> float:
+    """S_a at world ``xy`` (the cell holding it on the embedding's aligned grid; 0 outside)."""
+    p = np.asarray(res.T_align, dtype=np.float64) @ np.array([xy[0], xy[1], 0.0, 1.0])
+    ij = np.floor((p[:2] - np.asarray(res.bev_origin)[:2]) / res.cell_size).astype(int)
+    if not (0 <= ij[0] < sa.shape[0] and 0 <= ij[1] < sa.shape[1]):
+        return 0.0
+    return float(sa[ij[0], ij[1]])
 
 
 def _bev_origin_world(res) -> np.ndarray:
@@ -288,20 +300,24 @@ class MatchOnlyAgent:
             return None
         uv_o, uv_g = np.asarray(m.uv_a)[inl], np.asarray(m.uv_b)[inl]
         cam = frame.camera
-        ui = np.clip(np.rint(uv_o).astype(int), 0, [cam.width - 1, cam.height - 1])
-        z = frame.depth[ui[:, 1], ui[:, 0]].astype(np.float64)
-        ok = z > 0
-        if ok.sum() < max(8, self.min_inliers // 2):
+        ui = np.clip(np.rint(uv_o).astype(int), 1, [cam.width - 2, cam.height - 2])
+        # depth at the match and its 3x3 neighbours: a depth edge (spread > 3 %) gives no 3-D point
+        nb = np.stack([frame.depth[ui[:, 1] + dv, ui[:, 0] + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1)
+        z = nb[:, 4].astype(np.float64)
+        ok = (nb.min(axis=1) > 0) & (nb.max(axis=1) - nb.min(axis=1) < 0.03 * np.maximum(z, 1e-6))
+        if ok.sum() < self.min_inliers:
             return None
         pc = np.stack([(uv_o[ok, 0] - cam.cx) / cam.fx * z[ok], (uv_o[ok, 1] - cam.cy) / cam.fy * z[ok], z[ok]], 1)
         T = np.asarray(frame.T_world_cam, dtype=np.float64)
         pw = pc @ T[:3, :3].T + T[:3, 3]
         K = np.asarray(self.goal.camera.K, dtype=np.float64)
-        good, rvec, tvec, idx = cv2.solvePnPRansac(pw, uv_g[ok].astype(np.float64), K, None,
-                                                   reprojectionError=4.0, iterationsCount=500,
-                                                   flags=cv2.SOLVEPNP_EPNP)
-        if not good or idx is None or len(idx) < max(8, self.min_inliers // 2):
+        q = uv_g[ok].astype(np.float64)
+        good, rvec, tvec, idx = cv2.solvePnPRansac(pw, q, K, None, reprojectionError=3.0, iterationsCount=1000,
+                                                   confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+        if not good or idx is None or len(idx) < self.min_inliers or len(idx) < 0.5 * len(q):
             return None
+        idx = idx.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(pw[idx], q[idx], K, None, rvec, tvec)
         R, _ = cv2.Rodrigues(rvec)
         T_cw = np.eye(4)
         T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()

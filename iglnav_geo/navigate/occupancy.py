@@ -142,8 +142,24 @@ class OccupancyMap:
         self.explored[ij[floor, 0], ij[floor, 1]] = True
         self.explored[ij[obst, 0], ij[obst, 1]] = True
         self.mark(self.world_to_cell(cam[None, :2]))  # the agent stands on free floor
+        self._fill_holes(ij[inside])
         self.frames += 1
         return {"points": int(len(pts)), "obstacle_points": int(obst.sum()), "floor_points": int(floor.sum())}
+
+    def _fill_holes(self, cells: np.ndarray) -> None:
+        """Unexplored cells whose four neighbours are explored become explored: far rays sample free space
+        more sparsely than the grid, and such pinholes would read as frontiers. Only inside the frame's box."""
+        if len(cells) == 0:
+            return
+        i0, j0 = np.maximum(cells.min(axis=0) - 1, 0)
+        i1, j1 = np.minimum(cells.max(axis=0) + 2, self.n)
+        for lo, hi in ((i0, i1), (j0, j1)):
+            if hi - lo < 3:
+                return
+        e = self.explored[i0:i1, j0:j1]
+        inner = e[1:-1, 1:-1]
+        hole = ~inner & e[:-2, 1:-1] & e[2:, 1:-1] & e[1:-1, :-2] & e[1:-1, 2:]
+        inner |= hole
 
     def crop_box(self, margin_m: float = 1.0, include: Optional[np.ndarray] = None) -> tuple[slice, slice]:
         """Row/column slices of the explored bounding box grown by ``margin_m`` (and holding the cells

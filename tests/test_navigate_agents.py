@@ -1,0 +1,76 @@
+"""Agents: match-only's ORB + PnP on observed depth finds a goal camera; frontier / igl wiring on a real map."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def world():
+    from iglnav_geo.sim.episodes import generate_episodes
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+
+    pr = get_protocol("freeview-wide")
+    scene = load_scene("builtin:apartment-7")
+    eps = generate_episodes(scene, pr, 6, seed=4, scene_id="builtin:apartment-7")
+    return pr, scene, eps
+
+
+def test_match_only_solves_the_goal_camera_from_observed_depth(world):
+    """The agent camera 0.5 m and 1 m behind the goal camera, level, same heading: the goal pose from ORB and PnP
+    on the observation's own depth lands within 30 cm (ground plane) / 8 deg (the goal photo has another camera and pitch)."""
+    pytest.importorskip("iglnav_geo.localize.matching")
+    from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
+    from iglnav_geo.pipelines.navigate_eval import goal_error
+    from iglnav_geo.sim.motion import camera_pose
+    from iglnav_geo.sim.sensor import render_frame, render_rgbd
+
+    pr, scene, eps = world
+    solved = 0
+    tried = 0
+    for ep, back in [(e, b) for e in eps.episodes for b in (0.5, 1.0)]:
+        gc = ep.goal_camera
+        rgb, _ = render_rgbd(scene, gc.camera, gc.T_world_cam)
+        agent = make_agent("match-only", pr, seed=0, min_inliers=20)
+        agent.reset(EpisodeGoal(rgb=rgb, camera=gc.camera, protocol=pr))
+        z = np.asarray(gc.T_world_cam)[:3, 2]
+        yaw = math.atan2(z[1], z[0])
+        base = np.array([*np.asarray(gc.T_world_cam)[:2, 3] - back * np.array([math.cos(yaw), math.sin(yaw)]), 0.0])
+        T = camera_pose(base, yaw, pr.camera_height_m)
+        frame = render_frame(scene, pr.agent_camera(), T)
+        tried += 1
+        est = agent.solve(frame)
+        if est is None:
+            continue
+        err = goal_error(est, gc.T_world_cam)
+        assert err["xy_m"] < 0.3 and err["rotation_deg"] < 8.0, err  # when it answers, it is near enough to drive to
+        solved += 1
+    assert tried == 12 and solved >= 3, f"solved {solved} of {tried}"  # measured: 4 of 12
+
+
+@pytest.mark.slow
+def test_frontier_agent_runs_the_coarse_search_on_its_own_map(world, tmp_path):
+    pytest.importorskip("iglnav_geo.localize.coarse")
+    from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    pr, scene, eps = world
+    ep = eps.episodes[0]
+    gc = ep.goal_camera
+    rgb, _ = render_rgbd(scene, gc.camera, gc.T_world_cam)
+    agent = make_agent("frontier", pr, seed=0, give_up_after=30)
+    agent.reset(EpisodeGoal(rgb=rgb, camera=gc.camera, protocol=pr))
+    sim = Simulator(scene, pr)
+    frame, collided = sim.reset(ep.start_position, ep.start_yaw), False
+    while not sim.done:
+        res = sim.step(agent.act(Observation(frame=frame, step=sim.steps, collided=collided)))
+        frame, collided = res.frame, res.collided
+    assert sim.stopped and sim.steps == 31
+    assert len(agent.timing["coarse"]) >= 1 and agent.last_bev_score is not None
+    assert len(agent.map) > 1000
+    sa = agent.last_bev_score[0]
+    assert sa.max() <= 1.0 and sa.max() > 0
