@@ -19,9 +19,19 @@ def test_builtin_apartment_is_deterministic_and_textured():
     assert lo[2] == pytest.approx(0.0) and hi[2] == pytest.approx(2.6)
     rooms = a.meta["rooms"]
     assert len(rooms) >= 4 and all(r["doors"] for r in rooms)  # every room has a doorway
-    # textures carry detail: strong local gradients
+    # textures carry detail: strong local gradients (across the grain: wood is smooth along its planks)
     t = a.textures[0].astype(np.float32).mean(axis=2)
-    assert np.abs(np.diff(t, axis=1)).mean() > 1.0
+    assert max(np.abs(np.diff(t, axis=0)).mean(), np.abs(np.diff(t, axis=1)).mean()) > 1.0
+    # real photographs are cut into the textures when an installed package ships some (the gtsam wheel does)
+    from iglnav_geo.sim.textures import photo_paths
+
+    if photo_paths():
+        assert a.meta["textures"] == "photo" and a.meta["photos"]
+    from iglnav_geo.sim.apartment import build_apartment
+
+    proc = build_apartment(3, textures="procedural")
+    # the same rooms and doorways either way; the photo build only adds pictures and clutter
+    assert len(a.triangles) >= len(proc["triangles"]) and proc["meta"]["rooms"] == a.meta["rooms"]
 
 
 @pytest.mark.parametrize("axis", ["z", "y", "-y", "x", "-z"])

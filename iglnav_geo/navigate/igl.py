@@ -180,7 +180,7 @@ class IglAgent:
                 (self.steps % c.coarse_every == 0 or self.last_coarse is None):
             self._coarse_search()
         fine_t = sum(self.timing["fine"])
-        if c.use_stopper and self.goal_xy is None and not spinning:
+        if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
