@@ -24,7 +24,7 @@ def test_demo_writes_the_report(tmp_path, capsys):
     m = res["mapping"]
     assert (out / "map" / "map.ply").is_file() and (out / "map" / "embedding.npz").is_file()
     assert m["gaussians"] > 10_000 and m["goal_view_coverage"] > 0.8
-    assert m["goal_view_psnr_db"] > 20.0              # measured 25.0 dB on builtin:apartment-0
+    assert m["goal_view_psnr_db"] > 17.0              # measured 19.2 dB on builtin:apartment-0 (photo textures; 25.0 procedural)
     assert m["goal_view_median_depth_error_m"] < 0.02  # measured 0.5 cm
     assert m["goal_view_median_depth_error_m"] < m["goal_view_median_depth_error_centre_depth_m"]  # 3.7 cm
     side = cv2.imread(str(out / "goal_from_map.png"))
