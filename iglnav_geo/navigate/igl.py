@@ -48,6 +48,8 @@ class IglConfig:
     coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
+    stopper_tau: int = 15           # below the stopper's own default (25): every firing is checked by the fine
+    #                                 stage, so a false fire costs one fine call, a missed one the episode
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     arrive_goal_m: float = 0.5      # geodesic distance to the localized goal XY at which to STOP
@@ -138,10 +140,10 @@ class IglAgent:
         return self._gauss_cache[1]
 
     def _stopper(self, T_world_cam: np.ndarray) -> bool:
-        from iglnav_geo.localize.stopper import Stopper
+        from iglnav_geo.localize.stopper import Stopper, StopperConfig
 
         t = time.perf_counter()
-        dec = Stopper(self._gaussians()).check(self.goal, T_world_cam)
+        dec = Stopper(self._gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
         self.timing["stopper"].append(time.perf_counter() - t)
         self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
                                  "matches": int(dec.matches)})
