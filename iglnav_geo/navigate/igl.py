@@ -13,7 +13,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
      localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
      becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
-  5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best S_a location and stays.
+  5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best coarse candidate of the
+     last search (surviving sigma_a or not) and stops there: without STOP the final position is the answer.
 Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
 much as the rest of the step), the coarse search every 20 steps and right after the look-around (it costs the
 most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), the stopper every 4 steps
@@ -51,9 +52,8 @@ class IglConfig:
     stopper_tau: int = 15           # below the stopper's own default (25): every firing is checked by the fine
     #                                 stage, so a false fire costs one fine call, a missed one the episode
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
+    endgame_steps: int = 60         # steps before the limit at which the best coarse candidate becomes the answer
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
-    arrive_goal_m: float = 0.5      # geodesic distance to the localized goal XY at which to STOP
-    endgame_steps: int = 60
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     coarse_weights: Optional[str] = "default"
     map_weights: Optional[str] = None
@@ -91,7 +91,8 @@ class IglAgent:
 
             self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=1))
         self.steps = 0
-        self.sa_target = None          # (xy, yaw, score)
+        self.sa_target = None          # (xy, yaw, z-score, T_world_cam) of the S_a location being visited
+        self.best_guess = None         # XY of the best coarse candidate, surviving or not (the endgame's target)
         self.sa_arrived_step = None
         self.goal_xy: Optional[np.ndarray] = None
         self.goal_T: Optional[np.ndarray] = None
@@ -124,6 +125,7 @@ class IglAgent:
         if valid.sum() < 4 or not res.candidates:
             return
         mu, sd = float(sa[valid].mean()), float(sa[valid].std())
+        self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
         for cand in res.candidates:  # best first
             xy = np.array([cand.x, cand.y])
             z = (_sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
@@ -216,22 +218,29 @@ class IglAgent:
                     return "stop"  # frontier baseline: the coarse estimate is its answer
                 err = (yaw - nav.yaw + math.pi) % (2 * math.pi) - math.pi
                 if abs(err) > self.protocol.turn_angle / 2:
-                    return nav._emit("turn_left" if err > 0 else "turn_right")
+                    return nav.emit("turn_left" if err > 0 else "turn_right")
                 if self.sa_arrived_step is None:
                     self.sa_arrived_step = self.steps
                 if left <= c.endgame_steps:
                     return "stop"  # out of time: the coarse estimate is the best answer left
                 if self.steps - self.sa_arrived_step < c.confirm_steps:
-                    return nav._emit("turn_left")  # look around here while the stopper checks
+                    return nav.emit("turn_left")  # look around here while the stopper checks
                 nav.give_up(xy, "not_confirmed")
             self.sa_target, self.sa_arrived_step = None, None
+        if left <= c.endgame_steps and self.best_guess is not None:
+            a = nav.step_towards(self.best_guess, "endgame")
+            if a in MOTIONS:
+                return a
+            if a == "arrived":
+                return "stop"
+            self.best_guess = None
         return nav.explore()
 
     # ------------------------------------------------------------------ results
     def report(self) -> dict:
         med = {k: (float(np.median(v)) if v else None) for k, v in self.timing.items()}
-        out = {"coarse_targets": self.coarse_log[-50:], "stopper_decisions": self.stopper_log, "stopper_fired": any(d["fire"] for d in self.stopper_log),
-               "fine": self.fine_log, "goal_localized": self.goal_T is not None,
+        out = {"coarse_targets": self.coarse_log[-50:], "stopper_decisions": self.stopper_log,
+               "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log, "goal_localized": self.goal_T is not None,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
         if self.goal_T is not None:
@@ -270,12 +279,11 @@ class MatchOnlyAgent:
     needs_frames = True
 
     def __init__(self, protocol, seed: int = 0, navigator: Optional[NavigatorConfig] = None, match_every: int = 2,
-                 min_inliers: int = 25, arrive_goal_m: float = 0.5, **_):
+                 min_inliers: int = 25, **_):
         self.protocol = protocol
         self.nav_config = navigator or NavigatorConfig()
         self.match_every = int(match_every)
         self.min_inliers = int(min_inliers)
-        self.arrive_goal_m = float(arrive_goal_m)
         self.seed = seed
 
     def reset(self, goal) -> None:

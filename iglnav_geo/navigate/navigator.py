@@ -147,7 +147,7 @@ class Navigator:
         """One action towards ``xy``: a motion action, or "arrived" / "unreachable" / "stuck" (the target is
         then given up, except after "arrived")."""
         if self.queue:
-            return self._emit(self.queue.popleft())
+            return self.emit(self.queue.popleft())
         self.set_target(xy, kind)
         grid = self.planning_grid(extra_xy=self.target)
         goal = snap_to_open(grid, self.target, 0.6)
@@ -167,12 +167,12 @@ class Navigator:
         elif self.steps - self._best_step > self.config.no_progress_steps:
             self.give_up(self.target, "no_progress")
             return "stuck"
-        return self._emit(action)
+        return self.emit(action)
 
     def explore(self) -> str:
         """One action of frontier exploration (nearest frontier; turn in place when none is left)."""
         if self.queue:
-            return self._emit(self.queue.popleft())
+            return self.emit(self.queue.popleft())
         for _ in range(4):
             if self.target is None or self.target_kind != "frontier" or self.is_blocked(self.target):
                 self.target = self.nearest_frontier()
@@ -185,9 +185,10 @@ class Navigator:
                 return a
             if a == "arrived":
                 self.give_up(self.target, "explored")
-        return self._emit("turn_left")
+        return self.emit("turn_left")
 
-    def _emit(self, action: str) -> str:
+    def emit(self, action: str) -> str:
+        """Record ``action`` as taken (every action an agent returns goes through here)."""
         self.last_action = action
         self.steps += 1
         return action
