@@ -48,8 +48,8 @@ def _runner():
 
 
 def episode_seed(seed: int, index: int) -> int:
-    """The per-episode seed: the same whatever the worker that runs it."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+    """The per-episode seed: the same whatever the worker that runs it (31 bits: OpenCV takes a C int)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0] >> 1)
 
 
 def scene_source(scene_id: str) -> str:
