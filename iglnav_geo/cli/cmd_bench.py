@@ -16,6 +16,7 @@ BENCHES = {
     "map": "iglnav_geo.pipelines.bench_map:run",
     "odometry": "iglnav_geo.pipelines.bench_odometry:run",
     "coarse": "iglnav_geo.pipelines.bench_coarse:run",
+    "step": "iglnav_geo.pipelines.bench_step:run",
 }
 
 

@@ -1,4 +1,4 @@
-"""``iglnav navigate``: run an agent through an episode file and measure it."""
+"""``iglnav navigate``: run an agent through an episode file, in parallel, and measure it."""
 from __future__ import annotations
 
 from typing import Optional
@@ -11,26 +11,35 @@ from iglnav_geo.cli.app import app
 @app.command()
 def navigate(
     episodes: str = typer.Argument(..., help="episode file (.json / .json.gz) from `iglnav episodes`"),
-    agent: str = typer.Option(..., "--agent", "-a", help="agent name: oracle | random (later: igl, frontier, ...)"),
-    out: str = typer.Option(..., "--out", "-o", help="output folder for results.json and config.json"),
-    seed: int = typer.Option(0, "--seed", help="seed of the agent and of actuation noise"),
+    agent: str = typer.Option(..., "--agent", "-a", help="agent name: igl | frontier | match-only | oracle | random"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder (results.json, summary.md, episodes/ID.png)"),
+    workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address",
+                                              help="run on Ray: HOST:PORT of a running head, or 'local'"),
+    resume: bool = typer.Option(False, "--resume", help="continue a killed run in OUT: skip finished episodes"),
+    seed: int = typer.Option(0, "--seed", help="seed of the agents and of actuation noise (per episode)"),
     success_distance: Optional[float] = typer.Option(None, "--success-distance",
                                                      help="override the protocol's success radius (metres)"),
     noise: bool = typer.Option(False, "--noise", help="Habitat-style actuation noise on every action"),
     limit: Optional[int] = typer.Option(None, "--limit", help="run only the first N episodes"),
+    no_plots: bool = typer.Option(False, "--no-plots", help="skip the per-episode trajectory PNGs"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
 ) -> None:
-    """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics).
+    """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics),
+    DIR/summary.json and DIR/summary.md (tables by protocol, difficulty, path type, FOV split, scene source) and
+    DIR/episodes/ID.json + ID.png. Same seed, same results, whatever --workers or --ray-address.
 
-    Example: iglnav navigate e.json.gz --agent oracle --out runs/oracle
+    Example: iglnav navigate e.json.gz --agent igl --out runs/igl --workers 2
     """
     from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress, require_file
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.agents import agent_names
-    from iglnav_geo.pipelines.episodes import navigate as run_nav
+    from iglnav_geo.pipelines.navigate_eval import evaluate
 
     if agent not in agent_names():
         raise ConfigError(f"unknown agent '{agent}'", "--agent", f"one of {', '.join(agent_names())}")
+    if workers < 1:
+        raise ConfigError(f"--workers is {workers}", "--workers", "a number of worker processes >= 1")
     if limit is not None and limit <= 0:
         raise ConfigError(f"--limit is {limit}", "--limit", "a positive number")
     require_file(episodes, "episode file", "a .json or .json.gz episode file")
@@ -40,8 +49,9 @@ def navigate(
     total = len(load_episodes(episodes).episodes)
     bar = progress(None, total=min(total, limit or total), desc=f"navigate ({agent})")
     try:
-        res = run_nav(episodes, agent, out, seed=seed, success_distance=success_distance, noise=noise, limit=limit,
-                      progress=bar.update)
+        res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
+                       success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
+                       progress=bar.update)
     finally:
         bar.close()
     s = res["summary"]
@@ -52,12 +62,54 @@ def navigate(
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
-    echo(f"Ran {s['episodes']} episodes with agent {agent}, protocol {s['protocol']} (success within "
-         f"{s['success_distance_m']} m {s['success_metric']}, STOP {'required' if s['stop_required'] else 'not needed'}"
-         f"), {'with Habitat-style actuation noise on every action' if noise else 'without actuation noise'}.")
+    echo(f"Ran {s['episodes']} episodes with agent {agent} ({s['errors']} errors, {s['resumed']} resumed), protocol "
+         f"{s['protocol']} (success within {s['success_distance_m']} m {s['success_metric']}, STOP "
+         f"{'required' if s['stop_required'] else 'not needed'}), "
+         f"{'with Habitat-style actuation noise on every action' if noise else 'without actuation noise'}, "
+         f"{s['engine']} x {s['workers']} workers.")
     echo(f"  {'difficulty':<10} {'episodes':>8} {'SR':>6} {'SPL':>6}")
     for name, b in s["by_difficulty"].items():
         echo(f"  {name:<10} {b['episodes']:>8} {f(b['success_rate']):>6} {f(b['spl']):>6}")
     echo(f"  {'all':<10} {s['episodes']:>8} {f(s['success_rate']):>6} {f(s['spl']):>6}   final distance "
          f"{f(s['distance_to_goal'])} m")
-    echo(f"Wrote {out}/results.json and config.json.")
+    echo(f"Wrote {out}/results.json, summary.json and summary.md.")
+
+
+@app.command()
+def benchmark(
+    out: str = typer.Option(..., "--out", "-o", help="output folder (episodes/, runs/, benchmark.json, .md)"),
+    agents: str = typer.Option("igl,frontier,match-only,oracle", "--agents", help="comma-separated agent names"),
+    n_per: int = typer.Option(12, "--n", help="free-view episodes per scene and FOV split"),
+    habitat_n: int = typer.Option(6, "--habitat-n", help="Habitat ImageNav episodes per scene (0: none)"),
+    replica: Optional[str] = typer.Option(None, "--replica", help="Replica mesh to add (office0_mesh.ply)"),
+    workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="HOST:PORT of a Ray head, or 'local'"),
+    resume: bool = typer.Option(False, "--resume", help="continue a killed benchmark in OUT"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="only the first N episodes of every file"),
+    agent_pose: str = typer.Option("gt", "--agent-pose", help="gt (as in the paper); none is not wired yet"),
+    json_out: bool = typer.Option(False, "--json", help="print the tables as one JSON object"),
+) -> None:
+    """Run every agent on the regenerable free-view benchmark (3 procedural apartments, plus Replica office0
+    with --replica; narrow and wide FOV; all difficulties) and the Habitat ImageNav protocol; write
+    DIR/benchmark.json and DIR/benchmark.md (the paper's Easy / Medium / Hard / Overall x SR / SPL layout).
+
+    Example: iglnav benchmark --out runs/bench --replica ../shared/data/replica-office0/office0_mesh.ply -j 2
+    """
+    from iglnav_geo.cli.common import echo, print_json
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.pipelines.benchmark import run
+
+    names = [a.strip() for a in agents.split(",") if a.strip()]
+    if not names:
+        raise ConfigError("no agents given", "--agents", "comma-separated names such as igl,frontier")
+    if workers < 1 or n_per < 1 or habitat_n < 0:
+        raise ConfigError("--workers and --n must be >= 1, --habitat-n >= 0", "--workers/--n/--habitat-n",
+                          "positive counts")
+    res = run(out, agents=names, n_per=n_per, habitat_n=habitat_n, replica=replica, workers=workers,
+              ray_address=ray_address, resume=resume, limit=limit, agent_pose=agent_pose)
+    if json_out:
+        print_json(res)
+        return
+    from pathlib import Path
+
+    echo((Path(out) / "benchmark.md").read_text())
