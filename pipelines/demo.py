@@ -8,8 +8,10 @@ map -> render the goal camera's view from the map and compare it with the goal p
 ``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png`` (labelled: the goal photo beside
 the map's rendering of the same view), ``topdown.png`` (two labelled panels on one 1 m scale bar: the simulator's
 navigable grid with the paths, and the Gaussian map seen from above, plus a legend), ``config.json``, ``map/``
-(``map.ply`` standard 3DGS, ``embedding.npz``). Nothing is created before the scene loads; a run that fails
-removes the folder it created.
+(``map.ply`` standard 3DGS, ``embedding.npz``) and ``report.html`` (one self-contained page: goal photo, final
+view, render at the goal pose, top-down map, metrics, timings per stage; open it in a browser). With ``rerun``
+(a ``.rrd`` path) the agent's frames, the growing map, the trajectory and the goal camera are logged for the rerun
+viewer. Nothing is created before the scene loads; a run that fails removes the folder it created.
 """
 from __future__ import annotations
 
@@ -21,20 +23,30 @@ DEMO_AGENT = "oracle"
 
 
 def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: str = "freeview-narrow",
-        seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None) -> dict:
+        seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None,
+        rerun: Optional[str] = None) -> dict:
     import shutil
 
     outp = Path(out)
     created = not outp.exists()
+    log = None
+    if rerun is not None:
+        from iglnav_geo.rerun_log import RerunLog
+
+        log = RerunLog(rerun)  # checks the path (and that the SDK is installed) before any work
     try:
-        return _run(outp, scene, protocol, seed, agent, progress)
+        return _run(outp, scene, protocol, seed, agent, progress, log)
     except BaseException:
         if created:  # leave no half-made report (nor an empty folder) behind
             shutil.rmtree(outp, ignore_errors=True)
         raise
+    finally:
+        if log is not None:
+            log.close()
 
 
-def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable]) -> dict:
+def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable],
+         log=None) -> dict:
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
@@ -72,13 +84,13 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     field_ = sim.grid.geodesic(ep.goal_position[:2])
     write_png(outp / "goal.png", run_.goal_rgb)
     t2 = time.perf_counter()
-    mapping, gaussians = map_and_render_goal(sim, run_, ep, outp)
+    mapping, gaussians, goal_render = map_and_render_goal(sim, run_, ep, outp, log=log)
     timings["map_s"] = time.perf_counter() - t2
     scale = 4
     grid_img = topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
                              ep.goal_camera.T_world_cam, scale=scale, path=field_.grid_path(ep.start_position[:2]))
-    write_png(outp / "topdown.png", topdown_panels(grid_img, gaussian_topdown(sim.grid, gaussians, scale),
-                                                   sim.grid.cell / scale))
+    topdown = topdown_panels(grid_img, gaussian_topdown(sim.grid, gaussians, scale), sim.grid.cell / scale)
+    write_png(outp / "topdown.png", topdown)
     step("map")
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
                "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
@@ -90,14 +102,25 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     atomic_write_json(outp / "results.json", results)
     atomic_write_json(outp / "config.json", config)
     timings["total_s"] = time.perf_counter() - t0
+    from iglnav_geo.pipelines.demo_report import write_demo_report
+
+    final_rgb = sim.sensor.frame(sim.camera_pose(run_.trajectory[-1])).rgb if run_.trajectory else None
+    write_demo_report(outp / "report.html", summary=summary, episode_row=run_.row, timings=timings,
+                      goal_rgb=run_.goal_rgb, final_rgb=final_rgb, topdown_rgb=topdown,
+                      goal_render_rgb=goal_render,
+                      render_caption="rendered from the Gaussian map at the goal camera's pose "
+                                     + ("(the true pose: the oracle does not localize)" if agent == "oracle"
+                                        else "(the estimated pose)"),
+                      mapping=mapping, config={k: v for k, v in config.items() if k in ("scene", "seed", "agent")})
     return {"out": str(outp), "results": results, "timings": timings,
             "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}
 
 
-def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg: float = 30.0) -> dict:
+def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg: float = 30.0, log=None):
     """Integrate the agent's views (every ``every``-th step, plus a 360 deg look-around at the start and the end)
     into a :class:`GaussianMap`, save it to ``outp/map``, render the goal camera from it and compare with the goal
-    photo: PSNR over covered pixels, median depth error, coverage."""
+    photo: PSNR over covered pixels, median depth error, coverage. Returns (metrics, the map's Gaussians, the
+    render at the goal pose); ``log`` (a :class:`RerunLog`) receives the frames, the growing map and the path."""
     import numpy as np
     import torch
 
@@ -114,6 +137,12 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
     for k, st in enumerate(states):
         frame = sim.sensor.frame(sim.camera_pose(st), index=k, timestamp=float(k))
         gmap.integrate(frame)
+        if log is not None:
+            log.set_step(k)
+            log.frame(frame)
+            log.trajectory(np.array([s_.position for s_ in states[:k + 1]]) + [0.0, 0.0, 0.05])
+            if k % 10 == 0 or k == len(states) - 1:
+                log.gaussians(gmap.gaussians())
     files = gmap.save(outp / "map")
     gc = episode.goal_camera
     goal_rgb, goal_depth = render_rgbd(sim.scene, gc.camera, gc.T_world_cam, sim.protocol.max_depth_m)
@@ -124,6 +153,8 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
         depth_centre = rasterize(g, gc.camera, T, depth_mode="centre")[1].numpy()   # classic 3DGS, for comparison
     rgb = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     depth, alpha = depth.numpy(), alpha.numpy()
+    if log is not None:
+        log.goal(gc.camera, gc.T_world_cam, goal_rgb)
     write_png(outp / "goal_from_map.png", labelled_row(
         [goal_rgb, rgb], ["goal photo (simulator render)", "rendered from the Gaussian map at the goal pose"]))
     covered = (alpha > 0.5) & (goal_depth > 0)
@@ -137,7 +168,7 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
     return {"frames_integrated": len(states), "gaussians": len(gmap), "map": str(files["map"]),
             "goal_view_coverage": float(covered.mean()), "goal_view_psnr_db": psnr,
             "goal_view_median_depth_error_m": depth_err,
-            "goal_view_median_depth_error_centre_depth_m": depth_err_c}, gmap.gaussians()
+            "goal_view_median_depth_error_centre_depth_m": depth_err_c}, gmap.gaussians(), rgb
 
 
 # ---------------------------------------------------------------------------------------------------- figures

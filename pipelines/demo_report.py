@@ -28,8 +28,8 @@ def write_demo_report(path: Path, *, summary: Mapping, episode_row: Mapping, tim
         s.image(final_rgb, "the agent's final view")
     if goal_render_rgb is not None:
         s.image(goal_render_rgb, render_caption or "render from the map at the estimated goal pose")
-    keys = ("success", "spl", "steps", "distance_to_goal_m", "geodesic_distance_m", "path_length_m", "difficulty",
-            "path_type", "fov_split", "stopped")
+    keys = ("success", "spl", "steps", "distance_to_goal", "geodesic_distance", "path_length", "difficulty",
+            "path_type", "fov_split", "stopped", "agent_pose")
     s.table({k: episode_row[k] for k in keys if k in episode_row})
     m = rep.section("Map (bird's-eye view)")
     m.image(topdown_rgb, "top-down map: trajectory, start, goal (see the legend in the image)")

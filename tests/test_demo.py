@@ -2,13 +2,21 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from iglnav_geo.cli import main
 
 
 def test_demo_writes_the_report(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out)]) == 0
+    try:
+        import rerun  # noqa: F401
+        rrd = tmp_path / "demo.rrd"
+    except ImportError:  # the optional extra .[viz]: the log is tested where it installs
+        rrd = None
+    assert main(["demo", "--out", str(out)] + (["--rerun", str(rrd)] if rrd else [])) == 0
     text = capsys.readouterr().out
+    assert "report.html" in text
     assert "oracle" in text
     for name in ("episodes.json.gz", "results.json", "goal.png", "topdown.png", "config.json"):
         assert (out / name).is_file(), name
@@ -29,3 +37,28 @@ def test_demo_writes_the_report(tmp_path, capsys):
     assert m["goal_view_median_depth_error_m"] < m["goal_view_median_depth_error_centre_depth_m"]  # 3.7 cm
     side = cv2.imread(str(out / "goal_from_map.png"))
     assert side.shape[1] == 2 * goal.shape[1]
+
+    # the self-contained page: every image embedded, the metrics in it; in a real browser where one is installed
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 4 and "spl" in html and "Timings per stage" in html
+    from tests._browser import chromium, open_in_browser
+
+    if chromium() is not None:
+        seen = open_in_browser(out / "report.html", screenshot=tmp_path / "report.png")
+        assert len(seen["images"]) >= 4 and all(i["w"] > 0 for i in seen["images"]), seen["images"]
+        assert "success" in seen["text"] and "Timings per stage" in seen["text"]
+        assert cv2.imread(str(tmp_path / "report.png")).std() > 1.0
+    if rrd is not None:
+        from iglnav_geo.rerun_log import entity_paths
+
+        paths = entity_paths(rrd)
+        assert {"/world/agent/camera", "/world/map", "/world/trajectory", "/world/goal/camera"} <= paths, paths
+
+
+def test_demo_refuses_a_rerun_path_in_a_missing_folder(tmp_path, capsys):
+    pytest.importorskip("rerun", reason="rerun-sdk not installed (optional extra .[viz])")
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--rerun", str(tmp_path / "nope" / "x.rrd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "does not exist" in err[0]
+    assert not out.exists()

@@ -1,6 +1,8 @@
 """``iglnav demo``: the embedded default, one free-view episode in a built-in apartment."""
 from __future__ import annotations
 
+from typing import Optional
+
 import typer
 
 from iglnav_geo.cli.app import app
@@ -13,13 +15,16 @@ def demo(
     protocol: str = typer.Option("freeview-narrow", "--protocol", "-p", help="nrns | freeview-narrow | "
                                  "freeview-wide | habitat"),
     seed: int = typer.Option(0, "--seed", help="episode seed"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, map, path and goal camera to "
+                                        "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
 ) -> None:
     """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
 
     The agent is the privileged ORACLE (geodesic follower) until the IGL agent exists.
     It then maps what the agent saw into a Gaussian map and renders the goal camera's view from it.
-    Writes OUT/episodes.json.gz, results.json, goal.png, goal_from_map.png, topdown.png, config.json, map/.
+    Writes OUT/report.html (open it in a browser), episodes.json.gz, results.json, goal.png, goal_from_map.png,
+    topdown.png, config.json, map/.
 
     Example: iglnav demo --out runs/demo
     """
@@ -29,7 +34,8 @@ def demo(
     check_out_dir(out, "--out")
     bar = progress(None, total=4, desc="demo")
     try:
-        res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1))
+        res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1),
+                  rerun=rerun)
     finally:
         bar.close()
     if json_out:
@@ -50,3 +56,4 @@ def demo(
     echo(f"It mapped {m['frames_integrated']} views into {m['gaussians']} Gaussians. Rendered from the map, the goal "
          f"view is {100 * m['goal_view_coverage']:.0f}% covered, PSNR {psnr}, median depth error {derr}.")
     echo(f"Wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s.")
+    echo(f"Report: {res['out']}/report.html (open it in a browser)" + (f"; rerun log: {rerun}" if rerun else ""))
