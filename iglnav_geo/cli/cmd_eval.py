@@ -73,6 +73,11 @@ def eval_localization_cmd(
     goal_source: str = typer.Option("frame", "--goal-source", help="frame (the reader's frame) or colour (the "
                                                                    "colour photo with its own camera and pose, "
                                                                    "where the reader has one)"),
+    registration: Optional[str] = typer.Option(None, "--registration",
+                                               help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
+    calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
+    ground_truth: Optional[str] = typer.Option(None, "--ground-truth",
+                                               help="7-Scenes: kinectfusion (default) | sfm (aligned pseudo GT)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
 ) -> None:
     """Localize goal photos in a map built from the other frames and compare with their true poses.
@@ -120,6 +125,10 @@ def eval_localization_cmd(
                      coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
                      coarse_weights=_weights(weights), torch_threads=threads, map_cache=map_cache,
                      options=options, map=map_opts, goal_source=goal_source)
+    if not episodes:
+        from iglnav_geo.data.sevenscenes import reader_options
+
+        cfg.dataset = reader_options(data, None, registration, calibration, ground_truth)
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
     atomic_write_json(out, res)
     s = res["summary"]

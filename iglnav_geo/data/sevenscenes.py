@@ -305,7 +305,7 @@ def reader_options(path, format: Optional[str] = None, registration: Optional[st
         return opts
     fmt = format or detect_format(path)
     if fmt is not None and get_reader(fmt).name != NAME:
-        flag = "--" + next(iter(opts)).replace("_", "-")
-        raise ConfigError(f"{flag} applies to 7-Scenes / 3DMatch / SUN3D folders, not '{fmt}'", flag,
+        opt = next(iter(opts))
+        raise ConfigError(f"the reader option {opt} applies to 7-Scenes / 3DMatch / SUN3D folders, not '{fmt}'", opt,
                           "a 7scenes-format dataset")
     return opts
