@@ -235,11 +235,30 @@ def ray_init(address: str, workers: int):
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
                      runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}})
         else:
+            _probe(address)  # ray.init retries an unreachable head for minutes: refuse it at once instead
             ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
         raise ConfigError(f"cannot reach the Ray cluster ({str(e).splitlines()[0][:160]})", "ray_address",
                           "a running Ray head (ray start --head) as HOST:PORT or ray://HOST:PORT, or 'local'") from None
     return ray
+
+
+def _probe(address: str, timeout_s: float = 3.0) -> None:
+    """Refuse a Ray address whose HOST:PORT accepts no TCP connection within ``timeout_s`` (``auto`` is left to
+    Ray)."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"Ray address '{address}' is not HOST:PORT", "ray_address",
+                          "HOST:PORT or ray://HOST:PORT of a running Ray head, or 'local'")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ConnectionError(f"{host}:{port} does not answer: {e.strerror or e}") from None
 
 
 def _map_ray(tasks: list, address: str, workers: int):
