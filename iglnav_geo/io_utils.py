@@ -94,3 +94,16 @@ def json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_json(path: PathLike, what: str, expected: str = "a JSON object"):
+    """Parse the JSON file ``path``; :class:`DataError` naming ``what`` when it is missing or not JSON."""
+    from iglnav_geo.errors import DataError
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{what} not found", str(p), expected)
+    try:
+        return json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DataError(f"{what} is not valid JSON ({e})", str(p), "a JSON object") from None

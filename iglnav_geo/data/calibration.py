@@ -27,7 +27,6 @@ Registration models (:func:`register_frame`):
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,14 +142,9 @@ def _vector(v, n: int, key: str, where: str) -> np.ndarray:
 
 
 def load_calibration(path) -> ColourCalibration:
-    p = Path(path)
-    if not p.is_file():
-        raise DataError("calibration file not found", str(p), "a colour-calibration JSON file")
-    try:
-        d = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DataError(f"calibration is not JSON ({e})", str(p), "a JSON object") from None
-    return calibration_from_dict(d, str(p))
+    from iglnav_geo.io_utils import read_json
+
+    return calibration_from_dict(read_json(path, "calibration file", "a colour-calibration JSON file"), str(path))
 
 
 def companion_dirs(path: Path) -> list[Path]:

@@ -101,13 +101,10 @@ class Camera:
         """Read a camera file: the CLI's CAMERA JSON ``{"width", "height", "fx", "fy", "cx", "cy"}``, a Replica /
         NICE-SLAM ``cam_params.json`` (``{"camera": {"w", "h", "fx", "fy", "cx", "cy", ...}}``) or an Open3D
         ``PinholeCameraIntrinsic`` JSON (``{"width", "height", "intrinsic_matrix": [9, column-major]}``)."""
+        from iglnav_geo.io_utils import read_json
+
         path = Path(path)
-        if not path.is_file():
-            raise DataError("camera file not found", str(path), "a JSON file with width, height, fx, fy, cx, cy")
-        try:
-            d = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise DataError(f"camera file is not valid JSON ({e})", str(path), "a JSON object") from None
+        d = read_json(path, "camera file", "a JSON file with width, height, fx, fy, cx, cy")
         if not isinstance(d, dict):
             raise DataError("camera file does not hold an object", str(path), "a JSON object")
         if "intrinsic_matrix" in d:  # Open3D
