@@ -2,8 +2,8 @@
 
 Steps: build ``builtin:apartment-SEED`` -> generate one free-view (narrow) episode (the longest of one easy,
 one medium and one hard) -> render the goal photo ->
-run the agent (today the ORACLE: it follows the simulator's geodesic field; the IGL agent replaces it when it
-exists) -> map what the agent saw (its camera along the path and a look-around at start and end) into a Gaussian
+run the agent (today the ORACLE: it follows the simulator's geodesic field; the igl agent exists but does not yet
+reach goals, and replaces it when it does) -> map what the agent saw (its camera along the path and a look-around at start and end) into a Gaussian
 map -> render the goal camera's view from the map and compare it with the goal photo -> write
 ``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png`` (labelled: the goal photo beside
 the map's rendering of the same view), ``topdown.png`` (two labelled panels on one 1 m scale bar: the simulator's
@@ -95,7 +95,7 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
                "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
                "stop_required": pr.stop_required,
-               "note": "agent is the privileged oracle until the IGL agent exists" if agent == "oracle" else ""}
+               "note": "agent is the privileged oracle until the igl agent reaches goals" if agent == "oracle" else ""}
     config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent,
               "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
     results = {"summary": summary, "episodes": [run_.row], "mapping": mapping, "config": config}

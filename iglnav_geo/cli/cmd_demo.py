@@ -21,7 +21,7 @@ def demo(
 ) -> None:
     """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
 
-    The agent is the privileged ORACLE (geodesic follower) until the IGL agent exists.
+    The agent is the privileged ORACLE (geodesic follower) until the igl agent reaches goals (see the README).
     It then maps what the agent saw into a Gaussian map and renders the goal camera's view from it.
     Writes OUT/report.html (open it in a browser), episodes.json.gz, results.json, goal.png, goal_from_map.png,
     topdown.png, config.json, map/.
@@ -44,8 +44,8 @@ def demo(
     s = res["results"]["summary"]
     e = res["results"]["episodes"][0]
     m = res["results"]["mapping"]
-    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']} (the privileged oracle until the IGL agent "
-         f"exists) drove a {e['difficulty']} {e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in "
+    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']} (the privileged oracle, until the igl "
+         f"agent reaches goals) drove a {e['difficulty']} {e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in "
          f"{e['steps']} steps over {e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} "
          f"(SPL {e['spl']:.3f}) and ended {e['distance_to_goal']:.2f} m from the goal.")
     psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
