@@ -238,6 +238,8 @@ def map_dir(tmp_path):
     (tmp_path / "badcam.json").write_text(json.dumps({"width": 80, "height": 48, "fx": 50, "fy": 50, "cx": 40,
                                                       "cy": 24}))
     (tmp_path / "empty.png").write_bytes(b"")
+    np.save(tmp_path / "small_depth.npy", np.ones((3, 3), np.float32))      # not the photo's size
+    np.save(tmp_path / "object_depth.npy", np.array([{"a": 1}], dtype=object))  # a pickle, never loaded
     (tmp_path / "junk.png").write_bytes(b"not an image at all")
     (tmp_path / "nomap").mkdir()
     return tmp_path
@@ -262,6 +264,8 @@ def test_cli_localize_coarse_writes_candidates(map_dir, capsys):
     (["--goal-rgb", "{d}/goal.png", "--pitch-band", "10:-10"], "pitch"),
     (["--goal-rgb", "{d}/goal.png", "--pitch-band", "89:89.5", "--level", "1"], "pitch"),
     (["--goal-rgb", "{d}/goal.png", "NOMAP"], "embedding"),
+    (["--goal-rgb", "{d}/goal.png", "--goal-depth", "{d}/small_depth.npy"], "depth"),
+    (["--goal-rgb", "{d}/goal.png", "--goal-depth", "{d}/object_depth.npy"], "depth"),
 ])
 def test_cli_bad_inputs_one_line_exit_2_no_output(map_dir, capsys, args, what):
     out = map_dir / "c.json"

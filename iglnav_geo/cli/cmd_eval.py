@@ -178,29 +178,19 @@ def localize_coarse_cmd(
     import math
     from pathlib import Path
 
-    import numpy as np
-
+    from iglnav_geo.cli.cmd_localize import read_goal
     from iglnav_geo.cli.common import echo, print_json
-    from iglnav_geo.data.images import read_color, read_depth
     from iglnav_geo.errors import DataError
     from iglnav_geo.gaussians.embedding import load_embedding
-    from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
-    from iglnav_geo.localize.types import GoalImage
 
     opts = _coarse_options(level, pitch_band, voxel, kernel_size, variant)
     mdir = Path(map_dir)
     if not (mdir / "embedding.npz").is_file():
         raise DataError("map folder has no embedding.npz", str(mdir), "a folder written by iglnav map")
     emb = load_embedding(mdir / "embedding.npz")
-    rgb = read_color(goal_rgb)
-    depth = None
-    if goal_depth:
-        depth = np.load(goal_depth).astype(np.float32) if goal_depth.endswith(".npy") else read_depth(goal_depth,
-                                                                                                      1000.0)
-    cam = Camera.from_json(goal_camera) if goal_camera else None
-    goal = GoalImage(rgb, depth, cam, math.radians(goal_hfov) if goal_hfov else None, Path(goal_rgb).name)
+    goal = read_goal(goal_rgb, goal_depth, goal_camera, goal_hfov)  # the same checks as `iglnav localize`
     pred_weights = None
     cfg_file = mdir / "config.json"
     if cfg_file.is_file():
