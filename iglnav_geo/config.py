@@ -8,7 +8,10 @@ field's default is a tuple (or a dict of tuples), so ``config_from_dict(C, json.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional, TypeVar
+import numbers
+import typing
+from pathlib import Path
+from typing import Any, Optional, TypeVar, Union
 
 from iglnav_geo.errors import ConfigError
 
@@ -29,15 +32,135 @@ def config_from_dict(cls: type[C], d: Optional[dict], where: Optional[str] = Non
     if not isinstance(d, dict):
         raise ConfigError(f"{where} is a {type(d).__name__}", where, "a JSON object of its fields")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = _type_hints(cls)
     unknown = sorted(set(d) - set(fields))
     if unknown:
         raise ConfigError(f"{where} has unknown field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}", where,
                           f"fields of {cls.__name__}: {', '.join(fields)}")
+    for k, v in d.items():
+        _check_type(v, hints.get(k), f"{where}.{k}")
     kw = {k: _like(v, _default(fields[k]), f"{where}.{k}") for k, v in d.items()}
     try:
         return cls(**kw)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{where} cannot be built ({e})", where, f"valid values for {cls.__name__}") from None
+
+
+def _type_hints(cls) -> dict:
+    try:
+        return typing.get_type_hints(cls)
+    except Exception:  # an annotation that cannot be resolved at run time: no type checks for that class
+        return {}
+
+
+_SCALARS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
+def _check_type(value: Any, hint: Any, where: str) -> None:
+    """Refuse a value whose JSON/YAML type cannot be the field's annotated type (``0.5`` for an int, ``"5"`` for a
+    float, ``1`` for a bool). ``None`` is accepted (the field's own validation decides); unknown hints pass."""
+    if hint is None or value is None:
+        return
+    origin = typing.get_origin(hint)
+    if origin is Union or type(hint).__name__ == "UnionType":
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1:
+            _check_type(value, args[0], where)
+        return
+    ok = True
+    if hint is bool:
+        ok = isinstance(value, (bool,)) or type(value).__name__ == "bool_"
+    elif hint is int:
+        ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    elif hint is str:
+        ok = isinstance(value, str)
+    elif origin in (tuple, list) or hint in (tuple, list):
+        ok = isinstance(value, (list, tuple))
+        expected = "a list"
+    elif origin is dict or hint is dict:
+        ok = isinstance(value, dict)
+        expected = "a mapping"
+    elif dataclasses.is_dataclass(hint):
+        ok = isinstance(value, (dict, hint))
+        expected = f"a mapping of {hint.__name__} fields"
+    else:
+        return
+    if not ok:
+        raise ConfigError(f"{where} is {value!r} ({type(value).__name__})", where,
+                          _SCALARS.get(hint) or expected)
+
+
+def load_config_file(path: Union[str, Path], cls: type[C], base: Optional[C] = None,
+                     provenance: tuple = ()) -> C:
+    """A YAML (``.yaml``/``.yml``) or JSON config file merged over ``base`` (default ``cls()``) into ``cls``.
+
+    The file holds the config's fields (nested configs as nested mappings; any subset), or a saved run's
+    ``config.json`` that has them under ``"config"``. Unknown keys, wrong types and (through the class's
+    ``validate()``, where it has one) out-of-range values raise :class:`ConfigError` naming the key and the file.
+    ``provenance``: top-level keys a saved run adds beside the config (e.g. the data path), skipped on load.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("config file not found", str(p), "a YAML or JSON file of config fields")
+    text = p.read_text(encoding="utf-8", errors="replace")
+    try:
+        if p.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            raw = yaml.safe_load(text)
+        else:
+            import json
+
+            raw = json.loads(text)
+    except Exception as e:  # yaml.YAMLError / json.JSONDecodeError: name the file and the line
+        msg = str(e).replace("\n", " ")
+        raise ConfigError(f"config is not valid {'YAML' if p.suffix.lower() in ('.yaml', '.yml') else 'JSON'} "
+                          f"({msg[:160]})", str(p), "a mapping of config fields") from None
+    if raw is None:
+        raw = {}
+    if isinstance(raw, dict) and set(raw) == {"config"} | (set(raw) & {"config", "summary", "info", "files"}) \
+            and isinstance(raw.get("config"), dict):
+        raw = raw["config"]  # a saved run's config.json / side file
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config holds a {type(raw).__name__}", str(p), f"a mapping of {cls.__name__} fields")
+    raw = {k: v for k, v in raw.items() if k not in provenance}
+    merged = _merge(config_to_dict(base) if base is not None else config_to_dict(cls()), raw)
+    try:
+        cfg = config_from_dict(cls, merged, where=cls.__name__)
+        out = _validate_tree(cfg, cls.__name__)
+    except ConfigError as e:
+        key = e.where or ""
+        if key == cls.__name__ or key.startswith(cls.__name__ + "."):
+            key = key[len(cls.__name__) + 1:]
+        where = f"{p}" + (f", key '{key}'" if key else "")
+        raise ConfigError(e.what, where, e.expected, e.hint) from None
+    return out if isinstance(out, cls) else cfg
+
+
+def _validate_tree(cfg: Any, where: str) -> Any:
+    """``cfg.validate()`` (where defined) after that of every nested config; errors name the nested path."""
+    for f in dataclasses.fields(cfg):
+        sub = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(sub) and not isinstance(sub, type):
+            try:
+                _validate_tree(sub, f"{where}.{f.name}")
+            except ConfigError as e:
+                if e.where and not e.where.startswith(where):
+                    raise ConfigError(e.what, f"{where}.{f.name}.{e.where}", e.expected, e.hint) from None
+                raise
+    validate = getattr(cfg, "validate", None)
+    out = validate() if callable(validate) else None
+    return out if out is not None else cfg
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` merged into ``base``, recursively for nested mappings (a partial nested config keeps the rest)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def _default(f: dataclasses.Field) -> Any:

@@ -155,9 +155,29 @@ def sequence_poses(view, method: str) -> tuple[np.ndarray, Optional[dict], np.nd
     raise ConfigError(f"unknown pose source '{method}'", "poses", "gt, slam or kiss-icp", hint=Hint("poses"))
 
 
+def _rerun_log(path: Optional[str]):
+    if path is None:
+        return None
+    from iglnav_geo.rerun_log import RerunLog
+
+    return RerunLog(path)
+
+
+def _log_frame(rr_log, k: int, frame, gmap, path_xyz: np.ndarray, last: bool, map_every: int = 10) -> None:
+    """One mapped frame in the rerun log: its images and pose, the path so far, the map every ``map_every``."""
+    rr_log.set_step(k)
+    rr_log.frame(frame)
+    rr_log.trajectory(path_xyz)
+    if k % map_every == 0 or last:
+        rr_log.gaussians(gmap.gaussians())
+    rr_log.scalar("gaussians", len(gmap))
+
+
 def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSequenceConfig] = None,
-        progress: Optional[Callable] = None) -> dict:
-    """Map ``data`` into ``out``; returns the summary (also written as ``out/summary.json``)."""
+        progress: Optional[Callable] = None, rerun: Optional[str] = None) -> dict:
+    """Map ``data`` into ``out``; returns the summary (also written as ``out/summary.json``), and writes
+    ``out/preview.png`` (top view of the map with the camera path). With ``rerun`` (a ``.rrd`` path), each frame,
+    the growing map and the trajectory are logged for the rerun viewer."""
     from iglnav_geo.data import open_dataset, write_tum_trajectory
     from iglnav_geo.io_utils import atomic_write_json
 
@@ -184,14 +204,25 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     it = keep
     if progress is not None:
         it = progress(it, total=len(keep), desc="mapping")
-    for i in it:
-        frame = view[int(i)]
-        frame.T_world_cam = poses[i]
-        t0 = time.perf_counter()
-        gmap.integrate(frame)
-        frame_times.append(time.perf_counter() - t0)
+    rr_log = _rerun_log(rerun)
+    try:
+        for k, i in enumerate(it):
+            frame = view[int(i)]
+            frame.T_world_cam = poses[i]
+            t0 = time.perf_counter()
+            gmap.integrate(frame)
+            frame_times.append(time.perf_counter() - t0)
+            if rr_log is not None:
+                _log_frame(rr_log, k, frame, gmap, poses[keep[:k + 1], :3, 3], last=k == len(keep) - 1)
+    finally:
+        if rr_log is not None:
+            rr_log.close()
     out = Path(out)
     paths = gmap.save(out)
+    from iglnav_geo.pipelines.plots import map_preview
+
+    map_preview(gmap.gaussians(), out / "preview.png", trajectory=poses[keep, :3, 3],
+                spacing_m=gmap.config.voxel_size)
     ts_all, poses_all = view.timestamps()[keep], poses[keep]
     if saved and saved["trajectory"] is not None:  # the resumed map's frames first, then the new ones
         from iglnav_geo.data.poses import read_tum_trajectory
@@ -228,7 +259,8 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         "embedding_shape": list(emb["features"].shape),
         "alignment": gmap.align_info,
         "stats": dict(gmap.stats),
-        "files": {k: str(v) for k, v in paths.items()} | {"trajectory": str(out / "trajectory.txt")},
+        "files": {k: str(v) for k, v in paths.items()} | {"trajectory": str(out / "trajectory.txt"),
+                                                                    "preview": str(out / "preview.png")},
     }
     atomic_write_json(out / "summary.json", summary)
     return summary

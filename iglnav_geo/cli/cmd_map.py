@@ -10,6 +10,7 @@ from iglnav_geo.cli.app import app
 
 @app.command("map")
 def map_cmd(
+    ctx: typer.Context,
     data: str = typer.Argument(..., help="dataset folder or file (any format `iglnav info` knows)"),
     out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, trajectory.txt, summary.json"),
     frames: str = typer.Option("", "--frames", help="START:STOP:STEP of the dataset's own frame numbers "
@@ -41,18 +42,47 @@ def map_cmd(
                                                help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
     calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth", help="7-Scenes: kinectfusion | sfm"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="map config file (YAML or JSON): the fields "
+                                              "of config.json (frames, poses, map: {voxel_size, stride, ...}); "
+                                              "options given here win"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, the growing map and the path to "
+                                        "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Map an RGB-D sequence into a 3D Gaussian map (standard 3DGS PLY) and its pillar-grid embedding.
+
+    Writes OUT/map.ply, embedding.npz, trajectory.txt, config.json (the resolved config: give it back with
+    --config), summary.json and preview.png (the map seen from above, with the camera path).
 
     Example: iglnav map ../shared/data/7scenes-redkitchen --frames 0:300:3 --out m
 
     Example (continue it): iglnav map ../shared/data/7scenes-redkitchen --frames 150:300:3 --resume m --out m2
+
+    Example (settings from a file): iglnav map DATA --config map.yaml --out m, with map.yaml holding
+    "map: {voxel_size: 0.01, stride: 2}"
     """
-    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress
+    from iglnav_geo.cli.common import (check_out_dir, check_rerun_path, echo, given, load_config, print_json,
+                                       progress, set_quiet)
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.gaussians.embedding import PillarGridConfig
     from iglnav_geo.gaussians.map import GaussianMapConfig
     from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, resume_settings, run
+
+    set_quiet(quiet)
+    check_rerun_path(rerun)
+    file_cfg = load_config(config_file, MapSequenceConfig, provenance=("data", "data_format", "T_world_dataset"))
+    if file_cfg is not None:  # the file's values stand in for every option not given on the command line
+        fm = file_cfg.map
+        poses = poses if given(ctx, "poses") else file_cfg.poses
+        frames = frames if given(ctx, "frames") else file_cfg.frames
+        keep_lost = keep_lost if given(ctx, "keep_lost") else file_cfg.keep_lost
+        fmt = fmt if given(ctx, "fmt") else file_cfg.format
+        resume = resume if given(ctx, "resume") else file_cfg.resume
+        max_gaussians = max_gaussians if given(ctx, "max_gaussians") else fm.max_gaussians
+        align = align if given(ctx, "align") else fm.align
+        registration = registration if given(ctx, "registration") else file_cfg.reader.get("registration")
+        calibration = calibration if given(ctx, "calibration") else file_cfg.reader.get("calibration")
+        ground_truth = ground_truth if given(ctx, "ground_truth") else file_cfg.reader.get("ground_truth")
 
     if poses not in ("gt", "kiss-icp", "slam"):
         raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt, slam or kiss-icp")
@@ -73,7 +103,7 @@ def map_cmd(
                               "none, default, or a .pt file written by iglnav train gaussians")
         weights = str(Path(weights).resolve())
     check_out_dir(out, "--out")
-    base = GaussianMapConfig()
+    base = GaussianMapConfig() if file_cfg is None else file_cfg.map
     if resume:
         saved = resume_settings(resume)["map"]
         if saved:
@@ -90,7 +120,7 @@ def map_cmd(
     cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, keep_lost=keep_lost,
                             map=mcfg.validate(), reader=reader_options(data, fmt, registration, calibration,
                                                                        ground_truth))
-    summary = run(data, out, cfg, progress=progress)
+    summary = run(data, out, cfg, progress=progress, rerun=rerun)
     if json_out:
         print_json(summary)
         return
@@ -113,7 +143,8 @@ def map_cmd(
         echo(f"Note: the resumed map does not record its {' and '.join(summary['resume_unchecked'])}, so they "
              "were not checked against this run.")
     echo(f"Wrote {out}/map.ply, embedding.npz (grid {' x '.join(map(str, summary['embedding_shape']))}), "
-         "trajectory.txt, config.json and summary.json.")
+         "trajectory.txt, config.json, summary.json and preview.png (top view)"
+         + (f"; rerun log {rerun}." if rerun else "."))
 
 
 train_app = typer.Typer(

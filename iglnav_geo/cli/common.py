@@ -27,15 +27,62 @@ def echo(msg: str = "") -> None:
     sys.stdout.write(msg + "\n")
 
 
+_QUIET = False
+
+QUIET_HELP = "no progress bars (they are also off when stderr is not a terminal)"
+CONFIG_HELP = ("YAML or JSON file of config fields (any subset; a saved config.json works), merged over the "
+               "defaults; options given on the command line win")
+
+
+def set_quiet(quiet: bool) -> None:
+    """``--quiet``: every progress bar of this command stays off."""
+    global _QUIET
+    _QUIET = bool(quiet)
+
+
 def progress(iterable: Iterable, total: Optional[int] = None, desc: str = "", disable: Optional[bool] = None):
-    """A tqdm progress bar on stderr; off when stderr is not a terminal unless IGLNAV_PROGRESS=1."""
+    """A tqdm progress bar on stderr; off with ``--quiet``, and when stderr is not a terminal unless
+    IGLNAV_PROGRESS=1."""
     import os
 
     from tqdm import tqdm
 
+    if _QUIET:
+        disable = True
     if disable is None:
         disable = not (sys.stderr.isatty() or os.environ.get("IGLNAV_PROGRESS") == "1")
     return tqdm(iterable, total=total, desc=desc, disable=disable, file=sys.stderr, dynamic_ncols=True)
+
+
+def given(ctx, name: str) -> bool:
+    """Whether option ``name`` (the function argument's name) was set on the command line (not its default)."""
+    src = ctx.get_parameter_source(name) if ctx is not None else None
+    return src is not None and getattr(src, "name", "") not in ("DEFAULT", "DEFAULT_MAP")
+
+
+def load_config(path: Optional[str], cls, base=None, provenance: tuple = ()):
+    """``--config FILE``: the file's fields merged over ``base`` (default: ``cls()``), typed and validated; None
+    without a file. Errors name the key and the file."""
+    if not path:
+        return None
+    from iglnav_geo.config import load_config_file
+
+    return load_config_file(path, cls, base, provenance)
+
+
+def check_rerun_path(path: Optional[str], option: str = "--rerun") -> Optional[str]:
+    """``--rerun FILE.rrd``: refused before any work when its folder does not exist or it is not an ``.rrd``."""
+    if path is None:
+        return None
+    p = Path(path)
+    if p.suffix.lower() != ".rrd":
+        raise ConfigError(f"rerun log '{p}' is not an .rrd file name", option, "a FILE.rrd path")
+    if p.is_dir():
+        raise ConfigError("rerun log is an existing folder", f"{option} {p}", "a FILE.rrd path")
+    if not p.parent.is_dir() and str(p.parent) not in ("", "."):
+        raise ConfigError(f"folder of the rerun log does not exist: {p.parent}", f"{option} {p}",
+                          "a FILE.rrd in an existing folder")
+    return str(p)
 
 
 def require_file(path: Path, what: str, expected: str) -> Path:
