@@ -85,6 +85,8 @@ class EvalConfig:
     dataset: dict = field(default_factory=dict)      # open_dataset options (e.g. registration, ground_truth)
     goal_source: str = "frame"       # "frame": the reader's frame; "colour": the dataset's goal_image (its own
     #                                  colour camera and pose) where the reader has one
+    pictures_dir: Optional[str] = None  # per goal NAME.png: the goal photo beside the map's render at the pose
+    #                                    found (fine / full, or any stage whose map is built); None: no pictures
 
 
 class MapContext:
@@ -287,8 +289,39 @@ def run_goals(goals: list, cfg: EvalConfig, progress=None) -> list[dict]:
                "T_true": T_true.tolist()}
         row.update({k: _jsonable(v) for k, v in out.items() if k != "candidates"})
         row["candidates"] = [np.asarray(T).tolist() for T in (out.get("candidates") or [])[:5]]
+        if cfg.pictures_dir:
+            row["picture"] = goal_picture(ctx, goal, out.get("T_world_cam"), Path(cfg.pictures_dir))
         rows.append(row)
     return rows
+
+
+def goal_picture(ctx: MapContext, goal: GoalImage, T_est, folder: Path, max_width: int = 480) -> Optional[str]:
+    """``folder/NAME.png``: the goal photo beside the map's colour render at ``T_est`` with the goal's camera
+    (grey where the map has nothing, or a note when no pose was found). Returns the path, None without camera."""
+    import cv2
+
+    from iglnav_geo.pipelines.plots import _write_png
+
+    if goal.camera is None:
+        return None
+    cam = goal.camera
+    s = min(1.0, max_width / cam.width)
+    small = cam.scaled(s) if hasattr(cam, "scaled") and s < 1.0 else cam
+    photo = cv2.resize(goal.rgb, (small.width, small.height), interpolation=cv2.INTER_AREA)
+    if T_est is None:
+        render = np.full_like(photo, 200)
+        cv2.putText(render, "not localized", (10, small.height // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (80, 0, 0), 2)
+    else:
+        from iglnav_geo.render.rasterize import rasterize
+
+        rgb, _, alpha, _ = rasterize(ctx.gaussians(), small, np.asarray(T_est, np.float64))
+        rgb, alpha = np.asarray(rgb), np.asarray(alpha)[..., None]
+        render = np.clip(255 * (rgb + (1 - alpha) * 0.5), 0, 255).astype(np.uint8)
+    folder.mkdir(parents=True, exist_ok=True)
+    gap = np.full((small.height, 6, 3), 255, np.uint8)
+    path = folder / f"{goal.name}.png"
+    _write_png(path, np.ascontiguousarray(np.concatenate([photo, gap, render], 1)[..., ::-1]))
+    return str(path)
 
 
 # ------------------------------------------------------------------------------------------------ runners
@@ -312,6 +345,7 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
     if not ds.has_poses:
         raise DataError("the dataset has no poses", str(data), "recorded data with ground-truth poses")
     map_idx, per_goal = split_frames(len(ds), cfg.map_frames, cfg.goal_frames, cfg.exclude_window)
+    poses_all = np.asarray(ds.poses(), np.float64)
     mcfg = _map_config(cfg)
     state: dict = {}
     map_stats: list = []
@@ -367,7 +401,9 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
             T = np.asarray(T, np.float64)
         else:
             goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
-        goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx)}))
+        near = np.linalg.norm(poses_all[idx, :3, 3] - T[:3, 3], axis=1).min() if len(idx) else math.nan
+        goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx), "nearest_map_frame_m": float(near),
+                                              "hfov_deg": math.degrees(goal.camera.hfov) if goal.camera else None}))
     rows = run_goals(goals, cfg, progress)
     b = state.get("builder")
     return {**report_rows(cfg.stage, rows), "goals": rows,

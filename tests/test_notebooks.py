@@ -35,3 +35,17 @@ def test_episodes_notebook_runs_and_reports_the_oracle(monkeypatch):
     oracle = [line for line in out.splitlines() if line.startswith("oracle ") and "freeview-narrow" in line]
     assert oracle and " 1.000 " in oracle[0], out  # the oracle reaches every goal: SR 1.000
     assert "difficulty" in out and "SR=" in out
+
+
+@pytest.mark.slow
+def test_localization_error_notebook_runs_on_a_small_fine_evaluation(monkeypatch):
+    nb = _execute(ROOT / "notebooks" / "localization_error.ipynb", {"IGLNAV_NB_GOALS": "2", "IGLNAV_RESULTS": ""},
+                  monkeypatch)
+    out = _outputs(nb)
+    assert "2 goals, stage fine" in out, out
+    ours = [line for line in out.splitlines() if " summary " in line]
+    base = [line for line in out.splitlines() if " baseline " in line]
+    assert ours and base, out                              # ours beside the baseline, from the same run
+    assert "wrote" in out and "cdf.png" in out
+    assert "factors recorded: ['mapped_fraction', 'hfov_deg']" in out, out
+    assert "2 of 2 worst goals have a picture" in out, out
