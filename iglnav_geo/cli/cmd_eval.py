@@ -87,6 +87,9 @@ def eval_localization_cmd(
 
     Fine: iglnav eval-localization ../shared/data/7scenes-redkitchen --stage fine --init perturb:0.5m,20deg
     [--no-goal-depth] --out R.json (R.json: summary, baseline = pycolmap on the first matches, goals)
+
+    Also writes R.cdf.png (error CDFs; fine / full: ours beside the baseline) and, for fine / full, R.goals/
+    (per goal: the photo beside the map's render at the pose found). notebooks/localization_error.ipynb reads R.json.
     """
     from iglnav_geo.cli.common import echo, print_json, progress
     from iglnav_geo.errors import ConfigError
@@ -124,12 +127,17 @@ def eval_localization_cmd(
                      goal_depth=not no_goal_depth, goal_intrinsics=not no_goal_intrinsics,
                      coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
                      coarse_weights=_weights(weights), torch_threads=threads, map_cache=map_cache,
-                     options=options, map=map_opts, goal_source=goal_source)
+                     options=options, map=map_opts, goal_source=goal_source,
+                     pictures_dir=out[:-len(".json")] + ".goals" if fine else None)
     if not episodes:
         from iglnav_geo.data.sevenscenes import reader_options
 
         cfg.dataset = reader_options(data, None, registration, calibration, ground_truth)
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
+    from iglnav_geo.pipelines.plots import localization_plots
+
+    cdf = localization_plots(res, out[:-len(".json")] + ".cdf.png")
+    res["files"] = {"cdf": str(cdf) if cdf else None, "pictures": cfg.pictures_dir}
     atomic_write_json(out, res)
     s = res["summary"]
     if json_out:
