@@ -40,7 +40,7 @@ class TrainConfig:
     seed: int = 0
     stride: int = 4
     feature_dim: int = 16
-    out: str = "networks/weights/gaussian_predictor.pt"
+    out: str = "runs/weights/gaussian_predictor.pt"   # never the shipped weights unless asked
     log_every: int = 20
     extra: dict = field(default_factory=dict)
 

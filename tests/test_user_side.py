@@ -171,3 +171,17 @@ def test_every_command_help_shows_an_example(capsys):
         if "Example" not in text:
             missing.append(" ".join(path))
     assert not missing, f"no example in --help of: {missing}"
+
+
+def test_quiet_silences_the_progress_bar(tmp_path, capsys, monkeypatch):
+    seven = _seven(tmp_path / "ds", n=3)
+    monkeypatch.setenv("IGLNAV_PROGRESS", "1")  # bars on even though stderr is not a terminal here
+    from iglnav_geo.cli import common
+
+    try:
+        assert main(["map", str(seven), "--out", str(tmp_path / "a"), "--stride", "8"]) == 0
+        assert "mapping" in capsys.readouterr().err
+        assert main(["map", str(seven), "--out", str(tmp_path / "b"), "--stride", "8", "--quiet"]) == 0
+        assert "mapping" not in capsys.readouterr().err
+    finally:
+        common.set_quiet(False)

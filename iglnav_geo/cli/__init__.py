@@ -31,6 +31,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     Abort, Exit, UsageError = _click_exceptions()
 
     _load_commands()
+    from iglnav_geo.cli.common import set_quiet
+
+    set_quiet(False)  # --quiet holds for one command (main may run many in one process, as the tests do)
     args = list(sys.argv[1:] if argv is None else argv)
     try:
         rv = app(args=args, prog_name="iglnav", standalone_mode=False)

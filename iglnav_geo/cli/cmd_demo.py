@@ -18,6 +18,7 @@ def demo(
     rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, map, path and goal camera to "
                                         "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
 
@@ -28,7 +29,10 @@ def demo(
 
     Example: iglnav demo --out runs/demo
     """
-    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_dir, check_rerun_path, echo, print_json, progress, set_quiet
+
+    set_quiet(quiet)
+    check_rerun_path(rerun)
     from iglnav_geo.pipelines.demo import run
 
     check_out_dir(out, "--out")

@@ -23,12 +23,15 @@ def episodes(
     success_distance: Optional[float] = typer.Option(None, "--success-distance",
                                                      help="success radius in metres stored with the protocol"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Generate image-goal episodes (start, goal photo camera, difficulty, path type) in SCENE.
 
     Example: iglnav episodes builtin:apartment-7 --protocol freeview-narrow --n 30 --seed 1 --out e.json.gz
     """
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
+
+    set_quiet(quiet)
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.episodes import generate
 

@@ -15,6 +15,7 @@ def info(
     format: Optional[str] = typer.Option(None, "--format", "-f", help="skip auto-detection: the format name"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     check: bool = typer.Option(False, "--check", help="read and validate every frame (not only the first)"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar (with --check)"),
     max_depth: float = typer.Option(20.0, "--max-depth", help="depth beyond this (metres) counts as invalid"),
     camera_json: Optional[str] = typer.Option(None, "--camera-json",
                                               help="also write the dataset's camera as a CAMERA JSON file "
@@ -30,10 +31,11 @@ def info(
 
     Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json runs/cam.json
     """
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
     from iglnav_geo.data import open_dataset
     from iglnav_geo.errors import ConfigError, DataError
 
+    set_quiet(quiet)
     if not max_depth > 0:
         raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
     if camera_json is not None:

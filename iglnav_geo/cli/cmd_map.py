@@ -170,6 +170,7 @@ def train_gaussians_cmd(
     seed: int = typer.Option(0, "--seed", help="random seed"),
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate"),
     json_out: bool = typer.Option(False, "--json", help="print the training summary as JSON"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train the Gaussian predictor's residual heads on simulator sequences (rendering loss: L1 + SSIM + depth).
 
@@ -178,7 +179,9 @@ def train_gaussians_cmd(
     """
     import sys
 
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
+
+    set_quiet(quiet)
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.train_gaussians import TrainConfig, train
 
