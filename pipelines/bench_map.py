@@ -67,6 +67,7 @@ def _tsdf_reference(frames, voxel: float) -> tuple[list[float], list[float]]:
 VIEW_SEGMENT = "7scenes-redkitchen-300-499"
 VIEW_MAP_FRAMES = range(0, 100, 5)
 VIEW_HELD_OUT = (12, 27, 42, 57, 72, 87)
+POLISH_EPOCHS = 5   # passes of :func:`~iglnav_geo.gaussians.appearance.polish_colours` over the mapped frames
 
 
 def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[np.ndarray]:
@@ -111,7 +112,7 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     import torch
 
     from iglnav_geo.data import open_dataset
-    from iglnav_geo.gaussians.appearance import appearance_map, render_photo
+    from iglnav_geo.gaussians.appearance import appearance_map, polish_colours, render_photo
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
     from iglnav_geo.image_metrics import psnr, ssim
     from iglnav_geo.render import rasterize
@@ -138,24 +139,42 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     out = {"segment": seg.name, "ground_truth": ground_truth, "map_frames": list(VIEW_MAP_FRAMES),
            "held_out": list(held), "image": f"{views[0][0].width}x{views[0][0].height}",
            "camera_fx": views[0][0].fx, "mask": "pixels with depth (splatted into the colour camera)"}
-    for name, reg, make, render in (
-            ("gaussian_unregistered", "none", lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
-            ("gaussian_registered", "colour_to_depth", lambda: GaussianMap(GaussianMapConfig(weights=None)),
-             raw_render),
-            ("gaussian_registered_depth_to_colour", "depth_to_colour",
-             lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
-            ("gaussian_appearance", "colour_to_depth", appearance_map,
-             lambda g: [render_photo(g, cam, T)[0] for cam, T in views])):
+    photo = lambda g: [render_photo(g, cam, T)[0] for cam, T in views]  # noqa: E731
+    default = lambda: GaussianMap(GaussianMapConfig(weights=None))  # noqa: E731
+    polish = lambda m, frames: polish_colours(m, frames, epochs=POLISH_EPOCHS)  # noqa: E731
+    built = {}
+    for name, reg, make, post, render in (
+            ("gaussian_unregistered", "none", default, None, raw_render),
+            ("gaussian_registered", "colour_to_depth", default, None, raw_render),
+            ("gaussian_registered_photo", "colour_to_depth", "gaussian_registered", None, photo),
+            ("gaussian_registered_depth_to_colour", "depth_to_colour", default, None, raw_render),
+            ("gaussian_polished", "colour_to_depth", default, polish, photo),
+            ("gaussian_appearance", "colour_to_depth", appearance_map, None, photo)):
         ds = open_dataset(seg, registration=reg, ground_truth=ground_truth)
         t0 = time.perf_counter()
-        m = make()
-        for i in VIEW_MAP_FRAMES:
-            m.integrate(ds[i])
-        g = m.gaussians()
+        if isinstance(make, str):  # the same map as an earlier entry, rendered another way
+            m, frames, t_map = built[make]
+        else:
+            m = make()
+            frames = [ds[i] for i in VIEW_MAP_FRAMES]
+            for f in frames:
+                m.integrate(f)
+            t_map = time.perf_counter() - t0
+            if post is None:
+                built[name] = (m, frames, t_map)
         t1 = time.perf_counter()
-        out[name] = {**score(render(g), {"map": t1 - t0, "render": time.perf_counter() - t1}),
-                     "registration": reg, "gaussians": len(g), "voxel_size": m.config.voxel_size,
-                     "stride": m.config.stride}
+        extra = {} if post is None else {"polish": post(m, frames)}
+        g = m.gaussians()
+        t2 = time.perf_counter()
+        renders = render(g)
+        t3 = time.perf_counter()
+        secs = {"map": t_map, "polish": t2 - t1 if post is not None else 0.0, "render": t3 - t2}
+        out[name] = {**score(renders, secs), **extra, "registration": reg, "gaussians": len(g),
+                     "voxel_size": m.config.voxel_size, "stride": m.config.stride,
+                     "render": "alpha-normalised" if render is photo else "raw",
+                     "cost": {"integrate_s_per_frame": t_map / len(frames),
+                              "polish_s_per_frame": secs["polish"] / len(frames),
+                              "render_s_per_view": secs["render"] / len(views)}}
     ds = open_dataset(seg, registration="colour_to_depth", ground_truth=ground_truth)
     t0 = time.perf_counter()
     renders = _tsdf_views([ds[i] for i in VIEW_MAP_FRAMES], views)
@@ -163,8 +182,8 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
                              "what": "open3d.t.geometry.VoxelBlockGrid TSDF, 1 cm voxels, colour, ray cast",
                              "registration": "colour_to_depth"}
     ref = out["reference_tsdf"]
-    for name in ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_depth_to_colour",
-                 "gaussian_appearance"):
+    for name in ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_photo",
+                 "gaussian_registered_depth_to_colour", "gaussian_polished", "gaussian_appearance"):
         out[name]["psnr_minus_reference_db"] = out[name]["psnr_median_db"] - ref["psnr_median_db"]
         out[name]["ssim_minus_reference"] = out[name]["ssim_median"] - ref["ssim_median"]
     return out

@@ -59,3 +59,64 @@ def render_photo(gaussians, camera, T_world_cam, min_alpha: float = 0.05,
                                                                           rgb.shape).copy()
     out[hit] = rgb[hit] / alpha[hit, None]
     return (np.clip(out, 0, 1) * 255 + 0.5).astype(np.uint8), depth, alpha
+
+
+def polish_colours(gmap, frames, epochs: int = 5, lr: float = 0.03, lr_opacity: float = 0.05,
+                   opacity: bool = True, scale: float = 1.0, min_alpha: float = 0.05) -> dict:
+    """A photometric polish of a built map's appearance: a few Adam steps on every live Gaussian's colour (and
+    opacity) so that the map, rendered at each of ``frames`` (posed RGB-D frames, e.g. the ones it was built
+    from) and alpha-normalised as :func:`render_photo` does, matches their photos (L1 over the pixels with depth
+    and alpha > ``min_alpha``). Geometry (means, scales, rotations) is left alone. ``epochs`` passes over the
+    frames, one step per frame; ``scale`` < 1 renders smaller images (cheaper, coarser).
+
+    Why: the fused colour of a Gaussian is the average of the pixel blocks that fell in its voxel, but a render is
+    a blend of several overlapping Gaussians (layers of a noisy surface, disc edges, what shows through between
+    discs); fitting the colours through the renderer removes the disc grid and the layer mottling. Colours are
+    optimised as logits (they stay in [0, 1]); higher SH bands are zeroed. Returns ``{"steps", "seconds",
+    "loss_first", "loss_last", "gaussians"}`` (mean L1 of the first and the last epoch)."""
+    import time
+
+    import cv2
+    import torch
+
+    from iglnav_geo.geometry.sh import SH_C0
+    from iglnav_geo.render import rasterize
+
+    t0 = time.perf_counter()
+    slots = gmap.live_slots()
+    g = replace(gmap.gaussians(), features=None).to_torch()
+    rgb0 = np.clip(g.sh[:, 0].numpy() * SH_C0 + 0.5, 1e-3, 1 - 1e-3)
+    col = torch.logit(torch.from_numpy(rgb0).float()).requires_grad_(True)
+    o_logit = torch.logit(g.opacities.float().clamp(1e-3, 1 - 1e-3)).requires_grad_(opacity)
+    groups = [{"params": [col], "lr": lr}] + ([{"params": [o_logit], "lr": lr_opacity}] if opacity else [])
+    optim = torch.optim.Adam(groups)
+    targets = []
+    for f in frames:
+        cam, img, dep = f.camera, f.rgb, f.depth
+        if scale != 1.0:
+            cam = cam.scaled(scale)
+            img = cv2.resize(img, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+            dep = cv2.resize(dep, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
+        targets.append((cam, np.asarray(f.T_world_cam, np.float32),
+                        torch.from_numpy(img.astype(np.float32) / 255.0), torch.from_numpy(dep > 0)))
+    losses = []
+    for _ in range(epochs):
+        total = 0.0
+        for cam, T, img, has_depth in targets:
+            optim.zero_grad()
+            gg = replace(g, opacities=torch.sigmoid(o_logit))
+            rgb, _, alpha, _ = rasterize(gg, cam, T, colors=torch.sigmoid(col))
+            hit = (alpha > min_alpha) & has_depth
+            if not bool(hit.any()):
+                continue
+            loss = (rgb[hit] / alpha[hit, None] - img[hit]).abs().mean()
+            loss.backward()
+            optim.step()
+            total += float(loss.detach())
+        losses.append(total / max(len(targets), 1))
+    with torch.no_grad():
+        gmap.set_appearance(slots, torch.sigmoid(col).numpy(),
+                            torch.sigmoid(o_logit).numpy() if opacity else None)
+    return {"steps": epochs * len(targets), "seconds": time.perf_counter() - t0,
+            "loss_first": losses[0] if losses else None, "loss_last": losses[-1] if losses else None,
+            "gaussians": int(len(slots))}

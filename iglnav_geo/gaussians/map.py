@@ -391,6 +391,26 @@ class GaussianMap:
         self.stats["evicted"] += len(drop)
         return {"evicted": int(len(drop))}
 
+    # ------------------------------------------------------------------ appearance
+    def live_slots(self) -> np.ndarray:
+        """Slots of the live Gaussians, in the order :meth:`gaussians` returns them."""
+        return np.flatnonzero(self.active[:self._n])
+
+    def set_appearance(self, slots: np.ndarray, rgb: Optional[np.ndarray] = None,
+                       opacities: Optional[np.ndarray] = None) -> None:
+        """Overwrite the colour (``rgb`` ``(N, 3)`` in [0, 1], as the SH DC term; higher SH bands zeroed) and/or
+        the opacity ``(N,)`` of the Gaussians at ``slots`` (e.g. after a photometric polish). Geometry, weights and
+        the embedding are untouched; later frames keep averaging into these values."""
+        from iglnav_geo.geometry.sh import SH_C0
+
+        slots = np.asarray(slots, np.int64)
+        if rgb is not None:
+            sh = np.zeros((len(slots), 3 * self.sh_k), np.float32)
+            sh[:, :3] = (np.asarray(rgb, np.float32) - 0.5) / SH_C0
+            self.data[slots, self._lay["sh"]] = sh
+        if opacities is not None:
+            self.data[slots, self._lay["opac"].start] = np.asarray(opacities, np.float32)
+
     # ------------------------------------------------------------------ export
     def effective_scales(self, slots: np.ndarray) -> np.ndarray:
         """Stored scales widened by the in-voxel spread of the merged positions, in the disc plane (local x, y:
@@ -403,7 +423,7 @@ class GaussianMap:
 
     def gaussians(self) -> Gaussians:
         """The live map as numpy :class:`Gaussians` (features included when C > 0)."""
-        s = np.flatnonzero(self.active[:self._n])
+        s = self.live_slots()
         sh = self.data[s, self._lay["sh"]].reshape(len(s), self.sh_k, 3)
         return Gaussians(self.means[s].copy(), self.quats[s].copy(), self.effective_scales(s), self.opac[s].copy(),
                          sh, self.feat[s].copy() if self.config.feature_dim else None)
