@@ -29,6 +29,8 @@ class MapSequenceConfig:
     keep_lost: bool = False      # fuse frames that odometry reports lost (default: skip them)
     reader: dict = field(default_factory=dict)  # reader options (7-Scenes: registration, calibration, ground_truth)
     map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
+    polish_epochs: int = 0       # appearance: passes of the photometric polish after mapping (0: none)
+    polish_frames: int = 20      # at most this many fused frames (evenly spaced) kept in memory for the polish
 
 
 def peak_rss_mb() -> float:
@@ -180,6 +182,15 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     if len(keep) == 0:
         raise DataError(f"odometry lost track on all {len(view)} selected frames", str(data),
                         "frames that track", hint=Hint("keep_lost"))
+    if cfg.polish_epochs < 0 or cfg.polish_frames < 1:
+        bad = "polish_epochs" if cfg.polish_epochs < 0 else "polish_frames"
+        raise ConfigError(f"map option {bad} is {getattr(cfg, bad)}", bad,
+                          ">= 0 epochs" if bad == "polish_epochs" else ">= 1 frame")
+    polish_at = set()
+    if cfg.polish_epochs:
+        polish_at = {int(i) for i in keep[np.unique(np.linspace(0, len(keep) - 1, min(cfg.polish_frames, len(keep)))
+                                                    .round().astype(int))]}
+    polish_frames = []
     frame_times = []
     it = keep
     if progress is not None:
@@ -190,6 +201,13 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         t0 = time.perf_counter()
         gmap.integrate(frame)
         frame_times.append(time.perf_counter() - t0)
+        if int(i) in polish_at:
+            polish_frames.append(frame)
+    polish = None
+    if polish_frames:
+        from iglnav_geo.gaussians.appearance import polish_colours
+
+        polish = {**polish_colours(gmap, polish_frames, epochs=cfg.polish_epochs), "frames": len(polish_frames)}
     out = Path(out)
     paths = gmap.save(out)
     ts_all, poses_all = view.timestamps()[keep], poses[keep]
@@ -228,6 +246,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
         "embedding_shape": list(emb["features"].shape),
         "alignment": gmap.align_info,
         "stats": dict(gmap.stats),
+        "polish": polish,
         "files": {k: str(v) for k, v in paths.items()} | {"trajectory": str(out / "trajectory.txt")},
     }
     atomic_write_json(out / "summary.json", summary)

@@ -59,3 +59,23 @@ def test_set_appearance_round_trips_and_keeps_integrating(rng):
     m.integrate(f)  # later frames average into the set values (weights unchanged by set_appearance)
     c = m.gaussians().sh[:, 0] * SH_C0 + 0.5
     assert np.all(np.abs(c - rgb).max(1) > 0.01)
+
+
+@pytest.mark.shared_data
+def test_cli_map_polish(tmp_path, capsys):
+    """`iglnav map --polish N`: the polish runs on the kept frames and the summary says so; a bad value is one
+    error line."""
+    import json
+
+    from iglnav_geo.cli import main
+    from tests.conftest import shared_path
+
+    data = shared_path("7scenes-redkitchen")
+    out = tmp_path / "m"
+    assert main(["map", str(data), "--frames", "0:10:5", "--out", str(out), "--polish", "1"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["polish"]["frames"] == 2 and s["polish"]["steps"] == 2 and s["polish"]["gaussians"] == s["gaussians"]
+    assert main(["map", str(data), "--frames", "0:10:5", "--out", str(tmp_path / "x"), "--polish", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("error:") == 1 and "--polish" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()

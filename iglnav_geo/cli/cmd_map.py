@@ -36,6 +36,9 @@ def map_cmd(
                                          help="continue a saved map (its folder) with more frames of the same "
                                               "dataset; other voxel, stride, weights or embedding settings are "
                                               "refused"),
+    polish: int = typer.Option(0, "--polish", help="appearance: EPOCHS of photometric polish of the map's "
+                                                   "colours and opacities against up to 20 of its frames after "
+                                                   "mapping (renders closer to real photos; default 0: none)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
     registration: Optional[str] = typer.Option(None, "--registration",
                                                help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
@@ -62,7 +65,8 @@ def map_cmd(
                              ("--stride", stride, lambda x: x >= 1, "an integer >= 1"),
                              ("--cell", cell, lambda x: x > 0, "a cell size > 0 metres"),
                              ("--z-bin", z_bin, lambda x: x > 0, "a height bin > 0 metres"),
-                             ("--max-gaussians", max_gaussians, lambda x: x >= 1, "an integer >= 1")):
+                             ("--max-gaussians", max_gaussians, lambda x: x >= 1, "an integer >= 1"),
+                             ("--polish", polish, lambda x: x >= 0, "a number of epochs >= 0")):
         if v is not None and not ok(v):
             raise ConfigError(f"{flag} is {v:g}", flag, exp)
     if weights is not None and weights.lower() not in ("none", "default"):
@@ -88,6 +92,7 @@ def map_cmd(
     from iglnav_geo.data.sevenscenes import reader_options
 
     cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, keep_lost=keep_lost,
+                            polish_epochs=polish,
                             map=mcfg.validate(), reader=reader_options(data, fmt, registration, calibration,
                                                                        ground_truth))
     summary = run(data, out, cfg, progress=progress)
