@@ -70,8 +70,9 @@ VIEW_HELD_OUT = (12, 27, 42, 57, 72, 87)
 POLISH_EPOCHS = 5   # passes of :func:`~iglnav_geo.gaussians.appearance.polish_colours` over the mapped frames
 
 
-def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[np.ndarray]:
-    """Colour ray casts ``(H, W, 3)`` uint8 of a colour TSDF fused from ``frames`` at ``views`` (camera, T)."""
+def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Colour ``(H, W, 3)`` uint8 and depth ``(H, W)`` ray casts of a colour TSDF fused from ``frames`` at
+    ``views`` (camera, T)."""
     import open3d as o3d
     import open3d.core as o3c
 
@@ -103,7 +104,8 @@ def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> l
                          o3c.Tensor(Tcw, o3c.float64), cam.width, cam.height, render_attributes=["depth", "color"],
                          depth_scale=1.0, depth_min=0.1, depth_max=max_depth, weight_threshold=1.0,
                          range_map_down_factor=8)
-        out.append((np.clip(r["color"].numpy(), 0, 1) * 255 + 0.5).astype(np.uint8))
+        out.append(((np.clip(r["color"].numpy(), 0, 1) * 255 + 0.5).astype(np.uint8),
+                    r["depth"].numpy().reshape(cam.height, cam.width).astype(np.float32)))
     return out
 
 
@@ -127,19 +129,26 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     masks = [g.depth > 0 for g, _ in goals]
 
     def score(renders, seconds):
-        p = [psnr(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
-        s = [ssim(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
+        p = [psnr(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+        s = [ssim(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+        # depth: median |rendered - measured| (the frame's depth splatted into the colour camera) where both exist
+        de = [float(np.median(np.abs(d - g.depth)[m & (d > 0)])) if np.any(m & (d > 0)) else float("nan")
+              for (_, d), (g, _), m in zip(renders, goals, masks)]
         return {"psnr_db": p, "ssim": s, "psnr_median_db": float(np.median(p)), "ssim_median": float(np.median(s)),
-                "seconds": seconds}
+                "depth_error_m": de, "depth_error_median_m": float(np.median(de)), "seconds": seconds}
 
     def raw_render(g):
+        out = []
         with torch.no_grad():
-            return [(rasterize(g, cam, T)[0].clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8) for cam, T in views]
+            for cam, T in views:
+                rgb, depth, _, _ = rasterize(g, cam, T)
+                out.append(((rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8), depth.numpy()))
+        return out
 
     out = {"segment": seg.name, "ground_truth": ground_truth, "map_frames": list(VIEW_MAP_FRAMES),
            "held_out": list(held), "image": f"{views[0][0].width}x{views[0][0].height}",
            "camera_fx": views[0][0].fx, "mask": "pixels with depth (splatted into the colour camera)"}
-    photo = lambda g: [render_photo(g, cam, T)[0] for cam, T in views]  # noqa: E731
+    photo = lambda g: [render_photo(g, cam, T)[:2] for cam, T in views]  # noqa: E731
     default = lambda: GaussianMap(GaussianMapConfig(weights=None))  # noqa: E731
     polish = lambda m, frames: polish_colours(m, frames, epochs=POLISH_EPOCHS)  # noqa: E731
     built = {}
