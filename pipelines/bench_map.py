@@ -109,8 +109,14 @@ def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> l
     return out
 
 
-def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion") -> dict:
-    """Held-out-view PSNR / SSIM of Gaussian maps and the TSDF reference (see the module docstring)."""
+MAPS = ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_photo",
+        "gaussian_registered_depth_to_colour", "gaussian_polished", "gaussian_appearance")
+
+
+def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion",
+                 maps: tuple = MAPS) -> dict:
+    """Held-out-view PSNR / SSIM / depth error of Gaussian maps (``maps``, a subset of :data:`MAPS`) and the TSDF
+    reference (see the module docstring)."""
     import torch
 
     from iglnav_geo.data import open_dataset
@@ -159,6 +165,10 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
             ("gaussian_registered_depth_to_colour", "depth_to_colour", default, None, raw_render),
             ("gaussian_polished", "colour_to_depth", default, polish, photo),
             ("gaussian_appearance", "colour_to_depth", appearance_map, None, photo)):
+        if name not in maps:
+            continue
+        if isinstance(make, str) and make not in built:
+            make = default
         ds = open_dataset(seg, registration=reg, ground_truth=ground_truth)
         t0 = time.perf_counter()
         if isinstance(make, str):  # the same map as an earlier entry, rendered another way
@@ -191,8 +201,7 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
                              "what": "open3d.t.geometry.VoxelBlockGrid TSDF, 1 cm voxels, colour, ray cast",
                              "registration": "colour_to_depth"}
     ref = out["reference_tsdf"]
-    for name in ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_photo",
-                 "gaussian_registered_depth_to_colour", "gaussian_polished", "gaussian_appearance"):
+    for name in (n for n in MAPS if n in out):
         out[name]["psnr_minus_reference_db"] = out[name]["psnr_median_db"] - ref["psnr_median_db"]
         out[name]["ssim_minus_reference"] = out[name]["ssim_median"] - ref["ssim_median"]
     return out
