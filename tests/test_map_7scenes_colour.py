@@ -16,7 +16,8 @@ pytest.importorskip("torch")
 def test_polished_map_renders_at_least_as_well_as_the_tsdf_on_the_validation_segment():
     """Every 5th of frames 0..99 of 7scenes-redkitchen-300-499 mapped (default map, registered frames), then
     polished (5 epochs); the colour camera rendered at its KinectFusion pose at 6 held-out frames: median PSNR
-    and SSIM at least the TSDF's (measured 25.4 dB / 0.814 vs 24.6 / 0.826... see the README; tuned on 0..299),
+    and SSIM at least the TSDF's (measured 27.1 dB / 0.843 vs
+    24.6 / 0.826; the polish settings were tuned on 0..299),
     and the polish beats the same map unpolished."""
     from iglnav_geo.pipelines.bench_map import view_quality
 

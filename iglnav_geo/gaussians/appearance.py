@@ -1,18 +1,28 @@
 """Map appearance for renders compared with real photos (held-out views, matcher input).
 
-Two pieces, both outside :meth:`GaussianMap.insert`:
-  - :func:`appearance_config`: map and predictor settings for photo-like renders: 1 cm voxels, one Gaussian per
-    2 x 2 pixel block, in-plane std at least 0.4 voxel, opacity 0.3 (several Gaussians along a ray blend instead
-    of the first disc hiding the rest: Kinect depth noise leaves 2-3 layers of 1 cm voxels on a surface, each
-    with colours of fewer frames). Measured by ``iglnav bench map`` (``held_out_views``: every 5th of frames
-    0..99 mapped, the colour camera rendered at 6 held-out frames, 640x480, against the photo; Open3D TSDF of the
-    same registered frames, 1 cm, ray cast in the same run): validation segment 7scenes-redkitchen-300-499
-    26.3 dB / SSIM 0.830 vs the TSDF's 24.6 / 0.826 (default map of registered frames 19.1 / 0.580, of
-    unregistered frames 16.3 / 0.468); tuning segment 0..299 22.6 / 0.741 vs the TSDF's 23.7 / 0.757. Tried on
-    the tuning segment and rejected: larger discs (0.7-1.4 voxel), depth smoothing (bilateral), opacity from the
-    observation count.
+Three pieces, all outside :meth:`GaussianMap.insert`:
   - :func:`render_photo`: the render divided by its alpha where alpha > ``min_alpha`` (colour of what was hit,
-    not darkened by partial coverage), as uint8.
+    not darkened by partial coverage, nor by the gaps between discs), as uint8.
+  - :func:`polish_colours`: after mapping, a few Adam steps on every Gaussian's colour and opacity through the
+    differentiable renderer, so that the map rendered at its own frames (alpha-normalised) matches their photos;
+    geometry untouched. This is what brings the DEFAULT map (2 cm voxels, stride 4, ~35k Gaussians for 20
+    frames) past an Open3D TSDF colour ray cast. Measured by ``iglnav bench map`` (``held_out_views``: every 5th
+    of frames 0..99 mapped, registered frames, the colour camera (525.5) rendered at its KinectFusion pose at 6
+    held-out frames, 640x480, against the photo over the pixels with depth; Open3D TSDF of the same frames, 1 cm,
+    ray cast in the same run), 5 epochs (one step per frame each):
+      validation segment 7scenes-redkitchen-300-499 (never tuned on): 27.1 dB / SSIM 0.843 vs the TSDF's
+      24.6 / 0.826 (the same map unpolished: 25.0 / 0.797 alpha-normalised, 19.1 / 0.580 raw);
+      tuning segment 0..299 (epochs and learning rate chosen here): 24.6 / 0.766 vs 23.7 / 0.757.
+    Cost: about 5 forward + backward renders per frame (the polish, not the integration, dominates).
+    Tried on the tuning segment and rejected: wider discs for the default map (min in-plane std 0.55-0.85
+    voxel: -0.3 to -2 dB), re-fusing every visible Gaussian's colour from each frame by projection, TSDF-style
+    (-0.7 dB; -0.3 dB gain-corrected), with per-frame gain compensation against the map (+0.35 dB, but it
+    anchors the map to the first frames' exposure: a held-out photo's own exposure differs by 5-15 % here,
+    which bounds every method's PSNR near 24-27 dB).
+  - :func:`appearance_config`: the earlier opt-in preset: 1 cm voxels, one Gaussian per 2 x 2 pixel block,
+    in-plane std at least 0.4 voxel, opacity 0.3 (several Gaussians along a ray blend instead of the first disc
+    hiding the rest). Same measurement: validation 26.3 dB / 0.830, tuning 22.6 / 0.741, at 6x the Gaussians
+    (203k) and 6-7x the integration time of the default map.
 """
 from __future__ import annotations
 
