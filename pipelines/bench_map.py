@@ -15,10 +15,14 @@ Held-out views (:func:`view_quality`, key ``held_out_views``), on the validation
 ``7scenes-redkitchen-300-499``: every 5th of frames 0..99 mapped, the colour camera (its own intrinsics, 525.5)
 rendered at its true pose (KinectFusion ground truth, ``T_world_depth @ inv(T_colour_depth)``) at 6 frames not in
 the map, compared with the real photo (PSNR and SSIM over the pixels where the frame's depth, splatted into the
-colour camera, is valid; a hole in a render counts as black). Maps: the default map of unregistered frames
-(``registration="none"``), of registered frames (``colour_to_depth``, ``depth_to_colour``), the appearance preset
-(:mod:`iglnav_geo.gaussians.appearance`), and the reference, an Open3D ``VoxelBlockGrid`` TSDF (1 cm voxels,
-colour) fused from the same registered frames and ray cast at the same views, in the same run.
+colour camera, is valid; a hole in a render counts as black), and the median depth error there. Maps: the
+default map of unregistered frames (``registration="none"``), of registered frames (``colour_to_depth``, rendered
+raw and alpha-normalised; ``depth_to_colour``), the default map of registered frames after
+:func:`~iglnav_geo.gaussians.appearance.polish_colours` (``gaussian_polished``, :data:`POLISH_EPOCHS` over the 20
+mapped frames), the appearance preset (:mod:`iglnav_geo.gaussians.appearance`), and the reference, an Open3D
+``VoxelBlockGrid`` TSDF (1 cm voxels, colour) fused from the same registered frames and ray cast at the same
+views, in the same run. Each map reports its cost: Gaussians, integrate / polish seconds per frame, render seconds
+per view.
 """
 from __future__ import annotations
 
