@@ -30,7 +30,7 @@ def test_polish_fits_the_photos_and_leaves_geometry_alone(rng):
     g0 = m.gaussians()
     before = [_l1(m, f) for f in train]
     held_before = _l1(m, held)
-    info = polish_colours(m, train, epochs=6, lr=0.05)
+    info = polish_colours(m, train, epochs=4, lr=0.05)
     g1 = m.gaussians()
     after = [_l1(m, f) for f in train]
     # geometry untouched, colours valid, the same Gaussians
@@ -39,7 +39,7 @@ def test_polish_fits_the_photos_and_leaves_geometry_alone(rng):
     np.testing.assert_array_equal(g1.scales, g0.scales)
     c = g1.sh[:, 0] * SH_C0 + 0.5
     assert c.min() >= -1e-6 and c.max() <= 1 + 1e-6
-    assert info["steps"] == 24 and info["loss_last"] < info["loss_first"]
+    assert info["steps"] == 16 and info["loss_last"] < info["loss_first"]
     # 5 cm voxels smear the 25 cm checker's edges: fitting through the renderer must cut the error by a fifth
     assert np.mean(after) < 0.8 * np.mean(before), (before, after)
     # and it generalises to a view between the training frames (not fitted to them only)
