@@ -15,10 +15,14 @@ Held-out views (:func:`view_quality`, key ``held_out_views``), on the validation
 ``7scenes-redkitchen-300-499``: every 5th of frames 0..99 mapped, the colour camera (its own intrinsics, 525.5)
 rendered at its true pose (KinectFusion ground truth, ``T_world_depth @ inv(T_colour_depth)``) at 6 frames not in
 the map, compared with the real photo (PSNR and SSIM over the pixels where the frame's depth, splatted into the
-colour camera, is valid; a hole in a render counts as black). Maps: the default map of unregistered frames
-(``registration="none"``), of registered frames (``colour_to_depth``, ``depth_to_colour``), the appearance preset
-(:mod:`iglnav_geo.gaussians.appearance`), and the reference, an Open3D ``VoxelBlockGrid`` TSDF (1 cm voxels,
-colour) fused from the same registered frames and ray cast at the same views, in the same run.
+colour camera, is valid; a hole in a render counts as black), and the median depth error there. Maps: the
+default map of unregistered frames (``registration="none"``), of registered frames (``colour_to_depth``, rendered
+raw and alpha-normalised; ``depth_to_colour``), the default map of registered frames after
+:func:`~iglnav_geo.gaussians.appearance.polish_colours` (``gaussian_polished``, :data:`POLISH_EPOCHS` over the 20
+mapped frames), the appearance preset (:mod:`iglnav_geo.gaussians.appearance`), and the reference, an Open3D
+``VoxelBlockGrid`` TSDF (1 cm voxels, colour) fused from the same registered frames and ray cast at the same
+views, in the same run. Each map reports its cost: Gaussians, integrate / polish seconds per frame, render seconds
+per view.
 """
 from __future__ import annotations
 
@@ -67,10 +71,12 @@ def _tsdf_reference(frames, voxel: float) -> tuple[list[float], list[float]]:
 VIEW_SEGMENT = "7scenes-redkitchen-300-499"
 VIEW_MAP_FRAMES = range(0, 100, 5)
 VIEW_HELD_OUT = (12, 27, 42, 57, 72, 87)
+POLISH_EPOCHS = 5   # passes of :func:`~iglnav_geo.gaussians.appearance.polish_colours` over the mapped frames
 
 
-def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[np.ndarray]:
-    """Colour ray casts ``(H, W, 3)`` uint8 of a colour TSDF fused from ``frames`` at ``views`` (camera, T)."""
+def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Colour ``(H, W, 3)`` uint8 and depth ``(H, W)`` ray casts of a colour TSDF fused from ``frames`` at
+    ``views`` (camera, T)."""
     import open3d as o3d
     import open3d.core as o3c
 
@@ -102,16 +108,23 @@ def _tsdf_views(frames, views, voxel: float = 0.01, max_depth: float = 5.0) -> l
                          o3c.Tensor(Tcw, o3c.float64), cam.width, cam.height, render_attributes=["depth", "color"],
                          depth_scale=1.0, depth_min=0.1, depth_max=max_depth, weight_threshold=1.0,
                          range_map_down_factor=8)
-        out.append((np.clip(r["color"].numpy(), 0, 1) * 255 + 0.5).astype(np.uint8))
+        out.append(((np.clip(r["color"].numpy(), 0, 1) * 255 + 0.5).astype(np.uint8),
+                    r["depth"].numpy().reshape(cam.height, cam.width).astype(np.float32)))
     return out
 
 
-def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion") -> dict:
-    """Held-out-view PSNR / SSIM of Gaussian maps and the TSDF reference (see the module docstring)."""
+MAPS = ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_photo",
+        "gaussian_registered_depth_to_colour", "gaussian_polished", "gaussian_appearance")
+
+
+def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion",
+                 maps: tuple = MAPS) -> dict:
+    """Held-out-view PSNR / SSIM / depth error of Gaussian maps (``maps``, a subset of :data:`MAPS`) and the TSDF
+    reference (see the module docstring)."""
     import torch
 
     from iglnav_geo.data import open_dataset
-    from iglnav_geo.gaussians.appearance import appearance_map, render_photo
+    from iglnav_geo.gaussians.appearance import appearance_map, polish_colours, render_photo
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
     from iglnav_geo.image_metrics import psnr, ssim
     from iglnav_geo.render import rasterize
@@ -126,36 +139,65 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     masks = [g.depth > 0 for g, _ in goals]
 
     def score(renders, seconds):
-        p = [psnr(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
-        s = [ssim(r, g.rgb, m) for r, (g, _), m in zip(renders, goals, masks)]
+        p = [psnr(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+        s = [ssim(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+        # depth: median |rendered - measured| (the frame's depth splatted into the colour camera) where both exist
+        de = [float(np.median(np.abs(d - g.depth)[m & (d > 0)])) if np.any(m & (d > 0)) else float("nan")
+              for (_, d), (g, _), m in zip(renders, goals, masks)]
         return {"psnr_db": p, "ssim": s, "psnr_median_db": float(np.median(p)), "ssim_median": float(np.median(s)),
-                "seconds": seconds}
+                "depth_error_m": de, "depth_error_median_m": float(np.median(de)), "seconds": seconds}
 
     def raw_render(g):
+        out = []
         with torch.no_grad():
-            return [(rasterize(g, cam, T)[0].clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8) for cam, T in views]
+            for cam, T in views:
+                rgb, depth, _, _ = rasterize(g, cam, T)
+                out.append(((rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8), depth.numpy()))
+        return out
 
     out = {"segment": seg.name, "ground_truth": ground_truth, "map_frames": list(VIEW_MAP_FRAMES),
            "held_out": list(held), "image": f"{views[0][0].width}x{views[0][0].height}",
            "camera_fx": views[0][0].fx, "mask": "pixels with depth (splatted into the colour camera)"}
-    for name, reg, make, render in (
-            ("gaussian_unregistered", "none", lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
-            ("gaussian_registered", "colour_to_depth", lambda: GaussianMap(GaussianMapConfig(weights=None)),
-             raw_render),
-            ("gaussian_registered_depth_to_colour", "depth_to_colour",
-             lambda: GaussianMap(GaussianMapConfig(weights=None)), raw_render),
-            ("gaussian_appearance", "colour_to_depth", appearance_map,
-             lambda g: [render_photo(g, cam, T)[0] for cam, T in views])):
+    photo = lambda g: [render_photo(g, cam, T)[:2] for cam, T in views]  # noqa: E731
+    default = lambda: GaussianMap(GaussianMapConfig(weights=None))  # noqa: E731
+    polish = lambda m, frames: polish_colours(m, frames, epochs=POLISH_EPOCHS)  # noqa: E731
+    built = {}
+    for name, reg, make, post, render in (
+            ("gaussian_unregistered", "none", default, None, raw_render),
+            ("gaussian_registered", "colour_to_depth", default, None, raw_render),
+            ("gaussian_registered_photo", "colour_to_depth", "gaussian_registered", None, photo),
+            ("gaussian_registered_depth_to_colour", "depth_to_colour", default, None, raw_render),
+            ("gaussian_polished", "colour_to_depth", default, polish, photo),
+            ("gaussian_appearance", "colour_to_depth", appearance_map, None, photo)):
+        if name not in maps:
+            continue
+        if isinstance(make, str) and make not in built:
+            make = default
         ds = open_dataset(seg, registration=reg, ground_truth=ground_truth)
         t0 = time.perf_counter()
-        m = make()
-        for i in VIEW_MAP_FRAMES:
-            m.integrate(ds[i])
-        g = m.gaussians()
+        if isinstance(make, str):  # the same map as an earlier entry, rendered another way
+            m, frames, t_map = built[make]
+        else:
+            m = make()
+            frames = [ds[i] for i in VIEW_MAP_FRAMES]
+            for f in frames:
+                m.integrate(f)
+            t_map = time.perf_counter() - t0
+            if post is None:
+                built[name] = (m, frames, t_map)
         t1 = time.perf_counter()
-        out[name] = {**score(render(g), {"map": t1 - t0, "render": time.perf_counter() - t1}),
-                     "registration": reg, "gaussians": len(g), "voxel_size": m.config.voxel_size,
-                     "stride": m.config.stride}
+        extra = {} if post is None else {"polish": post(m, frames)}
+        g = m.gaussians()
+        t2 = time.perf_counter()
+        renders = render(g)
+        t3 = time.perf_counter()
+        secs = {"map": t_map, "polish": t2 - t1 if post is not None else 0.0, "render": t3 - t2}
+        out[name] = {**score(renders, secs), **extra, "registration": reg, "gaussians": len(g),
+                     "voxel_size": m.config.voxel_size, "stride": m.config.stride,
+                     "render": "alpha-normalised" if render is photo else "raw",
+                     "cost": {"integrate_s_per_frame": t_map / len(frames),
+                              "polish_s_per_frame": secs["polish"] / len(frames),
+                              "render_s_per_view": secs["render"] / len(views)}}
     ds = open_dataset(seg, registration="colour_to_depth", ground_truth=ground_truth)
     t0 = time.perf_counter()
     renders = _tsdf_views([ds[i] for i in VIEW_MAP_FRAMES], views)
@@ -163,8 +205,7 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
                              "what": "open3d.t.geometry.VoxelBlockGrid TSDF, 1 cm voxels, colour, ray cast",
                              "registration": "colour_to_depth"}
     ref = out["reference_tsdf"]
-    for name in ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_depth_to_colour",
-                 "gaussian_appearance"):
+    for name in (n for n in MAPS if n in out):
         out[name]["psnr_minus_reference_db"] = out[name]["psnr_median_db"] - ref["psnr_median_db"]
         out[name]["ssim_minus_reference"] = out[name]["ssim_median"] - ref["ssim_median"]
     return out
