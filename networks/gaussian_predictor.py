@@ -310,7 +310,7 @@ class GaussianPredictor(nn.Module):
             "scales": torch.exp(log_scale).permute(0, 2, 3, 1).reshape(B, -1, 3),
             "opacities": torch.sigmoid(logit_o).reshape(B, -1),
             "sh": sh.permute(0, 3, 4, 1, 2).reshape(B, -1, cfg.sh_k, 3),
-            "features": feat.permute(0, 2, 3, 1).reshape(B, -1, cfg.feature_dim),
+            "features": feat.permute(0, 2, 3, 1).reshape(B, h * w, cfg.feature_dim),  # -1 is ambiguous at 0 channels
             "valid": valid.reshape(B, -1),
             "uv": torch.stack([u[None, :].expand(h, w), v[:, None].expand(h, w)], -1).reshape(-1, 2),
         }
