@@ -157,7 +157,7 @@ def test_gaussians_reanchor_to_their_corrected_keyframe():
     for k, i in enumerate((0, 1)):  # two views half a turn apart: little overlap
         m.integrate(frames[i])
         a.after_integrate(k)
-    live = np.flatnonzero(m.active[:m._n])
+    live = m.live_slots()
     n1 = int((a.kf[live] == 1).sum())
     assert n1 > 100 and int((a.kf[live] == 0).sum()) > 100
     kf0_before = np.sort(m.means[live[a.kf[live] == 0]], axis=0)
@@ -165,7 +165,7 @@ def test_gaussians_reanchor_to_their_corrected_keyframe():
     D = make_pose(so3_exp([0, 0, 0.05]), [0.10, -0.05, 0.0])
     moved = a.reanchor(np.stack([np.eye(4), D]))
     assert moved == n1
-    live = np.flatnonzero(m.active[:m._n])
+    live = m.live_slots()
     np.testing.assert_allclose(np.sort(m.means[live[a.kf[live] == 0]], axis=0), kf0_before, atol=1e-6)
     c1_after = m.means[live[a.kf[live] == 1]].mean(0)
     np.testing.assert_allclose(c1_after, D[:3, :3] @ c1_before + D[:3, 3], atol=3e-3)  # voxel merges: mm
@@ -174,6 +174,44 @@ def test_gaussians_reanchor_to_their_corrected_keyframe():
     keys = np.floor(m.means[live].astype(np.float64) / m.config.voxel_size).astype(np.int32)
     _, found = m._hash.find(m._o3d.core.Tensor(keys))
     assert found.numpy().all()
+
+
+def test_map_transform_slots_moves_gaussians_and_keeps_their_age():
+    """GaussianMap's re-anchoring API on its own: a rigid move of some slots keeps weight and age, the voxel hash
+    follows, and a Gaussian moved onto a held voxel merges with it (the older first sighting kept)."""
+    pytest.importorskip("open3d")
+    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+
+    frames, _ = _sim_loop_frames(n=2)
+    m = GaussianMap(GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=0, align="world"))
+    m.integrate(frames[0])
+    m.integrate(frames[1])
+    assert m.slot_count >= len(m) > 0
+    s0, s1 = m.live_slots(first_seen=0), m.live_slots(first_seen=1)
+    assert len(s1) > 100 and len(s0) > 100 and len(np.intersect1d(s0, s1)) == 0
+    w_before, c_before, n_before = float(m.weight[s1].sum()), m.means[s1].astype(np.float64), len(m)
+    # far away (10 m): no voxel there is held, so nothing merges with the unmoved map
+    D = make_pose(so3_exp([0.0, 0.0, 0.03]), [10.0, 0.0, 0.0])
+    after = m.transform_slots(s1, D)
+    u = np.unique(after)
+    assert after.shape == s1.shape and np.all(after >= 0) and not np.isin(u, s0).any()
+    assert len(u) >= 0.9 * len(s1) and len(m) == n_before - len(s1) + len(u)  # a few co-merge after rotating
+    assert np.all(m.first_seen[u] == 1) and np.all(m.last_seen[u] == 1)
+    # each moved Gaussian is where D puts it, up to a co-merge inside one voxel (measured: 9 mm at most)
+    err = np.linalg.norm(m.means[after].astype(np.float64) - (c_before @ D[:3, :3].T + D[:3, 3]), axis=1)
+    assert np.median(err) < 1e-5 and err.max() < np.sqrt(3) * m.config.voxel_size
+    assert float(m.weight[u].sum()) == pytest.approx(w_before, rel=1e-4)
+    keys = np.floor(m.means[m.live_slots()].astype(np.float64) / m.config.voxel_size).astype(np.int32)
+    _, found = m._hash.find(m._o3d.core.Tensor(keys))
+    assert found.numpy().all()
+    # one Gaussian moved exactly onto an older one: they merge into the older slot, which keeps first_seen 0
+    a, b = int(u[0]), int(s0[0])
+    w_a, w_b = float(m.weight[a]), float(m.weight[b])
+    onto = make_pose(np.eye(3), m.means[b].astype(np.float64) - m.means[a].astype(np.float64))
+    assert m.transform_slots(np.array([a]), onto)[0] == b
+    assert m.first_seen[b] == 0 and m.last_seen[b] == 1 and not m.active[a]
+    assert float(m.weight[b]) == pytest.approx(min(w_a + w_b, m.config.max_weight), rel=1e-5)
+    assert m.transform_slots(np.array([a]), np.eye(4))[0] == -1  # no longer live
 
 
 def test_slam_config_round_trip():

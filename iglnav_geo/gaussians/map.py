@@ -391,6 +391,68 @@ class GaussianMap:
         self.stats["evicted"] += len(drop)
         return {"evicted": int(len(drop))}
 
+    # ------------------------------------------------------------------ re-anchoring (SLAM, after a pose graph optimisation)
+    @property
+    def slot_count(self) -> int:
+        """Slot ids are ``0 .. slot_count - 1`` (live or free): the size for per-slot side tables."""
+        return self._n
+
+    def live_slots(self, first_seen: Optional[int] = None) -> np.ndarray:
+        """Slots of the live Gaussians; with ``first_seen``, only those created by that integration (0-based
+        frame count; the last one is ``frames - 1``)."""
+        live = np.flatnonzero(self.active[:self._n])
+        return live if first_seen is None else live[self.first_seen[live] == first_seen]
+
+    def transform_slots(self, slots: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Move the Gaussians in ``slots`` by the rigid world transforms ``T`` (``(N, 4, 4)``, one per slot, or one
+        ``(4, 4)`` for all): means and rotations move; shape, colour, features, weight and age stay; the voxel hash
+        and the embedding follow (remove, then insert: Gaussians that land in a voxel already held merge with it,
+        keeping the older first and the newer last sighting). Returns, per input slot, the slot it is in afterwards
+        (merged ones share one; -1 for a slot that was not live)."""
+        from iglnav_geo.geometry.se3 import rot_to_quat
+
+        slots = np.asarray(slots, np.int64)
+        out = np.full(len(slots), -1, np.int64)
+        live = self.active[slots] if len(slots) else np.zeros(0, bool)
+        s = slots[live]
+        if len(s) == 0:
+            return out
+        D = np.asarray(T, np.float64)
+        D = np.broadcast_to(D, (len(s), 4, 4)) if D.ndim == 2 else D[live]
+        means = np.einsum("nij,nj->ni", D[:, :3, :3], self.means[s].astype(np.float64)) + D[:, :3, 3]
+        qd = rot_to_quat(D[:, :3, :3])  # xyzw
+        aw, ax, ay, az = qd[:, 3], qd[:, 0], qd[:, 1], qd[:, 2]
+        bw, bx, by, bz = self.quats[s].astype(np.float64).T
+        quats = np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                          aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
+        sh = self.data[s, self._lay["sh"]].reshape(len(s), self.sh_k, 3).copy()
+        feat = self.feat[s].copy() if self.config.feature_dim else None
+        moved = Gaussians(means, quats.astype(np.float32), np.sqrt(self.scales2[s]).astype(np.float32),
+                          self.opac[s].copy(), sh, feat)
+        weight, var = self.weight[s].copy(), self.var[s].copy()
+        first, last = self.first_seen[s].copy(), self.last_seen[s].copy()
+        self.remove(s)
+        keys = self._o3d.core.Tensor(np.floor(means / self.config.voxel_size).astype(np.int32))
+
+        def held():
+            buf, found = self._hash.find(keys)
+            at = self._hash.value_tensor().numpy()[buf.numpy(), 0].astype(np.int64)
+            return np.where(found.numpy().astype(bool), at, -1)
+
+        pre = held()  # voxels another (unmoved) Gaussian already holds
+        has = pre >= 0
+        first[has] = np.minimum(first[has], self.first_seen[pre[has]])
+        last[has] = np.maximum(last[has], self.last_seen[pre[has]])
+        self.insert(moved, weights=weight, var=var)
+        now = held()
+        ok = now >= 0
+        self.first_seen[now[ok]] = np.iinfo(np.int32).max
+        self.last_seen[now[ok]] = -1
+        np.minimum.at(self.first_seen, now[ok], first[ok])
+        np.maximum.at(self.last_seen, now[ok], last[ok])
+        out[np.flatnonzero(live)] = now
+        return out
+
     # ------------------------------------------------------------------ export
     def effective_scales(self, slots: np.ndarray) -> np.ndarray:
         """Stored scales widened by the in-voxel spread of the merged positions, in the disc plane (local x, y:

@@ -4,9 +4,10 @@ Open3D's multi-scale RGB-D odometry of the frame against that render (the "hybri
 photometric term, coarse to fine over an image pyramid).
 
 And :class:`KeyframeAnchors`: every Gaussian remembers the keyframe it was first seen from, so that after a pose
-graph optimisation the map follows the corrected keyframe poses (a wrapper around :class:`GaussianMap`: it reads
-the map's per-slot ``first_seen`` after each integration and re-inserts moved Gaussians through the map's own
-``remove`` / ``insert``, so voxel hash, embedding and budget stay consistent).
+graph optimisation the map follows the corrected keyframe poses (a wrapper around :class:`GaussianMap`'s public
+re-anchoring API: ``live_slots(first_seen=)`` after each integration, ``transform_slots`` after an optimisation, which
+re-inserts moved Gaussians through the map's own remove / insert, so voxel hash, embedding and budget stay
+consistent).
 """
 from __future__ import annotations
 
@@ -134,44 +135,29 @@ class MapTracker:
         return T_pred @ D, info
 
 
-def _quat_mul_wxyz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
-
-
-def _rot_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    from iglnav_geo.geometry.se3 import rot_to_quat
-
-    q = rot_to_quat(R)  # xyzw (TUM order)
-    return np.concatenate([q[..., 3:], q[..., :3]], -1)
-
-
 class KeyframeAnchors:
     """Per-slot keyframe ids for a :class:`GaussianMap`; ``after_integrate(kf)`` labels the Gaussians the last
-    integration created, ``reanchor(deltas)`` moves every Gaussian by its keyframe's world correction."""
+    integration created, ``reanchor(deltas)`` moves every Gaussian by its keyframe's world correction. Through the
+    map's public re-anchoring API only (``slot_count``, ``live_slots``, ``transform_slots``)."""
 
     def __init__(self, gmap):
         self.gmap = gmap
         self.kf = np.full(0, -1, np.int32)
 
     def _grow(self) -> None:
-        n = self.gmap._n
+        n = self.gmap.slot_count
         if len(self.kf) < n:
             self.kf = np.concatenate([self.kf, np.full(max(n - len(self.kf), len(self.kf)), -1, np.int32)])
 
     def after_integrate(self, kf_id: int) -> None:
         g = self.gmap
         self._grow()
-        n = g._n
-        # slots created by this integration (new, or re-used from the free list) carry its frame as first_seen
-        self.kf[:n][g.active[:n] & (g.first_seen[:n] == g.frames - 1)] = kf_id
+        # slots created by this integration (new, or re-used from the free list)
+        self.kf[g.live_slots(first_seen=g.frames - 1)] = kf_id
 
     def reanchor(self, deltas: np.ndarray, min_move_m: float = 1e-4, min_move_rad: float = 1e-5) -> int:
         """Apply ``deltas[k]`` ((K, 4, 4) world corrections ``T_new T_old^-1``) to the Gaussians of keyframe ``k``.
         Returns how many Gaussians moved."""
-        from iglnav_geo.gaussians.types import Gaussians
         from iglnav_geo.geometry.se3 import rotation_angle
 
         g = self.gmap
@@ -179,32 +165,15 @@ class KeyframeAnchors:
         deltas = np.asarray(deltas, np.float64)
         moving_kf = (np.linalg.norm(deltas[:, :3, 3], axis=1) > min_move_m) | \
                     (rotation_angle(deltas[:, :3, :3]) > min_move_rad)
-        live = np.flatnonzero(g.active[:g._n])
+        live = g.live_slots()
         k = self.kf[live]
         sel = (k >= 0) & (k < len(deltas))
         sel[sel] &= moving_kf[k[sel]]
         s, k = live[sel], k[sel]
         if len(s) == 0:
             return 0
-        lay = g._lay
-        D = deltas[k]
-        means = np.einsum("nij,nj->ni", D[:, :3, :3], g.means[s].astype(np.float64)) + D[:, :3, 3]
-        quats = _quat_mul_wxyz(_rot_to_quat_wxyz(D[:, :3, :3]), g.quats[s].astype(np.float64))
-        sh = g.data[s, lay["sh"]].reshape(len(s), g.sh_k, 3).copy()
-        feat = g.feat[s].copy() if g.config.feature_dim else None
-        moved = Gaussians(means, quats.astype(np.float32), np.sqrt(g.scales2[s]).astype(np.float32),
-                          g.opac[s].copy(), sh, feat)
-        weight, var = g.weight[s].copy(), g.var[s].copy()
-        first, last = g.first_seen[s].copy(), g.last_seen[s].copy()
-        g.remove(s)
-        g.insert(moved, weights=weight, var=var)
-        # the re-inserted Gaussians keep their keyframe and their age
-        keys = np.floor(means / g.config.voxel_size).astype(np.int32)
-        buf, found = g._hash.find(g._o3d.core.Tensor(keys))
-        found = found.numpy().astype(bool)
-        slots = g._hash.value_tensor().numpy()[buf.numpy()[found], 0]
+        after = g.transform_slots(s, deltas[k])
         self._grow()
-        self.kf[slots] = k[found]
-        g.first_seen[slots] = first[found]
-        g.last_seen[slots] = last[found]
+        ok = after >= 0
+        self.kf[after[ok]] = k[ok]  # the re-inserted Gaussians keep their keyframe
         return int(len(s))
