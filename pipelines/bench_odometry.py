@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -252,11 +253,13 @@ def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1
 
 
 def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "builtin:apartment-0", seed: int = 0,
-                   progress=None) -> dict:
+                   progress=None, size: Optional[tuple] = None, config=None) -> dict:
     """``slam`` on ``n_frames`` simulated frames (a random agent with actuation noise, its commanded steps as the
     motion prior) in this process: resident memory every ``sample_every`` frames, the peak, and the slope over the
     second half (MB per 1000 frames; constant memory: ~0), with the keyframe store and the map against their
-    budgets."""
+    budgets. ``size``: ``(width, height)`` of the simulated camera (the protocol's 320x240 by default; a small one
+    makes a 5,000-frame run affordable: the stores are bounded by count, not by the image size). ``config``: an
+    :class:`~iglnav_geo.odometry.OdometryConfig` (budgets)."""
     import math
     from dataclasses import replace
 
@@ -268,6 +271,8 @@ def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "
 
     pr = get_protocol("nrns")
     pr = replace(pr, max_steps=n_frames + 1)
+    if size is not None:
+        pr = replace(pr, agent_width=int(size[0]), agent_height_px=int(size[1]))
     sim = Simulator(load_scene(scene), pr, noise=ActuationNoise(), seed=seed)
     rng = np.random.default_rng(seed)
     start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
@@ -276,14 +281,17 @@ def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "
     agent = make_agent("random", pr, seed=seed)
     agent.reset(EpisodeGoal(rgb=np.zeros((pr.agent_height_px, pr.agent_width, 3), np.uint8),
                             camera=pr.agent_camera(), protocol=pr, episode_id="memory"))
-    tr = Tracker("slam")
+    tr = Tracker("slam", config)
     samples, prior, t0 = [], None, time.perf_counter()
     for k in range(n_frames):
         f = robot.observe()
         tr.track(f, prior)
         if k % sample_every == 0 or k == n_frames - 1:
             samples.append({"frame": k, "rss_mb": _rss_kb("VmRSS") / 1024.0, "keyframes": len(tr.slam.keyframes),
-                            "map_gaussians": len(tr.slam.map)})
+                            "keyframes_with_data": sum(bool(x.has_data) for x in tr.slam.keyframes),
+                            "keyframe_bytes": int(sum(x.nbytes for x in tr.slam.keyframes)),
+                            "graph_nodes": len(tr.slam.graph.poses), "map_gaussians": len(tr.slam.map),
+                            "seconds": time.perf_counter() - t0})
             if progress is not None:
                 progress("memory", samples[-1])
         if robot.done:
@@ -300,7 +308,8 @@ def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "
         y = np.array([s["rss_mb"] for s in half])
         slope = float(np.polyfit(x, y, 1)[0] * 1000.0)
     rep = tr.slam.report()
-    return {"frames": samples[-1]["frame"] + 1, "scene": scene, "samples": samples,
+    return {"frames": samples[-1]["frame"] + 1, "scene": scene, "size": [pr.agent_width, pr.agent_height_px],
+            "samples": samples,
             "peak_rss_mb": _rss_kb("VmHWM") / 1024.0, "rss_slope_mb_per_1000_frames_second_half": slope,
             "keyframes": len(rep["keyframes"]), "keyframe_bytes": rep["keyframe_bytes"],
             "keyframes_with_data": sum(k["has_data"] for k in rep["keyframes"]),

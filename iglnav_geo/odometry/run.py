@@ -119,7 +119,12 @@ class Tracker:
         if method in ("kiss-icp", "combined", "slam"):
             from iglnav_geo.odometry.kiss import KissOdometry
 
-            self.kiss = KissOdometry(config.kiss, config.health)
+            kc = config.kiss
+            if method == "slam" and config.slam.front_end:  # slam's own (cheaper) KISS-ICP prediction settings
+                from dataclasses import replace as _replace
+
+                kc = _replace(kc, **config.slam.front_end).validate()
+            self.kiss = KissOdometry(kc, config.health)
         if method == "slam":
             from iglnav_geo.odometry.slam import Slam
 

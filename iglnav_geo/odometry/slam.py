@@ -57,6 +57,7 @@ class SlamConfig:
     prior_sigma_trans: float = 0.02
     loops: bool = True
     relocalize: bool = True
+    front_end: dict = field(default_factory=dict)  # KissConfig fields overridden for slam's KISS-ICP prediction
 
     def to_dict(self) -> dict:
         from iglnav_geo.gaussians.map import GaussianMapConfig
@@ -101,13 +102,18 @@ class Slam:
         self._since_kf = 0
         self._prior_chain: Optional[np.ndarray] = None   # product of source priors since the last keyframe
         self._prior_frames = 0
+        self._ref = None                     # the map render frames are registered against (TrackConfig.render_every)
+        self._ref_age = 0
+        self._map_changed = False
+        self.render_every_disabled = self.config.track.render_every <= 1
         self.n = 0
         self.seconds = {"front_end": 0.0, "render_refine": 0.0, "keyframes_loops": 0.0, "integration": 0.0}
-        self.frame_seconds: list = []         # per frame, integration excluded
+        self.frame_seconds: list = []         # per frame, integration excluded (wall clock)
+        self.frame_cpu_seconds: list = []     # the same span in process CPU time (all threads): load-independent
         self.loop_log: list = []
         self.optimisations: list = []
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
-                       "reanchored_gaussians": 0, "loop_tries": 0}
+                       "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0}
 
     # ------------------------------------------------------------------ per frame
     def track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
@@ -115,7 +121,7 @@ class Slam:
         from iglnav_geo.odometry.tracking import MapTracker
 
         cfg = self.config
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if self.tracker is None:
             self.tracker = MapTracker(frame.camera, cfg.track)
         pts, grid = depth_to_points(frame.depth, frame.camera, self.kiss.config.pixel_stride)
@@ -123,7 +129,17 @@ class Slam:
         t1 = time.perf_counter()
         T, h = prop.pose, prop.health
         if self._g is not None:
-            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose)
+            tc = cfg.track
+            r = self._ref
+            if r is None or (self._map_changed and self._ref_age >= tc.render_every - 1) or \
+                    self._ref_age >= 4 * tc.render_every or \
+                    self._view_overlap(r["T"], prop.pose) < tc.render_min_coverage:
+                r = self._ref = self.tracker.reference(self._g, prop.pose)
+                self._ref_age, self._map_changed = 0, False
+                self.counts["renders"] += 1
+            else:
+                self._ref_age += 1
+            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r)
             if info["accepted"]:
                 T = T_ref
                 h = self.kiss.reassess(prop, T, "slam")
@@ -161,6 +177,7 @@ class Slam:
         self.seconds["render_refine"] += t2 - t1
         self.seconds["keyframes_loops"] += t3 - t2
         self.frame_seconds.append(t3 - t0)
+        self.frame_cpu_seconds.append(time.process_time() - c0)
         if is_kf or self.n % cfg.integrate_every == 0:
             self._integrate(frame, T, kf)
         self.seconds["integration"] += time.perf_counter() - t3
@@ -171,6 +188,19 @@ class Slam:
         self.map.integrate(replace(frame, T_world_cam=T))
         self.anchors.after_integrate(kf)
         self._g = self.map.gaussians().to_torch() if len(self.map) else None
+        self._map_changed = True
+
+    def _view_overlap(self, T_a: np.ndarray, T_b: np.ndarray) -> float:
+        """A cheap overlap proxy of two views: 1 for the same pose, falling with the angle between their optical
+        axes (against half the narrower field of view) and the baseline (against 0.5 m)."""
+        from iglnav_geo.geometry.se3 import rotation_angle
+
+        if self.render_every_disabled:
+            return 0.0
+        D = np.linalg.inv(T_a) @ T_b
+        cam = self.tracker.camera
+        half_fov = float(np.arctan(min(cam.width / (2 * cam.fx), cam.height / (2 * cam.fy))))
+        return float(max(0.0, 1.0 - rotation_angle(D[:3, :3]) / half_fov - np.linalg.norm(D[:3, 3]) / 0.5))
 
     def _small_depth(self, frame) -> np.ndarray:
         return self.tracker.small(frame.rgb, frame.depth)[1]
@@ -255,6 +285,7 @@ class Slam:
         self.counts["reanchored_gaussians"] += rep["reanchored_gaussians"]
         if self.map is not None and len(self.map):
             self._g = self.map.gaussians().to_torch()
+        self._ref = None
         D = deltas[-1]
         km = self.kiss.local_map
         pts = np.asarray(km.point_cloud())
@@ -302,6 +333,7 @@ class Slam:
             "seconds": dict(self.seconds),
             "seconds_per_frame_median": float(np.median(ft)),
             "seconds_per_frame_mean": float(np.mean(ft)),
+            "cpu_seconds_per_frame_median": float(np.median(self.frame_cpu_seconds or [0.0])),
             "map_gaussians": len(self.map),
             "keyframe_bytes": int(sum(k.nbytes for k in self.keyframes)),
         }

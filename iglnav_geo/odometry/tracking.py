@@ -30,6 +30,12 @@ class TrackConfig:
     its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
     ``max_correction_rad``.
 
+    ``render_every``: frames that may share one map render (1: render at every frame's prediction). A shared
+    render is the reference of a frame-to-model registration from wherever it was rendered (the odometry starts at
+    the render-to-prediction motion), so the frames after it skip the render; it is redone when the map changed
+    and ``render_every`` frames passed, or when the frame's prediction sees less than ``render_min_coverage`` of
+    it (the covered fraction of the render is the proxy: the rendered depth reprojected is not computed).
+
     ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
     (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
     photometric term is biased (15-20 mm from the true pose where point-to-plane alone is off by 4 mm): the map's
@@ -47,6 +53,9 @@ class TrackConfig:
     min_fitness: float = 0.3
     max_correction_m: float = 0.08
     max_correction_rad: float = 0.12
+    render_every: int = 1
+    render_min_coverage: float = 0.6
+
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -97,14 +106,26 @@ class MapTracker:
         d = np.where(ok, depth.numpy(), 0.0)
         return col.astype(np.float32), d.astype(np.float32), float(ok.mean())
 
-    def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred``;
+    def reference(self, gaussians, T_world_cam: np.ndarray) -> dict:
+        """A map render to register frames against: ``{"T", "rgbd" (Open3D), "coverage"}``."""
+        o3d = self._o3d
+        r_col, r_d, cover = self.render(gaussians, T_world_cam)
+        tgt = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(r_col)),
+                                       o3d.t.geometry.Image(np.ascontiguousarray(r_d)))
+        return {"T": np.asarray(T_world_cam, np.float64).copy(), "rgbd": tgt, "coverage": cover}
+
+    def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray,
+               ref: Optional[dict] = None) -> tuple[np.ndarray, dict]:
+        """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred`` against
+        the map rendered at ``T_pred`` (or against ``ref``, a :meth:`reference` rendered elsewhere);
         ``info["accepted"]`` says whether the refinement was kept."""
         from iglnav_geo.geometry.se3 import rotation_angle
 
         o3d = self._o3d
         c = self.config
-        r_col, r_d, cover = self.render(gaussians, T_pred)
+        if ref is None:
+            ref = self.reference(gaussians, T_pred)
+        cover = ref["coverage"]
         info = {"coverage": cover, "accepted": False}
         if cover < c.min_coverage:
             info["reason"] = "map_not_covering"
@@ -112,16 +133,15 @@ class MapTracker:
         s_rgb, s_d = self.small(rgb, depth)
         src = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(s_rgb.astype(np.float32) / 255.0)),
                                        o3d.t.geometry.Image(np.ascontiguousarray(s_d.astype(np.float32))))
-        tgt = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(r_col)),
-                                       o3d.t.geometry.Image(np.ascontiguousarray(r_d)))
+        init = np.linalg.inv(ref["T"]) @ np.asarray(T_pred, np.float64)  # T_ref_pred
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                src, tgt, self._K, o3d.core.Tensor(np.eye(4)), 1.0, c.depth_max, self._criteria, self._method,
+                src, ref["rgbd"], self._K, o3d.core.Tensor(init), 1.0, c.depth_max, self._criteria, self._method,
                 self._params)
         except RuntimeError:  # a pyramid level without valid correspondences
             info["reason"] = "no_correspondence"
             return T_pred, info
-        D = res.transformation.numpy().astype(np.float64)  # T_pred_cur
+        D = np.linalg.inv(init) @ res.transformation.numpy().astype(np.float64)  # T_pred_cur
         fit = float(res.fitness)
         info.update(fitness=fit, inlier_rmse=float(res.inlier_rmse),
                     correction_m=float(np.linalg.norm(D[:3, 3])), correction_rad=float(rotation_angle(D[:3, :3])))
