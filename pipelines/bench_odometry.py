@@ -71,7 +71,8 @@ def _ours(frames, method) -> dict:
         rep = tr.slam.report()
         out["slam"] = {"keyframes": len(rep["keyframes"]), "loop_closures": len(rep["loop_closures"]),
                        "counts": rep["counts"], "stage_seconds": rep["seconds"],
-                       "map_gaussians": rep["map_gaussians"], "keyframe_bytes": rep["keyframe_bytes"]}
+                       "map_gaussians": rep["map_gaussians"], "keyframe_bytes": rep["keyframe_bytes"],
+                       "cpu_seconds_per_frame_median": rep["cpu_seconds_per_frame_median"]}
     return {"poses": np.stack(poses), "times": times, **out}
 
 

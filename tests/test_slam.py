@@ -258,3 +258,32 @@ def test_cli_depthless_frames_one_line_nothing_written(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1 and "depth" in err, err
     assert not out.exists() and not (tmp_path / "o" / "traj.odometry.json").exists()
+
+
+@pytest.mark.slow
+def test_memory_is_bounded_over_5000_simulated_frames():
+    """5,000 simulated frames (a random agent with actuation noise in builtin:apartment-0, at 64x48 so that the run
+    takes minutes, not hours: the stores are bounded by count, not by image size), with small budgets (20,000
+    Gaussians, 100 keyframes with data) so that both fill early: they stay under their budgets, and resident memory
+    over the second half grows by less than 15 MB per 1,000 frames (what remains is linear by design and small:
+    one graph node and one relative pose per keyframe / frame, ~1 KB of pooled descriptor per data-less keyframe).
+    IGLNAV_SLAM_MEMORY_FRAMES shortens it."""
+    import os
+
+    pytest.importorskip("kiss_icp")
+    pytest.importorskip("gtsam")
+    from pipelines.bench_odometry import memory_profile
+    from iglnav_geo.odometry import OdometryConfig
+    from iglnav_geo.odometry.slam import _default_map_config
+
+    n = int(os.environ.get("IGLNAV_SLAM_MEMORY_FRAMES", 5000))
+    cfg = OdometryConfig()
+    cfg.slam.map = _default_map_config()
+    cfg.slam.map.max_gaussians = 20_000
+    cfg.slam.loop.max_keyframes_with_data = 100
+    r = memory_profile(n, sample_every=max(n // 20, 1), size=(64, 48), config=cfg)
+    print({k: v for k, v in r.items() if k != "samples"})
+    assert r["frames"] == n
+    assert all(s["keyframes_with_data"] <= 100 for s in r["samples"])
+    assert all(s["map_gaussians"] <= 20_000 for s in r["samples"])
+    assert r["rss_slope_mb_per_1000_frames_second_half"] < 15.0

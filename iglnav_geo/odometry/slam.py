@@ -57,7 +57,11 @@ class SlamConfig:
     prior_sigma_trans: float = 0.02
     loops: bool = True
     relocalize: bool = True
-    front_end: dict = field(default_factory=dict)  # KissConfig fields overridden for slam's KISS-ICP prediction
+    # KissConfig fields overridden for slam's KISS-ICP prediction: the map refinement makes the pose, the front end
+    # only has to land in its basin, so it runs on every 6th pixel, 5 points per voxel, a 15 cm source sampling and a
+    # looser convergence (~4x cheaper; see TrackConfig for the measurements)
+    front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
+                                                      "source_sample": 3.0, "convergence": 5e-4})
 
     def to_dict(self) -> dict:
         from iglnav_geo.gaussians.map import GaussianMapConfig
@@ -110,7 +114,8 @@ class Slam:
         self.seconds = {"front_end": 0.0, "render_refine": 0.0, "keyframes_loops": 0.0, "integration": 0.0}
         self.frame_seconds: list = []         # per frame, integration excluded (wall clock)
         self.frame_cpu_seconds: list = []     # the same span in process CPU time (all threads): load-independent
-        self.loop_log: list = []
+        self.loop_log: list = []              # verified loop closures only (rejected ones are counted: memory)
+        self._loop_reasons: dict = {}
         self.optimisations: list = []
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
                        "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0}
@@ -264,7 +269,9 @@ class Slam:
             self.counts["loop_tries"] += 1
             T_c_q, info = verify(kf, self.keyframes[cid], camera, cfg)
             info.update(query=kf.id, frame=kf.frame, candidate_frame=self.keyframes[cid].frame)
-            self.loop_log.append(info)
+            self._loop_reasons[info.get("reason")] = self._loop_reasons.get(info.get("reason"), 0) + 1
+            if info.get("reason") == "verified":
+                self.loop_log.append(info)
             if T_c_q is None:
                 continue
             self.graph.add_edge(cid, kf.id, T_c_q, cfg.sigma_rot, cfg.sigma_trans, "loop", robust=True)
@@ -323,11 +330,12 @@ class Slam:
 
     def report(self) -> dict:
         ft = np.asarray(self.frame_seconds) if self.frame_seconds else np.zeros(1)
-        verified = [x for x in self.loop_log if x.get("reason") == "verified"]
+        verified = self.loop_log
         return {
             "keyframes": [{"id": k.id, "frame": int(k.frame), "has_data": bool(k.has_data)} for k in self.keyframes],
             "loop_closures": [{k: v for k, v in x.items()} for x in verified],
-            "loop_candidates_tried": len(self.loop_log),
+            "loop_candidates_tried": int(sum(self._loop_reasons.values())),
+            "loop_candidate_outcomes": {str(k): v for k, v in self._loop_reasons.items()},
             "optimisations": self.optimisations,
             "counts": dict(self.counts),
             "seconds": dict(self.seconds),

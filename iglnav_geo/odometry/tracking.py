@@ -36,13 +36,21 @@ class TrackConfig:
     and ``render_every`` frames passed, or when the frame's prediction sees less than ``render_min_coverage`` of
     it (the covered fraction of the render is the proxy: the rendered depth reprojected is not computed).
 
+    Per-frame cost, measured on the tuning frames 0..299 of 7-Scenes (median process CPU time per frame, map
+    integration excluded, one thread, load ~25 on 2 cores; ATE against the KinectFusion / SfM ground truth):
+    render every frame, iterations (6, 4, 3), KISS-ICP as for ``kiss-icp``: 189 ms, 5.22 / 3.18 cm;
+    ``render_every`` 3: 144 ms, 5.11 / 3.14 cm; plus slam's cheaper KISS-ICP prediction (SlamConfig.front_end,
+    pixel stride 4): 66 ms, 4.95 / 3.06 cm; iterations (4, 3, 2) on top: 60 ms, 4.57 / 2.81 cm; pixel stride 6 and
+    convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moves by ~0.5 cm without a pattern
+    (Open3D's multithreaded reductions are not bit-repeatable).
+
     ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
     (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
     photometric term is biased (15-20 mm from the true pose where point-to-plane alone is off by 4 mm): the map's
     colours are blurrier than the frames."""
 
     stride: int = 2
-    iterations: tuple = (6, 4, 3)
+    iterations: tuple = (4, 3, 2)
     depth_max: float = 4.0
     depth_outlier_trunc: float = 0.05
     depth_huber_delta: float = 0.03
@@ -53,7 +61,7 @@ class TrackConfig:
     min_fitness: float = 0.3
     max_correction_m: float = 0.08
     max_correction_rad: float = 0.12
-    render_every: int = 1
+    render_every: int = 3
     render_min_coverage: float = 0.6
 
 
