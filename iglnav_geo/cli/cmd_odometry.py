@@ -103,6 +103,7 @@ def odometry(
         summary["loop_closures"] = len(res.slam["loop_closures"])
         summary["relocalized"] = res.slam["counts"]["relocalized"]
         summary["seconds_per_frame_median"] = res.slam["seconds_per_frame_median"]
+        summary["cpu_seconds_per_frame_median"] = res.slam["cpu_seconds_per_frame_median"]  # load-independent
     num = dict(zip(ds.indices().tolist(), ds.frame_numbers().tolist()))  # position -> the dataset's own number
     atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(), "slam": res.slam,
                              "frames": [{"index": int(i), "frame_number": int(num.get(int(i), i)),
