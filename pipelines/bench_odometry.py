@@ -17,7 +17,11 @@ References, measured in the same run on the same frames:
   options at full resolution, frame to frame.
 
 ``memory``: ``slam`` on ``memory_frames`` simulated frames (1000; 60 with ``quick``), resident memory sampled along
-the way and its slope (see :func:`memory_profile`).
+the way and its slope (see :func:`memory_profile`; the 5,000-frame run is the slow test
+``tests/test_slam.py::test_memory_is_bounded_over_5000_simulated_frames``, at 64x48).
+
+Timing: ``slam`` rows also give ``cpu_seconds_per_frame_median`` (process CPU time, integration excluded): on a
+shared machine under load the wall clock measures the queue, not the method.
 
 Peak memory: each method runs in a forked child; ``peak_rss_mb`` is the child's high-water resident memory
 (``VmHWM``, reset at the start through ``/proc/self/clear_refs``), ``peak_extra_mb`` that minus the resident memory

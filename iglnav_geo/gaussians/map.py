@@ -391,7 +391,7 @@ class GaussianMap:
         self.stats["evicted"] += len(drop)
         return {"evicted": int(len(drop))}
 
-    # ------------------------------------------------------------------ re-anchoring (SLAM, after a pose graph optimisation)
+    # ------------------------------------------------------------------ re-anchoring (SLAM pose graph corrections)
     @property
     def slot_count(self) -> int:
         """Slot ids are ``0 .. slot_count - 1`` (live or free): the size for per-slot side tables."""
