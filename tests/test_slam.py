@@ -267,7 +267,9 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     Gaussians, 100 keyframes with data) so that both fill early: they stay under their budgets, and resident memory
     over the second half grows by less than 15 MB per 1,000 frames (what remains is linear by design and small:
     one graph node and one relative pose per keyframe / frame, ~1 KB of pooled descriptor per data-less keyframe).
-    IGLNAV_SLAM_MEMORY_FRAMES shortens it."""
+    Measured (load ~20 on 2 cores): 250 s, peak RSS 889 MB, 7.4 MB per 1,000 frames over the second half, 4,784
+    keyframes (100 with data), 18,348 Gaussians. IGLNAV_SLAM_MEMORY_FRAMES shortens it (the slope bound is for
+    the full run: over 300 frames the stores are still filling, 26 MB per 1,000 frames)."""
     import os
 
     pytest.importorskip("kiss_icp")
