@@ -120,9 +120,9 @@ def load_config_file(path: Union[str, Path], cls: type[C], base: Optional[C] = N
                           f"({msg[:160]})", str(p), "a mapping of config fields") from None
     if raw is None:
         raw = {}
-    if isinstance(raw, dict) and set(raw) == {"config"} | (set(raw) & {"config", "summary", "info", "files"}) \
-            and isinstance(raw.get("config"), dict):
-        raw = raw["config"]  # a saved run's config.json / side file
+    names = {f.name for f in dataclasses.fields(cls)}
+    if isinstance(raw, dict) and isinstance(raw.get("config"), dict) and "config" not in names:
+        raw = raw["config"]  # a saved run's result or side file, with the config under "config"
     if not isinstance(raw, dict):
         raise ConfigError(f"config holds a {type(raw).__name__}", str(p), f"a mapping of {cls.__name__} fields")
     raw = {k: v for k, v in raw.items() if k not in provenance}

@@ -210,7 +210,7 @@ def test_9_options_that_did_nothing_are_refused(tmp_path, seven, capsys):
     assert "builtin scene" in line
     (tmp_path / "camera.json").write_text(json.dumps(CAM))
     line = bad(capsys, tmp_path, "odometry", seven, "--config", tmp_path / "camera.json", "--out", tmp_path / "t.txt")
-    assert "unknown keys" in line and "fx" in line
+    assert "unknown field" in line and "fx" in line
     line = bad(capsys, tmp_path, "train", "gaussians", "--out", tmp_path / "w.txt")
     assert ".pt" in line
 

@@ -37,6 +37,10 @@ def test_odometry_cli_json_and_the_same_ate_in_evo(tmp_path, capsys):
     assert 0 < d["ate_rmse_m"] < 0.02 and d["rpe_m"] < 0.01 and d["seconds_per_frame"] > 0
     side = json.loads((tmp_path / "traj.odometry.json").read_text())
     assert side["config"]["kiss"]["voxel_size"] == 0.05 and len(side["frames"]) == 40
+    import cv2
+
+    plot = cv2.imread(str(tmp_path / "traj.png"))  # top view against the ground truth + error over time
+    assert d["plot"] == str(tmp_path / "traj.png") and plot is not None and plot.shape[1] > 800
 
     ds = open_dataset(data)[0:40]
     write_tum_trajectory(tmp_path / "gt.txt", ds.timestamps(), ds.poses())

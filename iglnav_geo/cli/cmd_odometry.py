@@ -17,7 +17,9 @@ def odometry(
                                 help="slam (default: best on unseen data) | kiss-icp | open3d | combined"),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP of the dataset's frames"),
     format: Optional[str] = typer.Option(None, "--format", "-f", help="skip auto-detection: the format name"),
-    config: Optional[str] = typer.Option(None, "--config", help="JSON odometry config (as written next to --out)"),
+    config: Optional[str] = typer.Option(None, "--config", help="odometry config file, YAML or JSON (any subset of "
+                                         "the fields; the side file written next to --out works too)"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
     voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help="KISS-ICP voxel (m), default 0.05"),
     max_range: Optional[float] = typer.Option(None, "--max-range", help="KISS-ICP max depth used (m), default 5"),
     align_first: bool = typer.Option(False, "--align-first",
@@ -28,46 +30,28 @@ def odometry(
 ) -> None:
     """Estimate camera poses from RGB-D frames; with ground truth, report ATE RMSE (SE(3)-aligned) and RPE.
 
-    Writes OUT (TUM) and OUT's stem + ".odometry.json" (resolved config, per-frame health, summary).
+    Writes OUT (TUM), OUT's stem + ".odometry.json" (resolved config, per-frame health, summary) and OUT's stem
+    + ".png" (the path from above against the aligned ground truth, and the error over time).
     Tracking that degrades (weak geometry, low overlap, jumps, fast motion) is reported, frame by frame; with
     --method slam the side file also lists the keyframes, the verified loop closures and the optimisations.
 
     Example: iglnav odometry ../shared/data/7scenes-redkitchen --method kiss-icp --out runs/traj.txt --json
     """
-    import json
     from pathlib import Path
 
-    from dataclasses import fields
+    import numpy as np
 
-    from iglnav_geo.cli.common import check_out_file, echo, parse_slice, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, load_config, parse_slice, print_json, progress, set_quiet
     from iglnav_geo.data import open_dataset, write_tum_trajectory
     from iglnav_geo.errors import ConfigError, DataError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS, OdometryConfig, ate_rmse, path_length, rpe, run_odometry
 
+    set_quiet(quiet)
     if method not in METHODS:
         raise ConfigError(f"unknown method '{method}'", "--method", " or ".join(METHODS))
     check_out_file(out, "--out")
-    if config:
-        p = Path(config)
-        if not p.is_file():
-            raise DataError("config file not found", config, "a JSON odometry config")
-        try:
-            raw = json.loads(p.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ConfigError(f"config is not JSON ({e})", config, "a JSON object") from None
-        if not isinstance(raw, dict):
-            raise ConfigError(f"config holds a {type(raw).__name__}", config, "a JSON object")
-        raw = raw.get("config", raw)  # the side file OUT.odometry.json holds it under "config"
-        known = {f.name for f in fields(OdometryConfig)}
-        unknown = sorted(set(raw) - known) if isinstance(raw, dict) else []
-        if not isinstance(raw, dict) or unknown:
-            raise ConfigError(f"config has unknown keys {', '.join(unknown) or '(not an object)'}", config,
-                              f"an odometry config with keys among {', '.join(sorted(known))} (as written next "
-                              "to --out)")
-        cfg = OdometryConfig.from_dict(raw)
-    else:
-        cfg = OdometryConfig()
+    cfg = load_config(config, OdometryConfig) or OdometryConfig()  # YAML or JSON; a side file's "config" too
     if voxel_size is not None:
         if not voxel_size > 0:
             raise ConfigError(f"voxel size {voxel_size}", "--voxel-size", "a positive size in metres")
@@ -103,12 +87,19 @@ def odometry(
         summary["loop_closures"] = len(res.slam["loop_closures"])
         summary["relocalized"] = res.slam["counts"]["relocalized"]
         summary["seconds_per_frame_median"] = res.slam["seconds_per_frame_median"]
+        summary["cpu_seconds_per_frame_median"] = res.slam["cpu_seconds_per_frame_median"]  # load-independent
     num = dict(zip(ds.indices().tolist(), ds.frame_numbers().tolist()))  # position -> the dataset's own number
     atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(), "slam": res.slam,
                              "frames": [{"index": int(i), "frame_number": int(num.get(int(i), i)),
                                          "timestamp": float(t), **h.to_dict()}
                                         for i, t, h in zip(res.indices, res.timestamps, res.health)]})
     summary["details"] = str(side)
+    from iglnav_geo.pipelines.plots import odometry_plot
+
+    summary["plot"] = str(odometry_plot(Path(out).with_name(Path(out).stem + ".png"), res.poses,
+                                        np.asarray(ds.poses()) if ds.has_poses else None, times=res.timestamps,
+                                        flags=[h.status for h in res.health],
+                                        title=f"{method} on {Path(data).name}"))
     if json_out:
         print_json(summary)
         return

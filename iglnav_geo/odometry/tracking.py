@@ -4,9 +4,10 @@ Open3D's multi-scale RGB-D odometry of the frame against that render (the "hybri
 photometric term, coarse to fine over an image pyramid).
 
 And :class:`KeyframeAnchors`: every Gaussian remembers the keyframe it was first seen from, so that after a pose
-graph optimisation the map follows the corrected keyframe poses (a wrapper around :class:`GaussianMap`: it reads
-the map's per-slot ``first_seen`` after each integration and re-inserts moved Gaussians through the map's own
-``remove`` / ``insert``, so voxel hash, embedding and budget stay consistent).
+graph optimisation the map follows the corrected keyframe poses (a wrapper around :class:`GaussianMap`'s public
+re-anchoring API: ``live_slots(first_seen=)`` after each integration, ``transform_slots`` after an optimisation, which
+re-inserts moved Gaussians through the map's own remove / insert, so voxel hash, embedding and budget stay
+consistent).
 """
 from __future__ import annotations
 
@@ -29,13 +30,27 @@ class TrackConfig:
     its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
     ``max_correction_rad``.
 
+    ``render_every``: frames that may share one map render (1: render at every frame's prediction). A shared
+    render is the reference of a frame-to-model registration from wherever it was rendered (the odometry starts at
+    the render-to-prediction motion), so the frames after it skip the render; it is redone when the map changed
+    and ``render_every`` frames passed, or when the frame's prediction sees less than ``render_min_coverage`` of
+    it (the covered fraction of the render is the proxy: the rendered depth reprojected is not computed).
+
+    Per-frame cost, measured on the tuning frames 0..299 of 7-Scenes (median process CPU time per frame, map
+    integration excluded, one thread, load ~25 on 2 cores; ATE against the KinectFusion / SfM ground truth):
+    render every frame, iterations (6, 4, 3), KISS-ICP as for ``kiss-icp``: 189 ms, 5.22 / 3.18 cm;
+    ``render_every`` 3: 144 ms, 5.11 / 3.14 cm; plus slam's cheaper KISS-ICP prediction (SlamConfig.front_end,
+    pixel stride 4): 66 ms, 4.95 / 3.06 cm; iterations (4, 3, 2) on top: 60 ms, 4.57 / 2.81 cm; pixel stride 6 and
+    convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moves by ~0.5 cm without a pattern
+    (Open3D's multithreaded reductions are not bit-repeatable).
+
     ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
     (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
     photometric term is biased (15-20 mm from the true pose where point-to-plane alone is off by 4 mm): the map's
     colours are blurrier than the frames."""
 
     stride: int = 2
-    iterations: tuple = (6, 4, 3)
+    iterations: tuple = (4, 3, 2)
     depth_max: float = 4.0
     depth_outlier_trunc: float = 0.05
     depth_huber_delta: float = 0.03
@@ -46,6 +61,9 @@ class TrackConfig:
     min_fitness: float = 0.3
     max_correction_m: float = 0.08
     max_correction_rad: float = 0.12
+    render_every: int = 3
+    render_min_coverage: float = 0.6
+
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -96,14 +114,26 @@ class MapTracker:
         d = np.where(ok, depth.numpy(), 0.0)
         return col.astype(np.float32), d.astype(np.float32), float(ok.mean())
 
-    def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray) -> tuple[np.ndarray, dict]:
-        """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred``;
+    def reference(self, gaussians, T_world_cam: np.ndarray) -> dict:
+        """A map render to register frames against: ``{"T", "rgbd" (Open3D), "coverage"}``."""
+        o3d = self._o3d
+        r_col, r_d, cover = self.render(gaussians, T_world_cam)
+        tgt = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(r_col)),
+                                       o3d.t.geometry.Image(np.ascontiguousarray(r_d)))
+        return {"T": np.asarray(T_world_cam, np.float64).copy(), "rgbd": tgt, "coverage": cover}
+
+    def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray,
+               ref: Optional[dict] = None) -> tuple[np.ndarray, dict]:
+        """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred`` against
+        the map rendered at ``T_pred`` (or against ``ref``, a :meth:`reference` rendered elsewhere);
         ``info["accepted"]`` says whether the refinement was kept."""
         from iglnav_geo.geometry.se3 import rotation_angle
 
         o3d = self._o3d
         c = self.config
-        r_col, r_d, cover = self.render(gaussians, T_pred)
+        if ref is None:
+            ref = self.reference(gaussians, T_pred)
+        cover = ref["coverage"]
         info = {"coverage": cover, "accepted": False}
         if cover < c.min_coverage:
             info["reason"] = "map_not_covering"
@@ -111,16 +141,15 @@ class MapTracker:
         s_rgb, s_d = self.small(rgb, depth)
         src = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(s_rgb.astype(np.float32) / 255.0)),
                                        o3d.t.geometry.Image(np.ascontiguousarray(s_d.astype(np.float32))))
-        tgt = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(np.ascontiguousarray(r_col)),
-                                       o3d.t.geometry.Image(np.ascontiguousarray(r_d)))
+        init = np.linalg.inv(ref["T"]) @ np.asarray(T_pred, np.float64)  # T_ref_pred
         try:
             res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                src, tgt, self._K, o3d.core.Tensor(np.eye(4)), 1.0, c.depth_max, self._criteria, self._method,
+                src, ref["rgbd"], self._K, o3d.core.Tensor(init), 1.0, c.depth_max, self._criteria, self._method,
                 self._params)
         except RuntimeError:  # a pyramid level without valid correspondences
             info["reason"] = "no_correspondence"
             return T_pred, info
-        D = res.transformation.numpy().astype(np.float64)  # T_pred_cur
+        D = np.linalg.inv(init) @ res.transformation.numpy().astype(np.float64)  # T_pred_cur
         fit = float(res.fitness)
         info.update(fitness=fit, inlier_rmse=float(res.inlier_rmse),
                     correction_m=float(np.linalg.norm(D[:3, 3])), correction_rad=float(rotation_angle(D[:3, :3])))
@@ -134,44 +163,29 @@ class MapTracker:
         return T_pred @ D, info
 
 
-def _quat_mul_wxyz(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], 1)
-
-
-def _rot_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    from iglnav_geo.geometry.se3 import rot_to_quat
-
-    q = rot_to_quat(R)  # xyzw (TUM order)
-    return np.concatenate([q[..., 3:], q[..., :3]], -1)
-
-
 class KeyframeAnchors:
     """Per-slot keyframe ids for a :class:`GaussianMap`; ``after_integrate(kf)`` labels the Gaussians the last
-    integration created, ``reanchor(deltas)`` moves every Gaussian by its keyframe's world correction."""
+    integration created, ``reanchor(deltas)`` moves every Gaussian by its keyframe's world correction. Through the
+    map's public re-anchoring API only (``slot_count``, ``live_slots``, ``transform_slots``)."""
 
     def __init__(self, gmap):
         self.gmap = gmap
         self.kf = np.full(0, -1, np.int32)
 
     def _grow(self) -> None:
-        n = self.gmap._n
+        n = self.gmap.slot_count
         if len(self.kf) < n:
             self.kf = np.concatenate([self.kf, np.full(max(n - len(self.kf), len(self.kf)), -1, np.int32)])
 
     def after_integrate(self, kf_id: int) -> None:
         g = self.gmap
         self._grow()
-        n = g._n
-        # slots created by this integration (new, or re-used from the free list) carry its frame as first_seen
-        self.kf[:n][g.active[:n] & (g.first_seen[:n] == g.frames - 1)] = kf_id
+        # slots created by this integration (new, or re-used from the free list)
+        self.kf[g.live_slots(first_seen=g.frames - 1)] = kf_id
 
     def reanchor(self, deltas: np.ndarray, min_move_m: float = 1e-4, min_move_rad: float = 1e-5) -> int:
         """Apply ``deltas[k]`` ((K, 4, 4) world corrections ``T_new T_old^-1``) to the Gaussians of keyframe ``k``.
         Returns how many Gaussians moved."""
-        from iglnav_geo.gaussians.types import Gaussians
         from iglnav_geo.geometry.se3 import rotation_angle
 
         g = self.gmap
@@ -179,32 +193,15 @@ class KeyframeAnchors:
         deltas = np.asarray(deltas, np.float64)
         moving_kf = (np.linalg.norm(deltas[:, :3, 3], axis=1) > min_move_m) | \
                     (rotation_angle(deltas[:, :3, :3]) > min_move_rad)
-        live = np.flatnonzero(g.active[:g._n])
+        live = g.live_slots()
         k = self.kf[live]
         sel = (k >= 0) & (k < len(deltas))
         sel[sel] &= moving_kf[k[sel]]
         s, k = live[sel], k[sel]
         if len(s) == 0:
             return 0
-        lay = g._lay
-        D = deltas[k]
-        means = np.einsum("nij,nj->ni", D[:, :3, :3], g.means[s].astype(np.float64)) + D[:, :3, 3]
-        quats = _quat_mul_wxyz(_rot_to_quat_wxyz(D[:, :3, :3]), g.quats[s].astype(np.float64))
-        sh = g.data[s, lay["sh"]].reshape(len(s), g.sh_k, 3).copy()
-        feat = g.feat[s].copy() if g.config.feature_dim else None
-        moved = Gaussians(means, quats.astype(np.float32), np.sqrt(g.scales2[s]).astype(np.float32),
-                          g.opac[s].copy(), sh, feat)
-        weight, var = g.weight[s].copy(), g.var[s].copy()
-        first, last = g.first_seen[s].copy(), g.last_seen[s].copy()
-        g.remove(s)
-        g.insert(moved, weights=weight, var=var)
-        # the re-inserted Gaussians keep their keyframe and their age
-        keys = np.floor(means / g.config.voxel_size).astype(np.int32)
-        buf, found = g._hash.find(g._o3d.core.Tensor(keys))
-        found = found.numpy().astype(bool)
-        slots = g._hash.value_tensor().numpy()[buf.numpy()[found], 0]
+        after = g.transform_slots(s, deltas[k])
         self._grow()
-        self.kf[slots] = k[found]
-        g.first_seen[slots] = first[found]
-        g.last_seen[slots] = last[found]
+        ok = after >= 0
+        self.kf[after[ok]] = k[ok]  # the re-inserted Gaussians keep their keyframe
         return int(len(s))
