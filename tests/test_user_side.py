@@ -185,3 +185,33 @@ def test_quiet_silences_the_progress_bar(tmp_path, capsys, monkeypatch):
         assert "mapping" not in capsys.readouterr().err
     finally:
         common.set_quiet(False)
+
+
+@pytest.mark.shared_data
+def test_eval_localization_takes_a_config_file(shared_data, tmp_path, capsys):
+    import iglnav_geo.pipelines.eval_localization as ev
+
+    def oracle(ctx, goal, T_true, options):
+        T = np.array(T_true)
+        T[0, 3] += 0.25
+        return {"T_world_cam": T, "status": "ok"}
+
+    ev.register_stage("test-oracle", oracle)
+    try:
+        cfg = _write(tmp_path, "eval.yaml", "map_frames: '0:40:10'\ngoal_frames: '10:31:20'\nexclude_window: 12\n"
+                                            "stage: test-oracle\ncoarse: {level: 1}\n")
+        out = tmp_path / "R.json"
+        ok(capsys, "eval-localization", shared_data / "7scenes-redkitchen", "--config", cfg,
+           "--goal-frames", "10:11:1", "--out", out)
+        res = json.loads(out.read_text())
+        c = res["config"]
+        assert c["map_frames"] == "0:40:10" and c["exclude_window"] == 12 and c["coarse"]["level"] == 1
+        assert c["goal_frames"] == "10:11:1" and [g["frame"] for g in res["goals"]] == [10]  # the option won
+        assert res["goals"][0]["nearest_map_frame_m"] > 0
+        assert (tmp_path / "R.cdf.png").is_file()
+        bad_cfg = _write(tmp_path, "bad.yaml", "stage: test-oracle\nexclude_windw: 3\n")
+        line = bad(capsys, tmp_path, "eval-localization", shared_data / "7scenes-redkitchen", "--config", bad_cfg,
+                   "--out", tmp_path / "R2.json")
+        assert "exclude_windw" in line and "bad.yaml" in line
+    finally:
+        ev.STAGES.pop("test-oracle")

@@ -31,12 +31,50 @@ def _coarse_options(level: int, pitch_band: str, voxel: float, kernel_size: int,
     return d
 
 
+# command-line option -> (EvalConfig field, key inside that field's dict or None): what a --config file's value
+# gives way to when the option is given
+_EVAL_FIELDS = {"map_frames": ("map_frames", None), "goal_frames": ("goal_frames", None),
+                "exclude_window": ("exclude_window", None), "stage": ("stage", None),
+                "no_goal_depth": ("goal_depth", None), "no_goal_intrinsics": ("goal_intrinsics", None),
+                "level": ("coarse", "level"), "pitch_band": ("coarse", "pitch_band_deg"), "voxel": ("coarse", "voxel"),
+                "kernel_size": ("coarse", "kernel_size"), "variant": ("coarse", "variant"),
+                "weights": ("coarse_weights", None), "threads": ("torch_threads", None),
+                "map_cache": ("map_cache", None), "init": ("options", "init"), "seed": ("options", "seed"),
+                "matcher": ("options", "fine"), "map_voxel": ("map", "voxel_size"), "map_stride": ("map", "stride"),
+                "goal_source": ("goal_source", None), "registration": ("dataset", "registration"),
+                "calibration": ("dataset", "calibration"), "ground_truth": ("dataset", "ground_truth")}
+
+
+def _merge_eval_config(ctx, file_cfg, cli_cfg):
+    """The --config file's EvalConfig with every option given on the command line taken from ``cli_cfg``."""
+    import copy
+
+    from iglnav_geo.cli.common import given
+
+    out = copy.deepcopy(file_cfg)
+    for option, (name, key) in _EVAL_FIELDS.items():
+        if not given(ctx, option):
+            continue
+        value = getattr(cli_cfg, name)
+        if key is None:
+            setattr(out, name, value)
+        elif key in value:
+            getattr(out, name)[key] = value[key]
+    if out.stage in ("fine", "full"):  # the fine stage's map defaults, unless the file or the options set them
+        out.map.setdefault("voxel_size", 0.01)
+        out.map.setdefault("stride", 2)
+        out.options.setdefault("init", cli_cfg.options.get("init"))
+    out.pictures_dir = cli_cfg.pictures_dir
+    return out
+
+
 def _weights(text: str) -> Optional[str]:
     return None if text.lower() in ("none", "untrained") else text
 
 
 @app.command("eval-localization")
 def eval_localization_cmd(
+    ctx: typer.Context,
     data: Optional[str] = typer.Argument(None, help="recorded RGB-D data with poses (any format `iglnav info` "
                                                     "knows); leave out with --episodes"),
     out: str = typer.Option(..., "--out", help="results JSON: summary + per-goal rows"),
@@ -79,6 +117,10 @@ def eval_localization_cmd(
     ground_truth: Optional[str] = typer.Option(None, "--ground-truth",
                                                help="7-Scenes: kinectfusion (default) | sfm (aligned pseudo GT)"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as JSON"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="evaluation config file, YAML or JSON (the "
+                                              "fields of R.json's \"config\": map_frames, stage, coarse: {...}, "
+                                              "map: {...}, options: {...}); options given here win"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Localize goal photos in a map built from the other frames and compare with their true poses.
 
@@ -91,11 +133,19 @@ def eval_localization_cmd(
     Also writes R.cdf.png (error CDFs; fine / full: ours beside the baseline) and, for fine / full, R.goals/
     (per goal: the photo beside the map's render at the pose found). notebooks/localization_error.ipynb reads R.json.
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import echo, given, load_config, print_json, progress, set_quiet
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.pipelines.eval_localization import EvalConfig, get_stage, run_episodes, run_recorded
 
+    set_quiet(quiet)
+    file_cfg = load_config(config_file, EvalConfig, provenance=("data", "episodes"))
+    if file_cfg is not None:
+        stage = stage if given(ctx, "stage") else file_cfg.stage
+        fo = file_cfg.options
+        init = init if given(ctx, "init") else fo.get("init", init)
+        seed = seed if given(ctx, "seed") else fo.get("seed", seed)
+        matcher = matcher if given(ctx, "matcher") else (fo.get("fine") or {}).get("matcher", matcher)
     if (data is None) == (episodes is None):
         raise ConfigError("give either DATA or --episodes", "command line", "exactly one goal source")
     if not out.endswith(".json"):
@@ -133,6 +183,8 @@ def eval_localization_cmd(
         from iglnav_geo.data.sevenscenes import reader_options
 
         cfg.dataset = reader_options(data, None, registration, calibration, ground_truth)
+    if file_cfg is not None:
+        cfg = _merge_eval_config(ctx, file_cfg, cfg)
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
     from iglnav_geo.pipelines.plots import localization_plots
 
@@ -225,7 +277,8 @@ from iglnav_geo.cli.cmd_map import train_app  # noqa: E402  (the `iglnav train` 
 
 @train_app.command("coarse")
 def train_coarse_cmd(
-    out: str = typer.Option("networks/weights/coarse_heads.pt", "--out", help="weights file to write"),
+    out: Optional[str] = typer.Option(None, "--out", help="weights file to write (.pt; default: a new "
+                                      "runs/weights/coarse_heads-DATE-TIME.pt, never the shipped file)"),
     steps: int = typer.Option(300, "--steps", help="optimisation steps (one goal each)"),
     minutes: float = typer.Option(12.0, "--minutes", help="stop after this many minutes (data included)"),
     scenes: str = typer.Option("101,102", "--scenes", help="builtin apartment seeds, comma separated"),
@@ -234,14 +287,23 @@ def train_coarse_cmd(
     seed: int = typer.Option(0, "--seed", help="random seed"),
     threads: int = typer.Option(2, "--threads", help="torch threads"),
     json_out: bool = typer.Option(False, "--json", help="print the training summary as JSON"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train the coarse search's projections f1, f2 on simulator apartments (focal + cross-entropy loss).
 
-    Example: iglnav train coarse --steps 300 --minutes 12 --out networks/weights/coarse_heads.pt
+    Example: iglnav train coarse --steps 300 --minutes 12 --out runs/weights/coarse.pt
+    (then: iglnav eval-localization DATA --weights runs/weights/coarse.pt ...; the shipped heads are
+    networks/weights/coarse_heads.pt)
     """
-    from iglnav_geo.cli.common import echo, print_json, progress
+    import time
+
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.train_coarse import TrainCoarseConfig, run
+
+    set_quiet(quiet)
+    out = out or f"runs/weights/coarse_heads-{time.strftime('%Y%m%d-%H%M%S')}.pt"
+    check_out_file(out, "--out", (".pt", ".pth"))
 
     try:
         seeds = tuple(int(s) for s in scenes.split(","))
@@ -250,6 +312,9 @@ def train_coarse_cmd(
     if steps < 1 or minutes <= 0 or goals < 1 or not 1 <= level <= 4:
         raise ConfigError("steps, minutes, goals or level out of range", "--steps/--minutes/--goals/--level",
                           "steps >= 1, minutes > 0, goals >= 1, level in 1..4")
+    from pathlib import Path
+
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
     res = run(out, TrainCoarseConfig(scenes=seeds, goals_per_scene=goals, level=level, steps=steps,
                                      minutes=minutes, seed=seed, threads=threads), progress=progress)
     if json_out:
