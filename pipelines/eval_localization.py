@@ -303,6 +303,19 @@ def _setup(cfg: EvalConfig) -> None:
     config_from_dict(CoarseConfig, cfg.coarse, "coarse options").validate()
 
 
+def map_cache_key(data: Union[str, Path], frames: list, map_config: dict, dataset_options: dict) -> str:
+    """File name of one cached map embedding: a hash of the data's path, the map frames, the map config and the
+    reader options (registration, calibration, ground truth, ...), so a map built under other reader options
+    (another registration or calibration, other poses) is never reused."""
+    import hashlib
+    import json
+
+    blob = json.dumps([str(Path(data).resolve()), [int(i) for i in frames], map_config,
+                       {str(k): dataset_options[k] for k in sorted(dataset_options or {})}], sort_keys=True,
+                      default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:20] + ".npz"
+
+
 def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict:
     """Goals are frames of the recording that are not in the map."""
     from iglnav_geo.data import open_dataset
@@ -341,11 +354,7 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
         def make():
             key = None
             if cfg.map_cache:
-                import hashlib
-                import json
-
-                key = Path(cfg.map_cache) / (hashlib.sha1(json.dumps(
-                    [str(Path(data).resolve()), idx, mcfg.to_dict()]).encode()).hexdigest()[:20] + ".npz")
+                key = Path(cfg.map_cache) / map_cache_key(data, idx, mcfg.to_dict(), cfg.dataset)
                 if key.is_file():
                     from iglnav_geo.gaussians.embedding import load_embedding
 

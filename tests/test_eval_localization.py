@@ -62,3 +62,20 @@ def test_registered_stage_runs_on_recorded_frames(shared_data, tmp_path):
     assert s["goals"] == 2 and s["recall_1m"] == 1.0 and s["median_position_error_m"] == pytest.approx(0.5)
     assert res["goals"][0]["note"] == "x"
     json.dumps(res)
+
+
+def test_map_cache_key_includes_reader_options(tmp_path):
+    """A map cached under one registration / calibration / ground truth must not be found under another."""
+    d = tmp_path / "data"
+    d.mkdir()
+    mc = {"voxel": 0.01}
+    base = ev.map_cache_key(d, [0, 3, 6], mc, {})
+    assert base == ev.map_cache_key(str(d), [0, 3, 6], dict(mc), {})  # same inputs, same file
+    others = [ev.map_cache_key(d, [0, 3, 6], mc, {"registration": "sfm"}),
+              ev.map_cache_key(d, [0, 3, 6], mc, {"registration": "kinectfusion"}),
+              ev.map_cache_key(d, [0, 3, 6], mc, {"calibration": "c.json"}),
+              ev.map_cache_key(d, [0, 3, 6], mc, {"ground_truth": "sfm"}),
+              ev.map_cache_key(d, [0, 3], mc, {}), ev.map_cache_key(d, [0, 3, 6], {"voxel": 0.02}, {})]
+    assert len({base, *others}) == 1 + len(others)
+    # option order does not matter
+    assert ev.map_cache_key(d, [0], mc, {"a": 1, "b": 2}) == ev.map_cache_key(d, [0], mc, {"b": 2, "a": 1})

@@ -62,6 +62,9 @@ class CoarseConfig:
     stride: int = 4                         # goal predictor block size (pixels)
     free_samples: int = 3000                # rays used for the goal's free space
     free_band: float = 1.0                  # metres in front of the goal's surface that count as seen free
+    free_margin: float = 1.5                # free samples closer than this many voxels to a goal surface point
+    #                                         are dropped (grazing rays on floors and walls)
+    scene_blur: float = 0.5                 # spread of the scene's f1 channels to the 6 neighbours (0: none)
     depth_prior: tuple = (0.5, 3.5)         # metres: the frustum kernel of a goal without depth
     depth_samples: int = 8
     hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # goals without intrinsics
@@ -89,6 +92,7 @@ class CoarseConfig:
              and all(0 < h < 180 for h in self.hfov_hypotheses_deg), "angles in (0, 180) degrees"),
             ("chunk", self.chunk >= 1, ">= 1"), ("free_band", self.free_band > 0, "> 0 metres"),
             ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
+            ("free_margin", self.free_margin >= 0, ">= 0 voxels"), ("scene_blur", 0 <= self.scene_blur <= 1, "in 0..1"),
         ]
         for name, ok, exp in checks:
             if not ok:
@@ -201,6 +205,11 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
                     for i in sel]
             free = np.concatenate(free) if free else np.zeros((0, 3))
             free = _thin(free, None, None, step)[0]
+            if len(free) and len(P) and cfg.free_margin > 0:
+                from scipy.spatial import cKDTree
+
+                dist, _ = cKDTree(P).query(free, distance_upper_bound=cfg.free_margin * cfg.voxel)
+                free = free[~np.isfinite(dist)]
             P, F, wts = _thin(P, F, np.ones(len(P)), step)
             out.append({"points": P, "features": F, "weights": np.minimum(wts, 1.0), "free": free, "hfov": cam.hfov,
                         "kind": "depth"})
@@ -310,8 +319,13 @@ def voxelize_kernels(hyp: dict, dirs: np.ndarray, voxel: float, L: int, heads):
         return kernel_tensor(kv, heads), kv["mass"]
 
 
-def scene_tensor(grid: dict, heads):
-    """Scene channels ``(C'+1, X, Y, Z)``: f1 of occupied voxels (zero elsewhere) and the occupancy."""
+def scene_tensor(grid: dict, heads, blur: float = 0.0):
+    """Scene channels ``(C'+1, X, Y, Z)``: f1 of occupied voxels (zero elsewhere) and the occupancy. ``blur`` > 0
+    spreads the f1 channels (not the occupancy the free-space term reads) by the separable ``[blur, 1, blur]``
+    filter along x, y and z, divided by the same spread of the occupancy where that exceeds 1: a surface one voxel
+    thick then still meets a kernel surface that rounding put one voxel off (the camera's place inside its voxel
+    and the direction step shift kernel voxels by up to one), and a dense region is worth no more than a thin
+    surface."""
     import torch
 
     occ = grid["occ"]
@@ -322,7 +336,22 @@ def scene_tensor(grid: dict, heads):
     Cp = y.shape[1]
     S = torch.zeros(occ.size, Cp + 1, dtype=y.dtype)
     S = S.index_put((torch.from_numpy(idx),), torch.cat([y, torch.ones(len(y), 1)], 1))
-    return S.reshape(occ.shape + (Cp + 1,)).permute(3, 0, 1, 2).contiguous()
+    S = S.reshape(occ.shape + (Cp + 1,)).permute(3, 0, 1, 2).contiguous()
+    if blur > 0:
+        def spread(F):
+            for ax in (1, 2, 3):
+                n = F.shape[ax]
+                G = F.clone()
+                if n > 1:
+                    G.narrow(ax, 1, n - 1).add_(F.narrow(ax, 0, n - 1), alpha=blur)
+                    G.narrow(ax, 0, n - 1).add_(F.narrow(ax, 1, n - 1), alpha=blur)
+                F = G
+            return F
+        # normalised: an occupied voxel keeps (about) its own magnitude, an empty neighbour gets a fraction
+        # (blur for a face neighbour); a dense region is not worth more than a thin surface
+        F = spread(S[:Cp]) / spread(S[Cp:]).clamp(min=1.0)
+        S = torch.cat([F, S[Cp:]], 0)
+    return S
 
 
 # ------------------------------------------------------------------------------------------------ correlation
@@ -537,7 +566,7 @@ class CoarseLocalizer:
         heads = self.heads(grid["feature_dim"])
         K, mass, di, hi, hyps = self.kernels(goal, grid["feature_dim"], dirs, voxel, L, tag)
         with torch.no_grad():
-            S = scene_tensor(grid, heads)
+            S = scene_tensor(grid, heads, c.scene_blur)
             z_idx = np.arange(grid["occ"].shape[2])
             method = method or ("fft" if c.method == "cascade" else c.method)
             if method == "fft":
@@ -613,7 +642,7 @@ class CoarseLocalizer:
             hit = (K, sparse_kernels(K))
             self._kernel_cache["sparse"] = hit
         with torch.no_grad():
-            S = scene_tensor(fine, self.heads(fine["feature_dim"]))
+            S = scene_tensor(fine, self.heads(fine["feature_dim"]), c.scene_blur)
             A = score_at(S, K, fi, hit[1]) / torch.from_numpy(mass.astype(np.float32))[:, None] if len(fi) else \
                 torch.zeros(len(K), 0)
         if len(fi):
