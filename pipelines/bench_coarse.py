@@ -9,10 +9,11 @@ Measured (``quick`` halves the repetitions):
   - ``cascade`` (the default path): first search (kernels built and transformed) and repeated searches
     (the goal's kernels and transforms cached): median wall seconds and CPU seconds (all threads; on a shared
     machine the wall time inflates with the load, the CPU time much less);
-  - ``fft``: the exact correlation over every voxel and direction, one search;
+  - ``fft``: the exact correlation over every voxel and direction: one batch of ``chunk`` directions timed and
+    scaled to all (``full_search=True``: the whole search, and the cascade's top-1 compared with it);
   - reference: ``conv3d`` of the same scene tensor with ``ref_directions`` of the same kernels, timed and scaled
     to all directions (the whole level-3 conv3d takes minutes); the FFT activation of those directions must agree
-    with it (max abs difference), and the cascade's top-1 with the full FFT search;
+    with it (max abs difference);
   - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each.
 """
 from __future__ import annotations
@@ -99,7 +100,8 @@ def _free_pose(emb: dict, rng: np.random.Generator, level: int) -> np.ndarray:
             return T, hyp
 
 
-def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int = 6, threads: int = 2) -> dict:
+def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int = 6, threads: int = 2,
+        full_search: bool = False) -> dict:
     import torch
 
     from iglnav_geo.localize import coarse as co
@@ -127,28 +129,35 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
     dir_err = math.degrees(math.acos(float(np.clip(top.T_world_cam[:3, 2] @ T_true[:3, 2], -1, 1))))
 
     full = co.CoarseLocalizer(co.CoarseConfig(level=level, method="fft"), weights=None)
-    t0 = time.perf_counter()
     full._given_hyps = [hyp]
-    act = full.activation(emb, goal, method="fft")
-    t_fft = time.perf_counter() - t0
-    rf = full.search(emb, goal, hypotheses=[hyp])  # transforms may be cached now (if they fit the cache)
-    agree_top1 = bool(np.allclose(rf.candidates[0].T_world_cam, top.T_world_cam))
-    fft_err = float(np.linalg.norm(rf.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))
+    pick = np.linspace(0, len(loc.dirs) - 1, ref_directions).astype(int)
+    if full_search:  # the exact FFT over every direction (minutes on a loaded machine)
+        t0 = time.perf_counter()
+        full.activation(emb, goal, method="fft")
+        t_fft = time.perf_counter() - t0
+        rf = full.search(emb, goal, hypotheses=[hyp])
+        agree_top1 = bool(np.allclose(rf.candidates[0].T_world_cam, top.T_world_cam))
+        fft_err = float(np.linalg.norm(rf.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))
+    else:  # one FFT batch of directions, timed and scaled to all (the transforms are built, not cached)
+        sub = loc.dirs[np.arange(min(cfg.chunk, len(loc.dirs)))]
+        t0 = time.perf_counter()
+        full.activation(emb, goal, method="fft", dirs=sub, tag="chunk")
+        t_fft = (time.perf_counter() - t0) * len(loc.dirs) / len(sub)
+        agree_top1, fft_err = None, None
 
-    # reference: conv3d over the same scene tensor with a few of the same kernels, scaled to all directions
+    # reference: conv3d over the same scene tensor with a few of the same kernels, scaled to all directions;
+    # the FFT activation of the same kernels must agree with it
+    act = full.activation(emb, goal, method="fft", dirs=loc.dirs[pick], tag="ref")
     grid = act["grid"]
     with torch.no_grad():
-        S = co.scene_tensor(grid, full.heads(grid["feature_dim"]))
-        K = full.kernels(goal, grid["feature_dim"])[0]
-        pick = np.linspace(0, len(K) - 1, ref_directions).astype(int)
+        S = act["S"]
+        K, mass = full.kernels(goal, grid["feature_dim"], dirs=loc.dirs[pick], tag="ref")[:2]
         t0 = time.perf_counter()
-        ref = co.correlate_direct(S, K[pick])
+        ref = co.correlate_direct(S, K)
         t_ref_part = time.perf_counter() - t0
-        mass = full.kernels(goal, grid["feature_dim"])[1][pick]
-        diff = float((act["A"][pick] - ref / torch.from_numpy(mass.astype(np.float32))[:, None, None, None])
-                     .abs().max())
-        scale = float(act["A"][pick].abs().max())
-    t_ref = t_ref_part * len(K) / len(pick)
+        diff = float((act["A"] - ref / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]).abs().max())
+        scale = float(act["A"].abs().max())
+    t_ref = t_ref_part * len(loc.dirs) / len(pick)
 
     # growing map: the scene revealed in x slices, one cascade search per step, the goal's kernels reused
     grow = co.CoarseLocalizer(cfg, weights=None)
@@ -170,6 +179,7 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         "cascade_positions_scored": r.info["positions_scored"], "fft_full_search_seconds": t_fft,
         "direct_conv3d_seconds_estimated": t_ref, "direct_conv3d_directions_timed": int(len(pick)),
         "speedup_cascade_vs_direct": t_ref / med, "speedup_fft_vs_direct": t_ref / t_fft,
+        "fft_full_search_timed": "all directions" if full_search else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
         "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
         "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
         "fft_top1_position_error_m": fft_err,

@@ -64,7 +64,10 @@ class CoarseConfig:
     free_band: float = 1.0                  # metres in front of the goal's surface that count as seen free
     free_margin: float = 1.5                # free samples closer than this many voxels to a goal surface point
     #                                         are dropped (grazing rays on floors and walls)
-    scene_blur: float = 0.5                 # spread of the scene's f1 channels to the 6 neighbours (0: none)
+    scene_blur: float = 0.0                 # spread of the scene's f1 channels to the 6 neighbours (0: none)
+    camera_z_band: Optional[tuple] = None   # (LO, HI) aligned-frame metres the camera's height must lie in (a
+    #                                         protocol's goal heights above its floor), None: any free voxel
+    kernel_ball: bool = False               # keep only goal points within L // 2 voxels of the camera (not the cube)
     depth_prior: tuple = (0.5, 3.5)         # metres: the frustum kernel of a goal without depth
     depth_samples: int = 8
     hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # goals without intrinsics
@@ -92,6 +95,8 @@ class CoarseConfig:
              and all(0 < h < 180 for h in self.hfov_hypotheses_deg), "angles in (0, 180) degrees"),
             ("chunk", self.chunk >= 1, ">= 1"), ("free_band", self.free_band > 0, "> 0 metres"),
             ("pad_multiple", self.pad_multiple >= 1, ">= 1"),
+            ("camera_z_band", self.camera_z_band is None or (len(self.camera_z_band) == 2
+                               and float(self.camera_z_band[0]) <= float(self.camera_z_band[1])), "None or LO <= HI"),
             ("free_margin", self.free_margin >= 0, ">= 0 voxels"), ("scene_blur", 0 <= self.scene_blur <= 1, "in 0..1"),
         ]
         for name, ok, exp in checks:
@@ -104,6 +109,7 @@ class CoarseConfig:
         d["pitch_band_deg"] = list(self.pitch_band_deg)
         d["depth_prior"] = list(self.depth_prior)
         d["hfov_hypotheses_deg"] = list(self.hfov_hypotheses_deg)
+        d["camera_z_band"] = None if self.camera_z_band is None else list(self.camera_z_band)
         return d
 
 
@@ -244,6 +250,13 @@ def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
     h = L // 2
     R = rotation_from_direction(dirs)  # (N, 3, 3) aligned <- camera
     P, F, w, free = hyp["points"], hyp["features"], hyp["weights"], hyp["free"]
+    # hyp["ball"] (config kernel_ball): keep the ball of radius h voxels around the camera only: a cube would keep more of the goal along its diagonals,
+    # so directions near them would get heavier kernels (and higher unnormalised scores)
+    if hyp.get("ball", False):
+        inside = np.linalg.norm(P, axis=1) <= h * voxel
+        P, F, w = P[inside], F[inside], w[inside]
+        if len(free):
+            free = free[np.linalg.norm(free, axis=1) <= h * voxel]
     N = len(dirs)
     n_vox = L ** 3
 
@@ -322,10 +335,10 @@ def voxelize_kernels(hyp: dict, dirs: np.ndarray, voxel: float, L: int, heads):
 def scene_tensor(grid: dict, heads, blur: float = 0.0):
     """Scene channels ``(C'+1, X, Y, Z)``: f1 of occupied voxels (zero elsewhere) and the occupancy. ``blur`` > 0
     spreads the f1 channels (not the occupancy the free-space term reads) by the separable ``[blur, 1, blur]``
-    filter along x, y and z, divided by the same spread of the occupancy where that exceeds 1: a surface one voxel
-    thick then still meets a kernel surface that rounding put one voxel off (the camera's place inside its voxel
-    and the direction step shift kernel voxels by up to one), and a dense region is worth no more than a thin
-    surface."""
+    filter along x, y and z into EMPTY voxels only: an empty voxel next to the surface gets ``blur`` times the
+    weighted mean of its occupied neighbours, so a surface one voxel thick still meets a kernel surface that
+    rounding put one voxel off (the camera's place inside its voxel and the direction step shift kernel voxels by
+    up to one), at most ``blur`` of a hit, and a dense region is worth no more than a thin surface."""
     import torch
 
     occ = grid["occ"]
@@ -347,9 +360,13 @@ def scene_tensor(grid: dict, heads, blur: float = 0.0):
                     G.narrow(ax, 0, n - 1).add_(F.narrow(ax, 1, n - 1), alpha=blur)
                 F = G
             return F
-        # normalised: an occupied voxel keeps (about) its own magnitude, an empty neighbour gets a fraction
-        # (blur for a face neighbour); a dense region is not worth more than a thin surface
-        F = spread(S[:Cp]) / spread(S[Cp:]).clamp(min=1.0)
+        # an occupied voxel keeps its own value; an empty one gets ``blur`` times the weighted mean of its
+        # occupied neighbours' (faces, edges, corners weighted blur, blur^2, blur^3): a near miss is worth at
+        # most ``blur`` of a hit, however dense the region around it
+        O = S[Cp:]
+        so = spread(O)
+        near = spread(S[:Cp]) / so.clamp(min=1e-6) * (so > 0)
+        F = torch.where(O > 0, S[:Cp], blur * near)
         S = torch.cat([F, S[Cp:]], 0)
     return S
 
@@ -496,6 +513,7 @@ class CoarseLocalizer:
         self._heads = None
         self._fft = _FFTCorrelator(self.config.pad_multiple, self.config.chunk, self.config.cache_mb)
         self._kernel_cache: dict = {}
+        self._scene_cache: dict = {}
         self._given_hyps = None
         self.dirs = search_directions(self.config.level, self.config.pitch_band_deg)
         self.proposal_dirs = search_directions(min(self.config.proposal_level, self.config.level),
@@ -541,6 +559,8 @@ class CoarseLocalizer:
             raise DataError(f"goal features have {hyps[0]['features'].shape[1]} channels, the map "
                             f"{feature_dim}", f"goal '{goal.name}'", "the map's Gaussian predictor for the goal")
         heads = self.heads(feature_dim)
+        for hyp in hyps:
+            hyp["ball"] = bool(c.kernel_ball)
         Ks, masses, di, hi = [], [], [], []
         for j, hyp in enumerate(hyps):
             K, mass = voxelize_kernels(hyp, dirs, voxel, L, heads)
@@ -562,11 +582,14 @@ class CoarseLocalizer:
 
         c = self.config
         voxel = c.voxel if voxel is None else voxel
-        grid = scene_grid(embedding, voxel, c.min_count) if grid is None else grid
+        if grid is None:
+            grid, S = self._scene(embedding, voxel)
+        else:
+            S = None
         heads = self.heads(grid["feature_dim"])
         K, mass, di, hi, hyps = self.kernels(goal, grid["feature_dim"], dirs, voxel, L, tag)
         with torch.no_grad():
-            S = scene_tensor(grid, heads, c.scene_blur)
+            S = scene_tensor(grid, heads, c.scene_blur) if S is None else S
             z_idx = np.arange(grid["occ"].shape[2])
             method = method or ("fft" if c.method == "cascade" else c.method)
             if method == "fft":
@@ -575,6 +598,32 @@ class CoarseLocalizer:
                 A = correlate_direct(S, K, c.variant, z_idx)
             A = A / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]
         return {"A": A, "grid": grid, "S": S, "z_idx": z_idx, "dir_index": di, "hyp_index": hi, "hyps": hyps}
+
+    def _z_ok(self, grid: dict) -> np.ndarray:
+        """``(Z,)`` bool: search-voxel layers whose centre lies in ``camera_z_band`` (all when None)."""
+        Z = grid["occ"].shape[2]
+        band = self.config.camera_z_band
+        if band is None:
+            return np.ones(Z, bool)
+        z = grid["origin"][2] + (np.arange(Z) + 0.5) * grid["voxel"]
+        return (z >= float(band[0])) & (z <= float(band[1]))
+
+    def _scene(self, embedding: dict, voxel: float):
+        """``(grid, S)`` of the embedding at ``voxel``: kept while the same embedding arrays come back (several
+        goals searched in one map, or a search repeated on an unchanged map); a new map recomputes them."""
+        import torch
+
+        arrs = (embedding["counts"], embedding["features"])
+        key = (float(voxel), id(arrs[0]), id(arrs[1]), np.shape(arrs[0]), id(self._heads))
+        hit = self._scene_cache.get(float(voxel))
+        if hit is not None and hit[0] == key and hit[1][0] is arrs[0] and hit[1][1] is arrs[1]:
+            return hit[2]
+        grid = scene_grid(embedding, voxel, self.config.min_count)
+        with torch.no_grad():
+            S = scene_tensor(grid, self.heads(grid["feature_dim"]), self.config.scene_blur)
+        key = key[:4] + (id(self._heads),)
+        self._scene_cache[float(voxel)] = (key, arrs, (grid, S))
+        return grid, S
 
     def search(self, embedding: dict, goal: GoalImage, hypotheses: Optional[list] = None) -> CoarseResult:
         """Top-k candidates and S_a of ``goal`` in the map ``embedding``. ``hypotheses`` (tests, training): goal
@@ -591,6 +640,7 @@ class CoarseLocalizer:
             best, argn = act["A"].max(0)  # (X, Y, Z) over directions
             best = best.numpy()
             best[grid["occ"]] = -np.inf  # the camera sits in free space
+            best[:, :, ~self._z_ok(grid)] = -np.inf
             pos = np.argwhere(np.isfinite(best))
             score = best[tuple(pos.T)]
             arg = argn.numpy()[tuple(pos.T)]
@@ -618,13 +668,17 @@ class CoarseLocalizer:
         coarse = self.activation(embedding, goal, method="fft", tag="proposal", dirs=self.proposal_dirs, voxel=vc,
                                  L=Lc)
         cb = coarse["A"].max(0).values.numpy()  # (Xc, Yc, Zc)
-        fine = scene_grid(embedding, c.voxel, c.min_count)
+        fine, S_fine = self._scene(embedding, c.voxel)
         # a coarse cell can hold the camera only if one of its fine voxels is free
         free_c = np.floor((fine["origin"] + (np.argwhere(~fine["occ"]) + 0.5) * c.voxel - coarse["grid"]["origin"])
                           / vc).astype(np.int64)
         free_c = free_c[np.all((free_c >= 0) & (free_c < cb.shape), 1)]
         valid = np.zeros(cb.shape, bool)
         valid[tuple(free_c.T)] = True
+        zc = coarse["grid"]["origin"][2] + (np.arange(cb.shape[2]) + 0.5) * vc
+        band = c.camera_z_band
+        if band is not None:  # a coarse cell whose z range meets the band
+            valid[:, :, ~((zc + vc / 2 >= float(band[0])) & (zc - vc / 2 <= float(band[1])))] = False
         cb[~valid] = -np.inf
         order = np.argsort(cb.reshape(-1))[::-1][:min(c.proposals, int(valid.sum()))]
         cells = np.stack(np.unravel_index(order, cb.shape), 1)
@@ -636,13 +690,14 @@ class CoarseLocalizer:
         ok = np.all((fi >= 0) & (fi < shape), 1)
         fi = np.unique(fi[ok], axis=0)
         fi = fi[~fine["occ"][tuple(fi.T)]]
+        fi = fi[self._z_ok(fine)[fi[:, 2]]]
         K, mass, di, hi, hyps = self.kernels(goal, fine["feature_dim"])
         hit = self._kernel_cache.get("sparse")
         if hit is None or hit[0] is not K:
             hit = (K, sparse_kernels(K))
             self._kernel_cache["sparse"] = hit
         with torch.no_grad():
-            S = scene_tensor(fine, self.heads(fine["feature_dim"]), c.scene_blur)
+            S = S_fine
             A = score_at(S, K, fi, hit[1]) / torch.from_numpy(mass.astype(np.float32))[:, None] if len(fi) else \
                 torch.zeros(len(K), 0)
         if len(fi):
