@@ -291,3 +291,56 @@ def test_cli_eval_bad_inputs(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert rc == 2 and err.startswith("error: ") and len(err.splitlines()) == 1, err
         assert not out.exists()
+
+
+def test_height_band_spread_scene_and_ball_kernels():
+    """camera_z_band keeps candidates in the band; with scene_blur and kernel_ball the cut kernel is still found
+    at its own pose; the spread scene changes only empty voxels, by at most blur times a hit."""
+    rng = np.random.default_rng(7)
+    emb = _scene(rng)
+    p = (12, 11, 6)
+    emb["counts"][p] = 0
+    L = 11
+    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="band")
+    base = dict(level=1, voxel=VOXEL, kernel_size=L, method="fft", pitch_band_deg=(-90, 90))
+    loc = co.CoarseLocalizer(co.CoarseConfig(**base, scene_blur=0.5, kernel_ball=True), weights=None)
+    d = loc.dirs[3]
+    res = loc.search(emb, goal, hypotheses=_cut(emb, p, d, L))
+    assert np.allclose([res.candidates[0].x, res.candidates[0].y, res.candidates[0].z],
+                       (np.array(p) + 0.5) * VOXEL, atol=1e-9)
+    for method in ("fft", "cascade"):
+        cfg = co.CoarseConfig(**{**base, "method": method}, camera_z_band=(0.25, 0.55), top_k=5)
+        r = co.CoarseLocalizer(cfg, weights=None).search(emb, goal, hypotheses=_cut(emb, p, d, L))
+        assert r.candidates and all(0.25 <= c.z <= 0.55 for c in r.candidates)  # layers 1 and 2 (0.3, 0.5 m)
+    grid = co.scene_grid(emb, VOXEL)
+    heads = CoarseHeads(16)
+    with torch.no_grad():
+        S0, S1 = co.scene_tensor(grid, heads), co.scene_tensor(grid, heads, 0.5)
+    occ = torch.from_numpy(grid["occ"])
+    assert torch.equal(S0[:, occ], S1[:, occ]) and torch.equal(S0[-1], S1[-1])
+    assert float(S1[0][~occ].max()) <= 0.5 + 1e-6 and float(S1[0][~occ].max()) > 0
+    with pytest.raises(co.ConfigError):
+        co.CoarseConfig(camera_z_band=(2.0, 1.0)).validate()
+
+
+def test_free_samples_keep_off_the_goal_surface():
+    """A floor seen at a grazing angle: free samples along the rays end free_margin voxels from any surface point
+    (before, the last samples of grazing rays lay in the floor's own voxel)."""
+    from scipy.spatial import cKDTree
+
+    from iglnav_geo.geometry.camera import Camera
+
+    cam = Camera.from_hfov(128, 96, 1.2)
+    v = np.arange(96)[:, None] + 0.5 - cam.cy
+    floor = 1.2 * cam.fy / np.maximum(v, 1e-6)
+    depth = np.where((v > 0) & (floor < 2.5), floor, 2.5).repeat(128, 1).astype(np.float32)  # floor, wall at 2.5 m
+    rgb = np.random.default_rng(0).integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    goal = GoalImage(rgb, depth, cam, name="floor")
+    for margin in (0.0, 1.5):
+        cfg = co.CoarseConfig(free_margin=margin)
+        hyp = co.goal_hypotheses(goal, co.CoarseLocalizer(cfg, weights=None).predictor, cfg)[0]
+        dist = cKDTree(hyp["points"]).query(hyp["free"])[0]
+        if margin:
+            assert len(hyp["free"]) > 0 and dist.min() >= margin * cfg.voxel - 1e-9
+        else:
+            assert dist.min() < 1.5 * cfg.voxel  # the grazing samples the margin removes
