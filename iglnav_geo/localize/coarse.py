@@ -6,7 +6,8 @@ Steps of :meth:`CoarseLocalizer.search`:
      one more channel holds the occupancy;
   2. goal: the goal photo through the SAME Gaussian predictor as the map (same features), lifted to 3D points in
      the goal camera frame (centre at the origin). With depth: one point per predictor block, plus free-space
-     samples along each ray in front of the surface. Without depth: a frustum kernel, each pixel's feature spread
+     samples along each ray in front of the surface (none within ``free_margin`` voxels of a surface point: the
+     last samples of a ray grazing a floor or wall lie in that surface's own voxel). Without depth: a frustum kernel, each pixel's feature spread
      along its ray over the depth prior ``depth_prior`` (``depth_samples`` depths, weight 1/J each), no free space.
      Without intrinsics: one set of kernels per HFOV hypothesis (``hfov_hint`` if given, else
      ``hfov_hypotheses_deg``);
@@ -23,7 +24,11 @@ Steps of :meth:`CoarseLocalizer.search`:
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
      camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes
      cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`);
-  5. output: the camera must be in a free voxel; top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
+     Options for thin, far, self-similar scenes (the simulator's apartments): ``scene_blur`` (empty voxels next
+     to the surface get a fraction of their neighbours' f1 values: rounding one voxel off still counts),
+     ``kernel_ball`` (goal points within L // 2 voxels only, so every direction keeps the same points),
+     ``camera_z_band`` (candidate camera heights);
+  5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
      suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
      on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid).
 
