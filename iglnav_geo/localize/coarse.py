@@ -56,7 +56,7 @@ class CoarseConfig:
     kernel_size: int = 27                   # L: kernels are L x L x L voxels, the camera at the centre
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
-    proposal_level: int = 1                 # cascade: directions of the proposal pass (at twice the voxel)
+    proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
     proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
