@@ -125,6 +125,18 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         rep.append(time.perf_counter() - t0)
         rep_cpu.append(time.process_time() - c0)
     top = r.candidates[0]
+    # the faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)
+    fast = co.CoarseLocalizer(co.CoarseConfig(level=level, proposal_level=1), weights=None)
+    fast._kernel_cache = {k: v for k, v in loc._kernel_cache.items() if k in ("hyps", "main", "sparse")}
+    fast._heads = loc._heads
+    fast.search(emb, goal, hypotheses=[hyp])
+    rep1, rep1_cpu = [], []
+    for _ in range(reps):
+        t0, c0 = time.perf_counter(), time.process_time()
+        r1 = fast.search(emb, goal, hypotheses=[hyp])
+        rep1.append(time.perf_counter() - t0)
+        rep1_cpu.append(time.process_time() - c0)
+    p1_err = float(np.linalg.norm(r1.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))
     pos_err = float(np.linalg.norm(top.T_world_cam[:3, 3] - T_true[:3, 3]))
     dir_err = math.degrees(math.acos(float(np.clip(top.T_world_cam[:3, 2] @ T_true[:3, 2], -1, 1))))
 
@@ -176,7 +188,10 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         "search_voxel_m": cfg.voxel, "kernel_size": cfg.kernel_size, "grid_shape": r.info["grid_shape"],
         "threads": threads, "cascade_first_search_seconds": first, "cascade_search_seconds_median": med,
         "cascade_search_cpu_seconds_median": float(np.median(rep_cpu)),
-        "cascade_positions_scored": r.info["positions_scored"], "fft_full_search_seconds": t_fft,
+        "cascade_positions_scored": r.info["positions_scored"],
+        "cascade_proposal_level1_search_seconds_median": float(np.median(rep1)),
+        "cascade_proposal_level1_search_cpu_seconds_median": float(np.median(rep1_cpu)),
+        "cascade_proposal_level1_top1_position_error_m": p1_err, "fft_full_search_seconds": t_fft,
         "direct_conv3d_seconds_estimated": t_ref, "direct_conv3d_directions_timed": int(len(pick)),
         "speedup_cascade_vs_direct": t_ref / med, "speedup_fft_vs_direct": t_ref / t_fft,
         "fft_full_search_timed": "all directions" if full_search else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
