@@ -64,9 +64,31 @@ class FineConfig:
     default_hfov_deg: float = 60.0    # goal camera unknown and no hint: start from this field of view
     polish: bool = False              # photometric + depth polish at the end, kept only when it lowers the error
     baseline: bool = True             # also run pycolmap absolute pose on the first matches (no re-rendering)
+    icp: bool = True                  # with goal depth: a dense last stage, point-to-plane ICP of the goal's depth
+    #                                   cloud against the rendered depth (+ the matched 3D pairs), see localize/icp.py
+    icp_handoff_m: float = 0.02       # with icp: the matching loop hands over once its step is below this ...
+    icp_handoff_deg: float = 1.0      # ... and this (the dense stage converges from there)
+    icp_iterations: int = 12
+    icp_stride: int = 2               # every icp_stride-th goal pixel (at the matched scale) is an ICP point
+    icp_sigma_m: float = 0.01         # Huber threshold of the point-to-plane residual
+    icp_max_dist_m: tuple = (0.05, 0.015)  # association gate, shrinking from the first to the last iteration
+    icp_pair_weight: float = 1.0      # weight of the matched 3D pairs (point-to-point, sigma icp_pair_sigma_m)
+    icp_pair_sigma_m: float = 0.02
+    icp_colour_weight: float = 0.0    # weight of the colour term (goal intensity vs the render's; 0: off)
+    icp_colour_sigma: float = 0.05
+    icp_rounds: int = 2               # re-render at the ICP pose and run it again while it moved more than ...
+    icp_rerender_m: float = 0.005     # ... this
+    icp_min_overlap: float = 0.3      # fewer goal points associated within the gate: keep the matching pose
+    icp_max_move_m: float = 0.08      # the ICP pose further than this from the matching pose: keep the matching pose
+    icp_max_move_deg: float = 3.0
     backend: str = "auto"
     depth_mode: str = "surface"
     seed: int = 0
+    first_margin_deg: float = 0.0     # the first render's view widened by this on every side ...
+    first_scale: float = 1.0          # ... and its focal scaled by this (a start turned away still sees the goal)
+    later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
+    dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
+    icp_target: str = "map"           # "map": the Gaussians' centres and disc normals; "render": the rendered depth
 
     def validate(self) -> "FineConfig":
         from iglnav_geo.localize.matching import MATCHERS
@@ -139,6 +161,23 @@ def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto
     d = np.where(cover, depth.numpy(), 0.0).astype(np.float32)
     rgb8 = (rgb.clamp(0, 1).numpy() * 255.0 + 0.5).astype(np.uint8)
     return rgb8, d, cover & (d > 0)
+
+
+def wide_camera(cam: Camera, margin_deg: float, scale: float = 1.0) -> Optional[Camera]:
+    """``cam`` with its view widened by ``margin_deg`` on every side (same centre ray) and its focal scaled by
+    ``scale``: a first render that still covers the goal's view when the start is turned away from it. None when
+    ``margin_deg`` is 0 and ``scale`` 1 (the goal camera itself)."""
+    if margin_deg <= 0 and scale == 1.0:
+        return None
+    def side(f, c, n):
+        lo = math.atan((c + 0.5) / f) + math.radians(margin_deg)
+        hi = math.atan((n - 0.5 - c) / f) + math.radians(margin_deg)
+        lo, hi = min(lo, math.radians(80)), min(hi, math.radians(80))
+        return f * scale * math.tan(lo), f * scale * math.tan(hi)
+    l, r = side(cam.fx, cam.cx, cam.width)
+    t, b = side(cam.fy, cam.cy, cam.height)
+    w, h = int(math.ceil(l + r)), int(math.ceil(t + b))
+    return Camera(w, h, cam.fx * scale, cam.fy * scale, l - 0.5, t - 0.5)
 
 
 def resize_goal(rgb: np.ndarray, depth: Optional[np.ndarray], camera: Camera, scale: float):
@@ -355,11 +394,12 @@ class FineLocalizer:
         self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **self.config.matcher_options)
 
     # one render + match + lift per viewpoint
-    def _observe(self, g, cam, views, rgb, depth, first_id=0):
+    def _observe(self, g, cam, views, rgb, depth, first_id=0, render_cam=None):
         cfg = self.config
+        rcam = cam if render_cam is None else render_cam
         obs = []
         for k, V in enumerate(views):
-            r_rgb, r_depth, r_mask = render_view(g, cam, V, cfg.backend, cfg.depth_mode, cfg.min_alpha)
+            r_rgb, r_depth, r_mask = render_view(g, rcam, V, cfg.backend, cfg.depth_mode, cfg.min_alpha)
             m = self.matcher.match(rgb, r_rgb, None if depth is None else depth > 0, r_mask)
             keep = m.inliers
             zr = sample_depth(r_depth, m.uv_b[keep], cfg.max_depth_jump_m)
@@ -369,10 +409,11 @@ class FineLocalizer:
                 zg = sample_depth(depth, m.uv_a[keep], cfg.max_depth_jump_m)
                 ok &= zg > 0
             uv_a, uv_b = m.uv_a[keep][ok], m.uv_b[keep][ok]
-            q_cam = cam.backproject(uv_b, zr[ok])
+            q_cam = rcam.backproject(uv_b, zr[ok])
             obs.append({"view": first_id + k, "T_view": V, "uv_goal": uv_a, "uv_render": uv_b, "q_cam": q_cam,
                         "X_world": q_cam @ V[:3, :3].T + V[:3, 3], "z_goal": None if zg is None else zg[ok],
-                        "matches": len(m), "verified": m.n_inliers, "render": (r_rgb, r_mask) if k == 0 else None})
+                        "matches": len(m), "verified": m.n_inliers, "render": (r_rgb, r_mask) if k == 0 else None,
+                        "render_depth": r_depth if k == 0 else None})
         return obs
 
     def localize(self, goal: GoalImage, T_init: np.ndarray) -> FineResult:
@@ -395,12 +436,15 @@ class FineLocalizer:
         refine_focal = not known
         status, reason, last = "not_localized", "", None
         pool: list[dict] = []
+        use_icp = cfg.icp and depth_s is not None
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
             # unknown focal: 2D-3D (pycolmap) until the focal settles, then 3D pairs if the goal has depth
             use_depth = depth_s is not None and not refine_focal
-            views = viewpoints_around(T, cfg.n_viewpoints, cfg.viewpoint_offset_m, cfg.orbit_radius_m)
-            obs = self._observe(g, cam, views, rgb_s, depth_s, len(pool))
+            nv = cfg.n_viewpoints if (it == 0 or cfg.later_viewpoints is None) else cfg.later_viewpoints
+            views = viewpoints_around(T, nv, cfg.viewpoint_offset_m, cfg.orbit_radius_m)
+            rcam = wide_camera(cam, cfg.first_margin_deg, cfg.first_scale) if it == 0 else None
+            obs = self._observe(g, cam, views, rgb_s, depth_s, len(pool), rcam)
             pool.extend(obs)   # every render so far is an exact view of the map: all of them form one graph
             if it == 0:
                 info["first_matches"] = {"uv_goal": np.concatenate([o["uv_goal"] for o in obs]),
@@ -432,12 +476,19 @@ class FineLocalizer:
             if dt < cfg.converge_m and math.degrees(dr) < cfg.converge_deg and not refine_focal:
                 status = "localized"
                 break
+            if (use_icp and use_depth and dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
+                    and it >= 1):
+                status = "localized"   # close enough for the dense stage
+                break
         else:
             d = iterations[-1]
             reason = (f"did not converge in {cfg.max_iterations} iterations (last step "
                       f"{100 * d.get('step_m', float('nan')):.1f} cm, {d.get('step_deg', float('nan')):.2f} deg)")
         if status == "localized":
             status, reason = self._accept(iterations[-1])
+        if status == "localized" and use_icp and iterations[-1]["mode"] == "3d-3d":
+            info["T_matching"] = np.asarray(T, np.float64).tolist()
+            T = self._dense(g, cam, T, rgb_s, depth_s, last, info)
         if status == "localized" and cfg.polish:
             T = self._polish(g, cam, T, rgb_s, depth_s, iterations, info)
         cam_out = cam if scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
@@ -548,6 +599,80 @@ class FineLocalizer:
                 "T_world_cam": None if out is None else out[0].tolist(),
                 "inliers": 0 if out is None else int(out[2].sum()), "pairs": int(len(first["uv_goal"])),
                 "seconds": time.perf_counter() - t0}
+
+    def _dense(self, g, cam, T, rgb, depth, last, info):
+        """Point-to-plane ICP (+ the matched pairs, + colour) from the matching pose ``T``, against the last
+        render, then re-rendered at the ICP pose while it moves; kept only within the move and overlap limits."""
+        from iglnav_geo.localize.icp import goal_cloud, icp, surface_from_depth
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        obs, step, _ = last
+        o = obs[0]
+        P, grey = goal_cloud(depth, cam, cfg.icp_stride, rgb if cfg.icp_colour_weight > 0 else None)
+        o = obs[0]
+        pool_obs = [x for x in obs]
+        masks = step.get("inlier_masks")
+        pair_P = pair_Q = None
+        if masks is not None and cfg.icp_pair_weight > 0:
+            # the last step's pooled inlier pairs (its masks cover every observation in the pool, the last ones
+            # are this iteration's)
+            pp = [cam.backproject(x["uv_goal"], x["z_goal"])[m] for x, m in zip(pool_obs, masks[-len(pool_obs):])]
+            qq = [x["X_world"][m] for x, m in zip(pool_obs, masks[-len(pool_obs):])]
+            if pp:
+                pair_P, pair_Q = np.concatenate(pp), np.concatenate(qq)
+        T_icp, rounds = np.asarray(T, np.float64), []
+        if cfg.icp_target == "map":
+            from iglnav_geo.localize.icp import icp_to_map, map_points
+
+            for k in range(max(1, cfg.icp_rounds)):
+                M, N = map_points(g, T_icp, cam, cfg.dense_points, seed=cfg.seed)
+                T_prev = T_icp
+                T_icp, inf = icp_to_map(depth, cam, M, N, T_icp, iterations=cfg.icp_iterations,
+                                        sigma_m=cfg.icp_sigma_m, max_dist_m=tuple(cfg.icp_max_dist_m), pair_P=pair_P,
+                                        pair_Q=pair_Q, pair_weight=cfg.icp_pair_weight,
+                                        pair_sigma_m=cfg.icp_pair_sigma_m)
+                inf["moved_m"], mr = se3.pose_error(T_icp, T_prev)
+                inf["moved_deg"] = math.degrees(mr)
+                rounds.append(inf)
+                if inf.get("failed") or inf["moved_m"] < cfg.icp_rerender_m:
+                    break
+            return self._dense_accept(T, T_icp, rounds, P, pair_P, t0, info)
+        surf = surface_from_depth(o["render_depth"], cam, o["T_view"], cfg.max_depth_jump_m,
+                                  o["render"][0] if cfg.icp_colour_weight > 0 else None)
+        for k in range(max(1, cfg.icp_rounds)):
+            if k > 0:
+                r_rgb, r_depth, _ = render_view(g, cam, T_icp, cfg.backend, cfg.depth_mode, cfg.min_alpha)
+                surf = surface_from_depth(r_depth, cam, T_icp, cfg.max_depth_jump_m,
+                                          r_rgb if cfg.icp_colour_weight > 0 else None)
+            T_prev = T_icp
+            T_icp, inf = icp(P, surf, T_icp, iterations=cfg.icp_iterations, sigma_m=cfg.icp_sigma_m,
+                             max_dist_m=tuple(cfg.icp_max_dist_m), pair_P=pair_P, pair_Q=pair_Q,
+                             pair_weight=cfg.icp_pair_weight, pair_sigma_m=cfg.icp_pair_sigma_m, grey=grey,
+                             colour_weight=cfg.icp_colour_weight, colour_sigma=cfg.icp_colour_sigma)
+            inf["moved_m"], mr = se3.pose_error(T_icp, T_prev)
+            inf["moved_deg"] = math.degrees(mr)
+            rounds.append(inf)
+            if inf.get("failed") or inf["moved_m"] < cfg.icp_rerender_m:
+                break
+        return self._dense_accept(T, T_icp, rounds, P, pair_P, t0, info)
+
+    def _dense_accept(self, T, T_icp, rounds, P, pair_P, t0, info):
+        cfg = self.config
+        dt, dr = se3.pose_error(T_icp, T)
+        last_inf = rounds[-1]
+        reason = ""
+        if last_inf.get("failed"):
+            reason = last_inf["failed"]
+        elif last_inf.get("inlier_fraction", 0.0) < cfg.icp_min_overlap:
+            reason = f"overlap {last_inf.get('inlier_fraction', 0.0):.2f} below {cfg.icp_min_overlap}"
+        elif dt > cfg.icp_max_move_m or math.degrees(dr) > cfg.icp_max_move_deg:
+            reason = f"moved {100 * dt:.1f} cm / {math.degrees(dr):.2f} deg from the matching pose"
+        kept = not reason
+        info["icp"] = {"kept": kept, "reason": reason, "rounds": rounds, "moved_m": dt, "moved_deg": math.degrees(dr),
+                       "points": int(len(P)), "pairs": 0 if pair_P is None else int(len(pair_P)),
+                       "seconds": time.perf_counter() - t0}
+        return T_icp if kept else T
 
     def _polish(self, g, cam, T, rgb, depth, iterations, info):
         """Photometric + depth descent from ``T``; kept only when it lowers the truncated mean point-pair residual
