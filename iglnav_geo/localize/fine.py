@@ -12,6 +12,12 @@ The loop (IGL-Nav Sec. 3.3, "matching-constrained optimisation"), from an initia
      without goal depth: pycolmap absolute pose (LO-RANSAC + refinement) on the 2D-3D pairs, the focal length
      estimated and refined too when the goal camera is unknown;
   5. re-render at the new estimate and repeat until the pose moves less than ``converge_m`` / ``converge_deg``.
+With goal depth, a dense last stage (``icp``, after ``icp_after`` matching iterations or once the step is under
+``icp_handoff_*``): point-to-plane ICP of the goal's depth against the map's disc centres and normals, with the
+matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the map
+and the pairs. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``: opaque
+overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render gives too
+few consistent pairs, six more views around the start are rendered and pooled (``retry_offset_m``).
 Optional last step (``polish``): photometric + depth descent through the differentiable renderer
 (:func:`iglnav_geo.render.pose_refine_photometric`), kept only where it lowers the match error at a fresh render.
 
@@ -41,7 +47,9 @@ class FineConfig:
     #                                   on 7-Scenes 320 (of 640) gave more inliers than 640: 3 of 5 vs 2 of 5 goals
     #                                   localized, at half the time
     max_iterations: int = 8
-    n_viewpoints: int = 3             # renders per iteration: the estimate and n-1 around it (one pose graph)
+    n_viewpoints: int = 1             # renders per iteration: the estimate and n-1 around it (one pose graph);
+    #                                   1 + the retry views below when the first one is not enough: on 7-Scenes
+    #                                   (tuning segment) as accurate as 3, at a third of the renders
     viewpoint_offset_m: float = 0.15  # sideways offset of the extra viewpoints, turned to look at the same point
     orbit_radius_m: float = 2.0       # ... this far ahead of the camera
     robust: str = "huber"             # "huber" | "cauchy": the point-pair factors' M-estimator
@@ -68,26 +76,31 @@ class FineConfig:
     #                                   cloud against the rendered depth (+ the matched 3D pairs), see localize/icp.py
     icp_handoff_m: float = 0.02       # with icp: the matching loop hands over once its step is below this ...
     icp_handoff_deg: float = 1.0      # ... and this (the dense stage converges from there)
+    icp_after: int = 1                # with icp: hand over after this many matching iterations whatever the step (0: off)
     icp_iterations: int = 12
     icp_stride: int = 2               # every icp_stride-th goal pixel (at the matched scale) is an ICP point
     icp_sigma_m: float = 0.01         # Huber threshold of the point-to-plane residual
-    icp_max_dist_m: tuple = (0.05, 0.015)  # association gate, shrinking from the first to the last iteration
+    icp_max_dist_m: tuple = (0.10, 0.015)  # association gate, shrinking from the first to the last iteration
     icp_pair_weight: float = 1.0      # weight of the matched 3D pairs (point-to-point, sigma icp_pair_sigma_m)
     icp_pair_sigma_m: float = 0.02
     icp_colour_weight: float = 0.0    # weight of the colour term (goal intensity vs the render's; 0: off)
     icp_colour_sigma: float = 0.05
     icp_rounds: int = 2               # re-render at the ICP pose and run it again while it moved more than ...
     icp_rerender_m: float = 0.005     # ... this
-    icp_min_overlap: float = 0.3      # fewer goal points associated within the gate: keep the matching pose
-    icp_max_move_m: float = 0.08      # the ICP pose further than this from the matching pose: keep the matching pose
-    icp_max_move_deg: float = 3.0
+    icp_min_overlap: float = 0.2      # fewer goal points associated within the gate: keep the matching pose
+    icp_max_move_m: float = 0.15      # the ICP pose further than this from the matching pose: keep the matching pose
+    icp_max_move_deg: float = 6.0
     backend: str = "auto"
     depth_mode: str = "surface"
     seed: int = 0
     first_margin_deg: float = 0.0     # the first render's view widened by this on every side ...
     first_scale: float = 1.0          # ... and its focal scaled by this (a start turned away still sees the goal)
     later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
+    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render 6 more views this far
+    retry_turn_deg: float = 12.0      # ... around the start (and turned this much) and pool them (0: no retry)
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
+    depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
+    #                                   centres (render_depth_bias); "none": the rendered depth as it is
     icp_target: str = "map"           # "map": the Gaussians' centres and disc normals; "render": the rendered depth
 
     def validate(self) -> "FineConfig":
@@ -97,6 +110,10 @@ class FineConfig:
             raise ConfigError(f"unknown matcher '{self.matcher}'", "FineConfig.matcher", f"one of {list(MATCHERS)}")
         if self.robust not in ("huber", "cauchy"):
             raise ConfigError(f"unknown robust loss '{self.robust}'", "FineConfig.robust", "huber or cauchy")
+        if self.icp_target not in ("map", "render"):
+            raise ConfigError(f"unknown ICP target '{self.icp_target}'", "FineConfig.icp_target", "map or render")
+        if self.depth_bias not in ("map", "none"):
+            raise ConfigError(f"unknown depth bias mode '{self.depth_bias}'", "FineConfig.depth_bias", "map or none")
         if self.match_width < 16:
             raise ConfigError(f"match width {self.match_width}", "FineConfig.match_width", ">= 16 pixels")
         if self.n_viewpoints < 1 or self.max_iterations < 1 or self.min_inliers < 4:
@@ -163,6 +180,27 @@ def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto
     return rgb8, d, cover & (d > 0)
 
 
+def render_depth_bias(g, camera: Camera, T: np.ndarray, depth: np.ndarray, gate_m: float = 0.03,
+                      max_points: int = 50000) -> float:
+    """How far the rendered surface lies in front of the map's disc centres: the median of (a centre's depth -
+    the rendered depth at its pixel) over the centres within ``gate_m`` of the render (0 when too few). Opaque
+    overlapping discs render the nearest layer: on 7-Scenes maps 1.1-1.3 cm in front of the median centre."""
+    from iglnav_geo.localize.icp import _np32
+
+    means = _np32(g.means)
+    if len(means) > max_points:
+        means = means[:: int(math.ceil(len(means) / max_points))]
+    c = (means - np.asarray(T[:3, 3], np.float32)) @ np.asarray(T[:3, :3], np.float32)
+    uv, z = camera.project(c)
+    ok = (z > 0) & camera.in_image(uv)
+    iu = np.rint(uv[ok, 0]).astype(int).clip(0, camera.width - 1)
+    iv = np.rint(uv[ok, 1]).astype(int).clip(0, camera.height - 1)
+    d = depth[iv, iu]
+    dz = z[ok] - d
+    sel = (d > 0) & (np.abs(dz) < gate_m)
+    return float(np.median(dz[sel])) if sel.sum() >= 100 else 0.0
+
+
 def wide_camera(cam: Camera, margin_deg: float, scale: float = 1.0) -> Optional[Camera]:
     """``cam`` with its view widened by ``margin_deg`` on every side (same centre ray) and its focal scaled by
     ``scale``: a first render that still covers the goal's view when the start is turned away from it. None when
@@ -221,6 +259,18 @@ def viewpoints_around(T: np.ndarray, n: int, offset: float, radius: float) -> li
         xi = np.array([dx * offset, dy * offset, 0.0, dy * ang, -dx * ang, 0.0])
         out.append(out[0] @ se3.se3_exp(xi))
     return out
+
+
+def retry_viewpoints(T: np.ndarray, offset: float, radius: float, turn_deg: float) -> list[np.ndarray]:
+    """Views further around ``T`` for a start that may be far off: moved ``offset`` sideways (camera x, each turned
+    back to the point ``radius`` ahead), forwards and backwards (camera z), and turned ``turn_deg`` left and right
+    in place."""
+    T = np.asarray(T, np.float64)
+    ang = math.atan2(offset, radius)
+    t = math.radians(turn_deg)
+    xis = [(offset, 0, 0, 0, -ang, 0), (-offset, 0, 0, 0, ang, 0), (0, 0, offset, 0, 0, 0), (0, 0, -offset, 0, 0, 0),
+           (0, 0, 0, 0, t, 0), (0, 0, 0, 0, -t, 0)]
+    return [T @ se3.se3_exp(np.array(x, np.float64)) for x in xis]
 
 
 # ---------------------------------------------------------------------------------------------- GTSAM factor
@@ -400,6 +450,10 @@ class FineLocalizer:
         obs = []
         for k, V in enumerate(views):
             r_rgb, r_depth, r_mask = render_view(g, rcam, V, cfg.backend, cfg.depth_mode, cfg.min_alpha)
+            bias = 0.0
+            if cfg.depth_bias == "map":
+                bias = render_depth_bias(g, rcam, V, r_depth)
+                r_depth = np.where(r_depth > 0, r_depth + bias, 0.0).astype(np.float32)
             m = self.matcher.match(rgb, r_rgb, None if depth is None else depth > 0, r_mask)
             keep = m.inliers
             zr = sample_depth(r_depth, m.uv_b[keep], cfg.max_depth_jump_m)
@@ -413,7 +467,7 @@ class FineLocalizer:
             obs.append({"view": first_id + k, "T_view": V, "uv_goal": uv_a, "uv_render": uv_b, "q_cam": q_cam,
                         "X_world": q_cam @ V[:3, :3].T + V[:3, 3], "z_goal": None if zg is None else zg[ok],
                         "matches": len(m), "verified": m.n_inliers, "render": (r_rgb, r_mask) if k == 0 else None,
-                        "render_depth": r_depth if k == 0 else None})
+                        "render_depth": r_depth if k == 0 else None, "depth_bias_m": bias})
         return obs
 
     def localize(self, goal: GoalImage, T_init: np.ndarray) -> FineResult:
@@ -456,6 +510,20 @@ class FineLocalizer:
                    "matches": sum(o["matches"] for o in obs),
                    "verified": sum(o["verified"] for o in obs), "lifted": sum(len(o["uv_goal"]) for o in obs)}
             step = self._step_3d(T, cam, pool, rng, it) if use_depth else self._step_2d(T, cam, pool, refine_focal)
+            if step["T"] is None and it == 0 and cfg.retry_offset_m > 0:
+                # the start may be far off: renders from further around it, pooled with the first ones
+                more = retry_viewpoints(T, cfg.retry_offset_m, cfg.orbit_radius_m, cfg.retry_turn_deg)
+                obs2 = self._observe(g, cam, more, rgb_s, depth_s, len(pool))
+                pool.extend(obs2)
+                obs = obs + obs2
+                for o in obs2:
+                    o["render"] = o["render_depth"] = None
+                rec["retry_views"] = len(more)
+                rec["matches"] += sum(o["matches"] for o in obs2)
+                rec["verified"] += sum(o["verified"] for o in obs2)
+                rec["lifted"] += sum(len(o["uv_goal"]) for o in obs2)
+                step = (self._step_3d(T, cam, pool, rng, it) if use_depth
+                        else self._step_2d(T, cam, pool, refine_focal))
             rec.update(step["record"])
             rec["seconds"] = time.perf_counter() - t0
             iterations.append(rec)
@@ -476,8 +544,8 @@ class FineLocalizer:
             if dt < cfg.converge_m and math.degrees(dr) < cfg.converge_deg and not refine_focal:
                 status = "localized"
                 break
-            if (use_icp and use_depth and dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
-                    and it >= 1):
+            if use_icp and use_depth and ((dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
+                                           and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after)):
                 status = "localized"   # close enough for the dense stage
                 break
         else:
@@ -601,8 +669,11 @@ class FineLocalizer:
                 "seconds": time.perf_counter() - t0}
 
     def _dense(self, g, cam, T, rgb, depth, last, info):
-        """Point-to-plane ICP (+ the matched pairs, + colour) from the matching pose ``T``, against the last
-        render, then re-rendered at the ICP pose while it moves; kept only within the move and overlap limits."""
+        """Point-to-plane ICP (+ the matched pairs) from the matching pose ``T``: against the map's disc centres
+        (``icp_target="map"``, no rendering) or against the last render (+ colour), re-rendered at the ICP pose
+        while it moves. Kept only when enough of the map agrees with the goal depth (``icp_min_overlap``), the
+        pose stays within ``icp_max_move_*`` of the matching pose and the matched pairs still agree with it
+        (median residual under ``max_residual_m``)."""
         from iglnav_geo.localize.icp import goal_cloud, icp, surface_from_depth
 
         cfg = self.config
@@ -610,7 +681,6 @@ class FineLocalizer:
         obs, step, _ = last
         o = obs[0]
         P, grey = goal_cloud(depth, cam, cfg.icp_stride, rgb if cfg.icp_colour_weight > 0 else None)
-        o = obs[0]
         pool_obs = [x for x in obs]
         masks = step.get("inlier_masks")
         pair_P = pair_Q = None
@@ -625,8 +695,13 @@ class FineLocalizer:
         if cfg.icp_target == "map":
             from iglnav_geo.localize.icp import icp_to_map, map_points
 
+            M = N = None
+            T_sampled = T_icp
             for k in range(max(1, cfg.icp_rounds)):
-                M, N = map_points(g, T_icp, cam, cfg.dense_points, seed=cfg.seed)
+                if M is None or se3.pose_error(T_icp, T_sampled)[0] > 0.03:
+                    # samples a little beyond the view: one set serves the next rounds unless the pose moved far
+                    M, N = map_points(g, T_icp, cam, cfg.dense_points, margin_px=-0.05 * cam.width, seed=cfg.seed)
+                    T_sampled = T_icp
                 T_prev = T_icp
                 T_icp, inf = icp_to_map(depth, cam, M, N, T_icp, iterations=cfg.icp_iterations,
                                         sigma_m=cfg.icp_sigma_m, max_dist_m=tuple(cfg.icp_max_dist_m), pair_P=pair_P,
@@ -637,7 +712,7 @@ class FineLocalizer:
                 rounds.append(inf)
                 if inf.get("failed") or inf["moved_m"] < cfg.icp_rerender_m:
                     break
-            return self._dense_accept(T, T_icp, rounds, P, pair_P, t0, info)
+            return self._dense_accept(T, T_icp, rounds, P, pair_P, pair_Q, t0, info)
         surf = surface_from_depth(o["render_depth"], cam, o["T_view"], cfg.max_depth_jump_m,
                                   o["render"][0] if cfg.icp_colour_weight > 0 else None)
         for k in range(max(1, cfg.icp_rounds)):
@@ -655,12 +730,14 @@ class FineLocalizer:
             rounds.append(inf)
             if inf.get("failed") or inf["moved_m"] < cfg.icp_rerender_m:
                 break
-        return self._dense_accept(T, T_icp, rounds, P, pair_P, t0, info)
+        return self._dense_accept(T, T_icp, rounds, P, pair_P, pair_Q, t0, info)
 
-    def _dense_accept(self, T, T_icp, rounds, P, pair_P, t0, info):
+    def _dense_accept(self, T, T_icp, rounds, P, pair_P, pair_Q, t0, info):
         cfg = self.config
         dt, dr = se3.pose_error(T_icp, T)
         last_inf = rounds[-1]
+        pair_res = (float(np.median(np.linalg.norm(pair_P @ T_icp[:3, :3].T + T_icp[:3, 3] - pair_Q, axis=1)))
+                    if pair_P is not None and len(pair_P) else float("nan"))
         reason = ""
         if last_inf.get("failed"):
             reason = last_inf["failed"]
@@ -668,8 +745,12 @@ class FineLocalizer:
             reason = f"overlap {last_inf.get('inlier_fraction', 0.0):.2f} below {cfg.icp_min_overlap}"
         elif dt > cfg.icp_max_move_m or math.degrees(dr) > cfg.icp_max_move_deg:
             reason = f"moved {100 * dt:.1f} cm / {math.degrees(dr):.2f} deg from the matching pose"
+        elif pair_P is not None and len(pair_P) and pair_res > cfg.max_residual_m:
+            reason = (f"the matched pairs disagree with the dense pose: median residual {100 * pair_res:.1f} cm "
+                      f"above {100 * cfg.max_residual_m:.1f} cm")
         kept = not reason
         info["icp"] = {"kept": kept, "reason": reason, "rounds": rounds, "moved_m": dt, "moved_deg": math.degrees(dr),
+                       "pair_median_residual_m": pair_res,
                        "points": int(len(P)), "pairs": 0 if pair_P is None else int(len(pair_P)),
                        "seconds": time.perf_counter() - t0}
         return T_icp if kept else T

@@ -217,16 +217,16 @@ def map_points(gaussians, T_world_cam: np.ndarray, camera: Camera, max_points: i
     """The map's surface samples seen by ``camera`` at ``T_world_cam``: the Gaussian means (world) inside the view
     and their normals (each disc's local z, the axis of its smallest scale, turned to face the camera); at most
     ``max_points`` of them (a seeded random subset)."""
-    means = _np(gaussians.means)
+    means = _np32(gaussians.means)
     T = np.asarray(T_world_cam, np.float64)
-    c = (means - T[:3, 3]) @ T[:3, :3]
+    c = (means - T[:3, 3].astype(np.float32)) @ T[:3, :3].astype(np.float32)
     uv, z = camera.project(c)
     ok = (z > near) & (z < far) & camera.in_image(uv, margin_px)
     idx = np.flatnonzero(ok)
     if len(idx) > max_points:
         idx = np.sort(np.random.default_rng(seed).choice(idx, max_points, replace=False))
-    q = _np(gaussians.quats)[idx]
-    s = _np(gaussians.scales)[idx]
+    q = _np32(gaussians.quats)[idx].astype(np.float64)
+    s = _np32(gaussians.scales)[idx]
     R = se3.quat_wxyz_to_rot(q)
     k = np.argmin(s, axis=1)
     n = R[np.arange(len(idx)), :, k]
@@ -235,8 +235,10 @@ def map_points(gaussians, T_world_cam: np.ndarray, camera: Camera, max_points: i
     return means[idx].astype(np.float64), n
 
 
-def _np(a) -> np.ndarray:
-    return a.detach().cpu().numpy().astype(np.float64) if hasattr(a, "detach") else np.asarray(a, np.float64)
+def _np32(a) -> np.ndarray:
+    """A float32 numpy view (no copy for CPU float32 torch tensors)."""
+    a = a.detach().cpu().numpy() if hasattr(a, "detach") else np.asarray(a)
+    return a if a.dtype == np.float32 else a.astype(np.float32)
 
 
 def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, T_init: np.ndarray, *,
