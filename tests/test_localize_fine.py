@@ -186,3 +186,118 @@ def test_photometric_polish_is_kept_only_when_it_lowers_the_error(room):
         p = res.info["polish"]
         assert p["kept"] == (p["error_after"] < p["error_before"])
         assert se3.pose_error(res.T_world_cam, T)[0] < 0.005
+
+
+# ---------------------------------------------------------------------------------------------- dense stage
+def _plane_discs(z_layers, size=1.2, spacing=0.01, seed=0):
+    """Opaque flat discs (normal +z) on fronto-parallel planes z = each of ``z_layers`` over [-size/2, size/2]^2."""
+    from iglnav_geo.gaussians.types import Gaussians
+
+    rng = np.random.default_rng(seed)
+    g = np.arange(-size / 2, size / 2, spacing)
+    xx, yy = np.meshgrid(g, g)
+    pts = [np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, z)], 1) for z in z_layers]
+    m = np.concatenate(pts).astype(np.float32)
+    n = len(m)
+    quats = np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, 1))          # local z = world z: the disc normal
+    scales = np.tile(np.array([spacing, spacing, 0.0005], np.float32), (n, 1))
+    sh = (rng.random((n, 1, 3)).astype(np.float32) - 0.5)
+    return Gaussians(means=m, quats=quats, scales=scales, opacities=np.full(n, 0.95, np.float32), sh=sh)
+
+
+def test_render_depth_bias_measures_the_nearest_layer_offset():
+    """Two opaque disc layers 2 cm apart, seen head-on: the render shows the near one (2.00 m), the disc centres'
+    median is between them: the measured bias is 0 to 2 cm and the render's depth plus it lies within the layers."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.localize.fine import as_render_gaussians, render_depth_bias, render_view
+
+    g = as_render_gaussians(_plane_discs([2.0, 2.02]))
+    cam = Camera.from_hfov(80, 60, math.radians(30))
+    T = np.diag([1.0, 1.0, 1.0, 1.0])
+    _, d, _ = render_view(g, cam, T)
+    assert abs(np.median(d[d > 0]) - 2.0) < 0.004
+    b = render_depth_bias(g, cam, T, d)
+    assert 0.0 <= b <= 0.021
+    single = as_render_gaussians(_plane_discs([2.0]))
+    _, d1, _ = render_view(single, cam, T)
+    assert abs(render_depth_bias(single, cam, T, d1)) < 0.002
+
+
+def test_icp_to_map_recovers_a_known_pose_on_a_room_corner(room):
+    """ICP of the exact goal depth against the corner's disc centres: from 2 cm / 1 deg alone, and from 4 cm / 2 deg
+    with 3D pairs (as the localizer hands over), within 3 mm / 0.15 deg (measured 1.1 mm / 0.07 deg: the goal depth
+    is a render). The pair term alone reaches the exact pose (its Jacobian)."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.icp import icp_to_map, map_points
+
+    g, cam, T, _, depth = room
+    (dT,) = _perturbations(1, 0.02, 1.0, seed=5)
+    M, N = map_points(g, T @ dT, cam, 20000, margin_px=-16)
+    T1, info = icp_to_map(depth, cam, M, N, T @ dT)
+    dt, dr = se3.pose_error(T1, T)
+    assert dt < 0.003 and math.degrees(dr) < 0.15, (dt, math.degrees(dr), info)
+    assert info["inlier_fraction"] > 0.5 and info["min_eigenvalue"] > 1e-3
+    rng = np.random.default_rng(0)
+    uv = np.column_stack([rng.integers(10, 310, 80), rng.integers(10, 230, 80)]).astype(float)
+    z = depth[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    P = cam.backproject(uv[z > 0], z[z > 0])
+    Q = P @ T[:3, :3].T + T[:3, 3]
+    (dT,) = _perturbations(1, 0.04, 2.0, seed=5)
+    M, N = map_points(g, T @ dT, cam, 20000, margin_px=-16)
+    T2, _ = icp_to_map(depth, cam, M, N, T @ dT, pair_P=P, pair_Q=Q, pair_weight=1.0)
+    dt, dr = se3.pose_error(T2, T)
+    assert dt < 0.003 and math.degrees(dr) < 0.15, (dt, math.degrees(dr))
+    T3 = T @ dT
+    for _ in range(5):
+        T3, _ = _pairs_only_step(T3, P, Q)
+    assert se3.pose_error(T3, T)[0] < 1e-6
+
+
+def _pairs_only_step(T, P, Q):
+    """One Gauss-Newton step of the point-to-point pair term with the Jacobian icp_to_map uses."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.icp import _hat_row
+
+    pp = P @ T[:3, :3].T + T[:3, 3]
+    e = pp - Q
+    H = np.zeros((6, 6))
+    gr = np.zeros(6)
+    for k in range(3):
+        J = np.zeros((len(pp), 6))
+        J[:, k] = 1.0
+        J[:, 3:] = _hat_row(pp, k)
+        H += J.T @ J
+        gr += J.T @ e[:, k]
+    return se3.se3_exp(-np.linalg.solve(H, gr)) @ T, None
+
+
+def test_hat_row_is_the_derivative_of_the_rotated_point():
+    """d (Exp(phi) p)_k / d phi at 0, by finite differences, equals _hat_row(p, k)."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.icp import _hat_row
+
+    p = np.array([[0.3, -1.2, 2.0]])
+    h = 1e-6
+    for k in range(3):
+        num = np.zeros(3)
+        for j in range(3):
+            d = np.zeros(6)
+            d[3 + j] = h
+            num[j] = ((se3.se3_exp(d)[:3, :3] @ p[0])[k] - (se3.se3_exp(-d)[:3, :3] @ p[0])[k]) / (2 * h)
+        np.testing.assert_allclose(_hat_row(p, k)[0], num, atol=1e-8)
+
+
+def test_fine_dense_stage_is_kept_on_the_synthetic_room(room):
+    """With goal depth the dense stage runs after the first matching iteration and is kept: within 3 mm /
+    0.15 deg from 30 cm / 10 deg."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    (dT,) = _perturbations(1, 0.3, 10.0, seed=3)
+    res = FineLocalizer(g).localize(GoalImage(rgb, depth, cam), T @ dT)
+    assert res.status == "localized", res.reason
+    assert res.info["icp"]["kept"], res.info["icp"]
+    dt, dr = se3.pose_error(res.T_world_cam, T)
+    assert dt < 0.003 and math.degrees(dr) < 0.15, (dt, math.degrees(dr))

@@ -90,6 +90,8 @@ class FineConfig:
     icp_min_overlap: float = 0.2      # fewer goal points associated within the gate: keep the matching pose
     icp_max_move_m: float = 0.15      # the ICP pose further than this from the matching pose: keep the matching pose
     icp_max_move_deg: float = 6.0
+    icp_max_pair_residual_m: float = 0.05  # the matched pairs' median distance at the dense pose above this: keep
+    #                                   the matching pose (the pairs' own RANSAC gate is ransac_m)
     backend: str = "auto"
     depth_mode: str = "surface"
     seed: int = 0
@@ -745,9 +747,9 @@ class FineLocalizer:
             reason = f"overlap {last_inf.get('inlier_fraction', 0.0):.2f} below {cfg.icp_min_overlap}"
         elif dt > cfg.icp_max_move_m or math.degrees(dr) > cfg.icp_max_move_deg:
             reason = f"moved {100 * dt:.1f} cm / {math.degrees(dr):.2f} deg from the matching pose"
-        elif pair_P is not None and len(pair_P) and pair_res > cfg.max_residual_m:
+        elif pair_P is not None and len(pair_P) and pair_res > cfg.icp_max_pair_residual_m:
             reason = (f"the matched pairs disagree with the dense pose: median residual {100 * pair_res:.1f} cm "
-                      f"above {100 * cfg.max_residual_m:.1f} cm")
+                      f"above {100 * cfg.icp_max_pair_residual_m:.1f} cm")
         kept = not reason
         info["icp"] = {"kept": kept, "reason": reason, "rounds": rounds, "moved_m": dt, "moved_deg": math.degrees(dr),
                        "pair_median_residual_m": pair_res,

@@ -244,7 +244,7 @@ def _np32(a) -> np.ndarray:
 def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, T_init: np.ndarray, *,
                iterations: int = 15, sigma_m: float = 0.01, max_dist_m: tuple[float, float] = (0.05, 0.015),
                pair_P: Optional[np.ndarray] = None, pair_Q: Optional[np.ndarray] = None, pair_weight: float = 0.0,
-               pair_sigma_m: float = 0.02, max_normal_deg: float = 60.0, converge_m: float = 1e-4,
+               pair_sigma_m: float = 0.02, converge_m: float = 1e-4,
                converge_rad: float = 1e-4) -> tuple[np.ndarray, dict]:
     """Point-to-plane ICP of the goal depth image against map surface samples ``M`` / normals ``N`` (world), no
     rendering: each sample is projected into the goal camera at the estimate, and the goal pixel it lands on
@@ -256,7 +256,6 @@ def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, 
     d = np.asarray(depth, np.float64)
     h, w = d.shape
     use_pairs = pair_P is not None and pair_weight > 0 and len(pair_P) > 0
-    cos_max = math.cos(math.radians(max_normal_deg))
     info: dict = {"iterations": 0}
     n_it = max(1, int(iterations))
     for it in range(n_it):
@@ -272,10 +271,15 @@ def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, 
         idx, zg = idx[zg > 0], zg[zg > 0]
         p = camera.backproject(np.stack([iu[idx], iv[idx]], 1).astype(np.float64), zg) @ R.T + t
         m, n = M[idx], N[idx]
-        diff = p - m
+        dist = np.linalg.norm(p - m, axis=1)
         # the goal ray should see the disc's front: its normal faces the goal camera
-        front = ((t - m) * n).sum(1) > cos_max * 0.0
-        keep = (np.linalg.norm(diff, axis=1) < gate) & front
+        front = ((t - m) * n).sum(1) > 0.0
+        # the gate: 3 x the median distance of the pairs within the first gate, between the last and the first
+        # gate (a fixed shrinking gate can drop a whole plane that is still off and lock in the slide)
+        near = dist[front & (dist < max_dist_m[0])]
+        if len(near):
+            gate = float(np.clip(3.0 * np.median(near), max_dist_m[1], max(gate, max_dist_m[1])))
+        keep = (dist < gate) & front
         n_seen = len(p)
         p, m, n = p[keep], m[keep], n[keep]
         if len(p) < 30:
