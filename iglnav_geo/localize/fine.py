@@ -64,6 +64,9 @@ class FineConfig:
     min_inliers: int = 15             # fewer verified pairs: not localized
     converge_m: float = 0.003         # the loop stops when the pose moves less than this ...
     converge_deg: float = 0.15        # ... and this
+    converge_2d_m: float = 0.01       # without goal depth (2D-3D) it also stops, from the third iteration on, when
+    converge_2d_deg: float = 0.5      # the step is under these (on the tuning segment it wandered ~1 cm / 0.3 deg
+    #                                   between renders without settling under converge_m)
     max_residual_m: float = 0.03      # median point-pair residual above this at the end: not localized
     max_reprojection_px: float = 3.0  # (without goal depth) median reprojection error above this: not localized
     max_depth_jump_m: float = 0.05    # a lifted pixel's 3x3 neighbourhood must agree in depth within this
@@ -545,6 +548,10 @@ class FineLocalizer:
                         continue                   # switch to 3D pairs: not converged yet in that mode
             if dt < cfg.converge_m and math.degrees(dr) < cfg.converge_deg and not refine_focal:
                 status = "localized"
+                break
+            if (not use_depth and not refine_focal and it >= 2 and dt < cfg.converge_2d_m
+                    and math.degrees(dr) < cfg.converge_2d_deg):
+                status = "localized"   # 2D-3D: the pooled PnP wanders by a few mm between renders
                 break
             if use_icp and use_depth and ((dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
                                            and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after)):
