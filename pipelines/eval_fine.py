@@ -86,6 +86,8 @@ def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
             "init_translation_cm": fine_errors(T_init, T_true)[0], "init_rotation_deg": fine_errors(T_init, T_true)[1],
             "iterations": res.iterations, "fine_seconds": sec, "camera": res.info.get("camera"),
             "polish": res.info.get("polish"),
+            "dense": {k: v for k, v in (res.info.get("icp") or {}).items() if k != "rounds"} or None,
+            "T_matching": res.info.get("T_matching"),
             "baseline": {"status": b.get("status", "not_run"), "T_world_cam": b.get("T_world_cam"),
                          "translation_cm": bt, "rotation_deg": br, "inliers": b.get("inliers"),
                          "seconds": first + b.get("seconds", 0.0)}}

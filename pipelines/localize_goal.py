@@ -95,6 +95,8 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
            "candidates_tried": tried,
            "iterations": [] if best is None else best.iterations,
            "baseline": None if best is None else {k: v for k, v in (best.info.get("baseline") or {}).items()},
+           "dense": None if best is None else best.info.get("icp"),
+           "T_matching": None if best is None else best.info.get("T_matching"),
            "timings": {"load_s": t_load, "coarse_s": None if coarse is None else coarse["seconds"],
                        "fine_s": float(sum(t["seconds"] for t in tried)), "total_s": time.perf_counter() - t0},
            "map": str(paths["ply"]), "goal": goal.name,

@@ -60,6 +60,9 @@ def test_localize_cli_from_init_writes_pose_and_picture(scene, capsys):
     assert dt < 0.005 and math.degrees(dr) < 0.2
     it = res["iterations"][0]
     assert it["matches"] >= it["verified"] >= it["ransac_inliers"] > 0
+    if res["dense"] is not None:   # goal depth given: the dense stage's record, and the matching pose before it
+        assert {"kept", "reason", "moved_m", "points", "pairs", "seconds"} <= set(res["dense"])
+        assert len(res["T_matching"]) == 4
     assert (d / "out" / "pose.png").is_file()
     import cv2
 
