@@ -301,3 +301,20 @@ def test_fine_dense_stage_is_kept_on_the_synthetic_room(room):
     assert res.info["icp"]["kept"], res.info["icp"]
     dt, dr = se3.pose_error(res.T_world_cam, T)
     assert dt < 0.003 and math.degrees(dr) < 0.15, (dt, math.degrees(dr))
+
+
+def test_verification_render_rejects_a_pose_the_fresh_matches_disagree_with(room):
+    """The verification render at the true pose agrees (most fresh pairs within ransac_m); at a pose 20 cm off
+    it does not: not_localized with the reason."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import FineLocalizer, as_render_gaussians
+
+    g, cam, T, rgb, depth = room
+    loc = FineLocalizer(g)
+    gt = as_render_gaussians(g)
+    info: dict = {}
+    assert loc._verify(gt, cam, T, rgb, depth, info) == ("localized", "")
+    assert info["verify"]["fraction"] > 0.8
+    status, reason = loc._verify(gt, cam, T @ se3.se3_exp(np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])), rgb, depth,
+                                 info)
+    assert status == "not_localized" and "verification render" in reason

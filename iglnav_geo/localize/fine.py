@@ -93,6 +93,8 @@ class FineConfig:
     icp_min_overlap: float = 0.2      # fewer goal points associated within the gate: keep the matching pose
     icp_max_move_m: float = 0.15      # the ICP pose further than this from the matching pose: keep the matching pose
     icp_max_move_deg: float = 6.0
+    verify: bool = True               # with the dense stage: one more render at the final pose, whose fresh 3D
+    verify_fraction: float = 0.5      # pairs must agree with it (this fraction within ransac_m): not_localized else
     icp_max_pair_residual_m: float = 0.05  # the matched pairs' median distance at the dense pose above this: keep
     #                                   the matching pose (the pairs' own RANSAC gate is ransac_m)
     backend: str = "auto"
@@ -566,6 +568,8 @@ class FineLocalizer:
         if status == "localized" and use_icp and iterations[-1]["mode"] == "3d-3d":
             info["T_matching"] = np.asarray(T, np.float64).tolist()
             T = self._dense(g, cam, T, rgb_s, depth_s, last, info)
+        if status == "localized" and use_icp and cfg.verify:
+            status, reason = self._verify(g, cam, T, rgb_s, depth_s, info)
         if status == "localized" and cfg.polish:
             T = self._polish(g, cam, T, rgb_s, depth_s, iterations, info)
         cam_out = cam if scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
@@ -676,6 +680,26 @@ class FineLocalizer:
                 "T_world_cam": None if out is None else out[0].tolist(),
                 "inliers": 0 if out is None else int(out[2].sum()), "pairs": int(len(first["uv_goal"])),
                 "seconds": time.perf_counter() - t0}
+
+    def _verify(self, g, cam, T, rgb, depth, info) -> tuple[str, str]:
+        """One more render at the final pose: its fresh matches, lifted to 3D pairs, must agree with the pose
+        (at least ``min_inliers`` and ``verify_fraction`` of them within ``ransac_m``). It stands in for the
+        matching loop's own convergence check, which the early hand-over to the dense stage skips."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        obs = self._observe(g, cam, [T], rgb, depth)
+        o = obs[0]
+        P = cam.backproject(o["uv_goal"], o["z_goal"])
+        r = np.linalg.norm(P @ T[:3, :3].T + T[:3, 3] - o["X_world"], axis=1)
+        n_in = int((r < cfg.ransac_m).sum())
+        frac = n_in / max(1, len(r))
+        info["verify"] = {"pairs": int(len(r)), "within": n_in, "fraction": frac,
+                          "median_m": float(np.median(r)) if len(r) else None, "seconds": time.perf_counter() - t0}
+        if n_in < cfg.min_inliers or frac < cfg.verify_fraction:
+            return "not_localized", (f"verification render: {n_in} of {len(r)} fresh 3D pairs within "
+                                     f"{100 * cfg.ransac_m:.0f} cm of the final pose (need {cfg.min_inliers} and "
+                                     f"{100 * cfg.verify_fraction:.0f}%)")
+        return "localized", ""
 
     def _dense(self, g, cam, T, rgb, depth, last, info):
         """Point-to-plane ICP (+ the matched pairs) from the matching pose ``T``: against the map's disc centres

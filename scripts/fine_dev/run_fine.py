@@ -23,7 +23,8 @@ for i in list(range(len(ds)))[parse_slice(goalf, "g")]:
     g = Gaussians(**{k: z[k] for k in z.files})
     goal, T = ds.goal_image(i, name=f"frame-{i:06d}", depth=not nodepth)
     T = np.asarray(T, float)
-    T0 = perturb(T, 0.5, 20.0, goal_rng(0, goal.name))
+    import os; pm, pd = (float(x) for x in os.environ.get("PERTURB", "0.5,20").split(","))
+    T0 = perturb(T, pm, pd, goal_rng(0, goal.name))
     loc = FineLocalizer(g, FineConfig(**opts))
     t = time.perf_counter()
     r = loc.localize(goal, T0)
@@ -32,7 +33,7 @@ for i in list(range(len(ds)))[parse_slice(goalf, "g")]:
     b = r.info.get("baseline") or {}
     bt, br = fine_errors(b.get("T_world_cam") if b.get("status") == "localized" else None, T)
     its = " ".join(f"{it.get('mode','')[:2]}{it.get('pairs',0)}/{it.get('ransac_inliers',it.get('pnp_inliers',0))}:{it.get('seconds',0):.2f}" for it in r.iterations)
-    ic = r.info.get("icp") or {}; ex = f"icp kept={ic.get('kept')} {ic.get('reason','')} mv={100*ic.get('moved_m',0):.1f}cm {ic.get('seconds',0):.2f}s" if ic else ""
+    vf = r.info.get("verify") or {}; ic = r.info.get("icp") or {}; ex = f"verify {vf.get('within')}/{vf.get('pairs')} " + f"icp kept={ic.get('kept')} {ic.get('reason','')} mv={100*ic.get('moved_m',0):.1f}cm {ic.get('seconds',0):.2f}s" if ic else ""
     print(f"{i:4d} {r.status[:3]} {tc:6.2f}cm {rd:5.2f}deg  base {bt:6.2f} {br:5.2f}  {s:5.2f}s  {its} {ex} {r.reason[:60]}", flush=True)
     rows.append((tc if r.status == 'localized' else math.inf, rd if r.status == 'localized' else math.inf, s, bt, br))
 a = np.array(rows)
