@@ -93,7 +93,8 @@ class FineConfig:
     icp_min_overlap: float = 0.2      # fewer goal points associated within the gate: keep the matching pose
     icp_max_move_m: float = 0.15      # the ICP pose further than this from the matching pose: keep the matching pose
     icp_max_move_deg: float = 6.0
-    verify: bool = True               # with the dense stage: one more render at the final pose, whose fresh 3D
+    verify: bool = False              # with the dense stage: one more render at the final pose, whose fresh 3D
+    #                                   (off: on the tuning segment it rejected 2 good poses and passed a 20 cm one)
     verify_fraction: float = 0.5      # pairs must agree with it (this fraction within ransac_m): not_localized else
     icp_max_pair_residual_m: float = 0.05  # the matched pairs' median distance at the dense pose above this: keep
     #                                   the matching pose (the pairs' own RANSAC gate is ransac_m)
@@ -568,6 +569,9 @@ class FineLocalizer:
         if status == "localized" and use_icp and iterations[-1]["mode"] == "3d-3d":
             info["T_matching"] = np.asarray(T, np.float64).tolist()
             T = self._dense(g, cam, T, rgb_s, depth_s, last, info)
+            d = info["icp"]
+            if not d["kept"] and d.get("disagrees"):
+                status, reason = "not_localized", f"the dense stage disagrees with the matching pose: {d['reason']}"
         if status == "localized" and use_icp and cfg.verify:
             status, reason = self._verify(g, cam, T, rgb_s, depth_s, info)
         if status == "localized" and cfg.polish:
@@ -782,7 +786,10 @@ class FineLocalizer:
             reason = (f"the matched pairs disagree with the dense pose: median residual {100 * pair_res:.1f} cm "
                       f"above {100 * cfg.icp_max_pair_residual_m:.1f} cm")
         kept = not reason
-        info["icp"] = {"kept": kept, "reason": reason, "rounds": rounds, "moved_m": dt, "moved_deg": math.degrees(dr),
+        # moved far or the pairs disagree: the matching pose itself is in doubt (an answer, not a fallback);
+        # too little overlap or too few correspondences only leave the dense stage without a say
+        disagrees = bool(reason) and not last_inf.get("failed") and last_inf.get("inlier_fraction", 0.0) >= cfg.icp_min_overlap
+        info["icp"] = {"kept": kept, "reason": reason, "disagrees": disagrees, "rounds": rounds, "moved_m": dt, "moved_deg": math.degrees(dr),
                        "pair_median_residual_m": pair_res,
                        "points": int(len(P)), "pairs": 0 if pair_P is None else int(len(pair_P)),
                        "seconds": time.perf_counter() - t0}
