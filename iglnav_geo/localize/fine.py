@@ -15,7 +15,7 @@ The loop (IGL-Nav Sec. 3.3, "matching-constrained optimisation"), from an initia
 With goal depth, a dense last stage (``icp``, after ``icp_after`` matching iterations or once the step is under
 ``icp_handoff_*``): point-to-plane ICP of the goal's depth against the map's disc centres and normals, with the
 matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the map
-and the pairs. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``: opaque
+and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not localized. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``: opaque
 overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render gives too
 few consistent pairs, six more views around the start are rendered and pooled (``retry_offset_m``).
 Optional last step (``polish``): photometric + depth descent through the differentiable renderer
