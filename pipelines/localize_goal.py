@@ -51,12 +51,15 @@ def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig) -> tuple[li
     res = loc.search(load_embedding(paths["embedding"]), goal)
     cands = [c.to_dict() for c in res.candidates]
     return [np.asarray(c.T_world_cam, np.float64) for c in res.candidates], {"candidates": cands,
-                                                                              "seconds": res.seconds}
+                                                                              "seconds": res.seconds,
+                                                                              "_bev_score": res.bev_score}
 
 
 def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray] = None,
-        config: Optional[LocalizeConfig] = None, progress=None) -> tuple[dict, Optional[np.ndarray]]:
-    """Localize ``goal`` in the map; returns ``(result dict for pose.json, picture (H, W2, 3) uint8 or None)``."""
+        config: Optional[LocalizeConfig] = None, progress=None, rerun_log=None) -> tuple[dict, Optional[np.ndarray]]:
+    """Localize ``goal`` in the map; returns ``(result dict for pose.json, picture (H, W2, 3) uint8 or None)``.
+    ``rerun_log`` (a :class:`~iglnav_geo.rerun_log.RerunLog`) receives the map, the coarse activation, each start
+    tried (``world/goal/start``, one step each) and the goal camera at the pose found (``world/goal/camera``)."""
     from iglnav_geo.gaussians.ply import load_ply
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
 
@@ -74,11 +77,21 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     else:
         starts, coarse = coarse_starts(paths, goal, cfg)
         starts = starts[: cfg.max_candidates]
+    bev = coarse.pop("_bev_score", None) if coarse is not None else None
+    if rerun_log is not None:
+        rerun_log.set_step(0)
+        rerun_log.gaussians(g)
+        if bev is not None:
+            rerun_log.activation(np.asarray(bev))
     loc = FineLocalizer(g, fcfg)
     tried, best = [], None
     it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
     for k, T0 in enumerate(it):
         res = loc.localize(goal, T0)
+        if rerun_log is not None and goal.camera is not None:
+            rerun_log.set_step(k)
+            rerun_log.camera("world/goal/start", goal.camera, T0, color=(120, 120, 255))
+            rerun_log.scalar("fine/confidence", res.confidence)
         tried.append({"candidate": k, "T_init": T0.tolist(), "status": res.status, "reason": res.reason,
                       "confidence": res.confidence, "iterations": len(res.iterations), "seconds": res.seconds})
         if best is None or (res.localized and not best.localized):
@@ -102,6 +115,12 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
            "map": str(paths["ply"]), "goal": goal.name,
            "config": {**asdict(cfg), "fine": fcfg.to_dict()}}
     pic = None if best is None else match_picture(goal.rgb, best.info.get("last_render"))
+    if rerun_log is not None and out["T_world_cam"] is not None and (out["camera"] or goal.camera) is not None:
+        from iglnav_geo.geometry.camera import Camera
+
+        cam = goal.camera if goal.camera is not None else Camera(**{k: out["camera"][k] for k in
+                                                                     ("width", "height", "fx", "fy", "cx", "cy")})
+        rerun_log.goal(cam, np.asarray(out["T_world_cam"]), goal.rgb)
     return out, pic
 
 

@@ -121,3 +121,30 @@ def test_pose_not_rigid(tmp_path, scene, capsys):
 def test_map_dir_without_map_ply(tmp_path, scene, capsys):
     (tmp_path / "nomap").mkdir()
     _bad(tmp_path, scene, capsys, "map.ply", map=tmp_path / "nomap")
+
+
+def test_localize_takes_a_config_file_and_logs_to_rerun(scene, capsys, tmp_path):
+    from iglnav_geo.geometry import se3
+
+    d, T = scene
+    cfg = tmp_path / "loc.yaml"
+    cfg.write_text("fine:\n  matcher: orb\nmax_candidates: 2\n")
+    rrd = tmp_path / "loc.rrd"
+    rerun = pytest.importorskip("rerun")  # noqa: F841  (the SDK is the optional extra)
+    rc = main(_args(d, **{"--out": tmp_path / "p.json", "--config": cfg, "--rerun": rrd}) + ["--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads((tmp_path / "p.json").read_text())
+    assert res["status"] == "localized" and res["config"]["max_candidates"] == 2
+    dt, _ = se3.pose_error(np.array(res["T_world_cam"]), T)
+    assert dt < 0.005
+    from iglnav_geo.rerun_log import entity_paths
+
+    paths = entity_paths(rrd)
+    assert {"/world/map", "/world/goal/camera", "/world/goal/start"} <= paths, paths
+    # the saved pose.json is itself a valid --config; a typo in a nested config is named with the file
+    assert main(_args(d, **{"--out": tmp_path / "p2.json", "--config": tmp_path / "p.json"})) == 0
+    capsys.readouterr()
+    cfg.write_text("fine:\n  matchr: orb\n")
+    rc = main(_args(d, **{"--out": tmp_path / "p3.json", "--config": cfg}))
+    err = capsys.readouterr().err
+    assert rc == 2 and "matchr" in err and "loc.yaml" in err and not (tmp_path / "p3.json").exists()

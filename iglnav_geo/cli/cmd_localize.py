@@ -56,6 +56,7 @@ def read_goal(goal_rgb: str, goal_depth: Optional[str], goal_camera: Optional[st
 
 @app.command()
 def localize(
+    ctx: typer.Context,
     map_dir: str = typer.Argument(..., help="a map folder written by `iglnav map` (map.ply; embedding.npz "
                                             "without --init)"),
     goal_rgb: str = typer.Option(..., "--goal-rgb", help="goal photo (PNG/JPEG)"),
@@ -74,6 +75,13 @@ def localize(
                                                         "it lowers the match error)"),
     candidates: int = typer.Option(3, "--candidates", help="coarse candidates tried by the fine stage"),
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="localize config file, YAML or JSON (fine: "
+                                              "{FineConfig fields}, coarse: {CoarseConfig fields}, "
+                                              "max_candidates; pose.json's \"config\" works too); options "
+                                              "given here win"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="also log the map, the coarse activation, the starts "
+                                        "tried and the goal camera found to FILE.rrd (pip install -e '.[viz]')"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Localize a goal photo in a map: its camera-to-world pose, or "not_localized" with the reason.
 
@@ -82,7 +90,8 @@ def localize(
     """
     from pathlib import Path
 
-    from iglnav_geo.cli.common import echo, print_json, progress
+    from iglnav_geo.cli.common import check_rerun_path, echo, given, load_config, print_json, progress, set_quiet
+    from iglnav_geo.config import config_from_dict
     from iglnav_geo.data import load_pose_file
     from iglnav_geo.data.images import write_color
     from iglnav_geo.errors import ConfigError
@@ -90,6 +99,9 @@ def localize(
     from iglnav_geo.localize.fine import FineConfig
     from iglnav_geo.pipelines.localize_goal import LocalizeConfig, map_paths, run
 
+    set_quiet(quiet)
+    check_rerun_path(rerun)
+    file_cfg = load_config(config_file, LocalizeConfig)
     out_p = Path(out)
     if out_p.suffix.lower() != ".json":
         raise ConfigError(f"output '{out}'", "--out", "a .json file name")
@@ -101,9 +113,31 @@ def localize(
     if T0 is None and not paths["embedding"].is_file():
         raise ConfigError("no --init and the map has no embedding.npz for the coarse search",
                           str(paths["embedding"]), "--init POSE or a map folder written by `iglnav map`")
-    cfg = LocalizeConfig(fine=FineConfig(matcher=matcher, polish=polish).validate().to_dict(),
-                         max_candidates=candidates)
-    res, pic = run(map_dir, goal, T0, cfg, progress)
+    fine = {"matcher": matcher, "polish": polish}
+    cfg = LocalizeConfig(max_candidates=candidates)
+    if file_cfg is not None:
+        from iglnav_geo.errors import ConfigError as _CE
+        from iglnav_geo.localize.coarse import CoarseConfig
+
+        try:  # the nested dicts are typed configs too: unknown keys and bad values are named with the file
+            config_from_dict(FineConfig, file_cfg.fine, "fine").validate()
+            config_from_dict(CoarseConfig, file_cfg.coarse, "coarse").validate()
+        except _CE as e:
+            raise _CE(e.what, f"{config_file}, key '{e.where}'", e.expected) from None
+        fine = {**file_cfg.fine, **{k: v for k, v in fine.items() if given(ctx, k)}}
+        cfg = LocalizeConfig(fine=file_cfg.fine, coarse=file_cfg.coarse, coarse_weights=file_cfg.coarse_weights,
+                             max_candidates=candidates if given(ctx, "candidates") else file_cfg.max_candidates)
+    cfg.fine = FineConfig(**{**FineConfig().to_dict(), **fine}).validate().to_dict()
+    rr_log = None
+    if rerun is not None:
+        from iglnav_geo.rerun_log import RerunLog
+
+        rr_log = RerunLog(rerun)
+    try:
+        res, pic = run(map_dir, goal, T0, cfg, progress, rerun_log=rr_log)
+    finally:
+        if rr_log is not None:
+            rr_log.close()
     pic_p = out_p.with_suffix(".png")
     res["picture"] = str(pic_p) if pic is not None else None
     if pic is not None:
