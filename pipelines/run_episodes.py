@@ -97,7 +97,10 @@ def run_episode(sim, agent, episode, where: str = "episode") -> EpisodeRun:
            "stop_called": sim.stopped, "agent_pose": sim.protocol.agent_pose,
            "final_position": [float(v) for v in sim.state.position],
            "goal_position": [float(v) for v in episode.goal_position],
-           "actions": {a: actions.count(a) for a in ("move_forward", "turn_left", "turn_right", "stop")}}
+           "actions": {a: actions.count(a) for a in ("move_forward", "turn_left", "turn_right", "stop")},
+           "start_position": [float(v) for v in episode.start_position],
+           # the agent's path in the ground plane, millimetre-rounded (notebooks and plots draw it)
+           "path_xy": [[round(float(s.position[0]), 3), round(float(s.position[1]), 3)] for s in sim.trajectory]}
     return EpisodeRun(row=row, trajectory=list(sim.trajectory), goal_rgb=goal.rgb)
 
 

@@ -28,13 +28,24 @@ def _outputs(nb) -> str:
 
 
 def test_episodes_notebook_runs_and_reports_the_oracle(monkeypatch):
-    nb = _execute(ROOT / "notebooks" / "episodes.ipynb", {"IGLNAV_NB_EPISODES": "3", "IGLNAV_RESULTS": ""},
-                  monkeypatch)
+    nb = _execute(ROOT / "notebooks" / "episodes.ipynb",
+                  {"IGLNAV_NB_EPISODES": "3", "IGLNAV_RESULTS": "", "IGLNAV_NB_AGENTS": "oracle,random"}, monkeypatch)
     out = _outputs(nb)
     assert "freeview-narrow" in out
     oracle = [line for line in out.splitlines() if line.startswith("oracle ") and "freeview-narrow" in line]
     assert oracle and " 1.000 " in oracle[0], out  # the oracle reaches every goal: SR 1.000
     assert "difficulty" in out and "SR=" in out
+    assert "drew 6 paths over 3 episodes" in out, out       # both agents' paths on each episode
+    assert "no stopper decisions" in out                    # neither agent has a stopper
+
+
+@pytest.mark.slow
+def test_episodes_notebook_shows_the_igl_stoppers_decisions(monkeypatch):
+    nb = _execute(ROOT / "notebooks" / "episodes.ipynb",
+                  {"IGLNAV_NB_EPISODES": "1", "IGLNAV_RESULTS": "", "IGLNAV_NB_AGENTS": "igl"}, monkeypatch)
+    out = _outputs(nb)
+    assert "drew 1 paths over 1 episodes" in out, out
+    assert "igl episode" in out and "stopper checks" in out, out
 
 
 @pytest.mark.slow
