@@ -277,6 +277,7 @@ from iglnav_geo.cli.cmd_map import train_app  # noqa: E402  (the `iglnav train` 
 
 @train_app.command("coarse")
 def train_coarse_cmd(
+    ctx: typer.Context,
     out: Optional[str] = typer.Option(None, "--out", help="weights file to write (.pt; default: a new "
                                       "runs/weights/coarse_heads-DATE-TIME.pt, never the shipped file)"),
     steps: int = typer.Option(300, "--steps", help="optimisation steps (one goal each)"),
@@ -288,6 +289,9 @@ def train_coarse_cmd(
     threads: int = typer.Option(2, "--threads", help="torch threads"),
     json_out: bool = typer.Option(False, "--json", help="print the training summary as JSON"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="training config file, YAML or JSON "
+                                              "(TrainCoarseConfig fields: scenes, goals_per_scene, lr, "
+                                              "focal_gamma, ...); options given here win"),
 ) -> None:
     """Train the coarse search's projections f1, f2 on simulator apartments (focal + cross-entropy loss).
 
@@ -314,9 +318,17 @@ def train_coarse_cmd(
                           "steps >= 1, minutes > 0, goals >= 1, level in 1..4")
     from pathlib import Path
 
+    from dataclasses import replace
+
+    from iglnav_geo.cli.common import given, load_config
+
+    tcfg = load_config(config_file, TrainCoarseConfig) or TrainCoarseConfig()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    res = run(out, TrainCoarseConfig(scenes=seeds, goals_per_scene=goals, level=level, steps=steps,
-                                     minutes=minutes, seed=seed, threads=threads), progress=progress)
+    over = {field: value for option, field, value in (
+        ("scenes", "scenes", seeds), ("goals", "goals_per_scene", goals), ("level", "level", level),
+        ("steps", "steps", steps), ("minutes", "minutes", minutes), ("seed", "seed", seed),
+        ("threads", "threads", threads)) if config_file is None or given(ctx, option)}
+    res = run(out, replace(tcfg, **over), progress=progress)
     if json_out:
         print_json(res)
     else:

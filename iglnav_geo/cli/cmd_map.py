@@ -168,6 +168,7 @@ def _default_weights_out() -> str:
 
 @train_app.command("gaussians")
 def train_gaussians_cmd(
+    ctx: typer.Context,
     out: Optional[str] = typer.Option(None, "--out",
                                       help="weights file to write (.pt; default: a new "
                                            "runs/weights/gaussian_predictor-DATE-TIME.pt, never the shipped file)"),
@@ -178,6 +179,9 @@ def train_gaussians_cmd(
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate"),
     json_out: bool = typer.Option(False, "--json", help="print the training summary as JSON"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="training config file, YAML or JSON "
+                                              "(TrainConfig fields: width, height, context, lambda_ssim, ...); "
+                                              "options given here win"),
 ) -> None:
     """Train the Gaussian predictor's residual heads on simulator sequences (rendering loss: L1 + SSIM + depth).
 
@@ -203,8 +207,15 @@ def train_gaussians_cmd(
     if not lr > 0:
         raise ConfigError(f"learning rate {lr:g}", "--lr", "a positive number")
     cmd = "iglnav " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else "iglnav train gaussians"
-    cfg = TrainConfig(scenes=seeds, steps=steps, max_minutes=minutes, seed=seed, lr=lr, out=out,
-                      extra={"command": cmd})
+    from dataclasses import replace
+
+    from iglnav_geo.cli.common import given, load_config
+
+    base = load_config(config_file, TrainConfig) or TrainConfig()
+    over = {field: value for option, field, value in (
+        ("scenes", "scenes", seeds), ("steps", "steps", steps), ("minutes", "max_minutes", minutes),
+        ("seed", "seed", seed), ("lr", "lr", lr)) if config_file is None or given(ctx, option)}
+    cfg = replace(base, **over, out=out, extra={"command": cmd})
     meta = train(cfg, progress=progress, log=lambda m: sys.stderr.write(m + "\n"))
     if json_out:
         print_json(meta)
