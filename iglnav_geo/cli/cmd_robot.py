@@ -28,13 +28,25 @@ def run_robot_cmd(
     depth_topic: Optional[str] = typer.Option(None, "--depth-topic", help="bag depth topic (registered to colour)"),
     info_topic: Optional[str] = typer.Option(None, "--info-topic", help="bag camera_info topic"),
     max_dt: Optional[float] = typer.Option(None, "--max-dt", help="colour/depth sync tolerance (s), default 0.02"),
+    goal_photo: Optional[str] = typer.Option(None, "--goal-photo", help="the goal photo (PNG/JPEG) the agent "
+                                                                       "looks for (igl, match-only)"),
+    goal_camera: Optional[str] = typer.Option(None, "--goal-camera", help='goal photo intrinsics JSON {"width", '
+                                                                          '"height", "fx", "fy", "cx", "cy"}'),
+    goal_hfov: Optional[float] = typer.Option(None, "--goal-hfov", help="goal horizontal FOV in degrees when the "
+                                                                        "intrinsics are unknown"),
+    goal_depth: Optional[str] = typer.Option(None, "--goal-depth", help="goal depth: 16-bit PNG in mm or float32 "
+                                                                        ".npy in metres"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Run an agent on a robot; odometry estimates the poses the robot does not have.
 
-    A replay or a bag does not react to the actions (they are logged); the simulator does.
+    A replay or a bag does not react to the actions (they are logged); the simulator does. With --goal-photo
+    the agent looks for that photo; run.json says when the stopper fired and which goal pose was found.
 
     Example: iglnav run-robot ../shared/data/7scenes-redkitchen --frames 0:50 --agent random --out runs/robot
+
+    Example: iglnav run-robot ../shared/data/7scenes-redkitchen --agent igl --goal-photo goal.png
+    --goal-camera cam.json --out runs/robot-goal
     """
     from pathlib import Path
 
@@ -53,8 +65,20 @@ def run_robot_cmd(
     if odometry not in ("none", "auto") and odometry not in METHODS:
         raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "auto", "none")))
     check_out_dir(out, "--out")
+    goal_image = None
+    if goal_photo is not None:
+        from iglnav_geo.cli.cmd_localize import read_goal
+
+        goal_image = read_goal(goal_photo, goal_depth, goal_camera, goal_hfov)  # the same checks as localize
+    elif goal_camera is not None or goal_hfov is not None or goal_depth is not None:
+        raise ConfigError("a goal camera, field of view or depth without a goal photo", "--goal-photo",
+                          "--goal-photo IMG with them")
+    if goal_image is not None and agent not in ("igl", "match-only"):
+        raise ConfigError(f"agent '{agent}' does not look for a goal photo", "--agent", "igl or match-only")
     pr = get_protocol("nrns")
-    ag = make_agent(agent, pr, seed=seed)
+    replay = not source.startswith("sim:")
+    options = {"goal_height_range_m": None} if agent == "igl" and replay else {}  # hand-held: no floor height
+    ag = make_agent(agent, pr, seed=seed, **options)
     if getattr(ag, "privileged", False):
         raise ConfigError(f"agent '{agent}' is privileged (it needs an episode's goal from the simulator)", "--agent",
                           "a non-privileged agent (random) for run-robot; run privileged agents with iglnav navigate")
@@ -77,9 +101,15 @@ def run_robot_cmd(
         first = robot.observe()
         if odometry == "auto":
             odometry = "slam" if first.T_world_cam is None else "none"
-        goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
+        if goal_image is not None:
+            goal = EpisodeGoal(rgb=goal_image.rgb, camera=goal_image.camera, protocol=pr, episode_id=goal_image.name,
+                               depth=goal_image.depth, hfov_hint=goal_image.hfov_hint)
+        else:
+            goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
         run = run_robot(robot, ag, goal, max_steps=steps, odometry=None if odometry == "none" else odometry,
                         motion=motion, progress=lambda it: progress(it, total=steps, desc="run-robot"))
+        if goal_image is not None and hasattr(ag, "refine_goal"):
+            ag.refine_goal()  # the fine stage on the whole map, from the estimate found on the way
         if hasattr(robot, "ground_truth"):
             gt_for_score = robot.ground_truth()
     finally:
@@ -97,6 +127,14 @@ def run_robot_cmd(
             from iglnav_geo.odometry import ate_rmse
 
             summary["ate_rmse_m"] = ate_rmse(P, gt_for_score[:len(P)])
+    if goal_image is not None:
+        summary["goal"] = goal_summary(ag, run)
+        Tg = summary["goal"]["T_world_cam"]
+        if Tg is not None and gt_for_score is not None and len(gt_for_score) and run.poses and \
+                run.poses[0] is not None and replay:
+            # the same goal pose in the source's ground-truth world, aligned at the first frame (for scoring)
+            T = np.asarray(gt_for_score[0]) @ np.linalg.inv(np.asarray(run.poses[0])) @ np.asarray(Tg)
+            summary["goal"]["T_world_cam_ground_truth_world"] = T.tolist()
     atomic_write_json(outdir / "run.json", {"summary": summary, "actions": run.actions,
                                             "health": [h.to_dict() for h in run.health]})
     if json_out:
@@ -107,6 +145,24 @@ def run_robot_cmd(
          f"{tr['ok']} ok / {tr['degraded']} degraded / {tr['lost']} lost"
          + (f", ATE {100 * summary['ate_rmse_m']:.2f} cm" if summary["ate_rmse_m"] is not None else "")
          + f" -> {outdir}")
+    if goal_image is not None:
+        g = summary["goal"]
+        fired = "never" if g["stopper_first_fired_step"] is None else f"first at step {g['stopper_first_fired_step']}"
+        if g["T_world_cam"] is None:
+            echo(f"goal photo {goal_photo}: stopper fired {fired}; goal not localized")
+        else:
+            p = np.asarray(g["T_world_cam"])[:3, 3]
+            echo(f"goal photo {goal_photo}: stopper fired {fired}; goal localized at step {g['found_step']} "
+                 f"({g['source']}) at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m")
+
+
+def goal_summary(agent, run) -> dict:
+    """What a goal-photo run found: when the stopper fired, the goal pose, the step and the stage that found it."""
+    rep = agent.report() if hasattr(agent, "report") else {}
+    fires = [d["step"] for d in rep.get("stopper_decisions", []) if d.get("fire")]
+    return {"stopper_first_fired_step": fires[0] if fires else None, "stopper_fired_steps": fires[:100],
+            "T_world_cam": rep.get("goal_T_world_cam"), "found_step": rep.get("goal_step"),
+            "source": rep.get("goal_source"), "fine": rep.get("fine", [])[:20], "stopped": run.stopped}
 
 
 @app.command("odometry-drift")

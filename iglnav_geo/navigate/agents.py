@@ -31,10 +31,12 @@ class EpisodeGoal:
     """
 
     rgb: np.ndarray  # (H, W, 3) uint8
-    camera: object  # Camera of the goal photo
+    camera: object  # Camera of the goal photo (None: unknown, see hfov_hint)
     protocol: object  # sim.protocols.Protocol
     episode_id: str = ""
     privileged: dict = field(default_factory=dict)
+    depth: Optional[np.ndarray] = None  # goal depth (metres, 0 invalid) when the user has one (run-robot)
+    hfov_hint: Optional[float] = None   # radians, when ``camera`` is None (intrinsics unknown)
 
 
 @dataclass

@@ -57,6 +57,16 @@ class IglConfig:
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     coarse_weights: Optional[str] = "default"
     map_weights: Optional[str] = None
+    obs_pnp: bool = True            # also match each raw observation with the goal photo and solve PnP on its own
+    #                                 depth (every obs_pnp_every steps): the fallback when the map render does not
+    #                                 match, and the re-localization on the way to a map-derived goal
+    obs_pnp_every: int = 2
+    obs_min_inliers: int = 20
+    fine_fallback_inliers: int = 12  # fine not localized: accept its one-shot PnP against the render (the
+    #                                  'baseline') with at least this many inliers; 0: never
+    refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
+    goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
+    #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,7 +75,8 @@ class IglConfig:
 def _goal_image(goal):
     from iglnav_geo.localize.types import GoalImage
 
-    return GoalImage(rgb=goal.rgb, depth=None, camera=goal.camera, name=goal.episode_id or "goal")
+    return GoalImage(rgb=goal.rgb, depth=getattr(goal, "depth", None), camera=goal.camera,
+                     hfov_hint=getattr(goal, "hfov_hint", None), name=goal.episode_id or "goal")
 
 
 class IglAgent:
@@ -101,8 +112,13 @@ class IglAgent:
         self.stopper_log: list = []
         self.coarse_log: list = []
         self.fine_log: list = []
-        self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "step": []}
+        self.obs_log: list = []
+        self.goal_source = None        # "fine" | "fine-baseline" | "observation": where goal_T came from
+        self.goal_step = None
+        self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "step": []}
         self._gauss_cache = None
+        self._matcher = None
+        self._goal_inliers = 0
 
     @property
     def coarse(self):
@@ -151,22 +167,81 @@ class IglAgent:
                                  "matches": int(dec.matches)})
         return bool(dec.fire)
 
-    def _fine(self, T_world_cam: np.ndarray) -> bool:
+    def _plausible(self, T: np.ndarray, floor_z: float) -> bool:
+        """A goal camera estimate is kept only at a plausible height above the floor and inside the explored
+        map's extent (a PnP that flips through a wall or lands metres away is not)."""
+        if not np.all(np.isfinite(T)):
+            return False
+        if self.config.goal_height_range_m is None:
+            return True
+        lo, hi = self.config.goal_height_range_m
+        return lo <= float(T[2, 3]) - floor_z <= hi
+
+    def _set_goal(self, T: np.ndarray, source: str) -> None:
+        self.goal_T = np.asarray(T, dtype=np.float64)
+        self.goal_xy = self.goal_T[:2, 3].copy()
+        self.goal_source, self.goal_step = source, self.steps
+
+    def _fine(self, T_world_cam: np.ndarray, floor_z: float) -> bool:
         from iglnav_geo.localize.fine import FineLocalizer
 
         t = time.perf_counter()
         fine = FineLocalizer(self._gaussians())
         inits = [T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else [])
+        best_base = None
         for T0 in inits:
             r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
+            base = (r.info or {}).get("baseline") or {}
             self.fine_log.append({"step": self.steps, "status": r.status, "confidence": float(r.confidence),
-                                  "reason": r.reason, "seconds": float(r.seconds)})
-            if r.localized:
-                self.goal_T = np.asarray(r.T_world_cam, dtype=np.float64)
-                self.goal_xy = self.goal_T[:2, 3].copy()
+                                  "reason": r.reason, "seconds": float(r.seconds),
+                                  "baseline_inliers": int(base.get("inliers", 0))})
+            if r.localized and self._plausible(np.asarray(r.T_world_cam), floor_z):
+                self._set_goal(r.T_world_cam, "fine")
                 break
+            if base.get("T_world_cam") is not None and (best_base is None or base["inliers"] > best_base["inliers"]):
+                best_base = base
+        if self.goal_xy is None and best_base is not None and self.config.fine_fallback_inliers > 0 and \
+                best_base["inliers"] >= self.config.fine_fallback_inliers:
+            T = np.asarray(best_base["T_world_cam"], dtype=np.float64)
+            if self._plausible(T, floor_z):
+                self._set_goal(T, "fine-baseline")
         self.timing["fine"].append(time.perf_counter() - t)
         return self.goal_xy is not None
+
+    def _obs_pnp(self, frame, floor_z: float) -> Optional[np.ndarray]:
+        if self._matcher is None:
+            from iglnav_geo.localize.matching import OrbMatcher
+
+            self._matcher = OrbMatcher(n_features=3000, seed=self.seed)
+        t = time.perf_counter()
+        T, entry = pnp_from_observation(self._matcher, frame, self.goal, self.config.obs_min_inliers)
+        self.timing["obs_pnp"].append(time.perf_counter() - t)
+        entry["step"] = self.steps
+        if entry["inliers"] >= self.config.obs_min_inliers:
+            self.obs_log.append(entry)
+        if T is not None and not self._plausible(T, floor_z):
+            entry["rejected"] = "implausible height"
+            return None, 0
+        return T, entry.get("pnp_inliers", 0)
+
+    def refine_goal(self) -> Optional[dict]:
+        """The fine stage once more from the goal estimate, on the final map (a replay's end: the map then holds
+        every frame). Kept when it localizes within ``refine_max_shift_m`` of the estimate; returns its log."""
+        if self.goal_T is None or self.map is None or not len(self.map) or not self.config.use_fine:
+            return None
+        from iglnav_geo.localize.fine import FineLocalizer
+
+        t = time.perf_counter()
+        r = FineLocalizer(self.map.gaussians()).localize(self.goal, self.goal_T)
+        shift = float(np.linalg.norm(np.asarray(r.T_world_cam)[:3, 3] - self.goal_T[:3, 3]))
+        entry = {"step": self.steps, "status": r.status, "confidence": float(r.confidence), "reason": r.reason,
+                 "seconds": float(r.seconds), "from": self.goal_source, "shift_m": shift, "final": True}
+        self.fine_log.append(entry)
+        self.timing["fine"].append(time.perf_counter() - t)
+        if r.localized and shift <= self.config.refine_max_shift_m:
+            self._set_goal(r.T_world_cam, f"fine<-{self.goal_source}")
+            entry["kept"] = True
+        return entry
 
     # ------------------------------------------------------------------ acting
     def act(self, obs) -> str:
@@ -184,11 +259,19 @@ class IglAgent:
                 (self.steps % c.coarse_every == 0 or self.last_coarse is None):
             self._coarse_search()
         fine_t = sum(self.timing["fine"])
+        floor_z = float(frame.T_world_cam[2, 3]) - self.protocol.camera_height_m
+        # the raw observation against the goal photo: finds the goal while none is known, and re-localizes it
+        # (each new fix replaces a map-derived one: a closer view with real depth is the better estimate)
+        if c.obs_pnp and self.steps % c.obs_pnp_every == 0:
+            T, n = self._obs_pnp(frame, floor_z)
+            if T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
+                self._set_goal(T, "observation")
+                self._goal_inliers = n
         if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
-                    self._fine(frame.T_world_cam)
+                    self._fine(frame.T_world_cam, floor_z)
         t = time.perf_counter()
         action = self._decide(nav)
         self.timing["plan"].append(time.perf_counter() - t)
@@ -207,7 +290,7 @@ class IglAgent:
                 return a
             if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
                 return "stop"
-            self.goal_xy = None  # the estimate cannot be reached: search on
+            self.goal_xy, self.goal_source = None, None  # the estimate cannot be reached: search on
         if self.sa_target is not None:
             xy, yaw, _, _ = self.sa_target
             a = nav.step_towards(xy, "coarse")
@@ -240,7 +323,9 @@ class IglAgent:
     def report(self) -> dict:
         med = {k: (float(np.median(v)) if v else None) for k, v in self.timing.items()}
         out = {"coarse_targets": self.coarse_log[-50:], "stopper_decisions": self.stopper_log,
-               "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log, "goal_localized": self.goal_T is not None,
+               "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log,
+               "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
+               "goal_source": self.goal_source, "goal_step": self.goal_step,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
         if self.goal_T is not None:
@@ -300,39 +385,10 @@ class MatchOnlyAgent:
 
     def solve(self, frame) -> Optional[np.ndarray]:
         """Goal camera ``T_world_cam`` from one observation, or None."""
-        import cv2
-
-        m = self.matcher.match(frame.rgb, self.goal.rgb)
-        inl = np.asarray(m.inliers, dtype=bool) if len(m) else np.zeros(0, bool)
-        entry = {"step": self.steps, "matches": int(len(m)), "inliers": int(inl.sum())}
+        T, entry = pnp_from_observation(self.matcher, frame, self.goal, self.min_inliers)
+        entry["step"] = self.steps
         self.log.append(entry)
-        if inl.sum() < self.min_inliers:
-            return None
-        uv_o, uv_g = np.asarray(m.uv_a)[inl], np.asarray(m.uv_b)[inl]
-        cam = frame.camera
-        ui = np.clip(np.rint(uv_o).astype(int), 1, [cam.width - 2, cam.height - 2])
-        # depth at the match and its 3x3 neighbours: a depth edge (spread > 3 %) gives no 3-D point
-        nb = np.stack([frame.depth[ui[:, 1] + dv, ui[:, 0] + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1)
-        z = nb[:, 4].astype(np.float64)
-        ok = (nb.min(axis=1) > 0) & (nb.max(axis=1) - nb.min(axis=1) < 0.03 * np.maximum(z, 1e-6))
-        if ok.sum() < self.min_inliers:
-            return None
-        pc = np.stack([(uv_o[ok, 0] - cam.cx) / cam.fx * z[ok], (uv_o[ok, 1] - cam.cy) / cam.fy * z[ok], z[ok]], 1)
-        T = np.asarray(frame.T_world_cam, dtype=np.float64)
-        pw = pc @ T[:3, :3].T + T[:3, 3]
-        K = np.asarray(self.goal.camera.K, dtype=np.float64)
-        q = uv_g[ok].astype(np.float64)
-        good, rvec, tvec, idx = cv2.solvePnPRansac(pw, q, K, None, reprojectionError=3.0, iterationsCount=1000,
-                                                   confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
-        if not good or idx is None or len(idx) < self.min_inliers or len(idx) < 0.5 * len(q):
-            return None
-        idx = idx.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(pw[idx], q[idx], K, None, rvec, tvec)
-        R, _ = cv2.Rodrigues(rvec)
-        T_cw = np.eye(4)
-        T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()
-        entry["pnp_inliers"] = int(len(idx))
-        return np.linalg.inv(T_cw)
+        return T
 
     def act(self, obs) -> str:
         t0 = time.perf_counter()
@@ -367,6 +423,47 @@ class MatchOnlyAgent:
         return out
 
 
+def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojection_px: float = 3.0,
+                         min_inlier_ratio: float = 0.5) -> tuple[Optional[np.ndarray], dict]:
+    """The goal camera from one raw observation, no map: ORB matches of the observation with the goal photo,
+    each observation pixel lifted with the observation's own depth (a depth edge, 3x3 spread > 3 %, gives no
+    point), then RANSAC PnP (EPnP, ``reprojection_px``) and an LM refinement in the goal camera's intrinsics.
+    Returns ``(T_world_cam or None, {"matches", "inliers", "pnp_inliers"})``."""
+    import cv2
+
+    m = matcher.match(frame.rgb, goal.rgb)
+    inl = np.asarray(m.inliers, dtype=bool) if len(m) else np.zeros(0, bool)
+    entry = {"matches": int(len(m)), "inliers": int(inl.sum())}
+    if inl.sum() < min_inliers or frame.depth is None or frame.T_world_cam is None:
+        return None, entry
+    uv_o, uv_g = np.asarray(m.uv_a)[inl], np.asarray(m.uv_b)[inl]
+    cam = frame.camera
+    ui = np.clip(np.rint(uv_o).astype(int), 1, [cam.width - 2, cam.height - 2])
+    nb = np.stack([frame.depth[ui[:, 1] + dv, ui[:, 0] + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1)
+    z = nb[:, 4].astype(np.float64)
+    ok = (nb.min(axis=1) > 0) & (nb.max(axis=1) - nb.min(axis=1) < 0.03 * np.maximum(z, 1e-6))
+    if ok.sum() < min_inliers:
+        return None, entry
+    pc = np.stack([(uv_o[ok, 0] - cam.cx) / cam.fx * z[ok], (uv_o[ok, 1] - cam.cy) / cam.fy * z[ok], z[ok]], 1)
+    T = np.asarray(frame.T_world_cam, dtype=np.float64)
+    pw = pc @ T[:3, :3].T + T[:3, 3]
+    from iglnav_geo.localize.fine import goal_camera
+
+    K = np.asarray(goal_camera(goal)[0].K, dtype=np.float64)
+    q = uv_g[ok].astype(np.float64)
+    good, rvec, tvec, idx = cv2.solvePnPRansac(pw, q, K, None, reprojectionError=float(reprojection_px),
+                                               iterationsCount=1000, confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
+    if not good or idx is None or len(idx) < min_inliers or len(idx) < min_inlier_ratio * len(q):
+        return None, entry
+    idx = idx.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(pw[idx], q[idx], K, None, rvec, tvec)
+    R, _ = cv2.Rodrigues(rvec)
+    T_cw = np.eye(4)
+    T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()
+    entry["pnp_inliers"] = int(len(idx))
+    return np.linalg.inv(T_cw), entry
+
+
 def _require(agent: str, *modules: str) -> None:
     """Fail at construction (one line at the CLI), not in every episode, when a stage is not in this build."""
     import importlib
@@ -390,12 +487,13 @@ def make_igl(protocol, seed: int = 0, **options):
 
 def make_frontier(protocol, seed: int = 0, **options):
     _require("frontier", "iglnav_geo.localize.coarse")
-    return IglAgent(protocol, seed=seed, **{"use_stopper": False, "use_fine": False, **options})
+    return IglAgent(protocol, seed=seed, **{"use_stopper": False, "use_fine": False, "obs_pnp": False, **options})
 
 
 def make_explore(protocol, seed: int = 0, **options):
     """Frontier exploration alone (no map, no goal photo used): the floor every other agent stands on."""
-    return IglAgent(protocol, seed=seed, **{"use_coarse": False, "use_stopper": False, "use_fine": False, **options})
+    return IglAgent(protocol, seed=seed, **{"use_coarse": False, "use_stopper": False, "use_fine": False,
+                                            "obs_pnp": False, **options})
 
 
 def make_match_only(protocol, seed: int = 0, **options):
