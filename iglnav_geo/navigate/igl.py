@@ -49,7 +49,8 @@ class IglConfig:
     coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
-    stopper_tau: int = 15           # below the stopper's own default (25): every firing is checked by the fine
+    stopper_tau: int = 20           # the stopper's calibrated default (at 15 it fired on most checks of wrong views,
+    #                                 16-23 inliers, measured on apartment-7); every firing is checked by the fine
     #                                 stage, so a false fire costs one fine call, a missed one the episode
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
     endgame_steps: int = 60         # steps before the limit at which the best coarse candidate becomes the answer
@@ -142,6 +143,8 @@ class IglAgent:
             return
         mu, sd = float(sa[valid].mean()), float(sa[valid].std())
         self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
+        z0 = (_sa_at(res, sa, self.best_guess) - mu) / max(sd, 1e-9)
+        self.coarse_log.append({"step": self.steps, "xy": self.best_guess.tolist(), "z": float(z0), "best": True})
         for cand in res.candidates:  # best first
             xy = np.array([cand.x, cand.y])
             z = (_sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
@@ -210,9 +213,7 @@ class IglAgent:
 
     def _obs_pnp(self, frame, floor_z: float) -> Optional[np.ndarray]:
         if self._matcher is None:
-            from iglnav_geo.localize.matching import OrbMatcher
-
-            self._matcher = OrbMatcher(n_features=3000, seed=self.seed)
+            self._matcher = goal_cached_orb(3000, self.seed)
         t = time.perf_counter()
         T, entry = pnp_from_observation(self._matcher, frame, self.goal, self.config.obs_min_inliers)
         self.timing["obs_pnp"].append(time.perf_counter() - t)
@@ -372,11 +373,9 @@ class MatchOnlyAgent:
         self.seed = seed
 
     def reset(self, goal) -> None:
-        from iglnav_geo.localize.matching import OrbMatcher
-
         self.goal = _goal_image(goal)
         self.navigator = Navigator(self.protocol, _copy_nav(self.nav_config))
-        self.matcher = OrbMatcher(n_features=3000, seed=self.seed)
+        self.matcher = goal_cached_orb(3000, self.seed)
         self.steps = 0
         self.goal_T = None
         self.goal_xy = None
@@ -421,6 +420,30 @@ class MatchOnlyAgent:
         if self.goal_T is not None:
             out["goal_T_world_cam"] = self.goal_T.tolist()
         return out
+
+
+def goal_cached_orb(n_features: int = 3000, seed: int = 0):
+    """An ORB matcher that detects the second image's features once while it stays the same (the goal photo is
+    matched with every observation: half the detection work per call)."""
+    from iglnav_geo.localize.matching import OrbMatcher
+
+    class _GoalCachedOrb(OrbMatcher):
+        _cache = None
+
+        def _putative(self, ga, gb, ma, mb):
+            import cv2
+
+            orb = cv2.ORB_create(nfeatures=self.n_features, fastThreshold=self.fast_threshold, edgeThreshold=15,
+                                 patchSize=15)
+            key = (gb.shape, hash(gb.tobytes()), None if mb is None else hash(mb.tobytes()))
+            if self._cache is None or self._cache[0] != key:
+                self._cache = (key, *orb.detectAndCompute(gb, mb))
+            kb, db = self._cache[1], self._cache[2]
+            ka, da = orb.detectAndCompute(ga, ma)
+            pa, pb, d = self._ratio_mutual(da, db, ka, kb, cv2.NORM_HAMMING)
+            return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb)}
+
+    return _GoalCachedOrb(n_features=n_features, seed=seed)
 
 
 def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojection_px: float = 3.0,
