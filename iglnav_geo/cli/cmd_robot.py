@@ -77,7 +77,8 @@ def run_robot_cmd(
         raise ConfigError(f"agent '{agent}' does not look for a goal photo", "--agent", "igl or match-only")
     pr = get_protocol("nrns")
     replay = not source.startswith("sim:")
-    options = {"goal_height_range_m": None} if agent == "igl" and replay else {}  # hand-held: no floor height
+    # a hand-held replay has no floor height and may roll
+    options = {"goal_height_range_m": None, "max_roll_deg": None} if agent == "igl" and replay else {}
     ag = make_agent(agent, pr, seed=seed, **options)
     if getattr(ag, "privileged", False):
         raise ConfigError(f"agent '{agent}' is privileged (it needs an episode's goal from the simulator)", "--agent",

@@ -65,6 +65,10 @@ class IglConfig:
     obs_min_inliers: int = 20
     fine_fallback_inliers: int = 12  # fine not localized: accept its one-shot PnP against the render (the
     #                                  'baseline') with at least this many inliers; 0: never
+    obs_confirm_inliers: int = 30    # an observation fix with fewer PnP inliers is tentative: at its XY the agent
+    #                                  turns to the goal's yaw and looks (confirm_steps) before it stops
+    max_roll_deg: Optional[float] = 20.0  # a goal camera estimate rolled more than this is rejected (photos are
+    #                                       taken upright: the free-view goal cameras have roll 0); None: no check
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
@@ -120,6 +124,8 @@ class IglAgent:
         self._gauss_cache = None
         self._matcher = None
         self._goal_inliers = 0
+        self.goal_confirmed = False
+        self.goal_arrived_step = None
 
     @property
     def coarse(self):
@@ -175,15 +181,22 @@ class IglAgent:
         map's extent (a PnP that flips through a wall or lands metres away is not)."""
         if not np.all(np.isfinite(T)):
             return False
+        if self.config.max_roll_deg is not None:
+            # roll: the camera's x axis out of the ground plane (an upright photo keeps it horizontal, y down)
+            x_up, y_up = float(T[2, 0]), float(T[2, 1])
+            if abs(x_up) > math.sin(math.radians(self.config.max_roll_deg)) or y_up > 0:
+                return False
         if self.config.goal_height_range_m is None:
             return True
         lo, hi = self.config.goal_height_range_m
         return lo <= float(T[2, 3]) - floor_z <= hi
 
-    def _set_goal(self, T: np.ndarray, source: str) -> None:
+    def _set_goal(self, T: np.ndarray, source: str, confirmed: bool = True) -> None:
         self.goal_T = np.asarray(T, dtype=np.float64)
         self.goal_xy = self.goal_T[:2, 3].copy()
         self.goal_source, self.goal_step = source, self.steps
+        self.goal_confirmed = bool(confirmed)
+        self.goal_arrived_step = None
 
     def _fine(self, T_world_cam: np.ndarray, floor_z: float) -> bool:
         from iglnav_geo.localize.fine import FineLocalizer
@@ -207,7 +220,7 @@ class IglAgent:
                 best_base["inliers"] >= self.config.fine_fallback_inliers:
             T = np.asarray(best_base["T_world_cam"], dtype=np.float64)
             if self._plausible(T, floor_z):
-                self._set_goal(T, "fine-baseline")
+                self._set_goal(T, "fine-baseline", confirmed=False)
         self.timing["fine"].append(time.perf_counter() - t)
         return self.goal_xy is not None
 
@@ -266,7 +279,7 @@ class IglAgent:
         if c.obs_pnp and self.steps % c.obs_pnp_every == 0:
             T, n = self._obs_pnp(frame, floor_z)
             if T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
-                self._set_goal(T, "observation")
+                self._set_goal(T, "observation", confirmed=n >= c.obs_confirm_inliers)
                 self._goal_inliers = n
         if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
@@ -290,6 +303,18 @@ class IglAgent:
             if a in MOTIONS:
                 return a
             if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
+                if self.goal_confirmed or left <= c.endgame_steps:
+                    return "stop"
+                # a tentative fix: face the goal's yaw and look (observation PnP runs on) before stopping
+                gyaw = math.atan2(self.goal_T[1, 2], self.goal_T[0, 2])
+                err = (gyaw - nav.yaw + math.pi) % (2 * math.pi) - math.pi
+                if abs(err) > self.protocol.turn_angle / 2 and self.goal_arrived_step is None:
+                    return nav.emit("turn_left" if err > 0 else "turn_right")
+                if self.goal_arrived_step is None:
+                    self.goal_arrived_step = self.steps
+                if self.steps - self.goal_arrived_step < c.confirm_steps:
+                    k = self.steps - self.goal_arrived_step
+                    return nav.emit("turn_left" if (k // 2) % 2 == 0 else "turn_right")  # look a little aside
                 return "stop"
             self.goal_xy, self.goal_source = None, None  # the estimate cannot be reached: search on
         if self.sa_target is not None:
@@ -326,7 +351,7 @@ class IglAgent:
         out = {"coarse_targets": self.coarse_log[-50:], "stopper_decisions": self.stopper_log,
                "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log,
                "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
-               "goal_source": self.goal_source, "goal_step": self.goal_step,
+               "goal_source": self.goal_source, "goal_step": self.goal_step, "goal_confirmed": self.goal_confirmed,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
         if self.goal_T is not None:
