@@ -113,15 +113,13 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 12, habitat_n: int = 6, replic
         p = out / "episodes" / f["file"]
         if not p.exists():
             f["generated"] = generate(f["scene"], f["protocol"], f["n"], f["seed"], str(p))
-    rows_by_agent: dict = {}
-    for a in agents:
-        rows = []
-        for f in files:
+    rows_by_agent: dict = {a: [] for a in agents}
+    for f in files:  # file by file, every agent on it: a benchmark cut short still compares like with like
+        for a in agents:
             res = evaluate(str(out / "episodes" / f["file"]), a, str(out / "runs" / a / f["file"].split(".")[0]),
                            workers=workers, ray_address=ray_address, resume=resume, seed=seed, limit=limit,
                            progress=progress)
-            rows += [dict(r, protocol=f["protocol"]) for r in res["episodes"]]
-        rows_by_agent[a] = rows
+            rows_by_agent[a] += [dict(r, protocol=f["protocol"]) for r in res["episodes"]]
     t = tables(rows_by_agent)
     some = next(iter(rows_by_agent.values()), [])
     meta = {"agents": list(agents), "scenes": scenes, "files": [{k: v for k, v in f.items() if k != "generated"}

@@ -126,6 +126,8 @@ class IglAgent:
         self._goal_inliers = 0
         self.goal_confirmed = False
         self.goal_arrived_step = None
+        self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
+        self.rejected: list = []
 
     @property
     def coarse(self):
@@ -278,6 +280,8 @@ class IglAgent:
         # (each new fix replaces a map-derived one: a closer view with real depth is the better estimate)
         if c.obs_pnp and self.steps % c.obs_pnp_every == 0:
             T, n = self._obs_pnp(frame, floor_z)
+            if T is not None and self.goal_xy is None and self.navigator.is_blocked(T[:2, 3]):
+                T = None  # where a fix was already rejected
             if T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
                 self._set_goal(T, "observation", confirmed=n >= c.obs_confirm_inliers)
                 self._goal_inliers = n
@@ -315,8 +319,12 @@ class IglAgent:
                 if self.steps - self.goal_arrived_step < c.confirm_steps:
                     k = self.steps - self.goal_arrived_step
                     return nav.emit("turn_left" if (k // 2) % 2 == 0 else "turn_right")  # look a little aside
-                return "stop"
+                # not confirmed from its own spot: keep it as the endgame's answer, search on
+                self.fallback_xy = self.goal_xy.copy()
+                self.rejected.append({"step": self.steps, "xy": self.goal_xy.tolist(), "source": self.goal_source})
+                nav.give_up(self.goal_xy, "not_confirmed")
             self.goal_xy, self.goal_source = None, None  # the estimate cannot be reached: search on
+            self._goal_inliers = 0
         if self.sa_target is not None:
             xy, yaw, _, _ = self.sa_target
             a = nav.step_towards(xy, "coarse")
@@ -336,13 +344,18 @@ class IglAgent:
                     return nav.emit("turn_left")  # look around here while the stopper checks
                 nav.give_up(xy, "not_confirmed")
             self.sa_target, self.sa_arrived_step = None, None
-        if left <= c.endgame_steps and self.best_guess is not None:
-            a = nav.step_towards(self.best_guess, "endgame")
+        if left <= c.endgame_steps and (self.fallback_xy is not None or self.best_guess is not None):
+            # out of time: a tentative goal fix is a better answer than the coarse search's best candidate
+            target = self.fallback_xy if self.fallback_xy is not None else self.best_guess
+            a = nav.step_towards(target, "endgame")
             if a in MOTIONS:
                 return a
             if a == "arrived":
                 return "stop"
-            self.best_guess = None
+            if self.fallback_xy is not None:
+                self.fallback_xy = None
+            else:
+                self.best_guess = None
         return nav.explore()
 
     # ------------------------------------------------------------------ results
@@ -352,6 +365,7 @@ class IglAgent:
                "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log,
                "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
                "goal_source": self.goal_source, "goal_step": self.goal_step, "goal_confirmed": self.goal_confirmed,
+               "goal_rejected": self.rejected[-20:],
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
         if self.goal_T is not None:
