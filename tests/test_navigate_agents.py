@@ -99,3 +99,23 @@ def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
     fired = [d for d in checks if d["fire"]]
     assert len(a["fine"]) >= min(1, len(fired))  # every firing went to the fine stage
     assert (tmp_path / "igl" / "episodes" / f"{row['episode_id']}.png").is_file()
+
+
+@pytest.mark.slow
+def test_igl_succeeds_on_one_easy_episode(tmp_path):
+    """The benchmark's first free-view episode (builtin:apartment-11, narrow FOV, seed 1000: easy, 1.9 m): igl
+    finds the goal camera (the raw observation matched with the goal photo, PnP on its own depth), drives there
+    and stops within the 1 m success radius (measured: 44 steps, SPL 1.0, goal XY error 1 cm)."""
+    pytest.importorskip("iglnav_geo.localize.stopper")
+    from iglnav_geo.pipelines.episodes import generate
+    from iglnav_geo.pipelines.navigate_eval import evaluate
+
+    p = tmp_path / "a11n.json.gz"
+    generate("builtin:apartment-11", "freeview-narrow", 12, 1000, str(p))
+    res = evaluate(str(p), "igl", str(tmp_path / "igl"), limit=1, plots=False)
+    row = res["episodes"][0]
+    assert row["error"] is None, row.get("traceback")
+    assert row["difficulty"] == "easy"
+    assert row["success"] == 1.0 and row["distance_to_goal"] < 1.0, row
+    assert row["spl"] > 0.5 and row["steps"] < 150
+    assert row["agent"]["goal_localized"] and row["goal_localization_error"]["xy_m"] < 0.3
