@@ -97,9 +97,12 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 12, habitat_n: int = 6, replic
     from iglnav_geo.pipelines.episodes import generate
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
-    if agent_pose != "gt":
-        raise ConfigError(f"agent_pose '{agent_pose}' is not wired into the agents yet", "agent_pose",
-                          "gt (the agents read the simulator's camera pose)")
+    if agent_pose not in ("gt", "none"):
+        raise ConfigError(f"agent_pose '{agent_pose}'", "agent_pose",
+                          "gt (the simulator's camera pose) or none (igl / frontier track themselves)")
+    if agent_pose == "none" and set(agents) - {"igl", "frontier", "explore"}:
+        raise ConfigError(f"agents {sorted(set(agents) - {'igl', 'frontier', 'explore'})} need posed frames",
+                          "agents", "igl, frontier or explore with agent_pose none")
     for a in agents:
         if a not in agent_names():
             raise ConfigError(f"unknown agent '{a}'", "agents", f"names from {', '.join(agent_names())}")
@@ -118,7 +121,7 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 12, habitat_n: int = 6, replic
         for a in agents:
             res = evaluate(str(out / "episodes" / f["file"]), a, str(out / "runs" / a / f["file"].split(".")[0]),
                            workers=workers, ray_address=ray_address, resume=resume, seed=seed, limit=limit,
-                           progress=progress)
+                           progress=progress, agent_pose=agent_pose)
             rows_by_agent[a] += [dict(r, protocol=f["protocol"]) for r in res["episodes"]]
     t = tables(rows_by_agent)
     some = next(iter(rows_by_agent.values()), [])

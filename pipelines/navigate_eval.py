@@ -312,7 +312,7 @@ def summary_markdown(summary: dict, title: str) -> str:
 def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray_address: Optional[str] = None,
              resume: bool = False, seed: int = 0, success_distance: Optional[float] = None, noise: bool = False,
              limit: Optional[int] = None, agent_options: Optional[dict] = None, plots: bool = True,
-             progress: Optional[Callable] = None) -> dict:
+             progress: Optional[Callable] = None, agent_pose: Optional[str] = None) -> dict:
     """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object."""
     from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
     from iglnav_geo.navigate.agents import agent_names
@@ -329,6 +329,10 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     eps = load_episodes(episodes_path)
     protocol = (eps.protocol if "protocol" in eps.meta else get_protocol("nrns")).with_success_distance(
         success_distance)
+    if agent_pose is not None and agent_pose != protocol.agent_pose:
+        from dataclasses import replace
+
+        protocol = replace(protocol, agent_pose=agent_pose).validate()  # "none": frames reach the agent unposed
     chosen = eps.episodes[:limit] if limit else eps.episodes
     ids = [str(e.episode_id) for e in chosen]
     if len(set(ids)) != len(ids):
@@ -336,7 +340,7 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     out = Path(out_dir)
     config = {"version": RESULTS_VERSION, "agent": agent, "episodes_file": episodes_path, "seed": int(seed),
               "protocol": protocol.to_dict(), "actuation_noise": bool(noise), "limit": limit,
-              "agent_options": agent_options or {}, "agent_pose": "gt"}
+              "agent_options": agent_options or {}, "agent_pose": protocol.agent_pose}
     import json
 
     from iglnav_geo.io_utils import json_default

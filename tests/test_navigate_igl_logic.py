@@ -1,5 +1,5 @@
-"""igl's goal-fix checks, without a simulator: a goal camera estimate must be upright (roll within max_roll_deg,
-image y pointing down) and at a plausible height above the floor; the checks switch off for hand-held replays."""
+"""igl's goal-fix checks (a goal camera estimate must be upright - roll within max_roll_deg, image y down - and
+at a plausible height above the floor; off for hand-held replays) and its own tracking when frames carry no pose."""
 from __future__ import annotations
 
 import math
@@ -53,3 +53,43 @@ def test_hand_held_replays_switch_the_checks_off():
 
     a = IglAgent(get_protocol("nrns"), goal_height_range_m=None, max_roll_deg=None)
     assert a._plausible(_camera(0.7, 0.0, math.radians(60), 5.0), floor_z=0.0)
+
+
+def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
+    """agent_pose "none": the frames carry no pose; igl tracks itself (kiss-icp, the commanded action as prior) in
+    a world whose origin is its start, upright at the camera height. 12 steps of the look-around and a few metres
+    of driving: the tracked motion agrees with the simulator's within 5 cm / 2 deg (relative to the start)."""
+    from dataclasses import replace
+
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.navigate.agents import EpisodeGoal, Observation
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.sim.episodes import generate_episodes
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+
+    pr = get_protocol("freeview-wide")
+    scene = load_scene("builtin:apartment-7")
+    ep = generate_episodes(scene, pr, 1, seed=3, scene_id="builtin:apartment-7").episodes[0]
+    sim = Simulator(scene, pr, seed=0)
+    agent = IglAgent(pr, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False)
+    agent.reset(EpisodeGoal(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, protocol=pr))
+    frame = sim.reset(ep.start_position, ep.start_yaw)
+    T_start = np.array(frame.T_world_cam)
+    for k in range(16):
+        a = agent.act(Observation(frame=replace(frame, T_world_cam=None), step=k))
+        frame = sim.step(a).frame
+    agent.act(Observation(frame=replace(frame, T_world_cam=None), step=16))  # the agent's pose at the truth's time
+    assert agent.track_status
+    st = sim.state
+    c, s_ = math.cos(ep.start_yaw), math.sin(ep.start_yaw)
+    d = np.asarray(st.position[:2]) - np.asarray(ep.start_position[:2])
+    rel_true = np.array([c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1]])  # in the start's heading frame
+    yaw_true = (st.yaw - ep.start_yaw + math.pi) % (2 * math.pi) - math.pi
+    assert np.linalg.norm(rel_true) > 0.2 or abs(yaw_true) > 0.2  # it moved
+    assert np.linalg.norm(agent.navigator.xy - rel_true) < 0.05, (agent.navigator.xy, rel_true)
+    dyaw = (agent.navigator.yaw - yaw_true + math.pi) % (2 * math.pi) - math.pi
+    assert abs(math.degrees(dyaw)) < 2.0
+    est = agent._T0 @ agent._tracker.T
+    assert abs(est[2, 3] - pr.camera_height_m) < 0.05  # stays at the camera height: the world is upright

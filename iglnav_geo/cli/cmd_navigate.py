@@ -86,7 +86,8 @@ def benchmark(
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="HOST:PORT of a Ray head, or 'local'"),
     resume: bool = typer.Option(False, "--resume", help="continue a killed benchmark in OUT"),
     limit: Optional[int] = typer.Option(None, "--limit", help="only the first N episodes of every file"),
-    agent_pose: str = typer.Option("gt", "--agent-pose", help="gt (as in the paper); none is not wired yet"),
+    agent_pose: str = typer.Option("gt", "--agent-pose", help="gt (as in the paper) | none (igl and frontier "
+                                                              "track themselves with odometry)"),
     json_out: bool = typer.Option(False, "--json", help="print the tables as one JSON object"),
 ) -> None:
     """Run every agent on the regenerable free-view benchmark (3 procedural apartments, plus Replica office0

@@ -69,6 +69,8 @@ class IglConfig:
     #                                  turns to the goal's yaw and looks (confirm_steps) before it stops
     max_roll_deg: Optional[float] = 20.0  # a goal camera estimate rolled more than this is rejected (photos are
     #                                       taken upright: the free-view goal cameras have roll 0); None: no check
+    odometry: str = "kiss-icp"       # frames without a pose (agent_pose "none"): the agent tracks itself with this
+    #                                  method (iglnav_geo.odometry.Tracker, the commanded action as motion prior)
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
@@ -120,7 +122,9 @@ class IglAgent:
         self.obs_log: list = []
         self.goal_source = None        # "fine" | "fine-baseline" | "observation": where goal_T came from
         self.goal_step = None
-        self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "step": []}
+        self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "track": [],
+                       "step": []}
+        self._tracker, self._last_action, self.track_status = None, None, {}
         self._gauss_cache = None
         self._matcher = None
         self._goal_inliers = 0
@@ -260,10 +264,39 @@ class IglAgent:
         return entry
 
     # ------------------------------------------------------------------ acting
+    def _track(self, frame):
+        """A frame without a pose gets the odometry's: the world is the first frame's camera put upright at the
+        protocol's camera height (the mounting is known; heading 0 along +x), the last action the motion prior."""
+        from dataclasses import replace as dc_replace
+
+        from iglnav_geo.robot.loop import action_motion
+
+        if self._tracker is None:
+            from iglnav_geo.odometry import Tracker
+
+            self._tracker = Tracker(self.config.odometry)
+            self._T0 = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0],
+                                 [0.0, 0.0, 0.0, 1.0]])
+            self._T0[2, 3] = self.protocol.camera_height_m
+        prior = None if self._last_action is None else action_motion(self._last_action, self.protocol.forward_step_m,
+                                                                     self.protocol.turn_angle)
+        t = time.perf_counter()
+        T, h = self._tracker.track(frame, prior)
+        self.timing["track"].append(time.perf_counter() - t)
+        self.track_status[h.status] = self.track_status.get(h.status, 0) + 1
+        return dc_replace(frame, T_world_cam=self._T0 @ np.asarray(T, dtype=np.float64))
+
     def act(self, obs) -> str:
+        a = self._act(obs)
+        self._last_action = a
+        return a
+
+    def _act(self, obs) -> str:
         t0 = time.perf_counter()
         c = self.config
         frame = obs.frame
+        if frame.T_world_cam is None:
+            frame = self._track(frame)
         nav = self.navigator
         nav.observe(frame, obs.collided)
         if (c.use_coarse or c.use_stopper) and self.steps % c.map_every == 0:
@@ -366,6 +399,7 @@ class IglAgent:
                "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
                "goal_source": self.goal_source, "goal_step": self.goal_step, "goal_confirmed": self.goal_confirmed,
                "goal_rejected": self.rejected[-20:],
+               "tracking": self.track_status or None,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
         if self.goal_T is not None:
