@@ -108,7 +108,12 @@ class FMMPlanner:
         """``(action, info)`` towards ``target_xy``: "arrived" when within ``arrive_m`` (geodesic), "unreachable"
         when the target cannot be reached on this grid, else one of move_forward / turn_left / turn_right."""
         xy = np.asarray(xy, dtype=np.float64)[:2]
-        f = field_ if field_ is not None else self.distance_field(target_xy)
+        if field_ is None:
+            try:
+                field_ = self.distance_field(target_xy)
+            except ValueError:  # scikit-fmm: the target cell gives no zero level set (off the open grid)
+                return "unreachable", {"distance_m": math.inf}
+        f = field_
         start = xy
         d = float(f.at(xy))
         if not self.grid.is_navigable(xy):
