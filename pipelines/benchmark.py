@@ -36,11 +36,13 @@ def plan(scenes: list, n_per: int, habitat_n: int) -> list[dict]:
 
 
 def _cell(rows: list, key: str, val) -> dict:
-    sel = [r for r in rows if r.get("error") is None and (val is None or r.get(key) == val)]
+    # an episode that raised counts as a failure (it did not reach the goal); how many did is reported beside
+    sel = [r for r in rows if val is None or r.get(key) == val]
     if not sel:
-        return {"episodes": 0, "sr": None, "spl": None}
-    return {"episodes": len(sel), "sr": sum(r["success"] for r in sel) / len(sel),
-            "spl": sum(r["spl"] for r in sel) / len(sel)}
+        return {"episodes": 0, "sr": None, "spl": None, "errors": 0}
+    ok = [r for r in sel if r.get("error") is None]
+    return {"episodes": len(sel), "sr": sum(r["success"] for r in ok) / len(sel),
+            "spl": sum(r["spl"] for r in ok) / len(sel), "errors": len(sel) - len(ok)}
 
 
 def tables(rows_by_agent: dict) -> dict:
