@@ -36,11 +36,13 @@ def plan(scenes: list, n_per: int, habitat_n: int) -> list[dict]:
 
 
 def _cell(rows: list, key: str, val) -> dict:
-    sel = [r for r in rows if r.get("error") is None and (val is None or r.get(key) == val)]
+    # an episode that raised counts as a failure (it did not reach the goal); how many did is reported beside
+    sel = [r for r in rows if val is None or r.get(key) == val]
     if not sel:
-        return {"episodes": 0, "sr": None, "spl": None}
-    return {"episodes": len(sel), "sr": sum(r["success"] for r in sel) / len(sel),
-            "spl": sum(r["spl"] for r in sel) / len(sel)}
+        return {"episodes": 0, "sr": None, "spl": None, "errors": 0}
+    ok = [r for r in sel if r.get("error") is None]
+    return {"episodes": len(sel), "sr": sum(r["success"] for r in ok) / len(sel),
+            "spl": sum(r["spl"] for r in ok) / len(sel), "errors": len(sel) - len(ok)}
 
 
 def tables(rows_by_agent: dict) -> dict:
@@ -97,9 +99,12 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 12, habitat_n: int = 6, replic
     from iglnav_geo.pipelines.episodes import generate
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
-    if agent_pose != "gt":
-        raise ConfigError(f"agent_pose '{agent_pose}' is not wired into the agents yet", "agent_pose",
-                          "gt (the agents read the simulator's camera pose)")
+    if agent_pose not in ("gt", "none"):
+        raise ConfigError(f"agent_pose '{agent_pose}'", "agent_pose",
+                          "gt (the simulator's camera pose) or none (igl / frontier track themselves)")
+    if agent_pose == "none" and set(agents) - {"igl", "frontier", "explore"}:
+        raise ConfigError(f"agents {sorted(set(agents) - {'igl', 'frontier', 'explore'})} need posed frames",
+                          "agents", "igl, frontier or explore with agent_pose none")
     for a in agents:
         if a not in agent_names():
             raise ConfigError(f"unknown agent '{a}'", "agents", f"names from {', '.join(agent_names())}")
@@ -113,15 +118,13 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 12, habitat_n: int = 6, replic
         p = out / "episodes" / f["file"]
         if not p.exists():
             f["generated"] = generate(f["scene"], f["protocol"], f["n"], f["seed"], str(p))
-    rows_by_agent: dict = {}
-    for a in agents:
-        rows = []
-        for f in files:
+    rows_by_agent: dict = {a: [] for a in agents}
+    for f in files:  # file by file, every agent on it: a benchmark cut short still compares like with like
+        for a in agents:
             res = evaluate(str(out / "episodes" / f["file"]), a, str(out / "runs" / a / f["file"].split(".")[0]),
                            workers=workers, ray_address=ray_address, resume=resume, seed=seed, limit=limit,
-                           progress=progress)
-            rows += [dict(r, protocol=f["protocol"]) for r in res["episodes"]]
-        rows_by_agent[a] = rows
+                           progress=progress, agent_pose=agent_pose)
+            rows_by_agent[a] += [dict(r, protocol=f["protocol"]) for r in res["episodes"]]
     t = tables(rows_by_agent)
     some = next(iter(rows_by_agent.values()), [])
     meta = {"agents": list(agents), "scenes": scenes, "files": [{k: v for k, v in f.items() if k != "generated"}
