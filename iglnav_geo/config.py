@@ -92,15 +92,10 @@ def _check_type(value: Any, hint: Any, where: str) -> None:
                           _SCALARS.get(hint) or expected)
 
 
-def load_config_file(path: Union[str, Path], cls: type[C], base: Optional[C] = None,
-                     provenance: tuple = ()) -> C:
-    """A YAML (``.yaml``/``.yml``) or JSON config file merged over ``base`` (default ``cls()``) into ``cls``.
-
-    The file holds the config's fields (nested configs as nested mappings; any subset), or a saved run's
-    ``config.json`` that has them under ``"config"``. Unknown keys, wrong types and (through the class's
-    ``validate()``, where it has one) out-of-range values raise :class:`ConfigError` naming the key and the file.
-    ``provenance``: top-level keys a saved run adds beside the config (e.g. the data path), skipped on load.
-    """
+def read_config_mapping(path: Union[str, Path], cls: Optional[type] = None) -> dict:
+    """The mapping a YAML (``.yaml``/``.yml``) or JSON config file holds (a saved run's file with the config under
+    ``"config"`` gives that, unless ``cls`` has a field named ``config``); unchecked. Raises :class:`ConfigError`
+    naming the file when it is missing, not YAML/JSON, or not a mapping."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError("config file not found", str(p), "a YAML or JSON file of config fields")
@@ -120,11 +115,26 @@ def load_config_file(path: Union[str, Path], cls: type[C], base: Optional[C] = N
                           f"({msg[:160]})", str(p), "a mapping of config fields") from None
     if raw is None:
         raw = {}
-    names = {f.name for f in dataclasses.fields(cls)}
+    names = {f.name for f in dataclasses.fields(cls)} if cls is not None else set()
     if isinstance(raw, dict) and isinstance(raw.get("config"), dict) and "config" not in names:
         raw = raw["config"]  # a saved run's result or side file, with the config under "config"
     if not isinstance(raw, dict):
-        raise ConfigError(f"config holds a {type(raw).__name__}", str(p), f"a mapping of {cls.__name__} fields")
+        raise ConfigError(f"config holds a {type(raw).__name__}", str(p),
+                          f"a mapping of {cls.__name__ if cls else 'config'} fields")
+    return raw
+
+
+def load_config_file(path: Union[str, Path], cls: type[C], base: Optional[C] = None,
+                     provenance: tuple = ()) -> C:
+    """A YAML (``.yaml``/``.yml``) or JSON config file merged over ``base`` (default ``cls()``) into ``cls``.
+
+    The file holds the config's fields (nested configs as nested mappings; any subset), or a saved run's
+    ``config.json`` that has them under ``"config"``. Unknown keys, wrong types and (through the class's
+    ``validate()``, where it has one) out-of-range values raise :class:`ConfigError` naming the key and the file.
+    ``provenance``: top-level keys a saved run adds beside the config (e.g. the data path), skipped on load.
+    """
+    p = Path(path)
+    raw = read_config_mapping(p, cls)
     raw = {k: v for k, v in raw.items() if k not in provenance}
     merged = _merge(config_to_dict(base) if base is not None else config_to_dict(cls()), raw)
     try:

@@ -1,10 +1,12 @@
 """``iglnav demo``: the embedded default, end to end on a built-in apartment.
 
-Steps: build ``builtin:apartment-SEED`` -> generate one free-view (narrow) episode (the longest of one easy,
-one medium and one hard) -> render the goal photo ->
-run the agent (today the ORACLE: it follows the simulator's geodesic field; the igl agent exists but does not yet
-reach goals, and replaces it when it does) -> map what the agent saw (its camera along the path and a look-around at start and end) into a Gaussian
-map -> render the goal camera's view from the map and compare it with the goal photo -> write
+Steps: build the scene -> generate free-view (narrow) episodes, one per difficulty, and keep the one asked for
+(``difficulty``: easy by default, or ``longest``) -> render the goal photo -> run the agent (``igl`` by default:
+no privileged input; it maps, searches, matches and stops on its own; ``oracle``, ``frontier``, ``match-only``
+on request), taking bird's-eye snapshots of its BEV map, frontiers and coarse activation along the way -> render
+the goal camera at the pose the agent estimated, from the agent's own map -> map what the agent saw (its camera
+along the path and a look-around at start and end) into a Gaussian map and render the goal camera's TRUE view
+from it, compared with the goal photo -> write
 ``OUT/episodes.json.gz``, ``results.json``, ``goal.png``, ``goal_from_map.png`` (labelled: the goal photo beside
 the map's rendering of the same view), ``topdown.png`` (two labelled panels on one 1 m scale bar: the simulator's
 navigable grid with the paths, and the Gaussian map seen from above, plus a legend), ``config.json``, ``map/``
@@ -19,12 +21,14 @@ import time
 from pathlib import Path
 from typing import Callable, Optional
 
-DEMO_AGENT = "oracle"
+DEMO_AGENT = "igl"
+DEMO_SCENE = "builtin:apartment-11"
+DIFFICULTIES = ("easy", "medium", "hard", "longest")
 
 
-def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: str = "freeview-narrow",
+def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freeview-narrow",
         seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None,
-        rerun: Optional[str] = None) -> dict:
+        rerun: Optional[str] = None, difficulty: str = "easy") -> dict:
     import shutil
 
     outp = Path(out)
@@ -35,7 +39,7 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
 
         log = RerunLog(rerun)  # checks the path (and that the SDK is installed) before any work
     try:
-        return _run(outp, scene, protocol, seed, agent, progress, log)
+        return _run(outp, scene, protocol, seed, agent, progress, log, difficulty)
     except BaseException:
         if created:  # leave no half-made report (nor an empty folder) behind
             shutil.rmtree(outp, ignore_errors=True)
@@ -46,7 +50,7 @@ def run(out: str = "runs/demo", scene: str = "builtin:apartment-0", protocol: st
 
 
 def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable],
-         log=None) -> dict:
+         log=None, difficulty: str = "easy") -> dict:
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
@@ -65,8 +69,9 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     sc = load_scene(scene)
     timings["scene_s"] = time.perf_counter() - t0
     step("scene")
-    eps = generate_episodes(sc, pr, 3, seed, scene_id=scene)  # one per difficulty: keep the longest
-    best = max(eps.episodes, key=lambda e: e.geodesic_distance)
+    eps = generate_episodes(sc, pr, 3, seed, scene_id=scene)  # one per difficulty
+    same = [e for e in eps.episodes if e.difficulty == difficulty]
+    best = same[0] if same else max(eps.episodes, key=lambda e: e.geodesic_distance)
     best.episode_id = "0"
     eps.episodes = [best]
     eps.meta.update(requested=1, counts={d: int(d == best.difficulty) for d in eps.meta["counts"]},
@@ -75,12 +80,19 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     timings["episodes_s"] = time.perf_counter() - t0 - timings["scene_s"]
     step("episode")
     sim = Simulator(sc, pr, seed=seed)
-    ag = make_agent(agent, pr, seed=seed)
-    t1 = time.perf_counter()
-    run_ = run_episode(sim, ag, eps.episodes[0], where=str(outp / "episodes.json.gz") + ": episodes[0]")
-    timings["navigate_s"] = time.perf_counter() - t1
-    step("navigate")
     ep = eps.episodes[0]
+    ag = Snapshots(make_agent(agent, pr, seed=seed), sim, ep)
+    t1 = time.perf_counter()
+    run_ = run_episode(sim, ag, ep, where=str(outp / "episodes.json.gz") + ": episodes[0]")
+    timings["navigate_s"] = time.perf_counter() - t1
+    ag.capture(final=True)
+    step("navigate")
+    report = ag.report() if hasattr(ag.agent, "report") else {}
+    est_T = report.pop("goal_T_world_cam", None)
+    localization, est_render = _estimated_goal(ag.agent, ep, est_T, report, outp)
+    for k, v in (report.get("median_seconds") or {}).items():
+        if v is not None:
+            timings[f"agent {k} (median per call)_s"] = v
     field_ = sim.grid.geodesic(ep.goal_position[:2])
     write_png(outp / "goal.png", run_.goal_rgb)
     t2 = time.perf_counter()
@@ -95,25 +107,89 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
                "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
                "stop_required": pr.stop_required,
-               "note": "agent is the privileged oracle until the igl agent reaches goals" if agent == "oracle" else ""}
-    config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent,
+               "note": "the oracle is privileged: it is given the goal position" if agent == "oracle" else ""}
+    config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent, "difficulty": difficulty,
+              "agent_config": getattr(getattr(ag.agent, "config", None), "to_dict", dict)(),
               "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
-    results = {"summary": summary, "episodes": [run_.row], "mapping": mapping, "config": config}
+    results = {"summary": summary, "episodes": [{**run_.row, "agent": report}], "mapping": mapping,
+               "localization": localization, "config": config}
     atomic_write_json(outp / "results.json", results)
     atomic_write_json(outp / "config.json", config)
     timings["total_s"] = time.perf_counter() - t0
     from iglnav_geo.pipelines.demo_report import write_demo_report
 
     final_rgb = sim.sensor.frame(sim.camera_pose(run_.trajectory[-1])).rgb if run_.trajectory else None
+    if est_render is not None:
+        render, caption = est_render, "rendered from the agent's own map at the goal pose it estimated"
+    else:
+        render = goal_render
+        caption = ("rendered from the Gaussian map of the agent's views at the TRUE goal pose ("
+                   + ("the oracle does not localize)" if agent == "oracle" else "the agent found no goal pose)"))
     write_demo_report(outp / "report.html", summary=summary, episode_row=run_.row, timings=timings,
                       goal_rgb=run_.goal_rgb, final_rgb=final_rgb, topdown_rgb=topdown,
-                      goal_render_rgb=goal_render,
-                      render_caption="rendered from the Gaussian map at the goal camera's pose "
-                                     + ("(the true pose: the oracle does not localize)" if agent == "oracle"
-                                        else "(the estimated pose)"),
-                      mapping=mapping, config={k: v for k, v in config.items() if k in ("scene", "seed", "agent")})
+                      goal_render_rgb=render, render_caption=caption, snapshots=ag.snapshots,
+                      mapping=mapping, localization=localization,
+                      config={k: v for k, v in config.items() if k in ("scene", "seed", "agent", "difficulty")})
     return {"out": str(outp), "results": results, "timings": timings,
             "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}
+
+
+class Snapshots:
+    """Wraps an agent for the demo: every ``every`` steps (at most ``keep`` times) and at the end, the bird's-eye
+    view of that moment (:func:`~iglnav_geo.pipelines.navigate_eval.episode_bev`: the agent's BEV map, frontiers,
+    the coarse activation, the path so far). Everything else is the agent's own."""
+
+    def __init__(self, agent, sim, episode, every: int = 25, keep: int = 4):
+        self.agent, self.sim, self.episode = agent, sim, episode
+        self.every, self.keep = int(every), int(keep)
+        self.snapshots: list = []
+        self._steps = 0
+
+    def __getattr__(self, name):
+        return getattr(self.agent, name)
+
+    def reset(self, goal) -> None:
+        self.agent.reset(goal)
+
+    def act(self, obs) -> str:
+        a = self.agent.act(obs)
+        self._steps += 1
+        if self._steps % self.every == 0 and len(self.snapshots) < self.keep:
+            self.capture()
+        return a
+
+    def capture(self, final: bool = False) -> None:
+        from iglnav_geo.pipelines.navigate_eval import episode_bev
+
+        T = getattr(self.agent, "goal_T", None)
+        img = episode_bev(self.sim.grid, list(self.sim.trajectory), self.episode, self.agent, T)
+        what = "frontiers cyan, coarse activation S_a red, path orange, goal red, estimated goal magenta"
+        self.snapshots.append((f"{'end' if final else 'step'} {self._steps}: {what}", img))
+
+
+def _estimated_goal(agent, episode, est_T, report: dict, outp: Path):
+    """(localization table, render of the goal camera at the estimated pose from the agent's own map, or None)."""
+    import numpy as np
+
+    from iglnav_geo.pipelines.episodes import write_png
+    from iglnav_geo.pipelines.navigate_eval import goal_error
+
+    gc = episode.goal_camera
+    loc = {"goal_localized": est_T is not None, "goal_source": report.get("goal_source"),
+           "stopper_checks": len(report.get("stopper_decisions") or []),
+           "stopper_fired": report.get("stopper_fired")}
+    if est_T is None:
+        return loc, None
+    loc.update({f"goal_error_{k}": v for k, v in goal_error(est_T, gc.T_world_cam).items()})
+    gmap = getattr(agent, "map", None)
+    if gmap is None or len(gmap) == 0:
+        return loc, None
+    from iglnav_geo.render import rasterize
+
+    rgb, _, alpha, _ = rasterize(gmap.gaussians(), gc.camera, np.asarray(est_T, np.float64))
+    img = (np.clip(np.asarray(rgb), 0, 1) * 255 + 0.5).astype(np.uint8)
+    write_png(outp / "goal_at_estimate.png", img)
+    return loc, img
 
 
 def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg: float = 30.0, log=None):

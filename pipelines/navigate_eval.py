@@ -107,7 +107,18 @@ def run_task(task: dict) -> dict:
         scene = _scene(ep.scene_id, eps.meta.get("up_axis"))
         sim = Simulator(scene, protocol, noise=ActuationNoise() if task["noise"] else None, seed=s)
         agent = make_agent(task["agent"], protocol, seed=s, **(task.get("agent_options") or {}))
-        run = _runner()(sim, agent, ep, where=f"{task['episodes']}: episodes[{k}]")
+        rr = None
+        if task.get("rerun"):
+            from iglnav_geo.rerun_log import RerunLog
+
+            rr = RerunLog(task["rerun"])
+            agent = RerunAgent(agent, sim, ep, rr)
+        try:
+            run = _runner()(sim, agent, ep, where=f"{task['episodes']}: episodes[{k}]")
+        finally:
+            if rr is not None:
+                rr.close()
+                agent = agent.agent
         row.update(run.row)
         row["scene_source"] = scene_source(ep.scene_id)
         report = agent.report() if hasattr(agent, "report") else {}
@@ -136,14 +147,62 @@ def run_task(task: dict) -> dict:
     return row
 
 
+class RerunAgent:
+    """Wraps an agent for one logged episode: per step its frame (``world/agent/camera``), the path
+    (``world/trajectory``), the goal camera (``world/goal/camera``, the true one; the estimate at
+    ``world/goal/estimate`` once found), every ``map_every`` steps the agent's Gaussian map (``world/map``) and the
+    coarse activation S_a (``bev/activation``). Everything else is the agent's own."""
+
+    def __init__(self, agent, sim, episode, log, map_every: int = 10):
+        self.agent, self.sim, self.episode, self.log, self.map_every = agent, sim, episode, log, int(map_every)
+        self._k = 0
+
+    def __getattr__(self, name):
+        return getattr(self.agent, name)
+
+    def reset(self, goal) -> None:
+        self.agent.reset(goal)
+        gc = self.episode.goal_camera
+        self.log.set_step(0)
+        self.log.goal(gc.camera, gc.T_world_cam, getattr(goal, "rgb", None))
+
+    def act(self, obs) -> str:
+        a = self.agent.act(obs)
+        log, k = self.log, self._k
+        log.set_step(k)
+        if obs.frame is not None:
+            log.frame(obs.frame)
+        log.trajectory(np.array([s_.position for s_ in self.sim.trajectory]) + [0.0, 0.0, 0.05])
+        gmap = getattr(self.agent, "map", None)
+        if k % self.map_every == 0 and gmap is not None and len(gmap):
+            log.gaussians(gmap.gaussians())
+        bev = getattr(self.agent, "last_bev_score", None)
+        if k % self.map_every == 0 and bev is not None:
+            log.activation(np.asarray(bev[0]))
+        T = getattr(self.agent, "goal_T", None)
+        if T is not None:
+            gc = self.episode.goal_camera
+            log.camera("world/goal/estimate", gc.camera, np.asarray(T), color=(200, 0, 200))
+        self._k += 1
+        return a
+
+
 # ---------------------------------------------------------------------------------------------- plotting
 def plot_episode(path, grid, trajectory, episode, agent, est_T=None, scale: int = 4) -> None:
-    """Top-down PNG: the agent's own BEV map (unexplored white, free light grey, occupied dark) when the agent
-    has one, else the simulator's; frontiers cyan; S_a heat map in red tones; trajectory orange; start green;
-    goal red with its viewing direction; the estimated goal magenta."""
+    """``path`` (PNG): :func:`episode_bev` of the episode's end."""
+    from iglnav_geo.pipelines.episodes import write_png
+
+    write_png(path, episode_bev(grid, trajectory, episode, agent, est_T, scale))
+
+
+def episode_bev(grid, trajectory, episode, agent, est_T=None, scale: int = 4) -> np.ndarray:
+    """``(H, W, 3)`` uint8 top view (north up): the agent's own BEV map (unexplored white, free light grey,
+    occupied dark) when the agent has one, else the simulator's; frontiers cyan; the last S_a heat map in red
+    tones; trajectory orange; start green; goal red with its viewing direction; the estimated goal magenta. Called
+    during an episode it shows that moment (the demo's snapshots)."""
     import cv2
 
-    from iglnav_geo.pipelines.episodes import topdown_image, write_png
+    from iglnav_geo.pipelines.episodes import topdown_image
 
     img = topdown_image(grid, trajectory=trajectory, start=episode.start_position, goal=episode.goal_position,
                         goal_T_world_cam=episode.goal_camera.T_world_cam, scale=scale)[::-1].copy()
@@ -194,7 +253,7 @@ def plot_episode(path, grid, trajectory, episode, agent, est_T=None, scale: int 
     if est_T is not None:
         c = tuple(int(v) for v in cells_of(np.asarray(est_T)[:2, 3]))
         cv2.drawMarker(img, c, (200, 0, 200), cv2.MARKER_TILTED_CROSS, 3 * r, max(1, scale // 2))
-    write_png(path, np.ascontiguousarray(img[::-1]))
+    return np.ascontiguousarray(img[::-1])
 
 
 # ---------------------------------------------------------------------------------------------- engines
@@ -312,8 +371,10 @@ def summary_markdown(summary: dict, title: str) -> str:
 def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray_address: Optional[str] = None,
              resume: bool = False, seed: int = 0, success_distance: Optional[float] = None, noise: bool = False,
              limit: Optional[int] = None, agent_options: Optional[dict] = None, plots: bool = True,
-             progress: Optional[Callable] = None, agent_pose: Optional[str] = None) -> dict:
-    """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object."""
+             progress: Optional[Callable] = None, agent_pose: Optional[str] = None,
+             rerun: Optional[str] = None) -> dict:
+    """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object. With
+    ``rerun`` (a ``.rrd`` path), the first episode run is logged for the rerun viewer (see :class:`RerunAgent`)."""
     from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
     from iglnav_geo.navigate.agents import agent_names
     from iglnav_geo.sim.episodes import load_episodes
@@ -371,6 +432,8 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     tasks = [{"episodes": episodes_path, "index": k, "episode_id": i, "agent": agent, "seed": int(seed),
               "protocol": protocol.to_dict(), "noise": bool(noise), "agent_options": agent_options or {},
               "out": str(out), "plots": plots} for k, i in enumerate(ids) if i not in done]
+    if rerun and tasks:
+        tasks[0]["rerun"] = str(Path(rerun).resolve())
     t0 = time.perf_counter()
     stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
     for row in stream:

@@ -215,3 +215,27 @@ def test_eval_localization_takes_a_config_file(shared_data, tmp_path, capsys):
         assert "exclude_windw" in line and "bad.yaml" in line
     finally:
         ev.STAGES.pop("test-oracle")
+
+
+def test_navigate_takes_an_agent_config_and_logs_the_first_episode(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    from iglnav_geo.pipelines.episodes import generate
+    from iglnav_geo.rerun_log import entity_paths
+
+    eps = tmp_path / "e.json.gz"
+    generate("builtin:apartment-3", "freeview-narrow", 2, seed=0, out=str(eps))
+    cfg = _write(tmp_path, "igl.yaml", "give_up_after: 12\nnavigator:\n  frontier_min_cells: 5\n")
+    rrd = tmp_path / "nav.rrd"
+    ok(capsys, "navigate", eps, "--agent", "igl", "--out", tmp_path / "n", "--limit", "1", "--config", cfg,
+       "--rerun", rrd, "--quiet", "--no-plots")
+    res = json.loads((tmp_path / "n" / "results.json").read_text())
+    assert res["config"]["agent_options"]["give_up_after"] == 12
+    assert res["episodes"][0]["error"] is None and res["episodes"][0]["steps"] <= 13
+    paths = entity_paths(rrd)
+    assert {"/world/agent/camera", "/world/trajectory", "/world/goal/camera", "/world/map"} <= paths, paths
+    bad_cfg = _write(tmp_path, "bad.yaml", "stoper_tau: 3\n")
+    line = bad(capsys, tmp_path, "navigate", eps, "--agent", "igl", "--out", tmp_path / "n2", "--config", bad_cfg)
+    assert "stoper_tau" in line and "bad.yaml" in line
+    line = bad(capsys, tmp_path, "navigate", eps, "--agent", "match-only", "--out", tmp_path / "n2", "--config",
+               bad_cfg)
+    assert "stoper_tau" in line and "match-only" in line

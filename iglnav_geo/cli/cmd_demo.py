@@ -11,7 +11,11 @@ from iglnav_geo.cli.app import app
 @app.command()
 def demo(
     out: str = typer.Option("runs/demo", "--out", "-o", help="output folder"),
-    scene: str = typer.Option("builtin:apartment-0", "--scene", help="scene spec (mesh or builtin:apartment-SEED)"),
+    scene: str = typer.Option("builtin:apartment-11", "--scene", help="scene spec (mesh or builtin:apartment-SEED)"),
+    agent: str = typer.Option("igl", "--agent", "-a", help="igl (default) | frontier | match-only | oracle | "
+                              "explore | random"),
+    difficulty: str = typer.Option("easy", "--difficulty", help="which of the three episodes generated (one per "
+                                   "difficulty) to run: easy | medium | hard | longest"),
     protocol: str = typer.Option("freeview-narrow", "--protocol", "-p", help="nrns | freeview-narrow | "
                                  "freeview-wide | habitat"),
     seed: int = typer.Option(0, "--seed", help="episode seed"),
@@ -20,26 +24,34 @@ def demo(
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
-    """Build a procedural apartment, make one free-view image-goal episode, navigate it, write a report.
+    """Build a procedural apartment, make a free-view image-goal episode, let the igl agent navigate it, write a
+    report.
 
-    The agent is the privileged ORACLE (geodesic follower) until the igl agent reaches goals (see the README).
-    It then maps what the agent saw into a Gaussian map and renders the goal camera's view from it.
+    The igl agent gets only the goal photo and its own posed RGB-D frames: it maps, runs the coarse search, the
+    stopper and the fine stage, and drives to the goal it found. The demo then renders the goal camera from the
+    agent's map at the estimated pose, and maps what the agent saw to render the true goal view.
     Writes OUT/report.html (open it in a browser), episodes.json.gz, results.json, goal.png, goal_from_map.png,
-    topdown.png, config.json, map/.
+    goal_at_estimate.png, topdown.png, config.json, map/.
 
-    Example: iglnav demo --out runs/demo
+    Example: iglnav demo --out runs/demo (or: iglnav demo --scene builtin:apartment-3 --seed 2 --agent match-only)
     """
     from iglnav_geo.cli.common import check_out_dir, check_rerun_path, echo, print_json, progress, set_quiet
 
     set_quiet(quiet)
     check_rerun_path(rerun)
-    from iglnav_geo.pipelines.demo import run
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.navigate.agents import agent_names
+    from iglnav_geo.pipelines.demo import DIFFICULTIES, run
 
+    if agent not in agent_names():
+        raise ConfigError(f"unknown agent '{agent}'", "--agent", ", ".join(agent_names()))
+    if difficulty not in DIFFICULTIES:
+        raise ConfigError(f"unknown difficulty '{difficulty}'", "--difficulty", ", ".join(DIFFICULTIES))
     check_out_dir(out, "--out")
     bar = progress(None, total=4, desc="demo")
     try:
         res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1),
-                  rerun=rerun)
+                  rerun=rerun, agent=agent, difficulty=difficulty)
     finally:
         bar.close()
     if json_out:
@@ -48,10 +60,17 @@ def demo(
     s = res["results"]["summary"]
     e = res["results"]["episodes"][0]
     m = res["results"]["mapping"]
-    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']} (the privileged oracle, until the igl "
-         f"agent reaches goals) drove a {e['difficulty']} {e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in "
-         f"{e['steps']} steps over {e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} "
-         f"(SPL {e['spl']:.3f}) and ended {e['distance_to_goal']:.2f} m from the goal.")
+    who = " (privileged: it is given the goal)" if s["agent"] == "oracle" else ""
+    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']}{who} drove a {e['difficulty']} "
+         f"{e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in {e['steps']} steps over "
+         f"{e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} (SPL {e['spl']:.3f}) and ended "
+         f"{e['distance_to_goal']:.2f} m from the goal.")
+    loc = res["results"].get("localization") or {}
+    if loc.get("goal_localized"):
+        echo(f"It localized the goal camera (from {loc.get('goal_source')}) {100 * loc['goal_error_xy_m']:.0f} cm "
+             f"from the truth in the ground plane, {loc['goal_error_rotation_deg']:.1f} deg in rotation.")
+    elif s["agent"] != "oracle":
+        echo("It did not localize the goal camera.")
     psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
     err_m = m["goal_view_median_depth_error_m"]
     derr = "n/a" if err_m is None else f"{100 * err_m:.1f} cm"

@@ -24,6 +24,14 @@ def navigate(
     limit: Optional[int] = typer.Option(None, "--limit", help="run only the first N episodes"),
     no_plots: bool = typer.Option(False, "--no-plots", help="skip the per-episode trajectory PNGs"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
+    agent_pose: Optional[str] = typer.Option(None, "--agent-pose", help="gt | noisy | none: what pose the agent's "
+                                             "frames carry (default: the protocol's, gt)"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="agent config file, YAML or JSON: igl / "
+                                              "frontier / explore take IglConfig fields (navigator: {...}, "
+                                              "stopper_tau, sigma_a, ...), match-only its options"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="also log the first episode (agent frames, the "
+                                        "agent's map, path, goal camera, coarse activation) to FILE.rrd"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics),
     DIR/summary.json and DIR/summary.md (tables by protocol, difficulty, path type, FOV split, scene source) and
@@ -31,11 +39,16 @@ def navigate(
 
     Example: iglnav navigate e.json.gz --agent igl --out runs/igl --workers 2
     """
-    from iglnav_geo.cli.common import check_out_dir, echo, print_json, progress, require_file
+    from iglnav_geo.cli.common import check_out_dir, check_rerun_path, echo, print_json, progress, require_file
+    from iglnav_geo.cli.common import set_quiet
     from iglnav_geo.errors import ConfigError
-    from iglnav_geo.navigate.agents import agent_names
+    from iglnav_geo.navigate.agents import agent_names, check_agent_options
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
+    set_quiet(quiet)
+    check_rerun_path(rerun)
+    if agent_pose is not None and agent_pose not in ("gt", "noisy", "none"):
+        raise ConfigError(f"agent pose '{agent_pose}'", "--agent-pose", "gt, noisy or none")
     if agent not in agent_names():
         raise ConfigError(f"unknown agent '{agent}'", "--agent", f"one of {', '.join(agent_names())}")
     if workers < 1:
@@ -44,6 +57,11 @@ def navigate(
         raise ConfigError(f"--limit is {limit}", "--limit", "a positive number")
     require_file(episodes, "episode file", "a .json or .json.gz episode file")
     check_out_dir(out, "--out")
+    options = None
+    if config_file:
+        from iglnav_geo.config import read_config_mapping
+
+        options = check_agent_options(agent, read_config_mapping(config_file), where=config_file)
     from iglnav_geo.sim.episodes import load_episodes
 
     total = len(load_episodes(episodes).episodes)
@@ -51,7 +69,7 @@ def navigate(
     try:
         res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
                        success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
-                       progress=bar.update)
+                       progress=bar.update, agent_options=options, agent_pose=agent_pose, rerun=rerun)
     finally:
         bar.close()
     s = res["summary"]

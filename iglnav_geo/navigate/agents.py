@@ -190,3 +190,34 @@ def make_agent(name: str, protocol, seed: int = 0, **options):
     if name not in AGENTS:
         raise ConfigError(f"unknown agent '{name}'", "agent", f"one of {', '.join(agent_names())}", hint=Hint("agent"))
     return AGENTS[name](protocol, seed=seed, **options)
+
+
+def check_agent_options(name: str, options: dict, where: str = "agent options") -> dict:
+    """``options`` for :func:`make_agent` checked before any episode runs: for igl / frontier / explore the
+    fields of :class:`~iglnav_geo.navigate.igl.IglConfig` (nested configs as dicts; unknown keys and wrong types
+    refused by name), for the others the keyword arguments of the agent's constructor. Errors name ``where``."""
+    import inspect
+
+    if name in ("igl", "frontier", "explore"):
+        from iglnav_geo.config import config_from_dict
+        from iglnav_geo.navigate.igl import IglConfig
+
+        try:
+            config_from_dict(IglConfig, options, "IglConfig")
+        except ConfigError as e:
+            raise ConfigError(e.what, f"{where}" + (f", key '{e.where}'" if e.where else ""), e.expected) from None
+        return dict(options)
+    factory = {"match-only": "iglnav_geo.navigate.igl:MatchOnlyAgent"}.get(name)
+    if factory is not None:
+        mod, attr = factory.split(":")
+        cls = getattr(importlib.import_module(mod), attr)
+    else:
+        cls = {"oracle": OracleAgent, "random": RandomAgent}.get(name)
+    if cls is None:
+        return dict(options)
+    params = [p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "protocol", "seed")]
+    unknown = sorted(set(options) - set(params))
+    if unknown:
+        raise ConfigError(f"agent '{name}' has no option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}",
+                          where, f"options among {', '.join(params) or '(none)'}")
+    return dict(options)

@@ -94,7 +94,11 @@ class IglAgent:
 
     def __init__(self, protocol, seed: int = 0, config: Optional[IglConfig] = None, **options):
         self.protocol = protocol
-        self.config = config or IglConfig(**options)
+        if config is None:  # options: IglConfig fields, nested configs as dicts (as a --config file gives them)
+            from iglnav_geo.config import config_from_dict
+
+            config = config_from_dict(IglConfig, options, "agent options")
+        self.config = config
         self.seed = seed
         self._coarse = None
 
