@@ -26,8 +26,11 @@ DEMO_SCENE = "builtin:apartment-11"
 DIFFICULTIES = ("easy", "medium", "hard", "longest")
 
 
+DEMO_SEED = 1000  # the first free-view file of `iglnav benchmark` (apartment 11, narrow FOV) uses this seed
+
+
 def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freeview-narrow",
-        seed: int = 0, agent: str = DEMO_AGENT, progress: Optional[Callable] = None,
+        seed: int = DEMO_SEED, agent: str = DEMO_AGENT, progress: Optional[Callable] = None,
         rerun: Optional[str] = None, difficulty: str = "easy") -> dict:
     import shutil
 
@@ -69,7 +72,9 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     sc = load_scene(scene)
     timings["scene_s"] = time.perf_counter() - t0
     step("scene")
-    eps = generate_episodes(sc, pr, 3, seed, scene_id=scene)  # one per difficulty
+    # as `iglnav episodes SCENE --n 12 --seed SEED` makes them (spread over the difficulties): the first of the
+    # difficulty asked for, or the longest
+    eps = generate_episodes(sc, pr, 12, seed, scene_id=scene)
     same = [e for e in eps.episodes if e.difficulty == difficulty]
     best = same[0] if same else max(eps.episodes, key=lambda e: e.geodesic_distance)
     best.episode_id = "0"
@@ -139,7 +144,7 @@ class Snapshots:
     view of that moment (:func:`~iglnav_geo.pipelines.navigate_eval.episode_bev`: the agent's BEV map, frontiers,
     the coarse activation, the path so far). Everything else is the agent's own."""
 
-    def __init__(self, agent, sim, episode, every: int = 25, keep: int = 4):
+    def __init__(self, agent, sim, episode, every: int = 15, keep: int = 4):
         self.agent, self.sim, self.episode = agent, sim, episode
         self.every, self.keep = int(every), int(keep)
         self.snapshots: list = []
@@ -192,7 +197,8 @@ def _estimated_goal(agent, episode, est_T, report: dict, outp: Path):
     return loc, img
 
 
-def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg: float = 30.0, log=None):
+def map_and_render_goal(sim, run_, episode, outp: Path, every: Optional[int] = None, spin_deg: float = 30.0,
+                        log=None, max_views: int = 120):
     """Integrate the agent's views (every ``every``-th step, plus a 360 deg look-around at the start and the end)
     into a :class:`GaussianMap`, save it to ``outp/map``, render the goal camera from it and compare with the goal
     photo: PSNR over covered pixels, median depth error, coverage. Returns (metrics, the map's Gaussians, the
@@ -206,6 +212,7 @@ def map_and_render_goal(sim, run_, episode, outp: Path, every: int = 2, spin_deg
     from iglnav_geo.sim.motion import AgentState
     from iglnav_geo.sim.sensor import render_rgbd
 
+    every = every or max(2, -(-len(run_.trajectory) // max_views))  # every 2nd step, at most ~max_views views
     states = run_.trajectory[::every]
     for end in (run_.trajectory[0], run_.trajectory[-1]):
         states += [AgentState(end.position.copy(), end.yaw + np.radians(a)) for a in np.arange(0, 360, spin_deg)]

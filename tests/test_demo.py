@@ -17,12 +17,16 @@ def test_demo_writes_the_report(tmp_path, capsys):
     assert main(["demo", "--out", str(out)] + (["--rerun", str(rrd)] if rrd else [])) == 0
     text = capsys.readouterr().out
     assert "report.html" in text
-    assert "oracle" in text
-    for name in ("episodes.json.gz", "results.json", "goal.png", "topdown.png", "config.json"):
+    assert "agent igl" in text and "localized the goal camera" in text
+    for name in ("episodes.json.gz", "results.json", "goal.png", "topdown.png", "config.json", "goal_at_estimate.png"):
         assert (out / name).is_file(), name
     res = json.loads((out / "results.json").read_text())
+    # the igl agent, no privileged input, on the benchmark's first easy episode (builtin:apartment-11, seed 1000):
+    # measured 44 steps, SPL 1.0, final distance 0.11 m, goal camera found 1 cm / 0.3 deg from the truth
     assert res["summary"]["episodes"] == 1 and res["summary"]["success_rate"] == 1.0
-    assert res["summary"]["agent"] == "oracle" and res["summary"]["protocol"] == "freeview-narrow"
+    assert res["summary"]["agent"] == "igl" and res["summary"]["protocol"] == "freeview-narrow"
+    loc = res["localization"]
+    assert loc["goal_localized"] and loc["goal_error_xy_m"] < 0.3, loc
     import cv2
 
     goal = cv2.imread(str(out / "goal.png"))
@@ -40,7 +44,8 @@ def test_demo_writes_the_report(tmp_path, capsys):
 
     # the self-contained page: every image embedded, the metrics in it; in a real browser where one is installed
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 4 and "spl" in html and "Timings per stage" in html
+    assert html.count("data:image/png;base64,") >= 5 and "spl" in html and "Timings per stage" in html
+    assert "step 15" in html and "Goal localization" in html  # a bird's-eye snapshot during the run
     from tests._browser import chromium, open_in_browser
 
     if chromium() is not None:
@@ -53,6 +58,15 @@ def test_demo_writes_the_report(tmp_path, capsys):
 
         paths = entity_paths(rrd)
         assert {"/world/agent/camera", "/world/map", "/world/trajectory", "/world/goal/camera"} <= paths, paths
+
+
+def test_demo_refuses_an_unknown_agent_or_difficulty(tmp_path, capsys):
+    out = tmp_path / "demo"
+    for args in (["--agent", "nobody"], ["--difficulty", "extreme"]):
+        assert main(["demo", "--out", str(out)] + args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:") and args[1] in err[0]
+    assert not out.exists()
 
 
 def test_demo_refuses_a_rerun_path_in_a_missing_folder(tmp_path, capsys):

@@ -18,7 +18,7 @@ def demo(
                                    "difficulty) to run: easy | medium | hard | longest"),
     protocol: str = typer.Option("freeview-narrow", "--protocol", "-p", help="nrns | freeview-narrow | "
                                  "freeview-wide | habitat"),
-    seed: int = typer.Option(0, "--seed", help="episode seed"),
+    seed: int = typer.Option(1000, "--seed", help="episode seed (the demo runs the first episode of --difficulty among 12 made with it; 1000 is the benchmark's first file)"),
     rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, map, path and goal camera to "
                                         "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
