@@ -239,3 +239,27 @@ def test_navigate_takes_an_agent_config_and_logs_the_first_episode(tmp_path, cap
     line = bad(capsys, tmp_path, "navigate", eps, "--agent", "match-only", "--out", tmp_path / "n2", "--config",
                bad_cfg)
     assert "stoper_tau" in line and "match-only" in line
+
+
+def test_every_command_with_a_progress_bar_has_quiet():
+    import inspect
+
+    import typer.main
+
+    from iglnav_geo.cli import _load_commands
+    from iglnav_geo.cli.app import app
+
+    _load_commands()
+    missing = []
+
+    def walk(cmd, path):
+        for name, sub in (getattr(cmd, "commands", None) or {}).items():
+            walk(sub, path + [name])
+        cb = getattr(cmd, "callback", None)
+        if cb is not None and not getattr(cmd, "commands", None):
+            src = inspect.getsource(cb)
+            if "progress(" in src and "quiet" not in {p.name for p in cmd.params}:
+                missing.append(" ".join(path))
+
+    walk(typer.main.get_command(app), [])
+    assert not missing, f"progress bar without --quiet: {missing}"

@@ -37,6 +37,7 @@ def run_robot_cmd(
     goal_depth: Optional[str] = typer.Option(None, "--goal-depth", help="goal depth: 16-bit PNG in mm or float32 "
                                                                         ".npy in metres"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Run an agent on a robot; odometry estimates the poses the robot does not have.
 
@@ -52,7 +53,9 @@ def run_robot_cmd(
 
     import numpy as np
 
-    from iglnav_geo.cli.common import check_out_dir, echo, parse_slice, print_json, progress
+    from iglnav_geo.cli.common import check_out_dir, echo, parse_slice, print_json, progress, set_quiet
+
+    set_quiet(quiet)
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
@@ -177,16 +180,19 @@ def odometry_drift(
     min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
     out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Drift per metre travelled in the simulator under actuation noise: dead reckoning vs odometry correction.
 
     Example: iglnav odometry-drift builtin:apartment-0 --episodes 3 --steps 60 --methods kiss-icp,combined
     """
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress
+    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS
     from iglnav_geo.pipelines.drift import drift_report
+
+    set_quiet(quiet)
 
     ms = tuple(m.strip() for m in methods.split(",") if m.strip())
     bad = [m for m in ms if m not in METHODS]
