@@ -155,17 +155,7 @@ def icp(P: np.ndarray, surf: Surface, T_init: np.ndarray, *, iterations: int = 1
         g = (J * wgt[:, None]).T @ r
         Hg = H.copy()
         if use_pairs:
-            pp = pair_P @ R.T + t
-            e = pp - pair_Q
-            en = np.linalg.norm(e, axis=1)
-            wp = pair_weight * (sigma_m / pair_sigma_m) ** 2 * np.minimum(1.0, pair_sigma_m / np.maximum(en, 1e-12))
-            # e(rho, phi) = e + rho + phi x pp = e + rho - hat(pp) phi
-            for k in range(3):
-                Jk = np.zeros((len(pp), 6))
-                Jk[:, k] = 1.0
-                Jk[:, 3:] = _hat_row(pp, k)
-                H += (Jk * wp[:, None]).T @ Jk
-                g += (Jk * wp[:, None]).T @ e[:, k]
+            _add_pair_terms(H, g, pair_P, pair_Q, R, t, pair_weight * (sigma_m / pair_sigma_m) ** 2, pair_sigma_m)
         if use_col:
             cc = c[idx]
             uu, vv = uv[idx, 0], uv[idx, 1]
@@ -199,6 +189,22 @@ def icp(P: np.ndarray, surf: Surface, T_init: np.ndarray, *, iterations: int = 1
         if last[0] < converge_m and last[1] < converge_rad and it >= 2:
             break
     return T, info
+
+
+def _add_pair_terms(H: np.ndarray, g: np.ndarray, pair_P: np.ndarray, pair_Q: np.ndarray, R: np.ndarray,
+                    t: np.ndarray, weight: float, sigma_m: float) -> None:
+    """Add the matched 3D pairs' point-to-point terms (Huber at ``sigma_m``, each as heavy as ``weight`` plane
+    residuals: the pairs hold the directions the planes leave free) to the normal equations ``H``, ``g`` in
+    place. Residual ``e(rho, phi) = e + rho + phi x p = e + rho - hat(p) phi`` for ``p = R P + t``."""
+    pp = pair_P @ R.T + t
+    e = pp - pair_Q
+    wp = weight * np.minimum(1.0, sigma_m / np.maximum(np.linalg.norm(e, axis=1), 1e-12))
+    for k in range(3):
+        Jk = np.zeros((len(pp), 6))
+        Jk[:, k] = 1.0
+        Jk[:, 3:] = _hat_row(pp, k)
+        H += (Jk * wp[:, None]).T @ Jk
+        g += (Jk * wp[:, None]).T @ e[:, k]
 
 
 def _hat_row(p: np.ndarray, k: int) -> np.ndarray:
@@ -292,17 +298,7 @@ def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, 
         H = Hg.copy()
         g = (J * wgt[:, None]).T @ r
         if use_pairs:
-            pp = pair_P @ R.T + t
-            e = pp - pair_Q
-            en = np.linalg.norm(e, axis=1)
-            # per pair as heavy as this many plane residuals: the pairs hold the directions the planes leave free
-            wp = pair_weight * (sigma_m / pair_sigma_m) ** 2 * np.minimum(1.0, pair_sigma_m / np.maximum(en, 1e-12))
-            for k in range(3):
-                Jk = np.zeros((len(pp), 6))
-                Jk[:, k] = 1.0
-                Jk[:, 3:] = _hat_row(pp, k)
-                H += (Jk * wp[:, None]).T @ Jk
-                g += (Jk * wp[:, None]).T @ e[:, k]
+            _add_pair_terms(H, g, pair_P, pair_Q, R, t, pair_weight * (sigma_m / pair_sigma_m) ** 2, pair_sigma_m)
         try:
             delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
         except np.linalg.LinAlgError:
