@@ -31,7 +31,7 @@ DEMO_SEED = 1000  # the first free-view file of `iglnav benchmark` (apartment 11
 
 def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freeview-narrow",
         seed: int = DEMO_SEED, agent: str = DEMO_AGENT, progress: Optional[Callable] = None,
-        rerun: Optional[str] = None, difficulty: str = "easy") -> dict:
+        rerun: Optional[str] = None, difficulty: str = "easy", agent_options: Optional[dict] = None) -> dict:
     import shutil
 
     outp = Path(out)
@@ -42,7 +42,7 @@ def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freevi
 
         log = RerunLog(rerun)  # checks the path (and that the SDK is installed) before any work
     try:
-        return _run(outp, scene, protocol, seed, agent, progress, log, difficulty)
+        return _run(outp, scene, protocol, seed, agent, progress, log, difficulty, agent_options or {})
     except BaseException:
         if created:  # leave no half-made report (nor an empty folder) behind
             shutil.rmtree(outp, ignore_errors=True)
@@ -53,7 +53,7 @@ def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freevi
 
 
 def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable],
-         log=None, difficulty: str = "easy") -> dict:
+         log=None, difficulty: str = "easy", agent_options: Optional[dict] = None) -> dict:
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
@@ -86,7 +86,7 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     step("episode")
     sim = Simulator(sc, pr, seed=seed)
     ep = eps.episodes[0]
-    ag = Snapshots(make_agent(agent, pr, seed=seed), sim, ep)
+    ag = Snapshots(make_agent(agent, pr, seed=seed, **(agent_options or {})), sim, ep)
     t1 = time.perf_counter()
     run_ = run_episode(sim, ag, ep, where=str(outp / "episodes.json.gz") + ": episodes[0]")
     timings["navigate_s"] = time.perf_counter() - t1
@@ -114,6 +114,7 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
                "stop_required": pr.stop_required,
                "note": "the oracle is privileged: it is given the goal position" if agent == "oracle" else ""}
     config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent, "difficulty": difficulty,
+              "agent_options": agent_options or {},
               "agent_config": getattr(getattr(ag.agent, "config", None), "to_dict", dict)(),
               "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
     results = {"summary": summary, "episodes": [{**run_.row, "agent": report}], "mapping": mapping,

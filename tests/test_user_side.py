@@ -263,3 +263,23 @@ def test_every_command_with_a_progress_bar_has_quiet():
 
     walk(typer.main.get_command(app), [])
     assert not missing, f"progress bar without --quiet: {missing}"
+
+
+def test_map_logs_frames_the_growing_map_and_the_path_to_rerun(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    from iglnav_geo.rerun_log import entity_paths
+
+    seven = _seven(tmp_path / "ds", n=3)
+    rrd = tmp_path / "map.rrd"
+    ok(capsys, "map", seven, "--out", tmp_path / "m", "--stride", "8", "--rerun", rrd)
+    paths = entity_paths(rrd)
+    assert {"/world/agent/camera", "/world/map", "/world/trajectory", "/metrics/gaussians"} <= paths, paths
+
+
+def test_demo_and_robot_refuse_a_bad_agent_config(tmp_path, capsys):
+    cfg = _write(tmp_path, "a.yaml", "stoper_tau: 3\n")
+    line = bad(capsys, tmp_path, "demo", "--out", tmp_path / "d", "--config", cfg)
+    assert "stoper_tau" in line and "a.yaml" in line
+    seven = _seven(tmp_path / "ds", n=3)
+    line = bad(capsys, tmp_path, "run-robot", seven, "--agent", "igl", "--out", tmp_path / "r", "--config", cfg)
+    assert "stoper_tau" in line and "a.yaml" in line

@@ -22,6 +22,9 @@ def demo(
     rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, map, path and goal camera to "
                                         "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="agent config file, YAML or JSON (igl: "
+                                              "IglConfig fields such as stopper_tau, sigma_a, navigator: {...}; "
+                                              "others: their options); saved in config.json"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Build a procedural apartment, make a free-view image-goal episode, let the igl agent navigate it, write a
@@ -47,11 +50,17 @@ def demo(
         raise ConfigError(f"unknown agent '{agent}'", "--agent", ", ".join(agent_names()))
     if difficulty not in DIFFICULTIES:
         raise ConfigError(f"unknown difficulty '{difficulty}'", "--difficulty", ", ".join(DIFFICULTIES))
+    options = None
+    if config_file:
+        from iglnav_geo.config import read_config_mapping
+        from iglnav_geo.navigate.agents import check_agent_options
+
+        options = check_agent_options(agent, read_config_mapping(config_file), where=config_file)
     check_out_dir(out, "--out")
     bar = progress(None, total=4, desc="demo")
     try:
         res = run(out=out, scene=scene, protocol=protocol, seed=seed, progress=lambda *_: bar.update(1),
-                  rerun=rerun, agent=agent, difficulty=difficulty)
+                  rerun=rerun, agent=agent, difficulty=difficulty, agent_options=options)
     finally:
         bar.close()
     if json_out:

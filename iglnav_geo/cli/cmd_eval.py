@@ -216,6 +216,7 @@ def eval_localization_cmd(
 
 @app.command("localize-coarse")
 def localize_coarse_cmd(
+    ctx: typer.Context,
     map_dir: str = typer.Argument(..., help="a map folder written by `iglnav map` (needs embedding.npz)"),
     goal_rgb: str = typer.Option(..., "--goal-rgb", help="goal photo (PNG/JPEG)"),
     out: str = typer.Option(..., "--out", help="candidates JSON"),
@@ -230,6 +231,9 @@ def localize_coarse_cmd(
     variant: str = typer.Option("voxel", "--variant", help="voxel or pillar"),
     weights: str = typer.Option("default", "--weights", help="coarse heads: default, none or a .pt file"),
     json_out: bool = typer.Option(False, "--json", help="print the result as JSON"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="coarse config file, YAML or JSON "
+                                              "(CoarseConfig fields: level, voxel, free_margin, top_k, ...); "
+                                              "options given here win"),
 ) -> None:
     """Coarse 5-DoF search of one goal photo in a saved map: top-k candidates and the BEV score map.
 
@@ -245,7 +249,15 @@ def localize_coarse_cmd(
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
 
+    from iglnav_geo.cli.common import given, load_config
+
     opts = _coarse_options(level, pitch_band, voxel, kernel_size, variant)
+    file_cfg = load_config(config_file, CoarseConfig)
+    if file_cfg is not None:
+        names = {"level": "level", "pitch_band": "pitch_band_deg", "voxel": "voxel", "kernel_size": "kernel_size",
+                 "variant": "variant"}
+        opts = {**file_cfg.to_dict(), **{f: opts[f] for o, f in names.items() if given(ctx, o)}}
+        opts.pop("predictor_weights", None)
     mdir = Path(map_dir)
     if not (mdir / "embedding.npz").is_file():
         raise DataError("map folder has no embedding.npz", str(mdir), "a folder written by iglnav map")

@@ -38,6 +38,8 @@ def run_robot_cmd(
                                                                         ".npy in metres"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="agent config file, YAML or JSON (igl: "
+                                              "IglConfig fields; others: their options)"),
 ) -> None:
     """Run an agent on a robot; odometry estimates the poses the robot does not have.
 
@@ -82,6 +84,11 @@ def run_robot_cmd(
     replay = not source.startswith("sim:")
     # a hand-held replay has no floor height and may roll
     options = {"goal_height_range_m": None, "max_roll_deg": None} if agent == "igl" and replay else {}
+    if config_file:
+        from iglnav_geo.config import read_config_mapping
+        from iglnav_geo.navigate.agents import check_agent_options
+
+        options.update(check_agent_options(agent, read_config_mapping(config_file), where=config_file))
     ag = make_agent(agent, pr, seed=seed, **options)
     if getattr(ag, "privileged", False):
         raise ConfigError(f"agent '{agent}' is privileged (it needs an episode's goal from the simulator)", "--agent",

@@ -205,7 +205,8 @@ def check_agent_options(name: str, options: dict, where: str = "agent options") 
         try:
             config_from_dict(IglConfig, options, "IglConfig")
         except ConfigError as e:
-            raise ConfigError(e.what, f"{where}" + (f", key '{e.where}'" if e.where else ""), e.expected) from None
+            key = (e.where or "").removeprefix("IglConfig").lstrip(".")
+            raise ConfigError(e.what, f"{where}" + (f", key '{key}'" if key else ""), e.expected) from None
         return dict(options)
     factory = {"match-only": "iglnav_geo.navigate.igl:MatchOnlyAgent"}.get(name)
     if factory is not None:
