@@ -70,7 +70,7 @@ def demo(
     e = res["results"]["episodes"][0]
     m = res["results"]["mapping"]
     who = " (privileged: it is given the goal)" if s["agent"] == "oracle" else ""
-    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']}{who} drove a {e['difficulty']} "
+    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']}{who} drove {'an' if e['difficulty'][:1] in 'aeiou' else 'a'} {e['difficulty']} "
          f"{e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in {e['steps']} steps over "
          f"{e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} (SPL {e['spl']:.3f}) and ended "
          f"{e['distance_to_goal']:.2f} m from the goal.")
