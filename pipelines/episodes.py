@@ -11,14 +11,18 @@ from typing import Callable, Optional
 import numpy as np
 
 
-def generate(scene_spec: str, protocol_name: str, n: int, seed: int, out: str, up_axis: Optional[str] = None,
+def generate(scene_spec: str, protocol_name, n: int, seed: int, out: str, up_axis: Optional[str] = None,
              success_distance: Optional[float] = None, progress: Optional[Callable] = None) -> dict:
-    """Load the scene, generate ``n`` episodes, save them. Returns a JSON-able summary."""
+    """Load the scene, generate ``n`` episodes, save them. Returns a JSON-able summary. ``protocol_name``: a
+    protocol's name or a :class:`~iglnav_geo.sim.protocols.Protocol` (e.g. one read from a config file)."""
     from iglnav_geo.sim.episodes import generate_episodes, save_episodes
     from iglnav_geo.sim.protocols import get_protocol
     from iglnav_geo.sim.scenes import load_scene
 
-    protocol = get_protocol(protocol_name, success_distance)
+    if isinstance(protocol_name, str):
+        protocol = get_protocol(protocol_name, success_distance)
+    else:
+        protocol = protocol_name.with_success_distance(success_distance)
     scene = load_scene(scene_spec, up_axis=up_axis)
     scene_id = scene_spec if scene_spec.startswith("builtin:") else str(Path(scene_spec).resolve())
     eps = generate_episodes(scene, protocol, n, seed, scene_id=scene_id, progress=progress)

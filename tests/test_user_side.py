@@ -283,3 +283,17 @@ def test_demo_and_robot_refuse_a_bad_agent_config(tmp_path, capsys):
     seven = _seven(tmp_path / "ds", n=3)
     line = bad(capsys, tmp_path, "run-robot", seven, "--agent", "igl", "--out", tmp_path / "r", "--config", cfg)
     assert "stoper_tau" in line and "a.yaml" in line
+
+
+def test_episodes_take_a_protocol_config_file(tmp_path, capsys):
+    from iglnav_geo.sim.episodes import load_episodes
+
+    cfg = _write(tmp_path, "p.yaml", "max_steps: 300\ngoal_hfov_range_deg: [60, 70]\n")
+    ok(capsys, "episodes", "builtin:apartment-3", "--protocol", "freeview-narrow", "--n", "3", "--config", cfg,
+       "--out", tmp_path / "e.json.gz")
+    es = load_episodes(tmp_path / "e.json.gz")
+    assert es.protocol.max_steps == 300 and es.protocol.name == "freeview-narrow"
+    assert all(59.5 <= np.degrees(e.goal_camera.camera.hfov) <= 70.5 for e in es.episodes)
+    cfg = _write(tmp_path, "bad.yaml", "max_steps: -1\n")
+    line = bad(capsys, tmp_path, "episodes", "builtin:apartment-3", "--config", cfg, "--out", tmp_path / "e2.json")
+    assert "max_steps" in line and "bad.yaml" in line

@@ -24,6 +24,9 @@ def episodes(
                                                      help="success radius in metres stored with the protocol"),
     json_out: bool = typer.Option(False, "--json", help="print the summary as one JSON object"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    config_file: Optional[str] = typer.Option(None, "--config", help="protocol config file, YAML or JSON: fields "
+                                              "of the --protocol to change (goal_hfov_deg, max_steps, ...; see "
+                                              "iglnav_geo/sim/protocols.py), saved with the episodes"),
 ) -> None:
     """Generate image-goal episodes (start, goal photo camera, difficulty, path type) in SCENE.
 
@@ -44,9 +47,15 @@ def episodes(
         if scene.startswith("builtin:") and up_axis not in ("auto", "z"):
             raise ConfigError(f"--up-axis {up_axis} does nothing for a builtin scene (they are z-up)", "--up-axis",
                               "a mesh file SCENE (.ply/.obj/.glb), or no --up-axis")
+    from iglnav_geo.cli.common import load_config
+    from iglnav_geo.sim.protocols import Protocol, get_protocol
+
+    proto = protocol
+    if config_file:
+        proto = load_config(config_file, Protocol, base=get_protocol(protocol))
     bar = progress(None, total=n, desc="episodes")
     try:
-        res = generate(scene, protocol, n, seed, out, up_axis=up_axis, success_distance=success_distance,
+        res = generate(scene, proto, n, seed, out, up_axis=up_axis, success_distance=success_distance,
                        progress=bar.update)
     finally:
         bar.close()

@@ -82,6 +82,19 @@ class Protocol:
         if self.agent_pose not in AGENT_POSES:
             raise ConfigError(f"agent pose '{self.agent_pose}'", "Protocol.agent_pose", " | ".join(AGENT_POSES),
                               hint=Hint("agent_pose"))
+        checks = (("forward_step_m", self.forward_step_m > 0, "> 0 metres"),
+                  ("turn_angle_deg", 0 < self.turn_angle_deg < 180, "in (0, 180) degrees"),
+                  ("max_steps", self.max_steps >= 1, ">= 1"),
+                  ("success_distance_m", self.success_distance_m > 0, "> 0 metres"),
+                  ("agent_width", self.agent_width >= 8, ">= 8 pixels"),
+                  ("agent_height_px", self.agent_height_px >= 8, ">= 8 pixels"),
+                  ("agent_hfov_deg", 0 < self.agent_hfov_deg < 180, "in (0, 180) degrees"),
+                  ("max_depth_m", self.max_depth_m > 0, "> 0 metres"),
+                  ("goal_hfov_range_deg", len(self.goal_hfov_range_deg) == 2
+                   and 0 < self.goal_hfov_range_deg[0] <= self.goal_hfov_range_deg[1] < 180, "LO <= HI in (0, 180)"))
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"protocol field {name} is {getattr(self, name)!r}", name, expected)
         return self
 
     @property
