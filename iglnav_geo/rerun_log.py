@@ -31,16 +31,24 @@ def _rerun():
     return rr
 
 
+def check_rrd_path(path: Union[str, Path], option: str = "rerun") -> Path:
+    """A ``.rrd`` output path whose folder exists (checked before any work; no file is created here)."""
+    p = Path(path)
+    if p.suffix.lower() != ".rrd":
+        raise ConfigError(f"rerun log '{p}' is not an .rrd file name", option, "a FILE.rrd path")
+    if p.is_dir():
+        raise ConfigError("rerun log is an existing folder", f"{option} {p}", "a FILE.rrd path")
+    if not p.parent.is_dir():
+        raise ConfigError(f"folder of the rerun log does not exist: {p.parent}", f"{option} {p}",
+                          "a FILE.rrd in an existing folder")
+    return p
+
+
 class RerunLog:
     """A rerun recording saved to ``path`` as it is logged (nothing kept in memory)."""
 
     def __init__(self, path: Union[str, Path], application_id: str = "iglnav", max_points: int = 200_000):
-        path = Path(path)
-        if path.suffix != ".rrd":
-            raise ConfigError(f"rerun output {path.name!r} is not an .rrd file", str(path), "a FILE.rrd path")
-        if not path.parent.is_dir():
-            raise ConfigError("the folder of the rerun output does not exist", str(path.parent),
-                              "an existing folder")
+        path = check_rrd_path(path)
         self._rr = _rerun()
         self.path = path
         self.max_points = int(max_points)

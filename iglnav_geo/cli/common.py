@@ -74,15 +74,9 @@ def check_rerun_path(path: Optional[str], option: str = "--rerun") -> Optional[s
     """``--rerun FILE.rrd``: refused before any work when its folder does not exist or it is not an ``.rrd``."""
     if path is None:
         return None
-    p = Path(path)
-    if p.suffix.lower() != ".rrd":
-        raise ConfigError(f"rerun log '{p}' is not an .rrd file name", option, "a FILE.rrd path")
-    if p.is_dir():
-        raise ConfigError("rerun log is an existing folder", f"{option} {p}", "a FILE.rrd path")
-    if not p.parent.is_dir() and str(p.parent) not in ("", "."):
-        raise ConfigError(f"folder of the rerun log does not exist: {p.parent}", f"{option} {p}",
-                          "a FILE.rrd in an existing folder")
-    return str(p)
+    from iglnav_geo.rerun_log import check_rrd_path
+
+    return str(check_rrd_path(path, option))
 
 
 def require_file(path: Path, what: str, expected: str) -> Path:
