@@ -174,13 +174,11 @@ def icp(P: np.ndarray, surf: Surface, T_init: np.ndarray, *, iterations: int = 1
                 1.0, colour_sigma / np.maximum(np.abs(rc), 1e-12))
             H += (Jc * wc[:, None]).T @ Jc
             g += (Jc * wc[:, None]).T @ rc
-        try:
-            delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
-        except np.linalg.LinAlgError:
+        step = _gauss_newton_step(H, g, T)
+        if step is None:
             info.update({"iterations": it, "failed": "singular normal equations"})
             return T, info
-        T = se3.se3_exp(delta) @ T
-        last = (float(np.linalg.norm(delta[:3])), float(np.linalg.norm(delta[3:])))
+        T, last = step
         info.update({"iterations": it + 1, "correspondences": int(len(idx)), "gate_m": gate,
                      "inlier_fraction": float(len(idx) / max(1, len(P))),
                      "median_residual_m": float(np.median(np.abs(r))),
@@ -189,6 +187,16 @@ def icp(P: np.ndarray, surf: Surface, T_init: np.ndarray, *, iterations: int = 1
         if last[0] < converge_m and last[1] < converge_rad and it >= 2:
             break
     return T, info
+
+
+def _gauss_newton_step(H: np.ndarray, g: np.ndarray, T: np.ndarray):
+    """Solve the 6x6 normal equations and apply the step on the left: ``(T_new, (|rho| m, |phi| rad))``, or None
+    when they are singular."""
+    try:
+        delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+    except np.linalg.LinAlgError:
+        return None
+    return se3.se3_exp(delta) @ T, (float(np.linalg.norm(delta[:3])), float(np.linalg.norm(delta[3:])))
 
 
 def _add_pair_terms(H: np.ndarray, g: np.ndarray, pair_P: np.ndarray, pair_Q: np.ndarray, R: np.ndarray,
@@ -299,13 +307,11 @@ def icp_to_map(depth: np.ndarray, camera: Camera, M: np.ndarray, N: np.ndarray, 
         g = (J * wgt[:, None]).T @ r
         if use_pairs:
             _add_pair_terms(H, g, pair_P, pair_Q, R, t, pair_weight * (sigma_m / pair_sigma_m) ** 2, pair_sigma_m)
-        try:
-            delta = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
-        except np.linalg.LinAlgError:
+        step = _gauss_newton_step(H, g, T)
+        if step is None:
             info.update({"iterations": it, "failed": "singular normal equations"})
             return T, info
-        T = se3.se3_exp(delta) @ T
-        last = (float(np.linalg.norm(delta[:3])), float(np.linalg.norm(delta[3:])))
+        T, last = step
         info.update({"iterations": it + 1, "correspondences": int(len(p)), "gate_m": gate,
                      "inlier_fraction": float(len(p) / max(1, n_seen)),
                      "median_residual_m": float(np.median(np.abs(r))),
