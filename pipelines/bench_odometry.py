@@ -208,9 +208,12 @@ def replica_frames(n: int, scale: float = 0.5, seed: int = 0, step: int = 1) -> 
 
 
 def bench_segment(frames: list, gt: np.ndarray, methods=OURS, references: bool = True,
-                  progress=None, map_eval: bool = False) -> dict:
+                  progress=None, map_eval: bool = False, other_gt: Optional[dict] = None) -> dict:
     """Every method on ``frames``; with ``map_eval``, ``out["map_depth"]``: the held-out depth error of the map
-    made from this run's slam poses against the map made from ``gt`` (:mod:`iglnav_geo.pipelines.slam_map_eval`)."""
+    made from this run's slam poses against the map made from ``gt`` (:mod:`iglnav_geo.pipelines.slam_map_eval`).
+    ``other_gt``: ``{name: poses}`` more ground truths (7-Scenes' SfM pseudo GT), each row's ``ate_rmse_m_NAME``."""
+    from iglnav_geo.odometry import ate_rmse
+
     out: dict = {}
     slam_poses = None
     runs = [(m, (lambda fr, m=m: _ours(fr, m))) for m in methods]
@@ -226,6 +229,7 @@ def bench_segment(frames: list, gt: np.ndarray, methods=OURS, references: bool =
         if name == "slam":
             slam_poses = P
         row = _stats(P, gt, res.pop("times"))
+        row.update({f"ate_rmse_m_{k}": ate_rmse(P, G) for k, G in (other_gt or {}).items()})
         row.update(res)
         row["wall_seconds"] = time.perf_counter() - t0
         out[name] = row
@@ -248,6 +252,17 @@ def bench_segment(frames: list, gt: np.ndarray, methods=OURS, references: bool =
     return out
 
 
+def _sfm_poses(root: Path, n: int) -> Optional[np.ndarray]:
+    """The 7-Scenes SfM pseudo ground truth of the first ``n`` frames at ``root`` (None where it has none)."""
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.data.sevenscenes import reader_options
+
+    try:
+        return open_dataset(root, **reader_options(root, None, ground_truth="sfm")).poses()[:n]
+    except DataError:
+        return None
+
+
 def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1000, progress=None) -> dict:
     from iglnav_geo.data import open_dataset
 
@@ -261,7 +276,9 @@ def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1
         ds = ds[:60]
     out: dict = {"cpu_count": os.cpu_count(), "quick": quick, "segments": {}}
     frames = list(ds)
-    seg = bench_segment(frames, ds.poses(), progress=progress, map_eval=not quick)
+    sfm = _sfm_poses(val, len(ds))
+    seg = bench_segment(frames, ds.poses(), progress=progress, map_eval=not quick,
+                        other_gt=None if sfm is None else {"sfm": sfm})
     out["segments"]["7scenes-300-499"] = {"data": f"7scenes-redkitchen frames 300..{300 + len(ds) - 1} "
                                                   "(validation: not tuned on)", "frames": len(ds), **seg}
     if not quick:

@@ -11,8 +11,8 @@ One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per fr
      keyframe by the tracked motion and, when the source gives (noisy) poses, by their motion with their noise;
   4. loop closure at each keyframe: candidates by distance and by pooled ORB appearance, verified by PnP RANSAC and
      ICP, added as Huber-robust ``BetweenFactorPose3``; and dense keyframe edges: point-to-plane ICP of the new
-     keyframe's cloud onto each older keyframe its estimate places near (``SlamConfig.dense_*``; no features, so
-     it holds where ORB finds too little); batch Levenberg-Marquardt when either added an edge, then the Gaussians
+     keyframe's cloud onto each older keyframe its estimate places near (``SlamConfig.dense_*``, on by default; no
+     features, so it holds where ORB finds too little); batch Levenberg-Marquardt when either added an edge, then the Gaussians
      re-anchor to their corrected keyframes and KISS-ICP's local map moves with the current keyframe. The dense
      edges undo the drift of frame-to-model tracking against a young map (the early frames disagree with the map
      later frames build): tuned on 7-Scenes 0..299, the map from slam poses went from 1.42x to 1.02x the
@@ -68,10 +68,9 @@ class SlamConfig:
     # data) that its current estimate places within dense_radius_m / dense_max_angle_rad, started from the graph's
     # relative pose (no features needed, so it holds on weak texture); a fit (fitness, RMSE, a shift from the
     # estimate under the caps) becomes a robust "dense" edge, checked like a loop after optimising
-    # opt-in: on 7-Scenes 300..499 they bring the slam-pose map to 1.23-1.47x the ground-truth map's depth error
-    # (1.85x without), but over 5,000 simulated frames memory grew 58.7 MB per 1,000 frames with them (7.4 without:
-    # the graph gains up to dense_max_pairs edges and an optimisation per keyframe), so a long run is not bounded
-    dense_edges: bool = False
+    # on 7-Scenes 300..499 they bring the slam-pose map to 1.23-1.47x the ground-truth map's depth error (1.85x
+    # without: session 5); each optimisation keeps a summary only (see Slam._optimise), so memory stays bounded
+    dense_edges: bool = True
     dense_min_gap: int = 2                # keyframes apart (1: the previous keyframe, joined by the tracked motion)
     dense_radius_m: float = 1.0
     dense_max_angle_rad: float = 0.7
@@ -142,9 +141,10 @@ class Slam:
         self.dense_log = deque(maxlen=200)   # the latest accepted dense keyframe edges (SlamConfig.dense_*)
         self.loop_log: list = []              # verified loop closures only (rejected ones are counted: memory)
         self._loop_reasons: dict = {}
-        self.optimisations: list = []
+        self.optimisations = deque(maxlen=200)  # summaries of the latest pose-graph optimisations
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
-                       "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0, "dense_tries": 0, "dense_edges": 0}
+                       "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0, "dense_tries": 0, "dense_edges": 0,
+                       "optimisations": 0}
 
     # ------------------------------------------------------------------ per frame
     def track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
@@ -349,11 +349,13 @@ class Slam:
         current keyframe's correction. Returns the current (keyframe) pose after optimisation."""
         from iglnav_geo.odometry.posegraph import pose_delta
 
+        t0 = time.perf_counter()
         old = [P.copy() for P in self.graph.poses]
         rep = self.graph.optimize()
         deltas = np.stack([pose_delta(a, b) for a, b in zip(old, self.graph.poses)])
-        rep["reanchored_gaussians"] = self.anchors.reanchor(deltas)
-        self.counts["reanchored_gaussians"] += rep["reanchored_gaussians"]
+        moved = self.anchors.reanchor(deltas)
+        self.counts["reanchored_gaussians"] += moved
+        self.counts["optimisations"] += 1
         if self.map is not None and len(self.map):
             self._g = self.map.gaussians().to_torch()
         self._ref = None
@@ -365,9 +367,17 @@ class Slam:
             km.add_points(pts @ D[:3, :3].T + D[:3, 3])
         self.kiss.last_pose = D @ self.kiss.last_pose
         self.kiss._occ = np.empty(0, dtype=np.int64)
-        rep["frame"] = self.n
-        rep["max_correction_m"] = float(np.linalg.norm(deltas[:, :3, 3], axis=1).max())
-        self.optimisations.append(rep)
+        # a summary, not the per-edge residuals: one optimisation per keyframe over a graph that gains edges
+        # would keep O(keyframes^2) of them (the 5,000-frame memory test grew 58.7 MB per 1,000 frames)
+        res = rep["loops"]
+        self.optimisations.append({
+            "frame": self.n, "nodes": rep["nodes"], "edges": rep["edges"], "error_before": rep["error_before"],
+            "error_after": rep["error_after"], "checked_edges": len(res),
+            "max_residual_m": max((x["residual_m"] for x in res), default=0.0),
+            "max_residual_rad": max((x["residual_rad"] for x in res), default=0.0),
+            "rejected_loops": rep["rejected_loops"], "reanchored_gaussians": moved,
+            "max_correction_m": float(np.linalg.norm(deltas[:, :3, 3], axis=1).max()),
+            "seconds": time.perf_counter() - t0})
         return D @ T_current
 
     def _relocalize(self, frame, T_guess: np.ndarray) -> Optional[np.ndarray]:
@@ -402,7 +412,7 @@ class Slam:
             "dense_edges": {"tried": self.counts["dense_tries"], "accepted": self.counts["dense_edges"],
                             "latest": list(self.dense_log)[-20:]},
             "loop_candidate_outcomes": {str(k): v for k, v in self._loop_reasons.items()},
-            "optimisations": self.optimisations,
+            "optimisations": list(self.optimisations),  # the latest 200 (counts["optimisations"]: all)
             "counts": dict(self.counts),
             "seconds": dict(self.seconds),
             "seconds_per_frame_median": float(np.median(ft)),
