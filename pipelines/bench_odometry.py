@@ -354,5 +354,7 @@ def memory_profile(n_frames: int = 5000, sample_every: int = 250, scene: str = "
             "keyframes_with_data": sum(k["has_data"] for k in rep["keyframes"]),
             "keyframe_budget": tr.slam.config.loop.max_keyframes_with_data,
             "map_gaussians": rep["map_gaussians"], "map_budget": tr.slam.map.config.max_gaussians,
-            "loop_closures": len(rep["loop_closures"]), "seconds": time.perf_counter() - t0,
+            "loop_closures": len(rep["loop_closures"]), "counts": rep["counts"],
+            "optimisation_seconds_latest": [round(o["seconds"], 3) for o in rep["optimisations"][-5:]],
+            "seconds": time.perf_counter() - t0,
             "slam_seconds_per_frame_median": rep["seconds_per_frame_median"]}

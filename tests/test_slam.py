@@ -52,6 +52,39 @@ def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
     assert before > 0.2 and after < before / 3, (before, after)
 
 
+def test_pose_graph_window_holds_the_older_nodes(rng):
+    """PoseGraph.window: only the newest nodes move, the older ones stay exactly where they were (those an edge
+    reaches enter held), the closure still pulls the window's end towards the truth; a window covering the graph
+    gives the full optimisation."""
+    pytest.importorskip("gtsam")
+    from iglnav_geo.odometry.posegraph import PoseGraph
+
+    n = 30
+    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
+                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
+                   for i in range(n)])
+    est = _drifted(gt, 0.02, 0.005, rng)
+
+    def graph(window):  # the residual check off: this is about which nodes move
+        g = PoseGraph(window=window, max_loop_residual_m=1.0, max_loop_residual_rad=1.0)
+        for T in est:
+            g.add_node(T)
+        for i in range(n - 1):
+            g.add_edge(i, i + 1, np.linalg.inv(est[i]) @ est[i + 1], 0.01, 0.01)
+        g.add_edge(0, n - 1, np.linalg.inv(gt[0]) @ gt[-1], 0.01, 0.01, "loop", robust=True)
+        return g
+
+    g = graph(10)
+    rep = g.optimize()
+    assert rep["nodes"] == 12 and rep["held"] == 2   # nodes 20..29, plus 19 and 0 held (their edges reach in)
+    np.testing.assert_array_equal(np.stack(g.poses[:20]), est[:20])
+    assert np.linalg.norm(g.poses[-1][:3, 3] - gt[-1][:3, 3]) < 0.5 * np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3])
+    full, wide = graph(None), graph(n)
+    full.optimize()
+    wide.optimize()
+    np.testing.assert_allclose(np.stack(wide.poses), np.stack(full.poses), atol=1e-9)
+
+
 def _sim_loop_frames(n=2, radius=0.25, seed=0):
     """A camera on a circle in a built-in apartment, looking outwards, back to its start: frames and truth."""
     from iglnav_geo.geometry.camera import Camera

@@ -4,12 +4,18 @@ but from a drifted start it ignores the right ones too (measured in tests/test_s
 explicit: after optimising, the loop that disagrees most with the optimised poses beyond ``max_loop_residual_*`` is
 dropped and the graph re-optimised, until every remaining loop agrees.
 
+``window``: only the newest ``window`` nodes move (with the older nodes their edges reach, held fixed); the rest of
+the graph is left out, so an optimisation's time and memory stay bounded on a long run (a correction older than the
+window is not propagated back: the map of the distant past stays where it was).
+
 Poses enter and leave as 4x4 ``T_world_cam`` numpy arrays; tangent sigmas are given as ``(rotation rad,
 translation m)`` (gtsam orders a Pose3 tangent rotation first).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
+
 import numpy as np
 
 
@@ -35,6 +41,7 @@ class PoseGraph:
     kernel_k: float = 5.0              # whitened residual where the Huber kernel turns linear
     max_loop_residual_m: float = 0.05    # after optimising, a loop this far off its measurement is rejected ...
     max_loop_residual_rad: float = 0.05  # ... (the worst first), and the graph re-optimised without it
+    window: Optional[int] = None         # newest nodes optimised (None: all; see the module docstring)
     poses: list = field(default_factory=list)   # current estimates, (4, 4) each
     edges: list = field(default_factory=list)
 
@@ -77,13 +84,19 @@ class PoseGraph:
 
         from iglnav_geo.geometry.se3 import rotation_angle
 
+        n = len(self.poses)
+        first = 0 if not self.window else max(0, n - int(self.window))   # nodes below `first` are held
+        edges = [e for e in self.edges if max(e.i, e.j) >= first]
+        used = sorted({k for e in edges for k in (e.i, e.j)} | set(range(first, n)))
+        held = [0] if first == 0 else [k for k in used if k < first]
         graph = gtsam.NonlinearFactorGraph()
         init = gtsam.Values()
-        for k, T in enumerate(self.poses):
-            init.insert(k, gtsam.Pose3(T))
-        graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(self.poses[0]),
-                                         gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-        for e in self.edges:
+        for k in used:
+            init.insert(k, gtsam.Pose3(self.poses[k]))
+        fixed = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+        for k in held:
+            graph.add(gtsam.PriorFactorPose3(k, gtsam.Pose3(self.poses[k]), fixed))
+        for e in edges:
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([e.sigma_rot] * 3 + [e.sigma_trans] * 3))
             if e.robust:
                 est = gtsam.noiseModel.mEstimator
@@ -95,16 +108,17 @@ class PoseGraph:
         err0 = graph.error(init)
         result = gtsam.LevenbergMarquardtOptimizer(graph, init, params).optimize()
         err1 = graph.error(result)
-        self.poses = [result.atPose3(k).matrix() for k in range(len(self.poses))]
+        for k in range(first, n):
+            self.poses[k] = result.atPose3(k).matrix()
         loops = []
-        for e in self.edges:
+        for e in edges:
             if e.kind not in CHECKED:
                 continue
             R = np.linalg.inv(e.T_ij) @ np.linalg.inv(self.poses[e.i]) @ self.poses[e.j]
             loops.append({"i": e.i, "j": e.j, "kind": e.kind, "residual_m": float(np.linalg.norm(R[:3, 3])),
                           "residual_rad": float(rotation_angle(R[:3, :3]))})
-        return {"error_before": float(err0), "error_after": float(err1), "nodes": len(self.poses),
-                "edges": len(self.edges), "loops": loops}
+        return {"error_before": float(err0), "error_after": float(err1), "nodes": len(used), "held": len(held),
+                "edges": len(edges), "loops": loops}
 
 
 def relative(Ta: np.ndarray, Tb: np.ndarray) -> np.ndarray:

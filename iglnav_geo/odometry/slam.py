@@ -64,6 +64,10 @@ class SlamConfig:
     prior_sigma_trans: float = 0.02
     loops: bool = True
     relocalize: bool = True
+    # newest keyframes a pose-graph optimisation moves (older ones their edges reach are held; PoseGraph.window):
+    # bounds an optimisation's time and memory on a long run (batch LM over all 3,600 keyframes of the 5,000-frame
+    # memory test took ~0.5 s and its memory grew with the graph); a 7-Scenes segment has 20-40 keyframes
+    optimise_window: int = 300
     # dense keyframe edges: at each new keyframe, point-to-plane ICP of its cloud onto every older keyframe (with
     # data) that its current estimate places within dense_radius_m / dense_max_angle_rad, started from the graph's
     # relative pose (no features needed, so it holds on weak texture); a fit (fitness, RMSE, a shift from the
@@ -122,7 +126,7 @@ class Slam:
         self.kiss = kiss or KissOdometry()
         self.map = GaussianMap(self.config.map if self.config.map is not None else _default_map_config())
         self.anchors = KeyframeAnchors(self.map)
-        self.graph = PoseGraph()
+        self.graph = PoseGraph(window=self.config.optimise_window)
         self.keyframes: list = []
         self.tracker = None
         self._g = None                       # the map as torch Gaussians for rendering (rebuilt after integration)
