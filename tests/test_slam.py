@@ -365,3 +365,31 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     assert all(s["keyframes_with_data"] <= 100 for s in r["samples"])
     assert all(s["map_gaussians"] <= 20_000 for s in r["samples"])
     assert r["rss_slope_mb_per_1000_frames_second_half"] < 15.0
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_relocalization_recovers_a_kidnapped_camera():
+    """Real 7-Scenes frames 0..118 (every 2nd), then a jump back to frame 20 (0.63 m, 21 degrees away) and on to 68:
+    the frame after the jump is flagged lost, relocalized against the keyframes (pooled ORB + PnP + ICP), and the
+    frames after it track from there, because the jump does not enter KISS-ICP's motion model (KissOdometry.commit
+    ``jumped``). Measured (tuning segment, load 11, 26 s): 1 lost, 1 relocalized, ATE 1.7 cm, at most 2.2 cm after
+    the jump; with the jump taken as the constant-velocity step (as before session 6) 29.8 cm and 59.5 cm."""
+    pytest.importorskip("kiss_icp")
+    pytest.importorskip("gtsam")
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.odometry import Tracker, ate_errors
+
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    order = list(range(0, 120, 2)) + list(range(20, 70, 2))
+    jump = 60
+    tr = Tracker("slam")
+    status = [tr.track(ds[i])[1] for i in order]
+    err = ate_errors(tr.slam.trajectory(), ds.poses()[order])
+    c = tr.slam.counts
+    print(f"counts {c}; error after the jump max {100 * err[jump:].max():.1f} cm, all RMSE "
+          f"{100 * np.sqrt(np.mean(err ** 2)):.1f} cm; jump frame {status[jump].reasons}")
+    assert c["lost"] >= 1 and c["relocalized"] >= 1
+    assert "relocalized" in status[jump].reasons
+    assert all(h.status != "lost" for h in status[jump + 1:])
+    assert err[jump:].max() < 0.05 and np.sqrt(np.mean(err ** 2)) < 0.03

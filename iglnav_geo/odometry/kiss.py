@@ -174,17 +174,20 @@ class KissOdometry:
         """Health of ``prop``'s frame at another pose (the combined method's RGB-D estimate)."""
         return self._assess(prop.source, pose, prop.guess, prop.conditioning, method)
 
-    def commit(self, prop: "Proposal", pose: Optional[np.ndarray] = None) -> np.ndarray:
-        """Accept the frame at ``pose`` (default: ICP's): update the threshold, the local map and the motion model."""
+    def commit(self, prop: "Proposal", pose: Optional[np.ndarray] = None, jumped: bool = False) -> np.ndarray:
+        """Accept the frame at ``pose`` (default: ICP's): update the threshold, the local map and the motion model.
+        ``jumped``: the pose came from elsewhere (a relocalization), not from motion: it neither widens the adaptive
+        threshold nor becomes the constant-velocity step."""
         pose = prop.pose if pose is None else np.asarray(pose, dtype=np.float64)
         if len(prop.down):
-            self._update_threshold(np.linalg.inv(prop.guess) @ pose)
+            if not jumped:
+                self._update_threshold(np.linalg.inv(prop.guess) @ pose)
             self.local_map.update(prop.down, pose)
             world = prop.source @ pose[:3, :3].T + pose[:3, 3]
             self._occ = np.union1d(self._occ, self._keys(world))
             if self.n_frames % 50 == 49:
                 self._prune_occupancy(pose[:3, 3])
-        self.last_delta = np.linalg.inv(self.last_pose) @ pose
+        self.last_delta = np.eye(4) if jumped else np.linalg.inv(self.last_pose) @ pose
         self.last_pose = pose
         self.n_frames += 1
         return pose.copy()

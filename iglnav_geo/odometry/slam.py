@@ -187,15 +187,16 @@ class Slam:
         else:
             h.source = "slam"
         t2 = time.perf_counter()
+        jumped = False
         if h.status == "lost":
             self.counts["lost"] += 1
             if cfg.relocalize and self.keyframes:
                 T_rel = self._relocalize(frame, T)
                 if T_rel is not None:
-                    T = T_rel
+                    T, jumped = T_rel, True
                     h.flag("relocalized", "degraded")
                     h.status = "degraded"
-        T = self.kiss.commit(prop, T)
+        T = self.kiss.commit(prop, T, jumped=jumped)
         if prior is not None:
             P = np.asarray(prior, np.float64)
             self._prior_chain = P if self._prior_chain is None else self._prior_chain @ P
