@@ -336,6 +336,31 @@ def test_cli_depthless_frames_one_line_nothing_written(tmp_path, capsys):
     assert not out.exists() and not (tmp_path / "o" / "traj.odometry.json").exists()
 
 
+def test_optimisation_records_stay_bounded(rng):
+    """Slam keeps a fixed-size summary per optimisation, not every checked edge's residual: with dense edges the
+    graph gains edges at each keyframe and is optimised at most keyframes, and keeping the residual lists grew
+    memory with keyframes^2 (58.7 MB per 1,000 frames over the 5,000-frame memory test)."""
+    pytest.importorskip("gtsam")
+    pytest.importorskip("kiss_icp")
+    from iglnav_geo.odometry.slam import Slam, SlamConfig
+
+    s = Slam(SlamConfig(optimise_window=20))
+    g = s.graph
+    g.add_node(np.eye(4))
+    for k in range(1, 260):
+        step = make_pose(so3_exp(rng.normal(0, 0.01, 3)), [0.05, 0.0, 0.0])
+        g.add_node(g.poses[-1] @ step)
+        g.add_edge(k - 1, k, step, 0.003, 0.005)
+        if k > 3:
+            g.add_edge(k - 3, k, np.linalg.inv(g.poses[k - 3]) @ g.poses[k], 0.005, 0.01, "dense", robust=True)
+            s._optimise(g.poses[-1])
+    assert s.counts["optimisations"] == 256 and len(s.optimisations) == 200
+    last = s.optimisations[-1]
+    assert last["checked_edges"] <= 20 and last["nodes"] == 23   # the window: the 20 newest + 3 held (edges reach 3 back)
+    assert all(isinstance(v, (int, float)) for k, v in last.items() if k != "rejected_loops")
+    assert len(last["rejected_loops"]) <= 5
+
+
 @pytest.mark.slow
 def test_memory_is_bounded_over_5000_simulated_frames():
     """5,000 simulated frames (a random agent with actuation noise in builtin:apartment-0, at 64x48 so that the run
