@@ -356,7 +356,7 @@ def test_optimisation_records_stay_bounded(rng):
             s._optimise(g.poses[-1])
     assert s.counts["optimisations"] == 256 and len(s.optimisations) == 200
     last = s.optimisations[-1]
-    assert last["checked_edges"] <= 20 and last["nodes"] == 23   # the window: the 20 newest + 3 held (edges reach 3 back)
+    assert last["checked_edges"] <= 20 and last["nodes"] == 23   # the window: the 20 newest + 3 held (3 back)
     assert all(isinstance(v, (int, float)) for k, v in last.items() if k != "rejected_loops")
     assert len(last["rejected_loops"]) <= 5
 

@@ -86,7 +86,8 @@ def odometry(
         summary["keyframes"] = len(res.slam["keyframes"])
         summary["loop_closures"] = len(res.slam["loop_closures"])
         summary["dense_edges"] = res.slam["counts"]["dense_edges"]  # keyframe-to-keyframe ICP edges kept
-        summary["relocalized"] = res.slam["counts"]["relocalized"]
+        summary["lost"] = res.slam["counts"]["lost"]                # frames that needed a relocalization ...
+        summary["relocalized"] = res.slam["counts"]["relocalized"]  # ... and those it recovered
         summary["seconds_per_frame_median"] = res.slam["seconds_per_frame_median"]
         summary["cpu_seconds_per_frame_median"] = res.slam["cpu_seconds_per_frame_median"]  # load-independent
     num = dict(zip(ds.indices().tolist(), ds.frame_numbers().tolist()))  # position -> the dataset's own number

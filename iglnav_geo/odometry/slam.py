@@ -12,14 +12,15 @@ One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per fr
   4. loop closure at each keyframe: candidates by distance and by pooled ORB appearance, verified by PnP RANSAC and
      ICP, added as Huber-robust ``BetweenFactorPose3``; and dense keyframe edges: point-to-plane ICP of the new
      keyframe's cloud onto each older keyframe its estimate places near (``SlamConfig.dense_*``, on by default; no
-     features, so it holds where ORB finds too little); batch Levenberg-Marquardt when either added an edge, then the Gaussians
-     re-anchor to their corrected keyframes and KISS-ICP's local map moves with the current keyframe. The dense
-     edges undo the drift of frame-to-model tracking against a young map (the early frames disagree with the map
-     later frames build): tuned on 7-Scenes 0..299, the map from slam poses went from 1.42x to 1.02x the
-     ground-truth map's held-out depth error, KF ATE 4.7 -> 2.6 cm (SfM 2.9 -> 3.5 cm: the two ground truths
-     differ by 3.7 cm there);
+     features, so it holds where ORB finds too little); batch Levenberg-Marquardt over the newest
+     ``optimise_window`` keyframes when either added an edge, then the Gaussians re-anchor to their corrected
+     keyframes and KISS-ICP's local map moves with the current keyframe. The dense edges undo the drift of
+     frame-to-model tracking against a young map (the early frames disagree with the map later frames build):
+     tuned on 7-Scenes 0..299, the map from slam poses went from 1.42x to 1.02x the ground-truth map's held-out
+     depth error, KF ATE 4.7 -> 2.6 cm (SfM 2.9 -> 3.5 cm: the two ground truths differ by 3.7 cm there);
   5. lost tracking (KISS-ICP lost and the map refinement rejected): relocalize against the keyframes by
-     appearance + PnP + ICP (counted in :meth:`Slam.report`);
+     appearance + PnP + ICP (counted in :meth:`Slam.report`); the relocalized pose does not enter KISS-ICP's
+     motion model (else the next frame's constant-velocity step repeats the jump);
   6. integrate the frame into the Gaussian map at the refined pose (every keyframe and every ``integrate_every``
      frames; timed apart from tracking).
 Every frame's pose is stored relative to its keyframe, so the trajectory follows the optimised graph.
