@@ -368,9 +368,15 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     Gaussians, 100 keyframes with data) so that both fill early: they stay under their budgets, and resident memory
     over the second half grows by less than 15 MB per 1,000 frames (what remains is linear by design and small:
     one graph node and one relative pose per keyframe / frame, ~1 KB of pooled descriptor per data-less keyframe).
-    Measured (load ~20 on 2 cores): 250 s, peak RSS 889 MB, 7.4 MB per 1,000 frames over the second half, 4,784
-    keyframes (100 with data), 18,348 Gaussians. IGLNAV_SLAM_MEMORY_FRAMES shortens it (the slope bound is for
-    the full run: over 300 frames the stores are still filling, 26 MB per 1,000 frames)."""
+    Measured with dense keyframe edges on (session 6, load 14-20 on 2 cores): 734 s, peak RSS 1,050 MB, 6.2 MB
+    per 1,000 frames over the second half, 4,803 keyframes (100 with data), 19,259 Gaussians, 1,771 dense edges,
+    1,124 optimisations (the latest 0.14-0.27 s over the 300-keyframe window). Before the optimisations kept a
+    summary only: 58.7 MB per 1,000 frames; with the summary and the whole graph optimised: 13.3 MB and ~0.5 s per
+    optimisation by the end (without dense edges, session 5: 7.4 MB). At 64x48 KISS-ICP keeps fewer than
+    HealthConfig.min_points on every frame, so every frame counts as lost and relocalization (no ORB features at
+    that size) never recovers one: this test bounds memory, not tracking. IGLNAV_SLAM_MEMORY_FRAMES shortens it
+    (the slope bound is for the full run: over 300 frames the stores are still filling, 26 MB per 1,000
+    frames)."""
     import os
 
     pytest.importorskip("kiss_icp")
