@@ -146,6 +146,7 @@ class Slam:
         self.dense_log = deque(maxlen=200)   # the latest accepted dense keyframe edges (SlamConfig.dense_*)
         self.loop_log: list = []              # verified loop closures only (rejected ones are counted: memory)
         self._loop_reasons: dict = {}
+        self._refine_reasons: dict = {}       # why map refinements were rejected, counted
         self.optimisations = deque(maxlen=200)  # summaries of the latest pose-graph optimisations
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
                        "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0, "dense_tries": 0, "dense_edges": 0,
@@ -184,6 +185,7 @@ class Slam:
                 h.source = "slam"
                 if info.get("reason") != "map_not_covering":
                     self.counts["refine_rejected"] += 1
+                    self._refine_reasons[info.get("reason")] = self._refine_reasons.get(info.get("reason"), 0) + 1
                     h.flag("map_refine_rejected", "degraded" if h.status != "lost" else "lost")
         else:
             h.source = "slam"
@@ -418,6 +420,7 @@ class Slam:
             "dense_edges": {"tried": self.counts["dense_tries"], "accepted": self.counts["dense_edges"],
                             "latest": list(self.dense_log)[-20:]},
             "loop_candidate_outcomes": {str(k): v for k, v in self._loop_reasons.items()},
+            "refine_rejected_reasons": {str(k): v for k, v in self._refine_reasons.items()},
             "optimisations": list(self.optimisations),  # the latest 200 (counts["optimisations"]: all)
             "counts": dict(self.counts),
             "seconds": dict(self.seconds),
