@@ -4,7 +4,9 @@ image decoding excluded, map integration excluded for ``slam``), and peak memory
 
 Segments (frames read into memory first):
 - ``7scenes-300-499``: the shared 7-Scenes redkitchen frames 300..499, the VALIDATION segment (nothing here was
-  tuned on it; the methods were tuned on frames 0..299). ``quick``: its first 60 frames.
+  tuned on it; the methods were tuned on frames 0..299). ``quick``: its first 60 frames. ATE against the
+  KinectFusion ground truth, and against the SfM pseudo ground truth as ``ate_rmse_m_sfm`` (the two differ by
+  2.80 cm ATE on this segment).
 - ``replica-sim``: the Replica office0 scan rendered by the simulator's sensor along the first ``replica_frames``
   poses of ``office0/traj.txt`` (600x340), with Kinect-like sensor noise: axial depth noise
   ``sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2`` m (Nguyen, Izadi & Lovell, 3DIMPVT 2012), depth quantised to 1 mm,
