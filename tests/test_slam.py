@@ -52,6 +52,39 @@ def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
     assert before > 0.2 and after < before / 3, (before, after)
 
 
+def test_pose_graph_window_holds_the_older_nodes(rng):
+    """PoseGraph.window: only the newest nodes move, the older ones stay exactly where they were (those an edge
+    reaches enter held), the closure still pulls the window's end towards the truth; a window covering the graph
+    gives the full optimisation."""
+    pytest.importorskip("gtsam")
+    from iglnav_geo.odometry.posegraph import PoseGraph
+
+    n = 30
+    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
+                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
+                   for i in range(n)])
+    est = _drifted(gt, 0.02, 0.005, rng)
+
+    def graph(window):  # the residual check off: this is about which nodes move
+        g = PoseGraph(window=window, max_loop_residual_m=1.0, max_loop_residual_rad=1.0)
+        for T in est:
+            g.add_node(T)
+        for i in range(n - 1):
+            g.add_edge(i, i + 1, np.linalg.inv(est[i]) @ est[i + 1], 0.01, 0.01)
+        g.add_edge(0, n - 1, np.linalg.inv(gt[0]) @ gt[-1], 0.01, 0.01, "loop", robust=True)
+        return g
+
+    g = graph(10)
+    rep = g.optimize()
+    assert rep["nodes"] == 12 and rep["held"] == 2   # nodes 20..29, plus 19 and 0 held (their edges reach in)
+    np.testing.assert_array_equal(np.stack(g.poses[:20]), est[:20])
+    assert np.linalg.norm(g.poses[-1][:3, 3] - gt[-1][:3, 3]) < 0.5 * np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3])
+    full, wide = graph(None), graph(n)
+    full.optimize()
+    wide.optimize()
+    np.testing.assert_allclose(np.stack(wide.poses), np.stack(full.poses), atol=1e-9)
+
+
 def _sim_loop_frames(n=2, radius=0.25, seed=0):
     """A camera on a circle in a built-in apartment, looking outwards, back to its start: frames and truth."""
     from iglnav_geo.geometry.camera import Camera
@@ -303,6 +336,31 @@ def test_cli_depthless_frames_one_line_nothing_written(tmp_path, capsys):
     assert not out.exists() and not (tmp_path / "o" / "traj.odometry.json").exists()
 
 
+def test_optimisation_records_stay_bounded(rng):
+    """Slam keeps a fixed-size summary per optimisation, not every checked edge's residual: with dense edges the
+    graph gains edges at each keyframe and is optimised at most keyframes, and keeping the residual lists grew
+    memory with keyframes^2 (58.7 MB per 1,000 frames over the 5,000-frame memory test)."""
+    pytest.importorskip("gtsam")
+    pytest.importorskip("kiss_icp")
+    from iglnav_geo.odometry.slam import Slam, SlamConfig
+
+    s = Slam(SlamConfig(optimise_window=20))
+    g = s.graph
+    g.add_node(np.eye(4))
+    for k in range(1, 260):
+        step = make_pose(so3_exp(rng.normal(0, 0.01, 3)), [0.05, 0.0, 0.0])
+        g.add_node(g.poses[-1] @ step)
+        g.add_edge(k - 1, k, step, 0.003, 0.005)
+        if k > 3:
+            g.add_edge(k - 3, k, np.linalg.inv(g.poses[k - 3]) @ g.poses[k], 0.005, 0.01, "dense", robust=True)
+            s._optimise(g.poses[-1])
+    assert s.counts["optimisations"] == 256 and len(s.optimisations) == 200
+    last = s.optimisations[-1]
+    assert last["checked_edges"] <= 20 and last["nodes"] == 23   # the window: the 20 newest + 3 held (3 back)
+    assert all(isinstance(v, (int, float)) for k, v in last.items() if k != "rejected_loops")
+    assert len(last["rejected_loops"]) <= 5
+
+
 @pytest.mark.slow
 def test_memory_is_bounded_over_5000_simulated_frames():
     """5,000 simulated frames (a random agent with actuation noise in builtin:apartment-0, at 64x48 so that the run
@@ -310,9 +368,15 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     Gaussians, 100 keyframes with data) so that both fill early: they stay under their budgets, and resident memory
     over the second half grows by less than 15 MB per 1,000 frames (what remains is linear by design and small:
     one graph node and one relative pose per keyframe / frame, ~1 KB of pooled descriptor per data-less keyframe).
-    Measured (load ~20 on 2 cores): 250 s, peak RSS 889 MB, 7.4 MB per 1,000 frames over the second half, 4,784
-    keyframes (100 with data), 18,348 Gaussians. IGLNAV_SLAM_MEMORY_FRAMES shortens it (the slope bound is for
-    the full run: over 300 frames the stores are still filling, 26 MB per 1,000 frames)."""
+    Measured with dense keyframe edges on (session 6, load 14-20 on 2 cores): 734 s, peak RSS 1,050 MB, 6.2 MB
+    per 1,000 frames over the second half, 4,803 keyframes (100 with data), 19,259 Gaussians, 1,771 dense edges,
+    1,124 optimisations (the latest 0.14-0.27 s over the 300-keyframe window). Before the optimisations kept a
+    summary only: 58.7 MB per 1,000 frames; with the summary and the whole graph optimised: 13.3 MB and ~0.5 s per
+    optimisation by the end (without dense edges, session 5: 7.4 MB). At 64x48 KISS-ICP keeps fewer than
+    HealthConfig.min_points on every frame, so every frame counts as lost and relocalization (no ORB features at
+    that size) never recovers one: this test bounds memory, not tracking. IGLNAV_SLAM_MEMORY_FRAMES shortens it
+    (the slope bound is for the full run: over 300 frames the stores are still filling, 26 MB per 1,000
+    frames)."""
     import os
 
     pytest.importorskip("kiss_icp")
@@ -332,3 +396,31 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     assert all(s["keyframes_with_data"] <= 100 for s in r["samples"])
     assert all(s["map_gaussians"] <= 20_000 for s in r["samples"])
     assert r["rss_slope_mb_per_1000_frames_second_half"] < 15.0
+
+
+@pytest.mark.slow
+@pytest.mark.shared_data
+def test_relocalization_recovers_a_kidnapped_camera():
+    """Real 7-Scenes frames 0..118 (every 2nd), then a jump back to frame 20 (0.63 m, 21 degrees away) and on to 68:
+    the frame after the jump is flagged lost, relocalized against the keyframes (pooled ORB + PnP + ICP), and the
+    frames after it track from there, because the jump does not enter KISS-ICP's motion model (KissOdometry.commit
+    ``jumped``). Measured (tuning segment, load 11, 26 s): 1 lost, 1 relocalized, ATE 1.7 cm, at most 2.2 cm after
+    the jump; with the jump taken as the constant-velocity step (as before session 6) 29.8 cm and 59.5 cm."""
+    pytest.importorskip("kiss_icp")
+    pytest.importorskip("gtsam")
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.odometry import Tracker, ate_errors
+
+    ds = open_dataset(shared_path("7scenes-redkitchen"))
+    order = list(range(0, 120, 2)) + list(range(20, 70, 2))
+    jump = 60
+    tr = Tracker("slam")
+    status = [tr.track(ds[i])[1] for i in order]
+    err = ate_errors(tr.slam.trajectory(), ds.poses()[order])
+    c = tr.slam.counts
+    print(f"counts {c}; error after the jump max {100 * err[jump:].max():.1f} cm, all RMSE "
+          f"{100 * np.sqrt(np.mean(err ** 2)):.1f} cm; jump frame {status[jump].reasons}")
+    assert c["lost"] >= 1 and c["relocalized"] >= 1
+    assert "relocalized" in status[jump].reasons
+    assert all(h.status != "lost" for h in status[jump + 1:])
+    assert err[jump:].max() < 0.05 and np.sqrt(np.mean(err ** 2)) < 0.03
