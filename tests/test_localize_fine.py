@@ -374,7 +374,8 @@ def test_matcher_caches_the_goal_features_and_not_a_changed_image(room):
 
 def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room, monkeypatch):
     """When the first iteration's 3D pairs give no rigid pose (here: the rigid RANSAC is made to fail on its
-    first two calls, the first render and its retry views), a pycolmap absolute pose on the same matches becomes
+    first seven calls: the first render and each of its six retry views, pooled one at a time), a pycolmap
+    absolute pose on the same matches becomes
     the next start, and the loop then localizes from there (within 5 mm / 0.2 deg); with the bootstrap off the
     goal is not localized."""
     from iglnav_geo.geometry import se3
@@ -389,7 +390,7 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
 
         def failing(p, q, *a, **k):
             calls["n"] += 1
-            if calls["n"] <= 2:
+            if calls["n"] <= 7:
                 return np.eye(4), np.zeros(len(p), bool)
             return real(p, q, *a, **k)
 

@@ -39,10 +39,17 @@ from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.localize.types import FineResult, GoalImage
 
 
+# the fine stage's matcher settings, under FineConfig.matcher_options (the stopper keeps the matchers' own defaults):
+# on the tuning segment (7-Scenes 0..299, starts 0.5 m / 20 deg off) a ratio of 0.9 and 6000 FAST-5 keypoints gave
+# 29 pairs consistent with the true pose at the first render (median; 12 with 0.8 / 3000 / FAST-10), and 14 of 15
+# first renders a rigid consensus of 15 (8 before), so the six retry renders are rarely needed
+FINE_MATCHER_DEFAULTS = {"orb": {"ratio": 0.9, "n_features": 6000, "fast_threshold": 5}}
+
+
 @dataclass
 class FineConfig:
     matcher: str = "orb"              # "orb" | "sift" (ORB: more inliers on 7-Scenes renders, see the README)
-    matcher_options: dict = field(default_factory=dict)
+    matcher_options: dict = field(default_factory=dict)  # over FINE_MATCHER_DEFAULTS[matcher]
     match_width: int = 320            # render and match at most this wide (pixels; the goal photo is scaled down):
     #                                   on 7-Scenes 320 (of 640) gave more inliers than 640: 3 of 5 vs 2 of 5 goals
     #                                   localized, at half the time
@@ -80,6 +87,8 @@ class FineConfig:
     icp_handoff_m: float = 0.02       # with icp: the matching loop hands over once its step is below this ...
     icp_handoff_deg: float = 1.0      # ... and this (the dense stage converges from there)
     icp_after: int = 1                # with icp: hand over after this many matching iterations whatever the step (0: off)
+    handoff_min_inliers: int = 30     # ... and one more when the pose came from the retry views or from fewer
+    #                                   consistent pairs than this
     icp_iterations: int = 12
     icp_stride: int = 2               # every icp_stride-th goal pixel (at the matched scale) is an ICP point
     icp_sigma_m: float = 0.01         # Huber threshold of the point-to-plane residual
@@ -171,11 +180,12 @@ def check_goal(goal: GoalImage) -> np.ndarray:
 
 
 def as_render_gaussians(gaussians):
-    """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes)."""
+    """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes), without the per-Gaussian
+    ``features`` (the renderer does not read them; culling would copy them for every localization)."""
     import torch
 
     g = gaussians if isinstance(gaussians.means, torch.Tensor) else gaussians.to_torch()
-    return type(g)(**{k: (None if v is None else v.detach().float()) for k, v in vars(g).items()})
+    return type(g)(**{k: (None if v is None or k == "features" else v.detach().float()) for k, v in vars(g).items()})
 
 
 def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto", depth_mode: str = "surface",
@@ -531,7 +541,8 @@ class FineLocalizer:
         self.g = as_render_gaussians(gaussians)
         if len(self.g.means) == 0:
             raise DataError("the map has no Gaussians", "FineLocalizer", "a map with Gaussians")
-        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **self.config.matcher_options)
+        opts = {**FINE_MATCHER_DEFAULTS.get(self.config.matcher, {}), **self.config.matcher_options}
+        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **opts)
 
     # one render + match + lift per viewpoint
     def _observe(self, g, cam, views, rgb, depth, first_id=0, render_cam=None):
@@ -582,6 +593,7 @@ class FineLocalizer:
         pool: list[dict] = []
         use_icp = cfg.icp and depth_s is not None
         first_it = 0
+        retried = weak = False
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
             # unknown focal: 2D-3D (pycolmap) until the focal settles, then 3D pairs if the goal has depth
@@ -602,19 +614,26 @@ class FineLocalizer:
                    "verified": sum(o["verified"] for o in obs), "lifted": sum(len(o["uv_goal"]) for o in obs)}
             step = self._step_3d(T, cam, pool, rng, it) if use_depth else self._step_2d(T, cam, pool, refine_focal)
             if step["T"] is None and it == first_it and cfg.retry_offset_m > 0:
-                # the start may be far off: renders from further around it, pooled with the first ones
+                # the start may be far off: renders from further around it, pooled with the first ones, one at a
+                # time until the pool agrees on a pose (each render costs as much as the rest of a localization)
                 more = retry_viewpoints(T, cfg.retry_offset_m, cfg.orbit_radius_m, cfg.retry_turn_deg)
-                obs2 = self._observe(g, cam, more, rgb_s, depth_s, len(pool))
-                pool.extend(obs2)
-                obs = obs + obs2
-                for o in obs2:
-                    o["render"] = o["render_depth"] = None
-                rec["retry_views"] = len(more)
-                rec["matches"] += sum(o["matches"] for o in obs2)
-                rec["verified"] += sum(o["verified"] for o in obs2)
-                rec["lifted"] += sum(len(o["uv_goal"]) for o in obs2)
-                step = (self._step_3d(T, cam, pool, rng, it) if use_depth
-                        else self._step_2d(T, cam, pool, refine_focal))
+                n_more = 0
+                for V in more:
+                    obs2 = self._observe(g, cam, [V], rgb_s, depth_s, len(pool))
+                    n_more += 1
+                    pool.extend(obs2)
+                    obs = obs + obs2
+                    for o in obs2:
+                        o["render"] = o["render_depth"] = None
+                    rec["matches"] += sum(o["matches"] for o in obs2)
+                    rec["verified"] += sum(o["verified"] for o in obs2)
+                    rec["lifted"] += sum(len(o["uv_goal"]) for o in obs2)
+                    step = (self._step_3d(T, cam, pool, rng, it) if use_depth
+                            else self._step_2d(T, cam, pool, refine_focal))
+                    if step["T"] is not None:
+                        break
+                rec["retry_views"] = n_more
+                retried = True
             if step["T"] is None and it == 0 and use_depth and cfg.bootstrap_pnp and it + 1 < cfg.max_iterations:
                 # the start is far off (an agent pose where the stopper fired, metres away and turned): the 3D
                 # pairs' 5 cm RANSAC finds no pose, but a 2D-3D absolute pose on the same matches (a pixel gate,
@@ -635,6 +654,8 @@ class FineLocalizer:
                     first_it = it + 1   # (and it may retry around that start too)
                     continue
             rec.update(step["record"])
+            if step.get("inlier_masks") is not None:
+                rec["fresh_inliers"] = int(sum(m.sum() for m in step["inlier_masks"][-len(obs):]))
             rec["seconds"] = time.perf_counter() - t0
             iterations.append(rec)
             last = (obs, step, len(pool) - len(obs))
@@ -643,6 +664,9 @@ class FineLocalizer:
                 break
             dt, dr = se3.pose_error(step["T"], T)
             rec["step_m"], rec["step_deg"] = dt, math.degrees(dr)
+            # a pose from the retry views or from few pairs: one more matching iteration at it before the dense
+            # stage (fresh matches at a pose near the answer; a spurious consensus rarely survives them)
+            weak = weak or retried or rec.get("ransac_inliers", math.inf) < cfg.handoff_min_inliers
             T = step["T"]
             if not use_depth and refine_focal:
                 cam = step["camera"]
@@ -659,7 +683,7 @@ class FineLocalizer:
                 status = "localized"   # 2D-3D: the pooled PnP wanders by a few mm between renders
                 break
             if use_icp and use_depth and ((dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
-                                           and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after)):
+                                           and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after + weak)):
                 status = "localized"   # close enough for the dense stage
                 break
         else:

@@ -135,15 +135,17 @@ class Matcher:
             z = np.zeros((0, 2))
             return z, z.copy(), np.zeros(0)
         bf = cv2.BFMatcher(norm)
-        fwd = bf.knnMatch(da, db, k=2)
-        bwd = bf.match(db, da)
-        back = {m.queryIdx: m.trainIdx for m in bwd}
+        fwd = [p for p in bf.knnMatch(da, db, k=2) if len(p) == 2 and p[0].distance < self.ratio * p[1].distance]
+        if not fwd:
+            z = np.zeros((0, 2))
+            return z, z.copy(), np.zeros(0)
+        # mutual check: the nearest image-a descriptor of each image-b descriptor a forward match lands on (only
+        # those: the same answer as matching all of db back, at a fraction of the cost)
+        ib_all = np.unique([p[0].trainIdx for p in fwd])
+        back = {int(ib_all[m.queryIdx]): m.trainIdx for m in bf.match(db[ib_all], da)}
         ia, ib, dd = [], [], []
-        for pair in fwd:
-            if len(pair) < 2:
-                continue
-            m, n2 = pair
-            if m.distance < self.ratio * n2.distance and back.get(m.trainIdx) == m.queryIdx:
+        for m, _ in fwd:
+            if back.get(m.trainIdx) == m.queryIdx:
                 ia.append(m.queryIdx)
                 ib.append(m.trainIdx)
                 dd.append(m.distance)
