@@ -425,3 +425,48 @@ def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
     assert not (inl & out).any() and inl[~out].mean() >= 0.95
     dt, dr = se3.pose_error(Tr, T)
     assert dt < 0.002 and math.degrees(dr) < 0.1, (dt, math.degrees(dr))
+
+
+def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monkeypatch):
+    """The first render's 3D pairs give no rigid pose (the rigid RANSAC is made to fail on its first two calls:
+    the first render and the first retry view): the second retry view makes the pool agree, so only 2 of the 6
+    retry views are rendered; the pose from the retry gets one more matching iteration before the dense stage,
+    and the goal is localized within 5 mm / 0.2 deg."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    real = F.ransac_rigid
+    calls = {"n": 0}
+
+    def failing(p, q, *a, **k):
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            return np.eye(4), np.zeros(len(p), bool)
+        return real(p, q, *a, **k)
+
+    monkeypatch.setattr(F, "ransac_rigid", failing)
+    (dT,) = _perturbations(1, 0.2, 8.0, seed=5)
+    res = F.FineLocalizer(g, F.FineConfig(bootstrap_pnp=False)).localize(GoalImage(rgb, depth, cam), T @ dT)
+    assert res.iterations[0]["retry_views"] == 2
+    assert len(res.iterations) == 2 and "retry_views" not in res.iterations[1]
+    assert res.status == "localized", res.reason
+    dt, dr = se3.pose_error(res.T_world_cam, T)
+    assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
+
+
+@pytest.mark.parametrize("min_inliers, iterations", [(0, 1), (10 ** 6, 2)])
+def test_a_pose_from_few_consistent_pairs_gets_one_more_matching_iteration(room, min_inliers, iterations):
+    """``handoff_min_inliers``: a first pose with fewer consistent pairs than this is re-rendered and matched once
+    more before the dense stage (exactly once: then it hands over whatever the count)."""
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    (dT,) = _perturbations(1, 0.1, 4.0, seed=6)
+    res = FineLocalizer(g, FineConfig(handoff_min_inliers=min_inliers)).localize(GoalImage(rgb, depth, cam),
+                                                                                  T @ dT)
+    assert res.status == "localized", res.reason
+    assert len(res.iterations) == iterations
+    assert res.info["icp"]["kept"]
