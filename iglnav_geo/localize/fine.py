@@ -15,9 +15,12 @@ The loop (IGL-Nav Sec. 3.3, "matching-constrained optimisation"), from an initia
 With goal depth, a dense last stage (``icp``, after ``icp_after`` matching iterations or once the step is under
 ``icp_handoff_*``): point-to-plane ICP of the goal's depth against the map's disc centres and normals, with the
 matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the map
-and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not localized. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``: opaque
-overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render gives too
-few consistent pairs, six more views around the start are rendered and pooled (``retry_offset_m``).
+and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not localized.
+A pose from few consistent pairs (``handoff_min_inliers``) or from the retry views gets one more matching iteration
+before the dense stage. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``:
+opaque overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render
+gives too few consistent pairs, up to six more views around the start are rendered one at a time and pooled until
+the pool agrees on a pose (``retry_offset_m``).
 Optional last step (``polish``): photometric + depth descent through the differentiable renderer
 (:func:`iglnav_geo.render.pose_refine_photometric`), kept only where it lowers the match error at a fresh render.
 
@@ -113,8 +116,9 @@ class FineConfig:
     first_margin_deg: float = 0.0     # the first render's view widened by this on every side ...
     first_scale: float = 1.0          # ... and its focal scaled by this (a start turned away still sees the goal)
     later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
-    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render 6 more views this far
-    retry_turn_deg: float = 12.0      # ... around the start (and turned this much) and pool them (0: no retry)
+    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render up to 6 more views
+    retry_turn_deg: float = 12.0      # this far around the start (and turned this much), one at a time, pooled
+    #                                   until the pool agrees on a pose (0: no retry)
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
     depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
     #                                   centres (render_depth_bias); "none": the rendered depth as it is
