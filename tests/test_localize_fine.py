@@ -470,3 +470,37 @@ def test_a_pose_from_few_consistent_pairs_gets_one_more_matching_iteration(room,
     assert res.status == "localized", res.reason
     assert len(res.iterations) == iterations
     assert res.info["icp"]["kept"]
+
+
+def test_a_pose_the_render_at_it_does_not_confirm_is_not_localized(room, monkeypatch):
+    """Without goal depth the pooled 2D-3D pose converges on the first render's pairs alone when the later renders
+    give none (here: their matches are dropped): the render at the final pose does not confirm it, so the goal is
+    not localized; the same start with every render kept is localized within 1 cm / 0.5 deg."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, _ = room
+    (dT,) = _perturbations(1, 0.1, 4.0, seed=7)
+    res = F.FineLocalizer(g, F.FineConfig()).localize(GoalImage(rgb, None, cam), T @ dT)
+    assert res.status == "localized", res.reason
+    dt, dr = se3.pose_error(res.T_world_cam, T)
+    assert dt < 0.01 and math.degrees(dr) < 0.5, (dt, math.degrees(dr))
+    assert res.iterations[-1]["fresh_inliers"] >= 15
+
+    real = F.FineLocalizer._observe
+    calls = {"n": 0}
+
+    def first_only(self, *a, **k):
+        obs = real(self, *a, **k)
+        calls["n"] += 1
+        if calls["n"] > 1:
+            for o in obs:
+                for key in ("uv_goal", "uv_render", "q_cam", "X_world"):
+                    o[key] = o[key][:0]
+        return obs
+
+    monkeypatch.setattr(F.FineLocalizer, "_observe", first_only)
+    res = F.FineLocalizer(g, F.FineConfig()).localize(GoalImage(rgb, None, cam), T @ dT)
+    assert res.status == "not_localized" and "does not confirm" in res.reason, res.reason
+    assert res.iterations[-1]["fresh_inliers"] == 0 and res.confidence == 0.0

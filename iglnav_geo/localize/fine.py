@@ -698,6 +698,7 @@ class FineLocalizer:
         if status == "localized":
             status, reason = self._accept(iterations[-1])
             if (status != "localized" and use_icp and iterations[-1]["mode"] == "3d-3d"
+                    and self._fresh_agree(iterations[-1])
                     and iterations[-1]["median_residual_m"] <= cfg.rescue_residual_m):
                 # a residual a little above the bound: the dense stage (goal depth against the map, independent
                 # of the matches) decides; it must keep its pose and fit the map tightly
@@ -800,6 +801,12 @@ class FineLocalizer:
 
     def _accept(self, rec) -> tuple[str, str]:
         cfg = self.config
+        if not self._fresh_agree(rec):
+            # the pose came from earlier renders and the render at it does not confirm it (validation, no goal
+            # depth: a start 46 cm off jumped 60 cm to a self-consistent wrong pose, 96 cm off; none of the 24 pairs
+            # of the render there agreed with it, while correct poses keep 28-600 of theirs)
+            return "not_localized", (f"the render at the final pose does not confirm it: {rec['fresh_inliers']} of "
+                                     f"its pairs agree (need {cfg.min_inliers})")
         if rec["mode"] == "3d-3d":
             if rec["median_residual_m"] > cfg.max_residual_m:
                 return "not_localized", (f"median point-pair residual {100 * rec['median_residual_m']:.1f} cm "
@@ -808,6 +815,10 @@ class FineLocalizer:
             return "not_localized", (f"median reprojection error {rec['median_reprojection_px']:.1f} px above "
                                      f"{cfg.max_reprojection_px:.1f} px")
         return "localized", ""
+
+    def _fresh_agree(self, rec) -> bool:
+        """The last iteration's own render supports the pose: at least ``min_inliers`` of its pairs are inliers."""
+        return rec.get("fresh_inliers", math.inf) >= self.config.min_inliers
 
     def _confidence(self, rec) -> float:
         """In (0, 1): grows with the inlier count (half at 2 x min_inliers), falls with the residual."""
