@@ -15,9 +15,12 @@ The loop (IGL-Nav Sec. 3.3, "matching-constrained optimisation"), from an initia
 With goal depth, a dense last stage (``icp``, after ``icp_after`` matching iterations or once the step is under
 ``icp_handoff_*``): point-to-plane ICP of the goal's depth against the map's disc centres and normals, with the
 matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the map
-and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not localized. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``: opaque
-overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render gives too
-few consistent pairs, six more views around the start are rendered and pooled (``retry_offset_m``).
+and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not localized.
+A pose from few consistent pairs (``handoff_min_inliers``) or from the retry views gets one more matching iteration
+before the dense stage. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``:
+opaque overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render
+gives too few consistent pairs, up to six more views around the start are rendered one at a time and pooled until
+the pool agrees on a pose (``retry_offset_m``).
 Optional last step (``polish``): photometric + depth descent through the differentiable renderer
 (:func:`iglnav_geo.render.pose_refine_photometric`), kept only where it lowers the match error at a fresh render.
 
@@ -39,10 +42,17 @@ from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.localize.types import FineResult, GoalImage
 
 
+# the fine stage's matcher settings, under FineConfig.matcher_options (the stopper keeps the matchers' own defaults):
+# on the tuning segment (7-Scenes 0..299, starts 0.5 m / 20 deg off) a ratio of 0.9 and 6000 FAST-5 keypoints gave
+# 29 pairs consistent with the true pose at the first render (median; 12 with 0.8 / 3000 / FAST-10), and 14 of 15
+# first renders a rigid consensus of 15 (8 before), so the six retry renders are rarely needed
+FINE_MATCHER_DEFAULTS = {"orb": {"ratio": 0.9, "n_features": 6000, "fast_threshold": 5}}
+
+
 @dataclass
 class FineConfig:
     matcher: str = "orb"              # "orb" | "sift" (ORB: more inliers on 7-Scenes renders, see the README)
-    matcher_options: dict = field(default_factory=dict)
+    matcher_options: dict = field(default_factory=dict)  # over FINE_MATCHER_DEFAULTS[matcher]
     match_width: int = 320            # render and match at most this wide (pixels; the goal photo is scaled down):
     #                                   on 7-Scenes 320 (of 640) gave more inliers than 640: 3 of 5 vs 2 of 5 goals
     #                                   localized, at half the time
@@ -80,6 +90,8 @@ class FineConfig:
     icp_handoff_m: float = 0.02       # with icp: the matching loop hands over once its step is below this ...
     icp_handoff_deg: float = 1.0      # ... and this (the dense stage converges from there)
     icp_after: int = 1                # with icp: hand over after this many matching iterations whatever the step (0: off)
+    handoff_min_inliers: int = 30     # ... and one more when the pose came from the retry views or from fewer
+    #                                   consistent pairs than this
     icp_iterations: int = 12
     icp_stride: int = 2               # every icp_stride-th goal pixel (at the matched scale) is an ICP point
     icp_sigma_m: float = 0.01         # Huber threshold of the point-to-plane residual
@@ -104,8 +116,9 @@ class FineConfig:
     first_margin_deg: float = 0.0     # the first render's view widened by this on every side ...
     first_scale: float = 1.0          # ... and its focal scaled by this (a start turned away still sees the goal)
     later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
-    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render 6 more views this far
-    retry_turn_deg: float = 12.0      # ... around the start (and turned this much) and pool them (0: no retry)
+    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render up to 6 more views
+    retry_turn_deg: float = 12.0      # this far around the start (and turned this much), one at a time, pooled
+    #                                   until the pool agrees on a pose (0: no retry)
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
     depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
     #                                   centres (render_depth_bias); "none": the rendered depth as it is
@@ -171,11 +184,12 @@ def check_goal(goal: GoalImage) -> np.ndarray:
 
 
 def as_render_gaussians(gaussians):
-    """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes)."""
+    """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes), without the per-Gaussian
+    ``features`` (the renderer does not read them; culling would copy them for every localization)."""
     import torch
 
     g = gaussians if isinstance(gaussians.means, torch.Tensor) else gaussians.to_torch()
-    return type(g)(**{k: (None if v is None else v.detach().float()) for k, v in vars(g).items()})
+    return type(g)(**{k: (None if v is None or k == "features" else v.detach().float()) for k, v in vars(g).items()})
 
 
 def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto", depth_mode: str = "surface",
@@ -531,7 +545,8 @@ class FineLocalizer:
         self.g = as_render_gaussians(gaussians)
         if len(self.g.means) == 0:
             raise DataError("the map has no Gaussians", "FineLocalizer", "a map with Gaussians")
-        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **self.config.matcher_options)
+        opts = {**FINE_MATCHER_DEFAULTS.get(self.config.matcher, {}), **self.config.matcher_options}
+        self.matcher = make_matcher(self.config.matcher, seed=self.config.seed, **opts)
 
     # one render + match + lift per viewpoint
     def _observe(self, g, cam, views, rgb, depth, first_id=0, render_cam=None):
@@ -582,6 +597,7 @@ class FineLocalizer:
         pool: list[dict] = []
         use_icp = cfg.icp and depth_s is not None
         first_it = 0
+        retried = weak = False
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
             # unknown focal: 2D-3D (pycolmap) until the focal settles, then 3D pairs if the goal has depth
@@ -602,19 +618,26 @@ class FineLocalizer:
                    "verified": sum(o["verified"] for o in obs), "lifted": sum(len(o["uv_goal"]) for o in obs)}
             step = self._step_3d(T, cam, pool, rng, it) if use_depth else self._step_2d(T, cam, pool, refine_focal)
             if step["T"] is None and it == first_it and cfg.retry_offset_m > 0:
-                # the start may be far off: renders from further around it, pooled with the first ones
+                # the start may be far off: renders from further around it, pooled with the first ones, one at a
+                # time until the pool agrees on a pose (each render costs as much as the rest of a localization)
                 more = retry_viewpoints(T, cfg.retry_offset_m, cfg.orbit_radius_m, cfg.retry_turn_deg)
-                obs2 = self._observe(g, cam, more, rgb_s, depth_s, len(pool))
-                pool.extend(obs2)
-                obs = obs + obs2
-                for o in obs2:
-                    o["render"] = o["render_depth"] = None
-                rec["retry_views"] = len(more)
-                rec["matches"] += sum(o["matches"] for o in obs2)
-                rec["verified"] += sum(o["verified"] for o in obs2)
-                rec["lifted"] += sum(len(o["uv_goal"]) for o in obs2)
-                step = (self._step_3d(T, cam, pool, rng, it) if use_depth
-                        else self._step_2d(T, cam, pool, refine_focal))
+                n_more = 0
+                for V in more:
+                    obs2 = self._observe(g, cam, [V], rgb_s, depth_s, len(pool))
+                    n_more += 1
+                    pool.extend(obs2)
+                    obs = obs + obs2
+                    for o in obs2:
+                        o["render"] = o["render_depth"] = None
+                    rec["matches"] += sum(o["matches"] for o in obs2)
+                    rec["verified"] += sum(o["verified"] for o in obs2)
+                    rec["lifted"] += sum(len(o["uv_goal"]) for o in obs2)
+                    step = (self._step_3d(T, cam, pool, rng, it) if use_depth
+                            else self._step_2d(T, cam, pool, refine_focal))
+                    if step["T"] is not None:
+                        break
+                rec["retry_views"] = n_more
+                retried = True
             if step["T"] is None and it == 0 and use_depth and cfg.bootstrap_pnp and it + 1 < cfg.max_iterations:
                 # the start is far off (an agent pose where the stopper fired, metres away and turned): the 3D
                 # pairs' 5 cm RANSAC finds no pose, but a 2D-3D absolute pose on the same matches (a pixel gate,
@@ -635,6 +658,8 @@ class FineLocalizer:
                     first_it = it + 1   # (and it may retry around that start too)
                     continue
             rec.update(step["record"])
+            if step.get("inlier_masks") is not None:
+                rec["fresh_inliers"] = int(sum(m.sum() for m in step["inlier_masks"][-len(obs):]))
             rec["seconds"] = time.perf_counter() - t0
             iterations.append(rec)
             last = (obs, step, len(pool) - len(obs))
@@ -643,6 +668,9 @@ class FineLocalizer:
                 break
             dt, dr = se3.pose_error(step["T"], T)
             rec["step_m"], rec["step_deg"] = dt, math.degrees(dr)
+            # a pose from the retry views or from few pairs: one more matching iteration at it before the dense
+            # stage (fresh matches at a pose near the answer; a spurious consensus rarely survives them)
+            weak = weak or retried or rec.get("ransac_inliers", math.inf) < cfg.handoff_min_inliers
             T = step["T"]
             if not use_depth and refine_focal:
                 cam = step["camera"]
@@ -659,7 +687,7 @@ class FineLocalizer:
                 status = "localized"   # 2D-3D: the pooled PnP wanders by a few mm between renders
                 break
             if use_icp and use_depth and ((dt < cfg.icp_handoff_m and math.degrees(dr) < cfg.icp_handoff_deg
-                                           and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after)):
+                                           and it >= 1) or (cfg.icp_after > 0 and it + 1 >= cfg.icp_after + weak)):
                 status = "localized"   # close enough for the dense stage
                 break
         else:
@@ -670,6 +698,7 @@ class FineLocalizer:
         if status == "localized":
             status, reason = self._accept(iterations[-1])
             if (status != "localized" and use_icp and iterations[-1]["mode"] == "3d-3d"
+                    and self._fresh_agree(iterations[-1])
                     and iterations[-1]["median_residual_m"] <= cfg.rescue_residual_m):
                 # a residual a little above the bound: the dense stage (goal depth against the map, independent
                 # of the matches) decides; it must keep its pose and fit the map tightly
@@ -772,6 +801,12 @@ class FineLocalizer:
 
     def _accept(self, rec) -> tuple[str, str]:
         cfg = self.config
+        if not self._fresh_agree(rec):
+            # the pose came from earlier renders and the render at it does not confirm it (validation, no goal
+            # depth: a start 46 cm off jumped 60 cm to a self-consistent wrong pose, 96 cm off; none of the 24 pairs
+            # of the render there agreed with it, while correct poses keep 28-600 of theirs)
+            return "not_localized", (f"the render at the final pose does not confirm it: {rec['fresh_inliers']} of "
+                                     f"its pairs agree (need {cfg.min_inliers})")
         if rec["mode"] == "3d-3d":
             if rec["median_residual_m"] > cfg.max_residual_m:
                 return "not_localized", (f"median point-pair residual {100 * rec['median_residual_m']:.1f} cm "
@@ -780,6 +815,10 @@ class FineLocalizer:
             return "not_localized", (f"median reprojection error {rec['median_reprojection_px']:.1f} px above "
                                      f"{cfg.max_reprojection_px:.1f} px")
         return "localized", ""
+
+    def _fresh_agree(self, rec) -> bool:
+        """The last iteration's own render supports the pose: at least ``min_inliers`` of its pairs are inliers."""
+        return rec.get("fresh_inliers", math.inf) >= self.config.min_inliers
 
     def _confidence(self, rec) -> float:
         """In (0, 1): grows with the inlier count (half at 2 x min_inliers), falls with the residual."""
