@@ -60,8 +60,11 @@ def floor_plan(extent: float = 20.0, height: float = 2.6, cell: float = 0.1, C: 
 
 
 def view_points(emb: dict, T_world_cam: np.ndarray, max_range: float = 3.0, nu: int = 60, nv: int = 45,
-                hfov: float = math.radians(62.0)) -> dict:
-    """Goal hypothesis of a camera at ``T_world_cam`` in the embedding: first occupied cell along each ray."""
+                hfov: float = math.radians(62.0), cfg=None) -> dict:
+    """Goal hypothesis of a camera at ``T_world_cam`` in the embedding: first occupied cell along each ray, and
+    the free space in front of those points as a goal photo's would be (:func:`coarse.free_space`, ``cfg``)."""
+    from iglnav_geo.localize.coarse import CoarseConfig, free_space
+
     cell = emb["cell_size"]
     t = np.arange(0.05, max_range, 0.05)
     tan = math.tan(hfov / 2)
@@ -78,8 +81,8 @@ def view_points(emb: dict, T_world_cam: np.ndarray, max_range: float = 3.0, nu: 
     hit = first >= 0
     P = rays[hit] * t[first[hit], None]
     F = emb["features"][tuple(idx[hit, first[hit]].T)]
-    free = np.concatenate([rays[r] * t[:first[r], None] for r in np.flatnonzero(hit)])
-    return {"points": P, "features": F, "weights": np.ones(len(P)), "free": free, "hfov": hfov, "kind": "depth"}
+    return {"points": P, "features": F, "weights": np.ones(len(P)), "free": free_space(P, cfg or CoarseConfig()),
+            "hfov": hfov, "kind": "depth"}
 
 
 def _free_pose(emb: dict, rng: np.random.Generator, level: int) -> np.ndarray:

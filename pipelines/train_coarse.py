@@ -184,7 +184,7 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
         if target.sum() == 0:
             target[int(np.argmax(dirs @ d_al)), int(np.argmin(np.linalg.norm(centres - p_al, axis=1)))] = 1.0
         S = scene_tensor(grid, heads)
-        A = activation_at(S, kv, heads, pos, cfg.out_dim) / float(kv["mass"].mean())
+        A = activation_at(S, kv, heads, pos, cfg.out_dim) / torch.from_numpy(kv["mass"].astype(np.float32))[:, None]
         prob = torch.sigmoid((A - 0.5) / cfg.temperature)
         pt = torch.where(target > 0, prob, 1 - prob).clamp(1e-6, 1.0)
         alpha = torch.where(target > 0, cfg.focal_alpha, 1 - cfg.focal_alpha)

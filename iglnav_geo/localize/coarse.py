@@ -15,8 +15,9 @@ Steps of :meth:`CoarseLocalizer.search`:
      are rotated by the roll-free camera rotation of each direction and voxelized into kernels of one shared shape
      L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
      free-space channel holds ``-free_weight``;
-  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K|`` (h = L // 2,
-     |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT
+  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
+     |K_n| kernel n's own surface weight: a perfect fit scores 1 in every direction), the camera at voxel p.
+     Fast path: FFT
      (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next
      call while the padded grid shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map
      keeps its shape for a while).
@@ -66,6 +67,9 @@ class CoarseConfig:
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
     proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
     proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
+    proposal_nms: int = 0                   # cascade: no proposal within this many coarse cells (x, y) of a better one
+    climb: int = 0                          # cascade: the best this many scored voxels get their 26 neighbours scored
+    climb_rounds: int = 2                   # cascade: rounds of that climb
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
     free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
@@ -108,7 +112,8 @@ class CoarseConfig:
             ("variant", self.variant in ("voxel", "pillar"), "voxel or pillar"),
             ("method", self.method in ("cascade", "fft", "direct"), "cascade, fft or direct"),
             ("proposal_level", 1 <= self.proposal_level <= 4, "an integer in 1..4"),
-            ("proposals", self.proposals >= 1, ">= 1"),
+            ("proposals", self.proposals >= 1, ">= 1"), ("proposal_nms", self.proposal_nms >= 0, ">= 0 cells"),
+            ("climb", self.climb >= 0, ">= 0 voxels"), ("climb_rounds", self.climb_rounds >= 0, ">= 0"),
             ("out_dim", self.out_dim >= 4, ">= 4"), ("top_k", self.top_k >= 1, ">= 1"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("stride", self.stride >= 1, ">= 1"),
             ("depth_prior", 0 < self.depth_prior[0] <= self.depth_prior[1], "0 < NEAR <= FAR metres"),
@@ -230,20 +235,8 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             g = Gaussians(**predictor.predict_frame(rgb, depth, cam.K, np.eye(4)))
             P = np.asarray(g.means, np.float64)
             F = np.zeros((len(P), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
-            r = np.linalg.norm(P, axis=1)
-            rng = np.random.default_rng(0)
-            sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False) if len(P) else []
-            step = 0.5 * cfg.voxel
-            free = [P[i][None] / r[i] * np.arange(max(step, r[i] - cfg.free_band), r[i] - cfg.voxel, step)[:, None]
-                    for i in sel]
-            free = np.concatenate(free) if free else np.zeros((0, 3))
-            free = _thin(free, None, None, step)[0]
-            if len(free) and len(P) and cfg.free_margin > 0:
-                from scipy.spatial import cKDTree
-
-                dist, _ = cKDTree(P).query(free, distance_upper_bound=cfg.free_margin * cfg.voxel)
-                free = free[~np.isfinite(dist)]
-            P, F, wts = _thin(P, F, np.ones(len(P)), step)
+            free = free_space(P, cfg)
+            P, F, wts = _thin(P, F, np.ones(len(P)), 0.5 * cfg.voxel)
             out.append({"points": P, "features": F, "weights": np.minimum(wts, 1.0), "free": free, "hfov": cam.hfov,
                         "kind": "depth"})
         else:
@@ -262,6 +255,28 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             out.append({"points": P, "features": F, "weights": wts,
                         "free": np.zeros((0, 3)), "hfov": cam.hfov, "kind": "frustum"})
     return out
+
+
+def free_space(P: np.ndarray, cfg: CoarseConfig, seed: int = 0) -> np.ndarray:
+    """The free space a goal with depth has seen, from its surface points ``P (M, 3)`` (camera frame, centre at
+    the origin): samples every half voxel along the rays of ``free_samples`` (seeded) points, from ``free_band``
+    metres in front of the surface to one voxel before it, merged at half a voxel, none within ``free_margin``
+    voxels of any surface point (a ray grazing a floor or wall ends in that surface's own voxel). ``(F, 3)``."""
+    if len(P) == 0:
+        return np.zeros((0, 3))
+    r = np.linalg.norm(P, axis=1)
+    rng = np.random.default_rng(seed)
+    sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False)
+    step = 0.5 * cfg.voxel
+    free = [P[i][None] / r[i] * np.arange(max(step, r[i] - cfg.free_band), r[i] - cfg.voxel, step)[:, None]
+            for i in sel]
+    free = _thin(np.concatenate(free), None, None, step)[0]
+    if len(free) and cfg.free_margin > 0:
+        from scipy.spatial import cKDTree
+
+        dist, _ = cKDTree(P).query(free, distance_upper_bound=cfg.free_margin * cfg.voxel)
+        free = free[~np.isfinite(dist)]
+    return free
 
 
 def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
@@ -521,6 +536,32 @@ def score_at(S, K, positions, K_sparse: Optional[dict] = None):
     return torch.sparse.mm(ks["matrix"], P)  # (N, M)
 
 
+_NEIGHBOURS = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                        if (i, j, k) != (0, 0, 0)])
+
+
+def _proposal_cells(cb: np.ndarray, n: int, nms: int) -> np.ndarray:
+    """The ``n`` best cells ``(n, 3)`` of the proposal scores ``cb (X, Y, Z)`` (-inf: invalid), greedily, none
+    within ``nms`` cells (Chebyshev, in x and y, any height) of a better one (0: plain top ``n``)."""
+    flat = cb.reshape(-1)
+    order = np.argsort(flat)[::-1]
+    order = order[np.isfinite(flat[order])]
+    cells = np.stack(np.unravel_index(order, cb.shape), 1)
+    if nms <= 0:
+        return cells[:n]
+    taken = np.zeros(cb.shape[:2], bool)
+    out = []
+    for cell in cells:
+        i, j = cell[0], cell[1]
+        if taken[i, j]:
+            continue
+        out.append(cell)
+        if len(out) == n:
+            break
+        taken[max(i - nms, 0):i + nms + 1, max(j - nms, 0):j + nms + 1] = True
+    return np.array(out, np.int64).reshape(-1, 3)
+
+
 # ------------------------------------------------------------------------------------------------ the localizer
 class CoarseLocalizer:
     """The coarse 5-DoF search (see the module docstring). ``weights``: the f1/f2 heads, "default" (shipped,
@@ -592,9 +633,12 @@ class CoarseLocalizer:
         for j, hyp in enumerate(hyps):
             K, mass = voxelize_kernels(hyp, dirs, voxel, L, heads)
             Ks.append(K)
-            # one normaliser per hypothesis (its mean kernel mass): rounding merges points differently per
-            # direction, and a per-direction normaliser would favour directions whose kernels lost voxels
-            masses.append(np.full(len(mass), mass.mean()))
+            # each kernel over its own mass: the score is the fraction of the goal surface it holds that meets
+            # the scene. One mean mass per hypothesis capped the truth at its kernel's share of the mean: the
+            # cube clips more of the goal along a grid axis than along a diagonal (bench coarse's goal: 73 vs a
+            # mean of 101, so the truth scored 0.72 at a perfect fit; apartments 7 and 101, g=3: top-1 within
+            # 1 m 38 -> 54% narrow, 58 -> 75% wide)
+            masses.append(mass)
             di.append(np.arange(len(dirs)))
             hi.append(np.full(len(dirs), j))
         out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
@@ -711,31 +755,40 @@ class CoarseLocalizer:
         if band is not None:  # a coarse cell whose z range meets the band
             valid[:, :, ~((zc + vc / 2 >= float(band[0])) & (zc - vc / 2 <= float(band[1])))] = False
         cb[~valid] = -np.inf
-        order = np.argsort(cb.reshape(-1))[::-1][:min(c.proposals, int(valid.sum()))]
-        cells = np.stack(np.unravel_index(order, cb.shape), 1)
+        cells = _proposal_cells(cb, c.proposals, c.proposal_nms)
         centres = coarse["grid"]["origin"] + (cells + 0.5) * vc
         sub = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * (c.voxel / 2)
         pts = (centres[:, None] + sub[None]).reshape(-1, 3)
         fi = np.floor((pts - fine["origin"]) / c.voxel).astype(np.int64)
-        shape = np.array(fine["occ"].shape)
-        ok = np.all((fi >= 0) & (fi < shape), 1)
-        fi = np.unique(fi[ok], axis=0)
-        fi = fi[~fine["occ"][tuple(fi.T)]]
-        fi = fi[self._z_ok(fine)[fi[:, 2]]]
+        fi = np.unique(fi, axis=0)
         K, mass, di, hi, hyps = self.kernels(goal, fine["feature_dim"])
         hit = self._kernel_cache.get("sparse")
         if hit is None or hit[0] is not K:
             hit = (K, sparse_kernels(K))
             self._kernel_cache["sparse"] = hit
-        with torch.no_grad():
-            S = S_fine
-            A = score_at(S, K, fi, hit[1]) / torch.from_numpy(mass.astype(np.float32))[:, None] if len(fi) else \
-                torch.zeros(len(K), 0)
-        if len(fi):
-            best, arg = A.max(0)
-            score, arg = best.numpy(), arg.numpy()
-        else:
-            score, arg = np.zeros(0), np.zeros(0, np.int64)
+        norm = torch.from_numpy(mass.astype(np.float32))[:, None]
+        shape = np.array(fine["occ"].shape)
+        z_ok = self._z_ok(fine)
+        pos = np.zeros((0, 3), np.int64)
+        score, arg = np.zeros(0), np.zeros(0, np.int64)
+        for rnd in range(c.climb_rounds + 1):
+            if rnd:  # climb: the 26 neighbours of the best scored voxels that are not scored yet
+                top = pos[np.argsort(score)[::-1][:c.climb]]
+                fi = np.unique((top[:, None] + _NEIGHBOURS[None]).reshape(-1, 3), axis=0)
+                seen = np.zeros(int(np.prod(shape)), bool)
+                seen[np.ravel_multi_index(tuple(pos.T), shape)] = True
+                fi = fi[np.all((fi >= 0) & (fi < shape), 1)]
+                fi = fi[~seen[np.ravel_multi_index(tuple(fi.T), shape)]]
+            fi = fi[np.all((fi >= 0) & (fi < shape), 1)]
+            fi = fi[~fine["occ"][tuple(fi.T)]]
+            fi = fi[z_ok[fi[:, 2]]]
+            if not len(fi):
+                break
+            with torch.no_grad():
+                best, a = (score_at(S_fine, K, fi, hit[1]) / norm).max(0)
+            pos = np.concatenate([pos, fi])
+            score, arg = np.concatenate([score, best.numpy()]), np.concatenate([arg, a.numpy()])
+        fi = pos
         cbev = cb.max(2)
         return fi, score, arg, fine, (cbev, coarse["grid"]), hyps, di
 
