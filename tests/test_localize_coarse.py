@@ -410,3 +410,52 @@ def test_verification_is_skipped_for_goals_without_depth_and_keeps_top_k():
     res = co.CoarseLocalizer(cfg, weights=None).search(emb, GoalImage(np.zeros((4, 4, 3), np.uint8), name="f"),
                                                         hypotheses=frustum)
     assert res.info["verified"] == 0 and len(res.candidates) == 3
+
+
+def test_perfect_fit_scores_one_whatever_the_direction():
+    """Each kernel is normalised by its own mass: the scene cut from the camera past the kernel cube, looking
+    along a grid axis or a diagonal, scores 1 at its own pose, the best of the search (geometry only)."""
+    rng = np.random.default_rng(11)
+    emb = _scene(rng, (26, 26, 14), density=0.08)
+    p = (13, 13, 7)
+    emb["counts"][p] = 0
+    L = 11
+    cfg = co.CoarseConfig(level=1, voxel=VOXEL, kernel_size=L, method="fft", top_k=1, pitch_band_deg=(-90, 90),
+                          colour_weight=0.0, free_weight=0.0)
+    loc = co.CoarseLocalizer(cfg, weights=None)
+    axis = int(np.argmax(np.abs(loc.dirs).max(1)))      # the direction nearest a grid axis
+    diagonal = int(np.argmin(np.abs(loc.dirs).max(1)))  # the one farthest from every axis
+    masses = []
+    for n in (axis, diagonal):
+        hyps = _cut(emb, p, loc.dirs[n], 3 * L)  # the cut reaches past the kernel cube
+        res = co.CoarseLocalizer(cfg, weights=None).search(emb, GoalImage(np.zeros((4, 4, 3), np.uint8),
+                                                                           name=f"n{n}"), hypotheses=hyps)
+        best = res.candidates[0]
+        assert np.allclose([best.x, best.y, best.z], (np.array(p) + 0.5) * VOXEL, atol=1e-9)
+        assert best.score == pytest.approx(1.0, abs=1e-4)
+        masses.append(co.kernel_voxels(hyps[0], loc.dirs, VOXEL, L)["mass"])
+    # the cube clips and rounding merges the goal differently per direction: the case the normaliser is for
+    # (a mean normaliser would score the truth mass[n] / mean, here 0.9-1.1)
+    assert all(m.min() < 0.9 * m.max() for m in masses)
+
+
+def test_cascade_climb_scores_neighbours_of_the_best_voxels():
+    """climb = N: the 26 neighbours of the best N scored voxels are scored too (climb_rounds times): more
+    voxels, the best score no lower, the same exact values where both scored."""
+    rng = np.random.default_rng(4)
+    emb = _room(rng)
+    p = np.array([14, 12, 6])
+    from iglnav_geo.geometry.icosphere import pitch_yaw_to_direction
+
+    hyp = _room_goal(emb, p, pitch_yaw_to_direction(math.radians(-5.0), math.radians(40.0)), 31)
+    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="climb")
+    out = {}
+    for climb in (0, 4):
+        cfg = co.CoarseConfig(level=1, kernel_size=21, proposals=6, climb=climb, climb_rounds=2, top_k=1)
+        out[climb] = co.CoarseLocalizer(cfg, weights=None).search(emb, goal, hypotheses=hyp)
+    assert out[4].info["positions_scored"] > out[0].info["positions_scored"]
+    assert out[4].info["positions_scored"] <= out[0].info["positions_scored"] + 2 * 4 * 26
+    assert out[4].candidates[0].score >= out[0].candidates[0].score - 1e-6
+    for field, value in (("climb", -1), ("climb_rounds", -1), ("proposal_nms", -1)):
+        with pytest.raises(co.ConfigError, match=field):
+            co.CoarseConfig(**{field: value}).validate()

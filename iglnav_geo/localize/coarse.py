@@ -493,7 +493,12 @@ class _FFTCorrelator:
                 if keep:
                     self._khat.append(Khat)
             if variant == "voxel":
-                prod = torch.einsum("cxyz,ncxyz->nxyz", Shat, Khat.conj())
+                # sum over channels of Shat * conj(Khat): a multiply-add per channel (einsum's batched matmul
+                # of (n x c) @ (c x 1) per frequency took twice the CPU time)
+                Kc = Khat.conj()
+                prod = Kc[:, 0] * Shat[0]
+                for ch in range(1, C):
+                    prod.addcmul_(Kc[:, ch], Shat[ch])
                 A = torch.fft.irfftn(prod, s=shape, dim=dims)[:, :X, :Y][..., zt]
             else:
                 # per camera height z: sum over channels c and kernel planes k of scene plane z + k
