@@ -456,6 +456,6 @@ def test_cascade_climb_scores_neighbours_of_the_best_voxels():
     assert out[4].info["positions_scored"] > out[0].info["positions_scored"]
     assert out[4].info["positions_scored"] <= out[0].info["positions_scored"] + 2 * 4 * 26
     assert out[4].candidates[0].score >= out[0].candidates[0].score - 1e-6
-    for field, value in (("climb", -1), ("climb_rounds", -1), ("proposal_nms", -1)):
+    for field, value in (("climb", -1), ("climb_rounds", -1)):
         with pytest.raises(co.ConfigError, match=field):
             co.CoarseConfig(**{field: value}).validate()

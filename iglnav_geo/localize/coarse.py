@@ -66,10 +66,10 @@ class CoarseConfig:
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
     proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
-    proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
-    proposal_nms: int = 0                   # cascade: no proposal within this many coarse cells (x, y) of a better one
-    climb: int = 0                          # cascade: the best this many scored voxels get their 26 neighbours scored
-    climb_rounds: int = 2                   # cascade: rounds of that climb
+    proposals: int = 96                     # cascade: coarse cells whose fine voxels get the exact score
+    climb: int = 8                          # cascade: the best this many scored voxels get their 26 neighbours
+    climb_rounds: int = 2                   # scored, this many rounds (the truth's voxel may lie in a coarse
+    #                                         cell next to the proposed one)
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
     free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
@@ -112,7 +112,7 @@ class CoarseConfig:
             ("variant", self.variant in ("voxel", "pillar"), "voxel or pillar"),
             ("method", self.method in ("cascade", "fft", "direct"), "cascade, fft or direct"),
             ("proposal_level", 1 <= self.proposal_level <= 4, "an integer in 1..4"),
-            ("proposals", self.proposals >= 1, ">= 1"), ("proposal_nms", self.proposal_nms >= 0, ">= 0 cells"),
+            ("proposals", self.proposals >= 1, ">= 1"),
             ("climb", self.climb >= 0, ">= 0 voxels"), ("climb_rounds", self.climb_rounds >= 0, ">= 0"),
             ("out_dim", self.out_dim >= 4, ">= 4"), ("top_k", self.top_k >= 1, ">= 1"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("stride", self.stride >= 1, ">= 1"),
@@ -545,28 +545,6 @@ _NEIGHBOURS = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k 
                         if (i, j, k) != (0, 0, 0)])
 
 
-def _proposal_cells(cb: np.ndarray, n: int, nms: int) -> np.ndarray:
-    """The ``n`` best cells ``(n, 3)`` of the proposal scores ``cb (X, Y, Z)`` (-inf: invalid), greedily, none
-    within ``nms`` cells (Chebyshev, in x and y, any height) of a better one (0: plain top ``n``)."""
-    flat = cb.reshape(-1)
-    order = np.argsort(flat)[::-1]
-    order = order[np.isfinite(flat[order])]
-    cells = np.stack(np.unravel_index(order, cb.shape), 1)
-    if nms <= 0:
-        return cells[:n]
-    taken = np.zeros(cb.shape[:2], bool)
-    out = []
-    for cell in cells:
-        i, j = cell[0], cell[1]
-        if taken[i, j]:
-            continue
-        out.append(cell)
-        if len(out) == n:
-            break
-        taken[max(i - nms, 0):i + nms + 1, max(j - nms, 0):j + nms + 1] = True
-    return np.array(out, np.int64).reshape(-1, 3)
-
-
 # ------------------------------------------------------------------------------------------------ the localizer
 class CoarseLocalizer:
     """The coarse 5-DoF search (see the module docstring). ``weights``: the f1/f2 heads, "default" (shipped,
@@ -760,7 +738,8 @@ class CoarseLocalizer:
         if band is not None:  # a coarse cell whose z range meets the band
             valid[:, :, ~((zc + vc / 2 >= float(band[0])) & (zc - vc / 2 <= float(band[1])))] = False
         cb[~valid] = -np.inf
-        cells = _proposal_cells(cb, c.proposals, c.proposal_nms)
+        order = np.argsort(cb.reshape(-1))[::-1][:min(c.proposals, int(valid.sum()))]
+        cells = np.stack(np.unravel_index(order, cb.shape), 1)
         centres = coarse["grid"]["origin"] + (cells + 0.5) * vc
         sub = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * (c.voxel / 2)
         pts = (centres[:, None] + sub[None]).reshape(-1, 3)
