@@ -201,7 +201,8 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         "cascade_proposal_level1_top1_position_error_m": p1_err, "fft_full_search_seconds": t_fft,
         "direct_conv3d_seconds_estimated": t_ref, "direct_conv3d_directions_timed": int(len(pick)),
         "speedup_cascade_vs_direct": t_ref / med, "speedup_fft_vs_direct": t_ref / t_fft,
-        "fft_full_search_timed": "all directions" if full_search else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
+        "fft_full_search_timed": "all directions" if full_search
+        else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
         "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
         "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
         "fft_top1_position_error_m": fft_err,

@@ -6,9 +6,10 @@ Steps of :meth:`CoarseLocalizer.search`:
      one more channel holds the occupancy;
   2. goal: the goal photo through the SAME Gaussian predictor as the map (same features), lifted to 3D points in
      the goal camera frame (centre at the origin). With depth: one point per predictor block, plus free-space
-     samples along each ray in front of the surface (none within ``free_margin`` voxels of a surface point: the
-     last samples of a ray grazing a floor or wall lie in that surface's own voxel). Without depth: a frustum kernel, each pixel's feature spread
-     along its ray over the depth prior ``depth_prior`` (``depth_samples`` depths, weight 1/J each), no free space.
+     samples along each ray in front of the surface (:func:`free_space`: none within ``free_margin`` voxels of a
+     surface point: the last samples of a ray grazing a floor or wall lie in that surface's own voxel). Without
+     depth: a frustum kernel, each pixel's feature spread along its ray over the depth prior ``depth_prior``
+     (``depth_samples`` depths, weight 1/J each), no free space.
      Without intrinsics: one set of kernels per HFOV hypothesis (``hfov_hint`` if given, else
      ``hfov_hypotheses_deg``);
   3. orientations: the level-``level`` icosphere directions whose pitch lies in ``pitch_band_deg``; the goal points
@@ -17,20 +18,20 @@ Steps of :meth:`CoarseLocalizer.search`:
      free-space channel holds ``-free_weight``;
   4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
      |K_n| kernel n's own surface weight: a perfect fit scores 1 in every direction), the camera at voxel p.
-     Fast path: FFT
-     (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next
-     call while the padded grid shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map
-     keeps its shape for a while).
+     Fast path: FFT (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms
+     cached for the next call while the padded grid shape is unchanged (padded to a multiple of
+     ``pad_multiple``, so a growing map keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
      camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes
-     cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`);
+     ``proposals`` cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`),
+     and ``climb_rounds`` times at the unscored neighbours of the best ``climb`` voxels;
      Options for thin, far, self-similar scenes (the simulator's apartments): ``scene_blur`` (empty voxels next
      to the surface get a fraction of their neighbours' f1 values: rounding one voxel off still counts),
      ``kernel_ball`` (goal points within L // 2 voxels only, so every direction keeps the same points),
      ``camera_z_band`` (candidate camera heights);
-  5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
-     suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
+  5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k
+     ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
      on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid);
   6. verification (``verify`` > 0, goals with depth): the best ``verify`` NMS candidates are re-scored without
      rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by the candidate's
@@ -292,8 +293,8 @@ def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
     h = L // 2
     R = rotation_from_direction(dirs)  # (N, 3, 3) aligned <- camera
     P, F, w, free = hyp["points"], hyp["features"], hyp["weights"], hyp["free"]
-    # hyp["ball"] (config kernel_ball): keep the ball of radius h voxels around the camera only: a cube would keep more of the goal along its diagonals,
-    # so directions near them would get heavier kernels (and higher unnormalised scores)
+    # hyp["ball"] (config kernel_ball): keep the ball of radius h voxels around the camera only: a cube keeps
+    # more of the goal along its diagonals, so the kernels of those directions hold more of it
     if hyp.get("ball", False):
         inside = np.linalg.norm(P, axis=1) <= h * voxel
         P, F, w = P[inside], F[inside], w[inside]
@@ -717,7 +718,8 @@ class CoarseLocalizer:
 
     def _cascade(self, embedding: dict, goal: GoalImage):
         """Proposal pass (FFT, voxel x2, proposal_level directions) -> exact scores at the fine free voxels of
-        the best ``proposals`` coarse cells."""
+        the best ``proposals`` coarse cells, then at the free neighbours of the best ``climb`` scored voxels
+        (``climb_rounds`` rounds)."""
         import torch
 
         c = self.config
