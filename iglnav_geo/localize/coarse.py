@@ -31,8 +31,9 @@ Steps of :meth:`CoarseLocalizer.search`:
      ``kernel_ball`` (goal points within L // 2 voxels only, so every direction keeps the same points),
      ``camera_z_band`` (candidate camera heights);
   5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k
-     ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
-     on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid);
+     ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and
+     the BEV score map S_a (max over height and direction, on the embedding's grid, scaled to [0, 1]: 0 where no
+     candidate is valid);
   6. verification (``verify`` > 0, goals with depth): the best ``verify`` NMS candidates are re-scored without
      rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by the candidate's
      pose, scores ``exp(-d^2 / 2 sigma^2)`` (d: distance to the nearest occupied map cell, an EDT of the
