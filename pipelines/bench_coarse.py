@@ -15,7 +15,9 @@ Measured (``quick`` halves the repetitions):
   - reference: ``conv3d`` of the same scene tensor with ``ref_directions`` of the same kernels, timed and scaled
     to all directions (the whole level-3 conv3d takes minutes); the FFT activation of those directions must agree
     with it (max abs difference);
-  - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each.
+  - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each;
+  - the goal: the cascade's top-1 error and score, and the exact score at the goal's own voxel and direction
+    (above the top-1's: the proposal stage lost it; the floor plan repeats near-equal places).
 """
 from __future__ import annotations
 
@@ -130,6 +132,14 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         rep_cpu.append(time.process_time() - c0)
         rep_ver.append(r.seconds - r.info["search_seconds_before_verify"])
     top = r.candidates[0]
+    # the exact score at the goal's own voxel and direction: above the cascade's best means the proposal stage,
+    # not the score, lost the goal (the floor plan repeats boxes and doorways: near-equal places abound)
+    grid, S = loc._scene(emb, cfg.voxel)
+    K, mass = loc.kernels(goal, grid["feature_dim"])[:2]
+    vox = np.floor((T_true[:3, 3] - grid["origin"]) / cfg.voxel).astype(np.int64)
+    n_true = int(np.argmax(loc.dirs @ T_true[:3, 2]))
+    with torch.no_grad():
+        truth_score = float(co.score_at(S, K[n_true:n_true + 1], vox[None])[0, 0]) / float(mass[n_true])
     # the faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)
     fast = co.CoarseLocalizer(co.CoarseConfig(level=level, proposal_level=1), weights=None)
     fast._kernel_cache = {k: v for k, v in loc._kernel_cache.items() if k in ("hyps", "main", "sparse")}
@@ -205,6 +215,7 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
         "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
         "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
+        "top1_score": float(top.score), "truth_exact_score": truth_score,
         "fft_top1_position_error_m": fft_err,
         "top1_direction_error_deg": dir_err, "growing_map_step_seconds": per_step,
         "growing_map_step_seconds_median": float(np.median(per_step)), "target_seconds": 0.5,
