@@ -19,7 +19,7 @@ POOL = int(sys.argv[3]) if len(sys.argv) > 3 else 24
 weights = None if (len(sys.argv) > 4 and sys.argv[4] == "none") else (sys.argv[4] if len(sys.argv) > 4 else "default")
 variants = json.loads(sys.argv[5]) if len(sys.argv) > 5 else [{}]
 extra = json.loads(sys.argv[6]) if len(sys.argv) > 6 else {}
-pool_file = f"{sys.argv[1].replace(',', '_')}.pool{level}_{POOL}_{str(weights).replace('/', '_')}{'_nodepth' if os.environ.get('NODEPTH') else ''}{os.environ.get('TAG', '')}.pkl"
+pool_file = f"{'+'.join([caches[0]] + [os.path.basename(c) for c in caches[1:]])}.pool{level}_{POOL}_{str(weights).replace('/', '_')}{'_nodepth' if os.environ.get('NODEPTH') else ''}{os.environ.get('TAG', '')}.pkl"
 pools = []
 embs = {}
 if os.path.exists(pool_file):
