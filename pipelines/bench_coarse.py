@@ -15,7 +15,9 @@ Measured (``quick`` halves the repetitions):
   - reference: ``conv3d`` of the same scene tensor with ``ref_directions`` of the same kernels, timed and scaled
     to all directions (the whole level-3 conv3d takes minutes); the FFT activation of those directions must agree
     with it (max abs difference);
-  - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each.
+  - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each;
+  - the goal: the cascade's top-1 error and score, and the exact score at the goal's own voxel and direction
+    (above the top-1's: the proposal stage lost it; the floor plan repeats near-equal places).
 """
 from __future__ import annotations
 
@@ -60,8 +62,11 @@ def floor_plan(extent: float = 20.0, height: float = 2.6, cell: float = 0.1, C: 
 
 
 def view_points(emb: dict, T_world_cam: np.ndarray, max_range: float = 3.0, nu: int = 60, nv: int = 45,
-                hfov: float = math.radians(62.0)) -> dict:
-    """Goal hypothesis of a camera at ``T_world_cam`` in the embedding: first occupied cell along each ray."""
+                hfov: float = math.radians(62.0), cfg=None) -> dict:
+    """Goal hypothesis of a camera at ``T_world_cam`` in the embedding: first occupied cell along each ray, and
+    the free space in front of those points as a goal photo's would be (:func:`coarse.free_space`, ``cfg``)."""
+    from iglnav_geo.localize.coarse import CoarseConfig, free_space
+
     cell = emb["cell_size"]
     t = np.arange(0.05, max_range, 0.05)
     tan = math.tan(hfov / 2)
@@ -78,8 +83,8 @@ def view_points(emb: dict, T_world_cam: np.ndarray, max_range: float = 3.0, nu: 
     hit = first >= 0
     P = rays[hit] * t[first[hit], None]
     F = emb["features"][tuple(idx[hit, first[hit]].T)]
-    free = np.concatenate([rays[r] * t[:first[r], None] for r in np.flatnonzero(hit)])
-    return {"points": P, "features": F, "weights": np.ones(len(P)), "free": free, "hfov": hfov, "kind": "depth"}
+    return {"points": P, "features": F, "weights": np.ones(len(P)), "free": free_space(P, cfg or CoarseConfig()),
+            "hfov": hfov, "kind": "depth"}
 
 
 def _free_pose(emb: dict, rng: np.random.Generator, level: int) -> np.ndarray:
@@ -127,6 +132,14 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         rep_cpu.append(time.process_time() - c0)
         rep_ver.append(r.seconds - r.info["search_seconds_before_verify"])
     top = r.candidates[0]
+    # the exact score at the goal's own voxel and direction: above the cascade's best means the proposal stage,
+    # not the score, lost the goal (the floor plan repeats boxes and doorways: near-equal places abound)
+    grid, S = loc._scene(emb, cfg.voxel)
+    K, mass = loc.kernels(goal, grid["feature_dim"])[:2]
+    vox = np.floor((T_true[:3, 3] - grid["origin"]) / cfg.voxel).astype(np.int64)
+    n_true = int(np.argmax(loc.dirs @ T_true[:3, 2]))
+    with torch.no_grad():
+        truth_score = float(co.score_at(S, K[n_true:n_true + 1], vox[None])[0, 0]) / float(mass[n_true])
     # the faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)
     fast = co.CoarseLocalizer(co.CoarseConfig(level=level, proposal_level=1), weights=None)
     fast._kernel_cache = {k: v for k, v in loc._kernel_cache.items() if k in ("hyps", "main", "sparse")}
@@ -198,9 +211,11 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         "cascade_proposal_level1_top1_position_error_m": p1_err, "fft_full_search_seconds": t_fft,
         "direct_conv3d_seconds_estimated": t_ref, "direct_conv3d_directions_timed": int(len(pick)),
         "speedup_cascade_vs_direct": t_ref / med, "speedup_fft_vs_direct": t_ref / t_fft,
-        "fft_full_search_timed": "all directions" if full_search else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
+        "fft_full_search_timed": "all directions" if full_search
+        else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
         "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
         "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
+        "top1_score": float(top.score), "truth_exact_score": truth_score,
         "fft_top1_position_error_m": fft_err,
         "top1_direction_error_deg": dir_err, "growing_map_step_seconds": per_step,
         "growing_map_step_seconds_median": float(np.median(per_step)), "target_seconds": 0.5,

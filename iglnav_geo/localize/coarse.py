@@ -6,31 +6,34 @@ Steps of :meth:`CoarseLocalizer.search`:
      one more channel holds the occupancy;
   2. goal: the goal photo through the SAME Gaussian predictor as the map (same features), lifted to 3D points in
      the goal camera frame (centre at the origin). With depth: one point per predictor block, plus free-space
-     samples along each ray in front of the surface (none within ``free_margin`` voxels of a surface point: the
-     last samples of a ray grazing a floor or wall lie in that surface's own voxel). Without depth: a frustum kernel, each pixel's feature spread
-     along its ray over the depth prior ``depth_prior`` (``depth_samples`` depths, weight 1/J each), no free space.
+     samples along each ray in front of the surface (:func:`free_space`: none within ``free_margin`` voxels of a
+     surface point: the last samples of a ray grazing a floor or wall lie in that surface's own voxel). Without
+     depth: a frustum kernel, each pixel's feature spread along its ray over the depth prior ``depth_prior``
+     (``depth_samples`` depths, weight 1/J each), no free space.
      Without intrinsics: one set of kernels per HFOV hypothesis (``hfov_hint`` if given, else
      ``hfov_hypotheses_deg``);
   3. orientations: the level-``level`` icosphere directions whose pitch lies in ``pitch_band_deg``; the goal points
      are rotated by the roll-free camera rotation of each direction and voxelized into kernels of one shared shape
      L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
      free-space channel holds ``-free_weight``;
-  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K|`` (h = L // 2,
-     |K| the hypothesis' mean kernel surface weight), the camera at voxel p. Fast path: FFT
-     (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms cached for the next
-     call while the padded grid shape is unchanged (padded to a multiple of ``pad_multiple``, so a growing map
-     keeps its shape for a while).
+  4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
+     |K_n| kernel n's own surface weight: a perfect fit scores 1 in every direction), the camera at voxel p.
+     Fast path: FFT (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms
+     cached for the next call while the padded grid shape is unchanged (padded to a multiple of
+     ``pad_multiple``, so a growing map keeps its shape for a while).
      Reference: ``torch.nn.functional.conv3d`` (``method="direct"``). The pillar variant (``variant="pillar"``)
      folds height into channels and correlates in 2-D (FFT over x, y; reference ``conv2d``), one output per
      camera height. Default ``method="cascade"``: the FFT at twice the voxel over fewer directions proposes
-     cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`);
+     ``proposals`` cells, the exact sum is then evaluated only at their fine free voxels (:func:`score_at`),
+     and ``climb_rounds`` times at the unscored neighbours of the best ``climb`` voxels;
      Options for thin, far, self-similar scenes (the simulator's apartments): ``scene_blur`` (empty voxels next
      to the surface get a fraction of their neighbours' f1 values: rounding one voxel off still counts),
      ``kernel_ball`` (goal points within L // 2 voxels only, so every direction keeps the same points),
      ``camera_z_band`` (candidate camera heights);
-  5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k ``(x, y, z, pitch, yaw, score)`` after non-maximum
-     suppression in the ground plane (``nms_radius``), and the BEV score map S_a (max over height and direction,
-     on the embedding's grid, scaled to [0, 1]: 0 where no candidate is valid);
+  5. output: the camera must be in a free voxel (and inside ``camera_z_band`` when given); top-k
+     ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and
+     the BEV score map S_a (max over height and direction, on the embedding's grid, scaled to [0, 1]: 0 where no
+     candidate is valid);
   6. verification (``verify`` > 0, goals with depth): the best ``verify`` NMS candidates are re-scored without
      rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by the candidate's
      pose, scores ``exp(-d^2 / 2 sigma^2)`` (d: distance to the nearest occupied map cell, an EDT of the
@@ -65,7 +68,10 @@ class CoarseConfig:
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
     proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
-    proposals: int = 48                     # cascade: coarse cells whose fine voxels get the exact score
+    proposals: int = 96                     # cascade: coarse cells whose fine voxels get the exact score
+    climb: int = 8                          # cascade: the best this many scored voxels get their 26 neighbours
+    climb_rounds: int = 2                   # scored, this many rounds (the truth's voxel may lie in a coarse
+    #                                         cell next to the proposed one)
     out_dim: int = 4                        # C' of f1, f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
     free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
@@ -109,6 +115,7 @@ class CoarseConfig:
             ("method", self.method in ("cascade", "fft", "direct"), "cascade, fft or direct"),
             ("proposal_level", 1 <= self.proposal_level <= 4, "an integer in 1..4"),
             ("proposals", self.proposals >= 1, ">= 1"),
+            ("climb", self.climb >= 0, ">= 0 voxels"), ("climb_rounds", self.climb_rounds >= 0, ">= 0"),
             ("out_dim", self.out_dim >= 4, ">= 4"), ("top_k", self.top_k >= 1, ">= 1"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("stride", self.stride >= 1, ">= 1"),
             ("depth_prior", 0 < self.depth_prior[0] <= self.depth_prior[1], "0 < NEAR <= FAR metres"),
@@ -230,20 +237,8 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
             g = Gaussians(**predictor.predict_frame(rgb, depth, cam.K, np.eye(4)))
             P = np.asarray(g.means, np.float64)
             F = np.zeros((len(P), 0), np.float32) if g.features is None else np.asarray(g.features, np.float32)
-            r = np.linalg.norm(P, axis=1)
-            rng = np.random.default_rng(0)
-            sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False) if len(P) else []
-            step = 0.5 * cfg.voxel
-            free = [P[i][None] / r[i] * np.arange(max(step, r[i] - cfg.free_band), r[i] - cfg.voxel, step)[:, None]
-                    for i in sel]
-            free = np.concatenate(free) if free else np.zeros((0, 3))
-            free = _thin(free, None, None, step)[0]
-            if len(free) and len(P) and cfg.free_margin > 0:
-                from scipy.spatial import cKDTree
-
-                dist, _ = cKDTree(P).query(free, distance_upper_bound=cfg.free_margin * cfg.voxel)
-                free = free[~np.isfinite(dist)]
-            P, F, wts = _thin(P, F, np.ones(len(P)), step)
+            free = free_space(P, cfg)
+            P, F, wts = _thin(P, F, np.ones(len(P)), 0.5 * cfg.voxel)
             out.append({"points": P, "features": F, "weights": np.minimum(wts, 1.0), "free": free, "hfov": cam.hfov,
                         "kind": "depth"})
         else:
@@ -264,6 +259,28 @@ def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]
     return out
 
 
+def free_space(P: np.ndarray, cfg: CoarseConfig, seed: int = 0) -> np.ndarray:
+    """The free space a goal with depth has seen, from its surface points ``P (M, 3)`` (camera frame, centre at
+    the origin): samples every half voxel along the rays of ``free_samples`` (seeded) points, from ``free_band``
+    metres in front of the surface to one voxel before it, merged at half a voxel, none within ``free_margin``
+    voxels of any surface point (a ray grazing a floor or wall ends in that surface's own voxel). ``(F, 3)``."""
+    if len(P) == 0:
+        return np.zeros((0, 3))
+    r = np.linalg.norm(P, axis=1)
+    rng = np.random.default_rng(seed)
+    sel = rng.choice(len(P), size=min(len(P), cfg.free_samples), replace=False)
+    step = 0.5 * cfg.voxel
+    free = [P[i][None] / r[i] * np.arange(max(step, r[i] - cfg.free_band), r[i] - cfg.voxel, step)[:, None]
+            for i in sel]
+    free = _thin(np.concatenate(free), None, None, step)[0]
+    if len(free) and cfg.free_margin > 0:
+        from scipy.spatial import cKDTree
+
+        dist, _ = cKDTree(P).query(free, distance_upper_bound=cfg.free_margin * cfg.voxel)
+        free = free[~np.isfinite(dist)]
+    return free
+
+
 def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
     """The goal hypothesis rotated to every direction ``dirs (N, 3)`` and voxelized (numpy, sparse): ``rows``
     (flat indices into ``N * L^3`` of the occupied kernel voxels), their mean ``features (R, C)`` and surface
@@ -277,8 +294,8 @@ def kernel_voxels(hyp: dict, dirs: np.ndarray, voxel: float, L: int) -> dict:
     h = L // 2
     R = rotation_from_direction(dirs)  # (N, 3, 3) aligned <- camera
     P, F, w, free = hyp["points"], hyp["features"], hyp["weights"], hyp["free"]
-    # hyp["ball"] (config kernel_ball): keep the ball of radius h voxels around the camera only: a cube would keep more of the goal along its diagonals,
-    # so directions near them would get heavier kernels (and higher unnormalised scores)
+    # hyp["ball"] (config kernel_ball): keep the ball of radius h voxels around the camera only: a cube keeps
+    # more of the goal along its diagonals, so the kernels of those directions hold more of it
     if hyp.get("ball", False):
         inside = np.linalg.norm(P, axis=1) <= h * voxel
         P, F, w = P[inside], F[inside], w[inside]
@@ -478,7 +495,12 @@ class _FFTCorrelator:
                 if keep:
                     self._khat.append(Khat)
             if variant == "voxel":
-                prod = torch.einsum("cxyz,ncxyz->nxyz", Shat, Khat.conj())
+                # sum over channels of Shat * conj(Khat): a multiply-add per channel (einsum's batched matmul
+                # of (n x c) @ (c x 1) per frequency took twice the CPU time)
+                Kc = Khat.conj()
+                prod = Kc[:, 0] * Shat[0]
+                for ch in range(1, C):
+                    prod.addcmul_(Kc[:, ch], Shat[ch])
                 A = torch.fft.irfftn(prod, s=shape, dim=dims)[:, :X, :Y][..., zt]
             else:
                 # per camera height z: sum over channels c and kernel planes k of scene plane z + k
@@ -519,6 +541,10 @@ def score_at(S, K, positions, K_sparse: Optional[dict] = None):
     base = (pos[:, 0] * Yp + pos[:, 1]) * Zp + pos[:, 2]
     P = Sp[col_off[:, None] + base[None, :]]  # (D, M)
     return torch.sparse.mm(ks["matrix"], P)  # (N, M)
+
+
+_NEIGHBOURS = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                        if (i, j, k) != (0, 0, 0)])
 
 
 # ------------------------------------------------------------------------------------------------ the localizer
@@ -592,9 +618,12 @@ class CoarseLocalizer:
         for j, hyp in enumerate(hyps):
             K, mass = voxelize_kernels(hyp, dirs, voxel, L, heads)
             Ks.append(K)
-            # one normaliser per hypothesis (its mean kernel mass): rounding merges points differently per
-            # direction, and a per-direction normaliser would favour directions whose kernels lost voxels
-            masses.append(np.full(len(mass), mass.mean()))
+            # each kernel over its own mass: the score is the fraction of the goal surface it holds that meets
+            # the scene. One mean mass per hypothesis capped the truth at its kernel's share of the mean: the
+            # cube clips more of the goal along a grid axis than along a diagonal (bench coarse's goal: 73 vs a
+            # mean of 101, so the truth scored 0.72 at a perfect fit; apartments 7 and 101, g=3: top-1 within
+            # 1 m 38 -> 54% narrow, 58 -> 75% wide)
+            masses.append(mass)
             di.append(np.arange(len(dirs)))
             hi.append(np.full(len(dirs), j))
         out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
@@ -690,7 +719,8 @@ class CoarseLocalizer:
 
     def _cascade(self, embedding: dict, goal: GoalImage):
         """Proposal pass (FFT, voxel x2, proposal_level directions) -> exact scores at the fine free voxels of
-        the best ``proposals`` coarse cells."""
+        the best ``proposals`` coarse cells, then at the free neighbours of the best ``climb`` scored voxels
+        (``climb_rounds`` rounds)."""
         import torch
 
         c = self.config
@@ -717,25 +747,35 @@ class CoarseLocalizer:
         sub = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]) * (c.voxel / 2)
         pts = (centres[:, None] + sub[None]).reshape(-1, 3)
         fi = np.floor((pts - fine["origin"]) / c.voxel).astype(np.int64)
-        shape = np.array(fine["occ"].shape)
-        ok = np.all((fi >= 0) & (fi < shape), 1)
-        fi = np.unique(fi[ok], axis=0)
-        fi = fi[~fine["occ"][tuple(fi.T)]]
-        fi = fi[self._z_ok(fine)[fi[:, 2]]]
+        fi = np.unique(fi, axis=0)
         K, mass, di, hi, hyps = self.kernels(goal, fine["feature_dim"])
         hit = self._kernel_cache.get("sparse")
         if hit is None or hit[0] is not K:
             hit = (K, sparse_kernels(K))
             self._kernel_cache["sparse"] = hit
-        with torch.no_grad():
-            S = S_fine
-            A = score_at(S, K, fi, hit[1]) / torch.from_numpy(mass.astype(np.float32))[:, None] if len(fi) else \
-                torch.zeros(len(K), 0)
-        if len(fi):
-            best, arg = A.max(0)
-            score, arg = best.numpy(), arg.numpy()
-        else:
-            score, arg = np.zeros(0), np.zeros(0, np.int64)
+        norm = torch.from_numpy(mass.astype(np.float32))[:, None]
+        shape = np.array(fine["occ"].shape)
+        z_ok = self._z_ok(fine)
+        pos = np.zeros((0, 3), np.int64)
+        score, arg = np.zeros(0), np.zeros(0, np.int64)
+        for rnd in range(c.climb_rounds + 1):
+            if rnd:  # climb: the 26 neighbours of the best scored voxels that are not scored yet
+                top = pos[np.argsort(score)[::-1][:c.climb]]
+                fi = np.unique((top[:, None] + _NEIGHBOURS[None]).reshape(-1, 3), axis=0)
+                seen = np.zeros(int(np.prod(shape)), bool)
+                seen[np.ravel_multi_index(tuple(pos.T), shape)] = True
+                fi = fi[np.all((fi >= 0) & (fi < shape), 1)]
+                fi = fi[~seen[np.ravel_multi_index(tuple(fi.T), shape)]]
+            fi = fi[np.all((fi >= 0) & (fi < shape), 1)]
+            fi = fi[~fine["occ"][tuple(fi.T)]]
+            fi = fi[z_ok[fi[:, 2]]]
+            if not len(fi):
+                break
+            with torch.no_grad():
+                best, a = (score_at(S_fine, K, fi, hit[1]) / norm).max(0)
+            pos = np.concatenate([pos, fi])
+            score, arg = np.concatenate([score, best.numpy()]), np.concatenate([arg, a.numpy()])
+        fi = pos
         cbev = cb.max(2)
         return fi, score, arg, fine, (cbev, coarse["grid"]), hyps, di
 
