@@ -49,6 +49,8 @@ class IglConfig:
     coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
+    verify_candidates: int = 3      # after each coarse search the stopper renders the map at this many best
+    #                                 candidates' poses; one that fires goes to the fine stage (0: off)
     stopper_tau: int = 20           # the stopper's calibrated default (at 15 it fired on most checks of wrong views,
     #                                 16-23 inliers, measured on apartment-7); every firing is checked by the fine
     #                                 stage, so a false fire costs one fine call, a missed one the episode
@@ -61,6 +63,12 @@ class IglConfig:
     #                                  limit; the failing episodes then end early (a cost, never a success, saved)
     coarse_weights: Optional[str] = "default"
     map_weights: Optional[str] = None
+    map_stride: int = 2             # one Gaussian per map_stride^2 pixels of the agent's 320x240 HFOV-120 frames.
+    #                                 The map's default (4, chosen for 640x480 at fx 525) leaves the renders of this
+    #                                 wide camera unmatchable: at the TRUE goal pose (builtin:apartment-7, tuning,
+    #                                 map ending 1 m before the goal) ORB inliers 16 -> 60 (median of 6 wide goals),
+    #                                 the inliers' offset from the true pixel 62 -> 2.5 px, PnP on the lifted points
+    #                                 within 10 cm for 1 -> 4 of 6; stride 3: 18 inliers, 3 of 6. Cost: ~3x per frame
     obs_pnp: bool = True            # also match each raw observation with the goal photo and solve PnP on its own
     #                                 depth (every obs_pnp_every steps): the fallback when the map render does not
     #                                 match, and the re-localization on the way to a map-derived goal
@@ -114,7 +122,7 @@ class IglAgent:
         if c.use_coarse or c.use_stopper:
             from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
-            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=1))
+            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.steps = 0
         self.sa_target = None          # (xy, yaw, z-score, T_world_cam) of the S_a location being visited
         self.best_guess = None         # XY of the best coarse candidate, surviving or not (the endgame's target)
@@ -179,15 +187,30 @@ class IglAgent:
             self._gauss_cache = (self.steps, self.map.gaussians())
         return self._gauss_cache[1]
 
-    def _stopper(self, T_world_cam: np.ndarray) -> bool:
+    def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
 
         t = time.perf_counter()
         dec = Stopper(self._gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
         self.timing["stopper"].append(time.perf_counter() - t)
         self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
-                                 "matches": int(dec.matches)})
+                                 "matches": int(dec.matches), "at": at})
         return bool(dec.fire)
+
+    def _verify_candidates(self, floor_z: float) -> bool:
+        """The stopper at the best ``verify_candidates`` coarse candidates' own poses (the map rendered where the
+        search puts the goal camera, from wherever the agent stands); the first that fires starts the fine stage
+        from its pose. A goal fix from a distance, where the agent's own view of the goal is too oblique or too
+        far for observation PnP."""
+        if self.last_coarse is None:
+            return False
+        for cand in self.last_coarse.candidates[:self.config.verify_candidates]:
+            T = np.asarray(cand.T_world_cam, dtype=np.float64)
+            if self.navigator.is_blocked(T[:2, 3], goals_only=True):
+                continue
+            if self._stopper(T, at="candidate") and self.config.use_fine and self._fine([T], floor_z):
+                return True
+        return False
 
     def _plausible(self, T: np.ndarray, floor_z: float) -> bool:
         """A goal camera estimate is kept only at a plausible height above the floor and inside the explored
@@ -211,12 +234,12 @@ class IglAgent:
         self.goal_confirmed = bool(confirmed)
         self.goal_arrived_step = None
 
-    def _fine(self, T_world_cam: np.ndarray, floor_z: float) -> bool:
+    def _fine(self, inits: list, floor_z: float) -> bool:
+        """The fine stage from each pose of ``inits`` in turn until one localizes (a plausible goal camera)."""
         from iglnav_geo.localize.fine import FineLocalizer
 
         t = time.perf_counter()
         fine = FineLocalizer(self._gaussians())
-        inits = [T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else [])
         best_base = None
         for T0 in inits:
             r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
@@ -310,12 +333,14 @@ class IglAgent:
             t = time.perf_counter()
             self.map.integrate(frame)
             self.timing["map"].append(time.perf_counter() - t)
+        fine_t = sum(self.timing["fine"])
+        floor_z = float(frame.T_world_cam[2, 3]) - self.protocol.camera_height_m
         spinning = bool(nav.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
         if c.use_coarse and not spinning and self.goal_xy is None and self.map is not None and len(self.map) and \
                 (self.steps % c.coarse_every == 0 or self.last_coarse is None):
             self._coarse_search()
-        fine_t = sum(self.timing["fine"])
-        floor_z = float(frame.T_world_cam[2, 3]) - self.protocol.camera_height_m
+            if c.use_stopper and c.verify_candidates:
+                self._verify_candidates(floor_z)
         # the raw observation against the goal photo: finds the goal while none is known, and re-localizes it
         # (each new fix replaces a map-derived one: a closer view with real depth is the better estimate)
         if c.obs_pnp and self.steps % c.obs_pnp_every == 0:
@@ -329,7 +354,8 @@ class IglAgent:
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
-                    self._fine(frame.T_world_cam, floor_z)
+                    self._fine([frame.T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else []),
+                               floor_z)
         t = time.perf_counter()
         action = self._decide(nav)
         self.timing["plan"].append(time.perf_counter() - t)
