@@ -93,3 +93,26 @@ def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
     assert abs(math.degrees(dyaw)) < 2.0
     est = agent._T0 @ agent._tracker.T
     assert abs(est[2, 3] - pr.camera_height_m) < 0.05  # stays at the camera height: the world is upright
+
+
+def test_coarse_candidates_are_verified_by_the_stopper_at_their_own_poses():
+    """After a coarse search igl renders the map at the best verify_candidates candidates' poses (not the agent's):
+    the first one that fires (and is not where a fix was given up) goes to the fine stage from its pose."""
+    from types import SimpleNamespace
+
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.sim.protocols import get_protocol
+
+    a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, use_stopper=False, verify_candidates=2)
+    a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
+    cands = [SimpleNamespace(T_world_cam=_camera(0.0, 0.0, 0.0, 1.0 + 0.1 * k)) for k in range(3)]
+    a.last_coarse = SimpleNamespace(candidates=cands)
+    a.navigator.is_blocked = lambda xy, goals_only=False: False  # no map yet: nothing given up
+    checked, fined = [], []
+    a._stopper = lambda T, at="agent": checked.append((round(float(T[2, 3]), 2), at)) or len(checked) == 2
+    a._fine = lambda inits, floor_z: fined.append(round(float(inits[0][2, 3]), 2)) or True
+    assert a._verify_candidates(0.0)
+    assert checked == [(1.0, "candidate"), (1.1, "candidate")] and fined == [1.1]
+    checked.clear(), fined.clear()
+    a.config.verify_candidates = 1
+    assert not a._verify_candidates(0.0) and fined == []   # only the best is checked; it does not fire
