@@ -2,10 +2,13 @@
 interface; no privileged input (the goal photo and its intrinsics, the agent's own posed RGB-D frames).
 
 ``igl`` (paper Sec. 3.4), per step:
-  1. the frame goes into the Gaussian map (every ``map_every`` steps) and into the BEV occupancy (every step);
+  1. the frame goes into the Gaussian map (every ``map_every`` steps, one Gaussian per ``map_stride``^2 pixels) and
+     into the BEV occupancy (every step);
   2. every ``coarse_every`` steps (and right after the initial look-around) the coarse search runs on the map's
      embedding: S_a is its BEV score; a location survives when its peak stands ``sigma_a`` standard deviations
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
+     right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
+     (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
   3. target: the best surviving S_a location (not given up), else the nearest frontier (S_f); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
@@ -49,11 +52,14 @@ class IglConfig:
     coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
-    verify_candidates: int = 3      # after each coarse search the stopper renders the map at this many best
+    verify_candidates: int = 5      # after each coarse search the stopper renders the map at this many best
     #                                 candidates' poses; one that fires goes to the fine stage (0: off)
-    stopper_tau: int = 20           # the stopper's calibrated default (at 15 it fired on most checks of wrong views,
-    #                                 16-23 inliers, measured on apartment-7); every firing is checked by the fine
-    #                                 stage, so a false fire costs one fine call, a missed one the episode
+    stopper_tau: int = 22           # calibrated on the agent's map (stride 2): pipelines/calibrate_stopper.py on
+    #                                 builtin:apartment-7 (tuning), 8 narrow + 8 wide episodes seed 7, 448 agent poses
+    #                                 (89 with the goal within 2 m and >= 30% view overlap): views with < 10% overlap
+    #                                 reach 15 inliers (median), 22 at most; tau 22: precision 0.78 (0.93 counting
+    #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
+    #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
     endgame_steps: int = 60         # steps before the limit at which the best coarse candidate becomes the answer
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
