@@ -119,3 +119,27 @@ def test_igl_succeeds_on_one_easy_episode(tmp_path):
     assert row["success"] == 1.0 and row["distance_to_goal"] < 1.0, row
     assert row["spl"] > 0.5 and row["steps"] < 150
     assert row["agent"]["goal_localized"] and row["goal_localization_error"]["xy_m"] < 0.3
+
+
+@pytest.mark.slow
+def test_igl_localizes_the_goal_from_a_verified_coarse_candidate(tmp_path):
+    """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a
+    coarse candidate's pose, fires, and the fine stage localizes the goal from there before any observation PnP
+    does (measured: at step 60, 2 cm from the truth; success in 67 steps, SPL 0.88)."""
+    pytest.importorskip("iglnav_geo.localize.stopper")
+    from iglnav_geo.pipelines.navigate_eval import evaluate
+    from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+
+    es = generate_episodes(load_scene("builtin:apartment-7"), get_protocol("freeview-wide"), 8, 7,
+                           scene_id="builtin:apartment-7")
+    p = tmp_path / "a7w.json.gz"
+    save_episodes(p, EpisodeSet([e for e in es.episodes if e.episode_id == "1"], es.meta))
+    row = evaluate(str(p), "igl", str(tmp_path / "igl"), plots=False)["episodes"][0]
+    assert row["error"] is None, row.get("traceback")
+    a = row["agent"]
+    assert a["goal_source"] == "fine", a["goal_source"]
+    assert any(d["fire"] and d["at"] == "candidate" for d in a["stopper_decisions"])
+    assert row["goal_localization_error"]["position_m"] < 0.10, row["goal_localization_error"]
+    assert row["success"] == 1.0 and row["spl"] > 0.5, row
