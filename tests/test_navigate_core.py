@@ -141,11 +141,12 @@ def test_a_fully_explored_map_is_exhausted_after_one_turn_in_place():
     assert nav.exhausted
     agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False)
     agent.fallback_xy, agent.best_guess, agent.goal_xy, agent.sa_target = None, None, None, None
-    agent.steps = 100
+    agent.steps, agent.in_endgame, agent._endgame_est = 100, False, None
     assert agent._decide(nav) == "stop"
     off = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False,
                    stop_when_explored=False)
     off.fallback_xy, off.best_guess, off.goal_xy, off.sa_target, off.steps = None, None, None, None, 100
+    off.in_endgame, off._endgame_est = False, None
     assert off._decide(nav) == "turn_left"
 
 
@@ -196,3 +197,48 @@ def test_an_explored_frontier_does_not_block_a_goal_found_next_to_it():
     nav.target_kind = "goal"
     nav.give_up(np.array([1.0, 1.0]), "not_confirmed")
     assert nav.is_blocked(np.array([1.1, 1.0]), goals_only=True)
+
+
+def test_path_length_follows_the_maze_and_is_infinite_outside_it():
+    from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.sim.protocols import get_protocol
+
+    nav = Navigator(get_protocol("freeview-narrow"))
+    nav.occ, _ = _maze_map()
+    nav.blocked = np.zeros(nav.occ.shape, bool)
+    nav.xy, nav.yaw = np.array([0.6, 0.6]), 0.0
+    goal = np.array([0.6, 5.2])
+    d = nav.path_length_m(goal)
+    assert 2.0 * np.linalg.norm(goal - nav.xy) < d < 20.0   # it snakes through both gaps (about 15 m)
+    assert abs(nav.path_length_m(np.array([3.0, 0.6])) - 2.4) < 0.3  # a straight corridor
+    assert nav.path_length_m(np.array([7.5, 7.5])) == math.inf
+
+
+def test_the_endgame_starts_early_enough_to_reach_a_far_answer():
+    """With a best coarse candidate far along the map the endgame starts when the steps left only just reach it
+    (1.5 x its path in forward steps + 10, capped at 2 x endgame_steps), not at endgame_steps; once begun it
+    goes on. Near candidates keep the plain endgame_steps window."""
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.sim.protocols import get_protocol
+
+    proto = get_protocol("freeview-narrow")
+    nav = Navigator(proto)
+    nav.queue.clear()
+    nav.occ, _ = _maze_map()
+    nav.blocked = np.zeros(nav.occ.shape, bool)
+    nav.blocked_goals = np.zeros(nav.occ.shape, bool)
+    nav.xy, nav.yaw = np.array([3.0, 0.6]), 0.0
+    agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False,
+                     stop_when_explored=False, endgame_steps=30)
+    agent.fallback_xy, agent.goal_xy, agent.sa_target, agent.in_endgame, agent._endgame_est = None, None, None, \
+        False, None
+    agent.steps = 0
+    agent.best_guess = np.array([3.0, 1.2])                      # 0.6 m away: 1.5 * 2.4 + 10 < 30
+    assert agent._endgame_window(nav, 50) == 30
+    agent.best_guess = np.array([0.6, 5.2])                      # about 15 m of path: capped at 60
+    assert agent._endgame_window(nav, 200) == 30                 # not estimated while more than 60 are left
+    agent.steps = proto.max_steps - 55
+    assert agent._endgame_window(nav, 55) == 60
+    agent._decide(nav)
+    assert agent.in_endgame and nav.target_kind == "endgame"

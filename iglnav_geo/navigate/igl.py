@@ -153,6 +153,8 @@ class IglAgent:
         self.goal_arrived_step = None
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
+        self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
+        self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
 
     @property
     def coarse(self):
@@ -369,21 +371,41 @@ class IglAgent:
         self.timing["step"].append(time.perf_counter() - t0 - (sum(self.timing["fine"]) - fine_t))
         return action
 
+    def _endgame_window(self, nav, left: int) -> int:
+        """Steps before the limit at which the endgame starts: ``endgame_steps``, or more when its target (a
+        tentative fix, else the best coarse candidate) is further away than that: 1.5 x its geodesic distance in
+        forward steps (turns) + 10, at most 2 x ``endgame_steps``; re-estimated every 10 steps once fewer than
+        that many steps are left. On a tuning episode (apartment-7 wide, seed 7, episode 0) the endgame began
+        60 steps before the limit, about 8 m of path from a candidate 0.65 m from the goal, and ran out of steps."""
+        c = self.config
+        target = self.fallback_xy if self.fallback_xy is not None else self.best_guess
+        cap = 2 * c.endgame_steps
+        if target is None or left > cap:
+            return c.endgame_steps
+        est = self._endgame_est
+        if est is None or self.steps - est[0] >= 10 or not np.allclose(est[1], target):
+            d = nav.path_length_m(target)
+            need = int(1.5 * d / self.protocol.forward_step_m) + 10 if np.isfinite(d) else 0
+            self._endgame_est = est = (self.steps, np.array(target, dtype=np.float64), need)
+        return max(c.endgame_steps, min(est[2], cap))
+
     def _decide(self, nav) -> str:
         c = self.config
         if c.give_up_after is not None and self.steps >= c.give_up_after:
             return "stop"
         left = self.protocol.max_steps - self.steps
-        if c.stop_when_explored and nav.exhausted and self.goal_xy is None and self.sa_target is None:
-            left = min(left, c.endgame_steps)  # explored: the endgame's answer (or STOP) now
-            if self.fallback_xy is None and self.best_guess is None:
-                return "stop"
+        explored = c.stop_when_explored and nav.exhausted and self.goal_xy is None and self.sa_target is None
+        if explored and self.fallback_xy is None and self.best_guess is None:
+            return "stop"
+        # explored: the endgame's answer (or STOP) now; else once the steps left only just reach its target
+        self.in_endgame = self.in_endgame or explored or left <= self._endgame_window(nav, left)
+        endgame = self.in_endgame
         if self.goal_xy is not None:
             a = nav.step_towards(self.goal_xy, "goal")
             if a in MOTIONS:
                 return a
             if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
-                if self.goal_confirmed or left <= c.endgame_steps:
+                if self.goal_confirmed or endgame:
                     return "stop"
                 # a tentative fix: face the goal's yaw and look (observation PnP runs on) before stopping
                 gyaw = math.atan2(self.goal_T[1, 2], self.goal_T[0, 2])
@@ -414,13 +436,13 @@ class IglAgent:
                     return nav.emit("turn_left" if err > 0 else "turn_right")
                 if self.sa_arrived_step is None:
                     self.sa_arrived_step = self.steps
-                if left <= c.endgame_steps:
+                if endgame:
                     return "stop"  # out of time: the coarse estimate is the best answer left
                 if self.steps - self.sa_arrived_step < c.confirm_steps:
                     return nav.emit("turn_left")  # look around here while the stopper checks
                 nav.give_up(xy, "not_confirmed")
             self.sa_target, self.sa_arrived_step = None, None
-        if left <= c.endgame_steps and (self.fallback_xy is not None or self.best_guess is not None):
+        if endgame and (self.fallback_xy is not None or self.best_guess is not None):
             # out of time: a tentative goal fix is a better answer than the coarse search's best candidate
             target = self.fallback_xy if self.fallback_xy is not None else self.best_guess
             a = nav.step_towards(target, "endgame")

@@ -138,6 +138,18 @@ class Navigator:
             self.grid = plan_grid(self.occ, self.config.planner, include_xy=np.array(pts))
         return self.grid
 
+    def path_length_m(self, xy: np.ndarray) -> float:
+        """The planner's geodesic distance (metres) from the agent to ``xy`` on the current map; inf when it
+        cannot be reached."""
+        grid = self.planning_grid(extra_xy=np.asarray(xy, dtype=np.float64)[:2])
+        goal, start = snap_to_open(grid, np.asarray(xy, dtype=np.float64)[:2], 0.6), snap_to_open(grid, self.xy, 0.4)
+        if goal is None or start is None:
+            return math.inf
+        try:
+            return float(FMMPlanner(grid, self.config.planner).distance_field(goal).at(start))
+        except ValueError:  # scikit-fmm: no zero level set (the target is off the open grid)
+            return math.inf
+
     def nearest_frontier(self) -> Optional[np.ndarray]:
         """World XY of the frontier cell nearest to the agent along the FMM distance (None: no reachable one)."""
         fr = find_frontiers(self.occ.explored, self.occ.occupied, self.config.frontier_min_cells, self.blocked)
