@@ -98,3 +98,29 @@ def evaluate(rows: list[dict], tau: int) -> dict:
     gt = sum(r["in_view"] for r in rows)
     return {**t, "samples": len(rows), "in_view": int(gt),
             "seconds_per_check": float(np.median([r["seconds"] for r in rows])) if rows else None}
+
+
+def calibrate(scene_ids: list, protocols: list, n: int, seed: int, folder: str, map_options: Optional[dict] = None,
+              min_precision: float = 0.9) -> dict:
+    """Episodes ``generate_episodes(scene, protocol, n, seed)`` per scene and protocol (written to ``folder``),
+    :func:`stopper_samples` on each with the map built with ``map_options``, pooled: the sweep, the chosen tau
+    and the figures at it. The agent's tau (``IglConfig.stopper_tau``, 22) was read off the sweep of
+    ``calibrate(["builtin:apartment-7"], ["freeview-narrow", "freeview-wide"], 8, 7, DIR, {"stride": 2})``: the
+    most inliers any view overlapping the goal's by less than 10% reached (the precision-0.9 rule gives 68, at
+    recall 0.03)."""
+    from pathlib import Path
+
+    from iglnav_geo.sim.episodes import generate_episodes, save_episodes
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+
+    rows = []
+    for scene_id in scene_ids:
+        scene = load_scene(scene_id)
+        for name in protocols:
+            path = Path(folder) / f"{scene_id.split(':')[-1]}_{name}.json.gz"
+            save_episodes(path, generate_episodes(scene, get_protocol(name), n, seed=seed, scene_id=scene_id))
+            rows += [{**r, "protocol": name} for r in stopper_samples(str(path), map_options=map_options)]
+    table = sweep(rows)
+    tau = choose_tau(table, min_precision)["tau"]
+    return {"rows": rows, "sweep": table, "chosen": evaluate(rows, tau)}

@@ -67,3 +67,23 @@ def test_stopper_tau_sweep_and_choice():
     assert t["tau"] == 30 and t["precision"] == 1.0 and t["recall"] == 0.75
     e = evaluate(rows, 30)
     assert e["samples"] == 8 and e["in_view"] == 4 and e["fires"] == 3
+
+
+def test_calibrate_pools_every_scene_and_protocol(tmp_path, monkeypatch):
+    """calibrate() writes one episode file per (scene, protocol), passes the map options on, pools the rows and
+    picks tau on the pool (stopper_samples stubbed: the real one builds maps)."""
+    import iglnav_geo.pipelines.calibrate_stopper as cs
+
+    seen = []
+
+    def fake_samples(path, map_options=None):
+        seen.append((path.split("/")[-1], map_options))
+        return [{"inliers": v, "in_view": v > 25, "seconds": 0.1} for v in (10, 20, 30, 40)]
+
+    monkeypatch.setattr(cs, "stopper_samples", fake_samples)
+    out = cs.calibrate(["builtin:apartment-3"], ["freeview-narrow", "freeview-wide"], 3, 0, str(tmp_path),
+                       {"stride": 2})
+    assert [s[0] for s in seen] == ["apartment-3_freeview-narrow.json.gz", "apartment-3_freeview-wide.json.gz"]
+    assert all(s[1] == {"stride": 2} for s in seen) and all((tmp_path / s[0]).is_file() for s in seen)
+    assert len(out["rows"]) == 8 and {r["protocol"] for r in out["rows"]} == {"freeview-narrow", "freeview-wide"}
+    assert out["chosen"]["tau"] == 20 and out["chosen"]["precision"] == 1.0 and out["chosen"]["recall"] == 1.0
