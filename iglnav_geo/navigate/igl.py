@@ -2,10 +2,13 @@
 interface; no privileged input (the goal photo and its intrinsics, the agent's own posed RGB-D frames).
 
 ``igl`` (paper Sec. 3.4), per step:
-  1. the frame goes into the Gaussian map (every ``map_every`` steps) and into the BEV occupancy (every step);
+  1. the frame goes into the Gaussian map (every ``map_every`` steps, one Gaussian per ``map_stride``^2 pixels) and
+     into the BEV occupancy (every step);
   2. every ``coarse_every`` steps (and right after the initial look-around) the coarse search runs on the map's
      embedding: S_a is its BEV score; a location survives when its peak stands ``sigma_a`` standard deviations
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
+     right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
+     (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
   3. target: the best surviving S_a location (not given up), else the nearest frontier (S_f); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
@@ -49,9 +52,14 @@ class IglConfig:
     coarse_every: int = 20
     stopper_every: int = 4
     near_m: float = 2.0
-    stopper_tau: int = 20           # the stopper's calibrated default (at 15 it fired on most checks of wrong views,
-    #                                 16-23 inliers, measured on apartment-7); every firing is checked by the fine
-    #                                 stage, so a false fire costs one fine call, a missed one the episode
+    verify_candidates: int = 5      # after each coarse search the stopper renders the map at this many best
+    #                                 candidates' poses; one that fires goes to the fine stage (0: off)
+    stopper_tau: int = 22           # calibrated on the agent's map (stride 2): pipelines/calibrate_stopper.py on
+    #                                 builtin:apartment-7 (tuning), 8 narrow + 8 wide episodes seed 7, 448 agent poses
+    #                                 (89 with the goal within 2 m and >= 30% view overlap): views with < 10% overlap
+    #                                 reach 15 inliers (median), 22 at most; tau 22: precision 0.78 (0.93 counting
+    #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
+    #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
     endgame_steps: int = 60         # steps before the limit at which the best coarse candidate becomes the answer
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -61,6 +69,12 @@ class IglConfig:
     #                                  limit; the failing episodes then end early (a cost, never a success, saved)
     coarse_weights: Optional[str] = "default"
     map_weights: Optional[str] = None
+    map_stride: int = 2             # one Gaussian per map_stride^2 pixels of the agent's 320x240 HFOV-120 frames.
+    #                                 The map's default (4, chosen for 640x480 at fx 525) leaves the renders of this
+    #                                 wide camera unmatchable: at the TRUE goal pose (builtin:apartment-7, tuning,
+    #                                 map ending 1 m before the goal) ORB inliers 16 -> 60 (median of 6 wide goals),
+    #                                 the inliers' offset from the true pixel 62 -> 2.5 px, PnP on the lifted points
+    #                                 within 10 cm for 1 -> 4 of 6; stride 3: 18 inliers, 3 of 6. Cost: ~3x per frame
     obs_pnp: bool = True            # also match each raw observation with the goal photo and solve PnP on its own
     #                                 depth (every obs_pnp_every steps): the fallback when the map render does not
     #                                 match, and the re-localization on the way to a map-derived goal
@@ -114,7 +128,7 @@ class IglAgent:
         if c.use_coarse or c.use_stopper:
             from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
-            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, torch_threads=1))
+            self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.steps = 0
         self.sa_target = None          # (xy, yaw, z-score, T_world_cam) of the S_a location being visited
         self.best_guess = None         # XY of the best coarse candidate, surviving or not (the endgame's target)
@@ -139,6 +153,8 @@ class IglAgent:
         self.goal_arrived_step = None
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
+        self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
+        self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
 
     @property
     def coarse(self):
@@ -179,15 +195,30 @@ class IglAgent:
             self._gauss_cache = (self.steps, self.map.gaussians())
         return self._gauss_cache[1]
 
-    def _stopper(self, T_world_cam: np.ndarray) -> bool:
+    def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
 
         t = time.perf_counter()
         dec = Stopper(self._gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
         self.timing["stopper"].append(time.perf_counter() - t)
         self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
-                                 "matches": int(dec.matches)})
+                                 "matches": int(dec.matches), "at": at})
         return bool(dec.fire)
+
+    def _verify_candidates(self, floor_z: float) -> bool:
+        """The stopper at the best ``verify_candidates`` coarse candidates' own poses (the map rendered where the
+        search puts the goal camera, from wherever the agent stands); the first that fires starts the fine stage
+        from its pose. A goal fix from a distance, where the agent's own view of the goal is too oblique or too
+        far for observation PnP."""
+        if self.last_coarse is None:
+            return False
+        for cand in self.last_coarse.candidates[:self.config.verify_candidates]:
+            T = np.asarray(cand.T_world_cam, dtype=np.float64)
+            if self.navigator.is_blocked(T[:2, 3], goals_only=True):
+                continue
+            if self._stopper(T, at="candidate") and self.config.use_fine and self._fine([T], floor_z):
+                return True
+        return False
 
     def _plausible(self, T: np.ndarray, floor_z: float) -> bool:
         """A goal camera estimate is kept only at a plausible height above the floor and inside the explored
@@ -211,12 +242,12 @@ class IglAgent:
         self.goal_confirmed = bool(confirmed)
         self.goal_arrived_step = None
 
-    def _fine(self, T_world_cam: np.ndarray, floor_z: float) -> bool:
+    def _fine(self, inits: list, floor_z: float) -> bool:
+        """The fine stage from each pose of ``inits`` in turn until one localizes (a plausible goal camera)."""
         from iglnav_geo.localize.fine import FineLocalizer
 
         t = time.perf_counter()
         fine = FineLocalizer(self._gaussians())
-        inits = [T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else [])
         best_base = None
         for T0 in inits:
             r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
@@ -310,12 +341,14 @@ class IglAgent:
             t = time.perf_counter()
             self.map.integrate(frame)
             self.timing["map"].append(time.perf_counter() - t)
+        fine_t = sum(self.timing["fine"])
+        floor_z = float(frame.T_world_cam[2, 3]) - self.protocol.camera_height_m
         spinning = bool(nav.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
         if c.use_coarse and not spinning and self.goal_xy is None and self.map is not None and len(self.map) and \
                 (self.steps % c.coarse_every == 0 or self.last_coarse is None):
             self._coarse_search()
-        fine_t = sum(self.timing["fine"])
-        floor_z = float(frame.T_world_cam[2, 3]) - self.protocol.camera_height_m
+            if c.use_stopper and c.verify_candidates:
+                self._verify_candidates(floor_z)
         # the raw observation against the goal photo: finds the goal while none is known, and re-localizes it
         # (each new fix replaces a map-derived one: a closer view with real depth is the better estimate)
         if c.obs_pnp and self.steps % c.obs_pnp_every == 0:
@@ -329,7 +362,8 @@ class IglAgent:
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
-                    self._fine(frame.T_world_cam, floor_z)
+                    self._fine([frame.T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else []),
+                               floor_z)
         t = time.perf_counter()
         action = self._decide(nav)
         self.timing["plan"].append(time.perf_counter() - t)
@@ -337,21 +371,41 @@ class IglAgent:
         self.timing["step"].append(time.perf_counter() - t0 - (sum(self.timing["fine"]) - fine_t))
         return action
 
+    def _endgame_window(self, nav, left: int) -> int:
+        """Steps before the limit at which the endgame starts: ``endgame_steps``, or more when its target (a
+        tentative fix, else the best coarse candidate) is further away than that: 1.5 x its geodesic distance in
+        forward steps (turns) + 10, at most 2 x ``endgame_steps``; re-estimated every 10 steps once fewer than
+        that many steps are left. On a tuning episode (apartment-7 wide, seed 7, episode 0) the endgame began
+        60 steps before the limit, about 8 m of path from a candidate 0.65 m from the goal, and ran out of steps."""
+        c = self.config
+        target = self.fallback_xy if self.fallback_xy is not None else self.best_guess
+        cap = 2 * c.endgame_steps
+        if target is None or left > cap:
+            return c.endgame_steps
+        est = self._endgame_est
+        if est is None or self.steps - est[0] >= 10 or not np.allclose(est[1], target):
+            d = nav.path_length_m(target)
+            need = int(1.5 * d / self.protocol.forward_step_m) + 10 if np.isfinite(d) else 0
+            self._endgame_est = est = (self.steps, np.array(target, dtype=np.float64), need)
+        return max(c.endgame_steps, min(est[2], cap))
+
     def _decide(self, nav) -> str:
         c = self.config
         if c.give_up_after is not None and self.steps >= c.give_up_after:
             return "stop"
         left = self.protocol.max_steps - self.steps
-        if c.stop_when_explored and nav.exhausted and self.goal_xy is None and self.sa_target is None:
-            left = min(left, c.endgame_steps)  # explored: the endgame's answer (or STOP) now
-            if self.fallback_xy is None and self.best_guess is None:
-                return "stop"
+        explored = c.stop_when_explored and nav.exhausted and self.goal_xy is None and self.sa_target is None
+        if explored and self.fallback_xy is None and self.best_guess is None:
+            return "stop"
+        # explored: the endgame's answer (or STOP) now; else once the steps left only just reach its target
+        self.in_endgame = self.in_endgame or explored or left <= self._endgame_window(nav, left)
+        endgame = self.in_endgame
         if self.goal_xy is not None:
             a = nav.step_towards(self.goal_xy, "goal")
             if a in MOTIONS:
                 return a
             if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:
-                if self.goal_confirmed or left <= c.endgame_steps:
+                if self.goal_confirmed or endgame:
                     return "stop"
                 # a tentative fix: face the goal's yaw and look (observation PnP runs on) before stopping
                 gyaw = math.atan2(self.goal_T[1, 2], self.goal_T[0, 2])
@@ -382,13 +436,13 @@ class IglAgent:
                     return nav.emit("turn_left" if err > 0 else "turn_right")
                 if self.sa_arrived_step is None:
                     self.sa_arrived_step = self.steps
-                if left <= c.endgame_steps:
+                if endgame:
                     return "stop"  # out of time: the coarse estimate is the best answer left
                 if self.steps - self.sa_arrived_step < c.confirm_steps:
                     return nav.emit("turn_left")  # look around here while the stopper checks
                 nav.give_up(xy, "not_confirmed")
             self.sa_target, self.sa_arrived_step = None, None
-        if left <= c.endgame_steps and (self.fallback_xy is not None or self.best_guess is not None):
+        if endgame and (self.fallback_xy is not None or self.best_guess is not None):
             # out of time: a tentative goal fix is a better answer than the coarse search's best candidate
             target = self.fallback_xy if self.fallback_xy is not None else self.best_guess
             a = nav.step_towards(target, "endgame")
