@@ -1,9 +1,15 @@
 """The drift experiment: how far dead reckoning (commanded steps) and odometry drift per metre travelled under
-actuation noise in the simulator (a composition of the simulator, a random agent, the robot loop's dead reckoning
-and the odometry trackers)."""
+actuation noise in the simulator (a composition of the simulator, an agent, the robot loop's dead reckoning and the
+odometry trackers).
+
+The agent is ``random`` (uniform actions, it never looks) or ``explore`` (frontier exploration on ground-truth
+poses: the motion an exploring igl agent makes, long straight runs and turns at walls). The tracked camera is the
+protocol's agent camera (nrns / free-view: 320x240, HFOV 120 deg, 15-degree turns; habitat: 256x256, 90 deg, 10).
+"""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Callable, Iterable, Optional
 
 import numpy as np
@@ -11,26 +17,72 @@ import numpy as np
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.robot.loop import action_motion, dead_reckoning
 
+AGENTS = ("random", "explore")
+# method variants for before/after rows in one run: "METHOD:VARIANT" -> OdometryConfig field overrides
+VARIANTS = {"s5": {"prior_fallback": False, "kiss": {"dense_fallback": False}}}  # the session-5 tracker
+
+
+def parse_method(spec: str):
+    """``"kiss-icp"`` or ``"kiss-icp:s5"`` -> ``(method, OdometryConfig)``."""
+    from iglnav_geo.odometry import METHODS, OdometryConfig
+
+    method, _, variant = spec.partition(":")
+    if method not in METHODS or (variant and variant not in VARIANTS):
+        raise ConfigError(f"unknown odometry method '{spec}'", "drift methods",
+                          f"one of {', '.join(METHODS)}, optionally ':' and one of {', '.join(VARIANTS)}")
+    cfg = OdometryConfig()
+    for k, v in VARIANTS.get(variant, {}).items():
+        cfg = replace(cfg, **{k: replace(getattr(cfg, k), **v) if isinstance(v, dict) else v})
+    cfg.method = method
+    return method, cfg.validate()
+
+
+def _yaw_error(A: np.ndarray, B: np.ndarray) -> float:
+    """Heading difference (radians) of two camera poses about the world's vertical (z)."""
+    fa, fb = A[:3, 2], B[:3, 2]  # optical axes
+    d = math.atan2(fa[1], fa[0]) - math.atan2(fb[1], fb[0])
+    return abs((d + math.pi) % (2 * math.pi) - math.pi)
+
+
+def _errors(est: np.ndarray, gt: np.ndarray, travelled: float) -> dict:
+    from iglnav_geo.odometry import ate_rmse
+
+    fe = float(np.linalg.norm(est[-1][:2, 3] - gt[-1][:2, 3]))
+    he = math.degrees(_yaw_error(est[-1], gt[-1]))
+    return {"final_error_m": fe, "heading_error_deg": he, "ate_rmse_m": ate_rmse(est, gt),
+            "drift_per_m": fe / travelled if travelled > 0 else None,
+            "heading_deg_per_m": he / travelled if travelled > 0 else None}
+
 
 def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: int = 60, seed: int = 0,
                  noise_multiplier: float = 1.0, methods: tuple = ("kiss-icp",), protocol: str = "nrns",
-                 progress: Optional[Callable[[Iterable], Iterable]] = None, min_range: Optional[float] = None) -> dict:
-    """Drive a random agent (seeded) in the simulator with Habitat-style actuation noise and report, per episode and
-    on average, the final position error per metre travelled of (a) dead reckoning from the commanded actions (no
-    correction) and (b) each odometry method seeded with the commanded motion (correction).
+                 progress: Optional[Callable[[Iterable], Iterable]] = None, min_range: Optional[float] = None,
+                 agent: str = "random") -> dict:
+    """Drive an agent (seeded) in the simulator with Habitat-style actuation noise and report, per episode and on
+    average, the final position and heading error per metre travelled of (a) dead reckoning from the commanded
+    actions (no correction) and (b) each odometry method seeded with the commanded motion (correction).
 
-    Drift per metre = |p_est(end) - p_true(end)| / true path length, positions in the ground plane, the start
-    pose given to both (as a robot knows where it starts in its own frame). ``min_range``: KISS-ICP's nearest
-    depth used (m; default 0.2, a real camera's limit; the simulator's depth is valid closer, where a robot that
-    bumps into a wall looks).
+    Drift per metre = |p_est(end) - p_true(end)| / true path length, positions in the ground plane; heading drift
+    = |yaw_est(end) - yaw_true(end)| / path length (deg per m); the start pose given to both (as a robot knows where
+    it starts in its own frame). ``methods``: odometry methods, ``"METHOD:VARIANT"`` for a row with the
+    :data:`VARIANTS` overrides (``kiss-icp:s5``: the session-5 tracker, for before/after in one run).
+    ``min_range``: KISS-ICP's nearest depth used (m; default 0.2, a real camera's limit; the simulator's depth is
+    valid closer, where a robot that bumps into a wall looks). ``agent``: ``random`` or ``explore``.
     """
     from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
-    from iglnav_geo.odometry import OdometryConfig, Tracker, ate_rmse, path_length
+    from iglnav_geo.odometry import Tracker, path_length
+    from iglnav_geo.odometry.kiss import KissConfig
     from iglnav_geo.robot.base import SimRobot
     from iglnav_geo.sim import ActuationNoise, Simulator, get_protocol, load_scene
 
     if episodes < 1 or steps < 2:
         raise ConfigError(f"{episodes} episodes of {steps} steps", "drift report", ">= 1 episode of >= 2 steps")
+    if agent not in AGENTS:
+        raise ConfigError(f"unknown drift agent '{agent}'", "drift agent", " or ".join(AGENTS))
+    specs = {m: parse_method(m) for m in methods}
+    for _, cfg in specs.values():
+        if min_range is not None:
+            cfg.kiss.min_range = float(min_range)
     pr = get_protocol(protocol)
     sc = load_scene(scene)
     noise = ActuationNoise(multiplier=noise_multiplier)
@@ -44,54 +96,63 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
         start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
         start3 = np.array([start[0], start[1], 0.0]) if len(start) == 2 else np.asarray(start)
         sim.reset(start3, float(rng.uniform(-math.pi, math.pi)))
-        agent = make_agent("random", pr, seed=seed + e)
+        ag = make_agent(agent, pr, seed=seed + e)
         goal = EpisodeGoal(rgb=np.zeros((pr.agent_height_px, pr.agent_width, 3), np.uint8),
                            camera=pr.agent_camera(), protocol=pr, episode_id=f"drift-{e}")
         robot = SimRobot(sim)
         frames, actions = [robot.observe()], []
-        agent.reset(goal)
+        ag.reset(goal)
+        collided = False
         for k in range(steps):
-            a = agent.act(Observation(frame=frames[-1], step=k))
+            a = ag.act(Observation(frame=frames[-1], step=k, collided=collided))
             if a == "stop" or robot.done:
                 break
+            c0 = sim.collisions
             robot.act(a)
+            collided = sim.collisions > c0
             actions.append(a)
             frames.append(robot.observe())
         gt = robot.ground_truth()
         travelled = path_length(gt)
-        row = {"episode": e, "steps": len(actions), "path_m": travelled,
-               "collisions": int(sim.collisions)}
+        row = {"episode": e, "steps": len(actions), "path_m": travelled, "collisions": int(sim.collisions),
+               "turns": sum(a != "move_forward" for a in actions)}
         dr = dead_reckoning(actions, pr.forward_step_m, pr.turn_angle, gt[0])
-        row["dead_reckoning"] = {"final_error_m": float(np.linalg.norm(dr[-1][:2, 3] - gt[-1][:2, 3])),
-                                 "ate_rmse_m": ate_rmse(dr, gt)}
-        for m in methods:
-            cfg = OdometryConfig()
-            if min_range is not None:
-                cfg.kiss.min_range = float(min_range)
-            tr = Tracker(m, cfg)
-            est, status = [], []
+        row["dead_reckoning"] = _errors(np.stack(dr), gt, travelled)
+        for m, (method, cfg) in specs.items():
+            tr = Tracker(method, cfg)
+            est, status, sources = [], [], {}
             for k, f in enumerate(frames):
                 prior = action_motion(actions[k - 1], pr.forward_step_m, pr.turn_angle) if k else None
                 T, h = tr.track(f, prior)
                 est.append(gt[0] @ T)
                 status.append(h.status)
+                sources[h.source] = sources.get(h.source, 0) + 1
             est = np.stack(est) if tr.slam is None else gt[0] @ tr.slam.trajectory()
-            row[m] = {"final_error_m": float(np.linalg.norm(est[-1][:2, 3] - gt[-1][:2, 3])),
-                      "ate_rmse_m": ate_rmse(est, gt), "seconds_per_frame": tr.seconds / len(frames),
-                      "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost")}
-        for k in ["dead_reckoning", *methods]:
-            row[k]["drift_per_m"] = row[k]["final_error_m"] / travelled if travelled > 0 else None
+            cpu = tr.slam.frame_cpu_seconds if tr.slam is not None else tr.cpu_seconds  # slam: integration apart
+            row[m] = {**_errors(est, gt, travelled), "seconds_per_frame": tr.seconds / len(frames),
+                      "cpu_seconds_per_frame_median": float(np.median(cpu)),
+                      "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost"),
+                      "pose_sources": sources}
+            if tr.slam is not None:
+                rep = tr.slam.report()
+                row[m]["frames_lost"] = int(rep.get("counts", {}).get("lost", row[m]["frames_lost"]))
+                row[m]["frames_relocalized"] = int(rep.get("counts", {}).get("relocalized", 0))
         rows.append(row)
     summary = {}
     for k in ["dead_reckoning", *methods]:
-        vals = [r[k]["drift_per_m"] for r in rows if r[k]["drift_per_m"] is not None]
-        summary[k] = {"drift_per_m_mean": float(np.mean(vals)) if vals else None,
-                      "ate_rmse_m_mean": float(np.mean([r[k]["ate_rmse_m"] for r in rows]))}
+        s = {}
+        for f in ("drift_per_m", "heading_deg_per_m", "ate_rmse_m", "final_error_m", "heading_error_deg"):
+            vals = [r[k][f] for r in rows if r[k][f] is not None]
+            s[f + "_mean"] = float(np.mean(vals)) if vals else None
         if k != "dead_reckoning":
-            summary[k]["frames_lost"] = int(sum(r[k]["frames_lost"] for r in rows))
-            summary[k]["frames_degraded"] = int(sum(r[k]["frames_degraded"] for r in rows))
+            for f in ("frames_lost", "frames_degraded", "frames_relocalized"):
+                if any(f in r[k] for r in rows):
+                    s[f] = int(sum(r[k].get(f, 0) for r in rows))
+            s["seconds_per_frame_mean"] = float(np.mean([r[k]["seconds_per_frame"] for r in rows]))
+            s["cpu_seconds_per_frame_median"] = float(np.median([r[k]["cpu_seconds_per_frame_median"] for r in rows]))
+        summary[k] = s
     total = int(sum(r["steps"] + 1 for r in rows))
-    return {"scene": scene, "protocol": pr.name, "frames": total,
+    return {"scene": scene, "protocol": pr.name, "frames": total, "path_m": float(sum(r["path_m"] for r in rows)),
             "collisions": int(sum(r["collisions"] for r in rows)), "episodes": episodes, "steps": steps, "seed": seed,
-            "min_range_m": min_range if min_range is not None else OdometryConfig().kiss.min_range,
-            "noise": noise.to_dict(), "agent": "random", "summary": summary, "per_episode": rows}
+            "min_range_m": min_range if min_range is not None else KissConfig().min_range,
+            "noise": noise.to_dict(), "agent": agent, "summary": summary, "per_episode": rows}

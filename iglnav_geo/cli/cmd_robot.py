@@ -180,10 +180,13 @@ def goal_summary(agent, run) -> dict:
 def odometry_drift(
     scene: str = typer.Argument("builtin:apartment-0", help="simulator SCENE (mesh or builtin:apartment-SEED)"),
     episodes: int = typer.Option(3, "--episodes", help="number of episodes"),
-    steps: int = typer.Option(60, "--steps", help="random-agent actions per episode"),
+    steps: int = typer.Option(60, "--steps", help="agent actions per episode"),
+    agent: str = typer.Option("random", "--agent", help="random or explore (frontier exploration)"),
+    protocol: str = typer.Option("nrns", "--protocol", help="protocol: agent camera, step and turn"),
     seed: int = typer.Option(0, "--seed", help="seed of starts, agent and noise"),
     noise: float = typer.Option(1.0, "--noise", help="actuation-noise multiplier (1 = LoCoBot-like)"),
-    methods: str = typer.Option("kiss-icp,slam", "--methods", help="comma-separated odometry methods"),
+    methods: str = typer.Option("kiss-icp,slam", "--methods",
+                                help="comma-separated odometry methods (METHOD:s5 = the session-5 tracker)"),
     min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
     out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -197,14 +200,25 @@ def odometry_drift(
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS
-    from iglnav_geo.pipelines.drift import drift_report
-
+    from iglnav_geo.pipelines.drift import AGENTS, VARIANTS, drift_report, parse_method
     set_quiet(quiet)
 
     ms = tuple(m.strip() for m in methods.split(",") if m.strip())
-    bad = [m for m in ms if m not in METHODS]
+    bad = []
+    for m in ms:
+        try:
+            parse_method(m)
+        except ConfigError:
+            bad.append(m)
     if bad or not ms:
-        raise ConfigError(f"unknown odometry method(s) {bad or methods!r}", "--methods", ", ".join(METHODS))
+        raise ConfigError(f"unknown odometry method(s) {bad or methods!r}", "--methods",
+                          f"{', '.join(METHODS)} (optionally ':{', :'.join(VARIANTS)})")
+    if agent not in AGENTS:
+        raise ConfigError(f"unknown agent '{agent}'", "--agent", " or ".join(AGENTS))
+    from iglnav_geo.sim.protocols import PROTOCOLS
+
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol '{protocol}'", "--protocol", ", ".join(PROTOCOLS))
     if noise < 0:
         raise ConfigError(f"noise multiplier {noise}", "--noise", ">= 0")
     if min_range is not None and not 0 <= min_range < 5:
@@ -212,15 +226,23 @@ def odometry_drift(
     if out:
         check_out_file(out, "--out", (".json",))
     rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
-                       min_range=min_range, progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
+                       min_range=min_range, agent=agent, protocol=protocol, progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
     if out:
         atomic_write_json(out, rep)
     if json_out:
         print_json(rep)
         return
-    echo(f"{episodes} episodes x {steps} steps of a random agent in {scene}, actuation noise x{noise:g}, "
-         f"{rep['collisions']} collisions, {rep['frames']} frames")
+    echo(f"{episodes} episodes x {steps} steps of a{'n' if agent[0] in 'aeiou' else ''} {agent} agent in {scene} "
+         f"({rep['protocol']}), actuation noise x{noise:g}, {rep['collisions']} collisions, {rep['frames']} frames, "
+         f"{rep['path_m']:.1f} m")
     for k, v in rep["summary"].items():
         extra = (f", {v['frames_lost']} frames lost, {v['frames_degraded']} degraded" if "frames_lost" in v else "")
-        echo(f"{k:>15}: drift {100 * v['drift_per_m_mean']:.2f} % of distance, ATE {100 * v['ate_rmse_m_mean']:.2f} cm"
-             + extra)
+        if "frames_relocalized" in v:
+            extra += f", {v['frames_relocalized']} relocalized"
+        if "cpu_seconds_per_frame_median" in v:
+            extra += f", {1000 * v['cpu_seconds_per_frame_median']:.0f} ms CPU per frame"
+        if v["drift_per_m_mean"] is None:  # no episode moved
+            echo(f"{k:>15}: no distance travelled, ATE {100 * v['ate_rmse_m_mean']:.2f} cm" + extra)
+            continue
+        echo(f"{k:>15}: drift {100 * v['drift_per_m_mean']:.2f} % of distance, heading "
+             f"{v['heading_deg_per_m_mean']:.2f} deg/m, ATE {100 * v['ate_rmse_m_mean']:.2f} cm" + extra)

@@ -41,6 +41,10 @@ class KissConfig:
       (one run, load ~4 on 2 cores): kiss-icp's 20 points / 1.5 -> 2.99 cm ATE at 226 ms per frame; 10 / 2.0 ->
       2.88 cm at 101 ms; a looser ``convergence`` (5e-4) -> 3.39 cm. The ATE moves by ~3 mm between such settings
       without a pattern, the time halves.
+    - ``dense_fallback=True``: when the source sampling leaves fewer than the health check's ``min_points`` (a wall
+      close in front of a robot), the frame is registered with its map sampling (2.5 cm) instead of coasting on the
+      motion model: the distance to the wall is observable even where the wall alone leaves the sideways motion
+      free (the runner's ``prior_fallback`` keeps the motion prior where ICP then slides).
     """
 
     min_range: float = 0.2
@@ -56,6 +60,7 @@ class KissConfig:
     max_iterations: int = 500
     convergence: float = 1e-4
     num_threads: int = 0  # 0 = all cores
+    dense_fallback: bool = True
 
     def validate(self) -> "KissConfig":
         if not (0 <= self.min_range < self.max_range):
@@ -149,6 +154,8 @@ class KissOdometry:
             source = down = np.zeros((0, 3))
         else:
             source, down = self._voxelize(pts)
+            if self.config.dense_fallback and len(source) < hc.min_points <= len(down):
+                source = down
         guess = self.last_pose @ (self.last_delta if prior is None else np.asarray(prior, dtype=np.float64))
         cond = geometry_conditioning(grid, hc.normal_stride) if grid is not None else None
         if self.n_frames == 0 or len(source) < hc.min_points:
