@@ -19,7 +19,7 @@ from iglnav_geo.robot.loop import action_motion, dead_reckoning
 
 AGENTS = ("random", "explore")
 # method variants for before/after rows in one run: "METHOD:VARIANT" -> OdometryConfig field overrides
-VARIANTS = {"s5": {"prior_fallback": False, "kiss": {"dense_fallback": False}}}  # the session-5 tracker
+VARIANTS = {"s5": {"kiss": {"dense_fallback": False}}}  # the session-5 tracker
 
 
 def parse_method(spec: str):

@@ -43,8 +43,11 @@ class KissConfig:
       without a pattern, the time halves.
     - ``dense_fallback=True``: when the source sampling leaves fewer than the health check's ``min_points`` (a wall
       close in front of a robot), the frame is registered with its map sampling (2.5 cm) instead of coasting on the
-      motion model: the distance to the wall is observable even where the wall alone leaves the sideways motion
-      free (the runner's ``prior_fallback`` keeps the motion prior where ICP then slides).
+      motion model (its commanded step is wrong after a collision: 25 cm taken where the robot stayed): the
+      distance to the wall is observable even where the wall alone leaves the sideways motion free. Simulator,
+      random agent, 320x240, HFOV 120 deg (tuning apartments 0 and 7, 60 steps, 20-23 collisions): drift per metre
+      111.7 -> 88.7 % and 599 -> 588 %, frames lost 29 -> 21 and 52 -> 28; a 20-step episode 5.7 -> 0.2 %.
+      Trusting the commanded motion instead where ICP is lost or slides on a wall was worse (turns included).
     """
 
     min_range: float = 0.2

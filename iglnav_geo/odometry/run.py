@@ -36,11 +36,6 @@ class OdometryConfig:
     health: HealthConfig = field(default_factory=HealthConfig)
     slam: SlamConfig = field(default_factory=SlamConfig)
     nominal_fps: float = 30.0  # used for the speed checks when frames carry no increasing timestamps
-    # a frame given a motion prior (a robot's commanded step) keeps the prior's pose instead of KISS-ICP's when the
-    # depth cannot constrain the motion: ICP lost, or weak geometry (a wall) together with a correction of the prior
-    # beyond the health check's deviation bounds (ICP sliding along the wall). Simulator, random agent, apartment-7
-    # (tuning): a 15-degree turn facing a wall came out 39 cm / 18 deg off, the commanded turn 1.2 deg
-    prior_fallback: bool = True
 
     def validate(self) -> "OdometryConfig":
         if self.method not in METHODS:
@@ -201,9 +196,6 @@ class Tracker:
                     h2 = kiss.reassess(prop, alt, "open3d")
                     if _rank(h2) < _rank(h) or (h.weak_geometry and _rank(h2)[:2] <= _rank(h)[:2]):
                         pose, h = alt, h2
-            if prior is not None and i > 0 and cfg.prior_fallback and _prior_better(h):
-                pose = prop.guess
-                h.source = "prior"
             self.T = kiss.commit(prop, pose)
         self._finish(fr, h, prev_T)
         self.seconds += time.perf_counter() - t0
@@ -281,12 +273,6 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
     return OdometryResult(poses=P, timestamps=np.asarray(ts), health=health,
                           seconds_per_frame=tracker.seconds / n, method=method, indices=np.asarray(idx),
                           config=config, slam=slam)
-
-
-def _prior_better(h: FrameHealth) -> bool:
-    """Whether a frame's registration is too weak to correct the motion prior: lost, or weak geometry with a
-    correction beyond the deviation bounds (ICP sliding where the depth leaves a direction unconstrained)."""
-    return h.status == "lost" or (h.weak_geometry and "motion_jump" in h.reasons)
 
 
 def _rank(h: FrameHealth) -> tuple:
