@@ -72,8 +72,11 @@ class IglConfig:
     #                                  turns to the goal's yaw and looks (confirm_steps) before it stops
     max_roll_deg: Optional[float] = 20.0  # a goal camera estimate rolled more than this is rejected (photos are
     #                                       taken upright: the free-view goal cameras have roll 0); None: no check
-    odometry: str = "kiss-icp"       # frames without a pose (agent_pose "none"): the agent tracks itself with this
-    #                                  method (iglnav_geo.odometry.Tracker, the commanded action as motion prior)
+    odometry: str = "combined"       # frames without a pose (agent_pose "none"): the agent tracks itself with this
+    #                                  method (iglnav_geo.odometry.Tracker, the commanded action as motion prior).
+    # `iglnav odometry-drift --agent explore` (100 steps; tuning apartments 7, 101, 102): combined's ATE 2.08 /
+    # 1.94 / 0.85 cm against kiss-icp's 2.43 / 2.40 / 1.03 at the same drift per metre and CPU time; slam 2.99 /
+    # 3.50 / 4.02 cm at more cost (map integration)
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)

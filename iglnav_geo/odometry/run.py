@@ -136,6 +136,10 @@ class Tracker:
             from iglnav_geo.odometry.slam import Slam
 
             self.slam = Slam(config.slam, kiss=self.kiss)
+            # the health's conditioning check on the KISS-ICP method's pixel grid, not the front end's sparser one
+            # (at stride 6 neighbouring samples of a 320x240 frame fail the check's depth-jump test: every agent
+            # frame read "weak_geometry", conditioning 0-0.02 against 0.25-0.37 at stride 2; simulator, explore)
+            self.slam.health_stride = config.kiss.pixel_stride
         self.T = np.eye(4)
         self.last_rel = np.eye(4)
         self.n = 0

@@ -140,6 +140,7 @@ class Slam:
         self._map_changed = False
         self.render_every_disabled = self.config.track.render_every <= 1
         self.n = 0
+        self.health_stride = 0  # pixel stride of the health check's depth grid (0: the front end's own)
         self.seconds = {"front_end": 0.0, "render_refine": 0.0, "keyframes_loops": 0.0, "integration": 0.0}
         self.frame_seconds: list = []         # per frame, integration excluded (wall clock)
         self.frame_cpu_seconds: list = []     # the same span in process CPU time (all threads): load-independent
@@ -162,6 +163,8 @@ class Slam:
         if self.tracker is None:
             self.tracker = MapTracker(frame.camera, cfg.track)
         pts, grid = depth_to_points(frame.depth, frame.camera, self.kiss.config.pixel_stride)
+        if self.health_stride and self.health_stride != self.kiss.config.pixel_stride:
+            grid = depth_to_points(frame.depth, frame.camera, self.health_stride)[1]
         prop = self.kiss.propose(pts, grid, prior)
         t1 = time.perf_counter()
         T, h = prop.pose, prop.health
