@@ -60,6 +60,9 @@ def test_odometry_cli_json_and_the_same_ate_in_evo(tmp_path, capsys):
     (["odometry", ".", "--voxel-size", "-1", "--out", "x.txt"], "--voxel-size"),
     (["run-robot", ".", "--odometry", "magic", "--out", "o"], "--odometry"),
     (["odometry-drift", "--methods", "nope"], "--methods"),
+    (["odometry-drift", "--methods", "kiss-icp:nope"], "--methods"),
+    (["odometry-drift", "--agent", "oracle"], "--agent"),
+    (["odometry-drift", "--protocol", "nope"], "--protocol"),
 ])
 def test_cli_errors_are_one_line(capsys, args, needle):
     rc, out, err = _run(capsys, *args)
