@@ -136,13 +136,24 @@ class Tracker:
             from iglnav_geo.odometry.slam import Slam
 
             self.slam = Slam(config.slam, kiss=self.kiss)
+            # the health's conditioning check on the KISS-ICP method's pixel grid, not the front end's sparser one
+            # (at stride 6 neighbouring samples of a 320x240 frame fail the check's depth-jump test: every agent
+            # frame read "weak_geometry", conditioning 0-0.02 against 0.25-0.37 at stride 2; simulator, explore)
+            self.slam.health_stride = config.kiss.pixel_stride
         self.T = np.eye(4)
         self.last_rel = np.eye(4)
         self.n = 0
         self._last_t: Optional[float] = None
         self.seconds = 0.0
+        self.cpu_seconds: list = []  # process CPU time of each frame (map integration included for slam)
 
     def track(self, fr, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
+        c0 = time.process_time()
+        out = self._track(fr, prior)
+        self.cpu_seconds.append(time.process_time() - c0)
+        return out
+
+    def _track(self, fr, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
         from iglnav_geo.odometry.kiss import depth_to_points
 
         t0 = time.perf_counter()
