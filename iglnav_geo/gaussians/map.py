@@ -34,11 +34,10 @@ from typing import NamedTuple, Optional, Union
 import numpy as np
 
 from iglnav_geo.config import config_from_dict, config_to_dict
-from iglnav_geo.errors import ConfigError, DataError, Hint
+from iglnav_geo.errors import ConfigError, DataError, Hint, PoseError
 from iglnav_geo.gaussians.embedding import (PillarGrid, PillarGridConfig, align_from_gravity, estimate_alignment,
                                             pack_voxel_keys)
 from iglnav_geo.gaussians.types import Gaussians
-from iglnav_geo.geometry.se3 import quat_wxyz_to_rot
 
 
 @dataclass
@@ -99,6 +98,7 @@ class GaussianMap:
         self._cap = 0
         self._n = 0                      # slots ever used (high-water mark)
         self._free: list[np.ndarray] = []
+        self._removed: list[np.ndarray] = []  # voxel keys removed since the last prune (see :meth:`prune`)
         self._alloc_arrays(1 << 14)
         self.frames = 0
         self.stats = {"merged": 0, "inserted": 0, "pruned_opacity": 0, "pruned_density": 0, "evicted": 0}
@@ -158,7 +158,7 @@ class GaussianMap:
         self._lay = lay
         self._lin = slice(0, lay["feat"].stop)  # means, opac, scales2, sh, feat: running weighted means
         for name, dt, shape in (("first_seen", np.int32, ()), ("last_seen", np.int32, ()), ("cell", np.int64, ()),
-                                ("active", bool, ()), ("voxel_key", np.int32, (3,))):
+                                ("active", bool, ()), ("voxel_key", np.int32, (3,)), ("_dens_ok", bool, ())):
             o = getattr(self, name, None)
             a = np.zeros((cap,) + shape, dt)
             if o is not None:
@@ -340,6 +340,7 @@ class GaussianMap:
         self.first_seen[slots] = self.frames
         self.last_seen[slots] = self.frames
         self.active[slots] = True
+        self._dens_ok[slots] = False  # a new voxel: its neighbours are counted at its first density check
         self.cell[slots] = cells = self.grid.cells_of(row[:, :3])
         self.grid.add(cells, row[:, lay["feat"]] if self.config.feature_dim else None, +1)
 
@@ -351,30 +352,71 @@ class GaussianMap:
         if len(slots) == 0:
             return
         self._hash.erase(self._o3d.core.Tensor(self.voxel_key[slots]))   # the keys they were inserted under
+        self._removed.append(self.voxel_key[slots].copy())  # their neighbours' density counts dropped
         self.grid.add(self.cell[slots], self.feat[slots] if self.config.feature_dim else None, -1)
         self.active[slots] = False
         self._free.append(slots)
 
     def prune(self) -> dict:
+        """Remove Gaussians below ``min_opacity``, then floaters: Gaussians observed once (weight <= 1), unseen for
+        ``density_min_age`` frames, with fewer than ``density_min_neighbors`` occupied voxels among their 26
+        neighbours.
+
+        The neighbour count of a voxel only drops when a neighbouring voxel is removed, so a candidate that had
+        enough neighbours at an earlier prune keeps them until a voxel next to it goes (``_dens_ok``); only new
+        candidates and those next to a voxel removed since are counted again, faces first, then edges, then
+        corners, stopping at ``density_min_neighbors``. The result is the same as counting every candidate's 26
+        neighbours at every prune; the cost follows the change since the last prune, not the map's size."""
         cfg = self.config
         live = np.flatnonzero(self.active[:self._n])
-        low = live[self.opac[live] < cfg.min_opacity]
+        is_low = self.opac[live] < cfg.min_opacity
+        low = live[is_low]
         self.remove(low)
-        live = np.flatnonzero(self.active[:self._n])
+        live = live[~is_low]
         cand = live[(self.weight[live] <= 1.0) & (self.last_seen[live] <= self.frames - 1 - cfg.density_min_age)]
+        self._invalidate_density(len(cand))
         dens = np.zeros(0, np.int64)
-        if len(cand):
-            keys = self.voxel_key[cand]
-            offs = np.array([(i, j, l) for i in (-1, 0, 1) for j in (-1, 0, 1) for l in (-1, 0, 1)
-                             if (i, j, l) != (0, 0, 0)], np.int32)
-            nb = (keys[:, None, :] + offs[None]).reshape(-1, 3)
-            _, hit = self._hash.find(self._o3d.core.Tensor(nb))
-            cnt = hit.numpy().astype(bool).reshape(len(cand), 26).sum(1)
-            dens = cand[cnt < cfg.density_min_neighbors]
+        todo = cand[~self._dens_ok[cand]]
+        if len(todo):
+            cnt = self._neighbour_counts(self.voxel_key[todo], cfg.density_min_neighbors)
+            ok = cnt >= cfg.density_min_neighbors
+            self._dens_ok[todo[ok]] = True
+            dens = todo[~ok]
             self.remove(dens)
         self.stats["pruned_opacity"] += len(low)
         self.stats["pruned_density"] += len(dens)
         return {"pruned_opacity": int(len(low)), "pruned_density": int(len(dens))}
+
+    def _invalidate_density(self, n_cand: int) -> None:
+        """Forget the density checks of the voxels next to those removed since the last prune (all of them when
+        more voxels were removed than there are candidates: counting those again is cheaper)."""
+        if not self._removed:
+            return
+        keys = np.concatenate(self._removed)
+        self._removed = []
+        if len(keys) > max(n_cand, 1024):
+            self._dens_ok[:] = False
+            return
+        _, first = np.unique(pack_voxel_keys(keys), return_index=True)
+        nb = (keys[first][:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)
+        buf, found = self._hash.find(self._o3d.core.Tensor(nb))
+        found = found.numpy().astype(bool)
+        if found.any():
+            self._dens_ok[self._hash.value_tensor().numpy()[buf.numpy()[found], 0]] = False
+
+    def _neighbour_counts(self, keys: np.ndarray, need: int) -> np.ndarray:
+        """Occupied voxels among the 26 neighbours of each voxel ``keys`` ``(N, 3)``, counted up to ``need``: a
+        returned count ``>= need`` may be lower than the full count (the remaining neighbours are not looked up)."""
+        cnt = np.zeros(len(keys), np.int64)
+        idx = np.arange(len(keys))
+        for offs in _NEIGHBOUR_STAGES:
+            if len(idx) == 0:
+                break
+            nb = (keys[idx][:, None, :] + offs[None]).reshape(-1, 3)
+            _, hit = self._hash.find(self._o3d.core.Tensor(nb))
+            cnt[idx] += hit.numpy().astype(bool).reshape(len(idx), len(offs)).sum(1)
+            idx = idx[cnt[idx] < need]
+        return cnt
 
     def enforce_budget(self) -> dict:
         cfg = self.config
@@ -548,6 +590,11 @@ class GaussianMap:
         return m
 
 
+_NEIGHBOUR_STAGES = tuple(np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
+                                   if abs(i) + abs(j) + abs(k) == d], np.int32) for d in (1, 2, 3))  # 6, 12, 8
+_NEIGHBOURS = np.concatenate(_NEIGHBOUR_STAGES)
+
+
 def _group_sum(gid: np.ndarray, n_groups: int, A: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``(n_groups, D)`` sums of the rows of ``A`` ``(N, D)`` weighted by ``w`` ``(N,)`` per group ``gid``
     (one sparse matrix product: several times faster than ``np.add.reduceat`` along rows)."""
@@ -574,8 +621,14 @@ def _normalised(q: np.ndarray) -> np.ndarray:
 
 
 def _disc_axis(quat_wxyz: np.ndarray) -> np.ndarray:
-    """Local z axis (the disc normal) of quaternions ``(N, 4)`` in world coordinates."""
-    return quat_wxyz_to_rot(quat_wxyz)[:, :, 2]
+    """Local z axis (the disc normal) of quaternions ``(N, 4)`` in world coordinates: the third column of
+    :func:`~iglnav_geo.geometry.se3.quat_wxyz_to_rot`, the same expressions without the other six entries."""
+    q = np.asarray(quat_wxyz, dtype=np.float64)
+    n = np.sqrt((q * q).sum(-1, keepdims=True))
+    if np.any(n < 1e-12) or not np.all(np.isfinite(q)):
+        raise PoseError("quaternion has zero norm or is not finite", "quat_to_rot", "a unit quaternion")
+    w, x, y, z = (q / n).T
+    return np.stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)], 1)
 
 
 def _align_quats(q: np.ndarray, ref: np.ndarray) -> np.ndarray:  # both quat_wxyz
