@@ -623,11 +623,11 @@ def _normalised(q: np.ndarray) -> np.ndarray:
 def _disc_axis(quat_wxyz: np.ndarray) -> np.ndarray:
     """Local z axis (the disc normal) of quaternions ``(N, 4)`` in world coordinates: the third column of
     :func:`~iglnav_geo.geometry.se3.quat_wxyz_to_rot`, the same expressions without the other six entries."""
-    q = np.asarray(quat_wxyz, dtype=np.float64)
-    n = np.sqrt((q * q).sum(-1, keepdims=True))
+    q = np.asarray(quat_wxyz, dtype=np.float64)[:, [1, 2, 3, 0]]  # xyzw, normalised in quat_to_rot's order
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n < 1e-12) or not np.all(np.isfinite(q)):
         raise PoseError("quaternion has zero norm or is not finite", "quat_to_rot", "a unit quaternion")
-    w, x, y, z = (q / n).T
+    x, y, z, w = (q / n).T
     return np.stack([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)], 1)
 
 
