@@ -4,6 +4,7 @@ frame by frame so that load changes hit both; then the two final maps are compar
 
     .venv/bin/python scripts/map_profile/record_frames.py --steps 300 --out /tmp/frames.pkl
     .venv/bin/python scripts/map_profile/compare.py /tmp/frames.pkl --stride 2 --every 2 --json out.json
+    .venv/bin/python scripts/map_profile/compare.py ../shared/data/7scenes-redkitchen-300-499 --stride 4 --every 1
 """
 from __future__ import annotations
 
@@ -48,7 +49,7 @@ def main() -> None:
     from iglnav_geo.gaussians import map as new
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("frames")
+    ap.add_argument("frames", help="a pickle from record_frames.py, or a dataset directory (iglnav open_dataset)")
     ap.add_argument("--ref", default="main")
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--every", type=int, default=2, help="integrate every N-th recorded frame (the agent's map_every)")
@@ -56,8 +57,14 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(1)
     ref = _reference_module(a.ref)
-    with open(a.frames, "rb") as fh:
-        frames = pickle.load(fh)[::a.every]
+    if os.path.isdir(a.frames):
+        from iglnav_geo.data import open_dataset
+
+        ds = open_dataset(a.frames)
+        frames = [ds[i] for i in range(0, len(ds), a.every)]
+    else:
+        with open(a.frames, "rb") as fh:
+            frames = pickle.load(fh)[::a.every]
     maps = {"ref": ref.GaussianMap(ref.GaussianMapConfig(stride=a.stride, torch_threads=1)),
             "new": new.GaussianMap(new.GaussianMapConfig(stride=a.stride, torch_threads=1))}
     t = {k: [] for k in maps}
