@@ -132,3 +132,20 @@ def test_disc_axis_is_the_third_rotation_column():
 
     with pytest.raises(PoseError):
         _disc_axis(np.zeros((2, 4)))
+
+
+def test_removals_between_prunes_are_bounded_and_still_recounted():
+    m = GaussianMap(cfg())
+    m.insert(batch(np.array([(i, j, 0) for i in range(40) for j in range(40)] + [(0, 0, 5)])))
+    m.frames += 1
+    prune_checked(m)                                  # the lone voxel at z = 5 goes, the sheet stays
+    T = np.eye(4)
+    T[2, 3] = 2 * VS
+    for _ in range(3):                                # re-anchor everything: 3 x 1600 removals, no prune between
+        m.transform_slots(m.live_slots(), T)
+    assert m._n_removed <= max(m._n, 1024)
+    live = m.live_slots()
+    k = m.voxel_key[live]
+    m.remove(live[(k[:, 0] % 2 == 1) | (k[:, 1] % 2 == 1)])  # leaves a lattice of isolated voxels
+    m.frames += 1
+    assert prune_checked(m)["pruned_density"] == 400 and len(m) == 0

@@ -99,6 +99,7 @@ class GaussianMap:
         self._n = 0                      # slots ever used (high-water mark)
         self._free: list[np.ndarray] = []
         self._removed: list[np.ndarray] = []  # voxel keys removed since the last prune (see :meth:`prune`)
+        self._n_removed = 0
         self._alloc_arrays(1 << 14)
         self.frames = 0
         self.stats = {"merged": 0, "inserted": 0, "pruned_opacity": 0, "pruned_density": 0, "evicted": 0}
@@ -353,6 +354,10 @@ class GaussianMap:
             return
         self._hash.erase(self._o3d.core.Tensor(self.voxel_key[slots]))   # the keys they were inserted under
         self._removed.append(self.voxel_key[slots].copy())  # their neighbours' density counts dropped
+        self._n_removed += len(slots)
+        if self._n_removed > max(self._n, 1024):  # bounded memory between prunes: recount every candidate
+            self._dens_ok[:] = False
+            self._removed, self._n_removed = [], 0
         self.grid.add(self.cell[slots], self.feat[slots] if self.config.feature_dim else None, -1)
         self.active[slots] = False
         self._free.append(slots)
@@ -393,7 +398,7 @@ class GaussianMap:
         if not self._removed:
             return
         keys = np.concatenate(self._removed)
-        self._removed = []
+        self._removed, self._n_removed = [], 0
         if len(keys) > max(n_cand, 1024):
             self._dens_ok[:] = False
             return
