@@ -130,6 +130,11 @@ def stopper_walk(sim, ep, goal, gaussians, approach_m: float = 4.0, step_m: floa
                 break        # one try per path position: the agent moves on before it asks again
 
 
+def _scalars(rec: dict) -> dict:
+    """The plain numbers and strings of an iteration record (no arrays): what a gate could read."""
+    return {k: v for k, v in (rec or {}).items() if isinstance(v, (int, float, str, bool)) or v is None}
+
+
 def stopper_stage(ctx, goal, T_true, options: dict) -> dict:
     """``--init stopper`` (simulator episodes): the agent walks the oracle approach (:func:`stopper_walk`); each
     time the stopper fires, the fine stage starts from the agent's pose; a goal it does not localize leaves the
@@ -145,7 +150,11 @@ def stopper_stage(ctx, goal, T_true, options: dict) -> dict:
         out = _run_fine(g, goal, T_agent, T_true, options)
         attempts.append({**rec, "status": out["status"], "reason": out["reason"],
                          "translation_cm": out["translation_cm"], "rotation_deg": out["rotation_deg"],
-                         "seconds": out["localize_seconds"], "cpu_seconds": out["localize_cpu_seconds"]})
+                         "seconds": out["localize_seconds"], "cpu_seconds": out["localize_cpu_seconds"],
+                         # for distance / consistency gates: the start's true error and the first render's pairs
+                         "init_translation_cm": out["init_translation_cm"],
+                         "init_rotation_deg": out["init_rotation_deg"],
+                         "first_iteration": _scalars((out.get("iterations") or [{}])[0])})
         if out["status"] == "localized" or len(attempts) >= int(options.get("stopper_attempts", 3)):
             break
     if out is None:
@@ -159,6 +168,28 @@ def stopper_stage(ctx, goal, T_true, options: dict) -> dict:
                       "first_attempt": {k: attempts[0][k] for k in ("status", "translation_cm", "rotation_deg")},
                       "walk_seconds": time.perf_counter() - t0, "walk_cpu_seconds": time.process_time() - c0}
     return out
+
+
+def replay_firings(attempts: list, max_attempts: int = 3, gate=None, ok_cm: float = 10.0, ok_deg: float = 5.0):
+    """Replays a walk's recorded firings (``row["stopper"]["attempts"]``) under another rule: the fine stage runs
+    only at firings ``gate(attempt)`` accepts (all when None), at most ``max_attempts`` of them; the walk stops
+    at the first localized one (as :func:`stopper_stage`). Exact for the firings the run recorded (a run with more
+    ``stopper_attempts`` recorded more). Returns ``{"fired", "used", "ok", "first_ok", "wrong"}``: whether any
+    firing passed the gate, the attempts used (each with ``ok``: within ok_cm / ok_deg), whether the outcome /
+    the first used firing is within the bounds, and whether a localized outcome is outside them."""
+    used = []
+    for t in attempts:
+        if gate is not None and not gate(t):
+            continue
+        tc, rd = t.get("translation_cm"), t.get("rotation_deg")
+        ok = t.get("status") == "localized" and tc is not None and rd is not None and tc <= ok_cm and rd <= ok_deg
+        used.append({**t, "ok": bool(ok)})
+        if t.get("status") == "localized" or len(used) >= max_attempts:
+            break
+    last = used[-1] if used else None
+    return {"fired": bool(used), "used": used, "ok": bool(last and last["ok"]),
+            "first_ok": bool(used and used[0]["ok"]),
+            "wrong": bool(last and last.get("status") == "localized" and not last["ok"])}
 
 
 def fine_stage(ctx, goal, T_true, options: dict) -> dict:
