@@ -139,14 +139,20 @@ def stopper_stage(ctx, goal, T_true, options: dict) -> dict:
     """``--init stopper`` (simulator episodes): the agent walks the oracle approach (:func:`stopper_walk`); each
     time the stopper fires, the fine stage starts from the agent's pose; a goal it does not localize leaves the
     agent walking, up to ``options["stopper_attempts"]`` (default 3) firings. The row is the first localized
-    attempt (else the last one) with every attempt listed; ``first_attempt`` scores the first firing alone."""
+    attempt (else the last one) with every attempt listed; ``first_attempt`` scores the first firing alone.
+    ``options["stopper"]`` holds StopperConfig fields (``{"tau": 22}``); ``stopper_approach_m``, ``stopper_step_m``
+    and ``stopper_yaws`` change the walk (defaults 4 m, 0.5 m, 4 headings)."""
     ep = (ctx.cache.get("episodes") or {}).get(goal.name)
     if ep is None:
         raise ConfigError("init stopper needs simulator episodes", "init", "--episodes F.json.gz, or perturb")
     g = ctx.gaussians()
     attempts, out = [], None
     t0, c0 = time.perf_counter(), time.process_time()
-    for T_agent, rec in stopper_walk(ep["sim"], ep["episode"], goal, g, stopper_options=options.get("stopper")):
+    walk = {k: float(options[f"stopper_{k}"]) for k in ("approach_m", "step_m") if f"stopper_{k}" in options}
+    if "stopper_yaws" in options:
+        walk["yaws"] = int(options["stopper_yaws"])
+    for T_agent, rec in stopper_walk(ep["sim"], ep["episode"], goal, g, stopper_options=options.get("stopper"),
+                                     **walk):
         out = _run_fine(g, goal, T_agent, T_true, options)
         attempts.append({**rec, "status": out["status"], "reason": out["reason"],
                          "translation_cm": out["translation_cm"], "rotation_deg": out["rotation_deg"],
