@@ -46,3 +46,44 @@ def test_attempt_records_keep_only_the_first_iterations_scalars():
     assert out == {"iteration": 0, "matches": 377, "verified": 70, "mode": "3d-3d", "retry_views": None,
                    "step_m": pytest.approx(0.5)}
     assert _scalars(None) == {}
+
+
+def test_stopper_stage_passes_tau_and_walk_options_and_caps_the_firings(monkeypatch):
+    import math
+
+    import numpy as np
+
+    import iglnav_geo.pipelines.eval_fine as ef
+
+    seen = {}
+
+    def walk(sim, ep, goal, g, stopper_options=None, **kw):
+        seen["stopper"], seen["walk"] = stopper_options, kw
+        for k in range(5):
+            yield np.eye(4), {"checks": k + 1, "fired_at_m": 3.0 - 0.5 * k, "inliers": 23, "seconds": 0.0}
+
+    def run_fine(g, goal, T, T_true, options):
+        return {"status": "not_localized", "reason": "too few", "translation_cm": math.inf,
+                "rotation_deg": math.inf, "localize_seconds": 0.1, "localize_cpu_seconds": 0.1,
+                "init_translation_cm": 300.0, "init_rotation_deg": 90.0,
+                "iterations": [{"matches": 10, "verified": 2, "T": np.eye(4)}]}
+
+    monkeypatch.setattr(ef, "stopper_walk", walk)
+    monkeypatch.setattr(ef, "_run_fine", run_fine)
+
+    class Ctx:
+        cache = {"episodes": {"g": {"sim": None, "episode": None}}}
+
+        def gaussians(self):
+            return None
+
+    class Goal:
+        name = "g"
+
+    out = ef.stopper_stage(Ctx(), Goal(), np.eye(4), {"stopper": {"tau": 22}, "stopper_attempts": 2,
+                                                      "stopper_yaws": 8, "stopper_step_m": 0.25})
+    assert seen["stopper"] == {"tau": 22} and seen["walk"] == {"yaws": 8, "step_m": 0.25}
+    atts = out["stopper"]["attempts"]
+    assert len(atts) == 2 and out["status"] == "not_localized"
+    assert atts[0]["first_iteration"] == {"matches": 10, "verified": 2}
+    assert atts[1]["init_rotation_deg"] == 90.0
