@@ -4,11 +4,12 @@
 # --n 4 --seed 0`. Usage: stopper_runs.sh OUTDIR TAU ATTEMPTS A-P [A-P ...]   (e.g. 3-narrow 5-wide)
 # One thread; each run's uptime goes to OUTDIR/uptime.log. ATTEMPTS > 3 keeps the walk going after 3 failed
 # firings (the 3-firing figure is the attempts list cut at 3: the walk stops at the first localized firing).
+# EXTRA='"stopper_yaws": 8' adds eval options (use another OUTDIR: the config file is named by tau only).
 set -e
 out=$1; tau=$2; att=$3; shift 3
 mkdir -p "$out"
 export OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
-echo "{\"options\": {\"stopper\": {\"tau\": $tau}, \"stopper_attempts\": $att}}" > "$out/cfg-tau$tau.json"
+echo "{\"options\": {\"stopper\": {\"tau\": $tau}, \"stopper_attempts\": $att${EXTRA:+, $EXTRA}}}" > "$out/cfg-tau$tau.json"
 for ap in "$@"; do
   a=${ap%-*}; p=${ap#*-}
   ep="$out/ep-a$a-$p.json.gz"
