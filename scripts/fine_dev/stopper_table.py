@@ -23,6 +23,7 @@ def main(argv=None):
     ap.add_argument("--attempts", type=int, default=3)
     ap.add_argument("--min-inliers", type=int, default=None)
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--sweep", action="store_true", help="every recorded firing: stopper inliers against outcome")
     a = ap.parse_args(argv)
     by_fov: dict = {}
     fails, cpu = [], []
@@ -66,6 +67,18 @@ def main(argv=None):
         print(f"CPU s per localization: median {np.median(cpu):.2f}, range {min(cpu):.2f}-{max(cpu):.2f}")
     if a.verbose:
         print("\n".join(fails))
+    if a.sweep:
+        allf = []
+        for f in a.results:
+            for g in json.load(open(f))["goals"]:
+                for t in (g.get("stopper") or {}).get("attempts") or []:
+                    ok = replay_firings([t], 1)["ok"]
+                    allf.append((t["inliers"], ok, t["fired_at_m"], t.get("init_rotation_deg")))
+        for lo, hi in ((0, 22), (23, 25), (26, 29), (30, 39), (40, 10 ** 6)):
+            sel = [x for x in allf if lo <= x[0] <= hi]
+            print(f"stopper inliers {lo}-{hi if hi < 10 ** 6 else 'up'}: firings {len(sel)}, localized within "
+                  f"10 cm / 5 deg {sum(x[1] for x in sel)}; fired at median "
+                  f"{sorted(x[2] for x in sel)[len(sel) // 2] if sel else float('nan'):.1f} m")
 
 
 if __name__ == "__main__":
