@@ -61,7 +61,8 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
-    endgame_steps: int = 60         # steps before the limit at which the best coarse candidate becomes the answer
+    endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
+    #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     stop_when_explored: bool = True  # no frontier left for a full turn and no target left: the endgame starts
