@@ -19,12 +19,13 @@ from iglnav_geo.localize.types import GoalImage
 
 @dataclass
 class StopperConfig:
-    tau: int = 20                  # fire when the verified inliers exceed this. Measured (pipelines/
-    #                                calibrate_stopper.py, 2 cm map voxels) on 12 free-view-wide episodes each of
-    #                                builtin:apartment-0 / -1 (288 poses each, 66 / 64 in view): wrong views reach
-    #                                9 (median) to 14 (99th percentile) inliers, so tau sits above that floor:
-    #                                precision 1.0 / 1.0, recall 0.03 / 0.16 (tau 15: precision 1.0 / 0.93,
-    #                                recall 0.08 / 0.20, and a wrong synthetic room reached 16)
+    tau: int = 22                  # fire when the verified inliers exceed this. Calibrated (session 6,
+    #                                calibrate_stopper.calibrate on tuning builtin:apartment-7, 8 narrow + 8 wide
+    #                                episodes, 448 agent poses on the agent's stride-2 map, 89 in view): views with
+    #                                < 10% overlap reach 15 inliers (median), 22 at most; tau 22: precision 0.78,
+    #                                recall 0.24 (tau 20: 0.65 / 0.27). On held-out apartments 3 and 5
+    #                                (eval-localization --init stopper) tau 22 left 8 of 9 firings localized against
+    #                                8 of 12 at 20. Session 4's 20 was read off the old one-paper-per-room scenes
     matcher: str = "orb"
     matcher_options: dict = field(default_factory=dict)
     match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
