@@ -44,27 +44,20 @@ def _yaw_error(A: np.ndarray, B: np.ndarray) -> float:
     return abs((d + math.pi) % (2 * math.pi) - math.pi)
 
 
-def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation taking unit vector ``a`` onto unit vector ``b`` (shortest arc)."""
-    from iglnav_geo.geometry.se3 import so3_exp
-
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    return np.eye(3) if s < 1e-12 else so3_exp(axis / s * math.atan2(s, c))
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle between two vectors (degrees)."""
+    return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b)))
 
 
 def _errors(est: np.ndarray, gt: np.ndarray, travelled: float) -> dict:
     from iglnav_geo.odometry import ate_rmse
-
-    from iglnav_geo.geometry.se3 import rotation_angle
 
     fe = float(np.linalg.norm(est[-1][:2, 3] - gt[-1][:2, 3]))
     he = math.degrees(_yaw_error(est[-1], gt[-1]))
     # what the occupancy map feels besides the ground-plane drift: the height and the tilt of the camera (the
     # angle between the estimated and the true "up" axes; a tilted camera sees the floor as obstacles)
     up = np.array([0.0, 0.0, 1.0])
-    tilt = max(math.degrees(rotation_angle(_align(E[:3, :3].T @ up, G[:3, :3].T @ up))) for E, G in zip(est, gt))
+    tilt = max(_angle_deg(E[:3, :3].T @ up, G[:3, :3].T @ up) for E, G in zip(est, gt))
     return {"final_error_m": fe, "heading_error_deg": he, "ate_rmse_m": ate_rmse(est, gt),
             "max_height_error_m": float(np.abs(est[:, 2, 3] - gt[:, 2, 3]).max()), "max_tilt_error_deg": tilt,
             "drift_per_m": fe / travelled if travelled > 0 else None,

@@ -29,15 +29,20 @@ def _drifted(gt: np.ndarray, yaw_per_step: float, trans_per_step: float, rng) ->
     return np.stack(out)
 
 
+def _drifted_circle(n: int, rng):
+    """``n`` poses on a 2 m circle (the truth) and the same circle with drift accumulated step by step."""
+    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
+                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
+                   for i in range(n)])
+    return gt, _drifted(gt, 0.02, 0.005, rng)
+
+
 def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
     pytest.importorskip("gtsam")
     from iglnav_geo.odometry.posegraph import PoseGraph
 
     n = 30
-    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
-                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
-                   for i in range(n)])
-    est = _drifted(gt, 0.02, 0.005, rng)
+    gt, est = _drifted_circle(n, rng)
     g = PoseGraph()
     for T in est:
         g.add_node(T)
@@ -60,10 +65,7 @@ def test_pose_graph_window_holds_the_older_nodes(rng):
     from iglnav_geo.odometry.posegraph import PoseGraph
 
     n = 30
-    gt = np.stack([make_pose(so3_exp([0, 0, 2 * math.pi * i / n]), [2 * math.cos(2 * math.pi * i / n),
-                                                                     2 * math.sin(2 * math.pi * i / n), 0.0])
-                   for i in range(n)])
-    est = _drifted(gt, 0.02, 0.005, rng)
+    gt, est = _drifted_circle(n, rng)
 
     def graph(window):  # the residual check off: this is about which nodes move
         g = PoseGraph(window=window, max_loop_residual_m=1.0, max_loop_residual_rad=1.0)

@@ -201,6 +201,7 @@ def odometry_drift(
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.odometry import METHODS
     from iglnav_geo.pipelines.drift import AGENTS, VARIANTS, drift_report, parse_method
+
     set_quiet(quiet)
 
     ms = tuple(m.strip() for m in methods.split(",") if m.strip())
@@ -226,7 +227,8 @@ def odometry_drift(
     if out:
         check_out_file(out, "--out", (".json",))
     rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
-                       min_range=min_range, agent=agent, protocol=protocol, progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
+                       min_range=min_range, agent=agent, protocol=protocol,
+                       progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
     if out:
         atomic_write_json(out, rep)
     if json_out:
