@@ -67,7 +67,8 @@ def stopper_samples(episodes_file: str, per_path: int = 6, yaws: int = 4, far: i
                 dec = stopper.check(goal, T)
                 truth, dist, ov = goal_in_view(gc.T_world_cam, T, depth, gc.camera, agent_cam)
                 rows.append({"episode_id": ep.episode_id, "scene_id": scene_id, "kind": kind, "inliers": dec.inliers,
-                             "matches": dec.matches, "in_view": bool(truth), "distance_m": dist, "overlap": ov,
+                             "matches": dec.matches, "pose": dec.info.get("pose"), "in_view": bool(truth),
+                             "distance_m": dist, "overlap": ov,
                              "seconds": time.perf_counter() - t0})
     return rows
 

@@ -126,7 +126,7 @@ def stopper_walk(sim, ep, goal, gaussians, approach_m: float = 4.0, step_m: floa
             checks += 1
             if dec.fire:
                 yield T, {"checks": checks, "fired_at_m": float(seg[-1] - s_), "inliers": int(dec.inliers),
-                          "seconds": time.perf_counter() - t0}
+                          "pose_check": dec.info.get("pose"), "seconds": time.perf_counter() - t0}
                 break        # one try per path position: the agent moves on before it asks again
 
 

@@ -33,6 +33,10 @@ def test_stopper_fires_in_view_and_is_silent_in_another_room(two_rooms):
     near = T_goal @ se3.se3_exp([0.25, -0.1, 0.2, 0.0, math.radians(12), 0.0])   # 33 cm, 12 deg off the goal
     d_in = st.check(goal, near)
     assert d_in.fire and d_in.inliers > 4 * st.config.tau, d_in
+    # the pose check: nearly every inlier agrees on one goal camera, 33.6 cm and 12 deg from the agent's
+    pose = d_in.info["pose"]
+    assert pose["inliers"] >= 0.9 * d_in.inliers and pose["spread"] > 0.5, pose
+    assert abs(pose["distance_m"] - 0.336) < 0.02 and abs(pose["turn_deg"] - 12.0) < 0.5, pose
     other = looking_into(origin=far)                                               # the same view of room B
     d_out = st.check(goal, other)
     assert not d_out.fire and d_out.inliers <= st.config.tau, d_out
@@ -42,6 +46,41 @@ def test_stopper_fires_in_view_and_is_silent_in_another_room(two_rooms):
     # the unknown-intrinsics path renders with the hint's field of view
     d_hint = st.check(GoalImage(rgb, None, None, math.radians(70)), near)
     assert d_hint.fire and not d_hint.info["camera_known"]
+
+
+def test_stopper_pose_check_rejects_inliers_of_no_one_pose(two_rooms, monkeypatch):
+    """40 F-matrix "inliers" that pair random goal pixels with random rendered pixels (what repeated textures
+    give on a view facing away): more than tau, but no goal-camera pose explains more than a few, so the stopper
+    stays silent; with the pose check off (min_pose_inliers 0) the same matches fire."""
+    import numpy as np
+
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.matching import Matches
+    from iglnav_geo.localize.stopper import Stopper, StopperConfig
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T_goal, rgb, _, _ = two_rooms
+    rng = np.random.default_rng(3)
+    n = 40
+    fake = Matches(rng.uniform([20, 20], [300, 220], (n, 2)), rng.uniform([20, 20], [300, 220], (n, 2)),
+                   np.ones(n, bool), np.zeros(n))
+    near = T_goal @ se3.se3_exp([0.25, -0.1, 0.2, 0.0, math.radians(12), 0.0])
+    goal = GoalImage(rgb, None, cam)
+    for min_pose, fires in ((12, False), (0, True)):
+        st = Stopper(g, StopperConfig(min_pose_inliers=min_pose))
+        monkeypatch.setattr(st.matcher, "match", lambda *a, **k: fake)
+        d = st.check(goal, near)
+        assert d.inliers == n > st.config.tau and d.info["pose"]["inliers"] < 10, d.info["pose"]
+        assert d.fire is fires
+
+
+def test_stopper_config_rejects_bad_pose_check():
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.localize.stopper import StopperConfig
+
+    for bad in ({"min_pose_inliers": -1}, {"pose_px": 0.0}):
+        with pytest.raises(ConfigError):
+            StopperConfig(**bad).validate()
 
 
 def test_goal_in_view_truth(two_rooms):

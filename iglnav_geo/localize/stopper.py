@@ -2,8 +2,10 @@
 
 Render colour from the map at the agent's pose with the GOAL camera's intrinsics (what the goal camera would see
 standing where the agent stands), match it with the goal photo, and count the matches a fundamental matrix
-verifies (MAGSAC++). The goal is "in view" when that count exceeds ``tau``. ``tau`` is calibrated on simulator
-episodes (see the README for its precision and recall).
+verifies (MAGSAC++), then check that those inliers are one goal camera seen from here (:func:`pose_check`: each
+render pixel lifted with the rendered depth, the goal camera's pose by 2D-3D RANSAC). The goal is "in view" when
+the F-matrix inliers exceed ``tau`` and at least ``min_pose_inliers`` of them agree on that pose. Both are
+calibrated on simulator episodes (see the README for precision and recall).
 """
 from __future__ import annotations
 
@@ -32,12 +34,22 @@ class StopperConfig:
     min_alpha: float = 0.5
     min_coverage: float = 0.05     # the render covers less of the image than this: nothing to match, silent
     default_hfov_deg: float = 60.0
+    min_pose_inliers: int = 12     # and at least this many of them agree on one goal-camera pose (pose_check;
+    #                                0: no pose check). Session 7, tuning apartments 7 and 101-104: a view of
+    #                                the goal keeps most of its inliers (19 of 27, 38 of 45), a false match set on
+    #                                another view 3-9 (a minimal PnP sample and chance); 10-15 all gave precision 1
+    pose_px: float = 4.0           # the pose check's reprojection bound (pixels at match_width)
     backend: str = "auto"
     seed: int = 0
 
     def validate(self) -> "StopperConfig":
         if self.tau < 0:
             raise ConfigError(f"tau {self.tau}", "StopperConfig.tau", ">= 0 inliers")
+        if self.min_pose_inliers < 0:
+            raise ConfigError(f"min_pose_inliers {self.min_pose_inliers}", "StopperConfig.min_pose_inliers",
+                              ">= 0 inliers")
+        if not self.pose_px > 0:
+            raise ConfigError(f"pose_px {self.pose_px}", "StopperConfig.pose_px", "> 0 pixels")
         if self.match_width < 16:
             raise ConfigError(f"match width {self.match_width}", "StopperConfig.match_width", ">= 16 pixels")
         return self
@@ -72,21 +84,56 @@ class Stopper:
         T = se3.validate_pose(np.asarray(T_world_cam, np.float64), "T_world_cam")
         cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
         rgb_s, _, cam = resize_goal(rgb, None, cam_full, min(1.0, cfg.match_width / rgb.shape[1]))
-        info = {"camera_known": known, "tau": cfg.tau}
+        info = {"camera_known": known, "tau": cfg.tau, "min_pose_inliers": cfg.min_pose_inliers}
         if len(self.g.means) == 0:
             return StopDecision(False, 0, 0, {**info, "reason": "empty map", "seconds": time.perf_counter() - t0})
-        r_rgb, _, r_mask = render_view(self.g, cam, T, cfg.backend, "surface", cfg.min_alpha)
+        r_rgb, r_depth, r_mask = render_view(self.g, cam, T, cfg.backend, "surface", cfg.min_alpha)
         cover = float(r_mask.mean())
         info["coverage"] = cover
         if cover < cfg.min_coverage:
             return StopDecision(False, 0, 0, {**info, "reason": "the map covers too little of the view",
                                               "seconds": time.perf_counter() - t0})
         m = self.matcher.match(rgb_s, r_rgb, None, r_mask)
-        info.update({"match": m.info, "seconds": time.perf_counter() - t0})
-        return StopDecision(m.n_inliers > cfg.tau, m.n_inliers, len(m), info)
+        pose = pose_check(m, r_depth, cam, not known, cfg.pose_px, cfg.seed)
+        info.update({"match": m.info, "pose": pose, "seconds": time.perf_counter() - t0})
+        fire = m.n_inliers > cfg.tau and pose["inliers"] >= cfg.min_pose_inliers
+        return StopDecision(fire, m.n_inliers, len(m), info)
 
     def to_dict(self) -> dict:
         return asdict(self.config)
+
+
+def pose_check(m, r_depth: np.ndarray, cam, refine_focal: bool, max_error_px: float, seed: int = 0) -> dict:
+    """Whether the fundamental-matrix inliers of ``m`` (goal pixels ``uv_a``, render pixels ``uv_b``) are one
+    goal camera seen from the rendered view: each render pixel lifted with the rendered depth, the goal camera's
+    pose from these 2D-3D pairs (pycolmap LO-RANSAC, ``max_error_px``). Returns the pose's inliers, the goal
+    camera's distance (m) and turn (deg) from the rendered view, the spread of those inliers over the goal image
+    (the share of a 4x4 grid's cells they occupy) and the homography share (how many of the pose's inliers one
+    homography explains: near 1 on a single plane, e.g. a repeated floor or wall texture)."""
+    import cv2
+
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine import absolute_pose, sample_depth
+
+    out = {"inliers": 0, "distance_m": None, "turn_deg": None, "spread": 0.0, "homography_share": None}
+    uv_a, uv_b = m.uv_a[m.inliers], m.uv_b[m.inliers]
+    z = sample_depth(r_depth, uv_b, 0.1)
+    ok = z > 0
+    if ok.sum() < 6:
+        return out
+    res = absolute_pose(uv_a[ok], cam.backproject(uv_b[ok], z[ok]), cam, max_error_px, refine_focal, seed)
+    if res is None:
+        return out
+    T, _, inl = res
+    ga = uv_a[ok][inl]
+    cells = {(int(4 * u / cam.width), int(4 * v / cam.height)) for u, v in ga}
+    out.update({"inliers": int(inl.sum()), "distance_m": float(np.linalg.norm(T[:3, 3])),
+                "turn_deg": float(np.degrees(se3.rotation_angle(T[:3, :3]))), "spread": len(cells) / 16.0})
+    if len(ga) >= 8:
+        cv2.setRNGSeed(seed)
+        H, hm = cv2.findHomography(ga, uv_b[ok][inl], cv2.RANSAC, max_error_px)
+        out["homography_share"] = float(hm.mean()) if H is not None else 0.0
+    return out
 
 
 def goal_in_view(T_goal: np.ndarray, T_agent: np.ndarray, goal_depth: np.ndarray, goal_cam, agent_cam,
