@@ -78,7 +78,7 @@ def test_stopper_config_rejects_bad_pose_check():
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.localize.stopper import StopperConfig
 
-    for bad in ({"min_pose_inliers": -1}, {"pose_px": 0.0}):
+    for bad in ({"min_pose_inliers": -1}, {"pose_px": 0.0}, {"max_distance_m": 0.0}):
         with pytest.raises(ConfigError):
             StopperConfig(**bad).validate()
 

@@ -4,8 +4,8 @@ Render colour from the map at the agent's pose with the GOAL camera's intrinsics
 standing where the agent stands), match it with the goal photo, and count the matches a fundamental matrix
 verifies (MAGSAC++), then check that those inliers are one goal camera seen from here (:func:`pose_check`: each
 render pixel lifted with the rendered depth, the goal camera's pose by 2D-3D RANSAC). The goal is "in view" when
-the F-matrix inliers exceed ``tau`` and at least ``min_pose_inliers`` of them agree on that pose. Both are
-calibrated on simulator episodes (see the README for precision and recall).
+the F-matrix inliers exceed ``tau``, at least ``min_pose_inliers`` of them agree on that pose and it puts the goal
+camera within ``max_distance_m``. All three are calibrated on simulator episodes (see the README for precision and recall).
 """
 from __future__ import annotations
 
@@ -37,7 +37,10 @@ class StopperConfig:
     min_pose_inliers: int = 12     # and at least this many of them agree on one goal-camera pose (pose_check;
     #                                0: no pose check). Session 7, tuning apartments 7 and 101-104: a view of
     #                                the goal keeps most of its inliers (19 of 27, 38 of 45), a false match set on
-    #                                another view 3-9 (a minimal PnP sample and chance); 10-15 all gave precision 1
+    #                                another view 3-9 (a minimal PnP sample and chance); 10-15 gave precision 0.98
+    max_distance_m: float = 3.0    # and that pose puts the goal camera at most this far away (the truth's 2 m, with
+    #                                a margin: on tuning the in-view firings' estimate was 2.01 m at most, the one
+    #                                other firing with 12+ pose inliers a true view from 4.5 m, estimated 4.58 m)
     pose_px: float = 4.0           # the pose check's reprojection bound (pixels at match_width)
     backend: str = "auto"
     seed: int = 0
@@ -48,6 +51,8 @@ class StopperConfig:
         if self.min_pose_inliers < 0:
             raise ConfigError(f"min_pose_inliers {self.min_pose_inliers}", "StopperConfig.min_pose_inliers",
                               ">= 0 inliers")
+        if not self.max_distance_m > 0:
+            raise ConfigError(f"max_distance_m {self.max_distance_m}", "StopperConfig.max_distance_m", "> 0 m")
         if not self.pose_px > 0:
             raise ConfigError(f"pose_px {self.pose_px}", "StopperConfig.pose_px", "> 0 pixels")
         if self.match_width < 16:
@@ -84,7 +89,8 @@ class Stopper:
         T = se3.validate_pose(np.asarray(T_world_cam, np.float64), "T_world_cam")
         cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
         rgb_s, _, cam = resize_goal(rgb, None, cam_full, min(1.0, cfg.match_width / rgb.shape[1]))
-        info = {"camera_known": known, "tau": cfg.tau, "min_pose_inliers": cfg.min_pose_inliers}
+        info = {"camera_known": known, "tau": cfg.tau, "min_pose_inliers": cfg.min_pose_inliers,
+                "max_distance_m": cfg.max_distance_m}
         if len(self.g.means) == 0:
             return StopDecision(False, 0, 0, {**info, "reason": "empty map", "seconds": time.perf_counter() - t0})
         r_rgb, r_depth, r_mask = render_view(self.g, cam, T, cfg.backend, "surface", cfg.min_alpha)
@@ -96,7 +102,8 @@ class Stopper:
         m = self.matcher.match(rgb_s, r_rgb, None, r_mask)
         pose = pose_check(m, r_depth, cam, not known, cfg.pose_px, cfg.seed)
         info.update({"match": m.info, "pose": pose, "seconds": time.perf_counter() - t0})
-        fire = m.n_inliers > cfg.tau and pose["inliers"] >= cfg.min_pose_inliers
+        fire = (m.n_inliers > cfg.tau and pose["inliers"] >= cfg.min_pose_inliers
+                and (cfg.min_pose_inliers == 0 or pose["distance_m"] <= cfg.max_distance_m))
         return StopDecision(fire, m.n_inliers, len(m), info)
 
     def to_dict(self) -> dict:
