@@ -20,7 +20,8 @@ import numpy as np
 def stopper_samples(episodes_file: str, per_path: int = 6, yaws: int = 4, far: int = 4, seed: int = 0,
                     map_options: Optional[dict] = None, stopper_options: Optional[dict] = None, progress=None,
                     explore_step_m: float = 1.0, explore_yaws: int = 6) -> list[dict]:
-    """One row per (episode, agent pose): inliers, matches, the truth (in view, distance, overlap)."""
+    """One row per (episode, agent pose): inliers, matches, the pose check (``Stopper.check``'s ``info["pose"]``),
+    the truth (in view, distance, overlap)."""
     from iglnav_geo.localize.stopper import Stopper, StopperConfig, goal_in_view
     from iglnav_geo.localize.types import GoalImage
     from iglnav_geo.pipelines.eval_localization import EvalConfig, build_map, explore_frames
