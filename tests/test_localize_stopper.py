@@ -35,7 +35,7 @@ def test_stopper_fires_in_view_and_is_silent_in_another_room(two_rooms):
     assert d_in.fire and d_in.inliers > 4 * st.config.tau, d_in
     # the pose check: nearly every inlier agrees on one goal camera, 33.6 cm and 12 deg from the agent's
     pose = d_in.info["pose"]
-    assert pose["inliers"] >= 0.9 * d_in.inliers and pose["spread"] > 0.5, pose
+    assert pose["inliers"] >= 0.9 * d_in.inliers, pose
     assert abs(pose["distance_m"] - 0.336) < 0.02 and abs(pose["turn_deg"] - 12.0) < 0.5, pose
     other = looking_into(origin=far)                                               # the same view of room B
     d_out = st.check(goal, other)

@@ -5,7 +5,8 @@ standing where the agent stands), match it with the goal photo, and count the ma
 verifies (MAGSAC++), then check that those inliers are one goal camera seen from here (:func:`pose_check`: each
 render pixel lifted with the rendered depth, the goal camera's pose by 2D-3D RANSAC). The goal is "in view" when
 the F-matrix inliers exceed ``tau``, at least ``min_pose_inliers`` of them agree on that pose and it puts the goal
-camera within ``max_distance_m``. All three are calibrated on simulator episodes (see the README for precision and recall).
+camera within ``max_distance_m``. All three are calibrated on simulator episodes (see the README for precision and
+recall).
 """
 from __future__ import annotations
 
@@ -113,16 +114,14 @@ class Stopper:
 def pose_check(m, r_depth: np.ndarray, cam, refine_focal: bool, max_error_px: float, seed: int = 0) -> dict:
     """Whether the fundamental-matrix inliers of ``m`` (goal pixels ``uv_a``, render pixels ``uv_b``) are one
     goal camera seen from the rendered view: each render pixel lifted with the rendered depth, the goal camera's
-    pose from these 2D-3D pairs (pycolmap LO-RANSAC, ``max_error_px``). Returns the pose's inliers, the goal
-    camera's distance (m) and turn (deg) from the rendered view, the spread of those inliers over the goal image
-    (the share of a 4x4 grid's cells they occupy) and the homography share (how many of the pose's inliers one
-    homography explains: near 1 on a single plane, e.g. a repeated floor or wall texture)."""
-    import cv2
-
+    pose from these 2D-3D pairs (pycolmap LO-RANSAC, ``max_error_px``). Returns the pose's inliers and the goal
+    camera's distance (m) and turn (deg) from the rendered view. (Also recorded on the tuning apartments: the
+    inliers' spread over the image and the share one homography explains; not needed, the pose's inliers and
+    distance alone separated the true firings from the false ones there.)"""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize.fine import absolute_pose, sample_depth
 
-    out = {"inliers": 0, "distance_m": None, "turn_deg": None, "spread": 0.0, "homography_share": None}
+    out = {"inliers": 0, "distance_m": None, "turn_deg": None}
     uv_a, uv_b = m.uv_a[m.inliers], m.uv_b[m.inliers]
     z = sample_depth(r_depth, uv_b, 0.1)
     ok = z > 0
@@ -132,15 +131,8 @@ def pose_check(m, r_depth: np.ndarray, cam, refine_focal: bool, max_error_px: fl
     if res is None:
         return out
     T, _, inl = res
-    ga = uv_a[ok][inl]
-    cells = {(int(4 * u / cam.width), int(4 * v / cam.height)) for u, v in ga}
-    out.update({"inliers": int(inl.sum()), "distance_m": float(np.linalg.norm(T[:3, 3])),
-                "turn_deg": float(np.degrees(se3.rotation_angle(T[:3, :3]))), "spread": len(cells) / 16.0})
-    if len(ga) >= 8:
-        cv2.setRNGSeed(seed)
-        H, hm = cv2.findHomography(ga, uv_b[ok][inl], cv2.RANSAC, max_error_px)
-        out["homography_share"] = float(hm.mean()) if H is not None else 0.0
-    return out
+    return {"inliers": int(inl.sum()), "distance_m": float(np.linalg.norm(T[:3, 3])),
+            "turn_deg": float(np.degrees(se3.rotation_angle(T[:3, :3])))}
 
 
 def goal_in_view(T_goal: np.ndarray, T_agent: np.ndarray, goal_depth: np.ndarray, goal_cam, agent_cam,

@@ -6,8 +6,8 @@
 beside OUT; optional StopperConfig fields as JSON. ``table``: precision / recall of the F-matrix count alone
 (``F > tau``) and with the pose check (``min_pose_inliers``, ``max_distance_m``), pooled and per FOV.
 
-    .venv/bin/python scripts/fine_dev/stopper_calib.py run builtin:apartment-7 freeview-wide 8 7 /tmp/cal/a7-wide.json \\
-        ['{StopperConfig fields json}']
+    .venv/bin/python scripts/fine_dev/stopper_calib.py run builtin:apartment-7 freeview-wide 8 7 \\
+        /tmp/cal/a7-wide.json ['{StopperConfig fields json}']
     .venv/bin/python scripts/fine_dev/stopper_calib.py table /tmp/cal/a*-*.json [--tau 22] [--min-pose 12] [--max-m 3]
 
 ``stopper_s7/calibration.json.gz``: the session-7 rows (tuning apartments 7 and 101-104, 8 episodes each per
