@@ -183,25 +183,19 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     assert res.seconds_per_frame > 0 and s["seconds"]["integration"] > 0
 
 
-def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_estimate():
-    """SlamConfig.dense_*: two keyframes of the synthetic room 20 frames apart, the newer one's graph pose off by
-    3 cm / 1.1 deg (tracking drift): the dense edge (point-to-plane ICP of the keyframe clouds, no features) lands
-    within 5 mm / 0.3 deg of the true relative pose, and the optimised graph moves the keyframe back by the share
-    the sigmas give it (two odometry steps of 5 mm against one dense edge of 1 cm: about a third; measured 3.0 ->
-    2.0 cm). A keyframe outside dense_radius_m gets no edge."""
-    pytest.importorskip("open3d")
-    pytest.importorskip("gtsam")
+def _three_keyframes(config):
+    """A Slam holding three keyframes of the synthetic room (frames 0, 10, 20), the third one's graph pose off by
+    3 cm / 1.1 deg (tracking drift), joined by odometry edges only; and the true poses."""
     from iglnav_geo.geometry.camera import Camera
-    from iglnav_geo.geometry.se3 import rotation_angle
     from iglnav_geo.odometry.loops import LoopConfig, make_keyframe
-    from iglnav_geo.odometry.slam import Slam, SlamConfig
+    from iglnav_geo.odometry.slam import Slam
     from iglnav_geo.odometry.tracking import MapTracker
     from tests.test_odometry import _render, _room, _room_path
 
     gt = _room_path(60)[[0, 10, 20]]
     cam = Camera(320, 240, 240.0, 240.0, 159.5, 119.5)
     frames = _render(_room(), gt, cam=cam)
-    s = Slam(SlamConfig(loops=False))
+    s = Slam(config)
     s.tracker = MapTracker(cam, s.config.track)
     err = make_pose(so3_exp([0.0, 0.02, 0.0]), [0.03, 0.0, 0.0])
     est = [gt[0], gt[1], gt[2] @ err]
@@ -210,6 +204,21 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
         s.graph.add_node(T)
         if k:
             s.graph.add_edge(k - 1, k, np.linalg.inv(est[k - 1]) @ T, 0.003, 0.005, "odometry")
+    return s, gt
+
+
+def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_estimate():
+    """SlamConfig.dense_*: two keyframes of the synthetic room 20 frames apart, the newer one's graph pose off by
+    3 cm / 1.1 deg (tracking drift): the dense edge (point-to-plane ICP of the keyframe clouds, no features) lands
+    within 5 mm / 0.3 deg of the true relative pose, and the optimised graph moves the keyframe back by the share
+    the sigmas give it (two odometry steps of 5 mm against one dense edge of 1 cm: about a third; measured 3.0 ->
+    2.0 cm). A keyframe outside dense_radius_m gets no edge."""
+    pytest.importorskip("open3d")
+    pytest.importorskip("gtsam")
+    from iglnav_geo.geometry.se3 import rotation_angle
+    from iglnav_geo.odometry.slam import SlamConfig
+
+    s, gt = _three_keyframes(SlamConfig(loops=False))
     assert s._dense_edges(s.keyframes[2]) == 1   # keyframe 1 is the tracked neighbour (dense_min_gap 2)
     e = s.graph.edges[-1]
     assert (e.i, e.j, e.kind) == (0, 2, "dense")
@@ -222,6 +231,45 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
     assert after < 0.8 * before
     s.config.dense_radius_m = 0.05            # keyframe 0 is ~0.4 m away: out of reach
     assert s._dense_edges(s.keyframes[2]) == 0
+
+
+def test_final_pass_adds_the_missing_dense_edge_and_optimises_the_whole_graph():
+    """Slam.finish (SlamConfig.final_pass): a keyframe pair the estimates place near each other without a dense
+    edge gets one, the whole graph is optimised (no window) and the drifted keyframe moves toward the truth; a
+    second call does nothing."""
+    pytest.importorskip("open3d")
+    pytest.importorskip("gtsam")
+    from iglnav_geo.odometry.slam import SlamConfig
+
+    s, gt = _three_keyframes(SlamConfig(loops=False, optimise_window=1))
+    before = np.linalg.norm(s.graph.poses[2][:3, 3] - gt[2][:3, 3])
+    rep = s.finish()
+    after = np.linalg.norm(s.graph.poses[2][:3, 3] - gt[2][:3, 3])
+    print(f"final pass {rep}; keyframe 2 off by {100 * before:.1f} -> {100 * after:.1f} cm")
+    assert rep["dense_edges_added"] == 1 and [e.kind for e in s.graph.edges].count("dense") == 1
+    assert after < 0.8 * before
+    assert s.finish() is rep and len(s.graph.edges) == 3 and s.report()["final_pass"] is rep
+
+
+def test_slam_gives_the_same_trajectory_twice():
+    """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread, so the same
+    frames give a bit-identical trajectory (with all cores two runs differ in the 4th decimal: 7-Scenes 300..499
+    gave 2.27 and 2.51 cm ATE in session 6). Open3D's process-wide thread limit is restored after each frame."""
+    pytest.importorskip("kiss_icp")
+    import open3d as o3d
+
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.odometry import OdometryConfig, run_odometry
+    from tests.test_odometry import _render, _room, _room_path
+
+    gt = _room_path(30)
+    frames = _render(_room(), gt, cam=Camera(320, 240, 240.0, 240.0, 159.5, 119.5))
+    cfg = OdometryConfig()
+    cfg.slam.track.method = "point_to_plane"
+    limit = o3d.utility.get_max_threads()
+    a, b = (run_odometry(frames, method="slam", config=cfg).poses for _ in range(2))
+    assert np.array_equal(a, b)
+    assert o3d.utility.get_max_threads() == limit
 
 
 def test_gaussians_reanchor_to_their_corrected_keyframe():

@@ -120,10 +120,10 @@ class Tracker:
             from iglnav_geo.odometry.kiss import KissOdometry
 
             kc, hc = config.kiss, config.health
-            if method == "slam" and config.slam.front_end:  # slam's own (cheaper) KISS-ICP prediction settings
+            if method == "slam":  # slam's own (cheaper) KISS-ICP prediction settings, on slam's threads
                 from dataclasses import replace as _replace
 
-                kc = _replace(kc, **config.slam.front_end).validate()
+                kc = _replace(kc, **{**config.slam.front_end, "num_threads": config.slam.threads}).validate()
                 # a sparser source sampling leaves fewer points on the same surfaces (~1 / sampling^2): the
                 # "degraded" point count scales with it, else every frame reads "few_points" (measured: ~340 source
                 # points per 7-Scenes frame at slam's 15 cm sampling against warn_points 600, set for 10 cm); the
@@ -264,7 +264,8 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
     P = np.stack(poses)
     slam = None
     if tracker.slam is not None:
-        P = tracker.slam.trajectory()  # every frame after the last pose-graph optimisation
+        tracker.slam.finish()
+        P = tracker.slam.trajectory()  # every frame after the final pose-graph optimisation
         slam = tracker.slam.report()
     if align_first_to is not None:
         if isinstance(align_first_to, str):

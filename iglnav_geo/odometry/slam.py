@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
@@ -91,6 +92,14 @@ class SlamConfig:
     # looser convergence (~4x cheaper; see TrackConfig for the measurements)
     front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
                                                       "source_sample": 3.0, "convergence": 5e-4})
+    # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both reduce their sums over TBB threads in
+    # a schedule-dependent order, so with more than one thread the same frames give a different trajectory each run
+    # (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the result is bit-repeatable (tested). Open3D's
+    # limit is process-wide: it is set for the span of each Slam.track call and restored after.
+    threads: int = 1
+    # Slam.finish() at the end of a sequence: dense edges between all keyframe pairs now near, one optimisation of
+    # the whole graph (see there)
+    final_pass: bool = True
 
     def to_dict(self) -> dict:
         from iglnav_geo.gaussians.map import GaussianMapConfig
@@ -113,18 +122,35 @@ class SlamConfig:
                    map=None if m is None else GaussianMapConfig.from_dict(m), **d)
 
 
+@contextmanager
+def _open3d_threads(n: int):
+    """Open3D limited to ``n`` CPU threads inside the block (0: unchanged); the previous limit restored after."""
+    if n <= 0:
+        yield
+        return
+    import open3d as o3d
+
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(n)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
+
+
 class Slam:
     """``track(frame, prior=None) -> (T_world_cam, FrameHealth)``; ``trajectory()`` gives every frame's pose after
-    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end."""
+    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end (its ``num_threads`` should be ``config.threads``, as
+    :class:`~iglnav_geo.odometry.run.Tracker` builds it)."""
 
     def __init__(self, config: Optional[SlamConfig] = None, kiss=None):
         from iglnav_geo.gaussians.map import GaussianMap
-        from iglnav_geo.odometry.kiss import KissOdometry
+        from iglnav_geo.odometry.kiss import KissConfig, KissOdometry
         from iglnav_geo.odometry.posegraph import PoseGraph
         from iglnav_geo.odometry.tracking import KeyframeAnchors
 
         self.config = config or SlamConfig()
-        self.kiss = kiss or KissOdometry()
+        self.kiss = kiss or KissOdometry(KissConfig(num_threads=self.config.threads))
         self.map = GaussianMap(self.config.map if self.config.map is not None else _default_map_config())
         self.anchors = KeyframeAnchors(self.map)
         self.graph = PoseGraph(window=self.config.optimise_window)
@@ -149,12 +175,17 @@ class Slam:
         self._loop_reasons: dict = {}
         self._refine_reasons: dict = {}       # why map refinements were rejected, counted
         self.optimisations = deque(maxlen=200)  # summaries of the latest pose-graph optimisations
+        self._finished: Optional[dict] = None  # what finish() did
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
                        "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0, "dense_tries": 0, "dense_edges": 0,
                        "optimisations": 0}
 
     # ------------------------------------------------------------------ per frame
     def track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
+        with _open3d_threads(self.config.threads):
+            return self._track(frame, prior)
+
+    def _track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
         from iglnav_geo.odometry.kiss import depth_to_points
         from iglnav_geo.odometry.tracking import MapTracker
 
@@ -302,26 +333,36 @@ class Slam:
         enforce_budget(self.keyframes, self.graph.poses, cfg.loop)
         return T
 
-    def _dense_edges(self, kf) -> int:
-        """Dense ICP edges from keyframe ``kf`` to the older keyframes near it (see ``SlamConfig.dense_*``);
-        returns how many were added."""
+    def _near_keyframes(self, kf) -> list:
+        """``(k, T_k_kf)`` for the older keyframes with data (at least ``dense_min_gap`` keyframes older) that the
+        current estimates place within the dense radius and angle of ``kf``, the nearest ``dense_max_pairs``
+        first."""
         from iglnav_geo.geometry.se3 import rotation_angle
-        from iglnav_geo.odometry.loops import icp_point_to_plane
 
         cfg = self.config
         P = self.graph.poses
         Tq = P[kf.id]
         near = []
-        for k in self.keyframes[:-1]:
+        for k in self.keyframes:
             if not k.has_data or k.id > kf.id - cfg.dense_min_gap:
                 continue
             G = np.linalg.inv(P[k.id]) @ Tq
             d, a = float(np.linalg.norm(G[:3, 3])), float(rotation_angle(G[:3, :3]))
             if d <= cfg.dense_radius_m and a <= cfg.dense_max_angle_rad:
                 near.append((d / cfg.dense_radius_m + a / cfg.dense_max_angle_rad, k, G))
+        return [(k, G) for _, k, G in sorted(near, key=lambda x: x[0])[:cfg.dense_max_pairs]]
+
+    def _dense_edges(self, kf, pairs: Optional[list] = None) -> int:
+        """Dense ICP edges from keyframe ``kf`` to ``pairs`` (``(k, T_k_kf)``; default: the older keyframes near
+        it, see ``SlamConfig.dense_*``), each started from the graph's relative pose; returns how many were
+        added."""
+        from iglnav_geo.geometry.se3 import rotation_angle
+        from iglnav_geo.odometry.loops import icp_point_to_plane
+
+        cfg = self.config
         added = 0
-        for _, k, G in sorted(near, key=lambda x: x[0])[:cfg.dense_max_pairs]:
-            self.counts["dense_tries"] = self.counts.get("dense_tries", 0) + 1
+        for k, G in (self._near_keyframes(kf) if pairs is None else pairs):
+            self.counts["dense_tries"] += 1
             T, fit, rmse = icp_point_to_plane(kf.cloud, k.cloud, k.normals, G, cfg.loop.icp_max_dist)
             D = np.linalg.inv(G) @ T
             shift_m, shift_rad = float(np.linalg.norm(D[:3, 3])), float(rotation_angle(D[:3, :3]))
@@ -333,8 +374,29 @@ class Slam:
                                    "shift_rad": shift_rad})
             self.graph.add_edge(k.id, kf.id, T, cfg.dense_sigma_rot, cfg.dense_sigma_trans, "dense", robust=True)
             added += 1
-        self.counts["dense_edges"] = self.counts.get("dense_edges", 0) + added
+        self.counts["dense_edges"] += added
         return added
+
+    def finish(self) -> dict:
+        """End of the sequence (``SlamConfig.final_pass``): dense edges between every pair of keyframes that the
+        corrected estimates now place near each other and that has none yet (at keyframe time each keyframe only
+        tried the older ones its estimate then placed near), then one optimisation of the whole graph (no window);
+        the map re-anchors. Idempotent; tracking may go on after it. Returns what it did (also in
+        :meth:`report`)."""
+        if not self.config.final_pass or self._finished is not None or len(self.keyframes) < 2:
+            return self._finished or {}
+        t0, c0 = time.perf_counter(), time.process_time()
+        with _open3d_threads(self.config.threads):
+            have = {(min(e.i, e.j), max(e.i, e.j)) for e in self.graph.edges if e.kind == "dense"}
+            added = 0
+            for kf in (k for k in self.keyframes if k.has_data):
+                pairs = [(k, G) for k, G in self._near_keyframes(kf) if (k.id, kf.id) not in have]
+                added += self._dense_edges(kf, pairs)
+            cur = self.graph.poses[-1].copy()
+            self._optimise(cur, full=True)
+        self._finished = {"dense_edges_added": added, "seconds": time.perf_counter() - t0,
+                          "cpu_seconds": time.process_time() - c0}
+        return self._finished
 
     def _close_loops(self, kf, camera) -> bool:
         """Verified loop edges from keyframe ``kf`` into the graph; True when any was added."""
@@ -355,14 +417,15 @@ class Slam:
             found = True
         return found
 
-    def _optimise(self, T_current: np.ndarray) -> np.ndarray:
-        """Batch LM over the keyframe graph; the map re-anchors; KISS-ICP's local map and motion model follow the
-        current keyframe's correction. Returns the current (keyframe) pose after optimisation."""
+    def _optimise(self, T_current: np.ndarray, full: bool = False) -> np.ndarray:
+        """Batch LM over the keyframe graph (the newest ``optimise_window`` keyframes; ``full``: all); the map
+        re-anchors; KISS-ICP's local map and motion model follow the current keyframe's correction. Returns the
+        current (keyframe) pose after optimisation."""
         from iglnav_geo.odometry.posegraph import pose_delta
 
         t0 = time.perf_counter()
         old = [P.copy() for P in self.graph.poses]
-        rep = self.graph.optimize()
+        rep = self.graph.optimize(full=full)
         deltas = np.stack([pose_delta(a, b) for a, b in zip(old, self.graph.poses)])
         moved = self.anchors.reanchor(deltas)
         self.counts["reanchored_gaussians"] += moved
@@ -426,6 +489,7 @@ class Slam:
             "refine_rejected_reasons": {str(k): v for k, v in self._refine_reasons.items()},
             "optimisations": list(self.optimisations),  # the latest 200 (counts["optimisations"]: all)
             "counts": dict(self.counts),
+            "final_pass": self._finished,
             "seconds": dict(self.seconds),
             "seconds_per_frame_median": float(np.median(ft)),
             "seconds_per_frame_mean": float(np.mean(ft)),

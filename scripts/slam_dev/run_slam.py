@@ -1,0 +1,85 @@
+"""Dev harness for issue 15: ``--method slam`` on a 7-Scenes segment, ATE (SE(3) Umeyama, evo -a) against KF and
+SfM, median CPU ms per frame (integration excluded), a hash of the trajectory (determinism), optional stage config.
+
+    python scripts/slam_dev/run_slam.py tune|val [--frames N] [--set slam.dense_radius_m=1.2 ...] [--json OUT]
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _apply(cfg, assignments):
+    import dataclasses
+
+    for a in assignments:
+        key, val = a.split("=", 1)
+        obj = cfg
+        *path, last = key.split(".")
+        for p in path:
+            obj = getattr(obj, p)
+        cur = getattr(obj, last)
+        v = json.loads(val)
+        if isinstance(cur, tuple):
+            v = tuple(v)
+        setattr(obj, last, v)
+        assert dataclasses.is_dataclass(obj)
+
+
+def rep_final(tr):
+    return tr.slam.report()["final_pass"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("segment", choices=["tune", "val"])
+    ap.add_argument("--frames", type=int, default=0)
+    ap.add_argument("--set", nargs="*", default=[])
+    ap.add_argument("--json", default="")
+    a = ap.parse_args()
+    from iglnav_geo.data import open_dataset
+    from iglnav_geo.data.sevenscenes import reader_options
+    from iglnav_geo.odometry import Tracker, ate_rmse, rpe
+    from iglnav_geo.odometry.run import OdometryConfig
+
+    root = os.path.join(os.path.dirname(__file__), "../../../shared/data",
+                        "7scenes-redkitchen" if a.segment == "tune" else "7scenes-redkitchen-300-499")
+    ds = open_dataset(root)
+    n = a.frames or len(ds)
+    ds = ds[:n]
+    frames = list(ds)
+    gt = ds.poses()
+    sfm = open_dataset(root, **reader_options(root, None, ground_truth="sfm")).poses()[:n]
+    cfg = OdometryConfig()
+    _apply(cfg, a.set)
+    tr = Tracker("slam", cfg)
+    t0 = time.perf_counter()
+    for f in frames:
+        tr.track(f)
+    wall = time.perf_counter() - t0
+    P0 = tr.slam.trajectory()
+    tr.slam.finish()
+    P = tr.slam.trajectory()
+    rep = tr.slam.report()
+    out = {"segment": a.segment, "frames": n, "set": a.set, "ate_kf_cm": 100 * ate_rmse(P, gt),
+           "ate_sfm_cm": 100 * ate_rmse(P, sfm),
+           "before_finish": {"ate_kf_cm": 100 * ate_rmse(P0, gt), "ate_sfm_cm": 100 * ate_rmse(P0, sfm)},
+           "final_pass": rep_final(tr), "rpe_mm": 1000 * rpe(P, gt, 1),
+           "cpu_ms_median": 1000 * rep["cpu_seconds_per_frame_median"], "wall_s": wall,
+           "keyframes": len(rep["keyframes"]), "counts": rep["counts"],
+           "hash": hashlib.sha1(np.ascontiguousarray(P).tobytes()).hexdigest()[:12], "load": os.getloadavg()[0]}
+    print(json.dumps(out))
+    if a.json:
+        np.save(a.json.replace(".json", ".npy"), P)
+        with open(a.json, "w") as fh:
+            json.dump(out, fh)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
