@@ -76,15 +76,13 @@ def _ours(frames, method) -> dict:
         times.append(dt)
     out: dict = {"tracking": {s: status.count(s) for s in ("ok", "degraded", "lost")}}
     if tr.slam is not None:
-        times = tr.slam.frame_seconds  # map integration and the final pass excluded (its time: "final_pass")
-        tr.slam.finish()
+        times = tr.slam.frame_seconds  # map integration excluded
         poses = list(tr.slam.trajectory())
         rep = tr.slam.report()
         out["slam"] = {"keyframes": len(rep["keyframes"]), "loop_closures": len(rep["loop_closures"]),
                        "counts": rep["counts"], "stage_seconds": rep["seconds"],
                        "map_gaussians": rep["map_gaussians"], "keyframe_bytes": rep["keyframe_bytes"],
-                       "cpu_seconds_per_frame_median": rep["cpu_seconds_per_frame_median"],
-                       "final_pass": rep["final_pass"]}
+                       "cpu_seconds_per_frame_median": rep["cpu_seconds_per_frame_median"]}
     return {"poses": np.stack(poses), "times": times, **out}
 
 

@@ -162,7 +162,8 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     """The whole method (geometric refinement) on the textured box room of tests/test_odometry.py (2 mm depth
     noise, known poses), at 320x240: ATE under 1.5 cm, the map refinement used on most frames, keyframes fewer
     than frames. Measured 0.56 cm with a render per frame; with the shared render (every 3rd frame) and the cheaper
-    KISS-ICP front end of session 4, 0.97-1.06 cm over 4 runs (Open3D's reductions are not bit-repeatable)."""
+    KISS-ICP front end of session 4, 0.97-1.06 cm over 4 runs on all cores (one thread, SlamConfig.threads, makes
+    it bit-repeatable)."""
     pytest.importorskip("kiss_icp")
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import OdometryConfig, run_odometry
@@ -231,24 +232,6 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
     assert after < 0.8 * before
     s.config.dense_radius_m = 0.05            # keyframe 0 is ~0.4 m away: out of reach
     assert s._dense_edges(s.keyframes[2]) == 0
-
-
-def test_final_pass_adds_the_missing_dense_edge_and_optimises_the_whole_graph():
-    """Slam.finish (SlamConfig.final_pass): a keyframe pair the estimates place near each other without a dense
-    edge gets one, the whole graph is optimised (no window) and the drifted keyframe moves toward the truth; a
-    second call does nothing."""
-    pytest.importorskip("open3d")
-    pytest.importorskip("gtsam")
-    from iglnav_geo.odometry.slam import SlamConfig
-
-    s, gt = _three_keyframes(SlamConfig(loops=False, optimise_window=1))
-    before = np.linalg.norm(s.graph.poses[2][:3, 3] - gt[2][:3, 3])
-    rep = s.finish()
-    after = np.linalg.norm(s.graph.poses[2][:3, 3] - gt[2][:3, 3])
-    print(f"final pass {rep}; keyframe 2 off by {100 * before:.1f} -> {100 * after:.1f} cm")
-    assert rep["dense_edges_added"] == 1 and [e.kind for e in s.graph.edges].count("dense") == 1
-    assert after < 0.8 * before
-    assert s.finish() is rep and len(s.graph.edges) == 3 and s.report()["final_pass"] is rep
 
 
 def test_slam_gives_the_same_trajectory_twice():

@@ -58,15 +58,15 @@ class PoseGraph:
     def n_loops(self) -> int:
         return sum(e.kind == "loop" for e in self.edges)
 
-    def optimize(self, max_iterations: int = 50, max_rejections: int = 5, full: bool = False) -> dict:
-        """Batch Levenberg-Marquardt over the newest ``window`` nodes (``full``: all of them), rejecting inconsistent loops (see the module docstring);
+    def optimize(self, max_iterations: int = 50, max_rejections: int = 5) -> dict:
+        """Batch Levenberg-Marquardt over all nodes, rejecting inconsistent loops (see the module docstring);
         updates ``poses``. Returns the errors before and after, the rejected loops and, per kept loop edge, its
         residual after (metres, radians)."""
         init = [P.copy() for P in self.poses]
         rejected = []
         for _ in range(max_rejections + 1):
             self.poses = [P.copy() for P in init]
-            rep = self._optimize_once(max_iterations, full)
+            rep = self._optimize_once(max_iterations)
             bad = [(max(lp["residual_m"] / self.max_loop_residual_m, lp["residual_rad"] / self.max_loop_residual_rad),
                     k) for k, lp in enumerate(rep["loops"])]
             bad = [b for b in bad if b[0] > 1.0]
@@ -79,13 +79,13 @@ class PoseGraph:
         rep["rejected_loops"] = rejected
         return rep
 
-    def _optimize_once(self, max_iterations: int, full: bool = False) -> dict:
+    def _optimize_once(self, max_iterations: int) -> dict:
         import gtsam
 
         from iglnav_geo.geometry.se3 import rotation_angle
 
         n = len(self.poses)
-        first = 0 if full or not self.window else max(0, n - int(self.window))   # nodes below `first` are held
+        first = 0 if not self.window else max(0, n - int(self.window))   # nodes below `first` are held
         edges = [e for e in self.edges if max(e.i, e.j) >= first]
         used = sorted({k for e in edges for k in (e.i, e.j)} | set(range(first, n)))
         held = [0] if first == 0 else [k for k in used if k < first]

@@ -264,8 +264,7 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
     P = np.stack(poses)
     slam = None
     if tracker.slam is not None:
-        tracker.slam.finish()
-        P = tracker.slam.trajectory()  # every frame after the final pose-graph optimisation
+        P = tracker.slam.trajectory()  # every frame after the last pose-graph optimisation
         slam = tracker.slam.report()
     if align_first_to is not None:
         if isinstance(align_first_to, str):

@@ -92,14 +92,12 @@ class SlamConfig:
     # looser convergence (~4x cheaper; see TrackConfig for the measurements)
     front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
                                                       "source_sample": 3.0, "convergence": 5e-4})
-    # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both reduce their sums over TBB threads in
-    # a schedule-dependent order, so with more than one thread the same frames give a different trajectory each run
-    # (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the result is bit-repeatable (tested). Open3D's
-    # limit is process-wide: it is set for the span of each Slam.track call and restored after.
+    # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both sum their reductions over TBB threads
+    # in a schedule-dependent order, so with more than one thread the same frames gave a different trajectory each
+    # run (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the result is bit-repeatable (tested), and
+    # the CPU time per frame lower (7-Scenes 0..59: 36 ms against 45 ms). Open3D's limit is process-wide: it is set
+    # for the span of each Slam.track call and restored after.
     threads: int = 1
-    # Slam.finish() at the end of a sequence: dense edges between all keyframe pairs now near, one optimisation of
-    # the whole graph (see there)
-    final_pass: bool = True
 
     def to_dict(self) -> dict:
         from iglnav_geo.gaussians.map import GaussianMapConfig
@@ -140,8 +138,8 @@ def _open3d_threads(n: int):
 
 class Slam:
     """``track(frame, prior=None) -> (T_world_cam, FrameHealth)``; ``trajectory()`` gives every frame's pose after
-    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end (its ``num_threads`` should be ``config.threads``, as
-    :class:`~iglnav_geo.odometry.run.Tracker` builds it)."""
+    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end
+    (its ``num_threads`` should be ``config.threads``, as :class:`~iglnav_geo.odometry.run.Tracker` builds it)."""
 
     def __init__(self, config: Optional[SlamConfig] = None, kiss=None):
         from iglnav_geo.gaussians.map import GaussianMap
@@ -175,7 +173,6 @@ class Slam:
         self._loop_reasons: dict = {}
         self._refine_reasons: dict = {}       # why map refinements were rejected, counted
         self.optimisations = deque(maxlen=200)  # summaries of the latest pose-graph optimisations
-        self._finished: Optional[dict] = None  # what finish() did
         self.counts = {"refined": 0, "refine_rejected": 0, "lost": 0, "relocalized": 0, "relocalize_tries": 0,
                        "reanchored_gaussians": 0, "loop_tries": 0, "renders": 0, "dense_tries": 0, "dense_edges": 0,
                        "optimisations": 0}
@@ -333,36 +330,26 @@ class Slam:
         enforce_budget(self.keyframes, self.graph.poses, cfg.loop)
         return T
 
-    def _near_keyframes(self, kf) -> list:
-        """``(k, T_k_kf)`` for the older keyframes with data (at least ``dense_min_gap`` keyframes older) that the
-        current estimates place within the dense radius and angle of ``kf``, the nearest ``dense_max_pairs``
-        first."""
+    def _dense_edges(self, kf) -> int:
+        """Dense ICP edges from keyframe ``kf`` to the older keyframes near it (see ``SlamConfig.dense_*``);
+        returns how many were added."""
         from iglnav_geo.geometry.se3 import rotation_angle
+        from iglnav_geo.odometry.loops import icp_point_to_plane
 
         cfg = self.config
         P = self.graph.poses
         Tq = P[kf.id]
         near = []
-        for k in self.keyframes:
+        for k in self.keyframes[:-1]:
             if not k.has_data or k.id > kf.id - cfg.dense_min_gap:
                 continue
             G = np.linalg.inv(P[k.id]) @ Tq
             d, a = float(np.linalg.norm(G[:3, 3])), float(rotation_angle(G[:3, :3]))
             if d <= cfg.dense_radius_m and a <= cfg.dense_max_angle_rad:
                 near.append((d / cfg.dense_radius_m + a / cfg.dense_max_angle_rad, k, G))
-        return [(k, G) for _, k, G in sorted(near, key=lambda x: x[0])[:cfg.dense_max_pairs]]
-
-    def _dense_edges(self, kf, pairs: Optional[list] = None) -> int:
-        """Dense ICP edges from keyframe ``kf`` to ``pairs`` (``(k, T_k_kf)``; default: the older keyframes near
-        it, see ``SlamConfig.dense_*``), each started from the graph's relative pose; returns how many were
-        added."""
-        from iglnav_geo.geometry.se3 import rotation_angle
-        from iglnav_geo.odometry.loops import icp_point_to_plane
-
-        cfg = self.config
         added = 0
-        for k, G in (self._near_keyframes(kf) if pairs is None else pairs):
-            self.counts["dense_tries"] += 1
+        for _, k, G in sorted(near, key=lambda x: x[0])[:cfg.dense_max_pairs]:
+            self.counts["dense_tries"] = self.counts.get("dense_tries", 0) + 1
             T, fit, rmse = icp_point_to_plane(kf.cloud, k.cloud, k.normals, G, cfg.loop.icp_max_dist)
             D = np.linalg.inv(G) @ T
             shift_m, shift_rad = float(np.linalg.norm(D[:3, 3])), float(rotation_angle(D[:3, :3]))
@@ -374,29 +361,8 @@ class Slam:
                                    "shift_rad": shift_rad})
             self.graph.add_edge(k.id, kf.id, T, cfg.dense_sigma_rot, cfg.dense_sigma_trans, "dense", robust=True)
             added += 1
-        self.counts["dense_edges"] += added
+        self.counts["dense_edges"] = self.counts.get("dense_edges", 0) + added
         return added
-
-    def finish(self) -> dict:
-        """End of the sequence (``SlamConfig.final_pass``): dense edges between every pair of keyframes that the
-        corrected estimates now place near each other and that has none yet (at keyframe time each keyframe only
-        tried the older ones its estimate then placed near), then one optimisation of the whole graph (no window);
-        the map re-anchors. Idempotent; tracking may go on after it. Returns what it did (also in
-        :meth:`report`)."""
-        if not self.config.final_pass or self._finished is not None or len(self.keyframes) < 2:
-            return self._finished or {}
-        t0, c0 = time.perf_counter(), time.process_time()
-        with _open3d_threads(self.config.threads):
-            have = {(min(e.i, e.j), max(e.i, e.j)) for e in self.graph.edges if e.kind == "dense"}
-            added = 0
-            for kf in (k for k in self.keyframes if k.has_data):
-                pairs = [(k, G) for k, G in self._near_keyframes(kf) if (k.id, kf.id) not in have]
-                added += self._dense_edges(kf, pairs)
-            cur = self.graph.poses[-1].copy()
-            self._optimise(cur, full=True)
-        self._finished = {"dense_edges_added": added, "seconds": time.perf_counter() - t0,
-                          "cpu_seconds": time.process_time() - c0}
-        return self._finished
 
     def _close_loops(self, kf, camera) -> bool:
         """Verified loop edges from keyframe ``kf`` into the graph; True when any was added."""
@@ -417,15 +383,14 @@ class Slam:
             found = True
         return found
 
-    def _optimise(self, T_current: np.ndarray, full: bool = False) -> np.ndarray:
-        """Batch LM over the keyframe graph (the newest ``optimise_window`` keyframes; ``full``: all); the map
-        re-anchors; KISS-ICP's local map and motion model follow the current keyframe's correction. Returns the
-        current (keyframe) pose after optimisation."""
+    def _optimise(self, T_current: np.ndarray) -> np.ndarray:
+        """Batch LM over the keyframe graph; the map re-anchors; KISS-ICP's local map and motion model follow the
+        current keyframe's correction. Returns the current (keyframe) pose after optimisation."""
         from iglnav_geo.odometry.posegraph import pose_delta
 
         t0 = time.perf_counter()
         old = [P.copy() for P in self.graph.poses]
-        rep = self.graph.optimize(full=full)
+        rep = self.graph.optimize()
         deltas = np.stack([pose_delta(a, b) for a, b in zip(old, self.graph.poses)])
         moved = self.anchors.reanchor(deltas)
         self.counts["reanchored_gaussians"] += moved
@@ -489,7 +454,6 @@ class Slam:
             "refine_rejected_reasons": {str(k): v for k, v in self._refine_reasons.items()},
             "optimisations": list(self.optimisations),  # the latest 200 (counts["optimisations"]: all)
             "counts": dict(self.counts),
-            "final_pass": self._finished,
             "seconds": dict(self.seconds),
             "seconds_per_frame_median": float(np.median(ft)),
             "seconds_per_frame_mean": float(np.mean(ft)),

@@ -1,5 +1,7 @@
 """Dev harness for issue 15: ``--method slam`` on a 7-Scenes segment, ATE (SE(3) Umeyama, evo -a) against KF and
-SfM, median CPU ms per frame (integration excluded), a hash of the trajectory (determinism), optional stage config.
+SfM, median CPU ms per frame (integration excluded), a hash of the trajectory (determinism), optional config overrides
+(``--set``), and ``--retrack``: the experiment of re-tracking every frame against the final map (session 7: RPE
+10.5 -> 6.0 mm on 0..299, ATE KF 2.61 -> 2.77 / SfM 3.46 -> 3.34 cm: not adopted).
 
     python scripts/slam_dev/run_slam.py tune|val [--frames N] [--set slam.dense_radius_m=1.2 ...] [--json OUT]
 """
@@ -32,16 +34,13 @@ def _apply(cfg, assignments):
         assert dataclasses.is_dataclass(obj)
 
 
-def rep_final(tr):
-    return tr.slam.report()["final_pass"]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("segment", choices=["tune", "val"])
     ap.add_argument("--frames", type=int, default=0)
     ap.add_argument("--set", nargs="*", default=[])
     ap.add_argument("--json", default="")
+    ap.add_argument("--retrack", action="store_true", help="experiment: re-track every frame against the final map")
     a = ap.parse_args()
     from iglnav_geo.data import open_dataset
     from iglnav_geo.data.sevenscenes import reader_options
@@ -63,14 +62,25 @@ def main() -> None:
     for f in frames:
         tr.track(f)
     wall = time.perf_counter() - t0
-    P0 = tr.slam.trajectory()
-    tr.slam.finish()
     P = tr.slam.trajectory()
+    extra = {}
+    if a.retrack:
+        sl = tr.slam
+        acc = 0
+        for i, f in enumerate(frames):
+            kf, rel = sl._frames[i]
+            T = sl.graph.poses[kf] @ rel
+            T2, info = sl.tracker.refine(sl._g, f.rgb, f.depth, T)
+            if info["accepted"]:
+                sl._frames[i] = (kf, np.linalg.inv(sl.graph.poses[kf]) @ T2)
+                acc += 1
+        extra = {"retracked": acc, "before_retrack": {"ate_kf_cm": 100 * ate_rmse(P, gt),
+                                                      "ate_sfm_cm": 100 * ate_rmse(P, sfm)}}
+        P = sl.trajectory()
     rep = tr.slam.report()
     out = {"segment": a.segment, "frames": n, "set": a.set, "ate_kf_cm": 100 * ate_rmse(P, gt),
            "ate_sfm_cm": 100 * ate_rmse(P, sfm),
-           "before_finish": {"ate_kf_cm": 100 * ate_rmse(P0, gt), "ate_sfm_cm": 100 * ate_rmse(P0, sfm)},
-           "final_pass": rep_final(tr), "rpe_mm": 1000 * rpe(P, gt, 1),
+           **extra, "rpe_mm": 1000 * rpe(P, gt, 1),
            "cpu_ms_median": 1000 * rep["cpu_seconds_per_frame_median"], "wall_s": wall,
            "keyframes": len(rep["keyframes"]), "counts": rep["counts"],
            "hash": hashlib.sha1(np.ascontiguousarray(P).tobytes()).hexdigest()[:12], "load": os.getloadavg()[0]}
