@@ -20,7 +20,7 @@ from iglnav_geo.robot.loop import action_motion, dead_reckoning
 AGENTS = ("random", "explore")
 # method variants for before/after rows in one run: "METHOD:VARIANT" -> OdometryConfig field overrides
 VARIANTS = {"s5": {"kiss": {"dense_fallback": False}},  # the session-5 tracker
-            "t1": {"kiss": {"num_threads": 1}}}       # KISS-ICP on one thread
+            "lite": {"kiss": {"max_points_per_voxel": 5, "source_sample": 3.0}}}
 
 
 def parse_method(spec: str):

@@ -236,8 +236,9 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
 
 def test_slam_gives_the_same_trajectory_twice():
     """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread, so the same
-    frames give a bit-identical trajectory (with all cores two runs differ in the 4th decimal: 7-Scenes 300..499
-    gave 2.27 and 2.51 cm ATE in session 6). Open3D's process-wide thread limit is restored after each frame."""
+    frames give a bit-identical trajectory (on all cores 7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three
+    runs, sessions 6 and 7; on one thread 2.26 cm in all three of session 7). Open3D's process-wide thread limit is
+    restored after each frame."""
     pytest.importorskip("kiss_icp")
     import open3d as o3d
 
