@@ -186,7 +186,8 @@ def odometry_drift(
     seed: int = typer.Option(0, "--seed", help="seed of starts, agent and noise"),
     noise: float = typer.Option(1.0, "--noise", help="actuation-noise multiplier (1 = LoCoBot-like)"),
     methods: str = typer.Option("kiss-icp,slam", "--methods",
-                                help="comma-separated odometry methods (METHOD:s5 = the session-5 tracker)"),
+                                help="comma-separated odometry methods (METHOD:s5 = the session-5 tracker, "
+                                     "METHOD:lite = a cheaper KISS-ICP)"),
     min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
     out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
