@@ -41,8 +41,9 @@ class TrackConfig:
     render every frame, iterations (6, 4, 3), KISS-ICP as for ``kiss-icp``: 189 ms, 5.22 / 3.18 cm;
     ``render_every`` 3: 144 ms, 5.11 / 3.14 cm; plus slam's cheaper KISS-ICP prediction (SlamConfig.front_end,
     pixel stride 4): 66 ms, 4.95 / 3.06 cm; iterations (4, 3, 2) on top: 60 ms, 4.57 / 2.81 cm; pixel stride 6 and
-    convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moves by ~0.5 cm without a pattern
-    (Open3D's multithreaded reductions are not bit-repeatable).
+    convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moved by ~0.5 cm without a pattern
+    (Open3D's multithreaded reductions are not bit-repeatable; since session 7 slam runs them on one thread,
+    ``SlamConfig.threads``, and repeats bit for bit).
 
     ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
     (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
@@ -63,7 +64,6 @@ class TrackConfig:
     max_correction_rad: float = 0.12
     render_every: int = 3
     render_min_coverage: float = 0.6
-
 
     def to_dict(self) -> dict:
         d = asdict(self)
