@@ -273,21 +273,35 @@ def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1
     val = root / "7scenes-redkitchen-300-499"
     if not val.is_dir():
         raise DataError("7-Scenes validation frames not found", str(val), "the shared 7scenes-redkitchen-300-499")
-    ds = open_dataset(val)
-    if quick:
-        ds = ds[:60]
-    out: dict = {"cpu_count": os.cpu_count(), "quick": quick, "segments": {}}
-    frames = list(ds)
-    sfm = _sfm_poses(val, len(ds))
-    seg = bench_segment(frames, ds.poses(), progress=progress, map_eval=not quick,
-                        other_gt=None if sfm is None else {"sfm": sfm})
-    out["segments"]["7scenes-300-499"] = {"data": f"7scenes-redkitchen frames 300..{300 + len(ds) - 1} "
-                                                  "(validation: not tuned on)", "frames": len(ds), **seg}
-    if not quick:
-        fr, gt = replica_frames(replica_frames_n)
+    if not quick and not (root / "replica-office0").is_dir():
+        raise DataError("Replica office0 not found", str(root / "replica-office0"), "the shared data's replica-office0")
+    n = 60 if quick else len(open_dataset(val))
+
+    def sevenscenes(_):
+        ds = open_dataset(val)[:n]
+        sfm = _sfm_poses(val, len(ds))
+        seg = bench_segment(list(ds), ds.poses(), progress=progress, map_eval=not quick,
+                            other_gt=None if sfm is None else {"sfm": sfm})
+        return {"data": f"7scenes-redkitchen frames 300..{300 + len(ds) - 1} (validation: not tuned on)",
+                "frames": len(ds), **seg}
+
+    def replica(_):
+        got = _measure(lambda _: dict(zip(("frames", "gt"), replica_frames(replica_frames_n))), None)
+        if "error" in got:
+            return got
+        fr, gt = got["frames"], got["gt"]
         seg = bench_segment(fr, gt, progress=progress, map_eval=True)
-        out["segments"]["replica-sim"] = {"data": f"Replica office0 rendered along traj.txt 0..{len(fr) - 1}, "
-                                                  "600x340, Kinect-like sensor noise", "frames": len(fr), **seg}
+        return {"data": f"Replica office0 rendered along traj.txt 0..{len(fr) - 1}, 600x340, Kinect-like sensor "
+                        "noise", "frames": len(fr), **seg}
+
+    # each segment in its own child, and the Replica frames rendered in one of their own: a process in which
+    # rendering or the map evaluation has started GNU OpenMP threads may not fork the method children any more
+    # (session 7's full run aborted before the Replica segment: "fork() called from a process already using GNU
+    # OpenMP, this is unsafe"; which call started them was not pinned down)
+    out: dict = {"cpu_count": os.cpu_count(), "quick": quick, "segments": {}}
+    out["segments"]["7scenes-300-499"] = _measure(sevenscenes, None)
+    if not quick:
+        out["segments"]["replica-sim"] = _measure(replica, None)
     out["memory"] = memory_profile(60 if quick else memory_frames, sample_every=20 if quick else 100)
     out["load_average_1min"] = [load0[0], os.getloadavg()[0]]
     return out
