@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
@@ -91,6 +92,12 @@ class SlamConfig:
     # looser convergence (~4x cheaper; see TrackConfig for the measurements)
     front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
                                                       "source_sample": 3.0, "convergence": 5e-4})
+    # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both sum their reductions over TBB threads
+    # in a schedule-dependent order, so with more than one thread the same frames gave a different trajectory each
+    # run (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the result is bit-repeatable (tested), and
+    # the CPU time per frame lower (7-Scenes 0..59: 36 ms against 45 ms). Open3D's limit is process-wide: it is set
+    # for the span of each Slam.track call and restored after.
+    threads: int = 1
 
     def to_dict(self) -> dict:
         from iglnav_geo.gaussians.map import GaussianMapConfig
@@ -113,18 +120,35 @@ class SlamConfig:
                    map=None if m is None else GaussianMapConfig.from_dict(m), **d)
 
 
+@contextmanager
+def _open3d_threads(n: int):
+    """Open3D limited to ``n`` CPU threads inside the block (0: unchanged); the previous limit restored after."""
+    if n <= 0:
+        yield
+        return
+    import open3d as o3d
+
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(n)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(before)
+
+
 class Slam:
     """``track(frame, prior=None) -> (T_world_cam, FrameHealth)``; ``trajectory()`` gives every frame's pose after
-    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end."""
+    the latest optimisation. The world is the first frame's camera. ``kiss``: a :class:`KissOdometry` front end
+    (its ``num_threads`` should be ``config.threads``, as :class:`~iglnav_geo.odometry.run.Tracker` builds it)."""
 
     def __init__(self, config: Optional[SlamConfig] = None, kiss=None):
         from iglnav_geo.gaussians.map import GaussianMap
-        from iglnav_geo.odometry.kiss import KissOdometry
+        from iglnav_geo.odometry.kiss import KissConfig, KissOdometry
         from iglnav_geo.odometry.posegraph import PoseGraph
         from iglnav_geo.odometry.tracking import KeyframeAnchors
 
         self.config = config or SlamConfig()
-        self.kiss = kiss or KissOdometry()
+        self.kiss = kiss or KissOdometry(KissConfig(num_threads=self.config.threads))
         self.map = GaussianMap(self.config.map if self.config.map is not None else _default_map_config())
         self.anchors = KeyframeAnchors(self.map)
         self.graph = PoseGraph(window=self.config.optimise_window)
@@ -155,6 +179,10 @@ class Slam:
 
     # ------------------------------------------------------------------ per frame
     def track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
+        with _open3d_threads(self.config.threads):
+            return self._track(frame, prior)
+
+    def _track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
         from iglnav_geo.odometry.kiss import depth_to_points
         from iglnav_geo.odometry.tracking import MapTracker
 
