@@ -34,14 +34,12 @@ Steps of :meth:`CoarseLocalizer.search`:
      ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and
      the BEV score map S_a (max over height and direction, on the embedding's grid, scaled to [0, 1]: 0 where no
      candidate is valid);
-  6. verification (``verify`` > 0, goals with depth): the best ``verify`` NMS candidates are re-scored without
-     rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by the candidate's
-     pose, scores ``exp(-d^2 / 2 sigma^2)`` (d: distance to the nearest occupied map cell, an EDT of the
-     embedding) times the colour-histogram agreement with that cell, minus the fraction of the goal's free
-     samples that land in occupied cells; a local (yaw, pitch) then (x, y, z) grid search around each candidate
-     (three rounds, steps halved) undoes the voxel and direction discretisation before scoring, so the true
-     place is compared at its best pose with look-alike places at theirs. The refined poses are returned,
-     ranked by this score (NMS again).
+  6. verification (``verify`` > 0, default 24, goals with depth): the best ``verify`` NMS candidates are
+     re-ranked without rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by
+     the candidate's pose, scores ``exp(-d^2 / 2 sigma^2)`` (d: distance to the nearest occupied map cell within
+     ``verify_sigma``) times its colour histogram's agreement with that cell to the power
+     ``verify_colour_power``. The voxel score averages colour over 0.2 m and the floor plans repeat walls and
+     floors, so look-alike places tie with the truth there; the colour at 0.1 m tells them apart (session 7).
 
 Shapes: N directions (times hypotheses), C' = ``out_dim`` + 1 channels, grid X x Y x Z, kernel L^3.
 """
@@ -94,14 +92,10 @@ class CoarseConfig:
     pad_multiple: int = 16                  # FFT grid padding (keeps the cached kernel transforms valid longer)
     cache_mb: float = 768.0                 # largest kernel-transform cache kept between calls
     predictor_weights: Optional[str] = None  # the map's Gaussian predictor: None (geometric base) / "default" / path
-    verify: int = 0                         # re-score this many NMS candidates at the map's fine cell (0: off;
-    #                                         an option: with the trained heads it did not carry to held-out scenes)
-    verify_sigma: float = 0.05              # metres: goal point to nearest occupied map cell, Gaussian falloff
-    verify_colour: float = 0.5              # weight of the colour-histogram agreement in the verification score
-    verify_free: float = 0.5                # penalty: fraction of the goal's free samples in occupied map cells
-    verify_yaw_deg: float = 8.0             # local search half-range, first round (the second halves it)
-    verify_pitch_deg: float = 6.0
-    verify_shift: float = 0.15              # metres, x, y and z
+    verify: int = 24                        # re-rank this many NMS candidates at the map's fine cell (0: off)
+    verify_sigma: float = 0.25              # metres: goal point to nearest occupied map cell (searched within
+    #                                         this radius), Gaussian falloff
+    verify_colour_power: float = 16.0       # the colour agreement (Bhattacharyya coefficient) to this power
     verify_points: int = 800                # goal points (merged at the map cell) used by the verification
 
     def validate(self) -> "CoarseConfig":
@@ -128,10 +122,8 @@ class CoarseConfig:
                                and float(self.camera_z_band[0]) <= float(self.camera_z_band[1])), "None or LO <= HI"),
             ("free_margin", self.free_margin >= 0, ">= 0 voxels"), ("scene_blur", 0 <= self.scene_blur <= 1, "in 0..1"),
             ("verify", self.verify >= 0, ">= 0 candidates"), ("verify_sigma", self.verify_sigma > 0, "> 0 metres"),
-            ("verify_colour", 0 <= self.verify_colour <= 1, "in 0..1"), ("verify_free", self.verify_free >= 0, ">= 0"),
-            ("verify_yaw_deg", 0 <= self.verify_yaw_deg <= 90, "in 0..90 degrees"),
-            ("verify_pitch_deg", 0 <= self.verify_pitch_deg <= 90, "in 0..90 degrees"),
-            ("verify_shift", self.verify_shift >= 0, ">= 0 metres"), ("verify_points", self.verify_points >= 1, ">= 1"),
+            ("verify_colour_power", self.verify_colour_power >= 0, ">= 0"),
+            ("verify_points", self.verify_points >= 1, ">= 1"),
         ]
         for name, ok, exp in checks:
             if not ok:
@@ -807,42 +799,35 @@ class CoarseLocalizer:
         return out, kidx
 
     def _verify(self, embedding: dict, hyps: list, cands: list, kidx: list) -> list[PoseCandidate]:
-        """Refine each candidate by a local search at the map's fine cell and rank by the verification score
-        (:func:`verify_candidates`); NMS again, top_k."""
-        from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw
-
+        """Re-rank the candidates (at their own poses) by :func:`verify_pose_scores`; NMS again, top_k."""
         c = self.config
         if not cands:
             return cands
         arrs = (embedding["counts"], embedding["features"])
         hit = self._scene_cache.get("verify")
-        if hit is not None and hit[0][0] is arrs[0] and hit[0][1] is arrs[1]:
-            vg = hit[1]
+        if hit is not None and hit[0][0] is arrs[0] and hit[0][1] is arrs[1] and hit[1] == c.verify_sigma:
+            vg = hit[2]
         else:
-            vg = verify_grid(embedding)
-            self._scene_cache["verify"] = (arrs, vg)
+            vg = verify_grid(embedding, c.verify_sigma)
+            self._scene_cache["verify"] = (arrs, c.verify_sigma, vg)
         T_align = np.asarray(embedding["T_align"], np.float64)
-        T_world_al = np.linalg.inv(T_align)
-        n_dirs = len(self.dirs)
         vh = self._kernel_cache.get("verify_points")
         if vh is None or vh[0] is not hyps:
             vh = (hyps, [verify_points(h, float(embedding["cell_size"]), c.verify_points) for h in hyps])
             self._kernel_cache["verify_points"] = vh
-        Ts, ss = np.zeros((len(cands), 4, 4)), np.zeros(len(cands))
-        hyp_of = np.array(kidx) // n_dirs
+        Ts = np.stack([T_align @ cand.T_world_cam for cand in cands])
+        ss = np.zeros(len(cands))
+        hyp_of = np.array(kidx) // len(self.dirs)
         for j in np.unique(hyp_of):
             m = np.flatnonzero(hyp_of == j)
-            Ts[m], ss[m] = verify_candidates(vg, vh[1][j], np.stack([T_align @ cands[i].T_world_cam for i in m]), c)
-        order = np.argsort(ss)[::-1]
-        out, kept = [], []
-        for i in order:
-            Tw = T_world_al @ Ts[i]
-            if any(np.hypot(*(Ts[i][:2, 3] - Ts[j][:2, 3])) <= c.nms_radius for j in kept):
+            ss[m] = verify_pose_scores(vg, vh[1][j], Ts[m, :3, :3], Ts[m, :3, 3], c.verify_sigma,
+                                       c.verify_colour_power)
+        out = []
+        for i in np.argsort(-ss, kind="stable"):
+            if any(np.hypot(cands[i].x - o.x, cands[i].y - o.y) <= c.nms_radius for o in out):
                 continue
-            kept.append(i)
-            pitch, yaw = direction_to_pitch_yaw(Ts[i][:3, 2])
-            out.append(PoseCandidate(float(Tw[0, 3]), float(Tw[1, 3]), float(Tw[2, 3]), float(pitch), float(yaw),
-                                     float(ss[i]), Tw))
+            out.append(PoseCandidate(cands[i].x, cands[i].y, cands[i].z, cands[i].pitch, cands[i].yaw, float(ss[i]),
+                                     cands[i].T_world_cam))
             if len(out) == c.top_k:
                 break
         return out
@@ -869,92 +854,54 @@ class CoarseLocalizer:
 
 
 # ------------------------------------------------------------------------------------------------ verification
-def verify_grid(embedding: dict) -> dict:
-    """The map at its own (fine) cell for :func:`verify_pose_scores`: ``dist (X, Y, Z)`` metres from each cell
-    centre to the nearest occupied cell, ``near (X, Y, Z)`` flat index of that cell, ``occ``, ``features
-    (X*Y*Z, C)`` (the embedding's per-cell colour histograms), ``origin``, ``step (3,)``."""
-    from scipy.ndimage import distance_transform_edt
-
+def verify_grid(embedding: dict, radius: float) -> dict:
+    """The map at its own (fine) cell for :func:`verify_pose_scores`: ``occ`` (X, Y, Z) padded by the search
+    window on every side and flattened, ``features (X*Y*Z, C)`` (the embedding's per-cell colour histograms),
+    ``shape``, ``origin``, ``step (3,)``, and the window: the cell offsets within ``radius`` metres, nearest
+    first (``offsets (K, 3)``, their flat steps in the padded grid ``off_flat``, their lengths ``off_dist``)."""
     counts = np.asarray(embedding["counts"])
-    occ = counts > 0
     step = np.array([embedding["cell_size"], embedding["cell_size"], embedding["z_bin"]], np.float64)
-    dist, ind = distance_transform_edt(~occ, sampling=step, return_indices=True)
-    near = np.ravel_multi_index(tuple(ind), occ.shape)
+    r = np.maximum(np.floor(radius / step + 1e-9).astype(int), 0)
+    g = np.stack(np.meshgrid(*[np.arange(-k, k + 1) for k in r], indexing="ij"), -1).reshape(-1, 3)
+    dist = np.linalg.norm(g * step, axis=1)
+    keep = dist <= radius + 1e-9
+    order = np.argsort(dist[keep], kind="stable")
+    off, dist = g[keep][order], dist[keep][order]
+    pad = np.pad(counts > 0, [(k, k) for k in r])
+    ps = np.array(pad.shape)
     feats = np.asarray(embedding["features"], np.float32)
-    feats = feats.reshape(-1, feats.shape[-1]) if feats.ndim == 4 else np.zeros((occ.size, 0), np.float32)
-    return {"dist": dist.astype(np.float32), "near": near, "occ": occ, "features": feats,
-            "origin": np.asarray(embedding["origin"], np.float64), "step": step}
+    feats = feats.reshape(-1, feats.shape[-1]) if feats.ndim == 4 else np.zeros((counts.size, 0), np.float32)
+    return {"occ": pad.reshape(-1), "features": feats, "shape": np.array(counts.shape), "pad": r,
+            "origin": np.asarray(embedding["origin"], np.float64), "step": step, "offsets": off,
+            "off_flat": (off[:, 0] * ps[1] + off[:, 1]) * ps[2] + off[:, 2], "off_dist": dist,
+            "padded_shape": ps}
 
 
-def verify_pose_scores(vg: dict, hyp: dict, R: np.ndarray, t: np.ndarray, sigma: float, colour: float,
-                       free_weight: float) -> np.ndarray:
+def verify_pose_scores(vg: dict, hyp: dict, R: np.ndarray, t: np.ndarray, sigma: float,
+                       colour_power: float) -> np.ndarray:
     """Render-free score of camera poses ``R (Q, 3, 3)`` (aligned <- camera), ``t (Q, 3)`` at the map's fine
-    cell: the goal's weighted mean of ``exp(-d^2 / 2 sigma^2)`` (d: distance from each goal point to the nearest
-    occupied map cell) times ``(1 - colour) + colour * BC`` (BC: Bhattacharyya coefficient of the point's colour
-    histogram and that cell's), minus ``free_weight`` times the fraction of the goal's free samples that land in
-    occupied cells. ``(Q,)``."""
-    P, F, w, free = hyp["v_points"], hyp["v_features"], hyp["v_weights"], hyp["v_free"]
-    shape = np.array(vg["occ"].shape)
-
-    def lookup(pts):  # pts (Q, M, 3) aligned -> flat cell index (Q, M), inside (Q, M)
-        idx = np.floor((pts - vg["origin"]) / vg["step"]).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < shape), axis=2)
-        idx = np.where(ok[..., None], idx, 0)
-        return (idx[..., 0] * shape[1] + idx[..., 1]) * shape[2] + idx[..., 2], ok
-
+    cell: the goal's weighted mean over its points of ``exp(-d^2 / 2 sigma^2) * BC^colour_power``, d the
+    distance from the point's cell to the nearest occupied map cell within the grid's window (none: 0), BC the
+    Bhattacharyya coefficient of the point's colour histogram and that cell's. Nothing else: space the goal
+    sees empty is not checked (the trained voxel score has that term; here it did not change the ranking).
+    ``(Q,)``."""
+    P, F, w = hyp["v_points"], hyp["v_features"], hyp["v_weights"]
+    shape, ps, pad = vg["shape"], vg["padded_shape"], vg["pad"]
     X = np.einsum("qij,mj->qmi", R, P) + t[:, None]
-    flat, ok = lookup(X)
-    d = vg["dist"].reshape(-1)[flat]
-    h = np.exp(-0.5 * (d / sigma) ** 2) * ok
-    if colour > 0 and F.shape[1]:
-        Fm = vg["features"][vg["near"].reshape(-1)[flat]]  # (Q, M, C)
+    idx = np.floor((X - vg["origin"]) / vg["step"]).astype(np.int64)
+    ok = np.all((idx >= 0) & (idx < shape), axis=2)
+    idx = np.where(ok[..., None], idx, 0)
+    base = ((idx[..., 0] + pad[0]) * ps[1] + idx[..., 1] + pad[1]) * ps[2] + idx[..., 2] + pad[2]  # (Q, M)
+    hit = vg["occ"][base[..., None] + vg["off_flat"]]  # (Q, M, K), nearest offset first
+    first = hit.argmax(2)
+    found = hit[..., 0] | (first > 0)
+    h = np.exp(-0.5 * (vg["off_dist"][first] / sigma) ** 2) * (found & ok)
+    if F.shape[1]:
+        near = np.clip(idx + vg["offsets"][first], 0, shape - 1)
+        Fm = vg["features"][(near[..., 0] * shape[1] + near[..., 1]) * shape[2] + near[..., 2]]  # (Q, M, C)
         bc = np.sqrt(np.clip(Fm, 0, None) * np.clip(F, 0, None)[None]).sum(-1)
-        h = h * ((1 - colour) + colour * bc)
-    s = (h * w).sum(1) / max(w.sum(), 1e-9)
-    if free_weight > 0 and len(free):
-        Y = np.einsum("qij,mj->qmi", R, free) + t[:, None]
-        fl, okf = lookup(Y)
-        s = s - free_weight * (vg["occ"].reshape(-1)[fl] & okf).mean(1)
-    return s
-
-
-def verify_candidates(vg: dict, hyp: dict, T_al: np.ndarray, cfg: "CoarseConfig") -> tuple:
-    """Refine and re-score aligned-frame candidate poses ``T_al (K, 4, 4)`` (roll-free cameras) by a local
-    search around each, scored by :func:`verify_pose_scores`: three rounds (steps halved each time) of a
-    (yaw, pitch) grid at the current position, then an (x, y, z) grid at the current direction; all candidates
-    at once. Returns ``(T (K, 4, 4) refined, score (K,))``."""
-    from iglnav_geo.geometry.icosphere import pitch_yaw_from_rotation, rotation_from_pitch_yaw
-
-    T_al = np.asarray(T_al, np.float64).reshape(-1, 4, 4)
-    K = len(T_al)
-    if K == 0:
-        return T_al, np.zeros(0)
-    a, p, s = math.radians(cfg.verify_yaw_deg), math.radians(cfg.verify_pitch_deg), cfg.verify_shift
-    sh = np.stack(np.meshgrid(*([np.array([-1.0, 0.0, 1.0])] * 3), indexing="ij"), -1).reshape(-1, 3)
-    pitch, yaw, _ = pitch_yaw_from_rotation(T_al[:, :3, :3])
-    ang = np.stack([yaw, pitch], 1)  # (K, 2)
-    t = T_al[:, :3, 3].copy()
-    best = np.full(K, -np.inf)
-
-    def score(R, tt):
-        return verify_pose_scores(vg, hyp, R, tt, cfg.verify_sigma, cfg.verify_colour, cfg.verify_free)
-
-    for f in (1.0, 0.5, 0.25):
-        d = np.stack(np.meshgrid(np.linspace(-a * f, a * f, 5), np.linspace(-p * f, p * f, 3), indexing="ij"),
-                     -1).reshape(-1, 2)
-        g = ang[:, None] + d[None]  # (K, G, 2)
-        sc = score(rotation_from_pitch_yaw(g[..., 1].ravel(), g[..., 0].ravel()),
-                   np.repeat(t, len(d), 0)).reshape(K, len(d))
-        ang = g[np.arange(K), sc.argmax(1)]
-        R = rotation_from_pitch_yaw(ang[:, 1], ang[:, 0])  # (K, 3, 3)
-        ts = t[:, None] + sh[None] * (s * f)  # (K, 27, 3)
-        sc = score(np.repeat(R, len(sh), 0), ts.reshape(-1, 3)).reshape(K, len(sh))
-        i = sc.argmax(1)
-        t, best = ts[np.arange(K), i], sc[np.arange(K), i]
-    Tn = np.tile(np.eye(4), (K, 1, 1))
-    Tn[:, :3, :3] = rotation_from_pitch_yaw(ang[:, 1], ang[:, 0])
-    Tn[:, :3, 3] = t
-    return Tn, best
+        h = h * bc ** colour_power
+    return (h * w).sum(1) / max(w.sum(), 1e-9)
 
 
 def verify_points(hyp: dict, cell: float, max_points: int, seed: int = 0) -> dict:
@@ -964,7 +911,4 @@ def verify_points(hyp: dict, cell: float, max_points: int, seed: int = 0) -> dic
     if len(P) > max_points:
         i = rng.choice(len(P), max_points, replace=False)
         P, F, w = P[i], F[i], w[i]
-    free = hyp["free"]
-    if len(free) > max_points:
-        free = free[rng.choice(len(free), max_points, replace=False)]
-    return {**hyp, "v_points": P, "v_features": F, "v_weights": np.minimum(w, 1.0), "v_free": free}
+    return {**hyp, "v_points": P, "v_features": F, "v_weights": np.minimum(w, 1.0)}
