@@ -346,45 +346,55 @@ def test_free_samples_keep_off_the_goal_surface():
             assert dist.min() < 1.5 * cfg.voxel  # the grazing samples the margin removes
 
 
-def test_verification_refines_a_discretised_pose_and_ranks_the_truth_first():
-    """The render-free verification at the map's own cell: from a candidate 0.15 m and 6 deg off (what the
-    search's voxel and direction steps leave), the local search comes back within one step of the true pose,
-    and the true place outscores places 1-2 m away in the same room."""
+def test_verification_ranks_the_truth_first():
+    """The render-free verification at the map's own cell: at its true pose the room's own view scores 1 (every
+    point on a map surface of its own colour), and the same view from places 1-2 m away in the same room scores
+    less."""
     from iglnav_geo.geometry.icosphere import pitch_yaw_to_direction, rotation_from_pitch_yaw
 
     rng = np.random.default_rng(3)
     emb = _room(rng)
     p = np.array([14, 12, 6])
     pitch, yaw = math.radians(-7.0), math.radians(33.0)
-    d = pitch_yaw_to_direction(pitch, yaw)
-    hyp = _room_goal(emb, p, d, 31)[0]
-    cfg = co.CoarseConfig(verify=4, verify_sigma=0.1, verify_shift=0.2, verify_yaw_deg=8, verify_pitch_deg=8)
-    vg = co.verify_grid(emb)
-    vh = co.verify_points(hyp, VOXEL, 4000)
-    T_true = np.eye(4)
-    T_true[:3, :3] = rotation_from_pitch_yaw(pitch, yaw)
-    T_true[:3, 3] = (p + 0.5) * VOXEL
-    T0 = T_true.copy()
-    T0[:3, :3] = rotation_from_pitch_yaw(pitch + math.radians(4), yaw - math.radians(6))
-    T0[:3, 3] += [0.15, -0.15, 0.1]
-    others = []
-    for off in ([1.0, 0.0, 0.0], [0.0, -1.2, 0.0], [-1.5, 1.0, 0.0], [1.0, 1.6, 0.0]):
-        T = T0.copy()
-        T[:3, 3] += off
-        others.append(T)
-    T, s = co.verify_candidates(vg, vh, np.stack([T0] + others), cfg)
-    assert np.linalg.norm(T[0, :3, 3] - T_true[:3, 3]) <= 0.1 + 1e-9  # within half a search voxel
-    ang = math.degrees(math.acos(np.clip(T[0, :3, 2] @ d, -1, 1)))
-    ang0 = math.degrees(math.acos(np.clip(T0[:3, 2] @ d, -1, 1)))
-    assert ang <= 5.0 < ang0  # the start is 7 deg off; the map's cells are 0.2 m here
-    assert s[0] > s[1:].max()
-    s_true = co.verify_pose_scores(vg, vh, T_true[None, :3, :3], T_true[None, :3, 3], 0.1, 0.5, 0.5)[0]
-    assert s_true == pytest.approx(1.0, abs=0.05)  # the goal's own points all land on the map's surface
-    assert s[0] >= s_true - 0.05
+    hyp = _room_goal(emb, p, pitch_yaw_to_direction(pitch, yaw), 31)[0]
+    cfg = co.CoarseConfig()
+    vg = co.verify_grid(emb, cfg.verify_sigma)
+    vh = co.verify_points(hyp, 1e-3, 4000)  # unmerged: each point keeps its own voxel's colour
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, :3, :3] = rotation_from_pitch_yaw(pitch, yaw)
+    T[:, :3, 3] = (p + 0.5) * VOXEL + np.array([[0, 0, 0], [1.0, 0, 0], [0, -1.2, 0], [-1.5, 1.0, 0], [1.0, 1.6, 0]])
+    s = co.verify_pose_scores(vg, vh, T[:, :3, :3], T[:, :3, 3], cfg.verify_sigma, cfg.verify_colour_power)
+    assert s[0] == pytest.approx(1.0, abs=1e-6)
+    assert s[0] > s[1:].max() + 0.1
 
 
-@pytest.mark.parametrize("field,value", [("verify", -1), ("verify_sigma", 0.0), ("verify_colour", 1.5),
-                                         ("verify_shift", -0.1), ("verify_points", 0)])
+def test_verification_distance_is_the_nearest_occupied_cell_within_sigma():
+    """The windowed nearest-cell search equals a Euclidean distance transform truncated at ``verify_sigma``
+    (geometry only: colour power 0), within 1e-6, on a random scene with anisotropic cells."""
+    from scipy.ndimage import distance_transform_edt
+
+    rng = np.random.default_rng(8)
+    emb = _scene(rng, (20, 18, 10), density=0.05)
+    emb["z_bin"] = 0.15
+    step = np.array([VOXEL, VOXEL, 0.15])
+    sigma = 0.45
+    vg = co.verify_grid(emb, sigma)
+    P = rng.uniform([-1.5, -1.5, 0.5], [1.5, 1.5, 3.5], (300, 3))
+    hyp = {"v_points": P, "v_features": np.zeros((len(P), 0), np.float32), "v_weights": np.ones(len(P))}
+    T = np.eye(4)
+    T[:3, 3] = [2.0, 1.8, 0.2]
+    s = co.verify_pose_scores(vg, hyp, T[None, :3, :3], T[None, :3, 3], sigma, 0.0)[0]
+    dist = distance_transform_edt(emb["counts"] == 0, sampling=step)
+    X = P + T[:3, 3]
+    idx = np.floor(X / step).astype(int)
+    ok = np.all((idx >= 0) & (idx < emb["counts"].shape), 1)
+    d = dist[tuple(idx[ok].T)]
+    ref = np.where(d <= sigma + 1e-9, np.exp(-0.5 * (d / sigma) ** 2), 0.0).sum() / len(P)
+    assert 0 < ok.mean() < 1 and s == pytest.approx(ref, abs=1e-6)
+
+
+@pytest.mark.parametrize("field,value", [("verify", -1), ("verify_sigma", 0.0), ("verify_colour_power", -1.0),
+                                         ("verify_points", 0)])
 def test_verification_options_checked_by_name(field, value):
     from iglnav_geo.errors import ConfigError
 
