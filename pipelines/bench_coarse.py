@@ -16,8 +16,9 @@ Measured (``quick`` halves the repetitions):
     to all directions (the whole level-3 conv3d takes minutes); the FFT activation of those directions must agree
     with it (max abs difference);
   - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each;
-  - the goal: the cascade's top-1 error and score, and the exact score at the goal's own voxel and direction
-    (above the top-1's: the proposal stage lost it; the floor plan repeats near-equal places).
+  - the goal: the cascade's top-1 error and score (the verification's when ``verify`` > 0), the exact voxel
+    score at the goal's own voxel and direction and the verification score at its own pose (the floor plan
+    repeats near-equal places).
 """
 from __future__ import annotations
 
@@ -140,6 +141,9 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
     n_true = int(np.argmax(loc.dirs @ T_true[:3, 2]))
     with torch.no_grad():
         truth_score = float(co.score_at(S, K[n_true:n_true + 1], vox[None])[0, 0]) / float(mass[n_true])
+    vh = co.verify_points(hyp, float(emb["cell_size"]), cfg.verify_points)
+    truth_verify = float(co.verify_pose_scores(co.verify_grid(emb, cfg.verify_sigma), vh, T_true[None, :3, :3],
+                                               T_true[None, :3, 3], cfg.verify_sigma, cfg.verify_colour_power)[0])
     # the faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)
     fast = co.CoarseLocalizer(co.CoarseConfig(level=level, proposal_level=1), weights=None)
     fast._kernel_cache = {k: v for k, v in loc._kernel_cache.items() if k in ("hyps", "main", "sparse")}
@@ -215,7 +219,7 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
         "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
         "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
-        "top1_score": float(top.score), "truth_exact_score": truth_score,
+        "top1_score": float(top.score), "truth_exact_score": truth_score, "truth_verify_score": truth_verify,
         "fft_top1_position_error_m": fft_err,
         "top1_direction_error_deg": dir_err, "growing_map_step_seconds": per_step,
         "growing_map_step_seconds_median": float(np.median(per_step)), "target_seconds": 0.5,

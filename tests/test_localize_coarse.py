@@ -469,3 +469,22 @@ def test_cascade_climb_scores_neighbours_of_the_best_voxels():
     for field, value in (("climb", -1), ("climb_rounds", -1)):
         with pytest.raises(co.ConfigError, match=field):
             co.CoarseConfig(**{field: value}).validate()
+
+
+def test_frustum_kernels_share_one_mass_depth_kernels_keep_their_own():
+    """Depth goals: each kernel over its own mass (a perfect fit scores 1). Frustum goals (no depth): one mean
+    mass per hypothesis, since the cube clips their far depth samples by direction."""
+    rng = np.random.default_rng(5)
+    P = rng.uniform([-2, -1, 0.5], [2, 1, 3.5], (3000, 3))
+    hyp = {"points": P, "features": rng.dirichlet(np.full(16, 0.3), len(P)).astype(np.float32),
+           "weights": np.full(len(P), 0.5), "free": np.zeros((0, 3)), "hfov": 1.2}
+    loc = co.CoarseLocalizer(co.CoarseConfig(level=1), weights=None)
+    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="m")
+    masses = {}
+    for kind in ("depth", "frustum"):
+        loc._given_hyps = [dict(hyp, kind=kind)]
+        loc._kernel_cache = {}
+        masses[kind] = loc.kernels(goal, 16)[1]
+    own = masses["depth"]
+    assert own.std() > 0.01 * own.mean()  # the cube clips the goal differently by direction
+    assert np.allclose(masses["frustum"], own.mean())

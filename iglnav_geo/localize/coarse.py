@@ -17,7 +17,8 @@ Steps of :meth:`CoarseLocalizer.search`:
      L x L x L (camera at the centre voxel); each occupied kernel voxel's ``[1, features]`` goes through f2, the
      free-space channel holds ``-free_weight``;
   4. correlation: activation ``A[n, x, y, z] = sum_c sum_o S[c, p + o - h] K[n, c, o] / |K_n|`` (h = L // 2,
-     |K_n| kernel n's own surface weight: a perfect fit scores 1 in every direction), the camera at voxel p.
+     |K_n| kernel n's own surface weight: a perfect fit scores 1 in every direction; a frustum kernel's is its
+     hypothesis' mean over directions), the camera at voxel p.
      Fast path: FFT (``torch.fft.rfftn``) over the padded grid, directions in chunks, the kernels' transforms
      cached for the next call while the padded grid shape is unchanged (padded to a multiple of
      ``pad_multiple``, so a growing map keeps its shape for a while).
@@ -614,8 +615,12 @@ class CoarseLocalizer:
             # the scene. One mean mass per hypothesis capped the truth at its kernel's share of the mean: the
             # cube clips more of the goal along a grid axis than along a diagonal (bench coarse's goal: 73 vs a
             # mean of 101, so the truth scored 0.72 at a perfect fit; apartments 7 and 101, g=3: top-1 within
-            # 1 m 38 -> 54% narrow, 58 -> 75% wide)
-            masses.append(mass)
+            # 1 m 38 -> 54% narrow, 58 -> 75% wide). Not for a frustum kernel: at most one of its J depth
+            # samples per ray meets a surface, so its mass is mostly samples no fit can meet, and the cube clips
+            # those far samples by direction: its own mass inflated the clipped kernels' scores. One mean mass
+            # per hypothesis there (7-Scenes 0..299 without depth, g=2 trained: top-1 within 1 m 27 -> 60%,
+            # top-5 60 -> 87%)
+            masses.append(mass if hyp["kind"] == "depth" else np.full_like(mass, mass.mean()))
             di.append(np.arange(len(dirs)))
             hi.append(np.full(len(dirs), j))
         out = (torch.cat(Ks), np.concatenate(masses), np.concatenate(di), np.concatenate(hi), hyps)
