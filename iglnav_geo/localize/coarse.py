@@ -35,12 +35,15 @@ Steps of :meth:`CoarseLocalizer.search`:
      ``(x, y, z, pitch, yaw, score)`` after non-maximum suppression in the ground plane (``nms_radius``), and
      the BEV score map S_a (max over height and direction, on the embedding's grid, scaled to [0, 1]: 0 where no
      candidate is valid);
-  6. verification (``verify`` > 0, default 24, goals with depth): the best ``verify`` NMS candidates are
+  6. verification (``verify`` > 0, default 48, goals with depth): the best ``verify`` NMS candidates are
      re-ranked without rendering at the map's own cell (0.1 m, not the search voxel): each goal point, placed by
      the candidate's pose, scores ``exp(-d^2 / 2 sigma^2)`` (d: distance to the nearest occupied map cell within
      ``verify_sigma``) times its colour histogram's agreement with that cell to the power
-     ``verify_colour_power``. The voxel score averages colour over 0.2 m and the floor plans repeat walls and
-     floors, so look-alike places tie with the truth there; the colour at 0.1 m tells them apart (session 7).
+     ``verify_colour_power``; the best ``verify_refine`` of them first get a local (yaw, pitch) then (x, y, z)
+     search (:func:`refine_poses`, two rounds): at the search's voxel and direction steps the truth scores far
+     below its own exact pose. The refined poses are returned, ranked by this score (NMS again). The voxel
+     score averages colour over 0.2 m and the floor plans repeat walls and floors, so look-alike places tie with
+     the truth there; the colour at 0.1 m tells them apart (session 7).
 
 Shapes: N directions (times hypotheses), C' = ``out_dim`` + 1 channels, grid X x Y x Z, kernel L^3.
 """
@@ -93,11 +96,12 @@ class CoarseConfig:
     pad_multiple: int = 16                  # FFT grid padding (keeps the cached kernel transforms valid longer)
     cache_mb: float = 768.0                 # largest kernel-transform cache kept between calls
     predictor_weights: Optional[str] = None  # the map's Gaussian predictor: None (geometric base) / "default" / path
-    verify: int = 24                        # re-rank this many NMS candidates at the map's fine cell (0: off)
+    verify: int = 48                        # re-rank this many NMS candidates at the map's fine cell (0: off)
     verify_sigma: float = 0.25              # metres: goal point to nearest occupied map cell (searched within
     #                                         this radius), Gaussian falloff
     verify_colour_power: float = 16.0       # the colour agreement (Bhattacharyya coefficient) to this power
-    verify_points: int = 800                # goal points (merged at the map cell) used by the verification
+    verify_refine: int = 5                  # the best this many verified candidates get a local pose search
+    verify_points: int = 300                # goal points (merged at the map cell) used by the verification
 
     def validate(self) -> "CoarseConfig":
         lo, hi = (float(v) for v in self.pitch_band_deg)
@@ -124,6 +128,7 @@ class CoarseConfig:
             ("free_margin", self.free_margin >= 0, ">= 0 voxels"), ("scene_blur", 0 <= self.scene_blur <= 1, "in 0..1"),
             ("verify", self.verify >= 0, ">= 0 candidates"), ("verify_sigma", self.verify_sigma > 0, "> 0 metres"),
             ("verify_colour_power", self.verify_colour_power >= 0, ">= 0"),
+            ("verify_refine", self.verify_refine >= 0, ">= 0 candidates"),
             ("verify_points", self.verify_points >= 1, ">= 1"),
         ]
         for name, ok, exp in checks:
@@ -804,7 +809,10 @@ class CoarseLocalizer:
         return out, kidx
 
     def _verify(self, embedding: dict, hyps: list, cands: list, kidx: list) -> list[PoseCandidate]:
-        """Re-rank the candidates (at their own poses) by :func:`verify_pose_scores`; NMS again, top_k."""
+        """Re-rank the candidates by :func:`verify_pose_scores`, the best ``verify_refine`` of them after a local
+        pose search (:func:`refine_poses`); NMS again, top_k."""
+        from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw
+
         c = self.config
         if not cands:
             return cands
@@ -825,14 +833,24 @@ class CoarseLocalizer:
         hyp_of = np.array(kidx) // len(self.dirs)
         for j in np.unique(hyp_of):
             m = np.flatnonzero(hyp_of == j)
-            ss[m] = verify_pose_scores(vg, vh[1][j], Ts[m, :3, :3], Ts[m, :3, 3], c.verify_sigma,
-                                       c.verify_colour_power)
-        out = []
+
+            def score(R, t):
+                return verify_pose_scores(vg, vh[1][j], R, t, c.verify_sigma, c.verify_colour_power)
+
+            ss[m] = score(Ts[m, :3, :3], Ts[m, :3, 3])
+            best = m[np.argsort(-ss[m], kind="stable")[:c.verify_refine]]
+            if len(best):
+                Ts[best], ss[best] = refine_poses(score, Ts[best])
+        T_world_al = np.linalg.inv(T_align)
+        out, kept = [], []
         for i in np.argsort(-ss, kind="stable"):
-            if any(np.hypot(cands[i].x - o.x, cands[i].y - o.y) <= c.nms_radius for o in out):
+            if any(np.hypot(*(Ts[i][:2, 3] - Ts[k][:2, 3])) <= c.nms_radius for k in kept):
                 continue
-            out.append(PoseCandidate(cands[i].x, cands[i].y, cands[i].z, cands[i].pitch, cands[i].yaw, float(ss[i]),
-                                     cands[i].T_world_cam))
+            kept.append(i)
+            Tw = T_world_al @ Ts[i]
+            pitch, yaw = direction_to_pitch_yaw(Ts[i][:3, 2])
+            out.append(PoseCandidate(float(Tw[0, 3]), float(Tw[1, 3]), float(Tw[2, 3]), float(pitch), float(yaw),
+                                     float(ss[i]), Tw))
             if len(out) == c.top_k:
                 break
         return out
@@ -907,6 +925,41 @@ def verify_pose_scores(vg: dict, hyp: dict, R: np.ndarray, t: np.ndarray, sigma:
         bc = np.sqrt(np.clip(Fm, 0, None) * np.clip(F, 0, None)[None]).sum(-1)
         h = h * bc ** colour_power
     return (h * w).sum(1) / max(w.sum(), 1e-9)
+
+
+def refine_poses(score, T_al: np.ndarray, yaw_deg: float = 8.0, pitch_deg: float = 6.0, shift: float = 0.15,
+                 rounds: tuple = (1.0, 0.5)) -> tuple:
+    """Local search around aligned-frame roll-free camera poses ``T_al (K, 4, 4)`` maximising ``score(R (Q, 3,
+    3), t (Q, 3)) -> (Q,)``: per round (steps scaled by each of ``rounds``) a 5 x 3 (yaw, pitch) grid of half-ranges
+    ``yaw_deg`` / ``pitch_deg`` (about one level-3 direction step) at the current position, then the 27 positions
+    ``shift`` metres apart at the new direction; all candidates at once. A start scores no less after it (its own
+    pose is in every grid). Returns ``(T (K, 4, 4), score (K,))``."""
+    from iglnav_geo.geometry.icosphere import pitch_yaw_from_rotation, rotation_from_pitch_yaw
+
+    T_al = np.asarray(T_al, np.float64).reshape(-1, 4, 4)
+    K = len(T_al)
+    a, p = math.radians(yaw_deg), math.radians(pitch_deg)
+    sh = np.stack(np.meshgrid(*([np.array([-1.0, 0.0, 1.0])] * 3), indexing="ij"), -1).reshape(-1, 3)
+    pitch, yaw, _ = pitch_yaw_from_rotation(T_al[:, :3, :3])
+    ang = np.stack([yaw, pitch], 1)  # (K, 2)
+    t = T_al[:, :3, 3].copy()
+    best = np.full(K, -np.inf)
+    for f in rounds:
+        d = np.stack(np.meshgrid(np.linspace(-a * f, a * f, 5), np.linspace(-p * f, p * f, 3), indexing="ij"),
+                     -1).reshape(-1, 2)
+        g = ang[:, None] + d[None]  # (K, 15, 2)
+        sc = score(rotation_from_pitch_yaw(g[..., 1].ravel(), g[..., 0].ravel()),
+                   np.repeat(t, len(d), 0)).reshape(K, len(d))
+        ang = g[np.arange(K), sc.argmax(1)]
+        ts = t[:, None] + sh[None] * (shift * f)  # (K, 27, 3)
+        sc = score(np.repeat(rotation_from_pitch_yaw(ang[:, 1], ang[:, 0]), len(sh), 0),
+                   ts.reshape(-1, 3)).reshape(K, len(sh))
+        i = sc.argmax(1)
+        t, best = ts[np.arange(K), i], sc[np.arange(K), i]
+    Tn = np.tile(np.eye(4), (K, 1, 1))
+    Tn[:, :3, :3] = rotation_from_pitch_yaw(ang[:, 1], ang[:, 0])
+    Tn[:, :3, 3] = t
+    return Tn, best
 
 
 def verify_points(hyp: dict, cell: float, max_points: int, seed: int = 0) -> dict:
