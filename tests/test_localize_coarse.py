@@ -51,7 +51,9 @@ def test_kernel_cut_from_scene_found_at_own_pose_and_direction(level):
     p = (12, 11, 6)
     emb["counts"][p] = 0
     L = 11
-    cfg = co.CoarseConfig(level=level, voxel=VOXEL, kernel_size=L, method="fft", top_k=3, pitch_band_deg=(-90, 90))
+    # the correlation's own answer (verify=0: the verification re-ranks and moves poses, tested apart)
+    cfg = co.CoarseConfig(level=level, voxel=VOXEL, kernel_size=L, method="fft", top_k=3, pitch_band_deg=(-90, 90),
+                          verify=0)
     loc = co.CoarseLocalizer(cfg, weights=None)
     n_true = int(rng.integers(len(loc.dirs)))
     d = loc.dirs[n_true]
@@ -302,7 +304,7 @@ def test_height_band_spread_scene_and_ball_kernels():
     emb["counts"][p] = 0
     L = 11
     goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="band")
-    base = dict(level=1, voxel=VOXEL, kernel_size=L, method="fft", pitch_band_deg=(-90, 90))
+    base = dict(level=1, voxel=VOXEL, kernel_size=L, method="fft", pitch_band_deg=(-90, 90), verify=0)
     loc = co.CoarseLocalizer(co.CoarseConfig(**base, scene_blur=0.5, kernel_ball=True), weights=None)
     d = loc.dirs[3]
     res = loc.search(emb, goal, hypotheses=_cut(emb, p, d, L))
@@ -368,6 +370,33 @@ def test_verification_ranks_the_truth_first():
     assert s[0] > s[1:].max() + 0.1
 
 
+def test_local_pose_search_undoes_the_search_discretisation():
+    """From a candidate 0.15 m and 7 deg off (what the search's voxel and direction steps leave), the
+    verification's local search comes back within 0.1 m and 5 deg of the true pose and scores higher."""
+    from iglnav_geo.geometry.icosphere import pitch_yaw_to_direction, rotation_from_pitch_yaw
+
+    rng = np.random.default_rng(3)
+    emb = _room(rng)
+    p = np.array([14, 12, 6])
+    pitch, yaw = math.radians(-7.0), math.radians(33.0)
+    d = pitch_yaw_to_direction(pitch, yaw)
+    hyp = _room_goal(emb, p, d, 31)[0]
+    cfg = co.CoarseConfig()
+    vg = co.verify_grid(emb, cfg.verify_sigma)
+    vh = co.verify_points(hyp, 1e-3, 4000)
+
+    def score(R, t):
+        return co.verify_pose_scores(vg, vh, R, t, cfg.verify_sigma, cfg.verify_colour_power)
+
+    T0 = np.eye(4)
+    T0[:3, :3] = rotation_from_pitch_yaw(pitch + math.radians(4), yaw - math.radians(6))
+    T0[:3, 3] = (p + 0.5) * VOXEL + [0.15, -0.15, 0.1]
+    T, s = co.refine_poses(score, T0[None])
+    assert np.linalg.norm(T[0, :3, 3] - (p + 0.5) * VOXEL) <= 0.1 + 1e-9
+    assert math.degrees(math.acos(np.clip(T[0, :3, 2] @ d, -1, 1))) <= 5.0
+    assert s[0] > score(T0[None, :3, :3], T0[None, :3, 3])[0] + 0.1
+
+
 def test_verification_distance_is_the_nearest_occupied_cell_within_sigma():
     """The windowed nearest-cell search equals a Euclidean distance transform truncated at ``verify_sigma``
     (geometry only: colour power 0), within 1e-6, on a random scene with anisotropic cells."""
@@ -431,7 +460,7 @@ def test_perfect_fit_scores_one_whatever_the_direction():
     emb["counts"][p] = 0
     L = 11
     cfg = co.CoarseConfig(level=1, voxel=VOXEL, kernel_size=L, method="fft", top_k=1, pitch_band_deg=(-90, 90),
-                          colour_weight=0.0, free_weight=0.0)
+                          colour_weight=0.0, free_weight=0.0, verify=0)
     loc = co.CoarseLocalizer(cfg, weights=None)
     axis = int(np.argmax(np.abs(loc.dirs).max(1)))      # the direction nearest a grid axis
     diagonal = int(np.argmin(np.abs(loc.dirs).max(1)))  # the one farthest from every axis
