@@ -915,13 +915,17 @@ def verify_pose_scores(vg: dict, hyp: dict, R: np.ndarray, t: np.ndarray, sigma:
     ok = np.all((idx >= 0) & (idx < shape), axis=2)
     idx = np.where(ok[..., None], idx, 0)
     base = ((idx[..., 0] + pad[0]) * ps[1] + idx[..., 1] + pad[1]) * ps[2] + idx[..., 2] + pad[2]  # (Q, M)
-    hit = vg["occ"][base[..., None] + vg["off_flat"]]  # (Q, M, K), nearest offset first
-    first = hit.argmax(2)
-    found = hit[..., 0] | (first > 0)
-    h = np.exp(-0.5 * (vg["off_dist"][first] / sigma) ** 2) * (found & ok)
+    # the window search once per distinct cell (nearby poses share most of theirs)
+    cells, inv = np.unique(base, return_inverse=True)
+    hit = vg["occ"][cells[:, None] + vg["off_flat"]]  # (U, K), nearest offset first
+    first = hit.argmax(1)
+    found = hit[np.arange(len(cells)), first]
+    inv = inv.reshape(base.shape)
+    h = (np.exp(-0.5 * (vg["off_dist"][first] / sigma) ** 2) * found)[inv] * ok
     if F.shape[1]:
-        near = np.clip(idx + vg["offsets"][first], 0, shape - 1)
-        Fm = vg["features"][(near[..., 0] * shape[1] + near[..., 1]) * shape[2] + near[..., 2]]  # (Q, M, C)
+        near = np.stack(np.unravel_index(cells, tuple(ps)), 1) - pad + vg["offsets"][first]  # (U, 3)
+        near = np.clip(near, 0, shape - 1)
+        Fm = vg["features"][((near[:, 0] * shape[1] + near[:, 1]) * shape[2] + near[:, 2])[inv]]  # (Q, M, C)
         bc = np.sqrt(np.clip(Fm, 0, None) * np.clip(F, 0, None)[None]).sum(-1)
         h = h * bc ** colour_power
     return (h * w).sum(1) / max(w.sum(), 1e-9)
