@@ -100,6 +100,8 @@ class GaussianMap:
         self._free: list[np.ndarray] = []
         self._removed: list[np.ndarray] = []  # voxel keys removed since the last prune (see :meth:`prune`)
         self._n_removed = 0
+        self._version = 0                # bumped by every change to the exported columns (see :meth:`gaussians`)
+        self._export: Optional[tuple] = None  # (version, Gaussians) of the last export
         self._alloc_arrays(1 << 14)
         self.frames = 0
         self.stats = {"merged": 0, "inserted": 0, "pruned_opacity": 0, "pruned_density": 0, "evicted": 0}
@@ -166,6 +168,7 @@ class GaussianMap:
                 a[:len(o)] = o[:cap]
             setattr(self, name, a)
         self._cap = cap
+        self._changed()
 
     def _col(self, name: str) -> np.ndarray:
         return self.data[:, self._lay[name]]
@@ -297,6 +300,7 @@ class GaussianMap:
         """Running weighted average of the stored Gaussians at ``slots`` with the batch's voxel averages."""
         lay, qs, lin = self._lay, self._lay["quats"], self._lin
         iw, iv = lay["weight"].start, lay["var"].start
+        self._changed()
         old = self.data[slots]
         w_old, w_new = old[:, iw], voxels.weight
         total = w_old + w_new
@@ -329,6 +333,7 @@ class GaussianMap:
     def _allocate(self, voxels: "_VoxelAverages") -> None:
         """New Gaussians for voxels the hash does not know: free slots, hash entries, the voxel key per slot (what
         :meth:`remove` erases), and their embedding contributions."""
+        self._changed()
         lay = self._lay
         slots = self._take_slots(len(voxels.keys))
         self._hash.insert(self._o3d.core.Tensor(voxels.keys), self._o3d.core.Tensor(slots.astype(np.int32)[:, None]))
@@ -352,6 +357,7 @@ class GaussianMap:
         slots = slots[self.active[slots]]
         if len(slots) == 0:
             return
+        self._changed()
         self._hash.erase(self._o3d.core.Tensor(self.voxel_key[slots]))   # the keys they were inserted under
         self._removed.append(self.voxel_key[slots].copy())  # their neighbours' density counts dropped
         self._n_removed += len(slots)
@@ -509,6 +515,7 @@ class GaussianMap:
         from iglnav_geo.geometry.sh import SH_C0
 
         slots = np.asarray(slots, np.int64)
+        self._changed()
         if rgb is not None:
             sh = np.zeros((len(slots), 3 * self.sh_k), np.float32)
             sh[:, :3] = (np.asarray(rgb, np.float32) - 0.5) / SH_C0
@@ -526,12 +533,29 @@ class GaussianMap:
         s[:, :2] = np.maximum(s[:, :2], self.config.min_scale_voxels * self.config.voxel_size)
         return s.astype(np.float32)
 
+    def _changed(self) -> None:
+        """Every write to the exported columns or the live set calls this: the cached export is stale."""
+        self._version += 1
+        self._export = None
+
+    @property
+    def version(self) -> int:
+        """A counter that changes whenever the live map does (integrate, insert, prune, remove, re-anchor,
+        appearance): a key for caches of anything derived from :meth:`gaussians`."""
+        return self._version
+
     def gaussians(self) -> Gaussians:
-        """The live map as numpy :class:`Gaussians` (features included when C > 0)."""
+        """The live map as numpy :class:`Gaussians` (features included when C > 0). The export is cached until the
+        map changes (:attr:`version`): repeated calls between integrations return the same arrays (a copy of the
+        map's storage, shared between those callers; treat them as read-only)."""
+        if self._export is not None and self._export[0] == self._version:
+            return self._export[1]
         s = self.live_slots()
         sh = self.data[s, self._lay["sh"]].reshape(len(s), self.sh_k, 3)
-        return Gaussians(self.means[s].copy(), self.quats[s].copy(), self.effective_scales(s), self.opac[s].copy(),
-                         sh, self.feat[s].copy() if self.config.feature_dim else None)
+        g = Gaussians(self.means[s].copy(), self.quats[s].copy(), self.effective_scales(s), self.opac[s].copy(),
+                      sh, self.feat[s].copy() if self.config.feature_dim else None)
+        self._export = (self._version, g)
+        return g
 
     def embedding(self) -> dict:
         """Dense pillar grid (see :meth:`PillarGrid.dense`)."""

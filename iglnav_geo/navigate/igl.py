@@ -9,7 +9,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else the nearest frontier (S_f); Fast Marching
+  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), leaning towards
+     the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
@@ -61,6 +62,8 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
+    frontier_candidates: int = 3    # exploration leans towards this many best coarse candidates of the last
+    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -150,7 +153,6 @@ class IglAgent:
         self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "track": [],
                        "step": []}
         self._tracker, self._last_action, self.track_status = None, None, {}
-        self._gauss_cache = None
         self._matcher = None
         self._goal_inliers = 0
         self.goal_confirmed = False
@@ -177,6 +179,8 @@ class IglAgent:
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
         self.sa_target = None
+        lean = [[c.x, c.y] for c in res.candidates[:self.config.frontier_candidates]]
+        self.navigator.prefer(np.array([xy for xy in lean if not self.navigator.is_blocked(np.array(xy), True)]))
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
         if valid.sum() < 4 or not res.candidates:
             return
@@ -194,16 +198,11 @@ class IglAgent:
                 self.coarse_log.append({"step": self.steps, "xy": xy.tolist(), "z": float(z)})
                 return
 
-    def _gaussians(self):
-        if self._gauss_cache is None or self._gauss_cache[0] != self.steps:
-            self._gauss_cache = (self.steps, self.map.gaussians())
-        return self._gauss_cache[1]
-
     def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
 
         t = time.perf_counter()
-        dec = Stopper(self._gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
+        dec = Stopper(self.map.gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
         self.timing["stopper"].append(time.perf_counter() - t)
         self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
                                  "matches": int(dec.matches), "at": at})
@@ -251,7 +250,7 @@ class IglAgent:
         from iglnav_geo.localize.fine import FineLocalizer
 
         t = time.perf_counter()
-        fine = FineLocalizer(self._gaussians())
+        fine = FineLocalizer(self.map.gaussians())
         best_base = None
         for T0 in inits:
             r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
