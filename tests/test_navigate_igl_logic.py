@@ -116,3 +116,67 @@ def test_coarse_candidates_are_verified_by_the_stopper_at_their_own_poses():
     checked.clear(), fined.clear()
     a.config.verify_candidates = 1
     assert not a._verify_candidates(0.0) and fined == []   # only the best is checked; it does not fire
+
+
+def _obs_agent(**options):
+    """igl with no map stages, the stopper and fine stage replaced by recorders, and one scripted observation PnP
+    (pose, PnP inliers) per obs_pnp step."""
+    from types import SimpleNamespace
+
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.sim.protocols import get_protocol
+
+    a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, map_every=10 ** 6, stopper_every=10 ** 6,
+                 obs_pnp_every=1, **options)
+    a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
+    a.map, a.steps = None, 1  # no map, no rendering at the agent pose: only the observation's poses
+    rec = SimpleNamespace(stopper=[], fine=[], fires=set(), localizes=False, pnp=[])
+    a._stopper = lambda T, at="agent": rec.stopper.append((round(float(T[0, 3]), 2), at)) or \
+        round(float(T[0, 3]), 2) in rec.fires
+    a._fine = lambda inits, floor_z: rec.fine.append(round(float(inits[0][0, 3]), 2)) or rec.localizes
+    a._obs_pnp = lambda frame, floor_z: rec.pnp.pop(0)
+    a.navigator.observe = lambda frame, collided=False: None
+    a.navigator.is_blocked = lambda xy, goals_only=False: False  # no map yet: nothing given up
+    a._decide = lambda nav: "turn_left"
+    frame = SimpleNamespace(T_world_cam=_camera(0.0, 0.0, 0.0, 1.25))
+    return a, rec, lambda: a.act(SimpleNamespace(frame=frame, collided=False))
+
+
+def _at(x: float) -> np.ndarray:
+    T = _camera(0.3, -0.4, 0.0, 0.7)
+    T[0, 3] = x
+    return T
+
+
+def test_a_weak_observation_pnp_is_a_pose_to_render_at_not_a_fix():
+    """A PnP with fewer than obs_min_inliers is no goal fix; the stopper renders the map at it (the goal camera's
+    own height and pitch); a firing render goes to the fine stage from that pose, and when the fine stage does not
+    localize the PnP pose becomes a tentative fix. Poses within hypothesis_spacing_m of a tried one are skipped."""
+    a, rec, step = _obs_agent()
+    rec.pnp = [(_at(1.0), 15), (_at(1.2), 14), (_at(3.0), 13), (None, 0)]
+    rec.fires = {3.0}
+    step()
+    assert rec.stopper == [(1.0, "hypothesis")] and rec.fine == [] and a.goal_xy is None
+    step()  # 0.2 m from a tried pose: not rendered again
+    assert len(rec.stopper) == 1
+    step()  # fires: the fine stage from it; it does not localize, so the PnP pose is a tentative fix
+    assert rec.stopper[-1] == (3.0, "hypothesis") and rec.fine == [3.0]
+    assert a.goal_xy is not None and a.goal_xy[0] == pytest.approx(3.0) and not a.goal_confirmed
+    b, rec_b, step_b = _obs_agent(obs_hypothesis_inliers=0)
+    rec_b.pnp = [(_at(1.0), 15)]
+    step_b()
+    assert rec_b.stopper == [] and b.goal_xy is None  # off: a weak PnP is ignored, as before
+
+
+def test_a_tentative_observation_fix_is_confirmed_by_a_render_at_its_pose():
+    """A fix with obs_min_inliers..obs_confirm_inliers PnP inliers is tentative (checked at its spot before STOP);
+    the stopper firing at the fix's own pose confirms it at once. A strong fix needs no render."""
+    a, rec, step = _obs_agent()
+    rec.pnp = [(_at(2.0), 24), (_at(2.5), 26), (_at(4.0), 40)]
+    step()
+    assert rec.stopper == [(2.0, "observation")] and not a.goal_confirmed
+    rec.fires = {2.5}
+    step()
+    assert rec.stopper[-1] == (2.5, "observation") and a.goal_confirmed and a.goal_xy[0] == pytest.approx(2.5)
+    step()
+    assert len(rec.stopper) == 2 and a.goal_confirmed and a.goal_xy[0] == pytest.approx(4.0)

@@ -84,6 +84,13 @@ class IglConfig:
     #                                 match, and the re-localization on the way to a map-derived goal
     obs_pnp_every: int = 2
     obs_min_inliers: int = 20
+    obs_hypothesis_inliers: int = 12  # a weaker observation PnP (this many inliers up to obs_min_inliers) is no fix,
+    #                                   only a pose to render at: the stopper there, the fine stage if it fires
+    #                                   (0: off). Renders are where the goal camera's own height and pitch count:
+    #                                   at the true goal pose of tuning apartment-7 (6 wide goals, oracle-walk map)
+    #                                   the stopper saw 104/63/16/28/156/56 inliers, at the agent's height and
+    #                                   pitch on the same spot 22/23/14/13/150/21 (tau 22)
+    hypothesis_spacing_m: float = 0.5  # a pose this close to one already rendered at is not rendered again
     fine_fallback_inliers: int = 12  # fine not localized: accept its one-shot PnP against the render (the
     #                                  'baseline') with at least this many inliers; 0: never
     obs_confirm_inliers: int = 30    # an observation fix with fewer PnP inliers is tentative: at its XY the agent
@@ -159,6 +166,7 @@ class IglAgent:
         self.goal_arrived_step = None
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
+        self._rendered_at: list = []  # XY of the observation PnP poses the stopper rendered at
         self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
         self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
 
@@ -271,11 +279,30 @@ class IglAgent:
         self.timing["fine"].append(time.perf_counter() - t)
         return self.goal_xy is not None
 
-    def _obs_pnp(self, frame, floor_z: float) -> Optional[np.ndarray]:
+    def _render_at_hypothesis(self, T: np.ndarray, floor_z: float) -> bool:
+        """A weak observation PnP as a pose to render at (the goal camera's intrinsics, the estimate's own height
+        and pitch): the stopper there, then the fine stage from it when it fires (a tentative fix at the PnP pose
+        when the fine stage does not localize). Poses within ``hypothesis_spacing_m`` of one already tried are
+        skipped."""
+        xy = np.asarray(T, dtype=np.float64)[:2, 3]
+        if any(np.linalg.norm(xy - p) < self.config.hypothesis_spacing_m for p in self._rendered_at):
+            return False
+        self._rendered_at.append(xy.copy())
+        if not self._stopper(T, at="hypothesis"):
+            return False
+        if self.config.use_fine and self._fine([T], floor_z):
+            return True
+        self._set_goal(T, "observation", confirmed=False)
+        return True
+
+    def _obs_pnp(self, frame, floor_z: float) -> tuple:
         if self._matcher is None:
             self._matcher = goal_cached_orb(3000, self.seed)
         t = time.perf_counter()
-        T, entry = pnp_from_observation(self._matcher, frame, self.goal, self.config.obs_min_inliers)
+        c = self.config
+        least = min(c.obs_min_inliers, c.obs_hypothesis_inliers) if c.obs_hypothesis_inliers > 0 and \
+            c.use_stopper else c.obs_min_inliers
+        T, entry = pnp_from_observation(self._matcher, frame, self.goal, least)
         self.timing["obs_pnp"].append(time.perf_counter() - t)
         entry["step"] = self.steps
         if entry["inliers"] >= self.config.obs_min_inliers:
@@ -358,9 +385,14 @@ class IglAgent:
             T, n = self._obs_pnp(frame, floor_z)
             if T is not None and self.goal_xy is None and self.navigator.is_blocked(T[:2, 3], goals_only=True):
                 T = None  # where a fix was already rejected
-            if T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
+            if T is not None and n < c.obs_min_inliers:  # only a pose to render at (obs_hypothesis_inliers)
+                if self.goal_xy is None and c.use_stopper and 0 < c.obs_hypothesis_inliers <= n:
+                    self._render_at_hypothesis(T, floor_z)
+            elif T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
                 self._set_goal(T, "observation", confirmed=n >= c.obs_confirm_inliers)
                 self._goal_inliers = n
+                if not self.goal_confirmed and c.use_stopper and self._stopper(T, at="observation"):
+                    self.goal_confirmed = True  # the map rendered at the fix's own pose agrees with the goal photo
         if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
