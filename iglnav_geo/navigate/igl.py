@@ -17,6 +17,10 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
      localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
      becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
+     the raw observation is matched with the goal photo too (PnP on its own depth, every ``obs_pnp_every``
+     steps): a strong PnP is a goal fix, a tentative one is confirmed when the stopper fires at its own pose, a
+     weak one (``obs_hypothesis_inliers``) is only a pose to render at: the stopper there, the fine stage if it
+     fires (renders at the goal camera's own height and pitch, where the agent never stood);
   5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best coarse candidate of the
      last search (surviving sigma_a or not) and stops there: without STOP the final position is the answer.
 Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
