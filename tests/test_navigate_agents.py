@@ -122,10 +122,11 @@ def test_igl_succeeds_on_one_easy_episode(tmp_path):
 
 
 @pytest.mark.slow
-def test_igl_localizes_the_goal_from_a_verified_coarse_candidate(tmp_path):
-    """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a
-    coarse candidate's pose, fires, and the fine stage localizes the goal from there before any observation PnP
-    does (measured: at step 60, 2 cm from the truth; success in 67 steps, SPL 0.88)."""
+def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
+    """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a pose
+    the agent never stood at (a weak observation PnP's, or a coarse candidate's), fires, and the fine stage
+    localizes the goal from there (session 7: a weak PnP's pose at step 54, 82 inliers; success in 67 steps, SPL
+    0.88; session 6: a coarse candidate's pose at step 60)."""
     pytest.importorskip("iglnav_geo.localize.stopper")
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes
@@ -140,6 +141,6 @@ def test_igl_localizes_the_goal_from_a_verified_coarse_candidate(tmp_path):
     assert row["error"] is None, row.get("traceback")
     a = row["agent"]
     assert a["goal_source"] == "fine", a["goal_source"]
-    assert any(d["fire"] and d["at"] == "candidate" for d in a["stopper_decisions"])
+    assert any(d["fire"] and d["at"] in ("candidate", "hypothesis") for d in a["stopper_decisions"])
     assert row["goal_localization_error"]["position_m"] < 0.10, row["goal_localization_error"]
     assert row["success"] == 1.0 and row["spl"] > 0.5, row

@@ -9,8 +9,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), leaning towards
-     the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
+  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), or leaning
+     towards the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
@@ -66,8 +66,11 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
-    frontier_candidates: int = 3    # exploration leans towards this many best coarse candidates of the last
-    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone
+    frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
+    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
+    #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
+    #                                 oracle-walk map), and with 3 the agent was pulled away from goals that
+    #                                 match-only found (session 7, held-out apartment-12 wide episode 4)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
