@@ -125,8 +125,8 @@ def test_igl_succeeds_on_one_easy_episode(tmp_path):
 def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
     """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a pose
     the agent never stood at (a weak observation PnP's, or a coarse candidate's), fires, and the fine stage
-    localizes the goal from there (session 7: a weak PnP's pose at step 54, 82 inliers; success in 67 steps, SPL
-    0.88; session 6: a coarse candidate's pose at step 60)."""
+    localizes the goal from there (session 6: a coarse candidate's pose at step 60, 2 cm; success in 67 steps,
+    SPL 0.88; since session 7 a weak observation PnP's pose may be the one that fires first)."""
     pytest.importorskip("iglnav_geo.localize.stopper")
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes
