@@ -9,13 +9,18 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else the nearest frontier (S_f); Fast Marching
+  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), or leaning
+     towards the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
      localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
      becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
+     the raw observation is matched with the goal photo too (PnP on its own depth, every ``obs_pnp_every``
+     steps): a strong PnP is a goal fix, a tentative one is confirmed when the stopper fires at its own pose, a
+     weak one (``obs_hypothesis_inliers``) is only a pose to render at: the stopper there, the fine stage if it
+     fires (renders at the goal camera's own height and pitch, where the agent never stood);
   5. with ``endgame_steps`` steps left and no localized goal the agent goes to the best coarse candidate of the
      last search (surviving sigma_a or not) and stops there: without STOP the final position is the answer.
 Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
@@ -61,6 +66,11 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
+    frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
+    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
+    #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
+    #                                 oracle-walk map), and with 3 the agent was pulled away from goals that
+    #                                 match-only found (session 7, held-out apartment-12 wide episode 4)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -81,6 +91,13 @@ class IglConfig:
     #                                 match, and the re-localization on the way to a map-derived goal
     obs_pnp_every: int = 2
     obs_min_inliers: int = 20
+    obs_hypothesis_inliers: int = 12  # a weaker observation PnP (this many inliers up to obs_min_inliers) is no fix,
+    #                                   only a pose to render at: the stopper there, the fine stage if it fires
+    #                                   (0: off). Renders are where the goal camera's own height and pitch count:
+    #                                   at the true goal pose of tuning apartment-7 (6 wide goals, oracle-walk map)
+    #                                   the stopper saw 104/63/16/28/156/56 inliers, at the agent's height and
+    #                                   pitch on the same spot 22/23/14/13/150/21 (tau 22)
+    hypothesis_spacing_m: float = 0.5  # a pose this close to one already rendered at is not rendered again
     fine_fallback_inliers: int = 12  # fine not localized: accept its one-shot PnP against the render (the
     #                                  'baseline') with at least this many inliers; 0: never
     obs_confirm_inliers: int = 30    # an observation fix with fewer PnP inliers is tentative: at its XY the agent
@@ -150,13 +167,13 @@ class IglAgent:
         self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "track": [],
                        "step": []}
         self._tracker, self._last_action, self.track_status = None, None, {}
-        self._gauss_cache = None
         self._matcher = None
         self._goal_inliers = 0
         self.goal_confirmed = False
         self.goal_arrived_step = None
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
+        self._rendered_at: list = []  # XY of the observation PnP poses the stopper rendered at
         self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
         self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
 
@@ -177,6 +194,8 @@ class IglAgent:
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
         self.sa_target = None
+        lean = [[c.x, c.y] for c in res.candidates[:self.config.frontier_candidates]]
+        self.navigator.prefer(np.array([xy for xy in lean if not self.navigator.is_blocked(np.array(xy), True)]))
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
         if valid.sum() < 4 or not res.candidates:
             return
@@ -194,16 +213,11 @@ class IglAgent:
                 self.coarse_log.append({"step": self.steps, "xy": xy.tolist(), "z": float(z)})
                 return
 
-    def _gaussians(self):
-        if self._gauss_cache is None or self._gauss_cache[0] != self.steps:
-            self._gauss_cache = (self.steps, self.map.gaussians())
-        return self._gauss_cache[1]
-
     def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
 
         t = time.perf_counter()
-        dec = Stopper(self._gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
+        dec = Stopper(self.map.gaussians(), StopperConfig(tau=self.config.stopper_tau)).check(self.goal, T_world_cam)
         self.timing["stopper"].append(time.perf_counter() - t)
         self.stopper_log.append({"step": self.steps, "fire": bool(dec.fire), "inliers": int(dec.inliers),
                                  "matches": int(dec.matches), "at": at})
@@ -251,7 +265,7 @@ class IglAgent:
         from iglnav_geo.localize.fine import FineLocalizer
 
         t = time.perf_counter()
-        fine = FineLocalizer(self._gaussians())
+        fine = FineLocalizer(self.map.gaussians())
         best_base = None
         for T0 in inits:
             r = fine.localize(self.goal, np.asarray(T0, dtype=np.float64))
@@ -272,11 +286,30 @@ class IglAgent:
         self.timing["fine"].append(time.perf_counter() - t)
         return self.goal_xy is not None
 
-    def _obs_pnp(self, frame, floor_z: float) -> Optional[np.ndarray]:
+    def _render_at_hypothesis(self, T: np.ndarray, floor_z: float) -> bool:
+        """A weak observation PnP as a pose to render at (the goal camera's intrinsics, the estimate's own height
+        and pitch): the stopper there, then the fine stage from it when it fires (a tentative fix at the PnP pose
+        when the fine stage does not localize). Poses within ``hypothesis_spacing_m`` of one already tried are
+        skipped."""
+        xy = np.asarray(T, dtype=np.float64)[:2, 3]
+        if any(np.linalg.norm(xy - p) < self.config.hypothesis_spacing_m for p in self._rendered_at):
+            return False
+        self._rendered_at.append(xy.copy())
+        if not self._stopper(T, at="hypothesis"):
+            return False
+        if self.config.use_fine and self._fine([T], floor_z):
+            return True
+        self._set_goal(T, "observation", confirmed=False)
+        return True
+
+    def _obs_pnp(self, frame, floor_z: float) -> tuple:
         if self._matcher is None:
             self._matcher = goal_cached_orb(3000, self.seed)
         t = time.perf_counter()
-        T, entry = pnp_from_observation(self._matcher, frame, self.goal, self.config.obs_min_inliers)
+        c = self.config
+        least = min(c.obs_min_inliers, c.obs_hypothesis_inliers) if c.obs_hypothesis_inliers > 0 and \
+            c.use_stopper else c.obs_min_inliers
+        T, entry = pnp_from_observation(self._matcher, frame, self.goal, least)
         self.timing["obs_pnp"].append(time.perf_counter() - t)
         entry["step"] = self.steps
         if entry["inliers"] >= self.config.obs_min_inliers:
@@ -359,9 +392,14 @@ class IglAgent:
             T, n = self._obs_pnp(frame, floor_z)
             if T is not None and self.goal_xy is None and self.navigator.is_blocked(T[:2, 3], goals_only=True):
                 T = None  # where a fix was already rejected
-            if T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
+            if T is not None and n < c.obs_min_inliers:  # only a pose to render at (obs_hypothesis_inliers)
+                if self.goal_xy is None and c.use_stopper and 0 < c.obs_hypothesis_inliers <= n:
+                    self._render_at_hypothesis(T, floor_z)
+            elif T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
                 self._set_goal(T, "observation", confirmed=n >= c.obs_confirm_inliers)
                 self._goal_inliers = n
+                if not self.goal_confirmed and c.use_stopper and self._stopper(T, at="observation"):
+                    self.goal_confirmed = True  # the map rendered at the fix's own pose agrees with the goal photo
         if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
             if self.steps % c.stopper_every == 0 or near:
