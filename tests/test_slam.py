@@ -4,6 +4,8 @@ recovers a known trajectory, and bad input fails in one line."""
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -238,22 +240,33 @@ def test_slam_gives_the_same_trajectory_twice():
     """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread, so the same
     frames give a bit-identical trajectory (on all cores 7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three
     runs, sessions 6 and 7; on one thread 2.26 cm in all three of session 7). Open3D's process-wide thread limit is
-    restored after each frame."""
+    restored after each frame. Run in a fresh process, as a CLI command runs: KISS-ICP's first registration in a
+    process fixes TBB's parallelism for the whole process, so an all-core kiss-icp test run earlier in the same
+    pytest worker would make the two runs differ (by 1e-15 m, measured)."""
     pytest.importorskip("kiss_icp")
-    import open3d as o3d
+    import subprocess
+    import sys
 
-    from iglnav_geo.geometry.camera import Camera
-    from iglnav_geo.odometry import OdometryConfig, run_odometry
-    from tests.test_odometry import _render, _room, _room_path
-
-    gt = _room_path(30)
-    frames = _render(_room(), gt, cam=Camera(320, 240, 240.0, 240.0, 159.5, 119.5))
-    cfg = OdometryConfig()
-    cfg.slam.track.method = "point_to_plane"
-    limit = o3d.utility.get_max_threads()
-    a, b = (run_odometry(frames, method="slam", config=cfg).poses for _ in range(2))
-    assert np.array_equal(a, b)
-    assert o3d.utility.get_max_threads() == limit
+    code = """
+import numpy as np, open3d as o3d
+from iglnav_geo.geometry.camera import Camera
+from iglnav_geo.odometry import OdometryConfig, run_odometry
+from tests.test_odometry import _render, _room, _room_path
+gt = _room_path(30)
+frames = _render(_room(), gt, cam=Camera(320, 240, 240.0, 240.0, 159.5, 119.5))
+cfg = OdometryConfig()
+cfg.slam.track.method = "point_to_plane"
+limit = o3d.utility.get_max_threads()
+a, b = (run_odometry(frames, method="slam", config=cfg).poses for _ in range(2))
+print("same", np.array_equal(a, b), float(np.abs(a - b).max()), "limit", o3d.utility.get_max_threads() == limit)
+"""
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    line = out.stdout.strip().splitlines()[-1]
+    print(line)
+    assert line.startswith("same True 0.0 limit True"), line
 
 
 def test_gaussians_reanchor_to_their_corrected_keyframe():
