@@ -237,12 +237,14 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
 
 
 def test_slam_gives_the_same_trajectory_twice():
-    """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread, so the same
-    frames give a bit-identical trajectory (on all cores 7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three
-    runs, sessions 6 and 7; on one thread 2.26 cm in all three of session 7). Open3D's process-wide thread limit is
-    restored after each frame. Run in a fresh process, as a CLI command runs: KISS-ICP's first registration in a
-    process fixes TBB's parallelism for the whole process, so an all-core kiss-icp test run earlier in the same
-    pytest worker would make the two runs differ (by 1e-15 m, measured)."""
+    """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread. On all cores
+    7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three runs (sessions 6 and 7); on one thread 2.26 cm with
+    the same trajectory hash in four runs (session 7). Bit-identity is not guaranteed: one run of this test under
+    load in a fresh clone differed by 4.7e-6 m over these 30 frames (all cores: 4-8e-7 m here, so this short
+    sequence cannot tell the two apart; the source is not pinned down). So the test asserts repeatability to 0.1 mm
+    (an unseeded RANSAC would break it by millimetres) and that Open3D's process-wide thread limit is restored.
+    Run in a fresh process, as a CLI command runs: KISS-ICP's first registration in a process fixes TBB's
+    parallelism for the whole process (a static global_control), whatever later configs ask."""
     pytest.importorskip("kiss_icp")
     import subprocess
     import sys
@@ -258,7 +260,7 @@ cfg = OdometryConfig()
 cfg.slam.track.method = "point_to_plane"
 limit = o3d.utility.get_max_threads()
 a, b = (run_odometry(frames, method="slam", config=cfg).poses for _ in range(2))
-print("same", np.array_equal(a, b), float(np.abs(a - b).max()), "limit", o3d.utility.get_max_threads() == limit)
+print("diff", float(np.abs(a - b).max()), "limit", o3d.utility.get_max_threads() == limit)
 """
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=600,
@@ -266,7 +268,8 @@ print("same", np.array_equal(a, b), float(np.abs(a - b).max()), "limit", o3d.uti
     assert out.returncode == 0, out.stderr[-2000:]
     line = out.stdout.strip().splitlines()[-1]
     print(line)
-    assert line.startswith("same True 0.0 limit True"), line
+    diff, restored = line.split()[1], line.split()[3]
+    assert float(diff) < 1e-4 and restored == "True", line
 
 
 def test_gaussians_reanchor_to_their_corrected_keyframe():

@@ -94,12 +94,13 @@ class SlamConfig:
                                                       "source_sample": 3.0, "convergence": 5e-4})
     # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both sum their reductions over TBB threads
     # in a schedule-dependent order, so with more than one thread the same frames gave a different trajectory each
-    # run (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the result is bit-repeatable (tested), and
-    # the CPU time per frame lower (7-Scenes 0..59: 36 ms against 45 ms). Open3D's limit is process-wide: it is set
+    # run (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the same trajectory came back in four runs
+    # (one 30-frame run under load differed by 4.7e-6 m: not bit-guaranteed), and the CPU time per frame is lower
+    # (7-Scenes 0..59: 36 ms against 45 ms). Open3D's limit is process-wide: it is set
     # for the span of each Slam.track call and restored after. KISS-ICP's limit is not: its first registration
-    # in a process fixes TBB's parallelism for the whole process (a static tbb::global_control), so slam is
-    # bit-repeatable in a process where no KISS-ICP ran on more threads before it (every CLI command); after an
-    # all-core kiss-icp run, two slam runs differed by 1e-15 m at the first frames.
+    # in a process fixes TBB's parallelism for the whole process (a static tbb::global_control), so this holds in a
+    # process where no KISS-ICP ran on more threads before it (every CLI command); after an all-core kiss-icp run,
+    # two slam runs differed by 1e-15 m at the first frames.
     threads: int = 1
 
     def to_dict(self) -> dict:
