@@ -43,7 +43,7 @@ class TrackConfig:
     pixel stride 4): 66 ms, 4.95 / 3.06 cm; iterations (4, 3, 2) on top: 60 ms, 4.57 / 2.81 cm; pixel stride 6 and
     convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moved by ~0.5 cm without a pattern
     (Open3D's multithreaded reductions are not bit-repeatable; since session 7 slam runs them on one thread,
-    ``SlamConfig.threads``, and repeats bit for bit).
+    ``SlamConfig.threads``: the same trajectory in four 7-Scenes runs, though not guaranteed bit for bit).
 
     ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
     (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
