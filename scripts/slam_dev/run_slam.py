@@ -4,6 +4,7 @@ SfM, median CPU ms per frame (integration excluded), a hash of the trajectory (d
 10.5 -> 6.0 mm on 0..299, ATE KF 2.61 -> 2.77 / SfM 3.46 -> 3.34 cm: not adopted).
 
     python scripts/slam_dev/run_slam.py tune|val [--frames N] [--set slam.dense_radius_m=1.2 ...] [--json OUT]
+        [--focal F] [--depth-scale S]
 """
 from __future__ import annotations
 
@@ -41,6 +42,9 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[])
     ap.add_argument("--json", default="")
     ap.add_argument("--retrack", action="store_true", help="experiment: re-track every frame against the final map")
+    ap.add_argument("--focal", type=float, default=0.0,
+                    help="diagnostic: track with this depth focal (fx = fy) instead of the data's (gt_floor.py)")
+    ap.add_argument("--depth-scale", type=float, default=1.0, help="diagnostic: every depth map times this")
     a = ap.parse_args()
     from iglnav_geo.data import open_dataset
     from iglnav_geo.data.sevenscenes import reader_options
@@ -53,6 +57,14 @@ def main() -> None:
     n = a.frames or len(ds)
     ds = ds[:n]
     frames = list(ds)
+    if a.focal or a.depth_scale != 1.0:
+        import dataclasses
+
+        cam = frames[0].camera
+        if a.focal:
+            cam = dataclasses.replace(cam, fx=a.focal, fy=a.focal)
+        frames = [dataclasses.replace(f, camera=cam, depth=(f.depth * a.depth_scale).astype(f.depth.dtype))
+                  for f in frames]
     gt = ds.poses()
     sfm = open_dataset(root, **reader_options(root, None, ground_truth="sfm")).poses()[:n]
     cfg = OdometryConfig()
@@ -78,7 +90,7 @@ def main() -> None:
                                                       "ate_sfm_cm": 100 * ate_rmse(P, sfm)}}
         P = sl.trajectory()
     rep = tr.slam.report()
-    out = {"segment": a.segment, "frames": n, "set": a.set, "ate_kf_cm": 100 * ate_rmse(P, gt),
+    out = {"segment": a.segment, "frames": n, "set": a.set, "focal": a.focal, "depth_scale": a.depth_scale, "ate_kf_cm": 100 * ate_rmse(P, gt),
            "ate_sfm_cm": 100 * ate_rmse(P, sfm),
            **extra, "rpe_mm": 1000 * rpe(P, gt, 1),
            "cpu_ms_median": 1000 * rep["cpu_seconds_per_frame_median"], "wall_s": wall,
