@@ -237,36 +237,6 @@ def icp_point_to_plane(src: np.ndarray, tgt: np.ndarray, tgt_normals: np.ndarray
     return T, float(res.fitness), float(res.inlier_rmse) if res.fitness > 0 else float("inf")
 
 
-def point_to_plane_information(src: np.ndarray, tgt: np.ndarray, tgt_normals: np.ndarray, T_tgt_src: np.ndarray,
-                               max_dist: float, depth_noise: bool = False) -> tuple[np.ndarray, int]:
-    """The Gauss-Newton information of a point-to-plane alignment at ``T_tgt_src``, per correspondence on average:
-    ``mean_k w_k J_k^T J_k`` with ``J_k = [(p_k x m_k)^T, m_k^T]`` (``p_k`` a source point, ``m_k`` its target
-    normal in the source frame), the Jacobian of the residual ``n_k . (T p_k - q_k)`` under a right perturbation
-    ``T exp(xi)`` in gtsam's Pose3 tangent order (rotation, translation). Its null directions are those the
-    surfaces leave free (a lone wall constrains one translation and two rotations). ``depth_noise``: weight each
-    correspondence by the Kinect depth noise model, ``w_k = (z_ref / z_k)^4`` (sigma ~ z^2; ``z_ref`` the median
-    depth of the matched points). Returns ``(6x6, number of correspondences)``."""
-    from scipy.spatial import cKDTree
-
-    if len(src) == 0 or len(tgt) == 0:
-        return np.zeros((6, 6)), 0
-    T = np.asarray(T_tgt_src, np.float64)
-    p = np.asarray(src, np.float64)
-    q = p @ T[:3, :3].T + T[:3, 3]
-    d, idx = cKDTree(np.asarray(tgt, np.float64)).query(q, distance_upper_bound=max_dist)
-    ok = np.isfinite(d)
-    if ok.sum() < 6:
-        return np.zeros((6, 6)), int(ok.sum())
-    p = p[ok]
-    m = np.asarray(tgt_normals, np.float64)[idx[ok]] @ T[:3, :3]     # R^T n: the target normal in the source frame
-    J = np.concatenate([np.cross(p, m), m], axis=1)
-    w = np.ones(len(p))
-    if depth_noise:
-        z = np.maximum(p[:, 2], 0.1)
-        w = (np.median(z) / z) ** 4
-    return (J * (w / w.sum())[:, None]).T @ J, int(ok.sum())
-
-
 def enforce_budget(keyframes: list, poses: list, cfg: LoopConfig) -> int:
     """Drop the data of the most redundant keyframes (nearest to another kept keyframe in position) until at most
     ``max_keyframes_with_data`` hold data; the newest ``min_gap_keyframes`` are never dropped. Returns how many."""

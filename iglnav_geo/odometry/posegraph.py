@@ -31,7 +31,6 @@ class Edge:
     sigma_trans: float
     kind: str = "odometry"    # "odometry" | "prior" | "loop" | "dense" (checked like loops: see CHECKED)
     robust: bool = False
-    information: Optional[np.ndarray] = None   # (6, 6) in gtsam's tangent order; replaces the sigmas when given
 
 
 @dataclass
@@ -51,10 +50,9 @@ class PoseGraph:
         return len(self.poses) - 1
 
     def add_edge(self, i: int, j: int, T_ij: np.ndarray, sigma_rot: float, sigma_trans: float,
-                 kind: str = "odometry", robust: bool = False, information: Optional[np.ndarray] = None) -> None:
+                 kind: str = "odometry", robust: bool = False) -> None:
         self.edges.append(Edge(int(i), int(j), np.asarray(T_ij, np.float64).copy(), float(sigma_rot),
-                               float(sigma_trans), kind, robust,
-                               None if information is None else np.asarray(information, np.float64).copy()))
+                               float(sigma_trans), kind, robust))
 
     @property
     def n_loops(self) -> int:
@@ -99,10 +97,7 @@ class PoseGraph:
         for k in held:
             graph.add(gtsam.PriorFactorPose3(k, gtsam.Pose3(self.poses[k]), fixed))
         for e in edges:
-            if e.information is not None:
-                noise = gtsam.noiseModel.Gaussian.Information(e.information)
-            else:
-                noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([e.sigma_rot] * 3 + [e.sigma_trans] * 3))
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([e.sigma_rot] * 3 + [e.sigma_trans] * 3))
             if e.robust:
                 est = gtsam.noiseModel.mEstimator
                 m = (est.Cauchy if self.kernel == "cauchy" else est.Huber).Create(self.kernel_k)

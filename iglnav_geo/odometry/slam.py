@@ -87,10 +87,6 @@ class SlamConfig:
     dense_max_shift_rad: float = 0.08
     dense_sigma_rot: float = 0.005
     dense_sigma_trans: float = 0.01
-    # EXPERIMENT (session 8): "" (isotropic sigmas above), "icp" (the edge's point-to-plane Gauss-Newton
-    # information, scaled so a cloud with normals spread evenly gets dense_sigma_trans; loops.point_to_plane_information)
-    # or "icp_kinect" (the same with the Kinect depth noise model, sigma ~ z^2, weighting each correspondence)
-    dense_information: str = ""
     # KissConfig fields overridden for slam's KISS-ICP prediction: the map refinement makes the pose, the front end
     # only has to land in its basin, so it runs on every 6th pixel, 5 points per voxel, a 15 cm source sampling and a
     # looser convergence (~4x cheaper; see TrackConfig for the measurements)
@@ -342,7 +338,7 @@ class Slam:
         """Dense ICP edges from keyframe ``kf`` to the older keyframes near it (see ``SlamConfig.dense_*``);
         returns how many were added."""
         from iglnav_geo.geometry.se3 import rotation_angle
-        from iglnav_geo.odometry.loops import icp_point_to_plane, point_to_plane_information
+        from iglnav_geo.odometry.loops import icp_point_to_plane
 
         cfg = self.config
         P = self.graph.poses
@@ -367,14 +363,7 @@ class Slam:
                 continue
             self.dense_log.append({"i": k.id, "j": kf.id, "fitness": fit, "rmse_m": rmse, "shift_m": shift_m,
                                    "shift_rad": shift_rad})
-            info = None
-            if cfg.dense_information:
-                L, n_c = point_to_plane_information(kf.cloud, k.cloud, k.normals, T, cfg.loop.icp_max_dist,
-                                                    depth_noise=cfg.dense_information == "icp_kinect")
-                # normals spread evenly give a translation block of I / 3 per correspondence
-                info = 3.0 * L / cfg.dense_sigma_trans ** 2 + 1e-6 * np.eye(6)
-            self.graph.add_edge(k.id, kf.id, T, cfg.dense_sigma_rot, cfg.dense_sigma_trans, "dense", robust=True,
-                                information=info)
+            self.graph.add_edge(k.id, kf.id, T, cfg.dense_sigma_rot, cfg.dense_sigma_trans, "dense", robust=True)
             added += 1
         self.counts["dense_edges"] = self.counts.get("dense_edges", 0) + added
         return added

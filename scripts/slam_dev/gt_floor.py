@@ -14,6 +14,15 @@ Per segment (tune = frames 0..299, val = 300..499):
     i + gap, projected with f and compared with that frame's depth times s (projective association, |dz| truncated
     at 5 cm, mean over the pairs). The (f, s) minimising it is the camera each ground truth is consistent with;
     fitted on ``--fit-segment`` only and then evaluated on the other.
+
+Measured (session 8; 0..299 / 300..499): SfM against KF 3.67 / 2.80 cm ATE (Sim(3) 3.64 / 2.79); over 10-frame
+windows SfM rotates 0.939 / 0.930 of KF (camera x 0.887 / 0.890, y 0.917 / 0.915, z 1.038 / 1.022); slam 2.61 / 2.26
+cm against KF, 3.45 / 2.10 against SfM, rotating 0.968 / 0.950 of KF and 1.031 / 1.021 of SfM. Depth consistency
+(f 545..625 in 5 px, s 0.96..1.04, fitted on 0..299): KF best at f 585, s 1.00 (14.37 mm; 300..499: 580 / 0.98,
+14.19 mm at 585 / 1), 18.11 mm at f 550 (the focal a 6% rotation excess would need); SfM 17.22 / 16.75 mm at 585 / 1,
+best at 590 / 0.96 (15.65 mm); slam's trajectory 14.27 / 14.66 mm. So the KF poses fit the depth at the nominal
+camera: their extra rotation is no depth-intrinsics or depth-scale effect (and slam tracking with f 555 / 570 on
+0..299 rotates 0.976 / 0.972 of KF, barely more, at 5.70 / 3.99 cm KF ATE).
 """
 from __future__ import annotations
 

@@ -1,7 +1,17 @@
 """Dev harness for issue 15: ``--method slam`` on a 7-Scenes segment, ATE (SE(3) Umeyama, evo -a) against KF and
 SfM, median CPU ms per frame (integration excluded), a hash of the trajectory (determinism), optional config overrides
 (``--set``), and ``--retrack``: the experiment of re-tracking every frame against the final map (session 7: RPE
-10.5 -> 6.0 mm on 0..299, ATE KF 2.61 -> 2.77 / SfM 3.46 -> 3.34 cm: not adopted).
+10.5 -> 6.0 mm on 0..299, ATE KF 2.61 -> 2.77 / SfM 3.46 -> 3.34 cm: not adopted). ``--focal`` / ``--depth-scale``:
+track with another depth focal / every depth scaled (the intrinsics question of gt_floor.py; the colour is still
+registered at the data's 585).
+
+Session 8, one thread, load 10-14 (KF / SfM ATE cm, 1-frame RPE mm against KF; default 2.61 / 3.45 / 10.4 on
+0..299, 2.26 / 2.10 / 10.8 on 300..499): Kinect-noise proxy ``slam.track.depth_max=3.0`` 2.59 / 3.45 / 10.4;
+``slam.integrate_every`` 2: 2.67 / 3.35 / 10.9 (300..499: 2.27 / 2.32 / 10.7), 1: 2.80 / 3.33 / 11.4; dense edges
+weighted by their point-to-plane Gauss-Newton information instead of isotropic sigmas (commit 30e396d,
+``dense_information``): 3.59 / 3.30 / 7.6 (300..499: 2.41 / 1.56 / 7.0), with the Kinect sigma ~ z^2 weights
+3.66 / 3.32 / 8.1, scaled for sigma 5 mm 3.09 / 3.38 / 11.4, 2 cm 3.77 / 3.27 / 6.1. Each moves KF and SfM in
+opposite directions; none was adopted.
 
     python scripts/slam_dev/run_slam.py tune|val [--frames N] [--set slam.dense_radius_m=1.2 ...] [--json OUT]
         [--focal F] [--depth-scale S]
