@@ -7,8 +7,8 @@ depth-scale effect.
 Per segment (tune = frames 0..299, val = 300..499):
   - ATE of the SfM pseudo ground truth against KF (SE(3) and Sim(3)); the rotation ratio SfM / KF over 10-frame
     windows (summed relative-rotation angles) and per camera axis;
-  - for each ``--traj`` (an (N, 4, 4) .npy, e.g. run_slam.py's), ATE against KF and SfM, and its rotation ratio
-    against KF;
+  - for each ``--traj`` (an (N, 4, 4) .npy, e.g. run_slam.py's), ATE against KF, SfM and their pose-wise
+    midpoint (:func:`midpoint`), and its rotation ratios against KF and SfM;
   - depth self-consistency of each ground truth under a depth camera with focal ``f`` and depth scale ``s``: frame
     i's depth (every 4th pixel) back-projected with (f, s), moved by the ground truth's relative pose to frame
     i + gap, projected with f and compared with that frame's depth times s (projective association, |dz| truncated
@@ -58,6 +58,17 @@ def rotation_ratio(est: np.ndarray, ref: np.ndarray, window: int = 10) -> dict:
     for i, ax in enumerate("xyz"):
         out[ax] = float(np.abs(a[:, i]).sum() / np.abs(b[:, i]).sum())
     return out
+
+
+def midpoint(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Pose-wise midpoint of two trajectories: positions averaged, each rotation halfway along the geodesic."""
+    from iglnav_geo.geometry.se3 import so3_exp, so3_log
+
+    M = A.copy()
+    M[:, :3, 3] = (A[:, :3, 3] + B[:, :3, 3]) / 2
+    for i in range(len(A)):
+        M[i, :3, :3] = A[i, :3, :3] @ so3_exp(0.5 * so3_log(A[i, :3, :3].T @ B[i, :3, :3]))
+    return M
 
 
 def _ates(est, gt) -> dict:
@@ -121,10 +132,13 @@ def main() -> None:
         kf = open_dataset(root).poses()
         sfm = open_dataset(root, **reader_options(root, None, ground_truth="sfm")).poses()
         gts[seg] = {"kf": kf, "sfm": sfm}
-        r = {"sfm_vs_kf": {**_ates(sfm, kf), "rotation_ratio_sfm_over_kf": rotation_ratio(sfm, kf)}}
+        mid = midpoint(kf, sfm)
+        r = {"sfm_vs_kf": {**_ates(sfm, kf), "rotation_ratio_sfm_over_kf": rotation_ratio(sfm, kf),
+                           "kf_vs_midpoint": _ates(kf, mid)}}
         for path in trajs.get(seg, []):
             P = np.load(path)
             r[os.path.basename(path)] = {"vs_kf": _ates(P, kf[:len(P)]), "vs_sfm": _ates(P, sfm[:len(P)]),
+                                         "vs_midpoint": _ates(P, mid[:len(P)]),
                                          "rotation_ratio_over_kf": rotation_ratio(P, kf[:len(P)]),
                                          "rotation_ratio_over_sfm": rotation_ratio(P, sfm[:len(P)])}
         out[seg] = r
