@@ -22,7 +22,8 @@ cm against KF, 3.45 / 2.10 against SfM, rotating 0.968 / 0.950 of KF and 1.031 /
 14.19 mm at 585 / 1), 18.11 mm at f 550 (the focal a 6% rotation excess would need); SfM 17.22 / 16.75 mm at 585 / 1,
 best at 590 / 0.96 (15.65 mm); slam's trajectory 14.27 / 14.66 mm. So the KF poses fit the depth at the nominal
 camera: their extra rotation is no depth-intrinsics or depth-scale effect (and slam tracking with f 555 / 570 on
-0..299 rotates 0.976 / 0.972 of KF, barely more, at 5.70 / 3.99 cm KF ATE).
+0..299 rotates 0.976 / 0.972 of KF, barely more, at 5.70 / 3.99 cm KF ATE). Against the midpoint of the two
+ground truths (each 1.85 / 1.39 cm from it): slam 2.48 / 1.68 cm, open3d 2.03 / 3.76, kiss-icp 3.96 / 4.72.
 """
 from __future__ import annotations
 
