@@ -9,8 +9,6 @@ import pytest
 
 from _synthetic_room import corner_room, looking_into, render_goal
 
-from iglnav_geo.errors import ConfigError
-
 
 @pytest.fixture(scope="module")
 def room():
@@ -405,52 +403,6 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
             assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
         else:
             assert res.status == "not_localized" and "too few consistent" in res.reason
-
-
-def test_weak_bootstrap_is_only_a_start(room, monkeypatch):
-    """A bootstrap absolute pose with fewer inliers than ``min_inliers`` (here cut to 12 of its inliers) becomes
-    the next start when ``bootstrap_min_inliers`` allows it, and the goal is then localized from the fresh renders
-    there (within 5 mm / 0.2 deg; every later check still needs ``min_inliers``); with the default 15 the same goal
-    is not localized."""
-    from iglnav_geo.geometry import se3
-    from iglnav_geo.localize import fine as F
-    from iglnav_geo.localize.types import GoalImage
-
-    g, cam, T, rgb, depth = room
-    real_ransac, real_pnp = F.ransac_rigid, F.absolute_pose
-    (dT,) = _perturbations(1, 0.3, 10.0, seed=4)
-    for nb in (10, 15):
-        calls = {"ransac": 0, "pnp": 0}
-
-        def failing(p, q, *a, **k):
-            calls["ransac"] += 1
-            if calls["ransac"] <= 7:
-                return np.eye(4), np.zeros(len(p), bool)
-            return real_ransac(p, q, *a, **k)
-
-        def weak(*a, **k):
-            calls["pnp"] += 1
-            out = real_pnp(*a, **k)
-            if calls["pnp"] == 1 and out is not None:
-                m = out[2].copy()
-                m[np.flatnonzero(m)[12:]] = False
-                out = (out[0], out[1], m)
-            return out
-
-        monkeypatch.setattr(F, "ransac_rigid", failing)
-        monkeypatch.setattr(F, "absolute_pose", weak)
-        cfg = F.FineConfig(baseline=False, bootstrap_min_inliers=nb)
-        res = F.FineLocalizer(g, cfg).localize(GoalImage(rgb, depth, cam), T @ dT)
-        assert res.iterations[0]["bootstrap_pnp_inliers"] == 12
-        if nb == 10:
-            assert res.iterations[0].get("bootstrap") == "pnp"
-            assert res.status == "localized", res.reason
-            dt, dr = se3.pose_error(res.T_world_cam, T)
-            assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
-        else:
-            assert res.status == "not_localized" and "too few consistent" in res.reason
-    with pytest.raises(ConfigError):
-        F.FineConfig(bootstrap_min_inliers=5).validate()
 
 
 def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():

@@ -124,8 +124,7 @@ class FineConfig:
     #                                   centres (render_depth_bias); "none": the rendered depth as it is
     icp_target: str = "map"           # "map": the Gaussians' centres and disc normals; "render": the rendered depth
     bootstrap_pnp: bool = True        # with goal depth: the first iteration finds no rigid pose -> a 2D-3D absolute
-    #                                   pose (pycolmap) on its matches, when bootstrap_min_inliers agree, is the
-    bootstrap_min_inliers: int = 15   # next start (only a start: the pose must still earn min_inliers fresh pairs)
+    #                                   pose (pycolmap) on its matches, when min_inliers agree, is the next start
     rescue_residual_m: float = 0.05   # with the dense stage: a matching residual between max_residual_m and this
     #                                   is not rejected outright; the dense stage decides (rescue_* below)
     rescue_dense_residual_m: float = 0.006  # ... it must keep its pose with a median point-to-plane residual under
@@ -148,9 +147,6 @@ class FineConfig:
         if self.n_viewpoints < 1 or self.max_iterations < 1 or self.min_inliers < 4:
             raise ConfigError("n_viewpoints / max_iterations / min_inliers too small", "FineConfig",
                               "n_viewpoints >= 1, max_iterations >= 1, min_inliers >= 4")
-        if self.bootstrap_min_inliers < 6:
-            raise ConfigError(f"bootstrap_min_inliers is {self.bootstrap_min_inliers}", "FineConfig.bootstrap_min_inliers",
-                              ">= 6 (a 2D-3D absolute pose needs 6 pairs)")
         for k in ("sigma_px", "sigma_depth_m", "ransac_m", "pnp_px", "converge_m", "converge_deg", "robust_k",
                   "default_hfov_deg"):
             if not getattr(self, k) > 0:
@@ -648,11 +644,10 @@ class FineLocalizer:
                 # tolerant of a wide baseline) can give a start close enough to re-render from
                 uv = np.concatenate([o["uv_goal"] for o in pool])
                 X = np.concatenate([o["X_world"] for o in pool])
-                nb = cfg.bootstrap_min_inliers
-                out = absolute_pose(uv, X, cam, cfg.pnp_px, False, cfg.seed) if len(uv) >= nb else None
+                out = absolute_pose(uv, X, cam, cfg.pnp_px, False, cfg.seed) if len(uv) >= cfg.min_inliers else None
                 n_in = 0 if out is None else int(out[2].sum())
                 rec["bootstrap_pnp_inliers"] = n_in
-                if n_in >= nb:
+                if n_in >= cfg.min_inliers:
                     dt, dr = se3.pose_error(out[0], T)
                     rec.update(step["record"])
                     rec.update({"bootstrap": "pnp", "step_m": dt, "step_deg": math.degrees(dr),
