@@ -374,7 +374,7 @@ def test_matcher_caches_the_goal_features_and_not_a_changed_image(room):
 
 def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room, monkeypatch):
     """When the first iteration's 3D pairs give no rigid pose (here: the rigid RANSAC is made to fail on its
-    first seven calls: the first render and each of its six retry views, pooled one at a time), a pycolmap
+    first eight calls: the first render and each of its seven retry views, pooled one at a time), a pycolmap
     absolute pose on the same matches becomes
     the next start, and the loop then localizes from there (within 5 mm / 0.2 deg); with the bootstrap off the
     goal is not localized."""
@@ -390,7 +390,7 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
 
         def failing(p, q, *a, **k):
             calls["n"] += 1
-            if calls["n"] <= 7:
+            if calls["n"] <= 8:
                 return np.eye(4), np.zeros(len(p), bool)
             return real(p, q, *a, **k)
 
@@ -429,8 +429,8 @@ def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
 
 def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monkeypatch):
     """The first render's 3D pairs give no rigid pose (the rigid RANSAC is made to fail on its first two calls:
-    the first render and the first retry view): the second retry view makes the pool agree, so only 2 of the 6
-    retry views are rendered; the pose from the retry gets one more matching iteration before the dense stage,
+    the first render and the first retry view): the second retry view makes the pool agree, so only 2 of the 7
+    retry views are rendered (the first of them the start itself, its view widened by ``retry_margin_deg``); the pose from the retry gets one more matching iteration before the dense stage,
     and the goal is localized within 5 mm / 0.2 deg."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
@@ -447,13 +447,37 @@ def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monk
         return real(p, q, *a, **k)
 
     monkeypatch.setattr(F, "ransac_rigid", failing)
+    real_render, widths = F.render_view, []
+
+    def render(g_, camera, *a, **k):
+        widths.append(camera.width)
+        return real_render(g_, camera, *a, **k)
+
+    monkeypatch.setattr(F, "render_view", render)
     (dT,) = _perturbations(1, 0.2, 8.0, seed=5)
     res = F.FineLocalizer(g, F.FineConfig(bootstrap_pnp=False)).localize(GoalImage(rgb, depth, cam), T @ dT)
     assert res.iterations[0]["retry_views"] == 2
+    assert widths[1] > widths[0] and widths[2] == widths[0], widths   # the widened start, then a moved view
     assert len(res.iterations) == 2 and "retry_views" not in res.iterations[1]
     assert res.status == "localized", res.reason
     dt, dr = se3.pose_error(res.T_world_cam, T)
     assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
+
+
+def test_wide_camera_widens_the_view_by_the_margin_on_every_side():
+    """Same focal; each image edge's ray turned out by the margin (within the rounding to whole pixels, 0.2 deg);
+    no margin: None (the goal camera itself)."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.localize.fine import wide_camera
+
+    cam = Camera(320, 240, 262.75, 262.75, 159.5, 119.5)
+    assert wide_camera(cam, 0.0) is None
+    w = wide_camera(cam, 15.0)
+    assert (w.fx, w.fy) == (cam.fx, cam.fy)
+    for c0, c1, n0, n1 in ((cam.cx, w.cx, cam.width, w.width), (cam.cy, w.cy, cam.height, w.height)):
+        for e0, e1 in (((c0 + 0.5), (c1 + 0.5)), ((n0 - 0.5 - c0), (n1 - 0.5 - c1))):
+            turned = math.degrees(math.atan(e1 / cam.fx) - math.atan(e0 / cam.fx))
+            assert abs(turned - 15.0) < 0.2, turned
 
 
 @pytest.mark.parametrize("min_inliers, iterations", [(0, 1), (10 ** 6, 2)])

@@ -19,8 +19,8 @@ and the pairs; when it moves far from the matching pose or the pairs disagree wi
 A pose from few consistent pairs (``handoff_min_inliers``) or from the retry views gets one more matching iteration
 before the dense stage. Rendered depth is shifted by its measured offset from the disc centres (``depth_bias``:
 opaque overlapping discs render the nearest layer, 1.1-1.3 cm in front on 7-Scenes maps). When the first render
-gives too few consistent pairs, up to six more views around the start are rendered one at a time and pooled until
-the pool agrees on a pose (``retry_offset_m``).
+gives too few consistent pairs, up to seven more views are rendered one at a time and pooled until the pool agrees
+on a pose: the start itself with its view widened (``retry_margin_deg``), then six around it (``retry_offset_m``).
 Optional last step (``polish``): photometric + depth descent through the differentiable renderer
 (:func:`iglnav_geo.render.pose_refine_photometric`), kept only where it lowers the match error at a fresh render.
 
@@ -113,12 +113,13 @@ class FineConfig:
     backend: str = "auto"
     depth_mode: str = "surface"
     seed: int = 0
-    first_margin_deg: float = 0.0     # the first render's view widened by this on every side ...
-    first_scale: float = 1.0          # ... and its focal scaled by this (a start turned away still sees the goal)
     later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
-    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render up to 6 more views
-    retry_turn_deg: float = 12.0      # this far around the start (and turned this much), one at a time, pooled
-    #                                   until the pool agrees on a pose (0: no retry)
+    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render up to 7 more views,
+    retry_turn_deg: float = 12.0      # the start itself widened by retry_margin_deg, then six this far around it
+    #                                   (and turned this much), one at a time, pooled until the pool agrees on a
+    #                                   pose (0: no retry)
+    retry_margin_deg: float = 15.0    # (0: no widened view; tuning segment, starts 1 m / 45 deg off: 10 of 15
+    #                                   localized without it, 12 with it)
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
     depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
     #                                   centres (render_depth_bias); "none": the rendered depth as it is
@@ -230,21 +231,21 @@ def render_depth_bias(g, camera: Camera, T: np.ndarray, depth: np.ndarray, gate_
     return float(np.median(dz[sel])) if sel.sum() >= 100 else 0.0
 
 
-def wide_camera(cam: Camera, margin_deg: float, scale: float = 1.0) -> Optional[Camera]:
-    """``cam`` with its view widened by ``margin_deg`` on every side (same centre ray) and its focal scaled by
-    ``scale``: a first render that still covers the goal's view when the start is turned away from it. None when
-    ``margin_deg`` is 0 and ``scale`` 1 (the goal camera itself)."""
-    if margin_deg <= 0 and scale == 1.0:
+def wide_camera(cam: Camera, margin_deg: float) -> Optional[Camera]:
+    """``cam`` with its view widened by ``margin_deg`` on every side (same centre ray and focal): a render that
+    still covers the goal's view when the start is turned away from it. None when ``margin_deg`` is 0."""
+    if margin_deg <= 0:
         return None
+
     def side(f, c, n):
         lo = math.atan((c + 0.5) / f) + math.radians(margin_deg)
         hi = math.atan((n - 0.5 - c) / f) + math.radians(margin_deg)
         lo, hi = min(lo, math.radians(80)), min(hi, math.radians(80))
-        return f * scale * math.tan(lo), f * scale * math.tan(hi)
+        return f * math.tan(lo), f * math.tan(hi)
     l, r = side(cam.fx, cam.cx, cam.width)
     t, b = side(cam.fy, cam.cy, cam.height)
     w, h = int(math.ceil(l + r)), int(math.ceil(t + b))
-    return Camera(w, h, cam.fx * scale, cam.fy * scale, l - 0.5, t - 0.5)
+    return Camera(w, h, cam.fx, cam.fy, l - 0.5, t - 0.5)
 
 
 def resize_goal(rgb: np.ndarray, depth: Optional[np.ndarray], camera: Camera, scale: float):
@@ -604,8 +605,7 @@ class FineLocalizer:
             use_depth = depth_s is not None and not refine_focal
             nv = cfg.n_viewpoints if (it == 0 or cfg.later_viewpoints is None) else cfg.later_viewpoints
             views = viewpoints_around(T, nv, cfg.viewpoint_offset_m, cfg.orbit_radius_m)
-            rcam = wide_camera(cam, cfg.first_margin_deg, cfg.first_scale) if it == 0 else None
-            obs = self._observe(g, cam, views, rgb_s, depth_s, len(pool), rcam)
+            obs = self._observe(g, cam, views, rgb_s, depth_s, len(pool))
             pool.extend(obs)   # every render so far is an exact view of the map: all of them form one graph
             if it == 0:
                 info["first_matches"] = {"uv_goal": np.concatenate([o["uv_goal"] for o in obs]),
@@ -620,10 +620,14 @@ class FineLocalizer:
             if step["T"] is None and it == first_it and cfg.retry_offset_m > 0:
                 # the start may be far off: renders from further around it, pooled with the first ones, one at a
                 # time until the pool agrees on a pose (each render costs as much as the rest of a localization)
-                more = retry_viewpoints(T, cfg.retry_offset_m, cfg.orbit_radius_m, cfg.retry_turn_deg)
+                more = [(V, None) for V in retry_viewpoints(T, cfg.retry_offset_m, cfg.orbit_radius_m,
+                                                             cfg.retry_turn_deg)]
+                wide = wide_camera(cam, cfg.retry_margin_deg)
+                if wide is not None:        # first the start itself, seeing further to every side
+                    more.insert(0, (T, wide))
                 n_more = 0
-                for V in more:
-                    obs2 = self._observe(g, cam, [V], rgb_s, depth_s, len(pool))
+                for V, rc in more:
+                    obs2 = self._observe(g, cam, [V], rgb_s, depth_s, len(pool), rc)
                     n_more += 1
                     pool.extend(obs2)
                     obs = obs + obs2
