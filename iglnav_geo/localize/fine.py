@@ -119,7 +119,8 @@ class FineConfig:
     #                                   (and turned this much), one at a time, pooled until the pool agrees on a
     #                                   pose (0: no retry)
     retry_margin_deg: float = 15.0    # (0: no widened view; tuning segment, starts 1 m / 45 deg off: 10 of 15
-    #                                   localized without it, 12 with it)
+    #                                   localized without it, 11 with it (2 gained, 1 lost), none wrong; starts
+    #                                   0.5 m / 20 deg: the same 14 of 15 either way)
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
     depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
     #                                   centres (render_depth_bias); "none": the rendered depth as it is
