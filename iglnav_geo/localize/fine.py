@@ -114,13 +114,14 @@ class FineConfig:
     depth_mode: str = "surface"
     seed: int = 0
     later_viewpoints: Optional[int] = None  # renders per iteration after the first (None: n_viewpoints)
-    retry_offset_m: float = 0.25      # too few consistent pairs at the first iteration: render up to 7 more views,
+    retry_offset_m: float = 0.4       # too few consistent pairs at the first iteration: render up to 7 more views,
     retry_turn_deg: float = 12.0      # the start itself widened by retry_margin_deg, then six this far around it
     #                                   (and turned this much), one at a time, pooled until the pool agrees on a
     #                                   pose (0: no retry)
-    retry_margin_deg: float = 15.0    # (0: no widened view; tuning segment, starts 1 m / 45 deg off: 10 of 15
-    #                                   localized without it, 11 with it (2 gained, 1 lost), none wrong; starts
-    #                                   0.5 m / 20 deg: the same 14 of 15 either way)
+    retry_margin_deg: float = 15.0    # (0: no widened view). Tuning segment, starts 1 m / 45 deg off: 10 of 15
+    #                                   localized with session 7's retries (0.25 m, no widened view), 11 with the
+    #                                   widened view, 12 with it and 0.4 m (25 deg: 10), none wrong; starts
+    #                                   0.5 m / 20 deg: the same 14 of 15, same poses
     dense_points: int = 30000         # map surface samples for the dense stage (icp_target "map")
     depth_bias: str = "map"           # "map": shift each render's depth by how far it lies in front of the disc
     #                                   centres (render_depth_bias); "none": the rendered depth as it is

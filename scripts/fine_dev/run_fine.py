@@ -38,6 +38,6 @@ for i in list(range(len(ds)))[parse_slice(goalf, "g")]:
     rows.append((tc if r.status == 'localized' else math.inf, rd if r.status == 'localized' else math.inf, s, bt, br, cpu))
 a = np.array(rows)
 def summ(t, r):
-    return f"median {np.median(t):.2f} cm / {np.median(r):.2f} deg, r5 {np.mean((t<=5)&(r<=5)):.2f} r2 {np.mean((t<=2)&(r<=2)):.2f} r1 {np.mean((t<=1)&(r<=1)):.2f}"
+    return f"median {np.median(t):.2f} cm / {np.median(r):.3f} deg, r5 {np.mean((t<=5)&(r<=5)):.2f} r2 {np.mean((t<=2)&(r<=2)):.2f} r1 {np.mean((t<=1)&(r<=1)):.2f}"
 print("FINE", summ(a[:,0], a[:,1]), f"s/goal median {np.median(a[:,2]):.2f} mean {np.mean(a[:,2]):.2f}; CPU s/goal median {np.median(a[:,5]):.2f} mean {np.mean(a[:,5]):.2f}")
 print("BASE", summ(a[:,3], a[:,4]))
