@@ -95,3 +95,7 @@ print(f"MEDIAN px kf {med('px_kf'):.2f} sfm {med('px_sfm'):.2f} best {med('px_be
       f"{med('best_vs_kf', 1):.2f} deg, best-sfm {med('best_vs_sfm', 0):.2f} cm {med('best_vs_sfm', 1):.2f} deg, "
       f"kf-sfm {med('kf_vs_sfm', 0):.2f} cm {med('kf_vs_sfm', 1):.2f} deg, best-depth {med('best_vs_depth', 0):.2f} cm "
       f"{med('best_vs_depth', 1):.2f} deg, found-best {med('found_vs_best', 0):.2f} cm {med('found_vs_best', 1):.2f} deg")
+off = np.array([r["best_in_kf_cam_cm"] + r["best_in_kf_cam_rotvec_deg"] for r in rows if "best_in_kf_cam_cm" in r])
+if len(off):
+    print("best - KF in the KF camera frame (x, y, z cm; rotation vector deg): mean", np.round(off.mean(0), 2),
+          "std", np.round(off.std(0), 2))
