@@ -274,3 +274,20 @@ def test_the_frontier_choice_leans_towards_preferred_points():
     nav.config.frontier_pull = 1.0
     nav.prefer(np.zeros((0, 2)))
     assert nav.prefer_xy is None and nav.nearest_frontier()[0] < 0.3
+
+
+def test_nearest_of_follows_the_maze_not_the_straight_line():
+    """Of two points, the one behind a wall (0.9 m away in a straight line, about 8 m of path) loses to one 2.4 m
+    down the open corridor; a point outside the map is never chosen, and none reachable gives None."""
+    from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.sim.protocols import get_protocol
+
+    nav = Navigator(get_protocol("freeview-narrow"))
+    nav.occ, _ = _maze_map()
+    nav.blocked = np.zeros(nav.occ.shape, bool)
+    nav.xy, nav.yaw = np.array([1.0, 1.5]), 0.0
+    behind_wall, down_corridor, outside = [1.0, 2.4], [3.4, 1.5], [7.5, 7.5]
+    assert nav.nearest_of(np.array([behind_wall, down_corridor])) == 1
+    assert nav.nearest_of(np.array([outside, behind_wall])) == 1
+    assert nav.nearest_of(np.array([outside])) is None
+    assert nav.nearest_of(np.zeros((0, 2))) is None

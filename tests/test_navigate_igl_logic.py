@@ -180,3 +180,63 @@ def test_a_tentative_observation_fix_is_confirmed_by_a_render_at_its_pose():
     assert rec.stopper[-1] == (2.5, "observation") and a.goal_confirmed and a.goal_xy[0] == pytest.approx(2.5)
     step()
     assert len(rec.stopper) == 2 and a.goal_confirmed and a.goal_xy[0] == pytest.approx(4.0)
+
+
+def _coarse_agent(xys, sa, **options):
+    """igl whose coarse search returns candidates at ``xys`` (best first) over the S_a grid ``sa`` (10 x 10 cells
+    of 1 m from the world origin); the navigator's path lengths are straight lines and nothing is given up yet."""
+    from types import SimpleNamespace
+
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.sim.protocols import get_protocol
+
+    a = IglAgent(get_protocol("freeview-wide"), use_stopper=False, use_fine=False, obs_pnp=False, **options)
+    a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
+    cands = [SimpleNamespace(x=x, y=y, yaw=0.0, T_world_cam=np.eye(4)) for x, y in xys]
+    res = SimpleNamespace(bev_score=np.asarray(sa, float), candidates=cands, T_align=np.eye(4),
+                          bev_origin=np.zeros(3), cell_size=1.0)
+    a._coarse = SimpleNamespace(search=lambda emb, goal: res)
+    a.map = SimpleNamespace(embedding=lambda: None)
+    nav = a.navigator
+    given_up = []
+    nav.is_blocked = lambda xy, goals_only=False: any(np.allclose(xy, g) for g in given_up)
+    nav.nearest_of = lambda pts: int(np.argmin(np.linalg.norm(np.asarray(pts) - nav.xy, axis=1))) if len(pts) \
+        else None
+    nav.xy = np.array([0.5, 0.5])
+    return a, given_up
+
+
+def test_the_best_candidates_are_visited_nearest_first_when_none_survives_sigma_a():
+    """No candidate stands sigma_a above the mean S_a (a flat score): with visit_candidates 2 the two best are S_a
+    targets in turn, the nearer first; a given-up one is not visited again; the third best never is."""
+    xys = [(8.5, 8.5), (2.5, 0.5), (1.5, 0.5)]
+    a, given_up = _coarse_agent(xys, np.full((10, 10), 0.5), visit_candidates=2)
+    a._coarse_search()
+    assert np.allclose(a.sa_target[0], [2.5, 0.5]) and len(a._visit_pool) == 1
+    given_up.append(a.sa_target[0])
+    a.sa_target = None
+    a._next_visit()
+    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
+    a._coarse_search()                         # the same candidates again: the given-up one is skipped
+    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
+    a, _ = _coarse_agent(xys, np.full((10, 10), 0.5))   # visit_candidates 0: S_a targets only above sigma_a
+    a._coarse_search()
+    assert a.sa_target is None and a.best_guess.tolist() == [8.5, 8.5]
+
+
+def test_a_candidate_above_sigma_a_wins_and_a_look_around_is_not_cut_short():
+    """The paper's rule: the best candidate standing sigma_a above the mean S_a is the target, nearest or not;
+    a search while the agent looks around at its target keeps that target."""
+    sa = np.full((10, 10), 0.5)
+    sa[8, 8] = 1.0                              # one peak: z = 9.9 there, -0.1 elsewhere
+    xys = [(1.5, 0.5), (8.5, 8.5)]
+    a, _ = _coarse_agent(xys, sa, visit_candidates=2)
+    a._coarse_search()
+    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
+    a, _ = _coarse_agent(xys, np.full((10, 10), 0.5), visit_candidates=2)
+    a._coarse_search()
+    first = a.sa_target
+    a.sa_arrived_step = 3                       # arrived: looking around there
+    a.navigator.xy = np.array([8.5, 8.0])       # a new search would now pick the other candidate first
+    a._coarse_search()
+    assert a.sa_target is first

@@ -66,6 +66,9 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
+    visit_candidates: int = 0       # with no candidate surviving sigma_a, the best this many candidates of the
+    #                                 last search are S_a targets too, visited nearest first (path length), each
+    #                                 looked around at (confirm_steps) and given up when not confirmed; 0: off
     frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
     #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
     #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
@@ -151,7 +154,8 @@ class IglAgent:
 
             self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.steps = 0
-        self.sa_target = None          # (xy, yaw, z-score, T_world_cam) of the S_a location being visited
+        self.sa_target = None          # (xy, yaw, z-score, T_world_cam, rank) of the S_a location being visited
+        self._visit_pool: list = []    # the last search's best candidates left to visit (visit_candidates)
         self.best_guess = None         # XY of the best coarse candidate, surviving or not (the endgame's target)
         self.sa_arrived_step = None
         self.goal_xy: Optional[np.ndarray] = None
@@ -193,7 +197,9 @@ class IglAgent:
         self.last_coarse = res
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
-        self.sa_target = None
+        looking = self.sa_arrived_step is not None  # being looked around at: kept until confirmed or given up
+        if not looking:
+            self.sa_target = None
         lean = [[c.x, c.y] for c in res.candidates[:self.config.frontier_candidates]]
         self.navigator.prefer(np.array([xy for xy in lean if not self.navigator.is_blocked(np.array(xy), True)]))
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
@@ -203,15 +209,35 @@ class IglAgent:
         self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
         z0 = (_sa_at(res, sa, self.best_guess) - mu) / max(sd, 1e-9)
         self.coarse_log.append({"step": self.steps, "xy": self.best_guess.tolist(), "z": float(z0), "best": True})
-        for cand in res.candidates:  # best first
+        targets = []  # best first
+        for rank, cand in enumerate(res.candidates):
             xy = np.array([cand.x, cand.y])
             z = (_sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
-            if z < self.config.sigma_a:
-                continue
             if not self.navigator.is_blocked(xy, goals_only=True):
-                self.sa_target = (xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam))
-                self.coarse_log.append({"step": self.steps, "xy": xy.tolist(), "z": float(z)})
+                targets.append((xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam), rank))
+        for t in targets:
+            if t[2] >= self.config.sigma_a:  # the paper's rule: the best surviving S_a location
+                self._visit_pool = []
+                if not looking:
+                    self.sa_target = t
+                    self.coarse_log.append({"step": self.steps, "xy": t[0].tolist(), "z": t[2]})
                 return
+        self._visit_pool = [t for t in targets if t[4] < self.config.visit_candidates]
+        if not looking:
+            self._next_visit()
+
+    def _next_visit(self) -> None:
+        """The next S_a target from the last search's candidates left to visit: the nearest reachable one not
+        given up (the pool empties once none is left)."""
+        nav = self.navigator
+        self._visit_pool = [t for t in self._visit_pool if not nav.is_blocked(t[0], goals_only=True)]
+        k = nav.nearest_of(np.array([t[0] for t in self._visit_pool])) if self._visit_pool else None
+        if k is None:
+            self._visit_pool = []
+            return
+        self.sa_target = self._visit_pool.pop(k)
+        self.coarse_log.append({"step": self.steps, "xy": self.sa_target[0].tolist(), "z": self.sa_target[2],
+                                "visit": True})
 
     def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
@@ -406,6 +432,8 @@ class IglAgent:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
                     self._fine([frame.T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else []),
                                floor_z)
+        if self.sa_target is None and self._visit_pool and self.goal_xy is None and not self.in_endgame:
+            self._next_visit()
         t = time.perf_counter()
         action = self._decide(nav)
         self.timing["plan"].append(time.perf_counter() - t)
@@ -466,7 +494,7 @@ class IglAgent:
             self.goal_xy, self.goal_source = None, None  # the estimate cannot be reached: search on
             self._goal_inliers = 0
         if self.sa_target is not None:
-            xy, yaw, _, _ = self.sa_target
+            xy, yaw = self.sa_target[:2]
             a = nav.step_towards(xy, "coarse")
             if a in MOTIONS:
                 return a

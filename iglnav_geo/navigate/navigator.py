@@ -190,6 +190,22 @@ class Navigator:
                 best, best_d = xy[k], float(d[k])
         return best if np.isfinite(best_d) else None
 
+    def nearest_of(self, xy: np.ndarray) -> Optional[int]:
+        """Index of the point of ``xy`` (``(K, 2)`` world) nearest to the agent along the FMM distance on the
+        current map; None when none can be reached."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if not len(xy):
+            return None
+        grid = self.planning_grid(extra_xy=xy)
+        start = snap_to_open(grid, self.xy, 0.3)
+        if start is None:
+            return None
+        field_ = grid.geodesic(start)
+        snapped = [snap_to_open(grid, p, 0.6) for p in xy]  # as step_towards reaches them
+        d = np.array([math.inf if p is None else float(field_.at(p)) for p in snapped])
+        k = int(np.argmin(d))
+        return k if np.isfinite(d[k]) else None
+
     # ------------------------------------------------------------------ acting
     def set_target(self, xy: np.ndarray, kind: str) -> None:
         xy = np.asarray(xy, dtype=np.float64)[:2]
