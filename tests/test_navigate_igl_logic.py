@@ -190,7 +190,7 @@ def _coarse_agent(xys, sa, **options):
     from iglnav_geo.navigate.igl import IglAgent
     from iglnav_geo.sim.protocols import get_protocol
 
-    a = IglAgent(get_protocol("freeview-wide"), use_stopper=False, use_fine=False, obs_pnp=False, **options)
+    a = IglAgent(get_protocol("freeview-wide"), use_fine=False, obs_pnp=False, **options)
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
     cands = [SimpleNamespace(x=x, y=y, yaw=0.0, T_world_cam=np.eye(4)) for x, y in xys]
     res = SimpleNamespace(bev_score=np.asarray(sa, float), candidates=cands, T_align=np.eye(4),
@@ -219,9 +219,10 @@ def test_the_best_candidates_are_visited_nearest_first_when_none_survives_sigma_
     assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
     a._coarse_search()                         # the same candidates again: the given-up one is skipped
     assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
-    a, _ = _coarse_agent(xys, np.full((10, 10), 0.5))   # visit_candidates 0: S_a targets only above sigma_a
-    a._coarse_search()
-    assert a.sa_target is None and a.best_guess.tolist() == [8.5, 8.5]
+    for off in ({"visit_candidates": 0}, {"use_stopper": False}):  # off; frontier: no stopper to confirm a visit
+        a, _ = _coarse_agent(xys, np.full((10, 10), 0.5), **off)    # S_a targets only above sigma_a
+        a._coarse_search()
+        assert a.sa_target is None and a.best_guess.tolist() == [8.5, 8.5]
 
 
 def test_a_candidate_above_sigma_a_wins_and_a_look_around_is_not_cut_short():

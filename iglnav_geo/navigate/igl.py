@@ -9,7 +9,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), or leaning
+  3. target: the best surviving S_a location (not given up), else the best ``visit_candidates`` candidates of
+     the last search, nearest first, else a frontier: the nearest (S_f), or leaning
      towards the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
      gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
@@ -66,9 +67,13 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
-    visit_candidates: int = 0       # with no candidate surviving sigma_a, the best this many candidates of the
+    visit_candidates: int = 5       # with no candidate surviving sigma_a, the best this many candidates of the
     #                                 last search are S_a targets too, visited nearest first (path length), each
-    #                                 looked around at (confirm_steps) and given up when not confirmed; 0: off
+    #                                 looked around at (confirm_steps) and given up when not confirmed; 0: off.
+    #                                 The agent's goal photo has no depth, so its search has no verification stage
+    #                                 and its z-scores stay 1-2 (tuning apartment-7 wide, seed 77): none survives
+    #                                 2.5, yet a candidate within 1 m of the goal ranks 0-4 in 13 of 25 searches;
+    #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78
     frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
     #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
     #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
@@ -222,7 +227,8 @@ class IglAgent:
                     self.sa_target = t
                     self.coarse_log.append({"step": self.steps, "xy": t[0].tolist(), "z": t[2]})
                 return
-        self._visit_pool = [t for t in targets if t[4] < self.config.visit_candidates]
+        visits = self.config.visit_candidates if self.config.use_stopper else 0  # frontier: nothing confirms one
+        self._visit_pool = [t for t in targets if t[4] < visits]
         if not looking:
             self._next_visit()
 
