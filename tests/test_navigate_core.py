@@ -244,38 +244,6 @@ def test_the_endgame_starts_early_enough_to_reach_a_far_answer():
     assert agent.in_endgame and nav.target_kind == "endgame"
 
 
-def test_the_frontier_choice_leans_towards_preferred_points():
-    """An explored open room (frontiers on all four sides): the nearest frontier lies west of the agent; with a
-    preferred point (igl's best coarse candidate) beyond the east side, the east frontier wins although its path is
-    4 m longer (pull 1: it lies 6 m nearer the point); clearing the preference goes back to S_f."""
-    from iglnav_geo.navigate.navigator import Navigator, NavigatorConfig
-    from iglnav_geo.sim.protocols import get_protocol
-
-    nav = Navigator(get_protocol("freeview-narrow"), NavigatorConfig(frontier_pull=1.0))
-    nav.queue.clear()
-    occ = OccupancyMap(OccupancyConfig(cell_m=0.05, size_m=10.0, min_hits=1))
-    occ.origin, occ.floor_z = np.array([-2.0, -2.0]), 0.0
-    i0, j0 = occ.world_to_cell(np.array([0.0, 0.0]))
-    i1, j1 = occ.world_to_cell(np.array([6.0, 6.0]))
-    occ.explored[i0:i1 + 1, j0:j1 + 1] = True
-    nav.occ = occ
-    nav.blocked = np.zeros(occ.shape, bool)
-    nav.blocked_goals = np.zeros(occ.shape, bool)
-    nav.xy, nav.yaw = np.array([1.0, 3.0]), 0.0
-    west = nav.nearest_frontier()
-    assert west[0] < 0.3 and abs(west[1] - 3.0) < 0.5
-    nav.target, nav.target_kind = west, "frontier"
-    nav.prefer(np.array([[6.5, 3.0]]))
-    assert nav.target is None  # a new preference: the frontier is chosen again
-    east = nav.nearest_frontier()
-    assert east[0] > 5.7 and abs(east[1] - 3.0) < 0.5
-    nav.config.frontier_pull = 0.0
-    assert nav.nearest_frontier()[0] < 0.3
-    nav.config.frontier_pull = 1.0
-    nav.prefer(np.zeros((0, 2)))
-    assert nav.prefer_xy is None and nav.nearest_frontier()[0] < 0.3
-
-
 def test_nearest_of_follows_the_maze_not_the_straight_line():
     """Of two points, the one behind a wall (0.9 m away in a straight line, about 8 m of path) loses to one 2.4 m
     down the open corridor; a point outside the map is never chosen, and none reachable gives None."""

@@ -10,9 +10,7 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
   3. target: the best surviving S_a location (not given up), else the best ``visit_candidates`` candidates of
-     the last search, nearest first, else a frontier: the nearest (S_f), or leaning
-     towards the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
-     gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
+     the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
@@ -74,11 +72,6 @@ class IglConfig:
     #                                 and its z-scores stay 1-2 (tuning apartment-7 wide, seed 77): none survives
     #                                 2.5, yet a candidate within 1 m of the goal ranks 0-4 in 13 of 25 searches;
     #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78
-    frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
-    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
-    #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
-    #                                 oracle-walk map), and with 3 the agent was pulled away from goals that
-    #                                 match-only found (session 7, held-out apartment-12 wide episode 4)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -205,8 +198,6 @@ class IglAgent:
         looking = self.sa_arrived_step is not None  # being looked around at: kept until confirmed or given up
         if not looking:
             self.sa_target = None
-        lean = [[c.x, c.y] for c in res.candidates[:self.config.frontier_candidates]]
-        self.navigator.prefer(np.array([xy for xy in lean if not self.navigator.is_blocked(np.array(xy), True)]))
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
         if valid.sum() < 4 or not res.candidates:
             return

@@ -37,9 +37,6 @@ class NavigatorConfig:
     unreachable_escapes: int = 3     # frontiers left but none reachable for a full turn: escape (turn 90 degrees,
     #                                  two steps) this many times, then count the map as explored (measured: an
     #                                  agent pressed into an obstacle's margin turned in place for 350 steps)
-    frontier_pull: float = 1.0       # with preferred points set (:meth:`Navigator.prefer`: igl's best coarse
-    #                                  candidates) a frontier costs its path length plus this many metres per metre
-    #                                  between it and the nearest preferred point; 0: the nearest frontier (S_f)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -80,7 +77,6 @@ class Navigator:
         self.frontiers_left = True
         self.unreachable_steps = 0  # consecutive explore() calls with frontiers left but none reachable
         self.unreachable_escapes_done = 0
-        self.prefer_xy: Optional[np.ndarray] = None  # (K, 2) world XY the frontier choice leans towards
 
     # ------------------------------------------------------------------ sensing
     def observe(self, frame, collided: bool = False) -> None:
@@ -154,21 +150,8 @@ class Navigator:
         except ValueError:  # scikit-fmm: no zero level set (the target is off the open grid)
             return math.inf
 
-    def prefer(self, xy: Optional[np.ndarray]) -> None:
-        """Lean the frontier choice towards ``xy`` (``(K, 2)`` world points, e.g. the coarse search's best
-        candidates; None or empty: the nearest frontier). A frontier being driven to is chosen again."""
-        xy = None if xy is None or len(xy) == 0 else np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        same = (xy is None and self.prefer_xy is None) or (xy is not None and self.prefer_xy is not None and
-                                                           xy.shape == self.prefer_xy.shape and
-                                                           np.allclose(xy, self.prefer_xy))
-        self.prefer_xy = xy
-        if not same and self.target_kind == "frontier":
-            self.target = None
-
     def nearest_frontier(self) -> Optional[np.ndarray]:
-        """World XY of the frontier cell nearest to the agent along the FMM distance (None: no reachable one); with
-        preferred points (:meth:`prefer`), the cell of least path length + ``frontier_pull`` x its distance to the
-        nearest of them."""
+        """World XY of the frontier cell nearest to the agent along the FMM distance (S_f; None: no reachable one)."""
         fr = find_frontiers(self.occ.explored, self.occ.occupied, self.config.frontier_min_cells, self.blocked)
         self.frontiers_left = bool(fr)
         if not fr:
@@ -178,13 +161,10 @@ class Navigator:
         if start is None:
             return None
         from_agent = grid.geodesic(start)
-        pull = self.config.frontier_pull if self.prefer_xy is not None else 0.0
         best, best_d = None, math.inf
         for f in fr:
             xy = self.occ.cell_to_world(f.cells.astype(np.float64))
             d = from_agent.at(xy)
-            if pull > 0:
-                d = d + pull * np.linalg.norm(xy[:, None, :] - self.prefer_xy[None], axis=2).min(axis=1)
             k = int(np.argmin(d))
             if d[k] < best_d:
                 best, best_d = xy[k], float(d[k])
