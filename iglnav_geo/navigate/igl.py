@@ -9,8 +9,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else the best ``visit_candidates`` candidates of
-     the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
+  3. target: the best surviving S_a location (not given up), else (``visit_candidates``, off) the best
+     candidates of the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
@@ -65,13 +65,16 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
-    visit_candidates: int = 5       # with no candidate surviving sigma_a, the best this many candidates of the
+    visit_candidates: int = 0       # with no candidate surviving sigma_a, the best this many candidates of the
     #                                 last search are S_a targets too, visited nearest first (path length), each
     #                                 looked around at (confirm_steps) and given up when not confirmed; 0: off.
     #                                 The agent's goal photo has no depth, so its search has no verification stage
     #                                 and its z-scores stay 1-2 (tuning apartment-7 wide, seed 77): none survives
     #                                 2.5, yet a candidate within 1 m of the goal ranks 0-4 in 13 of 25 searches;
-    #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78
+    #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78.
+    #                                 Off: held out (apartment-13, narrow episodes 0-5 + wide 0-3) 4 of 10 against
+    #                                 6 of 10 without; each new search brings new wrong candidates, and 6-8 visits
+    #                                 of ~40 steps used up the episodes that exploration solves (match-only too)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
