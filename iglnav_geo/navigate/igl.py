@@ -73,8 +73,8 @@ class IglConfig:
     #                                 2.5, yet a candidate within 1 m of the goal ranks 0-4 in 13 of 25 searches;
     #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78.
     #                                 Off: held out (apartment-13, narrow episodes 0-5 + wide 0-3) 4 of 10 against
-    #                                 6 of 10 without; each new search brings new wrong candidates, and 6-8 visits
-    #                                 of ~40 steps used up the episodes that exploration solves (match-only too)
+    #                                 7 of 10 without; each new search brings new wrong candidates, and 6-8 visits
+    #                                 of ~40 steps used up episodes that exploration solves (match-only too)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
