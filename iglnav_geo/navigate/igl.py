@@ -9,9 +9,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
      right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
-  3. target: the best surviving S_a location (not given up), else a frontier: the nearest (S_f), or leaning
-     towards the best ``frontier_candidates`` coarse candidates (``NavigatorConfig.frontier_pull``); Fast Marching
-     gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
+  3. target: the best surviving S_a location (not given up), else (``visit_candidates``, off) the best
+     candidates of the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
   4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
@@ -66,11 +65,16 @@ class IglConfig:
     #                                 overlapping views beyond 2 m), recall 0.24; tau 20: 0.65 / 0.27. Every firing
     #                                 is checked by the fine stage, so a false fire costs one fine call
     sigma_a: float = 2.5            # z-score of a candidate's S_a over the valid cells
-    frontier_candidates: int = 0    # exploration leans towards this many best coarse candidates of the last
-    #                                 search, surviving sigma_a or not (NavigatorConfig.frontier_pull); 0: S_f alone.
-    #                                 Off: the candidates lie 1-6 m from the goal (tuning apartment-7, 6 wide goals,
-    #                                 oracle-walk map), and with 3 the agent was pulled away from goals that
-    #                                 match-only found (session 7, held-out apartment-12 wide episode 4)
+    visit_candidates: int = 0       # with no candidate surviving sigma_a, the best this many candidates of the
+    #                                 last search are S_a targets too, visited nearest first (path length), each
+    #                                 looked around at (confirm_steps) and given up when not confirmed; 0: off.
+    #                                 The agent's goal photo has no depth, so its search has no verification stage
+    #                                 and its z-scores stay 1-2 (tuning apartment-7 wide, seed 77): none survives
+    #                                 2.5, yet a candidate within 1 m of the goal ranks 0-4 in 13 of 25 searches;
+    #                                 there visiting 5 took episodes 1 / 3 from SPL 0.42 / 0.06 to 0.95 / 0.78.
+    #                                 Off: held out (apartment-13, narrow episodes 0-5 + wide 0-3) 4 of 10 against
+    #                                 7 of 10 without; each new search brings new wrong candidates, and 6-8 visits
+    #                                 of ~40 steps used up episodes that exploration solves (match-only too)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -151,7 +155,8 @@ class IglAgent:
 
             self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.steps = 0
-        self.sa_target = None          # (xy, yaw, z-score, T_world_cam) of the S_a location being visited
+        self.sa_target = None          # (xy, yaw, z-score, T_world_cam, rank) of the S_a location being visited
+        self._visit_pool: list = []    # the last search's best candidates left to visit (visit_candidates)
         self.best_guess = None         # XY of the best coarse candidate, surviving or not (the endgame's target)
         self.sa_arrived_step = None
         self.goal_xy: Optional[np.ndarray] = None
@@ -193,9 +198,9 @@ class IglAgent:
         self.last_coarse = res
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, _bev_origin_world(res), res.cell_size)
-        self.sa_target = None
-        lean = [[c.x, c.y] for c in res.candidates[:self.config.frontier_candidates]]
-        self.navigator.prefer(np.array([xy for xy in lean if not self.navigator.is_blocked(np.array(xy), True)]))
+        looking = self.sa_arrived_step is not None  # being looked around at: kept until confirmed or given up
+        if not looking:
+            self.sa_target = None
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
         if valid.sum() < 4 or not res.candidates:
             return
@@ -203,15 +208,36 @@ class IglAgent:
         self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
         z0 = (_sa_at(res, sa, self.best_guess) - mu) / max(sd, 1e-9)
         self.coarse_log.append({"step": self.steps, "xy": self.best_guess.tolist(), "z": float(z0), "best": True})
-        for cand in res.candidates:  # best first
+        targets = []  # best first
+        for rank, cand in enumerate(res.candidates):
             xy = np.array([cand.x, cand.y])
             z = (_sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
-            if z < self.config.sigma_a:
-                continue
             if not self.navigator.is_blocked(xy, goals_only=True):
-                self.sa_target = (xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam))
-                self.coarse_log.append({"step": self.steps, "xy": xy.tolist(), "z": float(z)})
+                targets.append((xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam), rank))
+        for t in targets:
+            if t[2] >= self.config.sigma_a:  # the paper's rule: the best surviving S_a location
+                self._visit_pool = []
+                if not looking:
+                    self.sa_target = t
+                    self.coarse_log.append({"step": self.steps, "xy": t[0].tolist(), "z": t[2]})
                 return
+        visits = self.config.visit_candidates if self.config.use_stopper else 0  # frontier: nothing confirms one
+        self._visit_pool = [t for t in targets if t[4] < visits]
+        if not looking:
+            self._next_visit()
+
+    def _next_visit(self) -> None:
+        """The next S_a target from the last search's candidates left to visit: the nearest reachable one not
+        given up (the pool empties once none is left)."""
+        nav = self.navigator
+        self._visit_pool = [t for t in self._visit_pool if not nav.is_blocked(t[0], goals_only=True)]
+        k = nav.nearest_of(np.array([t[0] for t in self._visit_pool])) if self._visit_pool else None
+        if k is None:
+            self._visit_pool = []
+            return
+        self.sa_target = self._visit_pool.pop(k)
+        self.coarse_log.append({"step": self.steps, "xy": self.sa_target[0].tolist(), "z": self.sa_target[2],
+                                "visit": True})
 
     def _stopper(self, T_world_cam: np.ndarray, at: str = "agent") -> bool:
         from iglnav_geo.localize.stopper import Stopper, StopperConfig
@@ -406,6 +432,8 @@ class IglAgent:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
                     self._fine([frame.T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else []),
                                floor_z)
+        if self.sa_target is None and self._visit_pool and self.goal_xy is None and not self.in_endgame:
+            self._next_visit()
         t = time.perf_counter()
         action = self._decide(nav)
         self.timing["plan"].append(time.perf_counter() - t)
@@ -466,7 +494,7 @@ class IglAgent:
             self.goal_xy, self.goal_source = None, None  # the estimate cannot be reached: search on
             self._goal_inliers = 0
         if self.sa_target is not None:
-            xy, yaw, _, _ = self.sa_target
+            xy, yaw = self.sa_target[:2]
             a = nav.step_towards(xy, "coarse")
             if a in MOTIONS:
                 return a
