@@ -126,7 +126,9 @@ def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
     """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a pose
     the agent never stood at (a weak observation PnP's, or a coarse candidate's), fires, and the fine stage
     localizes the goal from there (session 6: a coarse candidate's pose at step 60, 2 cm; success in 67 steps,
-    SPL 0.88; since session 7 a weak observation PnP's pose may be the one that fires first)."""
+    SPL 0.88; since session 7 a weak observation PnP's pose may be the one that fires first). Observation fixes are
+    switched off (``obs_min_inliers`` out of reach): since session 9's observation matcher (SIFT at one angular
+    resolution) the raw observation alone finds this goal first, and this test is about the render path."""
     pytest.importorskip("iglnav_geo.localize.stopper")
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes
@@ -137,7 +139,8 @@ def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
                            scene_id="builtin:apartment-7")
     p = tmp_path / "a7w.json.gz"
     save_episodes(p, EpisodeSet([e for e in es.episodes if e.episode_id == "1"], es.meta))
-    row = evaluate(str(p), "igl", str(tmp_path / "igl"), plots=False)["episodes"][0]
+    row = evaluate(str(p), "igl", str(tmp_path / "igl"), plots=False,
+                   agent_options={"obs_min_inliers": 10 ** 6})["episodes"][0]
     assert row["error"] is None, row.get("traceback")
     a = row["agent"]
     assert a["goal_source"] == "fine", a["goal_source"]

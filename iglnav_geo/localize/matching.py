@@ -245,6 +245,44 @@ def _root_sift(d):
 MATCHERS = {"orb": OrbMatcher, "sift": SiftMatcher}
 
 
+class ResolutionMatcher:
+    """Matches two images of different cameras at one angular resolution: image b (the goal photo) is resized to
+    image a's pixels per radian (``fx_a / fx_b``), then both by ``scale``; image a stays the inner matcher's image
+    a (Lowe's ratio test from the observation's features gave more putative matches than from the goal photo's,
+    53 / 63 against 35 / 37 on two tuning views), and the pixel coordinates come back in each image's own pixels.
+    A keypoint detector's scale pyramid spans about 3.6x (ORB, 8 levels of 1.2); an agent camera of HFOV 120 deg
+    at 320 px (fx 92) against a narrow-FOV goal photo (fx 306-414) is at or beyond it.
+
+    ``match(img_a, fx_a, img_b, fx_b) -> Matches`` (a = the observation, b = the goal photo)."""
+
+    def __init__(self, inner: Matcher, scale: float = 1.5):
+        if not scale > 0:
+            raise ConfigError(f"scale {scale}", "ResolutionMatcher.scale", "> 0")
+        self.inner = inner
+        self.scale = float(scale)
+
+    def match(self, img_a, fx_a: float, img_b, fx_b: float) -> Matches:
+        sa = self.scale
+        sb = self.scale * float(fx_a) / float(fx_b)
+        (A, ka), (B, kb) = _resized(np.asarray(img_a), sa), _resized(np.asarray(img_b), sb)
+        m = self.inner.match(A, B)
+        uv_a = (m.uv_a + 0.5) / ka - 0.5
+        uv_b = (m.uv_b + 0.5) / kb - 0.5
+        return Matches(uv_a, uv_b, m.inliers, m.distance, {**m.info, "scale_a": sa, "scale_b": sb})
+
+
+def _resized(img: np.ndarray, s: float) -> tuple:
+    """``img`` resized by about ``s`` and the per-axis scale it got ``[sx, sy]`` (sizes are whole pixels)."""
+    import cv2
+
+    h, w = img.shape[:2]
+    size = (max(8, int(round(w * s))), max(8, int(round(h * s))))
+    if size == (w, h):
+        return img, np.ones(2)
+    out = cv2.resize(img, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    return out, np.array([size[0] / w, size[1] / h])
+
+
 def make_matcher(name: str, **kw) -> Matcher:
     """A matcher by name (``orb`` | ``sift``)."""
     try:

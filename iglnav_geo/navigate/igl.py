@@ -29,8 +29,9 @@ most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), 
 
 ``frontier`` is ``igl`` without stopper and fine stage: it drives to the best S_a location and stops there
 (the paper's "without stopper" row). ``match-only`` (SLING-like) keeps the exploration but never renders from the
-map: it matches each raw observation with the goal photo (ORB) and, with enough inliers, solves the goal camera
-by PnP from the observation's own depth, then drives there.
+map: it matches each raw observation with the goal photo (igl's observation matcher: SIFT at one angular
+resolution) and, with enough inliers, solves the goal camera by PnP from the observation's own depth, then
+drives there.
 """
 from __future__ import annotations
 
@@ -94,6 +95,8 @@ class IglConfig:
     #                                 depth (every obs_pnp_every steps): the fallback when the map render does not
     #                                 match, and the re-localization on the way to a map-derived goal
     obs_pnp_every: int = 2
+    obs_matcher: str = "sift"       # the observation-vs-goal matcher (orb | sift), at obs_match_scale x the
+    obs_match_scale: float = 1.5    # observation's angular resolution (see observation_matcher: the bench)
     obs_min_inliers: int = 20
     obs_hypothesis_inliers: int = 12  # a weaker observation PnP (this many inliers up to obs_min_inliers) is no fix,
     #                                   only a pose to render at: the stopper there, the fine stage if it fires
@@ -330,7 +333,7 @@ class IglAgent:
 
     def _obs_pnp(self, frame, floor_z: float) -> tuple:
         if self._matcher is None:
-            self._matcher = goal_cached_orb(3000, self.seed)
+            self._matcher = observation_matcher(self.config.obs_matcher, self.config.obs_match_scale, seed=self.seed)
         t = time.perf_counter()
         c = self.config
         least = min(c.obs_min_inliers, c.obs_hypothesis_inliers) if c.obs_hypothesis_inliers > 0 and \
@@ -565,26 +568,29 @@ def _bev_origin_world(res) -> np.ndarray:
 
 
 class MatchOnlyAgent:
-    """``match-only`` (SLING-like): frontier exploration; each observation is matched with the goal photo (ORB)
-    and, with at least ``min_inliers`` geometric inliers, the goal camera is solved by RANSAC PnP from the
-    observation's depth (no map rendering); the estimate's XY becomes the destination."""
+    """``match-only`` (SLING-like): frontier exploration; each observation is matched with the goal photo
+    (igl's observation matcher, :func:`observation_matcher`) and, with at least ``min_inliers`` geometric
+    inliers, the goal camera is solved by RANSAC PnP from the observation's depth (no map rendering); the
+    estimate's XY becomes the destination."""
 
     privileged = False
     needs_frames = True
 
     def __init__(self, protocol, seed: int = 0, navigator: Optional[NavigatorConfig] = None, match_every: int = 2,
-                 min_inliers: int = 25, stop_when_explored: bool = True, **_):
+                 min_inliers: int = 25, stop_when_explored: bool = True, matcher: str = "sift",
+                 match_scale: float = 1.5, **_):
         self.protocol = protocol
         self.nav_config = navigator or NavigatorConfig()
         self.match_every = int(match_every)
         self.min_inliers = int(min_inliers)
         self.stop_when_explored = bool(stop_when_explored)  # nothing left to explore and no goal: STOP
+        self.matcher_kind, self.match_scale = str(matcher), float(match_scale)  # igl's observation matcher
         self.seed = seed
 
     def reset(self, goal) -> None:
         self.goal = _goal_image(goal)
         self.navigator = Navigator(self.protocol, _copy_nav(self.nav_config))
-        self.matcher = goal_cached_orb(3000, self.seed)
+        self.matcher = observation_matcher(self.matcher_kind, self.match_scale, seed=self.seed)
         self.steps = 0
         self.goal_T = None
         self.goal_xy = None
@@ -631,39 +637,32 @@ class MatchOnlyAgent:
         return out
 
 
-def goal_cached_orb(n_features: int = 3000, seed: int = 0):
-    """An ORB matcher that detects the second image's features once while it stays the same (the goal photo is
-    matched with every observation: half the detection work per call)."""
-    from iglnav_geo.localize.matching import OrbMatcher
+def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0):
+    """The matcher of raw observations against the goal photo: ``kind`` (orb | sift) at one angular resolution,
+    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
+    features are detected once). Offline bench (tuning apartment-7, 48 agent views 0-2 m behind each goal,
+    facing it within 30 deg, narrow / wide): the goal photo matched at its own resolution with ORB gave a PnP
+    within 0.5 m in 2 / 11 of 24, SIFT 12 / 16, SIFT at the observation's resolution 15 / 17 (most with < 20 PnP
+    inliers), SIFT at 1.5x 16 / 19 (13 / 17 with >= 20 inliers), 2x 16 / 19 at twice the cost; 24 views >= 3 m
+    from the goal: no wrong PnP for any. ORB's fundamental-matrix inliers on those far views: median 17, SIFT's 10."""
+    from iglnav_geo.localize.matching import ResolutionMatcher, make_matcher
 
-    class _GoalCachedOrb(OrbMatcher):
-        _goal_cache = None  # (key, keypoints, descriptors) of image b (OrbMatcher's own cache holds image a's)
-
-        def _putative(self, ga, gb, ma, mb):
-            import cv2
-
-            orb = cv2.ORB_create(nfeatures=self.n_features, fastThreshold=self.fast_threshold, edgeThreshold=15,
-                                 patchSize=15)
-            key = (gb.shape, hash(gb.tobytes()), None if mb is None else hash(mb.tobytes()))
-            if self._goal_cache is None or self._goal_cache[0] != key:
-                self._goal_cache = (key, *orb.detectAndCompute(gb, mb))
-            kb, db = self._goal_cache[1], self._goal_cache[2]
-            ka, da = orb.detectAndCompute(ga, ma)
-            pa, pb, d = self._ratio_mutual(da, db, ka, kb, cv2.NORM_HAMMING)
-            return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb)}
-
-    return _GoalCachedOrb(n_features=n_features, seed=seed)
+    return ResolutionMatcher(make_matcher(kind, n_features=n_features, seed=seed), scale=scale)
 
 
 def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojection_px: float = 3.0,
                          min_inlier_ratio: float = 0.5) -> tuple[Optional[np.ndarray], dict]:
-    """The goal camera from one raw observation, no map: ORB matches of the observation with the goal photo,
+    """The goal camera from one raw observation, no map: ``matcher`` (:func:`observation_matcher`) matches the
+    observation with the goal photo,
     each observation pixel lifted with the observation's own depth (a depth edge, 3x3 spread > 3 %, gives no
     point), then RANSAC PnP (EPnP, ``reprojection_px``) and an LM refinement in the goal camera's intrinsics.
     Returns ``(T_world_cam or None, {"matches", "inliers", "pnp_inliers"})``."""
     import cv2
 
-    m = matcher.match(frame.rgb, goal.rgb)
+    from iglnav_geo.localize.fine import goal_camera
+
+    K = np.asarray(goal_camera(goal)[0].K, dtype=np.float64)
+    m = matcher.match(frame.rgb, float(frame.camera.fx), goal.rgb, float(K[0, 0]))
     inl = np.asarray(m.inliers, dtype=bool) if len(m) else np.zeros(0, bool)
     entry = {"matches": int(len(m)), "inliers": int(inl.sum())}
     if inl.sum() < min_inliers or frame.depth is None or frame.T_world_cam is None:
@@ -679,9 +678,6 @@ def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojecti
     pc = np.stack([(uv_o[ok, 0] - cam.cx) / cam.fx * z[ok], (uv_o[ok, 1] - cam.cy) / cam.fy * z[ok], z[ok]], 1)
     T = np.asarray(frame.T_world_cam, dtype=np.float64)
     pw = pc @ T[:3, :3].T + T[:3, 3]
-    from iglnav_geo.localize.fine import goal_camera
-
-    K = np.asarray(goal_camera(goal)[0].K, dtype=np.float64)
     q = uv_g[ok].astype(np.float64)
     good, rvec, tvec, idx = cv2.solvePnPRansac(pw, q, K, None, reprojectionError=float(reprojection_px),
                                                iterationsCount=1000, confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
