@@ -32,8 +32,6 @@ class StopperConfig:
     matcher: str = "orb"
     matcher_options: dict = field(default_factory=dict)
     match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
-    match_fx: Optional[float] = None  # or at most at this focal length (pixels): the map's own angular resolution
-    #                                   (the agent's frames' fx x their detail); None: match_width decides
     min_alpha: float = 0.5
     min_coverage: float = 0.05     # the render covers less of the image than this: nothing to match, silent
     default_hfov_deg: float = 60.0
@@ -58,8 +56,6 @@ class StopperConfig:
             raise ConfigError(f"max_distance_m {self.max_distance_m}", "StopperConfig.max_distance_m", "> 0 m")
         if not self.pose_px > 0:
             raise ConfigError(f"pose_px {self.pose_px}", "StopperConfig.pose_px", "> 0 pixels")
-        if self.match_fx is not None and not self.match_fx > 0:
-            raise ConfigError(f"match_fx {self.match_fx}", "StopperConfig.match_fx", "> 0 pixels, or null")
         if self.match_width < 16:
             raise ConfigError(f"match width {self.match_width}", "StopperConfig.match_width", ">= 16 pixels")
         return self
@@ -93,10 +89,7 @@ class Stopper:
         rgb = check_goal(goal)
         T = se3.validate_pose(np.asarray(T_world_cam, np.float64), "T_world_cam")
         cam_full, known = goal_camera(goal, cfg.default_hfov_deg)
-        scale = min(1.0, cfg.match_width / rgb.shape[1])
-        if cfg.match_fx is not None:
-            scale = min(1.0, float(cfg.match_fx) / float(cam_full.fx))
-        rgb_s, _, cam = resize_goal(rgb, None, cam_full, scale)
+        rgb_s, _, cam = resize_goal(rgb, None, cam_full, min(1.0, cfg.match_width / rgb.shape[1]))
         info = {"camera_known": known, "tau": cfg.tau, "min_pose_inliers": cfg.min_pose_inliers,
                 "max_distance_m": cfg.max_distance_m}
         if len(self.g.means) == 0:
