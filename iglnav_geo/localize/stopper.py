@@ -10,6 +10,7 @@ recall).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Optional
@@ -157,3 +158,32 @@ def goal_in_view(T_goal: np.ndarray, T_agent: np.ndarray, goal_depth: np.ndarray
     return (d <= max_distance_m and ov >= min_overlap), d, ov
 
 
+
+
+def dense_agreement(gaussians, goal: GoalImage, T_world_cam: np.ndarray, width: int = 80, min_alpha: float = 0.5,
+                    default_hfov_deg: float = 60.0) -> dict:
+    """How well the whole goal photo agrees with the map rendered at a goal camera estimate ``T_world_cam``: both
+    at ``width`` pixels, the normalized cross-correlation of their grey levels over the pixels the map covers.
+    Feature matches (the stopper, PnP) see only what is distinctive; a photo texture repeated elsewhere gives a
+    confident PnP at the copy, with the rotation right (walls share their directions) and the position metres
+    off, while the rest of the render there (other walls, floor, furniture) disagrees with the photo. Returns
+    ``{"coverage": share of pixels covered, "ncc": in [-1, 1] or None when fewer than 20 covered}``."""
+    import cv2
+
+    from iglnav_geo.localize.fine import as_render_gaussians, check_goal, goal_camera, render_view, resize_goal
+
+    rgb = check_goal(goal)
+    cam_full, _ = goal_camera(goal, default_hfov_deg)
+    rgb_s, _, cam = resize_goal(rgb, None, cam_full, min(1.0, width / rgb.shape[1]))
+    g = as_render_gaussians(gaussians)
+    if len(g.means) == 0:
+        return {"coverage": 0.0, "ncc": None}
+    r, _, mask = render_view(g, cam, np.asarray(T_world_cam, np.float64), "auto", "surface", min_alpha)
+    cover = float(mask.mean())
+    if mask.sum() < 20:
+        return {"coverage": cover, "ncc": None}
+    a = cv2.cvtColor(np.ascontiguousarray(rgb_s), cv2.COLOR_RGB2GRAY).astype(np.float64)[mask]
+    b = cv2.cvtColor(np.ascontiguousarray(r), cv2.COLOR_RGB2GRAY).astype(np.float64)[mask]
+    a, b = a - a.mean(), b - b.mean()
+    den = math.sqrt(float((a * a).sum()) * float((b * b).sum()))
+    return {"coverage": cover, "ncc": float((a * b).sum() / den) if den > 0 else 0.0}

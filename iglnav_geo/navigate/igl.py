@@ -116,6 +116,17 @@ class IglConfig:
     # `iglnav odometry-drift --agent explore` (100 steps; tuning apartments 7, 101, 102): combined's ATE 2.08 /
     # 1.94 / 0.85 cm against kiss-icp's 2.43 / 2.40 / 1.03 at the same drift per metre and CPU time; slam 2.99 /
     # 3.50 / 4.02 cm at more cost (map integration)
+    fix_min_ncc: Optional[float] = 0.35  # a goal fix (observation, fine, hypothesis) is kept only when the map
+    #                                  rendered at it agrees with the whole goal photo: grey-level NCC >= this over
+    #                                  the covered pixels (localize.stopper.dense_agreement, fix_check_width px). A
+    #                                  photo texture repeated elsewhere gives PnP fixes with the rotation right and
+    #                                  the position metres off (held out, session 9: 3 of 13 apartment-13 narrow
+    #                                  episodes STOPped 6.5-7.4 m away so). Tuning apartments 7 / 101 (narrow and
+    #                                  wide, oracle-walk maps, PnP from agent views near and far): 98 fixes within
+    #                                  0.3 m had NCC 0.40, then >= 0.73; 11 fixes > 1 m off -0.37..0.60, 9 of them
+    #                                  < 0.35. None: no check
+    fix_check_width: int = 80
+    fix_min_coverage: float = 0.25  # the map covers less of the render than this: no judgement (the fix stays)
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
@@ -173,7 +184,7 @@ class IglAgent:
         self.goal_source = None        # "fine" | "fine-baseline" | "observation": where goal_T came from
         self.goal_step = None
         self.timing = {"map": [], "coarse": [], "stopper": [], "plan": [], "fine": [], "obs_pnp": [], "track": [],
-                       "step": []}
+                       "agree": [], "step": []}
         self._tracker, self._last_action, self.track_status = None, None, {}
         self._matcher = None
         self._goal_inliers = 0
@@ -182,6 +193,8 @@ class IglAgent:
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
         self._rendered_at: list = []  # XY of the observation PnP poses the stopper rendered at
+        self._disagreed: list = []    # XY of goal fixes the map's render disagreed with (fix_min_ncc)
+        self.agreement_log: list = []
         self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
         self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
 
@@ -282,6 +295,28 @@ class IglAgent:
         lo, hi = self.config.goal_height_range_m
         return lo <= float(T[2, 3]) - floor_z <= hi
 
+    def _agrees(self, T: np.ndarray, source: str) -> bool:
+        """The dense check of a goal fix (``fix_min_ncc``): the map rendered at ``T`` against the whole goal photo.
+        A fix within 0.5 m of one that disagreed is refused without rendering again."""
+        c = self.config
+        if c.fix_min_ncc is None or self.map is None or not len(self.map):
+            return True
+        xy = np.asarray(T, dtype=np.float64)[:2, 3]
+        if any(np.linalg.norm(xy - p) < 0.5 for p in self._disagreed):
+            return False
+        from iglnav_geo.localize.stopper import dense_agreement
+
+        t = time.perf_counter()
+        a = dense_agreement(self.map.gaussians(), self.goal, T, c.fix_check_width)
+        self.timing["agree"].append(time.perf_counter() - t)
+        ok = a["ncc"] is None or a["coverage"] < c.fix_min_coverage or a["ncc"] >= c.fix_min_ncc
+        self.agreement_log.append({"step": self.steps, "source": source, "xy": xy.tolist(), "ok": bool(ok),
+                                   "coverage": round(a["coverage"], 3),
+                                   "ncc": None if a["ncc"] is None else round(a["ncc"], 3)})
+        if not ok:
+            self._disagreed.append(xy.copy())
+        return ok
+
     def _set_goal(self, T: np.ndarray, source: str, confirmed: bool = True) -> None:
         self.goal_T = np.asarray(T, dtype=np.float64)
         self.goal_xy = self.goal_T[:2, 3].copy()
@@ -302,7 +337,8 @@ class IglAgent:
             self.fine_log.append({"step": self.steps, "status": r.status, "confidence": float(r.confidence),
                                   "reason": r.reason, "seconds": float(r.seconds),
                                   "baseline_inliers": int(base.get("inliers", 0))})
-            if r.localized and self._plausible(np.asarray(r.T_world_cam), floor_z):
+            if r.localized and self._plausible(np.asarray(r.T_world_cam), floor_z) and \
+                    self._agrees(r.T_world_cam, "fine"):
                 self._set_goal(r.T_world_cam, "fine")
                 break
             if base.get("T_world_cam") is not None and (best_base is None or base["inliers"] > best_base["inliers"]):
@@ -310,7 +346,7 @@ class IglAgent:
         if self.goal_xy is None and best_base is not None and self.config.fine_fallback_inliers > 0 and \
                 best_base["inliers"] >= self.config.fine_fallback_inliers:
             T = np.asarray(best_base["T_world_cam"], dtype=np.float64)
-            if self._plausible(T, floor_z):
+            if self._plausible(T, floor_z) and self._agrees(T, "fine-baseline"):
                 self._set_goal(T, "fine-baseline", confirmed=False)
         self.timing["fine"].append(time.perf_counter() - t)
         return self.goal_xy is not None
@@ -328,6 +364,8 @@ class IglAgent:
             return False
         if self.config.use_fine and self._fine([T], floor_z):
             return True
+        if not self._agrees(T, "hypothesis"):
+            return False
         self._set_goal(T, "observation", confirmed=False)
         return True
 
@@ -424,7 +462,8 @@ class IglAgent:
             if T is not None and n < c.obs_min_inliers:  # only a pose to render at (obs_hypothesis_inliers)
                 if self.goal_xy is None and c.use_stopper and 0 < c.obs_hypothesis_inliers <= n:
                     self._render_at_hypothesis(T, floor_z)
-            elif T is not None and (self.goal_source != "observation" or n > self._goal_inliers):
+            elif T is not None and (self.goal_source != "observation" or n > self._goal_inliers) and \
+                    self._agrees(T, "observation"):
                 self._set_goal(T, "observation", confirmed=n >= c.obs_confirm_inliers)
                 self._goal_inliers = n
                 if not self.goal_confirmed and c.use_stopper and self._stopper(T, at="observation"):
@@ -536,7 +575,7 @@ class IglAgent:
                "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log,
                "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
                "goal_source": self.goal_source, "goal_step": self.goal_step, "goal_confirmed": self.goal_confirmed,
-               "goal_rejected": self.rejected[-20:],
+               "goal_rejected": self.rejected[-20:], "fix_checks": self.agreement_log[-30:],
                "tracking": self.track_status or None,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
                "recovery_events": self.navigator.events[-50:]}
