@@ -1,6 +1,7 @@
 """The observation-vs-goal matcher (SIFT at one angular resolution): pixel coordinates come back in each image's
 own pixels, and it finds narrow-FOV goal cameras from the agent's wide, low-resolution views that ORB at the
-photos' own resolutions does not."""
+photos' own resolutions does not. And the dense check of a goal fix (the map's render at it against the whole goal
+photo), which refuses the fixes a repeated texture gives."""
 from __future__ import annotations
 
 import math
@@ -81,3 +82,88 @@ def test_narrow_goal_cameras_are_found_from_the_agents_wide_views():
                 found[name] += 1
     assert found["observation"] >= 5, found
     assert found["native"] <= 1, found
+
+
+def _two_rooms():
+    """Room corner A at the origin and B 5 m along x: B's wall x=0 carries A's texture (a photo repeated on
+    another wall), its floor and other wall their own."""
+    from iglnav_geo.gaussians.types import Gaussians
+    from tests._synthetic_room import corner_room
+
+    a = corner_room(0)
+    copy = corner_room(0, origin=(5.0, 0.0, 0.0))
+    other = corner_room(1, origin=(5.0, 0.0, 0.0))
+    n = len(a) // 3  # floor, wall x=0, wall y=0 (corner_room's order)
+    sh = np.concatenate([np.asarray(other.sh)[:n], np.asarray(copy.sh)[n:2 * n], np.asarray(other.sh)[2 * n:]])
+    b = Gaussians(np.asarray(copy.means), np.asarray(copy.quats), np.asarray(copy.scales),
+                  np.asarray(copy.opacities), sh)
+    cat = lambda f: np.concatenate([np.asarray(getattr(a, f)), np.asarray(getattr(b, f))])  # noqa: E731
+    return a, Gaussians(cat("means"), cat("quats"), cat("scales"), cat("opacities"), cat("sh"))
+
+
+def test_dense_agreement_tells_the_goal_from_a_copy_of_its_texture():
+    """The goal photo sees room A's corner; the map holds A and B (B repeats A's x=0 wall). At the true pose the
+    render agrees with the whole photo; at the same pose in B (what a PnP on the repeated wall gives) only the
+    copied wall does, below igl's fix_min_ncc (measured: 0.74 against 0.28)."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.localize.stopper import dense_agreement
+    from iglnav_geo.localize.types import GoalImage
+    from iglnav_geo.navigate.igl import IglConfig
+    from tests._synthetic_room import looking_into, render_goal
+
+    room_a, both = _two_rooms()
+    cam = Camera.from_hfov(320, 240, math.radians(70))
+    T = looking_into()
+    rgb, _ = render_goal(room_a, cam, T)
+    goal = GoalImage(rgb=rgb, depth=None, camera=cam, name="corner")
+    at_truth = dense_agreement(both, goal, T)
+    T_copy = T.copy()
+    T_copy[0, 3] += 5.0
+    at_copy = dense_agreement(both, goal, T_copy)
+    assert at_truth["coverage"] > 0.9 and at_copy["coverage"] > 0.9
+    assert at_truth["ncc"] > 0.6, at_truth
+    assert at_copy["ncc"] < IglConfig().fix_min_ncc, at_copy
+    empty = dense_agreement(both, goal, _away())
+    assert empty["ncc"] is None and empty["coverage"] < 0.01
+
+
+def _away():
+    """A pose 50 m away, looking at nothing."""
+    T = np.eye(4)
+    T[:3, 3] = [50.0, 50.0, 50.0]
+    return T
+
+
+def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
+    """IglAgent._agrees on the two-room map: the fix at the copy is refused (and a later one within 0.5 m of it
+    without rendering again), the true one kept; every check is in the report's ``fix_checks``."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.sim.protocols import get_protocol
+    from tests._synthetic_room import looking_into, render_goal
+
+    room_a, both = _two_rooms()
+
+    class _Map:  # the agent's map as _agrees sees it
+        def __len__(self):
+            return len(both)
+
+        def gaussians(self):
+            return both
+
+    cam = Camera.from_hfov(320, 240, math.radians(70))
+    T = looking_into()
+    rgb, _ = render_goal(room_a, cam, T)
+    agent = IglAgent(get_protocol("freeview-wide"), use_coarse=False, use_stopper=False, use_fine=False)
+    agent.reset(type("Goal", (), {"rgb": rgb, "camera": cam, "episode_id": "corner"})())
+    agent.map = _Map()
+    T_copy = T.copy()
+    T_copy[0, 3] += 5.0
+    assert not agent._agrees(T_copy, "observation")
+    T_next = T_copy.copy()
+    T_next[1, 3] += 0.3
+    assert not agent._agrees(T_next, "observation")
+    assert agent._agrees(T, "observation")
+    checks = agent.report()["fix_checks"]
+    assert [c["ok"] for c in checks] == [False, True]  # the second refusal rendered nothing
+    assert checks[0]["ncc"] < agent.config.fix_min_ncc <= checks[1]["ncc"]
