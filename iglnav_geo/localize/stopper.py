@@ -158,8 +158,6 @@ def goal_in_view(T_goal: np.ndarray, T_agent: np.ndarray, goal_depth: np.ndarray
     return (d <= max_distance_m and ov >= min_overlap), d, ov
 
 
-
-
 def dense_agreement(gaussians, goal: GoalImage, T_world_cam: np.ndarray, width: int = 80, min_alpha: float = 0.5,
                     default_hfov_deg: float = 60.0) -> dict:
     """How well the whole goal photo agrees with the map rendered at a goal camera estimate ``T_world_cam``: both

@@ -124,7 +124,9 @@ class IglConfig:
     #                                  episodes STOPped 6.5-7.4 m away so). Tuning apartments 7 / 101 (narrow and
     #                                  wide, oracle-walk maps, PnP from agent views near and far): 98 fixes within
     #                                  0.3 m had NCC 0.40, then >= 0.73; 11 fixes > 1 m off -0.37..0.60, 9 of them
-    #                                  < 0.35. None: no check
+    #                                  < 0.35; igl's own maps (9 wide episodes, check logging only): 16 right
+    #                                  0.74-0.94, 5 wrong 0.20-0.27. Held out it also refused 3 right fixes on
+    #                                  the wide files (0.14 / 0.18 / -0.09; see the README). None: no check
     fix_check_width: int = 80
     fix_min_coverage: float = 0.25  # the map covers less of the render than this: no judgement (the fix stays)
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
@@ -678,8 +680,7 @@ class MatchOnlyAgent:
 
 def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0):
     """The matcher of raw observations against the goal photo: ``kind`` (orb | sift) at one angular resolution,
-    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
-    features are detected once). Offline bench (tuning apartment-7, 48 agent views 0-2 m behind each goal,
+    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`). Offline bench (tuning apartment-7, 48 agent views 0-2 m behind each goal,
     facing it within 30 deg, narrow / wide): the goal photo matched at its own resolution with ORB gave a PnP
     within 0.5 m in 2 / 11 of 24, SIFT 12 / 16, SIFT at the observation's resolution 15 / 17 (most with < 20 PnP
     inliers), SIFT at 1.5x 16 / 19 (13 / 17 with >= 20 inliers), 2x 16 / 19 at twice the cost; 24 views >= 3 m
