@@ -35,6 +35,24 @@ def test_coordinates_come_back_in_each_images_own_pixels():
     assert m.info["scale_a"] == 1.5 and m.info["scale_b"] == pytest.approx(0.5)
 
 
+def test_the_goal_photos_features_are_detected_once_and_match_the_same():
+    """The observation matcher keeps the goal photo's features (image b) across observations; the matches are
+    those of a matcher that detects both images every time."""
+    import cv2
+
+    from iglnav_geo.localize.matching import ResolutionMatcher, SiftMatcher
+    from iglnav_geo.navigate.igl import observation_matcher
+
+    goal = _photo((288, 384))
+    obs = [cv2.resize(goal, (160, 120), interpolation=cv2.INTER_AREA), cv2.resize(goal[20:, 30:], (150, 110))]
+    cached, plain = observation_matcher(), ResolutionMatcher(SiftMatcher(), scale=1.5)
+    for k, o in enumerate(obs):
+        m, ref = cached.match(o, 100.0, goal, 240.0), plain.match(o, 100.0, goal, 240.0)
+        assert m.info["features_b_cached"] == (k > 0)
+        assert np.array_equal(m.uv_a, ref.uv_a) and np.array_equal(m.uv_b, ref.uv_b)
+        assert np.array_equal(m.inliers, ref.inliers) and m.n_inliers >= 20, m.info
+
+
 def test_bad_scale_is_refused():
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.localize.matching import ResolutionMatcher, SiftMatcher

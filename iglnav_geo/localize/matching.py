@@ -157,13 +157,18 @@ class Matcher:
 class _CachedDetector(Matcher):
     """A keypoint matcher whose image-a features are kept: the goal photo is image a of every match in a
     localization (each iteration and viewpoint), so it is detected once. The cache holds the last few images a,
-    keyed by their bytes and mask (a digest, so a changed image is never served stale features)."""
+    keyed by their bytes and mask (a digest, so a changed image is never served stale features).
+    ``cache_side="b"`` keeps image b's instead (the agent matches each new observation, image a, with one goal
+    photo, image b)."""
 
     norm = None
     cache_size = 4
 
-    def __init__(self, **kw):
+    def __init__(self, cache_side: str = "a", **kw):
+        if cache_side not in ("a", "b"):
+            raise ConfigError(f"cache_side '{cache_side}'", "matcher cache_side", "a or b")
         super().__init__(**kw)
+        self.cache_side = cache_side
         self._cache: dict = {}
 
     def _detect(self, grey, mask):  # pragma: no cover - interface
@@ -187,10 +192,15 @@ class _CachedDetector(Matcher):
         return feats, False
 
     def _putative(self, ga, gb, ma, mb):
-        (ka, da), cached = self._features_a(ga, ma)
-        kb, db = self._detect(gb, mb)
+        if self.cache_side == "b":
+            (kb, db), cached = self._features_a(gb, mb)
+            ka, da = self._detect(ga, ma)
+        else:
+            (ka, da), cached = self._features_a(ga, ma)
+            kb, db = self._detect(gb, mb)
         pa, pb, d = self._ratio_mutual(da, db, ka, kb, self.norm)
-        return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb), "features_a_cached": cached}
+        return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb),
+                           f"features_{self.cache_side}_cached": cached}
 
 
 class OrbMatcher(_CachedDetector):

@@ -680,14 +680,15 @@ class MatchOnlyAgent:
 
 def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0):
     """The matcher of raw observations against the goal photo: ``kind`` (orb | sift) at one angular resolution,
-    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`). Offline bench (tuning apartment-7, 48 agent views 0-2 m behind each goal,
+    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
+    features are detected once, ``cache_side="b"``). Offline bench (tuning apartment-7, 48 agent views 0-2 m behind each goal,
     facing it within 30 deg, narrow / wide): the goal photo matched at its own resolution with ORB gave a PnP
     within 0.5 m in 2 / 11 of 24, SIFT 12 / 16, SIFT at the observation's resolution 15 / 17 (most with < 20 PnP
     inliers), SIFT at 1.5x 16 / 19 (13 / 17 with >= 20 inliers), 2x 16 / 19 at twice the cost; 24 views >= 3 m
     from the goal: no wrong PnP for any. ORB's fundamental-matrix inliers on those far views: median 17, SIFT's 10."""
     from iglnav_geo.localize.matching import ResolutionMatcher, make_matcher
 
-    return ResolutionMatcher(make_matcher(kind, n_features=n_features, seed=seed), scale=scale)
+    return ResolutionMatcher(make_matcher(kind, n_features=n_features, seed=seed, cache_side="b"), scale=scale)
 
 
 def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojection_px: float = 3.0,
