@@ -34,6 +34,38 @@ def test_builtin_apartment_is_deterministic_and_textured():
     assert len(a.triangles) >= len(proc["triangles"]) and proc["meta"]["rooms"] == a.meta["rooms"]
 
 
+def test_photo_library_is_pinned_whatever_else_is_installed(tmp_path, monkeypatch):
+    """Only PHOTO_SET's files join the library, in its order: another photo a package ships (scikit-image's data,
+    OpenCV's samples, a new gtsam file) would change every built-in scene."""
+    import cv2
+
+    from iglnav_geo.sim import textures as tx
+
+    rng = np.random.default_rng(0)
+    photo = rng.integers(0, 255, (300, 400, 3), dtype=np.uint8)
+    pkg = tmp_path / "gtsam"
+    for rel in ("Data/Balbianello/BalbianelloMedium-2.jpg", "Data/Balbianello/BalbianelloMedium-1.jpg",
+                "Data/Balbianello/Extra-9.jpg", "Data/other.png"):
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        assert cv2.imwrite(str(pkg / rel), photo)
+    (pkg / "Data/Balbianello/BalbianelloMedium-3.jpg").write_bytes(b"not a jpeg")
+    sk = tmp_path / "skimage" / "data"
+    sk.mkdir(parents=True)
+    assert cv2.imwrite(str(sk / "astronaut.png"), photo)
+    dirs = {"gtsam": pkg, "skimage": tmp_path / "skimage"}
+    monkeypatch.setattr(tx, "_package_dir", lambda name: dirs.get(name))
+    tx.photo_paths.cache_clear()
+    try:
+        got = tx.photo_paths()
+    finally:
+        tx.photo_paths.cache_clear()
+    assert got == (str(pkg / "Data/Balbianello/BalbianelloMedium-1.jpg"),
+                   str(pkg / "Data/Balbianello/BalbianelloMedium-2.jpg"))
+    # where both packages ship their files (this project depends on both), the library is the whole set
+    if all(tx._package_dir(p) is not None and (tx._package_dir(p) / r).is_file() for p, r in tx.PHOTO_SET):
+        assert [p.rsplit("/", 1)[-1] for p in tx.photo_paths()] == [r.rsplit("/", 1)[-1] for _, r in tx.PHOTO_SET]
+
+
 @pytest.mark.parametrize("axis", ["z", "y", "-y", "x", "-z"])
 def test_up_axis_detection_on_rotated_apartment(axis):
     a = load_scene("builtin:apartment-1")

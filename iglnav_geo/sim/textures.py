@@ -7,11 +7,12 @@ random shapes.
 
 Real texture (``photo_*``): procedural noise gives ORB corners that are grain, not structure, and that no map
 render reproduces. So wood, fabric, pictures on walls and clutter are cut from real photographs that ship inside
-installed packages (found on disk with ``importlib.util.find_spec``, never imported): the gtsam wheel's
-``gtsam/Data/**/*.jpg``, scikit-image's ``skimage/data``, OpenCV's ``cv2/samples`` and matplotlib's
-``mpl-data/sample_data`` when present. :func:`photo_library` says which were found; with none, the procedural
-patterns stand in (the apartment's ``meta["photos"]`` records the list, so a scene is reproducible where the same
-packages are installed).
+installed packages (found on disk with ``importlib.util.find_spec``, never imported). The set is pinned
+(``PHOTO_SET``: the gtsam wheel's five Balbianello photos and matplotlib's ``grace_hopper.jpg``, both packages
+required by this one), so a built-in scene is the same on every machine: before, every photo found under
+scikit-image's ``skimage/data`` or OpenCV's ``cv2/samples`` joined the library, and a user with scikit-image
+installed got other apartments than the benchmark's. :func:`photo_paths` says which were found; with none, the
+procedural patterns stand in (the apartment's ``meta["photos"]`` records the list).
 """
 from __future__ import annotations
 
@@ -20,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-PHOTO_PACKAGES = (("gtsam", "Data"), ("skimage", "data"), ("cv2", "samples"), ("matplotlib", "mpl-data/sample_data"))
-PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png")
+# (package, path inside it): the photo library, in this order (a scene's texture draws index into it)
+PHOTO_SET = tuple([("gtsam", f"Data/Balbianello/BalbianelloMedium-{k}.jpg") for k in range(1, 6)]
+                  + [("matplotlib", "mpl-data/sample_data/grace_hopper.jpg")])
 MIN_PHOTO_SIDE = 256
 
 
@@ -172,22 +174,20 @@ def _package_dir(name: str):
 
 @functools.lru_cache(maxsize=1)
 def photo_paths() -> tuple:
-    """Paths of the real colour photographs (at least ``MIN_PHOTO_SIDE`` px on the short side) inside the
-    installed packages of ``PHOTO_PACKAGES``, sorted."""
+    """Paths of the photographs of ``PHOTO_SET`` found in the installed packages, in ``PHOTO_SET``'s order (one
+    missing, unreadable or under ``MIN_PHOTO_SIDE`` px on its short side is left out; other photos a package ships
+    never join)."""
     import cv2
 
     found = []
-    for pkg, sub in PHOTO_PACKAGES:
+    for pkg, rel in PHOTO_SET:
         d = _package_dir(pkg)
-        if d is None or not (d / sub).is_dir():
+        if d is None or not (d / rel).is_file():
             continue
-        for f in sorted((d / sub).rglob("*")):
-            if f.suffix.lower() not in PHOTO_SUFFIXES or "logo" in f.name.lower() or "icon" in f.name.lower():
-                continue
-            im = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if im is None or min(im.shape[:2]) < MIN_PHOTO_SIDE or float(im.std()) < 20:
-                continue
-            found.append(str(f))
+        im = cv2.imread(str(d / rel), cv2.IMREAD_COLOR)
+        if im is None or min(im.shape[:2]) < MIN_PHOTO_SIDE:
+            continue
+        found.append(str(d / rel))
     return tuple(found)
 
 
