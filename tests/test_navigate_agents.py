@@ -78,8 +78,9 @@ def test_frontier_agent_runs_the_coarse_search_on_its_own_map(world, tmp_path):
 
 @pytest.mark.slow
 def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
-    """igl through ``evaluate`` for 40 steps of an easy episode: the map, the coarse search and the stopper run at
-    their rates, their decisions land in results.json (not a success test: see the README's benchmark)."""
+    """igl through ``evaluate`` for 40 steps of an easy episode: the map, the coarse search and the stopper (here
+    at the agent's pose every 4 steps, off by default) run at their rates, their decisions land in results.json
+    (not a success test: see the README's benchmark)."""
     pytest.importorskip("iglnav_geo.localize.stopper")
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, save_episodes
@@ -88,13 +89,13 @@ def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
     easy = [e for e in eps.episodes if e.difficulty == "easy"][:1]
     p = tmp_path / "easy.json.gz"
     save_episodes(p, EpisodeSet(easy, eps.meta))
-    res = evaluate(str(p), "igl", str(tmp_path / "igl"), agent_options={"give_up_after": 40})
+    res = evaluate(str(p), "igl", str(tmp_path / "igl"), agent_options={"give_up_after": 40, "stopper_every": 4})
     row = res["episodes"][0]
     assert row["error"] is None, row.get("traceback")
     a = row["agent"]
     assert row["steps"] <= 41
     assert a["median_seconds"]["map"] is not None and a["median_seconds"]["coarse"] is not None
-    checks = a["stopper_decisions"]
+    checks = [d for d in a["stopper_decisions"] if d["at"] == "agent"]
     assert len(checks) >= 40 // 4 and all(isinstance(d["inliers"], int) and d["inliers"] >= 0 for d in checks)
     fired = [d for d in checks if d["fire"]]
     assert len(a["fine"]) >= min(1, len(fired))  # every firing went to the fine stage

@@ -118,6 +118,31 @@ def test_coarse_candidates_are_verified_by_the_stopper_at_their_own_poses():
     assert not a._verify_candidates(0.0) and fined == []   # only the best is checked; it does not fire
 
 
+def test_the_stopper_renders_at_the_agent_pose_only_without_the_camera_image_or_when_asked():
+    """Default (stopper_every None): no render at the agent's own pose while the camera image is matched with the
+    goal photo (obs_pnp), one every 4 steps without it; an explicit rate wins; candidates are not verified."""
+    from types import SimpleNamespace
+
+    from iglnav_geo.navigate.igl import IglAgent, IglConfig
+    from iglnav_geo.sim.protocols import get_protocol
+
+    assert IglConfig().verify_candidates == 0
+    for options, want in (({}, []), ({"obs_pnp": False}, [0, 4, 8]), ({"stopper_every": 3}, [0, 3, 6, 9])):
+        a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, map_every=10 ** 6, obs_pnp_every=10 ** 6,
+                     **options)
+        a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
+        a.map = type("M", (), {"__len__": lambda self: 1, "integrate": lambda self, frame: None})()
+        seen = []
+        a._stopper = lambda T, at="agent": seen.append((a.steps, at)) and False
+        a._obs_pnp = lambda frame, floor_z: (None, 0)
+        a.navigator.observe = lambda frame, collided=False: None
+        a._decide = lambda nav: "turn_left"
+        frame = SimpleNamespace(T_world_cam=_camera(0.0, 0.0, 0.0, 1.25))
+        for _ in range(10):
+            a.act(SimpleNamespace(frame=frame, collided=False))
+        assert seen == [(k, "agent") for k in want], (options, seen)
+
+
 def _obs_agent(**options):
     """igl with no map stages, the stopper and fine stage replaced by recorders, and one scripted observation PnP
     (pose, PnP inliers) per obs_pnp step."""

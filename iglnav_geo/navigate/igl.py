@@ -12,7 +12,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
   3. target: the best surviving S_a location (not given up), else (``visit_candidates``, off) the best
      candidates of the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
      compare like with like; an S_a target that the stopper does not confirm within ``confirm_steps`` is given up;
-  4. every ``stopper_every`` steps (every step within ``near_m`` of an S_a target) the stopper renders the map
+  4. every ``stopper_every`` steps (off by default while the camera image is matched, see below; every step
+     within ``near_m`` of an S_a target) the stopper renders the map
      at the agent pose with the goal camera and matches it with the goal photo; when it fires, the fine stage
      localizes the goal (6-DoF, from the agent pose, then from the best coarse candidate); a localized goal's XY
      becomes the destination: FMM to it, then STOP (both protocols: STOP ends the episode at the goal);
@@ -24,8 +25,11 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
      last search (surviving sigma_a or not) and stops there: without STOP the final position is the answer.
 Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
 much as the rest of the step), the coarse search every 20 steps and right after the look-around (it costs the
-most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), the stopper every 4 steps
-(every step near an S_a target, where it matters).
+most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), the camera image against the
+goal photo every 2nd step, the stopper only where it can see what the agent cannot: at weak PnP poses (the goal
+camera's own height and pitch) and near an S_a target (session 10: at the agent's own pose every 4 steps and at
+the best 5 coarse candidates after each search it fired 6 times in 1405 and once in 1217 renders on the tuning
+files, all in one episode that fails either way, and no success came from those renders held out; see the README).
 
 ``frontier`` is ``igl`` without stopper and fine stage: it drives to the best S_a location and stops there
 (the paper's "without stopper" row). ``match-only`` (SLING-like) keeps the exploration but never renders from the
@@ -55,10 +59,20 @@ class IglConfig:
     use_fine: bool = True
     map_every: int = 2
     coarse_every: int = 20
-    stopper_every: int = 4
+    stopper_every: Optional[int] = None  # the stopper at the agent's own pose every this many steps (0: never;
+    #                                 None: never while obs_pnp is on, else 4). The camera image at that pose,
+    #                                 matched with the goal photo, has real pixels and depth; the map rendered
+    #                                 there has neither's detail. Session 10, at 4 on the session-9 code: 6 firings
+    #                                 in 1405 renders on the tuning files (apartments 7 / 101, 18 episodes), all in
+    #                                 one episode that fails with or without them; 2 in 4743 on the 84 held-out
+    #                                 episodes, no success from either; a render (~140 ms) every 4th step
     near_m: float = 2.0
-    verify_candidates: int = 5      # after each coarse search the stopper renders the map at this many best
-    #                                 candidates' poses; one that fires goes to the fine stage (0: off)
+    verify_candidates: int = 0      # after each coarse search the stopper renders the map at this many best
+    #                                 candidates' poses; one that fires goes to the fine stage (0: off). Off since
+    #                                 session 10: the agent's goal photo has no depth, its coarse candidates are
+    #                                 rarely near the goal (see visit_candidates): at 5, 1 firing in 1217 renders
+    #                                 on the tuning files (the episode above), 19 in 4116 held out, no success
+    #                                 from any, for 5 renders after every search
     stopper_tau: int = 22           # calibrated on the agent's map (stride 2): pipelines/calibrate_stopper.py on
     #                                 builtin:apartment-7 (tuning), 8 narrow + 8 wide episodes seed 7, 448 agent poses
     #                                 (89 with the goal within 2 m and >= 30% view overlap): views with < 10% overlap
@@ -472,7 +486,8 @@ class IglAgent:
                     self.goal_confirmed = True  # the map rendered at the fix's own pose agrees with the goal photo
         if c.use_stopper and self.goal_xy is None and self.map is not None and len(self.map):
             near = self.sa_target is not None and np.linalg.norm(nav.xy - self.sa_target[0]) < c.near_m
-            if self.steps % c.stopper_every == 0 or near:
+            every = c.stopper_every if c.stopper_every is not None else (0 if c.obs_pnp else 4)
+            if (every > 0 and self.steps % every == 0) or near:
                 if self._stopper(frame.T_world_cam) and c.use_fine:
                     self._fine([frame.T_world_cam] + ([self.sa_target[3]] if self.sa_target is not None else []),
                                floor_z)
