@@ -26,7 +26,7 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
 Rates: the map every 2nd step (a 15-degree turn changes an eighth of a 120-degree view; integrating costs as
 much as the rest of the step), the coarse search every 20 steps and right after the look-around (it costs the
 most, 1-2 s on a loaded 2-core machine, and S_a changes only as the map grows), the camera image against the
-goal photo every 2nd step, the stopper only where it can see what the agent cannot: at weak PnP poses (the goal
+goal photo every step, the stopper only where it can see what the agent cannot: at weak PnP poses (the goal
 camera's own height and pitch) and near an S_a target (session 10: at the agent's own pose every 4 steps and at
 the best 5 coarse candidates after each search it fired 6 times in 1405 and once in 1217 renders on the tuning
 files, all in one episode that fails either way, and no success came from those renders held out; see the README).
@@ -108,7 +108,10 @@ class IglConfig:
     obs_pnp: bool = True            # also match each raw observation with the goal photo and solve PnP on its own
     #                                 depth (every obs_pnp_every steps): the fallback when the map render does not
     #                                 match, and the re-localization on the way to a map-derived goal
-    obs_pnp_every: int = 2
+    obs_pnp_every: int = 1          # every step since session 10 (was 2; the renders dropped above paid for it).
+    #                                 Tuning apartments 7 / 101 (24 episodes): 13 against 11 successes, SPL 0.43
+    #                                 against 0.36, no episode lost: a goal in view at an odd step of a turn
+    #                                 (tuning apartment-101 narrow episode 3: SPL 1.0 in 37 steps, was a failure)
     obs_matcher: str = "sift"       # the observation-vs-goal matcher (orb | sift), at obs_match_scale x the
     obs_match_scale: float = 1.5    # observation's angular resolution (see observation_matcher: the bench)
     obs_min_inliers: int = 20
@@ -627,12 +630,13 @@ class MatchOnlyAgent:
     """``match-only`` (SLING-like): frontier exploration; each observation is matched with the goal photo
     (igl's observation matcher, :func:`observation_matcher`) and, with at least ``min_inliers`` geometric
     inliers, the goal camera is solved by RANSAC PnP from the observation's depth (no map rendering); the
-    estimate's XY becomes the destination."""
+    estimate's XY becomes the destination. It matches at igl's rate (every step since session 10: igl's
+    ``obs_pnp_every``), so the two agents differ in what igl adds, not in how often they look."""
 
     privileged = False
     needs_frames = True
 
-    def __init__(self, protocol, seed: int = 0, navigator: Optional[NavigatorConfig] = None, match_every: int = 2,
+    def __init__(self, protocol, seed: int = 0, navigator: Optional[NavigatorConfig] = None, match_every: int = 1,
                  min_inliers: int = 25, stop_when_explored: bool = True, matcher: str = "sift",
                  match_scale: float = 1.5, **_):
         self.protocol = protocol
