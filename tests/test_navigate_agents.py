@@ -89,7 +89,11 @@ def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
     easy = [e for e in eps.episodes if e.difficulty == "easy"][:1]
     p = tmp_path / "easy.json.gz"
     save_episodes(p, EpisodeSet(easy, eps.meta))
-    res = evaluate(str(p), "igl", str(tmp_path / "igl"), agent_options={"give_up_after": 40, "stopper_every": 4})
+    # observation fixes and renders at weak PnP poses off: since session 10 the camera image, matched every step,
+    # finds this goal (a render at its weak PnP pose, step 7) before the first coarse search, which a known goal stops
+    res = evaluate(str(p), "igl", str(tmp_path / "igl"),
+                   agent_options={"give_up_after": 40, "stopper_every": 4, "obs_min_inliers": 10 ** 6,
+                                  "obs_hypothesis_inliers": 0})
     row = res["episodes"][0]
     assert row["error"] is None, row.get("traceback")
     a = row["agent"]
