@@ -7,7 +7,8 @@ interface; no privileged input (the goal photo and its intrinsics, the agent's o
   2. every ``coarse_every`` steps (and right after the initial look-around) the coarse search runs on the map's
      embedding: S_a is its BEV score; a location survives when its peak stands ``sigma_a`` standard deviations
      above the mean score of the observed cells (S_a's scale depends on the projection heads; a z-score does not);
-     right after each search the stopper renders the map at the best ``verify_candidates`` candidates' own poses
+     right after each search (``verify_candidates``, off by default since session 10) the stopper renders the map
+     at the best candidates' own poses
      (goal intrinsics); one that fires starts the fine stage from that pose: a goal fix from wherever the agent is;
   3. target: the best surviving S_a location (not given up), else (``visit_candidates``, off) the best
      candidates of the last search, nearest first, else the nearest frontier (S_f); Fast Marching gives the action. At an S_a target the agent turns to the candidate's viewing yaw so that the stopper can
