@@ -174,7 +174,7 @@ class _CachedDetector(Matcher):
     def _detect(self, grey, mask):  # pragma: no cover - interface
         raise NotImplementedError
 
-    def _features_a(self, ga, ma):
+    def _cached_features(self, ga, ma):
         import hashlib
 
         h = hashlib.blake2b(ga.tobytes(), digest_size=16)
@@ -193,10 +193,10 @@ class _CachedDetector(Matcher):
 
     def _putative(self, ga, gb, ma, mb):
         if self.cache_side == "b":
-            (kb, db), cached = self._features_a(gb, mb)
+            (kb, db), cached = self._cached_features(gb, mb)
             ka, da = self._detect(ga, ma)
         else:
-            (ka, da), cached = self._features_a(ga, ma)
+            (ka, da), cached = self._cached_features(ga, ma)
             kb, db = self._detect(gb, mb)
         pa, pb, d = self._ratio_mutual(da, db, ka, kb, self.norm)
         return pa, pb, d, {"keypoints_a": len(ka), "keypoints_b": len(kb),
