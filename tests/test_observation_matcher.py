@@ -154,7 +154,8 @@ def _away():
 
 def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
     """IglAgent._agrees on the two-room map: the fix at the copy is refused (and a later one within 0.5 m of it
-    without rendering again), the true one kept; every check is in the report's ``fix_checks``."""
+    without rendering again until disagree_memory_steps have passed, then checked on the map as it is and refused
+    again), the true one kept; every check is in the report's ``fix_checks``."""
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.navigate.igl import IglAgent
     from iglnav_geo.sim.protocols import get_protocol
@@ -185,3 +186,12 @@ def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
     checks = agent.report()["fix_checks"]
     assert [c["ok"] for c in checks] == [False, True]  # the second refusal rendered nothing
     assert checks[0]["ncc"] < agent.config.fix_min_ncc <= checks[1]["ncc"]
+    agent.steps += agent.config.disagree_memory_steps - 1
+    assert not agent._agrees(T_next, "observation") and len(agent.report()["fix_checks"]) == 2  # still refused
+    agent.steps += 1
+    assert not agent._agrees(T_next, "observation")  # the memory has passed: rendered and judged again
+    checks = agent.report()["fix_checks"]
+    assert [c["ok"] for c in checks] == [False, True, False] and checks[2]["ncc"] < agent.config.fix_min_ncc
+    agent.config.disagree_memory_steps = None  # the session-10 rule: a refused spot stays refused
+    agent.steps += 1000
+    assert not agent._agrees(T_next, "observation") and len(agent.report()["fix_checks"]) == 3

@@ -146,6 +146,12 @@ class IglConfig:
     #                                  0.74-0.94, 5 wrong 0.20-0.27. Held out it also refused 3 right fixes on
     #                                  the wide files (0.14 / 0.18 / -0.09; see the README). None: no check
     fix_check_width: int = 80
+    disagree_memory_steps: Optional[int] = 20  # a fix within 0.5 m of one the map disagreed with is refused
+    #                                  unchecked for this many steps, then checked again against the map as it is
+    #                                  then (None: for the rest of the episode, as up to session 10). The map near
+    #                                  a goal seen once from afar is thin: tuning apartment-7 wide episode 1, a fix
+    #                                  4 cm from the goal got NCC 0.12 at step 103 and its spot refused the 30+
+    #                                  observation fixes of 35-65 PnP inliers that followed (steps 245-310)
     fix_min_coverage: float = 0.25  # the map covers less of the render than this: no judgement (the fix stays)
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
@@ -213,7 +219,7 @@ class IglAgent:
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
         self._rendered_at: list = []  # XY of the observation PnP poses the stopper rendered at
-        self._disagreed: list = []    # XY of goal fixes the map's render disagreed with (fix_min_ncc)
+        self._disagreed: list = []    # (XY, step) of goal fixes the map's render disagreed with (fix_min_ncc)
         self.agreement_log: list = []
         self.in_endgame = False        # once begun, the endgame goes on (its window shrinks as the target nears)
         self._endgame_est = None       # (step, target XY, steps needed) of the last estimate
@@ -317,12 +323,13 @@ class IglAgent:
 
     def _agrees(self, T: np.ndarray, source: str) -> bool:
         """The dense check of a goal fix (``fix_min_ncc``): the map rendered at ``T`` against the whole goal photo.
-        A fix within 0.5 m of one that disagreed is refused without rendering again."""
+        A fix within 0.5 m of one that disagreed is refused without rendering again for ``disagree_memory_steps``."""
         c = self.config
         if c.fix_min_ncc is None or self.map is None or not len(self.map):
             return True
         xy = np.asarray(T, dtype=np.float64)[:2, 3]
-        if any(np.linalg.norm(xy - p) < 0.5 for p in self._disagreed):
+        mem = c.disagree_memory_steps
+        if any(np.linalg.norm(xy - p) < 0.5 and (mem is None or self.steps - k < mem) for p, k in self._disagreed):
             return False
         from iglnav_geo.localize.stopper import dense_agreement
 
@@ -334,7 +341,7 @@ class IglAgent:
                                    "coverage": round(a["coverage"], 3),
                                    "ncc": None if a["ncc"] is None else round(a["ncc"], 3)})
         if not ok:
-            self._disagreed.append(xy.copy())
+            self._disagreed.append((xy.copy(), self.steps))
         return ok
 
     def _set_goal(self, T: np.ndarray, source: str, confirmed: bool = True) -> None:
