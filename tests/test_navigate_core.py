@@ -259,3 +259,32 @@ def test_nearest_of_follows_the_maze_not_the_straight_line():
     assert nav.nearest_of(np.array([outside, behind_wall])) == 1
     assert nav.nearest_of(np.array([outside])) is None
     assert nav.nearest_of(np.zeros((0, 2))) is None
+
+
+def test_a_frontier_prior_pulls_exploration_towards_it():
+    """Two frontiers of a corridor, one 1.5 m from the agent and one 4 m: the nearest wins without a prior
+    (S_f); with prior points at the far one and a weight of 1 m of path per metre closer, the far one does; a
+    prior with weight 0 changes nothing."""
+    from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.sim.protocols import get_protocol
+
+    nav = Navigator(get_protocol("freeview-narrow"))
+    occ = OccupancyMap(OccupancyConfig(cell_m=0.05, size_m=8.0, min_hits=1))
+    occ.origin, occ.floor_z = np.array([-1.0, -1.0]), 0.0
+    xs = np.arange(0.0, 6.0, 0.01)
+    for y in np.arange(0.0, 1.0, 0.01):             # a 6 x 1 m corridor, open at both ends ...
+        ij = occ.world_to_cell(np.stack([xs, np.full_like(xs, y)], 1))
+        occ.explored[ij[:, 0], ij[:, 1]] = True
+    for y in (0.0, 0.99):                           # ... walled along both sides
+        ij = occ.world_to_cell(np.stack([xs, np.full_like(xs, y)], 1))
+        occ.hits[ij[:, 0], ij[:, 1]] = 5
+    nav.occ = occ
+    nav.blocked = np.zeros(occ.shape, bool)
+    nav.xy, nav.yaw = np.array([1.5, 0.5]), 0.0
+    west, east = nav.nearest_frontier(), None
+    assert west is not None and west[0] < 0.3
+    nav.frontier_prior, nav.frontier_prior_weight = np.array([[5.0, 0.5], [5.5, 0.2]]), 1.0
+    east = nav.nearest_frontier()
+    assert east[0] > 5.7
+    nav.frontier_prior_weight = 0.0
+    assert np.allclose(nav.nearest_frontier(), west)

@@ -266,3 +266,18 @@ def test_a_candidate_above_sigma_a_wins_and_a_look_around_is_not_cut_short():
     a.navigator.xy = np.array([8.5, 8.0])       # a new search would now pick the other candidate first
     a._coarse_search()
     assert a.sa_target is first
+
+
+def test_the_best_candidates_become_the_frontier_prior_when_none_survives_sigma_a():
+    """No candidate above sigma_a: the best frontier_prior_top candidates not given up lean exploration towards
+    them (the navigator's frontier_prior, weight frontier_prior_weight); weight 0 leaves the nearest frontier."""
+    xys = [(8.5, 8.5), (2.5, 0.5), (1.5, 0.5), (4.5, 4.5)]
+    a, given_up = _coarse_agent(xys, np.full((10, 10), 0.5), frontier_prior_top=3)
+    given_up.append(np.array([2.5, 0.5]))
+    a._coarse_search()
+    nav = a.navigator
+    assert a.sa_target is None and nav.frontier_prior_weight == a.config.frontier_prior_weight > 0
+    assert nav.frontier_prior.tolist() == [[8.5, 8.5], [1.5, 0.5], [4.5, 4.5]]
+    b, _ = _coarse_agent(xys, np.full((10, 10), 0.5), frontier_prior_weight=0.0)
+    b._coarse_search()
+    assert b.navigator.frontier_prior is None and b.navigator.frontier_prior_weight == 0.0

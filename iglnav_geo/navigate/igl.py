@@ -91,6 +91,14 @@ class IglConfig:
     #                                 Off: held out (apartment-13, narrow episodes 0-5 + wide 0-3) 4 of 10 against
     #                                 7 of 10 without; each new search brings new wrong candidates, and 6-8 visits
     #                                 of ~40 steps used up episodes that exploration solves (match-only too)
+    frontier_prior_weight: float = 1.0  # exploration leans towards the last coarse search's best
+    frontier_prior_top: int = 5     # frontier_prior_top candidates: a frontier cell's cost is its path length
+    #                                 plus this weight x its distance to the nearest of them (0: the paper's
+    #                                 nearest frontier). S_a without goal depth rarely clears sigma_a, yet a
+    #                                 candidate within 1 m of the goal ranks 0-4 in half the searches (see
+    #                                 visit_candidates); leaning on them costs no visit and gives nothing up. Session
+    #                                 11, tuning apartments 7 / 101 narrow + wide (24 episodes): 14 -> 18
+    #                                 successes, SPL 0.449 -> 0.585 (one lost: 101 wide 5)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
@@ -263,6 +271,10 @@ class IglAgent:
                     self.sa_target = t
                     self.coarse_log.append({"step": self.steps, "xy": t[0].tolist(), "z": t[2]})
                 return
+        if self.config.frontier_prior_weight > 0:
+            self.navigator.frontier_prior = np.array([t[0] for t in targets[:self.config.frontier_prior_top]]) \
+                if targets else None
+            self.navigator.frontier_prior_weight = self.config.frontier_prior_weight
         visits = self.config.visit_candidates if self.config.use_stopper else 0  # frontier: nothing confirms one
         self._visit_pool = [t for t in targets if t[4] < visits]
         if not looking:

@@ -77,6 +77,8 @@ class Navigator:
         self.frontiers_left = True
         self.unreachable_steps = 0  # consecutive explore() calls with frontiers left but none reachable
         self.unreachable_escapes_done = 0
+        self.frontier_prior: Optional[np.ndarray] = None  # (K, 2) world XY an agent believes the goal is near
+        self.frontier_prior_weight = 0.0  # metres of path a metre closer to the prior is worth (0: nearest frontier)
 
     # ------------------------------------------------------------------ sensing
     def observe(self, frame, collided: bool = False) -> None:
@@ -151,7 +153,9 @@ class Navigator:
             return math.inf
 
     def nearest_frontier(self) -> Optional[np.ndarray]:
-        """World XY of the frontier cell nearest to the agent along the FMM distance (S_f; None: no reachable one)."""
+        """World XY of the frontier cell nearest to the agent along the FMM distance (S_f; None: no reachable one).
+        With a ``frontier_prior`` and a weight w > 0 the cell minimising path + w x its distance to the nearest
+        prior point wins instead."""
         fr = find_frontiers(self.occ.explored, self.occ.occupied, self.config.frontier_min_cells, self.blocked)
         self.frontiers_left = bool(fr)
         if not fr:
@@ -161,10 +165,13 @@ class Navigator:
         if start is None:
             return None
         from_agent = grid.geodesic(start)
+        prior, w = self.frontier_prior, self.frontier_prior_weight
         best, best_d = None, math.inf
         for f in fr:
             xy = self.occ.cell_to_world(f.cells.astype(np.float64))
             d = from_agent.at(xy)
+            if w > 0 and prior is not None and len(prior):
+                d = d + w * np.min(np.linalg.norm(xy[:, None, :] - prior[None, :, :], axis=2), axis=1)
             k = int(np.argmin(d))
             if d[k] < best_d:
                 best, best_d = xy[k], float(d[k])
