@@ -262,7 +262,7 @@ def test_nearest_of_follows_the_maze_not_the_straight_line():
 
 
 def test_a_frontier_prior_pulls_exploration_towards_it():
-    """Two frontiers of a corridor, one 1.5 m from the agent and one 4 m: the nearest wins without a prior
+    """Two frontiers of a corridor, one 1.5 m from the agent and one 4.5 m: the nearest wins without a prior
     (S_f); with prior points at the far one and a weight of 1 m of path per metre closer, the far one does; a
     prior with weight 0 changes nothing."""
     from iglnav_geo.navigate.navigator import Navigator
@@ -281,7 +281,7 @@ def test_a_frontier_prior_pulls_exploration_towards_it():
     nav.occ = occ
     nav.blocked = np.zeros(occ.shape, bool)
     nav.xy, nav.yaw = np.array([1.5, 0.5]), 0.0
-    west, east = nav.nearest_frontier(), None
+    west = nav.nearest_frontier()
     assert west is not None and west[0] < 0.3
     nav.frontier_prior, nav.frontier_prior_weight = np.array([[5.0, 0.5], [5.5, 0.2]]), 1.0
     east = nav.nearest_frontier()
