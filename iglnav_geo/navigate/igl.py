@@ -197,6 +197,7 @@ class IglAgent:
         c = self.config
         self.goal = _goal_image(goal)
         self.navigator = Navigator(self.protocol, _copy_nav(c.navigator))
+        self.navigator.frontier_prior_weight = c.frontier_prior_weight  # the prior itself comes from each search
         self.map = None
         if c.use_coarse or c.use_stopper:
             from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
@@ -274,7 +275,6 @@ class IglAgent:
         if self.config.frontier_prior_weight > 0:
             self.navigator.frontier_prior = np.array([t[0] for t in targets[:self.config.frontier_prior_top]]) \
                 if targets else None
-            self.navigator.frontier_prior_weight = self.config.frontier_prior_weight
         visits = self.config.visit_candidates if self.config.use_stopper else 0  # frontier: nothing confirms one
         self._visit_pool = [t for t in targets if t[4] < visits]
         if not looking:
