@@ -101,6 +101,12 @@ class IglConfig:
     #                                 successes, SPL 0.449 -> 0.585 (one lost: 101 wide 5)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
+    goal_stop_fraction: float = 0.5  # a confirmed goal fix counts as reached (STOP) within this fraction of the
+    #                                  protocol's success distance of it along the planner's path (0.5 m at 1 m;
+    #                                  never under the planner's arrive_m, 0.3 m, the radius before session 12).
+    #                                  Tuning apartments 7 / 101 (24 episodes, session 11): every accepted fix
+    #                                  within 1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.5 m
+    #                                  keeps a 0.43 m margin; cutting the walked paths there: SPL 0.585 -> 0.593
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     stop_when_explored: bool = True  # no frontier left for a full turn and no target left: the endgame starts
@@ -164,6 +170,13 @@ class IglConfig:
     refine_max_shift_m: float = 0.3  # refine_goal keeps a fine result this close to the estimate it started from
     goal_height_range_m: Optional[tuple] = (0.0, 2.6)  # a goal camera estimate must be this far above the floor
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
+
+    def __post_init__(self):
+        if not 0.0 <= self.goal_stop_fraction < 1.0:
+            from iglnav_geo.errors import ConfigError
+
+            raise ConfigError(f"goal_stop_fraction is {self.goal_stop_fraction!r}", "goal_stop_fraction",
+                              "a fraction of the success distance in [0, 1)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -553,7 +566,9 @@ class IglAgent:
         self.in_endgame = self.in_endgame or explored or left <= self._endgame_window(nav, left)
         endgame = self.in_endgame
         if self.goal_xy is not None:
-            a = nav.step_towards(self.goal_xy, "goal")
+            stop_m = max(nav.config.planner.arrive_m, c.goal_stop_fraction * self.protocol.success_distance_m) \
+                if self.goal_confirmed or endgame else None
+            a = nav.step_towards(self.goal_xy, "goal", arrive_m=stop_m)
             if a in MOTIONS:
                 return a
             if a == "arrived" or np.linalg.norm(nav.xy - self.goal_xy) < self.protocol.success_distance_m * 0.8:

@@ -200,9 +200,10 @@ class Navigator:
             self._best_d, self._best_step = math.inf, self.steps
         self.target, self.target_kind = xy, kind
 
-    def step_towards(self, xy: np.ndarray, kind: str) -> str:
-        """One action towards ``xy``: a motion action, or "arrived" / "unreachable" / "stuck" (the target is
-        then given up, except after "arrived")."""
+    def step_towards(self, xy: np.ndarray, kind: str, arrive_m: Optional[float] = None) -> str:
+        """One action towards ``xy``: a motion action, or "arrived" (within ``arrive_m`` along the planner's
+        path; None: the planner's ``arrive_m``) / "unreachable" / "stuck" (the target is then given up, except
+        after "arrived")."""
         if self.queue:
             return self.emit(self.queue.popleft())
         self.set_target(xy, kind)
@@ -212,7 +213,7 @@ class Navigator:
             self.give_up(self.target, "blocked")
             return "unreachable"
         planner = FMMPlanner(grid, self.config.planner)
-        action, info = planner.next_action(self.xy, self.yaw, goal, self.protocol.turn_angle)
+        action, info = planner.next_action(self.xy, self.yaw, goal, self.protocol.turn_angle, arrive_m=arrive_m)
         if action == "arrived":
             return action
         if action == "unreachable":

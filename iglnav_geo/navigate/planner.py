@@ -104,9 +104,10 @@ class FMMPlanner:
         return best
 
     def next_action(self, xy: np.ndarray, yaw: float, target_xy: np.ndarray, turn_angle: float,
-                    field_=None) -> tuple[str, dict]:
-        """``(action, info)`` towards ``target_xy``: "arrived" when within ``arrive_m`` (geodesic), "unreachable"
-        when the target cannot be reached on this grid, else one of move_forward / turn_left / turn_right."""
+                    field_=None, arrive_m: Optional[float] = None) -> tuple[str, dict]:
+        """``(action, info)`` towards ``target_xy``: "arrived" when within ``arrive_m`` (geodesic; None: the
+        config's), "unreachable" when the target cannot be reached on this grid, else one of move_forward /
+        turn_left / turn_right."""
         xy = np.asarray(xy, dtype=np.float64)[:2]
         if field_ is None:
             try:
@@ -122,7 +123,7 @@ class FMMPlanner:
             d = float(f.at(start)) if start is not None else math.inf
         if not np.isfinite(d):
             return "unreachable", {"distance_m": d}
-        if d <= self.config.arrive_m:
+        if d <= (self.config.arrive_m if arrive_m is None else arrive_m):
             return "arrived", {"distance_m": d}
         wp = self.waypoint(f, start)
         if wp is None:
