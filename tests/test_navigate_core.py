@@ -288,3 +288,38 @@ def test_a_frontier_prior_pulls_exploration_towards_it():
     assert east[0] > 5.7
     nav.frontier_prior_weight = 0.0
     assert np.allclose(nav.nearest_frontier(), west)
+
+
+def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
+    """igl STOPs 0.45 m (along the path) from a confirmed goal fix: within goal_stop_fraction 0.5 of the 1 m
+    success distance; a tentative fix there is walked on to (the planner's 0.3 m), and so is a confirmed one
+    with goal_stop_fraction 0; the navigator's own arrive_m stays the planner's."""
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.navigate.igl import IglAgent, IglConfig
+    from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.sim.protocols import get_protocol
+
+    proto = get_protocol("freeview-narrow")
+    assert proto.success_distance_m == 1.0
+
+    def decide(confirmed: bool, **options):
+        nav = Navigator(proto)
+        nav.queue.clear()
+        nav.occ, _ = _maze_map()
+        nav.blocked = np.zeros(nav.occ.shape, bool)
+        nav.blocked_goals = np.zeros(nav.occ.shape, bool)
+        nav.xy, nav.yaw = np.array([3.0, 1.0]), 0.0               # the southern corridor, facing east
+        agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False, **options)
+        agent.fallback_xy, agent.best_guess, agent.sa_target, agent.in_endgame, agent._endgame_est = \
+            None, None, None, False, None
+        agent.steps, agent.goal_arrived_step = 10, None
+        agent.goal_xy, agent.goal_T, agent.goal_confirmed = np.array([3.45, 1.0]), np.eye(4), confirmed
+        return agent._decide(nav), nav
+
+    action, nav = decide(True)
+    assert action == "stop"
+    assert nav.step_towards(np.array([3.45, 1.0]), "goal") == "move_forward"  # 0.45 m > the planner's 0.3 m
+    assert decide(False)[0] == "move_forward"
+    assert decide(True, goal_stop_fraction=0.0)[0] == "move_forward"
+    with pytest.raises(ConfigError, match="goal_stop_fraction"):
+        IglConfig(goal_stop_fraction=1.0)
