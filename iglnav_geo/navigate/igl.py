@@ -106,7 +106,8 @@ class IglConfig:
     #                                  never under the planner's arrive_m, 0.3 m, the radius before session 12).
     #                                  Tuning apartments 7 / 101 (24 episodes, session 11): every accepted fix
     #                                  within 1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.5 m
-    #                                  keeps a 0.43 m margin; cutting the walked paths there: SPL 0.585 -> 0.593
+    #                                  keeps a 0.43 m margin; those runs' paths cut there (offline): SPL 0.585 ->
+    #                                  0.593. Only igl: match-only keeps the planner's 0.3 m
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     stop_when_explored: bool = True  # no frontier left for a full turn and no target left: the endgame starts
