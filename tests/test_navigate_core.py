@@ -291,9 +291,10 @@ def test_a_frontier_prior_pulls_exploration_towards_it():
 
 
 def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
-    """igl STOPs 0.45 m (along the path) from a confirmed goal fix: within goal_stop_fraction 0.5 of the 1 m
-    success distance; a tentative fix there is walked on to (the planner's 0.3 m), and so is a confirmed one
-    with goal_stop_fraction 0; the navigator's own arrive_m stays the planner's."""
+    """igl STOPs 0.45 m (along the path) from a confirmed goal fix the fix check scored >= goal_stop_min_ncc:
+    within goal_stop_fraction 0.5 of the 1 m success distance; a tentative fix there is walked on to (the
+    planner's 0.3 m), and so are a weakly scored or unscored one and any with goal_stop_fraction 0; the
+    navigator's own arrive_m stays the planner's."""
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.igl import IglAgent, IglConfig
     from iglnav_geo.navigate.navigator import Navigator
@@ -302,7 +303,7 @@ def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
     proto = get_protocol("freeview-narrow")
     assert proto.success_distance_m == 1.0
 
-    def decide(confirmed: bool, **options):
+    def decide(confirmed: bool, ncc=0.8, **options):
         nav = Navigator(proto)
         nav.queue.clear()
         nav.occ, _ = _maze_map()
@@ -314,6 +315,7 @@ def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
             None, None, None, False, None
         agent.steps, agent.goal_arrived_step = 10, None
         agent.goal_xy, agent.goal_T, agent.goal_confirmed = np.array([3.45, 1.0]), np.eye(4), confirmed
+        agent.goal_ncc = ncc
         return agent._decide(nav), nav
 
     action, nav = decide(True)
@@ -321,5 +323,7 @@ def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
     assert nav.step_towards(np.array([3.45, 1.0]), "goal") == "move_forward"  # 0.45 m > the planner's 0.3 m
     assert decide(False)[0] == "move_forward"
     assert decide(True, goal_stop_fraction=0.0)[0] == "move_forward"
+    assert decide(True, ncc=0.5)[0] == "move_forward" and decide(True, ncc=None)[0] == "move_forward"
+    assert decide(True, ncc=None, goal_stop_min_ncc=None)[0] == "stop"
     with pytest.raises(ConfigError, match="goal_stop_fraction"):
         IglConfig(goal_stop_fraction=1.0)

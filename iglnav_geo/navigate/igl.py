@@ -108,6 +108,12 @@ class IglConfig:
     #                                  within 1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.5 m
     #                                  keeps a 0.43 m margin; those runs' paths cut there (offline): SPL 0.585 ->
     #                                  0.593. Only igl: match-only keeps the planner's 0.3 m
+    goal_stop_min_ncc: Optional[float] = 0.6  # ... and only when the fix check scored the fix at least this
+    #                                  (the map's render at it against the goal photo); a weaker fix is walked on
+    #                                  to 0.3 m, where the camera image may still correct it. Tuning (session 11
+    #                                  runs): all 5 accepted fixes > 1.5 m off scored 0.03-0.56, 55 of 57 within
+    #                                  1 m >= 0.59. Held out (session 12, gate off) a 1.2 m-off fix at 0.43 was
+    #                                  stopped at before the right one came, 4 steps later. None: no gate
     confirm_steps: int = 12         # at an S_a target: steps to wait for the stopper before giving it up
     give_up_after: Optional[int] = None  # STOP after this many steps (smoke runs); None: the protocol's limit
     stop_when_explored: bool = True  # no frontier left for a full turn and no target left: the endgame starts
@@ -238,6 +244,8 @@ class IglAgent:
         self._matcher = None
         self._goal_inliers = 0
         self.goal_confirmed = False
+        self.goal_ncc = None           # the fix check's NCC of the current goal fix (None: not rendered)
+        self._last_ncc = None
         self.goal_arrived_step = None
         self.fallback_xy = None        # a tentative goal fix that was not confirmed at its spot (the endgame's answer)
         self.rejected: list = []
@@ -351,6 +359,7 @@ class IglAgent:
         """The dense check of a goal fix (``fix_min_ncc``): the map rendered at ``T`` against the whole goal photo.
         A fix within 0.5 m of one that disagreed is refused without rendering again for ``disagree_memory_steps``."""
         c = self.config
+        self._last_ncc = None
         if c.fix_min_ncc is None or self.map is None or not len(self.map):
             return True
         xy = np.asarray(T, dtype=np.float64)[:2, 3]
@@ -368,6 +377,7 @@ class IglAgent:
                                    "ncc": None if a["ncc"] is None else round(a["ncc"], 3)})
         if not ok:
             self._disagreed.append((xy.copy(), self.steps))
+        self._last_ncc = None if a["ncc"] is None else float(a["ncc"])
         return ok
 
     def _set_goal(self, T: np.ndarray, source: str, confirmed: bool = True) -> None:
@@ -375,6 +385,7 @@ class IglAgent:
         self.goal_xy = self.goal_T[:2, 3].copy()
         self.goal_source, self.goal_step = source, self.steps
         self.goal_confirmed = bool(confirmed)
+        self.goal_ncc = self._last_ncc  # (set by the _agrees call that let this fix through)
         self.goal_arrived_step = None
 
     def _fine(self, inits: list, floor_z: float) -> bool:
@@ -454,7 +465,9 @@ class IglAgent:
         self.fine_log.append(entry)
         self.timing["fine"].append(time.perf_counter() - t)
         if r.localized and shift <= self.config.refine_max_shift_m:
+            ncc = self.goal_ncc  # no new fix check here: the refined fix keeps its estimate's score
             self._set_goal(r.T_world_cam, f"fine<-{self.goal_source}")
+            self.goal_ncc = ncc
             entry["kept"] = True
         return entry
 
@@ -567,8 +580,9 @@ class IglAgent:
         self.in_endgame = self.in_endgame or explored or left <= self._endgame_window(nav, left)
         endgame = self.in_endgame
         if self.goal_xy is not None:
+            sure = c.goal_stop_min_ncc is None or (self.goal_ncc is not None and self.goal_ncc >= c.goal_stop_min_ncc)
             stop_m = max(nav.config.planner.arrive_m, c.goal_stop_fraction * self.protocol.success_distance_m) \
-                if self.goal_confirmed or endgame else None
+                if (self.goal_confirmed or endgame) and sure else None
             a = nav.step_towards(self.goal_xy, "goal", arrive_m=stop_m)
             if a in MOTIONS:
                 return a
@@ -631,6 +645,7 @@ class IglAgent:
                "stopper_fired": any(d["fire"] for d in self.stopper_log), "fine": self.fine_log,
                "observation_matches": self.obs_log[-50:], "goal_localized": self.goal_T is not None,
                "goal_source": self.goal_source, "goal_step": self.goal_step, "goal_confirmed": self.goal_confirmed,
+               "goal_ncc": self.goal_ncc,
                "goal_rejected": self.rejected[-20:], "fix_checks": self.agreement_log[-30:],
                "tracking": self.track_status or None,
                "median_seconds": med, "fine_seconds_total": float(sum(self.timing["fine"])),
