@@ -186,6 +186,9 @@ def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
     checks = agent.report()["fix_checks"]
     assert [c["ok"] for c in checks] == [False, True]  # the second refusal rendered nothing
     assert checks[0]["ncc"] < agent.config.fix_min_ncc <= checks[1]["ncc"]
+    agent._set_goal(T, "observation")  # the fix keeps the score of the check that let it through
+    assert agent.goal_ncc == pytest.approx(checks[1]["ncc"], abs=1e-3)
+    assert agent.report()["goal_ncc"] == agent.goal_ncc
     agent.steps += agent.config.disagree_memory_steps - 1
     assert not agent._agrees(T_next, "observation") and len(agent.report()["fix_checks"]) == 2  # still refused
     agent.steps += 1

@@ -465,9 +465,8 @@ class IglAgent:
         self.fine_log.append(entry)
         self.timing["fine"].append(time.perf_counter() - t)
         if r.localized and shift <= self.config.refine_max_shift_m:
-            ncc = self.goal_ncc  # no new fix check here: the refined fix keeps its estimate's score
+            self._last_ncc = self.goal_ncc  # no new fix check here: the refined fix keeps its estimate's score
             self._set_goal(r.T_world_cam, f"fine<-{self.goal_source}")
-            self.goal_ncc = ncc
             entry["kept"] = True
         return entry
 
