@@ -290,40 +290,51 @@ def test_a_frontier_prior_pulls_exploration_towards_it():
     assert np.allclose(nav.nearest_frontier(), west)
 
 
-def test_a_confirmed_goal_is_reached_at_half_the_success_distance():
-    """igl STOPs 0.45 m (along the path) from a confirmed goal fix the fix check scored >= goal_stop_min_ncc:
-    within goal_stop_fraction 0.5 of the 1 m success distance; a tentative fix there is walked on to (the
-    planner's 0.3 m), and so are a weakly scored or unscored one and any with goal_stop_fraction 0; the
-    navigator's own arrive_m stays the planner's."""
+def test_a_confirmed_goal_is_reached_as_the_protocol_measures_success():
+    """igl STOPs near a confirmed goal fix the fix check scored >= goal_stop_min_ncc, measured as the protocol
+    measures success: free-view (euclidean_xy) within goal_stop_fraction 0.8 of the 1 m success distance in a
+    straight line, also with a wall between (the path round it is metres); Habitat (geodesic) within
+    goal_stop_fraction_geodesic 0.5 along the planner's path. A tentative fix there is walked on to (the
+    planner's 0.3 m), and so are a weakly scored or unscored one and any with a fraction 0; the navigator's own
+    arrive_m stays the planner's."""
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.igl import IglAgent, IglConfig
     from iglnav_geo.navigate.navigator import Navigator
     from iglnav_geo.sim.protocols import get_protocol
 
-    proto = get_protocol("freeview-narrow")
-    assert proto.success_distance_m == 1.0
+    free, hab = get_protocol("freeview-narrow"), get_protocol("habitat")
+    assert free.success_distance_m == hab.success_distance_m == 1.0
+    assert (free.success_metric, hab.success_metric) == ("euclidean_xy", "geodesic")
 
-    def decide(confirmed: bool, ncc=0.8, **options):
+    def decide(confirmed: bool, ncc=0.8, goal=(3.75, 1.0), at=(3.0, 1.0), proto=free, **options):
         nav = Navigator(proto)
         nav.queue.clear()
         nav.occ, _ = _maze_map()
         nav.blocked = np.zeros(nav.occ.shape, bool)
         nav.blocked_goals = np.zeros(nav.occ.shape, bool)
-        nav.xy, nav.yaw = np.array([3.0, 1.0]), 0.0               # the southern corridor, facing east
+        nav.xy, nav.yaw = np.array(at), 0.0               # the southern corridor, facing east
         agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False, **options)
         agent.fallback_xy, agent.best_guess, agent.sa_target, agent.in_endgame, agent._endgame_est = \
             None, None, None, False, None
         agent.steps, agent.goal_arrived_step = 10, None
-        agent.goal_xy, agent.goal_T, agent.goal_confirmed = np.array([3.45, 1.0]), np.eye(4), confirmed
+        agent.goal_xy, agent.goal_T, agent.goal_confirmed = np.array(goal), np.eye(4), confirmed
         agent.goal_ncc = ncc
         return agent._decide(nav), nav
 
-    action, nav = decide(True)
+    action, nav = decide(True)                                   # 0.75 m east, straight down the corridor
     assert action == "stop"
-    assert nav.step_towards(np.array([3.45, 1.0]), "goal") == "move_forward"  # 0.45 m > the planner's 0.3 m
+    assert nav.step_towards(np.array([3.75, 1.0]), "goal") == "move_forward"  # > the planner's 0.3 m
+    assert decide(True, goal=(3.85, 1.0))[0] == "move_forward"   # 0.85 m: beyond 0.8
+    # across the wall at y = 2 (the path goes round its east end, 4.8 m): the ground-plane distance is 0.75 m
+    assert decide(True, at=(3.0, 1.6), goal=(3.0, 2.35))[0] == "stop"
+    assert decide(True, at=(3.0, 1.6), goal=(3.0, 2.35), proto=hab)[0] != "stop"
+    assert decide(True, proto=hab)[0] == "move_forward"          # geodesic: 0.75 m > 0.5 m along the path
+    assert decide(True, goal=(3.45, 1.0), proto=hab)[0] == "stop"
     assert decide(False)[0] == "move_forward"
     assert decide(True, goal_stop_fraction=0.0)[0] == "move_forward"
+    assert decide(True, goal=(3.45, 1.0), proto=hab, goal_stop_fraction_geodesic=0.0)[0] == "move_forward"
     assert decide(True, ncc=0.5)[0] == "move_forward" and decide(True, ncc=None)[0] == "move_forward"
     assert decide(True, ncc=None, goal_stop_min_ncc=None)[0] == "stop"
-    with pytest.raises(ConfigError, match="goal_stop_fraction"):
-        IglConfig(goal_stop_fraction=1.0)
+    for name in ("goal_stop_fraction", "goal_stop_fraction_geodesic"):
+        with pytest.raises(ConfigError, match=name):
+            IglConfig(**{name: 1.0})

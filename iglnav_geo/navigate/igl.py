@@ -101,13 +101,20 @@ class IglConfig:
     #                                 successes, SPL 0.449 -> 0.585 (one lost: 101 wide 5)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps before
     #                                 the limit, earlier when its target is further (see _endgame_window)
-    goal_stop_fraction: float = 0.5  # a confirmed goal fix counts as reached (STOP) within this fraction of the
-    #                                  protocol's success distance of it along the planner's path (0.5 m at 1 m;
-    #                                  never under the planner's arrive_m, 0.3 m, the radius before session 12).
-    #                                  Tuning apartments 7 / 101 (24 episodes, session 11): every accepted fix
-    #                                  within 1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.5 m
-    #                                  keeps a 0.43 m margin; those runs' paths cut there (offline): SPL 0.585 ->
-    #                                  0.593. Only igl: match-only keeps the planner's 0.3 m
+    goal_stop_fraction: float = 0.8  # a confirmed goal fix counts as reached (STOP) within this fraction of the
+    #                                  protocol's success distance of it, measured as the protocol measures
+    #                                  success: in the ground plane (euclidean_xy, straight line: 0.8 m at 1 m,
+    #                                  also across a table or a wall's end), along the planner's path (geodesic:
+    #                                  see goal_stop_fraction_geodesic). Session 12 stopped 0.5 m along the path
+    #                                  for both. Tuning apartments 7 / 101 (session 11): every accepted fix within
+    #                                  1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.8 m keeps a
+    #                                  0.13 m margin beyond the worst; session-13 tuning, apartment-7 narrow: the
+    #                                  same successes, 1 step shorter each. Only igl: match-only keeps the
+    #                                  planner's 0.3 m
+    goal_stop_fraction_geodesic: float = 0.5  # the same where success is geodesic (Habitat ImageNav): within
+    #                                  this fraction along the planner's path on the agent's own (inflated) map,
+    #                                  and no further in a straight line; never under the planner's arrive_m,
+    #                                  0.3 m, the radius before session 12
     goal_stop_min_ncc: Optional[float] = 0.6  # ... and only when the fix check scored the fix at least this
     #                                  (the map's render at it against the goal photo); a weaker fix is walked on
     #                                  to 0.3 m, where the camera image may still correct it. Tuning (session 11
@@ -179,11 +186,12 @@ class IglConfig:
     #                                 (the agent's camera height below its camera); None: no check (a hand-held replay)
 
     def __post_init__(self):
-        if not 0.0 <= self.goal_stop_fraction < 1.0:
-            from iglnav_geo.errors import ConfigError
+        for name in ("goal_stop_fraction", "goal_stop_fraction_geodesic"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                from iglnav_geo.errors import ConfigError
 
-            raise ConfigError(f"goal_stop_fraction is {self.goal_stop_fraction!r}", "goal_stop_fraction",
-                              "a fraction of the success distance in [0, 1)")
+                raise ConfigError(f"{name} is {getattr(self, name)!r}", name,
+                                  "a fraction of the success distance in [0, 1)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -580,8 +588,15 @@ class IglAgent:
         endgame = self.in_endgame
         if self.goal_xy is not None:
             sure = c.goal_stop_min_ncc is None or (self.goal_ncc is not None and self.goal_ncc >= c.goal_stop_min_ncc)
-            stop_m = max(nav.config.planner.arrive_m, c.goal_stop_fraction * self.protocol.success_distance_m) \
-                if (self.goal_confirmed or endgame) and sure else None
+            stop_m = None
+            if (self.goal_confirmed or endgame) and sure:
+                sd, d_xy = self.protocol.success_distance_m, float(np.linalg.norm(nav.xy - self.goal_xy))
+                if self.protocol.success_metric == "euclidean_xy":
+                    if d_xy <= c.goal_stop_fraction * sd:
+                        return "stop"
+                else:  # geodesic: the planner's path, to the goal snapped to open floor, and the straight line
+                    stop_m = max(nav.config.planner.arrive_m, c.goal_stop_fraction_geodesic * sd)
+                    stop_m = stop_m if d_xy <= stop_m else None
             a = nav.step_towards(self.goal_xy, "goal", arrive_m=stop_m)
             if a in MOTIONS:
                 return a
