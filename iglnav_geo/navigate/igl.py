@@ -108,9 +108,10 @@ class IglConfig:
     #                                  see goal_stop_fraction_geodesic). Session 12 stopped 0.5 m along the path
     #                                  for both. Tuning apartments 7 / 101 (session 11): every accepted fix within
     #                                  1 m of the goal was 1.2 cm off (median), 6.8 cm at most, so 0.8 m keeps a
-    #                                  0.13 m margin beyond the worst; session-13 tuning, apartment-7 narrow: the
-    #                                  same successes, 1 step shorter each. Only igl: match-only keeps the
-    #                                  planner's 0.3 m
+    #                                  0.13 m margin beyond the worst; session-13 tuning, apartment-7 narrow
+    #                                  episodes 0-3 at 0.8 m along the path: the same successes, 1 step shorter
+    #                                  each. Held out (97): SPL 0.556, no failure from it. Only igl: match-only
+    #                                  keeps the planner's 0.3 m
     goal_stop_fraction_geodesic: float = 0.5  # the same where success is geodesic (Habitat ImageNav): within
     #                                  this fraction along the planner's path on the agent's own (inflated) map,
     #                                  and no further in a straight line; never under the planner's arrive_m,
