@@ -4,6 +4,13 @@
 dropped), builds nested config dataclasses from nested dicts, and turns JSON lists back into tuples wherever the
 field's default is a tuple (or a dict of tuples), so ``config_from_dict(C, json.loads(json.dumps(config_to_dict(c))))
 == c`` for every config ``c``: what a run saves loads back and gives the same result.
+
+Every config dataclass handles itself one way: it subclasses :class:`ConfigBase`, which gives ``to_dict()``
+(:func:`config_to_dict`), ``from_dict(d)`` (:func:`config_from_dict`, then :func:`validate_config`) and a
+``validate()`` that returns the config. A config with value checks overrides ``validate()`` only: it raises
+:class:`ConfigError` naming the field and returns ``self``; nested configs are validated by
+:func:`validate_config`, not by their parent. Checks live in ``validate()``, never in ``__post_init__``, so that a
+config can be built, changed with ``dataclasses.replace`` and checked once, with the same message everywhere.
 """
 from __future__ import annotations
 
@@ -16,6 +23,30 @@ from typing import Any, Optional, TypeVar, Union
 from iglnav_geo.errors import ConfigError
 
 C = TypeVar("C")
+
+
+class ConfigBase:
+    """Base of the project's config dataclasses (``@dataclass class FooConfig(ConfigBase): ...``)."""
+
+    def to_dict(self) -> dict:
+        """This config as a JSON-able dict (nested configs as nested dicts, tuples as lists)."""
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls: type[C], d: Optional[dict], where: Optional[str] = None) -> C:
+        """The config a dict (e.g. a saved ``config.json``) holds, unknown keys refused by name, validated."""
+        return validate_config(config_from_dict(cls, d, where), where or cls.__name__)
+
+    def validate(self):
+        """Raise :class:`ConfigError` naming the first out-of-range field; return ``self``. Overridden by configs
+        that have value checks; nested configs are checked by :func:`validate_config`."""
+        return self
+
+
+def validate_config(config: C, where: Optional[str] = None) -> C:
+    """``config.validate()`` after that of every nested config; errors name the nested path. Returns the config
+    (or what its ``validate()`` returned, where that is another config)."""
+    return _validate_tree(config, where or type(config).__name__)
 
 
 def config_to_dict(config) -> dict:
