@@ -7,17 +7,26 @@ import json
 import numpy as np
 import pytest
 
-from iglnav_geo.config import config_from_dict
+from iglnav_geo.config import ConfigBase, config_from_dict, validate_config
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.gaussians.embedding import PillarGridConfig
 from iglnav_geo.gaussians.map import GaussianMapConfig
+from iglnav_geo.localize.coarse import CoarseConfig
+from iglnav_geo.odometry.health import HealthConfig
+from iglnav_geo.odometry.kiss import KissConfig
+from iglnav_geo.odometry.rgbd import RgbdConfig
 from iglnav_geo.odometry.run import OdometryConfig
+from iglnav_geo.odometry.slam import SlamConfig
+from iglnav_geo.odometry.tracking import TrackConfig
 from iglnav_geo.render.refine import RefineConfig
-from iglnav_geo.sim.protocols import PROTOCOLS, Protocol
+from iglnav_geo.sim.protocols import PROTOCOLS, ActuationNoise, Protocol
+from pipelines.map_sequence import MapSequenceConfig
+from pipelines.train_coarse import TrainCoarseConfig
+from pipelines.train_gaussians import TrainConfig
 
 
 def _predictor_config():
-    pytest.importorskip("torch")
+    import torch  # noqa: F401
     from iglnav_geo.networks.gaussian_predictor import PredictorConfig
 
     return PredictorConfig
@@ -28,7 +37,11 @@ def _through_json(d: dict) -> dict:
 
 
 CONFIGS = [GaussianMapConfig(voxel_size=0.03, embedding=PillarGridConfig(cell_size=0.2)), OdometryConfig(),
-           RefineConfig(stages=(("adam", 0.5, 3, 0.3), ("gn", 1.0, 2, 0.02))), *PROTOCOLS.values()]
+           RefineConfig(stages=(("adam", 0.5, 3, 0.3), ("gn", 1.0, 2, 0.02))), *PROTOCOLS.values(),
+           CoarseConfig(camera_z_band=(0.5, 1.8), hfov_hypotheses_deg=(60.0,)), SlamConfig(integrate_every=2),
+           TrackConfig(iterations=(3, 2)), KissConfig(voxel_size=0.04), RgbdConfig(iterations=(5, 2)),
+           HealthConfig(min_points=100), ActuationNoise(multiplier=2.0), MapSequenceConfig(frames="0:10"),
+           TrainCoarseConfig(scenes=(7,)), TrainConfig(scenes=(3, 4), extra={"a": 1})]
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda c: type(c).__name__ + "-" + getattr(c, "name", ""))
@@ -71,7 +84,7 @@ def test_nested_unknown_key_names_its_path():
 
 
 def test_a_saved_map_config_loads_back_and_maps_the_same(tmp_path, rng):
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     from test_map_core import cfg, frames
 
     from iglnav_geo.gaussians.map import GaussianMap
@@ -88,3 +101,29 @@ def test_a_saved_map_config_loads_back_and_maps_the_same(tmp_path, rng):
     assert len(a) > 100
     for name in ("means", "quats", "scales", "opacities", "sh", "features"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+@pytest.mark.parametrize("config", [c for c in CONFIGS if not isinstance(c, RefineConfig)],
+                         ids=lambda c: type(c).__name__ + "-" + getattr(c, "name", ""))
+def test_every_config_uses_the_one_helper(config):
+    assert isinstance(config, ConfigBase)
+    for name in ("to_dict", "from_dict", "validate"):
+        defined = [k for k in type(config).__mro__ if name in vars(k)]
+        assert defined[-1] is ConfigBase                  # the helper's, or validate() overridden with checks
+        assert name == "validate" or defined == [ConfigBase]
+
+
+@pytest.mark.parametrize("cls, d, where", [
+    (OdometryConfig, {"kiss": {"voxel_size": -0.05}}, "OdometryConfig.kiss.voxel_size"),
+    (OdometryConfig, {"rgbd": {"scale": 2.0}}, "OdometryConfig.rgbd.scale"),
+    (OdometryConfig, {"method": "orb"}, "OdometryConfig.method"),
+    (CoarseConfig, {"voxel": 0.0}, "voxel"),
+    (SlamConfig, {"map": {"voxel_size": -1.0}}, "SlamConfig.map.voxel_size"),
+])
+def test_from_dict_validates_nested_configs_and_names_the_field(cls, d, where):
+    with pytest.raises(ConfigError) as e:
+        cls.from_dict(d)
+    assert e.value.where == where
+    built = config_from_dict(cls, d)                      # building alone does not check values ...
+    with pytest.raises(ConfigError):
+        validate_config(built)                            # ... validate_config does, nested ones included

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch
 from torch.autograd import gradcheck  # noqa: E402
 
 from iglnav_geo.geometry import icosphere as ico  # noqa: E402

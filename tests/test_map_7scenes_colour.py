@@ -7,8 +7,8 @@ import pytest
 
 from tests.conftest import shared_path
 
-pytest.importorskip("open3d")
-pytest.importorskip("torch")
+import open3d  # noqa: F401
+import torch  # noqa: F401
 
 
 @pytest.mark.slow

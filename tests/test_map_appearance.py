@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
-pytest.importorskip("torch")
+import open3d  # noqa: F401
+import torch  # noqa: F401
 
 from iglnav_geo.gaussians.appearance import polish_colours, render_photo  # noqa: E402
 from iglnav_geo.gaussians.map import GaussianMap  # noqa: E402

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
-pytest.importorskip("torch")
+import open3d  # noqa: F401
+import torch  # noqa: F401
 
 from iglnav_geo.data.frame import RGBDFrame  # noqa: E402
 from iglnav_geo.gaussians.embedding import PillarGrid, align_from_gravity, estimate_alignment  # noqa: E402

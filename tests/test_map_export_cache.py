@@ -3,10 +3,9 @@ re-anchoring, appearance) must give a fresh export equal to one computed from sc
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-pytest.importorskip("open3d")
-pytest.importorskip("torch")
+import open3d  # noqa: F401
+import torch  # noqa: F401
 
 from iglnav_geo.gaussians.map import GaussianMap  # noqa: E402
 from tests.test_map_core import cfg, frames  # noqa: E402

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
+import open3d  # noqa: F401
 
 from iglnav_geo.gaussians.embedding import pack_voxel_keys  # noqa: E402
 from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig, _disc_axis  # noqa: E402

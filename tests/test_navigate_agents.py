@@ -22,7 +22,7 @@ def world():
 def test_match_only_solves_the_goal_camera_from_observed_depth(world):
     """The agent camera 0.5 m and 1 m behind the goal camera, level, same heading: the goal pose from ORB and PnP
     on the observation's own depth lands within 30 cm (ground plane) / 8 deg (the goal photo has another camera and pitch)."""
-    pytest.importorskip("iglnav_geo.localize.matching")
+    import iglnav_geo.localize.matching  # noqa: F401
     from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
     from iglnav_geo.pipelines.navigate_eval import goal_error
     from iglnav_geo.sim.motion import camera_pose
@@ -53,7 +53,7 @@ def test_match_only_solves_the_goal_camera_from_observed_depth(world):
 
 @pytest.mark.slow
 def test_frontier_agent_runs_the_coarse_search_on_its_own_map(world, tmp_path):
-    pytest.importorskip("iglnav_geo.localize.coarse")
+    import iglnav_geo.localize.coarse  # noqa: F401
     from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
     from iglnav_geo.sim.motion import Simulator
     from iglnav_geo.sim.sensor import render_rgbd
@@ -81,7 +81,7 @@ def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
     """igl through ``evaluate`` for 40 steps of an easy episode: the map, the coarse search and the stopper (here
     at the agent's pose every 4 steps, off by default) run at their rates, their decisions land in results.json
     (not a success test: see the README's benchmark)."""
-    pytest.importorskip("iglnav_geo.localize.stopper")
+    import iglnav_geo.localize.stopper  # noqa: F401
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, save_episodes
 
@@ -111,7 +111,7 @@ def test_igl_succeeds_on_one_easy_episode(tmp_path):
     """The benchmark's first free-view episode (builtin:apartment-11, narrow FOV, seed 1000: easy, 1.9 m): igl
     finds the goal camera (the raw observation matched with the goal photo, PnP on its own depth), drives there
     and stops within the 1 m success radius (measured: 44 steps, SPL 1.0, goal XY error 1 cm)."""
-    pytest.importorskip("iglnav_geo.localize.stopper")
+    import iglnav_geo.localize.stopper  # noqa: F401
     from iglnav_geo.pipelines.episodes import generate
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
@@ -134,7 +134,7 @@ def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
     SPL 0.88; since session 7 a weak observation PnP's pose may be the one that fires first). Observation fixes are
     switched off (``obs_min_inliers`` out of reach): since session 9's observation matcher (SIFT at one angular
     resolution) the raw observation alone finds this goal first, and this test is about the render path."""
-    pytest.importorskip("iglnav_geo.localize.stopper")
+    import iglnav_geo.localize.stopper  # noqa: F401
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes
     from iglnav_geo.sim.protocols import get_protocol

@@ -79,14 +79,14 @@ def _room_path(n=40):
 
 @pytest.fixture(scope="module")
 def room_frames():
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     return _render(_room(), _room_path())
 
 
 @pytest.fixture(scope="module")
 def wall_frames():
     """A textured flat wall 1.5 m ahead, the camera sliding 2 cm/frame along it: no geometry constrains the slide."""
-    o3d = pytest.importorskip("open3d")
+    import open3d as o3d
     wall = o3d.geometry.TriangleMesh.create_box(0.05, 20.0, 10.0)
     wall.translate((1.5, -10.0, -5.0))
     poses = np.stack([make_pose(R_LOOK_X, [0.0, 0.02 * i, 1.0]) for i in range(25)])

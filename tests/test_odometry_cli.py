@@ -73,7 +73,7 @@ def test_cli_errors_are_one_line(capsys, args, needle):
 
 @pytest.mark.shared_data
 def test_run_robot_cli_on_a_bag(tmp_path, capsys):
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.data import open_dataset
     from iglnav_geo.robot.bag import write_rgbd_bag
 

@@ -18,7 +18,7 @@ WIDE = Camera(160, 120, 46.0, 46.0, 79.5, 59.5)  # HFOV ~120 deg, the agent came
 def bump_frames():
     """A flat wall 0.25 m ahead (the 10 cm source sampling leaves 80 points, fewer than the 150 to register), seen
     twice from one spot: the robot was commanded forward and collided (did not move)."""
-    o3d = pytest.importorskip("open3d")
+    import open3d as o3d
     from tests.test_odometry import R_LOOK_X, _render
 
     wall = o3d.geometry.TriangleMesh.create_box(0.05, 20.0, 10.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch
 
 from iglnav_geo.gaussians.types import sh0_to_rgb  # noqa: E402
 from iglnav_geo.geometry.camera import Camera  # noqa: E402

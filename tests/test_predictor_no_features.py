@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch
 
 from iglnav_geo.networks.gaussian_predictor import GaussianPredictor, PredictorConfig  # noqa: E402
 from tests.test_predictor import scene  # noqa: E402,F401  (the fixture)

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("open3d")
+import torch
+import open3d  # noqa: F401
 
 
 @pytest.mark.slow

@@ -25,7 +25,7 @@ def frames12(kitchen):
 @pytest.mark.shared_data
 @pytest.mark.parametrize("ros,storage,enc", [(2, "sqlite3", "16UC1"), (2, "mcap", "32FC1"), (1, None, "16UC1")])
 def test_bag_round_trip_with_time_sync(tmp_path, frames12, ros, storage, enc):
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.robot.bag import BagSource, write_rgbd_bag
 
     path = tmp_path / ("k.bag" if ros == 1 else "k")
@@ -48,7 +48,7 @@ def test_bag_round_trip_with_time_sync(tmp_path, frames12, ros, storage, enc):
 
 @pytest.mark.shared_data
 def test_bag_sync_drops_colour_without_close_depth(tmp_path, frames12):
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.robot.bag import BagSource, write_rgbd_bag
 
     path = tmp_path / "late"
@@ -66,7 +66,7 @@ def test_bag_sync_drops_colour_without_close_depth(tmp_path, frames12):
 
 @pytest.mark.shared_data
 def test_bag_topic_errors(tmp_path, frames12):
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.errors import DataError, FormatError
     from iglnav_geo.robot.bag import BagSource, write_rgbd_bag
 
@@ -84,7 +84,7 @@ def test_bag_topic_errors(tmp_path, frames12):
 @pytest.mark.shared_data
 def test_odometry_on_a_bag_matches_the_dataset(tmp_path, kitchen):
     """The same recording through a bag (no poses) and through the dataset reader gives the same trajectory."""
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.odometry import ate_rmse, run_odometry
     from iglnav_geo.robot.bag import BagSource, write_rgbd_bag
 
@@ -147,7 +147,7 @@ def test_source_robot_forwards_commands_and_ends():
 
 @pytest.mark.shared_data
 def test_run_robot_loop_on_a_bag_with_the_random_agent(tmp_path, frames12):
-    pytest.importorskip("rosbags")
+    import rosbags  # noqa: F401
     from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
     from iglnav_geo.odometry import ate_rmse
     from iglnav_geo.robot.bag import BagSource, write_rgbd_bag

@@ -40,7 +40,7 @@ def _drifted_circle(n: int, rng):
 
 
 def test_pose_graph_closes_a_drifted_circle_and_resists_a_wrong_loop(rng):
-    pytest.importorskip("gtsam")
+    import gtsam  # noqa: F401
     from iglnav_geo.odometry.posegraph import PoseGraph
 
     n = 30
@@ -63,7 +63,7 @@ def test_pose_graph_window_holds_the_older_nodes(rng):
     """PoseGraph.window: only the newest nodes move, the older ones stay exactly where they were (those an edge
     reaches enter held), the closure still pulls the window's end towards the truth; a window covering the graph
     gives the full optimisation."""
-    pytest.importorskip("gtsam")
+    import gtsam  # noqa: F401
     from iglnav_geo.odometry.posegraph import PoseGraph
 
     n = 30
@@ -121,7 +121,7 @@ def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected
     every 5th frame, their poses carrying injected drift (a yaw bias of 0.5 deg and 5 mm of slip per frame: ~60 deg
     and ~0.6 m by the end). Loop candidates (distance + pooled ORB), PnP + ICP verification and the robust pose
     graph must find the closure and cut the ATE at least three-fold."""
-    pytest.importorskip("gtsam")
+    import gtsam  # noqa: F401
     from iglnav_geo.data import open_dataset
     from iglnav_geo.odometry.loops import LoopConfig, candidates, make_keyframe, verify
     from iglnav_geo.odometry.posegraph import PoseGraph
@@ -166,7 +166,7 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     than frames. Measured 0.56 cm with a render per frame; with the shared render (every 3rd frame) and the cheaper
     KISS-ICP front end of session 4, 0.97-1.06 cm over 4 runs on all cores (one thread, SlamConfig.threads, makes
     it bit-repeatable)."""
-    pytest.importorskip("kiss_icp")
+    import kiss_icp  # noqa: F401
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import OdometryConfig, run_odometry
     from tests.test_odometry import _render, _room, _room_path
@@ -216,8 +216,8 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
     within 5 mm / 0.3 deg of the true relative pose, and the optimised graph moves the keyframe back by the share
     the sigmas give it (two odometry steps of 5 mm against one dense edge of 1 cm: about a third; measured 3.0 ->
     2.0 cm). A keyframe outside dense_radius_m gets no edge."""
-    pytest.importorskip("open3d")
-    pytest.importorskip("gtsam")
+    import open3d  # noqa: F401
+    import gtsam  # noqa: F401
     from iglnav_geo.geometry.se3 import rotation_angle
     from iglnav_geo.odometry.slam import SlamConfig
 
@@ -245,7 +245,7 @@ def test_slam_gives_the_same_trajectory_twice():
     (an unseeded RANSAC would break it by millimetres) and that Open3D's process-wide thread limit is restored.
     Run in a fresh process, as a CLI command runs: KISS-ICP's first registration in a process fixes TBB's
     parallelism for the whole process (a static global_control), whatever later configs ask."""
-    pytest.importorskip("kiss_icp")
+    import kiss_icp  # noqa: F401
     import subprocess
     import sys
 
@@ -273,7 +273,7 @@ print("diff", float(np.abs(a - b).max()), "limit", o3d.utility.get_max_threads()
 
 
 def test_gaussians_reanchor_to_their_corrected_keyframe():
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
     from iglnav_geo.odometry.tracking import KeyframeAnchors
 
@@ -305,7 +305,7 @@ def test_gaussians_reanchor_to_their_corrected_keyframe():
 def test_map_transform_slots_moves_gaussians_and_keeps_their_age():
     """GaussianMap's re-anchoring API on its own: a rigid move of some slots keeps weight and age, the voxel hash
     follows, and a Gaussian moved onto a held voxel merges with it (the older first sighting kept)."""
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
     frames, _ = _sim_loop_frames(n=2)
@@ -390,8 +390,8 @@ def test_optimisation_records_stay_bounded(rng):
     """Slam keeps a fixed-size summary per optimisation, not every checked edge's residual: with dense edges the
     graph gains edges at each keyframe and is optimised at most keyframes, and keeping the residual lists grew
     memory with keyframes^2 (58.7 MB per 1,000 frames over the 5,000-frame memory test)."""
-    pytest.importorskip("gtsam")
-    pytest.importorskip("kiss_icp")
+    import gtsam  # noqa: F401
+    import kiss_icp  # noqa: F401
     from iglnav_geo.odometry.slam import Slam, SlamConfig
 
     s = Slam(SlamConfig(optimise_window=20))
@@ -429,8 +429,8 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     frames)."""
     import os
 
-    pytest.importorskip("kiss_icp")
-    pytest.importorskip("gtsam")
+    import kiss_icp  # noqa: F401
+    import gtsam  # noqa: F401
     from pipelines.bench_odometry import memory_profile
     from iglnav_geo.odometry import OdometryConfig
     from iglnav_geo.odometry.slam import _default_map_config
@@ -456,8 +456,8 @@ def test_relocalization_recovers_a_kidnapped_camera():
     frames after it track from there, because the jump does not enter KISS-ICP's motion model (KissOdometry.commit
     ``jumped``). Measured (tuning segment, load 11, 26 s): 1 lost, 1 relocalized, ATE 1.7 cm, at most 2.2 cm after
     the jump; with the jump taken as the constant-velocity step (as before session 6) 29.8 cm and 59.5 cm."""
-    pytest.importorskip("kiss_icp")
-    pytest.importorskip("gtsam")
+    import kiss_icp  # noqa: F401
+    import gtsam  # noqa: F401
     from iglnav_geo.data import open_dataset
     from iglnav_geo.odometry import Tracker, ate_errors
 

@@ -20,7 +20,7 @@ def test_held_out_frames_are_never_mapped_and_evenly_spread():
 def test_ratio_is_one_at_ground_truth_and_grows_with_pose_error():
     """The synthetic room (2 mm depth noise): the same poses give ratio 1; held-out poses 3 cm / 1 deg off give a
     clearly larger error (ratio > 1.5; measured ~3-4)."""
-    pytest.importorskip("open3d")
+    import open3d  # noqa: F401
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.pipelines.slam_map_eval import evaluate, held_out_indices
     from tests.test_odometry import _render, _room, _room_path
