@@ -70,7 +70,7 @@ def config_from_dict(cls: type[C], d: Optional[dict], where: Optional[str] = Non
                           f"fields of {cls.__name__}: {', '.join(fields)}")
     for k, v in d.items():
         _check_type(v, hints.get(k), f"{where}.{k}")
-    kw = {k: _like(v, _default(fields[k]), f"{where}.{k}") for k, v in d.items()}
+    kw = {k: _like(v, _default(fields[k]), f"{where}.{k}", hints.get(k)) for k, v in d.items()}
     try:
         return cls(**kw)
     except (TypeError, ValueError) as e:
@@ -212,16 +212,26 @@ def _default(f: dataclasses.Field) -> Any:
     return None
 
 
-def _like(value: Any, template: Any, where: str) -> Any:
-    """``value`` shaped like the field's default ``template``: nested configs built, lists made tuples."""
+def _like(value: Any, template: Any, where: str, hint: Any = None) -> Any:
+    """``value`` shaped like the field's default ``template`` (or, for a ``None`` default, its annotation
+    ``hint``): nested configs built, lists made tuples."""
     if dataclasses.is_dataclass(template) and isinstance(value, dict):
         return config_from_dict(type(template), value, where)
-    if isinstance(template, tuple) and isinstance(value, (list, tuple)):
+    if (isinstance(template, tuple) or _is_tuple_hint(hint)) and isinstance(value, (list, tuple)):
         return _deep_tuple(value)
     if isinstance(template, dict) and isinstance(value, dict) and template:
         sample = next(iter(template.values()))
         return {k: _like(v, template.get(k, sample), f"{where}.{k}") for k, v in value.items()}
     return value
+
+
+def _is_tuple_hint(hint: Any) -> bool:
+    """``tuple``, ``tuple[...]`` or ``Optional`` of one of them."""
+    if hint is None:
+        return False
+    if typing.get_origin(hint) is Union or type(hint).__name__ == "UnionType":
+        return any(_is_tuple_hint(a) for a in typing.get_args(hint) if a is not type(None))
+    return hint is tuple or typing.get_origin(hint) is tuple
 
 
 def _deep_tuple(value: Any) -> Any:

@@ -29,14 +29,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.geometry.se3_torch import quat_wxyz_from_z_axis, quat_wxyz_mul, rot_to_quat_wxyz
 from iglnav_geo.geometry.sh import SH_C0
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gaussian_predictor.pt"
 
 
 @dataclass
-class PredictorConfig:
+class PredictorConfig(ConfigBase):
     stride: int = 4                 # pixel subsampling: one Gaussian per stride x stride block
     feature_dim: int = 16           # C
     sh_degree: int = 0              # 0..3 (the PLY layout holds up to 3)
@@ -52,13 +52,6 @@ class PredictorConfig:
     depth_norm: float = 3.0         # network input: depth / depth_norm
     feature_sigma: float = 0.2      # soft colour histogram bandwidth (RGB in [0, 1])
     feature_seed: int = 0           # seeds the prototype colours
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PredictorConfig":
-        return config_from_dict(cls, d)
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
 
     @property
     def sh_k(self) -> int:

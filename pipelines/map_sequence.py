@@ -10,18 +10,19 @@ from __future__ import annotations
 
 import resource
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Union
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
 
 @dataclass
-class MapSequenceConfig:
+class MapSequenceConfig(ConfigBase):
     frames: str = ""             # START:STOP:STEP (empty: all)
     poses: str = "gt"            # "gt" | "kiss-icp" | "slam"
     format: Optional[str] = None  # dataset format override (auto-detected when None)
@@ -239,7 +240,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     paths = gmap.save(out)
     from iglnav_geo.pipelines.plots import map_preview
 
-    map_preview(gmap.gaussians(), out / "preview.png", trajectory=poses[keep, :3, 3],
+    map_preview(gmap.gaussians(), out / "preview.png", cam_poses=poses[keep],
                 spacing_m=gmap.config.voxel_size)
     ts_all, poses_all = view.timestamps()[keep], poses[keep]
     if saved and saved["trajectory"] is not None:  # the resumed map's frames first, then the new ones
@@ -251,7 +252,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     resolved = {"data": str(Path(data).resolve()), "data_format": ds.format,
                 # the map's world from the dataset's (readers gravity-align some): render --pose-frame dataset
                 "T_world_dataset": ds.meta.get("T_world_dataset", np.eye(4).tolist()),
-                **asdict(cfg), "map": gmap.config.to_dict()}
+                **cfg.to_dict(), "map": gmap.config.to_dict()}
     atomic_write_json(out / "config.json", resolved)
     seconds = time.perf_counter() - t_start
     emb = gmap.embedding()

@@ -15,14 +15,16 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
+
 
 @dataclass
-class TrainCoarseConfig:
+class TrainCoarseConfig(ConfigBase):
     scenes: tuple = (101, 102)
     goals_per_scene: int = 30
     explore_points: int = 14
@@ -200,7 +202,7 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
         steps_done += 1
     heads.trained = True
     k = max(1, steps_done // 5)
-    meta = {"config": asdict(cfg), "steps": steps_done, "goals": n_goals, "data_seconds": t_data,
+    meta = {"config": cfg.to_dict(), "steps": steps_done, "goals": n_goals, "data_seconds": t_data,
             "seconds": time.perf_counter() - t_start, "loss_first": float(np.mean(losses[:k])) if losses else None,
             "loss_last": float(np.mean(losses[-k:])) if losses else None,
             "train_top1_first": float(np.mean(top1[:k])) if top1 else None,

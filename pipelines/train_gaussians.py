@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.geometry.camera import Camera
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(ConfigBase):
     scenes: tuple = (101, 102, 103, 104)    # builtin apartment seeds
     width: int = 192
     height: int = 144
@@ -170,7 +171,7 @@ def train(cfg: Optional[TrainConfig] = None, progress: Optional[Callable] = None
     pred.trained = True
     h = np.array(hist) if hist else np.zeros((0, 3))
     tail = h[-max(1, len(h) // 5):]
-    meta = {"config": asdict(cfg), "steps_done": int(len(hist)), "seconds": time.perf_counter() - t0,
+    meta = {"config": cfg.to_dict(), "steps_done": int(len(hist)), "seconds": time.perf_counter() - t0,
             "train_psnr_last": float(tail[:, 1].mean()) if len(tail) else None,
             "train_psnr_base_last": float(tail[:, 2].mean()) if len(tail) else None,
             "command": cfg.extra.get("command", "")}

@@ -19,11 +19,12 @@ from typing import Optional, Union
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import DataError
 
 
 @dataclass
-class PillarGridConfig:
+class PillarGridConfig(ConfigBase):
     cell_size: float = 0.10   # metres, X and Y
     z_bin: float = 0.10       # metres, height bins
 

@@ -33,7 +33,7 @@ from typing import NamedTuple, Optional, Union
 
 import numpy as np
 
-from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError, DataError, Hint, PoseError
 from iglnav_geo.gaussians.embedding import (PillarGrid, PillarGridConfig, align_from_gravity, estimate_alignment,
                                             pack_voxel_keys)
@@ -41,7 +41,7 @@ from iglnav_geo.gaussians.types import Gaussians
 
 
 @dataclass
-class GaussianMapConfig:
+class GaussianMapConfig(ConfigBase):
     voxel_size: float = 0.02          # metres: one Gaussian per voxel after de-duplication
     stride: int = 4                   # pixel subsampling (the predictor's block size)
     feature_dim: int = 16             # C, the predictor's feature channels
@@ -71,13 +71,6 @@ class GaussianMapConfig:
             if not ok:
                 raise ConfigError(f"map option {name} is {getattr(self, name.split('.')[0])!r}", name, exp)
         return self
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GaussianMapConfig":
-        return config_from_dict(cls, d)
 
 
 class GaussianMap:

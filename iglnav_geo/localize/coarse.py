@@ -51,18 +51,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional, Union
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import CameraError, ConfigError, DataError
 from iglnav_geo.gaussians.types import Gaussians
 from iglnav_geo.localize.types import CoarseResult, GoalImage, PoseCandidate
 
 
 @dataclass
-class CoarseConfig:
+class CoarseConfig(ConfigBase):
     level: int = 2                          # icosphere level g: 1, 2, 3, 4 give 42, 162, 642, 2562 directions
     pitch_band_deg: tuple = (-40.0, 40.0)   # keep directions with pitch in this band (degrees)
     voxel: float = 0.2                      # search voxel (metres, x, y and z)
@@ -135,14 +136,6 @@ class CoarseConfig:
             if not ok:
                 raise ConfigError(f"coarse option {name} is {getattr(self, name)!r}", name, exp)
         return self
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["pitch_band_deg"] = list(self.pitch_band_deg)
-        d["depth_prior"] = list(self.depth_prior)
-        d["hfov_hypotheses_deg"] = list(self.hfov_hypotheses_deg)
-        d["camera_z_band"] = None if self.camera_z_band is None else list(self.camera_z_band)
-        return d
 
 
 def search_directions(level: int, pitch_band_deg=(-40.0, 40.0)) -> np.ndarray:

@@ -17,11 +17,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Optional
 
+from iglnav_geo.config import ConfigBase
+
 import numpy as np
 
 
 @dataclass
-class HealthConfig:
+class HealthConfig(ConfigBase):
     min_points: int = 150          # fewer source points: lost (nothing to register)
     warn_points: int = 600         # fewer: degraded
     min_overlap: float = 0.6       # registered points in already-seen space: below -> degraded
@@ -32,9 +34,6 @@ class HealthConfig:
     max_speed_mps: float = 1.5     # faster than a hand-held camera / indoor robot should move
     max_turn_rate_rps: float = 2.5
     normal_stride: int = 4         # grid subsampling for the normals of the conditioning check
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 @dataclass

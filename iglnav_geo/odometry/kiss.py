@@ -10,18 +10,19 @@ odometry's pose in with :meth:`KissOdometry.register_frame` ``override_pose``).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 
 
 @dataclass
-class KissConfig:
+class KissConfig(ConfigBase):
     """KISS-ICP settings for indoor RGB-D (all metres).
 
     - ``min_range=0.2``/``max_range=5.0``: structured-light / ToF cameras give no valid depth below ~0.3-0.5 m and
@@ -67,16 +68,13 @@ class KissConfig:
 
     def validate(self) -> "KissConfig":
         if not (0 <= self.min_range < self.max_range):
-            raise ConfigError(f"ranges {self.min_range}..{self.max_range} m", "kiss-icp config",
+            raise ConfigError(f"ranges {self.min_range}..{self.max_range} m", "min_range",
                               "0 <= min_range < max_range")
         if not self.voxel_size > 0:
-            raise ConfigError(f"voxel_size {self.voxel_size}", "kiss-icp config", "a positive size in metres")
+            raise ConfigError(f"voxel_size {self.voxel_size}", "voxel_size", "a positive size in metres")
         if self.pixel_stride < 1:
-            raise ConfigError(f"pixel_stride {self.pixel_stride}", "kiss-icp config", "an integer >= 1")
+            raise ConfigError(f"pixel_stride {self.pixel_stride}", "pixel_stride", "an integer >= 1")
         return self
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def depth_to_points(depth: np.ndarray, camera: Camera, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:

@@ -2,17 +2,18 @@
 fallback of the combined method where the depth geometry alone is weak (a flat wall with a poster on it)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.geometry.camera import Camera
 
 
 @dataclass
-class RgbdConfig:
+class RgbdConfig(ConfigBase):
     """Open3D tensor RGB-D odometry settings.
 
     ``method``: "hybrid" (intensity + point-to-plane), "intensity" or "point_to_plane". ``iterations``: per pyramid
@@ -32,18 +33,13 @@ class RgbdConfig:
 
     def validate(self) -> "RgbdConfig":
         if self.method not in ("hybrid", "intensity", "point_to_plane"):
-            raise ConfigError(f"unknown RGB-D odometry method '{self.method}'", "open3d config",
+            raise ConfigError(f"unknown RGB-D odometry method '{self.method}'", "method",
                               "hybrid, intensity or point_to_plane")
         if not (0 < self.scale <= 1):
-            raise ConfigError(f"scale {self.scale}", "open3d config", "0 < scale <= 1")
+            raise ConfigError(f"scale {self.scale}", "scale", "0 < scale <= 1")
         if not self.iterations or any(int(i) < 1 for i in self.iterations):
-            raise ConfigError(f"iterations {self.iterations}", "open3d config", "positive counts per level")
+            raise ConfigError(f"iterations {self.iterations}", "iterations", "positive counts per level")
         return self
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["iterations"] = list(self.iterations)
-        return d
 
 
 class RgbdOdometry:

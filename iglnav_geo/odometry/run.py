@@ -15,7 +15,7 @@ from typing import Callable, Iterable, Optional, Sequence, Union
 
 import numpy as np
 
-from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.config import ConfigBase, validate_config
 from iglnav_geo.errors import ConfigError, DataError, Hint
 from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_conditioning
 from iglnav_geo.odometry.kiss import KissConfig
@@ -26,7 +26,7 @@ METHODS = ("kiss-icp", "open3d", "combined", "slam")
 
 
 @dataclass
-class OdometryConfig:
+class OdometryConfig(ConfigBase):
     """The resolved configuration (the odometry command saves it under ``"config"`` in ``<out>.odometry.json``
     beside the trajectory; :meth:`from_dict` loads that back)."""
 
@@ -41,16 +41,7 @@ class OdometryConfig:
         if self.method not in METHODS:
             raise ConfigError(f"unknown odometry method '{self.method}'", "OdometryConfig.method", " or ".join(METHODS),
                               hint=Hint("method"))
-        self.kiss.validate()
-        self.rgbd.validate()
         return self
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "OdometryConfig":
-        return config_from_dict(cls, d).validate()
 
 
 @dataclass
@@ -111,7 +102,7 @@ class Tracker:
     def __init__(self, method: str = "kiss-icp", config: Optional[OdometryConfig] = None):
         config = config or OdometryConfig()
         config.method = method
-        self.config = config.validate()
+        self.config = validate_config(config)
         self.method = method
         self.kiss = None
         self.rgbd = None
@@ -233,7 +224,7 @@ def run_odometry(frames: Sequence, method: str = "kiss-icp", config: Optional[Un
     elif isinstance(config, dict):
         config = OdometryConfig.from_dict(config)
     config.method = method
-    config.validate()
+    validate_config(config)
     n = len(frames)
     if n == 0:
         raise DataError("no frames to track", "odometry input", "at least one RGB-D frame")

@@ -30,19 +30,19 @@ from __future__ import annotations
 import time
 from collections import deque
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
+from iglnav_geo.gaussians.map import GaussianMapConfig
 from iglnav_geo.odometry.health import FrameHealth
 from iglnav_geo.odometry.loops import LoopConfig
 from iglnav_geo.odometry.tracking import TrackConfig
 
 
-def _default_map_config():
-    from iglnav_geo.gaussians.map import GaussianMapConfig
-
+def _default_map_config() -> GaussianMapConfig:
     # tracking needs geometry and colour, not the embedding's features (one channel: the predictor's reshape
     # fails with none); 2 cm voxels, a bounded budget
     return GaussianMapConfig(voxel_size=0.02, stride=4, feature_dim=1, max_gaussians=400_000, align="world",
@@ -50,13 +50,13 @@ def _default_map_config():
 
 
 @dataclass
-class SlamConfig:
+class SlamConfig(ConfigBase):
     """See the module docstring for the stages. Sigmas are per keyframe step (rad, m); the motion prior's grow
     with the square root of the number of frames it spans."""
 
     track: TrackConfig = field(default_factory=TrackConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
-    map: Optional[object] = None          # GaussianMapConfig (None: _default_map_config())
+    map: GaussianMapConfig = field(default_factory=_default_map_config)  # the map the frames are tracked against
     integrate_every: int = 3
     keyframe_overlap: float = 0.8
     keyframe_max_frames: int = 30
@@ -102,26 +102,6 @@ class SlamConfig:
     # process where no KISS-ICP ran on more threads before it (every CLI command); after an all-core kiss-icp run,
     # two slam runs differed by 1e-15 m at the first frames.
     threads: int = 1
-
-    def to_dict(self) -> dict:
-        from iglnav_geo.gaussians.map import GaussianMapConfig
-
-        m = self.map if self.map is not None else _default_map_config()
-        return {"track": self.track.to_dict(), "loop": self.loop.to_dict(),
-                "map": m.to_dict() if isinstance(m, GaussianMapConfig) else dict(m),
-                **{k: v for k, v in asdict(self).items() if k not in ("track", "loop", "map")}}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SlamConfig":
-        from iglnav_geo.gaussians.map import GaussianMapConfig
-
-        d = dict(d)
-        tr = dict(d.pop("track", {}))
-        if "iterations" in tr:
-            tr["iterations"] = tuple(tr["iterations"])
-        m = d.pop("map", None)
-        return cls(track=TrackConfig(**tr), loop=LoopConfig(**d.pop("loop", {})),
-                   map=None if m is None else GaussianMapConfig.from_dict(m), **d)
 
 
 @contextmanager

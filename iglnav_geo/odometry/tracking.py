@@ -11,16 +11,17 @@ consistent).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.geometry.camera import Camera
 
 
 @dataclass
-class TrackConfig:
+class TrackConfig(ConfigBase):
     """``stride``: render and match every ``stride``-th pixel of the frame (4: 160x120 for 640x480; the render costs
     ~15 ms there on one core). The small image samples the frame's pixels 0, stride, 2 stride, .. exactly (colour
     blurred first), with the intrinsics divided by the stride: a centre-aligned resize (cv2 INTER_AREA) against a
@@ -64,11 +65,6 @@ class TrackConfig:
     max_correction_rad: float = 0.12
     render_every: int = 3
     render_min_coverage: float = 0.6
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["iterations"] = list(self.iterations)
-        return d
 
 
 class MapTracker:

@@ -18,10 +18,10 @@ Agent body everywhere: habitat-lab's AgentConfig defaults, a cylinder of height 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
-from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError, Hint
 from iglnav_geo.geometry.camera import Camera
 
@@ -33,7 +33,7 @@ AGENT_POSES = ("gt", "noisy", "none")
 
 
 @dataclass(frozen=True)
-class ActuationNoise:
+class ActuationNoise(ConfigBase):
     """Habitat-style actuation noise (Gaussian, per action; multiplied by ``multiplier``).
 
     move_forward: the travelled distance gets ``N(0, forward_std_m)``, a sideways slip ``N(0, lateral_std_m)`` and
@@ -47,12 +47,9 @@ class ActuationNoise:
     turn_std_deg: float = 1.8
     multiplier: float = 1.0
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
 
 @dataclass(frozen=True)
-class Protocol:
+class Protocol(ConfigBase):
     name: str
     forward_step_m: float = 0.25
     turn_angle_deg: float = 15.0
@@ -119,13 +116,6 @@ class Protocol:
             raise ConfigError(f"success distance {d}", "success_distance", "a distance > 0 metres",
                               hint=Hint("success_distance"))
         return replace(self, success_distance_m=float(d))
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Protocol":
-        return config_from_dict(cls, d).validate()
 
 
 _FREE_RES = ((480, 360), (400, 300), (360, 270), (384, 288), (448, 336))
