@@ -20,6 +20,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from iglnav_geo.errors import DataError, PoseError
+from iglnav_geo.geometry.align import apply_similarity, fit_similarity  # noqa: F401 (apply_similarity: public here too)
 
 SFM_GLOB = "sfm-*.txt"
 _NAME_RE = re.compile(r"^(?:(?P<seq>seq-?\d+)/)?frame-(?P<num>\d+)\.color\.(?:png|jpg)$")
@@ -105,25 +106,15 @@ def align_similarity(src: np.ndarray, dst: np.ndarray, lever: float = LEVER_M,
     alone leave the rotation about a near-straight path loosely fixed: on 7-Scenes redkitchen 0..299 they let the
     rotations disagree by 6.1 deg median; with the axis points at the scene's depth, 2 m, by 1.6 deg.)
     """
-    from iglnav_geo.odometry.traj_metrics import umeyama
-
     def pts(T, L):
         c = T[:, :3, 3]
         return np.concatenate([c] + ([c + L * T[:, :3, k] for k in range(3)] if L > 0 else []))
 
     src, dst = np.asarray(src, np.float64), np.asarray(dst, np.float64)
-    R, t, s = umeyama(src[:, :3, 3], dst[:, :3, 3], with_scale=True)
+    R, t, s = fit_similarity(src[:, :3, 3], dst[:, :3, 3], with_scale=True)
     for _ in range(iterations):   # the source's lever in its own units (lever / s): the fit stays a similarity
-        R, t, s = umeyama(pts(src, lever / s), pts(dst, lever), with_scale=True)
+        R, t, s = fit_similarity(pts(src, lever / s), pts(dst, lever), with_scale=True)
     return R, t, s
-
-
-def apply_similarity(R: np.ndarray, t: np.ndarray, s: float, T: np.ndarray) -> np.ndarray:
-    """Poses ``(N, 4, 4)`` camera-to-world moved by ``x -> s R x + t`` (rotation and position; still rigid)."""
-    out = np.array(T, dtype=np.float64, copy=True)
-    out[:, :3, :3] = R @ out[:, :3, :3]
-    out[:, :3, 3] = s * out[:, :3, 3] @ R.T + t
-    return out
 
 
 def trajectory_agreement(A: np.ndarray, B: np.ndarray) -> dict:

@@ -174,6 +174,8 @@ def verify(query: Keyframe, cand: Keyframe, camera: Camera, cfg: LoopConfig,
     """
     import cv2
 
+    from iglnav_geo.localize.pnp import solve_pnp
+
     info: dict = {"candidate": cand.id}
     if len(query.desc) < cfg.min_matches or len(cand.desc) < cfg.min_matches:
         info["reason"] = "few_features"
@@ -193,18 +195,14 @@ def verify(query: Keyframe, cand: Keyframe, camera: Camera, cfg: LoopConfig,
     qi, ci = np.array(pairs).T
     obj = cand.xyz[ci].astype(np.float64)
     img = query.uv[qi].astype(np.float64)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, camera.K, None, iterationsCount=200,
-                                             reprojectionError=cfg.pnp_reproj_px, confidence=0.999,
-                                             flags=cv2.SOLVEPNP_EPNP)
-    n_inl = 0 if inl is None else len(inl)
+    pnp = solve_pnp(img, obj, camera, cfg.pnp_reproj_px, solver="epnp", iterations=200, confidence=0.999,
+                    refine=False)
+    n_inl = 0 if pnp is None else pnp.n_inliers
     info["pnp_inliers"] = n_inl
-    if not ok or n_inl < cfg.min_inliers:
+    if pnp is None or n_inl < cfg.min_inliers:
         info["reason"] = "few_pnp_inliers"
         return None, info
-    R, _ = cv2.Rodrigues(rvec)
-    T_q_c = np.eye(4)
-    T_q_c[:3, :3], T_q_c[:3, 3] = R, tvec.ravel()
-    T_pnp = np.linalg.inv(T_q_c)  # T_cand_query
+    T_pnp = pnp.T_world_cam  # T_cand_query: the candidate's points are the "world"
     T, fit, rmse = icp_point_to_plane(query.cloud, cand.cloud, cand.normals, T_pnp, cfg.icp_max_dist)
     info.update(icp_fitness=fit, icp_rmse_m=rmse)
     dis = float(np.linalg.norm(T[:3, 3] - T_pnp[:3, 3]))

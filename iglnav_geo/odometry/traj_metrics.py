@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from iglnav_geo.errors import PoseError
+from iglnav_geo.geometry.align import align_trajectory as _align
+from iglnav_geo.geometry.align import fit_similarity
 from iglnav_geo.geometry.se3 import inverse, rotation_angle
 
 
@@ -27,29 +29,13 @@ def _check_pair(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """Least-squares ``(R, t, s)`` with ``dst ~= s R src + t`` (Umeyama 1991). ``src, dst``: ``(N, 3)``."""
-    src = np.asarray(src, dtype=np.float64)
-    dst = np.asarray(dst, dtype=np.float64)
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    xs, xd = src - mu_s, dst - mu_d
-    cov = xd.T @ xs / len(src)
-    U, D, Vt = np.linalg.svd(cov)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    s = float(np.trace(np.diag(D) @ S) / (xs**2).sum() * len(src)) if with_scale else 1.0
-    t = mu_d - s * R @ mu_s
-    return R, t, s
+    return fit_similarity(src, dst, with_scale)
 
 
 def align_trajectory(est: np.ndarray, gt: np.ndarray, scale: bool = False) -> np.ndarray:
     """``est`` moved (and scaled when ``scale``) onto ``gt`` by the Umeyama fit of the positions. ``(N, 4, 4)``."""
     est, gt = _check_pair(est, gt)
-    R, t, s = umeyama(est[:, :3, 3], gt[:, :3, 3], with_scale=scale)
-    out = est.copy()
-    out[:, :3, :3] = R @ est[:, :3, :3]
-    out[:, :3, 3] = s * est[:, :3, 3] @ R.T + t
-    return out
+    return _align(est, gt, scale)
 
 
 def ate_errors(est: np.ndarray, gt: np.ndarray, align: bool = True, scale: bool = False) -> np.ndarray:
