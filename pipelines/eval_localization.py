@@ -297,7 +297,8 @@ def run_goals(goals: list, cfg: EvalConfig, progress=None) -> list[dict]:
 
 def goal_picture(ctx: MapContext, goal: GoalImage, T_est, folder: Path, max_width: int = 480) -> Optional[str]:
     """``folder/NAME.png``: the goal photo beside the map's colour render at ``T_est`` with the goal's camera
-    (grey where the map has nothing, or a note when no pose was found). Returns the path, None without camera."""
+    (grey where the map has nothing, or a note when no pose was found). Returns its absolute path, None without
+    camera."""
     import cv2
 
     from iglnav_geo.pipelines.plots import _write_png
@@ -321,7 +322,7 @@ def goal_picture(ctx: MapContext, goal: GoalImage, T_est, folder: Path, max_widt
     gap = np.full((small.height, 6, 3), 255, np.uint8)
     path = folder / f"{goal.name}.png"
     _write_png(path, np.ascontiguousarray(np.concatenate([photo, gap, render], 1)[..., ::-1]))
-    return str(path)
+    return str(path.resolve())  # absolute: R.json is read from anywhere (the notebook also tries R.json's folder)
 
 
 # ------------------------------------------------------------------------------------------------ runners
