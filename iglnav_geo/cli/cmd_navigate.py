@@ -99,7 +99,14 @@ def navigate(
 
 @app.command()
 def benchmark(
-    out: str = typer.Option(..., "--out", "-o", help="output folder (episodes/, runs/, benchmark.json, .md)"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder (episodes/, runs/, benchmark.json, .md); with "
+                            "--report the markdown file to write"),
+    report: Optional[list[str]] = typer.Option(None, "--report", help="do not run: read result files (a navigate "
+                                               "or benchmark folder, results.json, summary.json, or a per-episode "
+                                               "CSV; AGENT=PATH names the agent) and write the tables to --out; "
+                                               "repeat for several"),
+    csv_out: Optional[str] = typer.Option(None, "--csv", help="with --report: also write every episode as one CSV "
+                                          "line (and its provenance beside it)"),
     agents: str = typer.Option("igl,frontier,match-only,oracle", "--agents", help="comma-separated agent names"),
     n_per: int = typer.Option(13, "--n", help="free-view episodes per scene and FOV split"),
     habitat_n: int = typer.Option(6, "--habitat-n", help="Habitat ImageNav episodes per scene (0: none)"),
@@ -121,10 +128,30 @@ def benchmark(
     DIR/benchmark.json and DIR/benchmark.md (the paper's Easy / Medium / Hard / Overall x SR / SPL layout).
 
     Example: iglnav benchmark --out runs/bench --replica ../shared/data/replica-office0/office0_mesh.ply -j 2
+
+    Example (tables from result files): iglnav benchmark --report runs/bench --report igl=docs/results/igl_freeview.csv
+    --out docs/benchmarks.md --csv docs/results/igl_freeview.csv
     """
     from iglnav_geo.cli.common import echo, print_json
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.benchmark import run
+
+    if report:
+        from iglnav_geo.pipelines.benchmark_report import run as run_report
+
+        cmd = "iglnav benchmark " + " ".join(f"--report {r}" for r in report) + f" --out {out}" + \
+            (f" --csv {csv_out}" if csv_out else "")
+        rep = run_report(list(report), out, csv_out, command=cmd)
+        if json_out:
+            print_json({k: v for k, v in rep.items() if k != "rows"})
+            return
+        for a, c in rep["pooled"].items():
+            echo(f"  {a:<16} {c['episodes']:>4} free-view episodes  SR {100 * c['sr']:5.1f} %  SPL {c['spl']:.3f}")
+        echo(f"Read {len(rep['sources'])} source(s), {len(rep['rows'])} episodes; wrote {out}"
+             + (f" and {csv_out}" if csv_out else "") + ".")
+        return
+    if csv_out:
+        raise ConfigError("--csv without --report", "--csv", "--report SOURCE (the rows to write)")
 
     names = [a.strip() for a in agents.split(",") if a.strip()]
     if not names:
