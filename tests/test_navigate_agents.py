@@ -89,8 +89,8 @@ def test_igl_runs_every_stage_through_the_evaluator(world, tmp_path):
     easy = [e for e in eps.episodes if e.difficulty == "easy"][:1]
     p = tmp_path / "easy.json.gz"
     save_episodes(p, EpisodeSet(easy, eps.meta))
-    # observation fixes and renders at weak PnP poses off: since session 10 the camera image, matched every step,
-    # finds this goal (a render at its weak PnP pose, step 7) before the first coarse search, which a known goal stops
+    # observation fixes and renders at weak PnP poses off: the camera image, matched every step, finds this goal
+    # (a render at its weak PnP pose, step 7) before the first coarse search, which a known goal stops
     res = evaluate(str(p), "igl", str(tmp_path / "igl"),
                    agent_options={"give_up_after": 40, "stopper_every": 4, "obs_min_inliers": 10 ** 6,
                                   "obs_hypothesis_inliers": 0})
@@ -130,10 +130,10 @@ def test_igl_succeeds_on_one_easy_episode(tmp_path):
 def test_igl_localizes_the_goal_from_a_render_where_it_never_stood(tmp_path):
     """Tuning apartment 7, free-view wide, seed 7, episode 1 (medium): the stopper renders the agent's map at a pose
     the agent never stood at (a weak observation PnP's, or a coarse candidate's), fires, and the fine stage
-    localizes the goal from there (session 6: a coarse candidate's pose at step 60, 2 cm; success in 67 steps,
-    SPL 0.88; since session 7 a weak observation PnP's pose may be the one that fires first). Observation fixes are
-    switched off (``obs_min_inliers`` out of reach): since session 9's observation matcher (SIFT at one angular
-    resolution) the raw observation alone finds this goal first, and this test is about the render path."""
+    localizes the goal from there (a coarse candidate's pose or a weak observation PnP's, whichever fires first).
+    Observation fixes are switched off (``obs_min_inliers`` out of reach): with the observation matcher (SIFT at
+    one angular resolution) the raw observation alone finds this goal first, and this test is about the render
+    path."""
     import iglnav_geo.localize.stopper  # noqa: F401
     from iglnav_geo.pipelines.navigate_eval import evaluate
     from iglnav_geo.sim.episodes import EpisodeSet, generate_episodes, save_episodes

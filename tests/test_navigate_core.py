@@ -121,10 +121,16 @@ def test_occupancy_from_posed_depth():
     assert not occ.occupied[c(1.5, 0.0)]
 
 
+def _goal(proto):
+    from iglnav_geo.navigate.agents import EpisodeGoal
+
+    return EpisodeGoal(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, protocol=proto)
+
+
 def test_a_fully_explored_map_is_exhausted_after_one_turn_in_place():
     """No frontier left (the whole maze explored): explore() turns in place and, after a full turn (24 steps of
     15 deg), the navigator says the map is exhausted; igl then takes its endgame at once (STOP without a guess)."""
-    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.navigate.igl import make_explore
     from iglnav_geo.navigate.navigator import Navigator
     from iglnav_geo.sim.protocols import get_protocol
 
@@ -139,14 +145,13 @@ def test_a_fully_explored_map_is_exhausted_after_one_turn_in_place():
         assert not nav.exhausted
         assert nav.explore() == "turn_left"
     assert nav.exhausted
-    agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False)
-    agent.fallback_xy, agent.best_guess, agent.goal_xy, agent.sa_target = None, None, None, None
-    agent.steps, agent.in_endgame, agent._endgame_est = 100, False, None
+    agent = make_explore(proto)
+    agent.reset(_goal(proto))                  # no fix, no target, no guess
+    agent.steps = 100
     assert agent._decide(nav) == "stop"
-    off = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False,
-                   stop_when_explored=False)
-    off.fallback_xy, off.best_guess, off.goal_xy, off.sa_target, off.steps = None, None, None, None, 100
-    off.in_endgame, off._endgame_est = False, None
+    off = make_explore(proto, stop_when_explored=False)
+    off.reset(_goal(proto))
+    off.steps = 100
     assert off._decide(nav) == "turn_left"
 
 
@@ -229,10 +234,8 @@ def test_the_endgame_starts_early_enough_to_reach_a_far_answer():
     nav.blocked = np.zeros(nav.occ.shape, bool)
     nav.blocked_goals = np.zeros(nav.occ.shape, bool)
     nav.xy, nav.yaw = np.array([3.0, 0.6]), 0.0
-    agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False,
-                     stop_when_explored=False, endgame_steps=30)
-    agent.fallback_xy, agent.goal_xy, agent.sa_target, agent.in_endgame, agent._endgame_est = None, None, None, \
-        False, None
+    agent = IglAgent(proto, obs_pnp=False, stop_when_explored=False, endgame_steps=30)
+    agent.reset(_goal(proto))                  # no fix, no target, no fallback, not in the endgame
     agent.steps = 0
     agent.best_guess = np.array([3.0, 1.2])                      # 0.6 m away: 1.5 * 2.4 + 10 < 30
     assert agent._endgame_window(nav, 50) == 30
@@ -300,6 +303,7 @@ def test_a_confirmed_goal_is_reached_as_the_protocol_measures_success():
     from iglnav_geo.errors import ConfigError
     from iglnav_geo.navigate.igl import IglAgent, IglConfig
     from iglnav_geo.navigate.navigator import Navigator
+    from iglnav_geo.navigate.targets import GoalFix
     from iglnav_geo.sim.protocols import get_protocol
 
     free, hab = get_protocol("freeview-narrow"), get_protocol("habitat")
@@ -313,12 +317,12 @@ def test_a_confirmed_goal_is_reached_as_the_protocol_measures_success():
         nav.blocked = np.zeros(nav.occ.shape, bool)
         nav.blocked_goals = np.zeros(nav.occ.shape, bool)
         nav.xy, nav.yaw = np.array(at), 0.0               # the southern corridor, facing east
-        agent = IglAgent(proto, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False, **options)
-        agent.fallback_xy, agent.best_guess, agent.sa_target, agent.in_endgame, agent._endgame_est = \
-            None, None, None, False, None
-        agent.steps, agent.goal_arrived_step = 10, None
-        agent.goal_xy, agent.goal_T, agent.goal_confirmed = np.array(goal), np.eye(4), confirmed
-        agent.goal_ncc = ncc
+        agent = IglAgent(proto, obs_pnp=False, **options)
+        agent.reset(_goal(proto))              # no target, no guess, not in the endgame
+        agent.steps = 10
+        T = np.eye(4)
+        T[:2, 3] = goal
+        agent._set_fix(GoalFix(T, "observation", 0, confirmed=confirmed, ncc=ncc))
         return agent._decide(nav), nav
 
     action, nav = decide(True)                                   # 0.75 m east, straight down the corridor
@@ -337,4 +341,4 @@ def test_a_confirmed_goal_is_reached_as_the_protocol_measures_success():
     assert decide(True, ncc=None, goal_stop_min_ncc=None)[0] == "stop"
     for name in ("goal_stop_fraction", "goal_stop_fraction_geodesic"):
         with pytest.raises(ConfigError, match=name):
-            IglConfig(**{name: 1.0})
+            IglConfig(**{name: 1.0}).validate()

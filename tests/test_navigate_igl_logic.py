@@ -1,5 +1,6 @@
 """igl's goal-fix checks (a goal camera estimate must be upright - roll within max_roll_deg, image y down - and
-at a plausible height above the floor; off for hand-held replays) and its own tracking when frames carry no pose."""
+at a plausible height above the floor; off for hand-held replays: the goal estimator's), its own tracking when
+frames carry no pose, and how its sensing feeds the goal estimator and the coarse search."""
 from __future__ import annotations
 
 import math
@@ -21,38 +22,45 @@ def _camera(yaw: float, pitch: float, roll: float, z: float) -> np.ndarray:
     return make_pose(R, [1.0, 2.0, z])
 
 
+def _goal():
+    from types import SimpleNamespace
+
+    return SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0")
+
+
 @pytest.fixture
 def agent():
-    from iglnav_geo.navigate.igl import IglAgent
-    from iglnav_geo.sim.protocols import get_protocol
+    """The goal estimator (its plausibility check) of igl's default config."""
+    from iglnav_geo.navigate.goal import GoalEstimator
+    from iglnav_geo.navigate.igl import IglConfig
 
-    return IglAgent(get_protocol("freeview-wide"), use_coarse=False, use_stopper=False, use_fine=False)
+    return GoalEstimator(IglConfig(), _goal())
 
 
 def test_upright_goal_cameras_at_free_view_heights_are_plausible(agent):
     for pitch in (-40, 0, 40):
         for h in (0.5, 1.25, 2.0):
-            assert agent._plausible(_camera(0.7, math.radians(pitch), 0.0, h), floor_z=0.0), (pitch, h)
-    assert agent._plausible(_camera(0.7, 0.0, math.radians(15), 1.0), floor_z=0.0)
+            assert agent.plausible(_camera(0.7, math.radians(pitch), 0.0, h), floor_z=0.0), (pitch, h)
+    assert agent.plausible(_camera(0.7, 0.0, math.radians(15), 1.0), floor_z=0.0)
 
 
 def test_rolled_upside_down_or_misplaced_estimates_are_rejected(agent):
-    assert not agent._plausible(_camera(0.7, 0.0, math.radians(30), 1.0), floor_z=0.0)
-    assert not agent._plausible(_camera(0.7, 0.0, math.pi, 1.0), floor_z=0.0)      # upside down
-    assert not agent._plausible(_camera(0.7, 0.0, 0.0, 3.5), floor_z=0.0)          # above the ceiling
-    assert not agent._plausible(_camera(0.7, 0.0, 0.0, -0.3), floor_z=0.0)         # under the floor
-    assert agent._plausible(_camera(0.7, 0.0, 0.0, 0.7), floor_z=-0.5)            # the floor's own height
+    assert not agent.plausible(_camera(0.7, 0.0, math.radians(30), 1.0), floor_z=0.0)
+    assert not agent.plausible(_camera(0.7, 0.0, math.pi, 1.0), floor_z=0.0)      # upside down
+    assert not agent.plausible(_camera(0.7, 0.0, 0.0, 3.5), floor_z=0.0)          # above the ceiling
+    assert not agent.plausible(_camera(0.7, 0.0, 0.0, -0.3), floor_z=0.0)         # under the floor
+    assert agent.plausible(_camera(0.7, 0.0, 0.0, 0.7), floor_z=-0.5)            # the floor's own height
     T = _camera(0.7, 0.0, 0.0, 1.0)
     T[0, 3] = np.nan
-    assert not agent._plausible(T, floor_z=0.0)
+    assert not agent.plausible(T, floor_z=0.0)
 
 
 def test_hand_held_replays_switch_the_checks_off():
-    from iglnav_geo.navigate.igl import IglAgent
-    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.navigate.goal import GoalEstimator
+    from iglnav_geo.navigate.igl import IglConfig
 
-    a = IglAgent(get_protocol("nrns"), goal_height_range_m=None, max_roll_deg=None)
-    assert a._plausible(_camera(0.7, 0.0, math.radians(60), 5.0), floor_z=0.0)
+    a = GoalEstimator(IglConfig(goal_height_range_m=None, max_roll_deg=None), _goal())
+    assert a.plausible(_camera(0.7, 0.0, math.radians(60), 5.0), floor_z=0.0)
 
 
 def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
@@ -63,7 +71,7 @@ def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
 
     from iglnav_geo.geometry import se3
     from iglnav_geo.navigate.agents import EpisodeGoal, Observation
-    from iglnav_geo.navigate.igl import IglAgent
+    from iglnav_geo.navigate.igl import make_explore
     from iglnav_geo.sim.episodes import generate_episodes
     from iglnav_geo.sim.motion import Simulator
     from iglnav_geo.sim.protocols import get_protocol
@@ -73,7 +81,7 @@ def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
     scene = load_scene("builtin:apartment-7")
     ep = generate_episodes(scene, pr, 1, seed=3, scene_id="builtin:apartment-7").episodes[0]
     sim = Simulator(scene, pr, seed=0)
-    agent = IglAgent(pr, use_coarse=False, use_stopper=False, use_fine=False, obs_pnp=False)
+    agent = make_explore(pr)
     agent.reset(EpisodeGoal(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, protocol=pr))
     frame = sim.reset(ep.start_position, ep.start_yaw)
     T_start = np.array(frame.T_world_cam)
@@ -100,22 +108,20 @@ def test_coarse_candidates_are_verified_by_the_stopper_at_their_own_poses():
     the first one that fires (and is not where a fix was given up) goes to the fine stage from its pose."""
     from types import SimpleNamespace
 
-    from iglnav_geo.navigate.igl import IglAgent
-    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.navigate.goal import GoalEstimator
+    from iglnav_geo.navigate.igl import IglConfig
 
-    a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, use_stopper=False, verify_candidates=2)
-    a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
+    a = GoalEstimator(IglConfig(verify_candidates=2), _goal())
     cands = [SimpleNamespace(T_world_cam=_camera(0.0, 0.0, 0.0, 1.0 + 0.1 * k)) for k in range(3)]
-    a.last_coarse = SimpleNamespace(candidates=cands)
-    a.navigator.is_blocked = lambda xy, goals_only=False: False  # no map yet: nothing given up
+    not_blocked = lambda xy, goals_only=False: False  # noqa: E731  (no map yet: nothing given up)
     checked, fined = [], []
-    a._stopper = lambda T, at="agent": checked.append((round(float(T[2, 3]), 2), at)) or len(checked) == 2
-    a._fine = lambda inits, floor_z: fined.append(round(float(inits[0][2, 3]), 2)) or True
-    assert a._verify_candidates(0.0)
+    a.stopper = lambda T, step, at="agent": checked.append((round(float(T[2, 3]), 2), at)) or len(checked) == 2
+    a.fine = lambda inits, floor_z, step: fined.append(round(float(inits[0][2, 3]), 2)) or True
+    assert a.verify_candidates(cands, 0.0, 0, not_blocked)
     assert checked == [(1.0, "candidate"), (1.1, "candidate")] and fined == [1.1]
     checked.clear(), fined.clear()
     a.config.verify_candidates = 1
-    assert not a._verify_candidates(0.0) and fined == []   # only the best is checked; it does not fire
+    assert not a.verify_candidates(cands, 0.0, 0, not_blocked) and fined == []  # only the best: it does not fire
 
 
 def test_the_stopper_renders_at_the_agent_pose_only_without_the_camera_image_or_when_asked():
@@ -128,13 +134,13 @@ def test_the_stopper_renders_at_the_agent_pose_only_without_the_camera_image_or_
 
     assert IglConfig().verify_candidates == 0
     for options, want in (({}, []), ({"obs_pnp": False}, [0, 4, 8]), ({"stopper_every": 3}, [0, 3, 6, 9])):
-        a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, map_every=10 ** 6, obs_pnp_every=10 ** 6,
-                     **options)
+        a = IglAgent(get_protocol("freeview-wide"), map_every=10 ** 6, obs_pnp_every=10 ** 6, **options)
         a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
-        a.map = type("M", (), {"__len__": lambda self: 1, "integrate": lambda self, frame: None})()
+        a.map = a.estimator.map = type("M", (), {"__len__": lambda self: 1, "integrate": lambda self, frame: None})()
+        a._search_due = lambda: False  # no coarse search
         seen = []
-        a._stopper = lambda T, at="agent": seen.append((a.steps, at)) and False
-        a._obs_pnp = lambda frame, floor_z: (None, 0)
+        a.estimator.stopper = lambda T, step, at="agent": seen.append((a.steps, at)) and False
+        a.estimator.observe = lambda frame, floor_z, step: (None, 0)
         a.navigator.observe = lambda frame, collided=False: None
         a._decide = lambda nav: "turn_left"
         frame = SimpleNamespace(T_world_cam=_camera(0.0, 0.0, 0.0, 1.25))
@@ -151,15 +157,17 @@ def _obs_agent(**options):
     from iglnav_geo.navigate.igl import IglAgent
     from iglnav_geo.sim.protocols import get_protocol
 
-    a = IglAgent(get_protocol("freeview-wide"), use_coarse=False, map_every=10 ** 6, stopper_every=10 ** 6,
-                 obs_pnp_every=1, **options)
+    a = IglAgent(get_protocol("freeview-wide"), map_every=10 ** 6, stopper_every=10 ** 6, obs_pnp_every=1,
+                 **options)
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
-    a.map, a.steps = None, 1  # no map, no rendering at the agent pose: only the observation's poses
-    rec = SimpleNamespace(stopper=[], fine=[], fires=set(), localizes=False, pnp=[])
-    a._stopper = lambda T, at="agent": rec.stopper.append((round(float(T[0, 3]), 2), at)) or \
+    a.map = a.estimator.map = None  # no map, no rendering at the agent pose: only the observation's poses
+    a.steps = 1
+    rec = SimpleNamespace(stopper=[], fine=[], fires=set(), localizes=None, pnp=[])
+    est = a.estimator
+    est.stopper = lambda T, step, at="agent": rec.stopper.append((round(float(T[0, 3]), 2), at)) or \
         round(float(T[0, 3]), 2) in rec.fires
-    a._fine = lambda inits, floor_z: rec.fine.append(round(float(inits[0][0, 3]), 2)) or rec.localizes
-    a._obs_pnp = lambda frame, floor_z: rec.pnp.pop(0)
+    est.fine = lambda inits, floor_z, step: rec.fine.append(round(float(inits[0][0, 3]), 2)) or rec.localizes
+    est.observe = lambda frame, floor_z, step: rec.pnp.pop(0)
     a.navigator.observe = lambda frame, collided=False: None
     a.navigator.is_blocked = lambda xy, goals_only=False: False  # no map yet: nothing given up
     a._decide = lambda nav: "turn_left"
@@ -215,12 +223,15 @@ def _coarse_agent(xys, sa, **options):
     from iglnav_geo.navigate.igl import IglAgent
     from iglnav_geo.sim.protocols import get_protocol
 
-    a = IglAgent(get_protocol("freeview-wide"), use_fine=False, obs_pnp=False, **options)
+    from iglnav_geo.navigate.igl import make_frontier
+
+    frontier = options.pop("frontier", False)  # the frontier agent: the same search, nothing to confirm a visit
+    a = (make_frontier if frontier else IglAgent)(get_protocol("freeview-wide"), obs_pnp=False, **options)
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
     cands = [SimpleNamespace(x=x, y=y, yaw=0.0, T_world_cam=np.eye(4)) for x, y in xys]
     res = SimpleNamespace(bev_score=np.asarray(sa, float), candidates=cands, T_align=np.eye(4),
                           bev_origin=np.zeros(3), cell_size=1.0)
-    a._coarse = SimpleNamespace(search=lambda emb, goal: res)
+    a.search._coarse = SimpleNamespace(search=lambda emb, goal: res)
     a.map = SimpleNamespace(embedding=lambda: None)
     nav = a.navigator
     given_up = []
@@ -236,18 +247,17 @@ def test_the_best_candidates_are_visited_nearest_first_when_none_survives_sigma_
     targets in turn, the nearer first; a given-up one is not visited again; the third best never is."""
     xys = [(8.5, 8.5), (2.5, 0.5), (1.5, 0.5)]
     a, given_up = _coarse_agent(xys, np.full((10, 10), 0.5), visit_candidates=2)
-    a._coarse_search()
-    assert np.allclose(a.sa_target[0], [2.5, 0.5]) and len(a._visit_pool) == 1
-    given_up.append(a.sa_target[0])
-    a.sa_target = None
-    a._next_visit()
-    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
-    a._coarse_search()                         # the same candidates again: the given-up one is skipped
-    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
-    for off in ({"visit_candidates": 0}, {"use_stopper": False}):  # off; frontier: no stopper to confirm a visit
+    a._search(0.0)
+    assert np.allclose(a.target.xy, [2.5, 0.5]) and len(a.search.visit_pool) == 1
+    given_up.append(a.target.xy)
+    a.target = a.search.next_visit(a.navigator, a.steps)
+    assert np.allclose(a.target.xy, [8.5, 8.5]) and not a.search.visit_pool
+    a._search(0.0)                         # the same candidates again: the given-up one is skipped
+    assert np.allclose(a.target.xy, [8.5, 8.5]) and not a.search.visit_pool
+    for off in ({"visit_candidates": 0}, {"visit_candidates": 2, "frontier": True}):  # off; frontier: no stopper
         a, _ = _coarse_agent(xys, np.full((10, 10), 0.5), **off)    # S_a targets only above sigma_a
-        a._coarse_search()
-        assert a.sa_target is None and a.best_guess.tolist() == [8.5, 8.5]
+        a._search(0.0)
+        assert a.target is None and a.best_guess.tolist() == [8.5, 8.5]
 
 
 def test_a_candidate_above_sigma_a_wins_and_a_look_around_is_not_cut_short():
@@ -257,15 +267,15 @@ def test_a_candidate_above_sigma_a_wins_and_a_look_around_is_not_cut_short():
     sa[8, 8] = 1.0                              # one peak: z = 9.9 there, -0.1 elsewhere
     xys = [(1.5, 0.5), (8.5, 8.5)]
     a, _ = _coarse_agent(xys, sa, visit_candidates=2)
-    a._coarse_search()
-    assert np.allclose(a.sa_target[0], [8.5, 8.5]) and not a._visit_pool
+    a._search(0.0)
+    assert np.allclose(a.target.xy, [8.5, 8.5]) and not a.search.visit_pool
     a, _ = _coarse_agent(xys, np.full((10, 10), 0.5), visit_candidates=2)
-    a._coarse_search()
-    first = a.sa_target
-    a.sa_arrived_step = 3                       # arrived: looking around there
+    a._search(0.0)
+    first = a.target
+    a.look_since = 3                            # arrived: looking around there
     a.navigator.xy = np.array([8.5, 8.0])       # a new search would now pick the other candidate first
-    a._coarse_search()
-    assert a.sa_target is first
+    a._search(0.0)
+    assert a.target is first
 
 
 def test_the_best_candidates_become_the_frontier_prior_when_none_survives_sigma_a():
@@ -274,10 +284,10 @@ def test_the_best_candidates_become_the_frontier_prior_when_none_survives_sigma_
     xys = [(8.5, 8.5), (2.5, 0.5), (1.5, 0.5), (4.5, 4.5)]
     a, given_up = _coarse_agent(xys, np.full((10, 10), 0.5), frontier_prior_top=3)
     given_up.append(np.array([2.5, 0.5]))
-    a._coarse_search()
+    a._search(0.0)
     nav = a.navigator
-    assert a.sa_target is None and nav.frontier_prior_weight == a.config.frontier_prior_weight > 0
+    assert a.target is None and nav.frontier_prior_weight == a.config.frontier_prior_weight > 0
     assert nav.frontier_prior.tolist() == [[8.5, 8.5], [1.5, 0.5], [4.5, 4.5]]
     b, _ = _coarse_agent(xys, np.full((10, 10), 0.5), frontier_prior_weight=0.0)
-    b._coarse_search()
+    b._search(0.0)
     assert b.navigator.frontier_prior is None and b.navigator.frontier_prior_weight == 0.0

@@ -41,7 +41,7 @@ def test_the_goal_photos_features_are_detected_once_and_match_the_same():
     import cv2
 
     from iglnav_geo.localize.matching import ResolutionMatcher, SiftMatcher
-    from iglnav_geo.navigate.igl import observation_matcher
+    from iglnav_geo.navigate.goal import observation_matcher
 
     goal = _photo((288, 384))
     obs = [cv2.resize(goal, (160, 120), interpolation=cv2.INTER_AREA), cv2.resize(goal[20:, 30:], (150, 110))]
@@ -67,14 +67,14 @@ def test_narrow_goal_cameras_are_found_from_the_agents_wide_views():
     (measured: none of 6); the observation matcher localized all six within 5 cm (1 cm for five)."""
     from iglnav_geo.localize.matching import OrbMatcher
     from iglnav_geo.localize.types import GoalImage
-    from iglnav_geo.navigate.igl import observation_matcher, pnp_from_observation
+    from iglnav_geo.navigate.goal import observation_matcher, pnp_from_observation
     from iglnav_geo.sim.episodes import generate_episodes
     from iglnav_geo.sim.motion import Simulator, camera_pose
     from iglnav_geo.sim.protocols import get_protocol
     from iglnav_geo.sim.scenes import load_scene
     from iglnav_geo.sim.sensor import render_rgbd
 
-    class NativeOrb:  # ORB on both photos at their own resolutions (the matcher before session 9)
+    class NativeOrb:  # ORB on both photos at their own resolutions
         def match(self, a, fx_a, b, fx_b):
             return OrbMatcher().match(a, b)
 
@@ -153,9 +153,9 @@ def _away():
 
 
 def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
-    """IglAgent._agrees on the two-room map: the fix at the copy is refused (and a later one within 0.5 m of it
-    without rendering again until disagree_memory_steps have passed, then checked on the map as it is and refused
-    again), the true one kept; every check is in the report's ``fix_checks``."""
+    """The goal estimator's fix check on the two-room map: the fix at the copy is refused (and a later one within
+    0.5 m of it without rendering again until disagree_memory_steps have passed, then checked on the map as it is
+    and refused again), the true one kept; every check is in igl's report's ``fix_checks``."""
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.navigate.igl import IglAgent
     from iglnav_geo.sim.protocols import get_protocol
@@ -163,7 +163,7 @@ def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
 
     room_a, both = _two_rooms()
 
-    class _Map:  # the agent's map as _agrees sees it
+    class _Map:  # the agent's map as the fix check sees it
         def __len__(self):
             return len(both)
 
@@ -173,28 +173,31 @@ def test_igl_refuses_a_fix_at_the_copy_and_keeps_the_true_one():
     cam = Camera.from_hfov(320, 240, math.radians(70))
     T = looking_into()
     rgb, _ = render_goal(room_a, cam, T)
-    agent = IglAgent(get_protocol("freeview-wide"), use_coarse=False, use_stopper=False, use_fine=False)
+    agent = IglAgent(get_protocol("freeview-wide"))
     agent.reset(type("Goal", (), {"rgb": rgb, "camera": cam, "episode_id": "corner"})())
-    agent.map = _Map()
+    agent.map = agent.estimator.map = _Map()
+    est = agent.estimator
+    agrees = lambda T_: est.check(T_, "observation", agent.steps).ok  # noqa: E731
     T_copy = T.copy()
     T_copy[0, 3] += 5.0
-    assert not agent._agrees(T_copy, "observation")
+    assert not agrees(T_copy)
     T_next = T_copy.copy()
     T_next[1, 3] += 0.3
-    assert not agent._agrees(T_next, "observation")
-    assert agent._agrees(T, "observation")
+    assert not agrees(T_next)
+    fix = est.checked_fix(T, "observation", agent.steps)
+    assert fix is not None
     checks = agent.report()["fix_checks"]
     assert [c["ok"] for c in checks] == [False, True]  # the second refusal rendered nothing
     assert checks[0]["ncc"] < agent.config.fix_min_ncc <= checks[1]["ncc"]
-    agent._set_goal(T, "observation")  # the fix keeps the score of the check that let it through
+    agent._set_fix(fix)  # the fix keeps the score of the check that let it through
     assert agent.goal_ncc == pytest.approx(checks[1]["ncc"], abs=1e-3)
     assert agent.report()["goal_ncc"] == agent.goal_ncc
     agent.steps += agent.config.disagree_memory_steps - 1
-    assert not agent._agrees(T_next, "observation") and len(agent.report()["fix_checks"]) == 2  # still refused
+    assert not agrees(T_next) and len(agent.report()["fix_checks"]) == 2  # still refused
     agent.steps += 1
-    assert not agent._agrees(T_next, "observation")  # the memory has passed: rendered and judged again
+    assert not agrees(T_next)  # the memory has passed: rendered and judged again
     checks = agent.report()["fix_checks"]
     assert [c["ok"] for c in checks] == [False, True, False] and checks[2]["ncc"] < agent.config.fix_min_ncc
-    agent.config.disagree_memory_steps = None  # the session-10 rule: a refused spot stays refused
+    agent.config.disagree_memory_steps = None  # no memory limit: a refused spot stays refused
     agent.steps += 1000
-    assert not agent._agrees(T_next, "observation") and len(agent.report()["fix_checks"]) == 3
+    assert not agrees(T_next) and len(agent.report()["fix_checks"]) == 3

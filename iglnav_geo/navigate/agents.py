@@ -5,12 +5,12 @@ An agent gets ``reset(goal: EpisodeGoal)`` once per episode and ``act(obs: Obser
 actions are ``"move_forward"``, ``"turn_left"``, ``"turn_right"``, ``"stop"``. Only agents that declare
 ``privileged = True`` (the oracle) receive the goal position, the simulator's geodesic field and the agent state.
 
-Register a new agent with ``register_agent("igl", factory)``; ``factory(protocol, seed, **options) -> Agent``, or
-add it to ``AGENT_MODULES`` as ``"module:callable"`` so that it is imported only when asked for.
+Register a new agent with ``register_agent("name", factory)``; ``factory(protocol, seed, **options) -> Agent``.
+The agents igl, frontier, explore and match-only come from :mod:`iglnav_geo.navigate.igl` (their heavy stages
+import when an episode first needs them).
 """
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol as TypingProtocol, runtime_checkable
@@ -18,8 +18,9 @@ from typing import Callable, Optional, Protocol as TypingProtocol, runtime_check
 import numpy as np
 
 from iglnav_geo.errors import ConfigError, Hint
-
-ACTIONS = ("move_forward", "turn_left", "turn_right", "stop")
+from iglnav_geo.navigate.actions import ACTIONS, wrap_angle  # noqa: F401  (ACTIONS: part of this interface)
+from iglnav_geo.navigate.grid import lookahead_waypoint
+from iglnav_geo.navigate.igl import IglConfig, MatchOnlyAgent, make_explore, make_frontier, make_igl, make_match_only
 
 
 @dataclass
@@ -56,10 +57,6 @@ class Agent(TypingProtocol):
     def act(self, obs: Observation) -> str: ...
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 class OracleAgent:
     """Follows the geodesic path: the farthest point of the steepest-descent grid path (within ``lookahead_m``)
     that is in straight line of sight; turns when the heading error exceeds half a turn step; stops once inside
@@ -91,19 +88,8 @@ class OracleAgent:
         return float(np.linalg.norm(np.asarray(xy)[:2] - self.goal[:2]))
 
     def waypoint(self, xy: np.ndarray) -> np.ndarray:
-        path = self.field.grid_path(xy)
-        if len(path) == 0:
-            return self.goal[:2]
-        grid = self.field.grid
-        seg = np.linalg.norm(np.diff(np.vstack([xy[None], path]), axis=0), axis=1)
-        along = np.cumsum(seg)
-        best = path[0]
-        for k in range(len(path)):
-            if along[k] > self.lookahead and k > 0:
-                break
-            if grid.line_of_sight(xy, path[k], clearance=0.0):
-                best = path[k]
-        return best
+        wp = lookahead_waypoint(self.field, xy, self.lookahead)
+        return self.goal[:2] if wp is None else wp
 
     def act(self, obs: Observation) -> str:
         a = self._act(obs)
@@ -121,7 +107,7 @@ class OracleAgent:
         d = wp - xy
         if np.linalg.norm(d) < 1e-6:
             return "stop" if d_now < sd else "move_forward"
-        err = _wrap(math.atan2(d[1], d[0]) - s.yaw)
+        err = wrap_angle(math.atan2(d[1], d[0]) - s.yaw)
         if abs(err) > self.protocol.turn_angle / 2 + 1e-6:
             action = "turn_left" if err > 0 else "turn_right"
             # never dither: a left right left right pattern means the waypoint flips, go ahead instead
@@ -161,12 +147,11 @@ class RandomAgent:
 AGENTS: dict[str, Callable] = {
     "oracle": lambda protocol, seed=0, **kw: OracleAgent(protocol, **kw),
     "random": lambda protocol, seed=0, **kw: RandomAgent(protocol, seed=seed, **kw),
+    "igl": make_igl,
+    "frontier": make_frontier,
+    "match-only": make_match_only,
+    "explore": make_explore,
 }
-# lazily imported agents of later stages: name -> "module:callable" (callable(protocol, seed, **options) -> Agent)
-AGENT_MODULES: dict[str, str] = {"igl": "iglnav_geo.navigate.igl:make_igl",
-                                  "frontier": "iglnav_geo.navigate.igl:make_frontier",
-                                  "match-only": "iglnav_geo.navigate.igl:make_match_only",
-                                  "explore": "iglnav_geo.navigate.igl:make_explore"}
 
 
 def register_agent(name: str, factory: Callable) -> None:
@@ -174,19 +159,10 @@ def register_agent(name: str, factory: Callable) -> None:
 
 
 def agent_names() -> list[str]:
-    return sorted(set(AGENTS) | set(AGENT_MODULES))
+    return sorted(AGENTS)
 
 
 def make_agent(name: str, protocol, seed: int = 0, **options):
-    if name not in AGENTS and name in AGENT_MODULES:
-        mod, fn = AGENT_MODULES[name].split(":")
-        try:
-            AGENTS[name] = getattr(importlib.import_module(mod), fn)
-        except ModuleNotFoundError as e:
-            if e.name and mod.startswith(e.name):
-                raise ConfigError(f"agent '{name}' is not available in this build", "agent", hint=Hint("agent"),
-                                  expected=f"one of {', '.join(sorted(AGENTS))}") from None
-            raise
     if name not in AGENTS:
         raise ConfigError(f"unknown agent '{name}'", "agent", f"one of {', '.join(agent_names())}", hint=Hint("agent"))
     return AGENTS[name](protocol, seed=seed, **options)
@@ -200,7 +176,6 @@ def check_agent_options(name: str, options: dict, where: str = "agent options") 
 
     if name in ("igl", "frontier", "explore"):
         from iglnav_geo.config import config_from_dict
-        from iglnav_geo.navigate.igl import IglConfig
 
         try:
             config_from_dict(IglConfig, options, "IglConfig")
@@ -208,12 +183,7 @@ def check_agent_options(name: str, options: dict, where: str = "agent options") 
             key = (e.where or "").removeprefix("IglConfig").lstrip(".")
             raise ConfigError(e.what, f"{where}" + (f", key '{key}'" if key else ""), e.expected) from None
         return dict(options)
-    factory = {"match-only": "iglnav_geo.navigate.igl:MatchOnlyAgent"}.get(name)
-    if factory is not None:
-        mod, attr = factory.split(":")
-        cls = getattr(importlib.import_module(mod), attr)
-    else:
-        cls = {"oracle": OracleAgent, "random": RandomAgent}.get(name)
+    cls = {"oracle": OracleAgent, "random": RandomAgent, "match-only": MatchOnlyAgent}.get(name)
     if cls is None:
         return dict(options)
     params = [p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "protocol", "seed")]

@@ -1,11 +1,12 @@
 """Fast Marching planning on the agent's own occupancy map, and the next discrete action.
 
-``plan_grid`` turns the occupancy layers into a :class:`~iglnav_geo.sim.navigable.NavGrid` over a window around
+``plan_grid`` turns the occupancy layers into a :class:`~iglnav_geo.navigate.grid.NavGrid` over a window around
 what has been explored: occupied cells grown by ``inflate_m`` are blocked; free and unexplored cells are open
 (optimistic: frontier targets lie next to unexplored space). ``FMMPlanner.distance_field`` is scikit-fmm's
-geodesic distance from the target (the simulator's :class:`~iglnav_geo.sim.navigable.GeodesicField`, the same
-code the episode generator measures paths with); ``next_action`` follows the steepest-descent path to the
-farthest point in line of sight within ``lookahead_m`` and turns when the heading error exceeds half a turn.
+geodesic distance from the target (:class:`~iglnav_geo.navigate.grid.GeodesicField`, the same code the episode
+generator measures paths with); ``next_action`` follows the steepest-descent path to the farthest point in line of
+sight within ``lookahead_m`` (:func:`~iglnav_geo.navigate.grid.lookahead_waypoint`) and turns when the heading
+error exceeds half a turn.
 """
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ from dataclasses import asdict, dataclass
 from typing import Optional
 
 import numpy as np
+
+from iglnav_geo.navigate.actions import wrap_angle
+from iglnav_geo.navigate.grid import NavGrid, lookahead_waypoint
 
 
 @dataclass
@@ -25,10 +29,6 @@ class PlannerConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def inflate(mask: np.ndarray, radius_cells: float) -> np.ndarray:
@@ -43,8 +43,6 @@ def inflate(mask: np.ndarray, radius_cells: float) -> np.ndarray:
 def plan_grid(occ, config: PlannerConfig, include_xy: Optional[np.ndarray] = None,
               unexplored_open: bool = True):
     """A :class:`NavGrid` over the window of ``occ`` that holds the explored cells and ``include_xy (K, 2)``."""
-    from iglnav_geo.sim.navigable import NavGrid
-
     inc = None if include_xy is None else occ.world_to_cell(np.asarray(include_xy, dtype=np.float64).reshape(-1, 2))
     rs, cs = occ.crop_box(config.window_margin_m, include=inc)
     blocked = inflate(occ.occupied[rs, cs], config.inflate_m / occ.cell)
@@ -88,20 +86,7 @@ class FMMPlanner:
         return self.grid.geodesic(np.asarray(target_xy, dtype=np.float64)[:2])
 
     def waypoint(self, field_, xy: np.ndarray) -> Optional[np.ndarray]:
-        path = field_.grid_path(xy)
-        if len(path) == 0:
-            return None
-        seg = np.linalg.norm(np.diff(np.vstack([xy[None], path]), axis=0), axis=1)
-        along = np.cumsum(seg)
-        best = path[0]
-        if not self.grid.is_navigable(xy):
-            return best
-        for k in range(len(path)):
-            if along[k] > self.config.lookahead_m and k > 0:
-                break
-            if self.grid.line_of_sight(xy, path[k], clearance=0.0):
-                best = path[k]
-        return best
+        return lookahead_waypoint(field_, xy, self.config.lookahead_m)
 
     def next_action(self, xy: np.ndarray, yaw: float, target_xy: np.ndarray, turn_angle: float,
                     field_=None, arrive_m: Optional[float] = None) -> tuple[str, dict]:
@@ -131,7 +116,7 @@ class FMMPlanner:
         v = wp - xy
         if np.linalg.norm(v) < 1e-6:
             return "move_forward", {"distance_m": d, "waypoint": wp.tolist()}
-        err = _wrap(math.atan2(v[1], v[0]) - yaw)
+        err = wrap_angle(math.atan2(v[1], v[0]) - yaw)
         if abs(err) > turn_angle / 2 + 1e-6:
             return ("turn_left" if err > 0 else "turn_right"), {"distance_m": d, "waypoint": wp.tolist()}
         return "move_forward", {"distance_m": d, "waypoint": wp.tolist()}

@@ -1,0 +1,109 @@
+"""The coarse search as the agents use it: S_a over the agent's map, its surviving locations as :class:`Target`
+s, the best candidate as the endgame's answer, the best few as exploration's prior (paper Sec. 3.4, steps 2-3).
+
+A location survives when its S_a peak stands ``sigma_a`` standard deviations above the mean score of the observed
+cells (S_a's scale depends on the projection heads; a z-score does not).
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from iglnav_geo.navigate.targets import Target
+
+
+class CoarseSearch:
+    """One episode's coarse searches: ``run`` searches the map's embedding for the goal photo and returns the
+    S_a target to go to (None: none survives). ``visits``: how many of the best candidates become targets in turn
+    when none survives (``visit_candidates``; 0 where nothing could confirm a visit)."""
+
+    def __init__(self, config, goal, visits: int = 0, timing: Optional[dict] = None):
+        self.config = config
+        self.goal = goal
+        self.visits = int(visits)
+        self.timing = timing if timing is not None else {"coarse": []}
+        self._coarse = None
+        self.last = None                 # the last search's result (candidates best first)
+        self.last_bev_score = None       # (S_a (H, W), world XY of cell (0, 0)'s corner, cell size m)
+        self.best_guess: Optional[np.ndarray] = None  # XY of the best candidate, surviving or not
+        self.visit_pool: list = []       # the last search's best candidates left to visit (Targets)
+        self.log: list = []
+
+    @property
+    def coarse(self):
+        if self._coarse is None:
+            from iglnav_geo.localize.coarse import CoarseLocalizer
+
+            self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
+        return self._coarse
+
+    def run(self, embedding, nav, step: int, looking: bool) -> Optional[Target]:
+        """A search; ``looking``: the agent is looking around at its current target (kept until confirmed or
+        given up, so no new target is returned). Sets the navigator's frontier prior when none survives."""
+        t = time.perf_counter()
+        res = self.coarse.search(embedding, self.goal)
+        self.timing["coarse"].append(time.perf_counter() - t)
+        self.last = res
+        sa = np.asarray(res.bev_score, dtype=np.float64)
+        self.last_bev_score = (sa, bev_origin_world(res), res.cell_size)
+        valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
+        if valid.sum() < 4 or not res.candidates:
+            return None
+        targets = self._targets(res, sa, valid, nav, step)
+        for tg in targets:
+            if tg.z >= self.config.sigma_a:  # the paper's rule: the best surviving S_a location
+                self.visit_pool = []
+                if not looking:
+                    self.log.append({"step": step, "xy": tg.xy.tolist(), "z": tg.z})
+                    return tg
+                return None
+        if self.config.frontier_prior_weight > 0:
+            top = self.config.frontier_prior_top
+            nav.frontier_prior = np.array([tg.xy for tg in targets[:top]]) if targets else None
+        self.visit_pool = [tg for tg in targets if tg.rank < self.visits]
+        return None if looking else self.next_visit(nav, step)
+
+    def _targets(self, res, sa: np.ndarray, valid: np.ndarray, nav, step: int) -> list[Target]:
+        """The candidates not given up as Targets, best first (the best also the endgame's ``best_guess``)."""
+        mu, sd = float(sa[valid].mean()), float(sa[valid].std())
+        self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
+        z0 = (sa_at(res, sa, self.best_guess) - mu) / max(sd, 1e-9)
+        self.log.append({"step": step, "xy": self.best_guess.tolist(), "z": float(z0), "best": True})
+        out = []
+        for rank, cand in enumerate(res.candidates):
+            xy = np.array([cand.x, cand.y])
+            z = (sa_at(res, sa, xy) - mu) / max(sd, 1e-9)
+            if not nav.is_blocked(xy, goals_only=True):
+                out.append(Target(xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam), rank))
+        return out
+
+    def next_visit(self, nav, step: int) -> Optional[Target]:
+        """The next target from the candidates left to visit: the nearest reachable one not given up (the pool
+        empties once none is left)."""
+        self.visit_pool = [tg for tg in self.visit_pool if not nav.is_blocked(tg.xy, goals_only=True)]
+        k = nav.nearest_of(np.array([tg.xy for tg in self.visit_pool])) if self.visit_pool else None
+        if k is None:
+            self.visit_pool = []
+            return None
+        tg = self.visit_pool.pop(k)
+        tg.source = "visit"
+        self.log.append({"step": step, "xy": tg.xy.tolist(), "z": tg.z, "visit": True})
+        return tg
+
+
+def sa_at(res, sa: np.ndarray, xy: np.ndarray) -> float:
+    """S_a at world ``xy`` (the cell holding it on the embedding's aligned grid; 0 outside)."""
+    p = np.asarray(res.T_align, dtype=np.float64) @ np.array([xy[0], xy[1], 0.0, 1.0])
+    ij = np.floor((p[:2] - np.asarray(res.bev_origin)[:2]) / res.cell_size).astype(int)
+    if not (0 <= ij[0] < sa.shape[0] and 0 <= ij[1] < sa.shape[1]):
+        return 0.0
+    return float(sa[ij[0], ij[1]])
+
+
+def bev_origin_world(res) -> np.ndarray:
+    """World XY of S_a cell (0, 0)'s corner (T_align is a rotation about z and a shift for z-up maps)."""
+    Ti = np.linalg.inv(np.asarray(res.T_align, dtype=np.float64))
+    p = Ti @ np.array([res.bev_origin[0], res.bev_origin[1], 0.0, 1.0])
+    return p[:2]
