@@ -37,21 +37,23 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "gaussian_predic
 
 @dataclass
 class PredictorConfig(ConfigBase):
-    stride: int = 4                 # pixel subsampling: one Gaussian per stride x stride block
-    feature_dim: int = 16           # C
-    sh_degree: int = 0              # 0..3 (the PLY layout holds up to 3)
-    channels: tuple = (16, 32, 64)  # UNet widths per level
-    opacity: float = 0.95           # geometric-base opacity
-    scale_mult: float = 0.5         # base in-plane std = scale_mult * footprint
+    """The Gaussian predictor: a geometric base per pixel block plus the UNet's bounded residuals."""
+
+    stride: int = 4                 # one Gaussian per stride x stride pixel block (pixels)
+    feature_dim: int = 16           # C, feature channels per Gaussian
+    sh_degree: int = 0              # spherical-harmonics degree of the colour, 0..3 (the PLY layout holds up to 3)
+    channels: tuple = (16, 32, 64)  # UNet channel widths per level
+    opacity: float = 0.95           # opacity of a geometric-base Gaussian
+    scale_mult: float = 0.5         # base in-plane std = scale_mult * the block's footprint
     flat_ratio: float = 0.1         # base std along the surface normal / in-plane std (surface-aligned discs)
     drop_edges: bool = True         # no Gaussians at depth discontinuities (mixed pixels) or isolated pixels
-    max_depth: float = 10.0         # metres; deeper pixels give no Gaussian
-    max_uv_residual: float = 0.5    # strides
-    max_logdepth_residual: float = 0.05
-    max_logscale_residual: float = 0.4  # scales change by at most x1.5
-    depth_norm: float = 3.0         # network input: depth / depth_norm
+    max_depth: float = 10.0         # deeper pixels give no Gaussian, metres
+    max_uv_residual: float = 0.5    # largest residual of the pixel position, strides
+    max_logdepth_residual: float = 0.05  # largest residual of log depth
+    max_logscale_residual: float = 0.4   # largest residual of log scale (scales change by at most x1.5)
+    depth_norm: float = 3.0         # network input depth = depth / depth_norm (metres)
     feature_sigma: float = 0.2      # soft colour histogram bandwidth (RGB in [0, 1])
-    feature_seed: int = 0           # seeds the prototype colours
+    feature_seed: int = 0           # seed of the prototype colours of the features
 
     @property
     def sh_k(self) -> int:

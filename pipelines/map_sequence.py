@@ -23,13 +23,13 @@ from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
 
 @dataclass
 class MapSequenceConfig(ConfigBase):
-    frames: str = ""             # START:STOP:STEP (empty: all)
-    poses: str = "gt"            # "gt" | "kiss-icp" | "slam"
+    frames: str = ""             # frames mapped, START:STOP:STEP (empty: all)
+    poses: str = "gt"            # where the poses come from: "gt" (the data's) | "kiss-icp" | "slam"
     format: Optional[str] = None  # dataset format override (auto-detected when None)
     resume: Optional[str] = None  # a map directory to continue from
     keep_lost: bool = False      # fuse frames that odometry reports lost (default: skip them)
     reader: dict = field(default_factory=dict)  # reader options (7-Scenes: registration, calibration, ground_truth)
-    map: GaussianMapConfig = field(default_factory=GaussianMapConfig)
+    map: GaussianMapConfig = field(default_factory=GaussianMapConfig)  # the map's settings
     polish_epochs: int = 0       # appearance: passes of the photometric polish after mapping (0: none)
     polish_frames: int = 20      # at most this many fused frames (evenly spaced) kept in memory for the polish
 

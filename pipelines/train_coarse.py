@@ -25,28 +25,29 @@ from iglnav_geo.config import ConfigBase
 
 @dataclass
 class TrainCoarseConfig(ConfigBase):
-    scenes: tuple = (101, 102)
-    goals_per_scene: int = 30
-    explore_points: int = 14
-    explore_yaws: int = 6
-    level: int = 1                   # the heads act per voxel: training directions need not be the search's
-    voxel: float = 0.2
-    kernel_size: int = 27
-    negatives: int = 64
-    pos_radius: float = 0.3          # metres
-    pos_angle_deg: float = 20.0
-    focal_gamma: float = 2.0
-    focal_alpha: float = 0.25
+    scenes: tuple = (101, 102)       # builtin apartment seeds trained on
+    goals_per_scene: int = 30        # goal photos sampled per scene
+    explore_points: int = 14         # navigable positions of the map's exploration, per scene
+    explore_yaws: int = 6            # views at each of those positions
+    level: int = 1                   # icosphere level of the training directions (the heads act per voxel, so
+    #                                  they need not be the search's)
+    voxel: float = 0.2               # search voxel, metres
+    kernel_size: int = 27            # L, kernel edge, voxels
+    negatives: int = 64              # random free voxels scored per step as negatives
+    pos_radius: float = 0.3          # voxels within this of the true camera are positives, metres
+    pos_angle_deg: float = 20.0      # ... in directions within this of the true one, degrees
+    focal_gamma: float = 2.0         # focal loss exponent
+    focal_alpha: float = 0.25        # focal loss weight of the positives
     temperature: float = 0.05        # softmax temperature of the cross-entropy term
-    ce_weight: float = 1.0
-    steps: int = 300
-    minutes: float = 12.0
-    lr: float = 3e-3
-    seed: int = 0
-    min_mapped: float = 0.5
-    threads: int = 2
-    out_dim: int = 4
-    hidden: int = 32
+    ce_weight: float = 1.0           # weight of the cross-entropy term against the focal term
+    steps: int = 300                 # optimisation steps, at most
+    minutes: float = 12.0            # stop after this many minutes
+    lr: float = 3e-3                 # Adam learning rate
+    seed: int = 0                    # random seed
+    min_mapped: float = 0.5          # a goal's view must be at least this fraction mapped
+    threads: int = 2                 # torch CPU threads
+    out_dim: int = 4                 # C', output channels of the heads f1, f2
+    hidden: int = 32                 # hidden channels of the heads
 
 
 def _explore(sim, rng, points: int, yaws: int):

@@ -27,23 +27,23 @@ from iglnav_geo.geometry.camera import Camera
 
 @dataclass
 class TrainConfig(ConfigBase):
-    scenes: tuple = (101, 102, 103, 104)    # builtin apartment seeds
-    width: int = 192
-    height: int = 144
-    hfov_deg: float = 70.0
-    context: int = 2                        # K frames predict Gaussians
-    baseline: float = 0.12                  # metres between context frames
-    steps: int = 400
-    max_minutes: float = 50.0
-    lr: float = 1e-3
-    lambda_ssim: float = 0.2
-    lambda_depth: float = 0.1
-    seed: int = 0
-    stride: int = 4
-    feature_dim: int = 16
-    out: str = "runs/weights/gaussian_predictor.pt"   # never the shipped weights unless asked
-    log_every: int = 20
-    extra: dict = field(default_factory=dict)
+    scenes: tuple = (101, 102, 103, 104)    # builtin apartment seeds trained on
+    width: int = 192                        # training view width, pixels
+    height: int = 144                       # training view height, pixels
+    hfov_deg: float = 70.0                  # training camera horizontal field of view, degrees
+    context: int = 2                        # K context frames predict the Gaussians
+    baseline: float = 0.12                  # distance between context frames, metres
+    steps: int = 400                        # optimisation steps, at most
+    max_minutes: float = 50.0               # stop after this many minutes
+    lr: float = 1e-3                        # Adam learning rate
+    lambda_ssim: float = 0.2                # weight of the SSIM term against L1
+    lambda_depth: float = 0.1               # weight of the depth term
+    seed: int = 0                           # random seed
+    stride: int = 4                         # predictor block size, pixels
+    feature_dim: int = 16                   # C, predictor feature channels
+    out: str = "runs/weights/gaussian_predictor.pt"   # weights file written (never the shipped weights unless asked)
+    log_every: int = 20                     # steps between log lines
+    extra: dict = field(default_factory=dict)  # provenance saved with the weights (e.g. "command")
 
 
 def _ssim(a, b, window: int = 11, sigma: float = 1.5):
@@ -164,7 +164,8 @@ def train(cfg: Optional[TrainConfig] = None, progress: Optional[Callable] = None
         hist.append((loss.item(), psnr, psnr0))
         if step % cfg.log_every == 0:
             h = np.array(hist[-cfg.log_every:])
-            log(f"step {step} loss {h[:, 0].mean():.4f} psnr {h[:, 1].mean():.2f} (geometric base {h[:, 2].mean():.2f})")
+            log(f"step {step} loss {h[:, 0].mean():.4f} psnr {h[:, 1].mean():.2f} "
+                f"(geometric base {h[:, 2].mean():.2f})")
         if time.perf_counter() - t0 > cfg.max_minutes * 60:
             break
     pred.eval()

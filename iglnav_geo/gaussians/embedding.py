@@ -25,8 +25,8 @@ from iglnav_geo.errors import DataError
 
 @dataclass
 class PillarGridConfig(ConfigBase):
-    cell_size: float = 0.10   # metres, X and Y
-    z_bin: float = 0.10       # metres, height bins
+    cell_size: float = 0.10   # edge of a grid cell in the ground plane (X and Y), metres
+    z_bin: float = 0.10       # height of a bin, metres
 
 
 def align_from_gravity(gravity_world: np.ndarray, forward_world: Optional[np.ndarray] = None) -> np.ndarray:

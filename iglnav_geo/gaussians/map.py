@@ -42,22 +42,25 @@ from iglnav_geo.gaussians.types import Gaussians
 
 @dataclass
 class GaussianMapConfig(ConfigBase):
-    voxel_size: float = 0.02          # metres: one Gaussian per voxel after de-duplication
-    stride: int = 4                   # pixel subsampling (the predictor's block size)
-    feature_dim: int = 16             # C, the predictor's feature channels
-    max_gaussians: int = 1_000_000    # memory budget (live Gaussians)
-    budget_low_water: float = 0.9     # evict down to this fraction of the budget
-    max_weight: float = 20.0          # running-average weight cap
-    min_opacity: float = 0.05         # prune below
+    """The incremental map's settings (the stages of the module docstring)."""
+
+    voxel_size: float = 0.02          # edge of a map voxel (one Gaussian per voxel after de-duplication), metres
+    stride: int = 4                   # one predicted Gaussian per stride x stride pixel block (pixels)
+    feature_dim: int = 16             # C, feature channels per Gaussian (the embedding's channels)
+    max_gaussians: int = 1_000_000    # memory budget: live Gaussians, at most
+    budget_low_water: float = 0.9     # over budget, evict down to this fraction of it
+    max_weight: float = 20.0          # cap of a Gaussian's running-average weight (observations)
+    min_opacity: float = 0.05         # prune Gaussians below this opacity
     prune_every: int = 10             # frames between prunes
-    density_min_neighbors: int = 2    # of 26 neighbour voxels
-    density_min_age: int = 10         # frames since a single observation before it can be pruned as a floater
+    density_min_neighbors: int = 2    # a once-seen Gaussian with fewer occupied voxels of its 26 neighbours is a
+    #                                   floater
+    density_min_age: int = 10         # ... pruned once not seen again for this many frames
     min_scale_voxels: float = 0.4     # merged Gaussians are at least this many voxels wide (in-plane std)
-    align: str = "auto"               # "auto" | "world" (see module doc)
-    align_tolerance_deg: float = 10.0
+    align: str = "auto"               # gravity for the embedding: "auto" (estimated) or "world" (z-up trusted)
+    align_tolerance_deg: float = 10.0  # "auto": an estimate within this of world -z keeps T_align = I, degrees
     weights: Optional[str] = None     # predictor weights: None (geometric base), "default" (shipped) or a path
-    torch_threads: int = 1            # set by the runner (process-wide; 0 = leave): small per-frame tensors
-    embedding: PillarGridConfig = field(default_factory=PillarGridConfig)
+    torch_threads: int = 1            # torch CPU threads, process-wide, set by the runner (0: leave as is)
+    embedding: PillarGridConfig = field(default_factory=PillarGridConfig)  # the scene embedding's grid
 
     def validate(self) -> "GaussianMapConfig":
         checks = [("voxel_size", self.voxel_size > 0, "> 0 metres"), ("stride", self.stride >= 1, ">= 1"),

@@ -43,7 +43,7 @@ Steps of :meth:`CoarseLocalizer.search`:
      search (:func:`refine_poses`, two rounds): at the search's voxel and direction steps the truth scores far
      below its own exact pose. The refined poses are returned, ranked by this score (NMS again). The voxel
      score averages colour over 0.2 m and the floor plans repeat walls and floors, so look-alike places tie with
-     the truth there; the colour at 0.1 m tells them apart (session 7).
+     the truth there; the colour at 0.1 m tells them apart.
 
 Shapes: N directions (times hypotheses), C' = ``out_dim`` + 1 channels, grid X x Y x Z, kernel L^3.
 """
@@ -64,42 +64,45 @@ from iglnav_geo.localize.types import CoarseResult, GoalImage, PoseCandidate
 
 @dataclass
 class CoarseConfig(ConfigBase):
+    """The coarse search's settings (the steps of the module docstring)."""
+
     level: int = 2                          # icosphere level g: 1, 2, 3, 4 give 42, 162, 642, 2562 directions
-    pitch_band_deg: tuple = (-40.0, 40.0)   # keep directions with pitch in this band (degrees)
-    voxel: float = 0.2                      # search voxel (metres, x, y and z)
+    pitch_band_deg: tuple = (-40.0, 40.0)   # keep directions with pitch in this band, degrees
+    voxel: float = 0.2                      # edge of a search voxel (x, y and z), metres
     kernel_size: int = 27                   # L: kernels are L x L x L voxels, the camera at the centre
     variant: str = "voxel"                  # "voxel" (3-D correlation) | "pillar" (height folded into channels, 2-D)
     method: str = "cascade"                 # "cascade" | "fft" (exact, every voxel) | "direct" (conv3d reference)
-    proposal_level: int = 2                 # cascade: directions of the proposal pass (at twice the voxel)
+    proposal_level: int = 2                 # cascade: icosphere level of the proposal pass (at twice the voxel)
     proposals: int = 96                     # cascade: coarse cells whose fine voxels get the exact score
     climb: int = 8                          # cascade: the best this many scored voxels get their 26 neighbours
-    climb_rounds: int = 2                   # scored, this many rounds (the truth's voxel may lie in a coarse
-    #                                         cell next to the proposed one)
-    out_dim: int = 4                        # C' of f1, f2
+    climb_rounds: int = 2                   # ... scored, this many rounds
+    out_dim: int = 4                        # C', output channels of f1 and f2
     colour_weight: float = 1.0              # untrained projection: weight of the colour channels
-    free_weight: float = 0.5                # untrained: penalty when the goal's free space is occupied in the scene
-    top_k: int = 5
-    nms_radius: float = 0.5                 # metres, in the ground plane
+    free_weight: float = 0.5                # untrained projection: penalty where the goal's free space is occupied
+    top_k: int = 5                          # candidates returned after non-maximum suppression
+    nms_radius: float = 0.5                 # non-maximum suppression radius in the ground plane, metres
     min_count: int = 1                      # map Gaussians a search voxel needs to count as occupied
-    stride: int = 4                         # goal predictor block size (pixels)
-    free_samples: int = 3000                # rays used for the goal's free space
-    free_band: float = 1.0                  # metres in front of the goal's surface that count as seen free
-    free_margin: float = 1.5                # free samples closer than this many voxels to a goal surface point
-    #                                         are dropped (grazing rays on floors and walls)
-    scene_blur: float = 0.0                 # spread of the scene's f1 channels to the 6 neighbours (0: none)
-    camera_z_band: Optional[tuple] = None   # (LO, HI) aligned-frame metres the camera's height must lie in (a
-    #                                         protocol's goal heights above its floor), None: any free voxel
+    stride: int = 4                         # goal predictor block size, pixels
+    free_samples: int = 3000                # rays sampled for the goal's free space
+    free_band: float = 1.0                  # seen-free depth in front of the goal's surface, metres
+    free_margin: float = 1.5                # free samples closer than this to a goal surface point are dropped,
+    #                                         voxels (grazing rays on floors and walls)
+    scene_blur: float = 0.0                 # fraction of the scene's f1 values spread to the 6 neighbours (0: none)
+    camera_z_band: Optional[tuple] = None   # (LO, HI) heights the camera must lie in, aligned-frame metres (a
+    #                                         protocol's goal heights above its floor); None: any free voxel
     kernel_ball: bool = False               # keep only goal points within L // 2 voxels of the camera (not the cube)
-    depth_prior: tuple = (0.5, 3.5)         # metres: the frustum kernel of a goal without depth
-    depth_samples: int = 8
-    hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # goals without intrinsics
+    depth_prior: tuple = (0.5, 3.5)         # (NEAR, FAR) depths of the frustum kernel of a goal without depth, metres
+    depth_samples: int = 8                  # depths sampled over depth_prior per pixel
+    hfov_hypotheses_deg: tuple = (50.0, 70.0, 90.0)  # horizontal fields of view tried for goals without
+    #                                         intrinsics, degrees
     chunk: int = 32                         # directions per FFT batch
-    pad_multiple: int = 16                  # FFT grid padding (keeps the cached kernel transforms valid longer)
-    cache_mb: float = 768.0                 # largest kernel-transform cache kept between calls
+    pad_multiple: int = 16                  # FFT grid padded to a multiple of this (cached kernel transforms stay
+    #                                         valid while a growing map keeps its padded shape), voxels
+    cache_mb: float = 768.0                 # largest kernel-transform cache kept between calls, MiB
     predictor_weights: Optional[str] = None  # the map's Gaussian predictor: None (geometric base) / "default" / path
     verify: int = 48                        # re-rank this many NMS candidates at the map's fine cell (0: off)
-    verify_sigma: float = 0.25              # metres: goal point to nearest occupied map cell (searched within
-    #                                         this radius), Gaussian falloff
+    verify_sigma: float = 0.25              # falloff of a goal point's distance to the nearest occupied map cell
+    #                                         (searched within this radius), metres
     verify_colour_power: float = 16.0       # the colour agreement (Bhattacharyya coefficient) to this power
     verify_refine: int = 5                  # the best this many verified candidates get a local pose search
     verify_points: int = 300                # goal points (merged at the map cell) used by the verification

@@ -17,23 +17,25 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Optional
 
-from iglnav_geo.config import ConfigBase
-
 import numpy as np
+
+from iglnav_geo.config import ConfigBase
 
 
 @dataclass
 class HealthConfig(ConfigBase):
-    min_points: int = 150          # fewer source points: lost (nothing to register)
-    warn_points: int = 600         # fewer: degraded
-    min_overlap: float = 0.6       # registered points in already-seen space: below -> degraded
-    lost_overlap: float = 0.25     # below -> lost
-    min_conditioning: float = 0.03  # weakest / strongest constraint: below -> degraded ("weak_geometry")
-    max_deviation_m: float = 0.05  # correction of the constant-velocity prediction: above -> degraded
-    max_deviation_rad: float = 0.1
-    max_speed_mps: float = 1.5     # faster than a hand-held camera / indoor robot should move
-    max_turn_rate_rps: float = 2.5
-    normal_stride: int = 4         # grid subsampling for the normals of the conditioning check
+    """Per-frame tracking health: each check marks a frame "degraded" or "lost" with a named reason."""
+
+    min_points: int = 150           # fewer source points than this: lost (nothing to register)
+    warn_points: int = 600          # fewer than this: degraded
+    min_overlap: float = 0.6        # fraction of registered points in already-seen space below this: degraded
+    lost_overlap: float = 0.25      # ... below this: lost
+    min_conditioning: float = 0.03  # weakest / strongest geometric constraint below this: degraded ("weak_geometry")
+    max_deviation_m: float = 0.05   # correction of the motion prediction above this, metres: degraded
+    max_deviation_rad: float = 0.1  # ... above this, radians: degraded
+    max_speed_mps: float = 1.5      # faster than a hand-held camera / indoor robot moves, metres per second
+    max_turn_rate_rps: float = 2.5  # turning faster than this, radians per second
+    normal_stride: int = 4          # pixel subsampling of the normals of the conditioning check
 
 
 @dataclass

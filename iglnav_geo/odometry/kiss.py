@@ -23,48 +23,23 @@ from iglnav_geo.odometry.health import FrameHealth, HealthConfig, geometry_condi
 
 @dataclass
 class KissConfig(ConfigBase):
-    """KISS-ICP settings for indoor RGB-D (all metres).
+    """KISS-ICP settings for indoor RGB-D frames (KISS-ICP's own defaults are for driving LiDAR)."""
 
-    - ``min_range=0.2``/``max_range=5.0``: structured-light / ToF cameras give no valid depth below ~0.3-0.5 m and
-      their noise grows with the square of the range (Kinect v1: ~4 cm at 5 m), so far points hurt more than they
-      help; ``max_range`` also bounds the local map around the camera.
-    - ``voxel_size=0.05``: indoor structure (furniture edges, corners) is 5-50 cm; 5 cm keeps it while the source
-      cloud shrinks to ~2-5k points (KISS-ICP samples the source at 1.5 voxels, the map at 0.5 voxel).
-    - ``pixel_stride=2``: a 640x480 depth image holds 300k points, most of them redundant at a 2.5 cm map
-      resolution; every 2nd pixel in each direction (4x fewer) changes nothing at this voxel size and saves the
-      back-projection and voxelisation time.
-    - ``initial_threshold=0.1``/``min_motion_th=0.005``: the adaptive correspondence threshold starts at 10 cm
-      (hand-held motion between frames is a few cm, not metres) and learns from deviations above 5 mm.
-    - ``map_sample=0.5``/``source_sample=2.0`` (times the voxel): the map keeps points 2.5 cm apart, the frame is
-      registered with points 10 cm apart (kiss-icp uses 1.5; 2.0 halves the correspondences an RGB-D frame brings).
-    - ``max_points_per_voxel=10`` (kiss-icp: 20), ``max_iterations=500``, ``convergence=1e-4``: the nearest-neighbour
-      search over 27 voxels x points per voxel dominates the time. Measured on the 300 shared 7-Scenes frames
-      (one run, load ~4 on 2 cores): kiss-icp's 20 points / 1.5 -> 2.99 cm ATE at 226 ms per frame; 10 / 2.0 ->
-      2.88 cm at 101 ms; a looser ``convergence`` (5e-4) -> 3.39 cm. The ATE moves by ~3 mm between such settings
-      without a pattern, the time halves.
-    - ``dense_fallback=True``: when the source sampling leaves fewer than the health check's ``min_points`` (a wall
-      close in front of a robot), the frame is registered with its map sampling (2.5 cm) instead of coasting on the
-      motion model (its commanded step is wrong after a collision: 25 cm taken where the robot stayed): the
-      distance to the wall is observable even where the wall alone leaves the sideways motion free. Simulator,
-      random agent, 320x240, HFOV 120 deg (tuning apartments 0 and 7, 60 steps, 20-23 collisions): drift per metre
-      111.7 -> 88.7 % and 599 -> 588 %, frames lost 29 -> 21 and 52 -> 28; a 20-step episode 5.7 -> 0.2 %.
-      Trusting the commanded motion instead where ICP is lost or slides on a wall was worse (turns included).
-    """
-
-    min_range: float = 0.2
-    max_range: float = 5.0
-    voxel_size: float = 0.05
-    pixel_stride: int = 2
-    max_points_per_voxel: int = 10
-    map_sample: float = 0.5
-    source_sample: float = 2.0
-    initial_threshold: float = 0.1
-    min_motion_th: float = 0.005
-    fixed_threshold: Optional[float] = None
-    max_iterations: int = 500
-    convergence: float = 1e-4
-    num_threads: int = 0  # 0 = all cores
-    dense_fallback: bool = True
+    min_range: float = 0.2              # depth points nearer than this are dropped, metres
+    max_range: float = 5.0              # ... and further than this (also the local map's radius), metres
+    voxel_size: float = 0.05            # voxel of KISS-ICP's local map, metres
+    pixel_stride: int = 2               # back-project every pixel_stride-th depth pixel in each direction
+    max_points_per_voxel: int = 10      # points the local map keeps per voxel
+    map_sample: float = 0.5             # the map keeps points this many voxels apart
+    source_sample: float = 2.0          # the frame is registered with points this many voxels apart
+    initial_threshold: float = 0.1      # start of the adaptive correspondence threshold, metres
+    min_motion_th: float = 0.005        # motion model deviations below this do not adapt the threshold, metres
+    fixed_threshold: Optional[float] = None  # a fixed correspondence threshold instead of the adaptive one, metres
+    max_iterations: int = 500           # ICP iterations per frame, at most
+    convergence: float = 1e-4           # ICP stops when the pose update is smaller than this
+    num_threads: int = 0                # CPU threads of the registration (0: all cores)
+    dense_fallback: bool = True         # a frame whose source sampling leaves fewer than HealthConfig.min_points
+    #                                     (a wall close in front) is registered with its map sampling instead
 
     def validate(self) -> "KissConfig":
         if not (0 <= self.min_range < self.max_range):

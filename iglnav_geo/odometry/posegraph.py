@@ -129,4 +129,3 @@ def relative(Ta: np.ndarray, Tb: np.ndarray) -> np.ndarray:
 def pose_delta(T_old: np.ndarray, T_new: np.ndarray) -> np.ndarray:
     """The world-frame correction ``D`` with ``T_new = D T_old``."""
     return np.asarray(T_new) @ np.linalg.inv(T_old)
-

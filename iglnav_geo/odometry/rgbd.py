@@ -14,22 +14,16 @@ from iglnav_geo.geometry.camera import Camera
 
 @dataclass
 class RgbdConfig(ConfigBase):
-    """Open3D tensor RGB-D odometry settings.
+    """Open3D tensor RGB-D odometry settings (frame to frame)."""
 
-    ``method``: "hybrid" (intensity + point-to-plane), "intensity" or "point_to_plane". ``iterations``: per pyramid
-    level, coarse to fine (Open3D's default 10, 5, 3). ``depth_max``: metres (Kinect-class cameras: 4 m).
-    ``scale``: images are resized by this factor first (1 = as recorded, 0.5 = 4x fewer pixels).
-    ``min_fitness``: fraction of pixels with a valid correspondence below which the frame counts as lost.
-    """
-
-    method: str = "hybrid"
-    iterations: tuple = (10, 5, 3)
-    depth_max: float = 4.0
-    depth_outlier_trunc: float = 0.07
-    depth_huber_delta: float = 0.05
-    intensity_huber_delta: float = 0.1
-    scale: float = 1.0
-    min_fitness: float = 0.3
+    method: str = "hybrid"              # "hybrid" (intensity + point-to-plane), "intensity" or "point_to_plane"
+    iterations: tuple = (10, 5, 3)      # iterations per pyramid level, coarse to fine (Open3D's default)
+    depth_max: float = 4.0              # depth beyond this is ignored, metres (Kinect-class cameras: 4 m)
+    depth_outlier_trunc: float = 0.07   # correspondences further apart than this are dropped, metres
+    depth_huber_delta: float = 0.05     # Huber threshold of the depth residual, metres
+    intensity_huber_delta: float = 0.1  # Huber threshold of the intensity residual (intensity in [0, 1])
+    scale: float = 1.0                  # images resized by this factor first (1: as recorded, 0.5: 4x fewer pixels)
+    min_fitness: float = 0.3            # fraction of pixels with a valid correspondence below which the frame is lost
 
     def validate(self) -> "RgbdConfig":
         if self.method not in ("hybrid", "intensity", "point_to_plane"):

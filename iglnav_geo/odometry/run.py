@@ -30,12 +30,12 @@ class OdometryConfig(ConfigBase):
     """The resolved configuration (the odometry command saves it under ``"config"`` in ``<out>.odometry.json``
     beside the trajectory; :meth:`from_dict` loads that back)."""
 
-    method: str = "kiss-icp"
-    kiss: KissConfig = field(default_factory=KissConfig)
-    rgbd: RgbdConfig = field(default_factory=RgbdConfig)
-    health: HealthConfig = field(default_factory=HealthConfig)
-    slam: SlamConfig = field(default_factory=SlamConfig)
-    nominal_fps: float = 30.0  # used for the speed checks when frames carry no increasing timestamps
+    method: str = "kiss-icp"        # "kiss-icp", "open3d", "combined" or "slam"
+    kiss: KissConfig = field(default_factory=KissConfig)        # KISS-ICP ("kiss-icp", "combined", slam's front end)
+    rgbd: RgbdConfig = field(default_factory=RgbdConfig)        # Open3D RGB-D odometry ("open3d", "combined")
+    health: HealthConfig = field(default_factory=HealthConfig)  # the per-frame health checks
+    slam: SlamConfig = field(default_factory=SlamConfig)        # "slam"
+    nominal_fps: float = 30.0        # frame rate of the speed checks when frames carry no increasing timestamps, Hz
 
     def validate(self) -> "OdometryConfig":
         if self.method not in METHODS:

@@ -51,57 +51,47 @@ def _default_map_config() -> GaussianMapConfig:
 
 @dataclass
 class SlamConfig(ConfigBase):
-    """See the module docstring for the stages. Sigmas are per keyframe step (rad, m); the motion prior's grow
-    with the square root of the number of frames it spans."""
+    """The SLAM stages of the module docstring. Sigmas are the standard deviations of pose-graph factors before
+    their robust kernel; the source prior's grow with the square root of the number of frames it spans."""
 
-    track: TrackConfig = field(default_factory=TrackConfig)
-    loop: LoopConfig = field(default_factory=LoopConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)  # refinement of each frame against the map render
+    loop: LoopConfig = field(default_factory=LoopConfig)     # loop-closure candidates and their verification
     map: GaussianMapConfig = field(default_factory=_default_map_config)  # the map the frames are tracked against
-    integrate_every: int = 3
-    keyframe_overlap: float = 0.8
-    keyframe_max_frames: int = 30
-    odom_sigma_rot: float = 0.003
-    odom_sigma_trans: float = 0.005
-    prior_sigma_rot: float = 0.01         # noisy source poses (wheel odometry, actuation noise), per frame
-    prior_sigma_trans: float = 0.02
-    loops: bool = True
-    relocalize: bool = True
-    # newest keyframes a pose-graph optimisation moves (older ones their edges reach are held; PoseGraph.window):
-    # bounds an optimisation's time and memory on a long run (batch LM over all 3,600 keyframes of the 5,000-frame
-    # memory test took ~0.5 s and its memory grew with the graph); a 7-Scenes segment has 20-40 keyframes
-    optimise_window: int = 300
-    # dense keyframe edges: at each new keyframe, point-to-plane ICP of its cloud onto every older keyframe (with
-    # data) that its current estimate places within dense_radius_m / dense_max_angle_rad, started from the graph's
-    # relative pose (no features needed, so it holds on weak texture); a fit (fitness, RMSE, a shift from the
-    # estimate under the caps) becomes a robust "dense" edge, checked like a loop after optimising
-    # on 7-Scenes 300..499 they bring the slam-pose map to 1.23-1.47x the ground-truth map's depth error (1.85x
-    # without: session 5); each optimisation keeps a summary only (see Slam._optimise), so memory stays bounded
-    dense_edges: bool = True
-    dense_min_gap: int = 2                # keyframes apart (1: the previous keyframe, joined by the tracked motion)
-    dense_radius_m: float = 1.0
-    dense_max_angle_rad: float = 0.7
-    dense_max_pairs: int = 8              # nearest first
-    dense_min_fitness: float = 0.5
-    dense_max_rmse: float = 0.025        # inlier RMSE of 3 cm-voxel clouds is 1.5-2.2 cm when aligned
-    dense_max_shift_m: float = 0.08
-    dense_max_shift_rad: float = 0.08
-    dense_sigma_rot: float = 0.005
-    dense_sigma_trans: float = 0.01
-    # KissConfig fields overridden for slam's KISS-ICP prediction: the map refinement makes the pose, the front end
-    # only has to land in its basin, so it runs on every 6th pixel, 5 points per voxel, a 15 cm source sampling and a
-    # looser convergence (~4x cheaper; see TrackConfig for the measurements)
+    integrate_every: int = 3              # fuse every this many frames into the map (keyframes always), frames
+    keyframe_overlap: float = 0.8         # new keyframe when the frame's depth overlap with the last keyframe
+    #                                       falls below this fraction
+    keyframe_max_frames: int = 30         # ... or when this many frames passed since the last keyframe
+    odom_sigma_rot: float = 0.003         # tracked motion between keyframes, radians per keyframe step
+    odom_sigma_trans: float = 0.005       # tracked motion between keyframes, metres per keyframe step
+    prior_sigma_rot: float = 0.01         # the source's own (noisy) poses, e.g. wheel odometry: radians per frame
+    prior_sigma_trans: float = 0.02       # the source's own poses: metres per frame
+    loops: bool = True                    # search and add loop closures at each keyframe
+    relocalize: bool = True               # on lost tracking, relocalize against the keyframes
+    optimise_window: int = 300            # newest keyframes a pose-graph optimisation moves (older ones their
+    #                                       edges reach are held; PoseGraph.window): bounds its time and memory
+    dense_edges: bool = True              # point-to-plane ICP of each new keyframe's cloud onto older keyframes
+    #                                       near its estimate, started from the graph's relative pose; a fit
+    #                                       becomes a robust "dense" edge, checked like a loop after optimising
+    dense_min_gap: int = 2                # keyframes apart, at least (1: the previous keyframe)
+    dense_radius_m: float = 1.0           # older keyframes within this distance of the new one's estimate, metres
+    dense_max_angle_rad: float = 0.7      # ... and within this viewing-direction angle, radians
+    dense_max_pairs: int = 8              # dense edges tried per new keyframe, nearest first
+    dense_min_fitness: float = 0.5        # fraction of the new cloud with an ICP correspondence, at least
+    dense_max_rmse: float = 0.025         # inlier RMSE of the fit, at most, metres
+    dense_max_shift_m: float = 0.08       # the fit moves the estimate by at most this, metres
+    dense_max_shift_rad: float = 0.08     # ... and this, radians
+    dense_sigma_rot: float = 0.005        # a dense edge's factor, radians
+    dense_sigma_trans: float = 0.01       # a dense edge's factor, metres
     front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
                                                       "source_sample": 3.0, "convergence": 5e-4})
-    # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores). Both sum their reductions over TBB threads
-    # in a schedule-dependent order, so with more than one thread the same frames gave a different trajectory each
-    # run (7-Scenes 300..499: 2.27 and 2.51 cm ATE, session 6); with 1 the same trajectory came back in four runs
-    # (one 30-frame run under load differed by 4.7e-6 m: not bit-guaranteed), and the CPU time per frame is lower
-    # (7-Scenes 0..59: 36 ms against 45 ms). Open3D's limit is process-wide: it is set
-    # for the span of each Slam.track call and restored after. KISS-ICP's limit is not: its first registration
-    # in a process fixes TBB's parallelism for the whole process (a static tbb::global_control), so this holds in a
-    # process where no KISS-ICP ran on more threads before it (every CLI command); after an all-core kiss-icp run,
-    # two slam runs differed by 1e-15 m at the first frames.
-    threads: int = 1
+    #                                       KissConfig fields overridden for slam's KISS-ICP prediction (only the
+    #                                       start of the map refinement)
+    threads: int = 1                      # CPU threads of KISS-ICP and Open3D while slam runs (0: all cores).
+    #                                       Open3D's limit holds for each Slam.track call; KISS-ICP's first
+    #                                       registration in a process fixes its threads for the whole process
+    #                                       (a static tbb::global_control). With more than one thread their
+    #                                       reductions run in a schedule-dependent order: trajectories differ
+    #                                       between runs
 
 
 @contextmanager

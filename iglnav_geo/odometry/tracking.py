@@ -22,49 +22,29 @@ from iglnav_geo.geometry.camera import Camera
 
 @dataclass
 class TrackConfig(ConfigBase):
-    """``stride``: render and match every ``stride``-th pixel of the frame (4: 160x120 for 640x480; the render costs
-    ~15 ms there on one core). The small image samples the frame's pixels 0, stride, 2 stride, .. exactly (colour
-    blurred first), with the intrinsics divided by the stride: a centre-aligned resize (cv2 INTER_AREA) against a
-    nearest-pixel depth would misplace one by 3/8 of a small pixel, a rotation bias that accumulates.
-    ``iterations``: per pyramid level, coarse to fine. ``min_alpha``: rendered pixels less covered than this are holes (no depth, no colour). ``min_coverage``: fraction of the
-    render that must be covered to track against it at all. A refinement is rejected (the prediction kept) when
-    its fitness is below ``min_fitness`` or it moves the prediction by more than ``max_correction_m`` /
-    ``max_correction_rad``.
+    """Refinement of a frame's predicted pose against a render of the map (point-to-plane ICP plus a photometric
+    term, coarse to fine). The small image samples the frame's pixels 0, stride, 2 stride, .. exactly (colour
+    blurred first), with the intrinsics divided by the stride: a centre-aligned resize against a nearest-pixel
+    depth would misplace one by 3/8 of a small pixel, a rotation bias that accumulates. A shared render (see
+    ``render_every``) is the reference of a frame-to-model registration from wherever it was rendered: the
+    odometry starts at the render-to-prediction motion."""
 
-    ``render_every``: frames that may share one map render (1: render at every frame's prediction). A shared
-    render is the reference of a frame-to-model registration from wherever it was rendered (the odometry starts at
-    the render-to-prediction motion), so the frames after it skip the render; it is redone when the map changed
-    and ``render_every`` frames passed, or when the frame's prediction sees less than ``render_min_coverage`` of
-    it (the covered fraction of the render is the proxy: the rendered depth reprojected is not computed).
-
-    Per-frame cost, measured on the tuning frames 0..299 of 7-Scenes (median process CPU time per frame, map
-    integration excluded, one thread, load ~25 on 2 cores; ATE against the KinectFusion / SfM ground truth):
-    render every frame, iterations (6, 4, 3), KISS-ICP as for ``kiss-icp``: 189 ms, 5.22 / 3.18 cm;
-    ``render_every`` 3: 144 ms, 5.11 / 3.14 cm; plus slam's cheaper KISS-ICP prediction (SlamConfig.front_end,
-    pixel stride 4): 66 ms, 4.95 / 3.06 cm; iterations (4, 3, 2) on top: 60 ms, 4.57 / 2.81 cm; pixel stride 6 and
-    convergence 5e-4 instead: 52 ms, 5.02 / 3.13 cm. Between such runs the ATE moved by ~0.5 cm without a pattern
-    (Open3D's multithreaded reductions are not bit-repeatable; since session 7 slam runs them on one thread,
-    ``SlamConfig.threads``: the same trajectory in four 7-Scenes runs, though not guaranteed bit for bit).
-
-    ``method``: "hybrid" (point-to-plane + photometric) by default. Measured on the tuning frames 0..299 of 7-Scenes
-    (2 cores under heavy load): hybrid 3.66 cm ATE, point_to_plane alone 10.3 cm; on a synthetic room the
-    photometric term is biased (15-20 mm from the true pose where point-to-plane alone is off by 4 mm): the map's
-    colours are blurrier than the frames."""
-
-    stride: int = 2
-    iterations: tuple = (4, 3, 2)
-    depth_max: float = 4.0
-    depth_outlier_trunc: float = 0.05
-    depth_huber_delta: float = 0.03
-    intensity_huber_delta: float = 0.1
-    method: str = "hybrid"
-    min_alpha: float = 0.6
-    min_coverage: float = 0.3
-    min_fitness: float = 0.3
-    max_correction_m: float = 0.08
-    max_correction_rad: float = 0.12
-    render_every: int = 3
-    render_min_coverage: float = 0.6
+    stride: int = 2                     # render and match every stride-th pixel of the frame (pixels)
+    iterations: tuple = (4, 3, 2)       # iterations per pyramid level, coarse to fine
+    depth_max: float = 4.0              # depth beyond this is ignored, metres
+    depth_outlier_trunc: float = 0.05   # correspondences further apart than this are dropped, metres
+    depth_huber_delta: float = 0.03     # Huber threshold of the depth residual, metres
+    intensity_huber_delta: float = 0.1  # Huber threshold of the intensity residual (intensity in [0, 1])
+    method: str = "hybrid"              # "hybrid" (point-to-plane + photometric), "intensity", "point_to_plane"
+    min_alpha: float = 0.6              # rendered pixels less covered than this are holes (no depth, no colour)
+    min_coverage: float = 0.3           # fraction of the render that must be covered to track against it at all
+    min_fitness: float = 0.3            # refinement rejected (the prediction kept) below this fitness
+    max_correction_m: float = 0.08      # ... or when it moves the prediction by more than this, metres
+    max_correction_rad: float = 0.12    # ... or this, radians
+    render_every: int = 3               # frames that may share one map render (1: render at every frame); redone
+    #                                     when the map changed and this many frames passed
+    render_min_coverage: float = 0.6    # ... or when the frame's prediction sees less than this fraction of the
+    #                                     render (the render's covered fraction is the proxy)
 
 
 class MapTracker:

@@ -41,43 +41,44 @@ class ActuationNoise(ConfigBase):
     size of habitat-sim's LoCoBot (pyrobot) noise models.
     """
 
-    forward_std_m: float = 0.025
-    lateral_std_m: float = 0.012
-    forward_yaw_std_deg: float = 0.9
-    turn_std_deg: float = 1.8
-    multiplier: float = 1.0
+    forward_std_m: float = 0.025      # move_forward: std of the travelled distance, metres
+    lateral_std_m: float = 0.012      # move_forward: std of the sideways slip, metres
+    forward_yaw_std_deg: float = 0.9  # move_forward: std of the heading change, degrees
+    turn_std_deg: float = 1.8         # turns: std of the turned angle, degrees
+    multiplier: float = 1.0           # every std times this (0: no noise)
 
 
 @dataclass(frozen=True)
 class Protocol(ConfigBase):
-    name: str
-    forward_step_m: float = 0.25
-    turn_angle_deg: float = 15.0
-    max_steps: int = 500
-    success_distance_m: float = 1.0
-    success_metric: str = "euclidean_xy"  # or "geodesic"
-    stop_required: bool = False
-    agent_width: int = 320
-    agent_height_px: int = 240
-    agent_hfov_deg: float = 120.0
-    camera_height_m: float = 1.25
-    agent_height_m: float = 1.5
-    agent_radius_m: float = 0.1
-    max_depth_m: float = 10.0
-    goal_camera: str = "agent"  # "agent" (the agent's camera at the goal, pitch 0) or "freeview"
-    goal_hfov_range_deg: tuple = (120.0, 120.0)
-    goal_height_range_m: tuple = (1.25, 1.25)
-    goal_pitch_range_deg: tuple = (0.0, 0.0)
-    goal_resolutions: tuple = ((320, 240),)
-    fov_split: str = "agent"
-    difficulty_bins: dict = field(default_factory=lambda: dict(DIFFICULTY_BINS))  # name -> (lo, hi) metres
-    # the pose the agent's frames carry (a declared choice, recorded in every result): "gt" the true T_world_cam
-    # (the paper's posed RGB-D setting), "noisy" dead-reckoned from the commanded actions, "none" no pose
-    agent_pose: str = "gt"
-    # whether the goal photo comes with its depth (an RGB-D goal camera): rendered goals then hand their depth to
-    # every agent. Off by default: a phone photo has none (the paper predicts it monocularly; no such network loads
-    # offline here), so the fine stage runs its 2D-3D path
-    goal_depth: bool = False
+    """One evaluation protocol (the module docstring's table)."""
+
+    name: str                           # the protocol's name in results
+    forward_step_m: float = 0.25        # move_forward distance, metres
+    turn_angle_deg: float = 15.0        # turn_left / turn_right angle, degrees
+    max_steps: int = 500                # actions per episode, at most
+    success_distance_m: float = 1.0     # success radius around the goal, metres
+    success_metric: str = "euclidean_xy"  # distance of success: "euclidean_xy" (ground plane) or "geodesic"
+    stop_required: bool = False         # success needs the stop action (else the final position counts)
+    agent_width: int = 320              # agent camera width, pixels
+    agent_height_px: int = 240          # agent camera height, pixels
+    agent_hfov_deg: float = 120.0       # agent camera horizontal field of view, degrees
+    camera_height_m: float = 1.25       # agent camera above the floor, metres
+    agent_height_m: float = 1.5         # agent body (cylinder) height, metres
+    agent_radius_m: float = 0.1         # agent body radius, metres
+    max_depth_m: float = 10.0           # depth sensor range, metres
+    goal_camera: str = "agent"          # "agent" (the agent's camera at the goal, pitch 0) or "freeview"
+    goal_hfov_range_deg: tuple = (120.0, 120.0)   # free-view goal camera HFOV, (LO, HI) degrees
+    goal_height_range_m: tuple = (1.25, 1.25)     # goal camera above the floor, (LO, HI) metres
+    goal_pitch_range_deg: tuple = (0.0, 0.0)      # goal camera pitch, (LO, HI) degrees
+    goal_resolutions: tuple = ((320, 240),)       # goal photo (width, height) choices, pixels
+    fov_split: str = "agent"            # the episodes' FOV split name in results: "agent", "narrow" or "wide"
+    difficulty_bins: dict = field(default_factory=lambda: dict(DIFFICULTY_BINS))  # name -> (LO, HI) geodesic
+    #                                     start-goal distance, metres
+    agent_pose: str = "gt"              # the pose the agent's frames carry (recorded in every result): "gt" the
+    #                                     true T_world_cam (posed RGB-D), "noisy" dead-reckoned from the commanded
+    #                                     actions, "none" no pose
+    goal_depth: bool = False            # the goal photo comes with its depth (an RGB-D goal camera); off: a phone
+    #                                     photo has none, and the fine stage runs its 2D-3D path
 
     def validate(self) -> "Protocol":
         if self.agent_pose not in AGENT_POSES:
