@@ -5,9 +5,9 @@ STAMP := $(VENV)/.iglnav-installed
 BROWSER := $(VENV)/.iglnav-browser
 JOBS  ?= 2
 
-.PHONY: setup demo test test-slow test-all clean
+.PHONY: setup demo test test-slow test-all lint notebooks clean
 
-$(STAMP): setup.cfg pyproject.toml scripts/setup.sh
+$(STAMP): setup.cfg pyproject.toml constraints.txt scripts/setup.sh
 	bash scripts/setup.sh
 	touch $(STAMP)
 
@@ -30,6 +30,19 @@ test-slow: $(STAMP) $(BROWSER)
 	$(PY) -m pytest -n $(JOBS) -q -m slow
 
 test-all: test test-slow
+
+# flake8 with the selection in setup.cfg [flake8]; CI runs it before the tests
+lint: $(STAMP)
+	$(PY) -m flake8 iglnav_geo networks pipelines tests scripts
+
+# both notebooks executed on their built-in examples, figures inline, into runs/notebooks/ (open them with
+# `.venv/bin/jupyter lab runs/notebooks/`); IGLNAV_RESULTS=R.json,... analyses your own runs instead
+NB_OUT := runs/notebooks
+notebooks: $(STAMP)
+	mkdir -p $(NB_OUT)
+	IGLNAV_NB_WORK=$(abspath $(NB_OUT))/work $(VENV)/bin/jupyter nbconvert --to notebook --execute \
+	  --ExecutePreprocessor.timeout=3600 --output-dir $(NB_OUT) notebooks/localization_error.ipynb notebooks/episodes.ipynb
+	@echo "executed notebooks: $(NB_OUT)/localization_error.ipynb $(NB_OUT)/episodes.ipynb (open: $(VENV)/bin/jupyter lab $(NB_OUT))"
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
