@@ -99,6 +99,7 @@ def test_report_of_a_real_navigate_run_matches_its_results(tmp_path, capsys):
     assert "| oracle | wide |" in text and "100.0" in text  # the oracle reaches both goals
     md2 = tmp_path / "again.md"
     assert main(["benchmark", "--report", str(out_csv), "--out", str(md2)]) == 0
+
     def strip(t):  # the paper-layout table (the sources list names other files; timings are rounded in the CSV)
         return t.split("## Free-view image-goal", 1)[1].split("## Free-view, pooled", 1)[0]
 
