@@ -164,6 +164,7 @@ class ExploreAgent:
         self.protocol = protocol
         self.config = _config(config, options)
         self.seed = seed
+        self._coarse = None
 
     # ------------------------------------------------------------------ episode
     def reset(self, goal) -> None:
@@ -389,7 +390,16 @@ class FrontierAgent(ExploreAgent):
         c = self.config
         self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.search = CoarseSearch(c, self.goal, visits=c.visit_candidates if self.visits else 0,
-                                   timing=self.timing)
+                                   timing=self.timing, localizer=lambda: self.coarse)
+
+    @property
+    def coarse(self):
+        """The coarse localizer (its network loaded once per agent, used by every episode's search)."""
+        if self._coarse is None:
+            from iglnav_geo.localize.coarse import CoarseLocalizer
+
+            self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
+        return self._coarse
 
     def _sense(self, frame, floor_z: float) -> None:
         if self.steps % self.config.map_every == 0:

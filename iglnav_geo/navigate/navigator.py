@@ -14,18 +14,19 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.navigate.frontiers import find_frontiers
 from iglnav_geo.navigate.occupancy import OccupancyConfig, OccupancyMap
 from iglnav_geo.navigate.planner import FMMPlanner, PlannerConfig, plan_grid, snap_to_open
 
 
 @dataclass
-class NavigatorConfig:
+class NavigatorConfig(ConfigBase):
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     frontier_min_cells: int = 6
@@ -37,9 +38,6 @@ class NavigatorConfig:
     unreachable_escapes: int = 3     # frontiers left but none reachable for a full turn: escape (turn 90 degrees,
     #                                  two steps) this many times, then count the map as explored (measured: an
     #                                  agent pressed into an obstacle's margin turned in place for 350 steps)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def pose_xy_yaw(T_world_cam: np.ndarray) -> tuple[np.ndarray, float]:

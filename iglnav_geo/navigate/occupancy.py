@@ -9,23 +9,24 @@ through), for the part of the ray below the agent's height. Occupied always wins
 
 The grid is fixed-size, centred on the first pose (``size_m`` square), world-aligned: cell ``(i, j)`` (row i
 along +y, column j along +x) has its centre at ``origin + (j, i) * cell``, the layout of
-:class:`iglnav_geo.sim.navigable.NavGrid`, so the planner reuses the simulator's geodesic tools.
+:class:`iglnav_geo.navigate.grid.NavGrid`, so the planner reuses the simulator's geodesic tools.
 The floor is ``camera z - camera_height_m`` (the robot knows where its own camera is mounted; nothing else).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError
 
 UNEXPLORED, FREE, OCCUPIED = 0, 1, 2
 
 
 @dataclass
-class OccupancyConfig:
+class OccupancyConfig(ConfigBase):
     cell_m: float = 0.05
     size_m: float = 40.0            # square map, centred on the first pose
     stride: int = 4                 # depth pixel subsampling
@@ -44,9 +45,6 @@ class OccupancyConfig:
                 raise ConfigError(f"occupancy option {name} is {getattr(self, name)!r}", f"occupancy.{name}",
                                   "a positive value")
         return self
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class OccupancyMap:

@@ -11,24 +11,22 @@ error exceeds half a turn.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.navigate.actions import wrap_angle
 from iglnav_geo.navigate.grid import NavGrid, lookahead_waypoint
 
 
 @dataclass
-class PlannerConfig:
+class PlannerConfig(ConfigBase):
     inflate_m: float = 0.15          # obstacles grown by this (agent radius 0.1 m + a margin)
     lookahead_m: float = 1.0         # waypoint at most this far along the path
     window_margin_m: float = 1.5     # plan on the explored box grown by this
     arrive_m: float = 0.3            # within this geodesic distance the target is reached
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def inflate(mask: np.ndarray, radius_cells: float) -> np.ndarray:

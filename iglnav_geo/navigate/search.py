@@ -19,11 +19,12 @@ class CoarseSearch:
     S_a target to go to (None: none survives). ``visits``: how many of the best candidates become targets in turn
     when none survives (``visit_candidates``; 0 where nothing could confirm a visit)."""
 
-    def __init__(self, config, goal, visits: int = 0, timing: Optional[dict] = None):
+    def __init__(self, config, goal, visits: int = 0, timing: Optional[dict] = None, localizer=None):
         self.config = config
         self.goal = goal
         self.visits = int(visits)
         self.timing = timing if timing is not None else {"coarse": []}
+        self._localizer = localizer      # () -> CoarseLocalizer (the agent's, kept across episodes); None: own
         self._coarse = None
         self.last = None                 # the last search's result (candidates best first)
         self.last_bev_score = None       # (S_a (H, W), world XY of cell (0, 0)'s corner, cell size m)
@@ -34,9 +35,12 @@ class CoarseSearch:
     @property
     def coarse(self):
         if self._coarse is None:
-            from iglnav_geo.localize.coarse import CoarseLocalizer
+            if self._localizer is not None:
+                self._coarse = self._localizer()
+            else:
+                from iglnav_geo.localize.coarse import CoarseLocalizer
 
-            self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
+                self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
         return self._coarse
 
     def run(self, embedding, nav, step: int, looking: bool) -> Optional[Target]:
