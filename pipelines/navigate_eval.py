@@ -14,7 +14,8 @@
      (trajectory on the agent's BEV map, with frontiers, the S_a heat map, the goal and the estimated goal);
   5. ``DIR/results.json`` (summary + every row + config), ``DIR/summary.json`` and ``DIR/summary.md`` (tables by
      protocol, difficulty, path type, FOV split, scene source). ``DIR/run.json`` says ``running`` until the end,
-     then ``complete``: a partial directory is never mistaken for a finished one.
+     then ``complete`` (``interrupted`` after Ctrl-C, with the count finished: ``resume`` continues it): a partial
+     directory is never mistaken for a finished one.
 """
 from __future__ import annotations
 
@@ -305,9 +306,20 @@ def ray_init(address: str, workers: int):
             _probe(address)  # ray.init retries an unreachable head for minutes: refuse it at once instead
             ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
-        raise ConfigError(f"cannot reach the Ray cluster ({str(e).splitlines()[0][:160]})", "ray_address",
+        raise ConfigError(f"cannot reach the Ray cluster at '{address}' ({_first_sentence(e)})", "ray_address",
                           "a running Ray head (ray start --head) as HOST:PORT or ray://HOST:PORT, or 'local'") from None
     return ray
+
+
+def _first_sentence(e: BaseException, limit: int = 120) -> str:
+    """The first sentence of an exception's text on one line, cut at a word (Ray's messages run for lines)."""
+    import re
+
+    text = " ".join(str(e).split()) or type(e).__name__
+    text = re.split(r"(?<=[.!?])\s", text, maxsplit=1)[0].rstrip(".")
+    if len(text) > limit:
+        text = text[:limit].rsplit(" ", 1)[0].rstrip(",;:") + " ..."
+    return text
 
 
 def _probe(address: str, timeout_s: float = 3.0) -> None:
@@ -325,7 +337,7 @@ def _probe(address: str, timeout_s: float = 3.0) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as e:
-        raise ConnectionError(f"{host}:{port} does not answer: {e.strerror or e}") from None
+        raise ConnectionError(f"no answer: {e.strerror or e}") from None
 
 
 def _map_ray(tasks: list, address: str, workers: int):
@@ -428,6 +440,8 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
         if {k: v for k, v in old.items() if k != "limit"} != {k: v for k, v in config.items() if k != "limit"}:
             raise ConfigError("resuming with a different configuration", str(cfg_path),
                               "the same agent, episode file, seed, protocol and options as the earlier run")
+    if ray_address and ray_address != "local":
+        ray_init(ray_address, workers)  # an unreachable cluster is refused before anything is written
     out.mkdir(parents=True, exist_ok=True)
     (out / "episodes").mkdir(exist_ok=True)
     atomic_write_json(cfg_path, config)
@@ -448,10 +462,15 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
         tasks[0]["rerun"] = str(Path(rerun).resolve())
     t0 = time.perf_counter()
     stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
-    for row in stream:
-        done[row["episode_id"]] = row
-        if progress is not None:
-            progress(1)
+    try:
+        for row in stream:
+            done[row["episode_id"]] = row
+            if progress is not None:
+                progress(1)
+    except KeyboardInterrupt:  # the finished episodes are on disk: say so, and that --resume continues
+        atomic_write_json(out / "run.json", {"status": "interrupted", "episodes": len(ids),
+                                             "finished": len(done)})
+        raise
     rows = [done[i] for i in ids]
     failed = [r for r in rows if r.get("error")]
     if failed and len(failed) == len(rows) and failed[0].get("error_args"):

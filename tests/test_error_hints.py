@@ -47,4 +47,17 @@ def test_the_cli_words_the_hint_as_a_flag(tmp_path, capsys):
 
     assert main(["info", str(tmp_path), "--format", "kitti"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: unknown dataset format 'kitti'") and "try --format" in err[0]
+    assert len(err) == 1 and err[0].startswith("error: unknown dataset format 'kitti'")
+    assert "--format" in err[0] and "try --format" not in err[0]  # it was given: named as the place, not a hint
+
+
+def test_a_hint_names_the_flag_only_when_it_was_not_given():
+    from iglnav_geo.cli import error_line
+
+    e = ConfigError("frame range '100:200:2' selects no frames", "frames", "frame numbers 0..99", hint=Hint("frames"))
+    assert error_line(e, ["map", "d", "--out", "m"]) == (
+        "error: frame range '100:200:2' selects no frames, frames, expected frame numbers 0..99; try --frames")
+    given = error_line(e, ["map", "d", "--frames", "100:200:2", "--out", "m"])
+    assert given == "error: frame range '100:200:2' selects no frames, --frames, expected frame numbers 0..99"
+    e = DataError("frame has no pose", "frame 3", "a pose", hint=Hint("poses", "kiss-icp"))
+    assert error_line(e, ["map", "d", "--poses", "gt"]).endswith("expected a pose; try --poses kiss-icp")

@@ -38,10 +38,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         rv = app(args=args, prog_name="iglnav", standalone_mode=False)
     except IglnavError as e:
-        hint = ""
-        if e.hint is not None:  # the library names the option; here it becomes the flag
-            hint = f"; try --{e.hint.option.replace('_', '-')}" + (f" {e.hint.value}" if e.hint.value else "")
-        sys.stderr.write(f"error: {e.message}{hint}\n")
+        sys.stderr.write(error_line(e, args) + "\n")
         return 2
     except UsageError as e:
         msg = e.format_message().replace("\n", " ").rstrip(".")
@@ -50,16 +47,67 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     except Exit as e:
         return e.exit_code
-    except Abort:
-        sys.stderr.write("aborted\n")
+    except Abort as e:
+        if isinstance(e.__cause__, (KeyboardInterrupt, EOFError)):
+            sys.stderr.write(interrupted_message(args) + "\n")
+        else:
+            sys.stderr.write("aborted\n")
         return 130
     except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
+        sys.stderr.write(interrupted_message(args) + "\n")
         return 130
     except (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
-        sys.stderr.write(f"error: {e.strerror or e}, {e.filename}, an existing readable path\n")
+        sys.stderr.write(os_error_message(e) + "\n")
+        return 2
+    except OSError as e:
+        if e.filename is None:  # not about a path the user named: a fault, with its traceback
+            raise
+        sys.stderr.write(os_error_message(e) + "\n")
         return 2
     return rv if isinstance(rv, int) else 0
+
+
+def error_line(e, args: Sequence[str]) -> str:
+    """``error: what, where, expected ...[; try --flag VALUE]``. The library names options in its own terms
+    (``Hint("frames")``); here the hint becomes the flag. When that flag was given on the command line, the hint
+    is no help ("; try --frames" after --frames 100:200:2): the flag is named as the place instead."""
+    if e.hint is None:
+        return f"error: {e.message}"
+    flag = f"--{e.hint.option.replace('_', '-')}"
+    given = any(a == flag or a.startswith(flag + "=") for a in args)
+    if e.hint.value or not given:
+        return f"error: {e.message}; try {flag}" + (f" {e.hint.value}" if e.hint.value else "")
+    where = flag if e.where in (None, e.hint.option) else e.where
+    parts = [e.what, where] + ([f"expected {e.expected}"] if e.expected else [])
+    return "error: " + ", ".join(str(x) for x in parts)
+
+
+RESUMABLE = ("navigate", "benchmark")  # commands whose --resume continues an interrupted run in the same --out
+
+
+def interrupted_message(args: Sequence[str]) -> str:
+    """Ctrl-C: what to run next. A resumable command gets its own command line with --resume (finished episodes
+    are kept); any other is started again (its outputs are written at the end, so none is half-written)."""
+    import shlex
+
+    args = list(args)
+    cmd = next((a for a in args if not a.startswith("-")), "")
+    if cmd in RESUMABLE:
+        again = args if "--resume" in args else [*args, "--resume"]
+        return f"interrupted; resume with: {shlex.join(['iglnav', *again])}"
+    return f"interrupted; nothing was finished, start again with: {shlex.join(['iglnav', *args])}"
+
+
+def os_error_message(e: OSError) -> str:
+    """An operating-system error on a path the user named, as ``error: what, where, expected ...``."""
+    expected = {FileNotFoundError: "an existing path", FileExistsError: "a path that does not exist yet",
+                IsADirectoryError: "a file, not a folder", NotADirectoryError: "a path under a folder",
+                PermissionError: "a path this user may read and write (e.g. under the current folder)"}
+    exp = next((v for k, v in expected.items() if isinstance(e, k)), "a readable and writable path")
+    where = _user_path(e.filename) if e.filename is not None else "a path"
+    if getattr(e, "filename2", None):
+        where = f"{where} -> {e.filename2}"
+    return f"error: {e.strerror or type(e).__name__}, {where}, expected {exp}"
 
 
 def _click_exceptions():
@@ -75,3 +123,13 @@ def _click_exceptions():
 
 def run() -> None:  # console-script target
     sys.exit(main())
+
+
+def _user_path(name) -> str:
+    """The path the user named for an atomic writer's temporary file (``DIR/.STEM.XXXXXXXX.tmpSUFFIX``)."""
+    import re
+    from pathlib import Path
+
+    p = Path(str(name))
+    m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]{6,12}\.tmp(\.[^.]+)?", p.name)
+    return str(p.with_name(m.group(1) + (m.group(2) or ""))) if m else str(p)

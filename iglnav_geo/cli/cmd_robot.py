@@ -3,6 +3,7 @@ odometry tracking its poses; ``iglnav odometry-drift SCENE``: drift per metre in
 odometry correcting the actuation noise."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -14,14 +15,18 @@ from iglnav_geo.cli.app import app
 def run_robot_cmd(
     source: str = typer.Argument(..., help="dataset folder (replay) | ROS bag (.bag, ROS 2 folder, .db3, .mcap) | "
                                            "realsense | sim:SCENE (e.g. sim:builtin:apartment-0)"),
-    out: str = typer.Option(..., "--out", "-o", help="output folder: trajectory.txt (TUM), run.json"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder: trajectory.txt (TUM), run.json; with "
+                                                     "--goal-photo also goal_pose.json and goal.png"),
     agent: str = typer.Option("random", "--agent",
-                              help="a non-privileged agent: random (privileged agents such as the oracle need an "
-                                   "episode's goal: run them with iglnav navigate)"),
-    steps: int = typer.Option(100, "--steps", help="at most this many actions"),
+                              help="igl | match-only (they look for --goal-photo, which they need) | random | "
+                                   "explore | frontier (privileged agents such as the oracle need an episode's "
+                                   "goal: run them with iglnav navigate)"),
+    steps: int = typer.Option(100, "--steps", help="at most this many actions (a replay ends at its last frame)"),
     odometry: str = typer.Option("auto", "--odometry",
-                                 help="auto (slam when the source gives no poses, else its poses) | slam | "
-                                      "kiss-icp | open3d | combined | none"),
+                                 help="auto (= slam: a robot has no poses; a replay's recorded poses and the "
+                                      "simulator's true ones only score the run) | slam | kiss-icp | open3d | "
+                                      "combined | none (no odometry: the agent gets the replay's recorded poses "
+                                      "or the simulator's; refused for a bag or RealSense)"),
     seed: int = typer.Option(0, "--seed", help="agent / simulator seed"),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP (dataset replay only)"),
     color_topic: Optional[str] = typer.Option(None, "--color-topic", help="bag colour topic"),
@@ -44,136 +49,103 @@ def run_robot_cmd(
     """Run an agent on a robot; odometry estimates the poses the robot does not have.
 
     A replay or a bag does not react to the actions (they are logged); the simulator does. With --goal-photo
-    the agent looks for that photo; run.json says when the stopper fired and which goal pose was found.
+    the agent looks for that photo: OUT/goal_pose.json holds the goal camera (camera-to-world) in the odometry
+    frame (the first camera: x right, y down, z forward), rotated to gravity (z up; gravity estimated from the
+    map's floor and table normals) and, for a replay with recorded poses, in the recording's world; OUT/goal.png
+    shows the path and the goal camera on the map from above beside the photo and the map's render at the goal.
+    run.json says when the stopper fired and what the final fine pass on the whole map found.
 
     Example: iglnav run-robot ../shared/data/7scenes-redkitchen --frames 0:50 --agent random --out runs/robot
 
     Example: iglnav run-robot ../shared/data/7scenes-redkitchen --agent igl --goal-photo goal.png
     --goal-camera cam.json --out runs/robot-goal
     """
-    from pathlib import Path
-
-    import numpy as np
-
-    from iglnav_geo.cli.common import check_out_dir, echo, parse_slice, print_json, progress, set_quiet
+    from iglnav_geo.cli.common import check_out_dir, print_json, progress, set_quiet
+    from iglnav_geo.pipelines.run_robot import RobotJob, run
 
     set_quiet(quiet)
-    from iglnav_geo.errors import ConfigError
-    from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
-    from iglnav_geo.odometry import METHODS
-    from iglnav_geo.robot.loop import open_source, run_robot
-    from iglnav_geo.sim import get_protocol
-
-    if steps < 1:
-        raise ConfigError(f"{steps} steps", "--steps", "a positive number")
-    if odometry not in ("none", "auto") and odometry not in METHODS:
-        raise ConfigError(f"unknown odometry '{odometry}'", "--odometry", " or ".join((*METHODS, "auto", "none")))
+    topics = {"color_topic": color_topic, "depth_topic": depth_topic, "info_topic": info_topic, "max_dt": max_dt}
+    job = RobotJob(source=source, out=out, agent=agent, steps=steps, odometry=odometry, seed=seed, frames=frames,
+                   topics={k: v for k, v in topics.items() if v is not None}, goal_photo=goal_photo)
     check_out_dir(out, "--out")
-    goal_image = None
+    job.goal = _read_goal(goal_photo, goal_depth, goal_camera, goal_hfov)
+    job.agent_options = _agent_options(agent, config_file)
+    job.validate()
+    res = run(job, progress=lambda it: progress(it, desc="run-robot"))
+    if json_out:
+        print_json(res["summary"])
+        return
+    _print_run(res)
+
+
+def _read_goal(goal_photo, goal_depth, goal_camera, goal_hfov):
+    from iglnav_geo.errors import ConfigError
+
     if goal_photo is not None:
         from iglnav_geo.cli.cmd_localize import read_goal
 
-        goal_image = read_goal(goal_photo, goal_depth, goal_camera, goal_hfov)  # the same checks as localize
-    elif goal_camera is not None or goal_hfov is not None or goal_depth is not None:
+        return read_goal(goal_photo, goal_depth, goal_camera, goal_hfov)  # the same checks as localize
+    if goal_camera is not None or goal_hfov is not None or goal_depth is not None:
         raise ConfigError("a goal camera, field of view or depth without a goal photo", "--goal-photo",
                           "--goal-photo IMG with them")
-    if goal_image is not None and agent not in ("igl", "match-only"):
-        raise ConfigError(f"agent '{agent}' does not look for a goal photo", "--agent", "igl or match-only")
-    pr = get_protocol("nrns")
-    replay = not source.startswith("sim:")
-    # a hand-held replay has no floor height and may roll
-    options = {"goal_height_range_m": None, "max_roll_deg": None} if agent == "igl" and replay else {}
-    if config_file:
-        from iglnav_geo.config import read_config_mapping
-        from iglnav_geo.navigate.agents import check_agent_options
+    return None
 
-        options.update(check_agent_options(agent, read_config_mapping(config_file), where=config_file))
-    ag = make_agent(agent, pr, seed=seed, **options)
-    if getattr(ag, "privileged", False):
-        raise ConfigError(f"agent '{agent}' is privileged (it needs an episode's goal from the simulator)", "--agent",
-                          "a non-privileged agent (random) for run-robot; run privileged agents with iglnav navigate")
-    gt_for_score = None
-    if source.startswith("sim:"):
-        from iglnav_geo.robot.base import SimRobot
-        from iglnav_geo.sim import ActuationNoise, Simulator, load_scene
 
-        sim = Simulator(load_scene(source[4:]), pr, noise=ActuationNoise(), seed=seed)
-        rng = np.random.default_rng(seed)
-        start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
-        sim.reset(np.array([start[0], start[1], 0.0]), float(rng.uniform(-np.pi, np.pi)))
-        robot = SimRobot(sim)
-        motion = (pr.forward_step_m, pr.turn_angle)
-    else:
-        robot = open_source(source, frames=parse_slice(frames), color_topic=color_topic, depth_topic=depth_topic,
-                            info_topic=info_topic, max_dt=max_dt)
-        motion = None
-    try:
-        first = robot.observe()
-        if odometry == "auto":
-            odometry = "slam" if first.T_world_cam is None else "none"
-        if goal_image is not None:
-            goal = EpisodeGoal(rgb=goal_image.rgb, camera=goal_image.camera, protocol=pr, episode_id=goal_image.name,
-                               depth=goal_image.depth, hfov_hint=goal_image.hfov_hint)
-        else:
-            goal = EpisodeGoal(rgb=first.rgb, camera=first.camera, protocol=pr, episode_id="run-robot")
-        run = run_robot(robot, ag, goal, max_steps=steps, odometry=None if odometry == "none" else odometry,
-                        motion=motion, progress=lambda it: progress(it, total=steps, desc="run-robot"))
-        if goal_image is not None and hasattr(ag, "refine_goal"):
-            ag.refine_goal()  # the fine stage on the whole map, from the estimate found on the way
-        if hasattr(robot, "ground_truth"):
-            gt_for_score = robot.ground_truth()
-    finally:
-        robot.close()
-    outdir = Path(out)
-    summary = {"source": source, "agent": agent, "odometry": odometry, **run.summary(), "out": str(outdir),
-               "ate_rmse_m": None}
-    have = [p for p in run.poses if p is not None]
-    if len(have) == len(run.poses) and have:
-        from iglnav_geo.data import write_tum_trajectory
+def _agent_options(agent: str, config_file) -> dict:
+    if not config_file:
+        return {}
+    from iglnav_geo.config import read_config_mapping
+    from iglnav_geo.navigate.agents import check_agent_options
 
-        P = np.stack(have)
-        write_tum_trajectory(outdir / "trajectory.txt", run.timestamps, P)
-        if gt_for_score is not None and len(gt_for_score) >= len(P) and len(P) >= 2:
-            from iglnav_geo.odometry import ate_rmse
+    return check_agent_options(agent, read_config_mapping(config_file), where=config_file)
 
-            summary["ate_rmse_m"] = ate_rmse(P, gt_for_score[:len(P)])
-    if goal_image is not None:
-        summary["goal"] = goal_summary(ag, run)
-        Tg = summary["goal"]["T_world_cam"]
-        if Tg is not None and gt_for_score is not None and len(gt_for_score) and run.poses and \
-                run.poses[0] is not None and replay:
-            # the same goal pose in the source's ground-truth world, aligned at the first frame (for scoring)
-            T = np.asarray(gt_for_score[0]) @ np.linalg.inv(np.asarray(run.poses[0])) @ np.asarray(Tg)
-            summary["goal"]["T_world_cam_ground_truth_world"] = T.tolist()
-    atomic_write_json(outdir / "run.json", {"summary": summary, "actions": run.actions,
-                                            "health": [h.to_dict() for h in run.health]})
-    if json_out:
-        print_json(summary)
-        return
-    tr = summary["tracking"]
-    echo(f"{source}: {run.steps} steps by '{agent}', {len(run.poses)} frames, odometry {odometry}: "
+
+def _print_run(res: dict) -> None:
+    from iglnav_geo.cli.common import echo
+
+    s = res["summary"]
+    tr = s["tracking"]
+    echo(f"{s['source']}: {s['steps']} steps by '{s['agent']}', {s['frames']} frames, odometry {s['odometry']}: "
          f"{tr['ok']} ok / {tr['degraded']} degraded / {tr['lost']} lost"
-         + (f", ATE {100 * summary['ate_rmse_m']:.2f} cm" if summary["ate_rmse_m"] is not None else "")
-         + f" -> {outdir}")
-    if goal_image is not None:
-        g = summary["goal"]
-        fired = "never" if g["stopper_first_fired_step"] is None else f"first at step {g['stopper_first_fired_step']}"
-        if g["T_world_cam"] is None:
-            echo(f"goal photo {goal_photo}: stopper fired {fired}; goal not localized")
-        else:
-            p = np.asarray(g["T_world_cam"])[:3, 3]
-            echo(f"goal photo {goal_photo}: stopper fired {fired}; goal localized at step {g['found_step']} "
-                 f"({g['source']}) at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m")
+         + (f", ATE {100 * s['ate_rmse_m']:.2f} cm" if s["ate_rmse_m"] is not None else "")
+         + f" -> {s['out']}")
+    g = s.get("goal")
+    if g is None:
+        return
+    if g["stopper_checks"] == 0:
+        stopper = "the stopper was never asked"
+    elif g["stopper_first_fired_step"] is None:
+        stopper = f"the stopper did not fire in {g['stopper_checks']} checks"
+    else:
+        stopper = (f"the stopper fired at {len(g['stopper_fired_steps'])} of {g['stopper_checks']} checks, first "
+                   f"at step {g['stopper_first_fired_step']}")
+    photo = Path(g["photo"]).name if g.get("photo") else "the goal photo"
+    if g["T_world_cam"] is None:
+        echo(f"goal photo {photo}: {stopper}; goal not localized")
+    else:
+        echo(f"goal photo {photo}: {stopper}; goal localized at step {g['found_step']} ({g['source']})")
+    f = g.get("final_fine")
+    if f is not None:
+        echo(f"final fine pass on the whole map: {f['status']}" + (f" ({f['reason']})" if f.get("reason") else "")
+             + ("; the pose it found is kept" if f.get("kept") else "; the estimate above is kept"))
+    p = res["goal_pose"]
+    if p["T_world_cam"] is not None:
+        echo(f"goal camera at {_xyz(p['T_world_cam'])} m in {p['frame']}")
+        ga = p.get("gravity_aligned") or {}
+        if "position_m" in ga:
+            echo(f"  gravity-aligned (z up, origin at the first camera): {_xyz(ga['T_world_cam'])} m, heading "
+                 f"{ga['heading_deg']:.0f} deg, pitch {ga['pitch_deg']:.0f} deg ({ga['gravity']})")
+        gw = p.get("ground_truth_world")
+        if gw:
+            echo(f"  in {gw['frame']}: {_xyz(gw['T_world_cam'])} m")
+    echo("wrote " + ", ".join(res["files"]))
 
 
-def goal_summary(agent, run) -> dict:
-    """What a goal-photo run found: when the stopper fired, the goal pose, the step and the stage that found it."""
-    rep = agent.report() if hasattr(agent, "report") else {}
-    fires = [d["step"] for d in rep.get("stopper_decisions", []) if d.get("fire")]
-    return {"stopper_first_fired_step": fires[0] if fires else None, "stopper_fired_steps": fires[:100],
-            "T_world_cam": rep.get("goal_T_world_cam"), "found_step": rep.get("goal_step"),
-            "source": rep.get("goal_source"), "fine": rep.get("fine", [])[:20], "stopped": run.stopped}
+def _xyz(T) -> str:
+    import numpy as np
+
+    t = np.asarray(T)[:3, 3]
+    return f"({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f})"
 
 
 @app.command("odometry-drift")

@@ -94,11 +94,16 @@ def check_out_dir(path, option: str = "--out") -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise ConfigError("output folder is an existing file", f"{option} {p}", "a folder or a new name")
-    for parent in p.parents:
+    import os
+
+    for parent in (p, *p.parents):
         if parent.exists():
             if not parent.is_dir():
                 raise ConfigError(f"output folder's parent {parent} is a file", f"{option} {p}",
                                   "a path under a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ConfigError(f"folder {parent} is not writable", f"{option} {p}",
+                                  "an output path under a folder this user may write to")
             break
     return p
 

@@ -76,6 +76,11 @@ class ReplayRobot:
         return RGBDFrame(rgb=f.rgb, depth=f.depth, camera=f.camera, T_world_cam=None, timestamp=f.timestamp,
                          index=f.index, meta=dict(f.meta))
 
+    @property
+    def frames_left(self) -> int:
+        """Frames still to observe, the current one included."""
+        return len(self.frames) - self.i
+
     def ground_truth(self) -> Optional[np.ndarray]:
         """``(i + 1, 4, 4)`` recorded poses of the frames played so far, or None if any is missing."""
         gt = [self.frames[k].T_world_cam for k in range(self.i + 1)]

@@ -25,7 +25,8 @@ def action_motion(action: str, forward_m: float, turn_rad: float) -> np.ndarray:
 def open_source(spec: str, **opts):
     """A Robot from a source spec: a dataset folder (replay), a ROS bag (``.bag`` / ROS 2 folder / ``.db3`` /
     ``.mcap``), or ``realsense``. ``opts``: topic names (``color_topic``, ``depth_topic``, ``info_topic``),
-    ``max_dt``, ``frames`` (a slice for datasets), ``max_frames`` (RealSense)."""
+    ``max_dt``, ``frames`` (a slice for datasets), ``max_frames`` (RealSense), ``keep_poses`` (a replay hands its
+    recorded poses to the agent; default: they only score the run)."""
     from iglnav_geo.robot.base import ReplayRobot, SourceRobot
 
     if spec == "realsense":
@@ -40,7 +41,7 @@ def open_source(spec: str, **opts):
     from iglnav_geo.data import open_dataset
 
     ds = open_dataset(spec)
-    return ReplayRobot(ds[opts.get("frames") or slice(None)])
+    return ReplayRobot(ds[opts.get("frames") or slice(None)], keep_poses=bool(opts.get("keep_poses")))
 
 
 @dataclass
@@ -70,6 +71,8 @@ def run_robot(robot, agent, goal, max_steps: int = 500, odometry: Optional[str] 
     Each step: observe -> odometry (the frame gets the estimated ``T_world_cam``) -> ``agent.act`` -> ``robot.act``.
     ``motion``: ``(forward_m, turn_rad)`` of the actions, used as the odometry's motion prior (None: constant
     velocity). ``odometry=None``: frames keep whatever pose the robot gives (None for real robots).
+    ``progress`` wraps the loop's range: ``max_steps`` long, or the frames left when the robot knows them
+    (``robot.frames_left``: a replay), so a progress bar's total is what can run.
     """
     from iglnav_geo.navigate.agents import Observation
 
@@ -81,7 +84,9 @@ def run_robot(robot, agent, goal, max_steps: int = 500, odometry: Optional[str] 
     agent.reset(goal)
     run = RobotRun()
     prior = None
-    steps = range(max_steps) if progress is None else progress(range(max_steps))
+    left = getattr(robot, "frames_left", None)
+    n = max_steps if left is None else max(1, min(max_steps, int(left)))
+    steps = range(n) if progress is None else progress(range(n))
     for step in steps:
         frame = robot.observe()
         if tracker is not None:
@@ -91,6 +96,8 @@ def run_robot(robot, agent, goal, max_steps: int = 500, odometry: Optional[str] 
         run.poses.append(None if frame.T_world_cam is None else np.array(frame.T_world_cam))
         run.timestamps.append(float(frame.timestamp))
         if robot.done:  # the last frame (a replay or bag has ended, the simulator's step budget is spent)
+            if step == n - 1:
+                continue  # the range's last item: the loop ends as a progress bar expects (n of n)
             break
         action = agent.act(Observation(frame=frame, step=step))
         run.actions.append(action)
