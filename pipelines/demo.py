@@ -106,7 +106,9 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     scale = 4
     grid_img = topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
                              ep.goal_camera.T_world_cam, scale=scale, path=field_.grid_path(ep.start_position[:2]))
-    topdown = topdown_panels(grid_img, gaussian_topdown(sim.grid, gaussians, scale), sim.grid.cell / scale)
+    map_img = gaussian_topdown(sim.grid, gaussians, scale)
+    draw_path(map_img, sim.grid, [st.position[:2] for st in run_.trajectory], scale)
+    topdown = topdown_panels(grid_img, map_img, sim.grid.cell / scale)
     write_png(outp / "topdown.png", topdown)
     step("map")
     summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
@@ -132,6 +134,7 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
         caption = ("rendered from the Gaussian map of the agent's views at the TRUE goal pose ("
                    + ("the oracle does not localize)" if agent == "oracle" else "the agent found no goal pose)"))
     write_demo_report(outp / "report.html", summary=summary, episode_row=run_.row, timings=timings,
+                      summary_lines=summary_lines(results),
                       goal_rgb=run_.goal_rgb, final_rgb=final_rgb, topdown_rgb=topdown,
                       goal_render_rgb=render, render_caption=caption, snapshots=ag.snapshots,
                       mapping=mapping, localization=localization,
@@ -142,8 +145,8 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
 
 class Snapshots:
     """Wraps an agent for the demo: every ``every`` steps (at most ``keep`` times) and at the end, the bird's-eye
-    view of that moment (:func:`~iglnav_geo.pipelines.navigate_eval.episode_bev`: the agent's BEV map, frontiers,
-    the coarse activation, the path so far). Everything else is the agent's own."""
+    view of that moment (:func:`~iglnav_geo.pipelines.plots.episode_bev`: the agent's BEV map, frontiers,
+    the coarse activation, the path so far; the caption names what was drawn). Everything else is the agent's own."""
 
     def __init__(self, agent, sim, episode, every: int = 15, keep: int = 4):
         self.agent, self.sim, self.episode = agent, sim, episode
@@ -165,12 +168,40 @@ class Snapshots:
         return a
 
     def capture(self, final: bool = False) -> None:
-        from iglnav_geo.pipelines.navigate_eval import episode_bev
+        from iglnav_geo.pipelines.plots import episode_bev, layers_caption
 
         T = getattr(self.agent, "goal_T", None)
-        img = episode_bev(self.sim.grid, list(self.sim.trajectory), self.episode, self.agent, T)
-        what = "frontiers cyan, coarse activation S_a red, path orange, goal red, estimated goal magenta"
-        self.snapshots.append((f"{'end' if final else 'step'} {self._steps}: {what}", img))
+        img, layers = episode_bev(self.sim.grid, list(self.sim.trajectory), self.episode, self.agent, T)
+        self.snapshots.append((f"{'end' if final else 'step'} {self._steps}: {layers_caption(layers)}", img))
+
+
+def summary_lines(results: dict) -> list[str]:
+    """The demo's plain summary, as ``iglnav demo`` prints it and ``report.html`` opens with: the episode and its
+    outcome, the goal localization, the map built from the agent's views."""
+    s, e, m = results["summary"], results["episodes"][0], results["mapping"]
+    scene = (results.get("config") or {}).get("scene", "?")
+    who = " (privileged: it is given the goal)" if s["agent"] == "oracle" else ""
+    art = "an" if e["difficulty"][:1] in "aeiou" else "a"
+    lines = [f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']}{who} drove {art} {e['difficulty']} "
+             f"{e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in {e['steps']} steps over "
+             f"{e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} (SPL {e['spl']:.3f}) and "
+             f"ended {e['distance_to_goal']:.2f} m from the goal."]
+    loc = results.get("localization") or {}
+    if loc.get("goal_localized"):
+        lines.append(f"It localized the goal camera (from {loc.get('goal_source')}) "
+                     f"{100 * loc['goal_error_xy_m']:.0f} cm from the truth in the ground plane, "
+                     f"{loc['goal_error_rotation_deg']:.1f} deg in rotation.")
+    elif s["agent"] != "oracle":
+        lines.append("It did not localize the goal camera.")
+    psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
+    err_m = m["goal_view_median_depth_error_m"]
+    derr = "n/a" if err_m is None else f"{100 * err_m:.1f} cm"
+    if m.get("goal_view_median_depth_error_centre_depth_m") is not None:
+        derr += f" ({100 * m['goal_view_median_depth_error_centre_depth_m']:.1f} cm with the centre depth)"
+    lines.append(f"It mapped {m['frames_integrated']} views into {m['gaussians']} Gaussians. Rendered from the map, "
+                 f"the goal view is {100 * m['goal_view_coverage']:.0f}% covered, PSNR {psnr}, median depth error "
+                 f"{derr}.")
+    return lines
 
 
 def _estimated_goal(agent, episode, est_T, report: dict, outp: Path):
@@ -266,7 +297,7 @@ def _text(img, text: str, org, scale: float = 0.4, color=_INK) -> None:
     cv2.putText(img, text, (int(org[0]), int(org[1])), _FONT, scale, color, 1, cv2.LINE_AA)
 
 
-def labelled_row(images, labels, bar: int = 22):
+def labelled_row(images, labels, bar: int = 22, scale: float = 0.4):
     """Images side by side (same height), each with its label on a white strip above it."""
     import numpy as np
 
@@ -275,7 +306,7 @@ def labelled_row(images, labels, bar: int = 22):
     for im, label in zip(images, labels):
         col = np.full((h + bar, im.shape[1], 3), 255, np.uint8)
         col[bar:bar + im.shape[0]] = im
-        _text(col, label, (4, bar - 7))
+        _text(col, label, (4, bar - 7), scale=scale)
         cols.append(col)
     return np.concatenate(cols, axis=1)
 
@@ -299,26 +330,39 @@ def gaussian_topdown(grid, g, scale: int, max_height: float = 1.8):
     return np.ascontiguousarray(img[::-1])
 
 
+def draw_path(img, grid, xy, scale: int, colour=(245, 140, 20)) -> None:
+    """Draws the world XY points ``xy`` as a polyline on a north-up picture of ``grid`` (``scale`` px per cell),
+    in place."""
+    import cv2
+    import numpy as np
+
+    if len(xy) < 2:
+        return
+    f = (np.asarray(xy, np.float64)[:, :2] - grid.origin) / grid.cell * scale + scale / 2
+    pts = np.stack([f[:, 0], img.shape[0] - 1 - f[:, 1]], 1).round().astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(img, [pts], False, colour, max(1, scale // 2), cv2.LINE_AA)
+
+
 def topdown_panels(grid_img, map_img, metres_per_px: float):
     """The two top-down panels with titles, a legend and a 1 m scale bar (north, +y, up in both)."""
     import cv2
     import numpy as np
 
     row = labelled_row([grid_img, map_img], ["simulator navigable grid (ground truth), paths",
-                                             "Gaussian map from above (below 1.8 m)"])
-    legend = np.full((48, row.shape[1], 3), 255, np.uint8)
+                                             "Gaussian map from above (below 1.8 m), agent path"], bar=28, scale=0.55)
+    legend = np.full((64, row.shape[1], 3), 255, np.uint8)
     items = [((235, 235, 235), "navigable"), ((205, 205, 205), "floor"), ((70, 70, 70), "obstacle"),
              ((60, 110, 230), "shortest path"), ((245, 140, 20), "agent path"), ((40, 170, 60), "start"),
              ((220, 40, 40), "goal, arrow: goal camera view")]
     x = 6
     for colour, name in items:
-        cv2.rectangle(legend, (x, 8), (x + 12, 20), colour, -1)
-        cv2.rectangle(legend, (x, 8), (x + 12, 20), _INK, 1)
-        _text(legend, name, (x + 16, 19))
-        x += 16 + int(cv2.getTextSize(name, _FONT, 0.4, 1)[0][0]) + 14
+        cv2.rectangle(legend, (x, 8), (x + 16, 24), colour, -1)
+        cv2.rectangle(legend, (x, 8), (x + 16, 24), _INK, 1)
+        _text(legend, name, (x + 21, 22), scale=0.55)
+        x += 21 + int(cv2.getTextSize(name, _FONT, 0.55, 1)[0][0]) + 16
     bar_px = int(round(1.0 / metres_per_px))
-    cv2.line(legend, (6, 36), (6 + bar_px, 36), _INK, 2)
+    cv2.line(legend, (6, 46), (6 + bar_px, 46), _INK, 3)
     for xe in (6, 6 + bar_px):
-        cv2.line(legend, (xe, 31), (xe, 41), _INK, 1)
-    _text(legend, f"1 m ({metres_per_px * 100:.1f} cm per pixel); north (+y) up", (12 + bar_px, 41))
+        cv2.line(legend, (xe, 39), (xe, 53), _INK, 1)
+    _text(legend, f"1 m ({metres_per_px * 100:.1f} cm per pixel); north (+y) up", (14 + bar_px, 52), scale=0.55)
     return np.concatenate([row, legend], axis=0)

@@ -602,13 +602,15 @@ def episode_bev(grid, trajectory, episode, agent, est_T=None, scale: int = 4,
                    ).astype(np.uint8)
             layers.append("coarse activation S_a")
     if trajectory:
-        pts = px(np.array([s.position[:2] for s in trajectory])).reshape(-1, 1, 2)
+        xy = np.array([s.position[:2] for s in trajectory])
+        pts = px(xy).reshape(-1, 1, 2)
         cv2.polylines(img, [pts], False, EPISODE_COLOURS["agent path"], max(1, scale // 2), cv2.LINE_AA)
-        layers.append("agent path")
+        if np.ptp(xy, axis=0).max() > 0:  # a path that has not left the start is hidden under it
+            layers.append("agent path")
     r = max(3, int(round(0.15 / grid.cell * scale)))
     cv2.circle(img, tuple(int(v) for v in px(episode.start_position)), r, EPISODE_COLOURS["start"], -1)
-    cv2.circle(img, tuple(int(v) for v in px(episode.goal_position)), r, EPISODE_COLOURS["goal (true), arrow: its view"],
-               -1)
+    goal_rgb = EPISODE_COLOURS["goal (true), arrow: its view"]
+    cv2.circle(img, tuple(int(v) for v in px(episode.goal_position)), r, goal_rgb, -1)
     layers += ["start", "goal (true), arrow: its view"]
     if est_T is not None:
         T = np.asarray(est_T, np.float64)

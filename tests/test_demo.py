@@ -21,10 +21,20 @@ def test_demo_writes_the_report(tmp_path, capsys):
     for name in ("episodes.json.gz", "results.json", "goal.png", "topdown.png", "config.json", "goal_at_estimate.png"):
         assert (out / name).is_file(), name
     res = json.loads((out / "results.json").read_text())
-    # the igl agent, no privileged input, on the benchmark's first easy episode (builtin:apartment-11, seed 1000):
-    # measured 44 steps, SPL 1.0, final distance 0.11 m, goal camera found 1 cm / 0.3 deg from the truth
+    from iglnav_geo.pipelines.demo import DEMO_SCENE, DEMO_SEED, summary_lines
+
+    # the igl agent, no privileged input, on the benchmark's first easy episode
+    assert res["config"]["scene"] == DEMO_SCENE and res["config"]["seed"] == DEMO_SEED
     assert res["summary"]["episodes"] == 1 and res["summary"]["success_rate"] == 1.0
     assert res["summary"]["agent"] == "igl" and res["summary"]["protocol"] == "freeview-narrow"
+    e = res["episodes"][0]
+    # the row's figures agree with each other: steps = actions taken, SPL from the geodesic and the path length
+    assert e["steps"] == sum(e["actions"].values()) and e["actions"]["stop"] == 1
+    assert e["spl"] == pytest.approx(e["geodesic_distance"] / max(e["path_length"], e["geodesic_distance"]))
+    assert e["distance_to_goal"] <= res["summary"]["success_distance_m"]
+    # what the CLI printed is the pipeline's own summary of these results, and the page opens with it
+    lines = summary_lines(res)
+    assert f"in {e['steps']} steps" in lines[0] and all(line in text for line in lines)
     loc = res["localization"]
     assert loc["goal_localized"] and loc["goal_error_xy_m"] < 0.3, loc
     import cv2
@@ -36,16 +46,21 @@ def test_demo_writes_the_report(tmp_path, capsys):
     m = res["mapping"]
     assert (out / "map" / "map.ply").is_file() and (out / "map" / "embedding.npz").is_file()
     assert m["gaussians"] > 10_000 and m["goal_view_coverage"] > 0.8
-    assert m["goal_view_psnr_db"] > 17.0              # measured 19.2 dB on builtin:apartment-0 (photo textures; 25.0 procedural)
-    assert m["goal_view_median_depth_error_m"] < 0.02  # measured 0.5 cm
-    assert m["goal_view_median_depth_error_m"] < m["goal_view_median_depth_error_centre_depth_m"]  # 3.7 cm
+    assert m["goal_view_psnr_db"] > 17.0
+    assert m["goal_view_median_depth_error_m"] < 0.02
+    assert m["goal_view_median_depth_error_m"] < m["goal_view_median_depth_error_centre_depth_m"]
     side = cv2.imread(str(out / "goal_from_map.png"))
     assert side.shape[1] == 2 * goal.shape[1]
 
-    # the self-contained page: every image embedded, the metrics in it; in a real browser where one is installed
+    # the self-contained page: every image embedded, the summary, the metrics with units; in a real browser
+    import html as html_lib
+
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 5 and "spl" in html and "Timings per stage" in html
-    assert "step 15" in html and "Goal localization" in html  # a bird's-eye snapshot during the run
+    assert html.count("data:image/png;base64,") >= 5 and "Timings per stage" in html
+    assert all(html_lib.escape(line) in html for line in lines)
+    assert ">SPL (success weighted by path length)<" in html and ">distance to goal (m)<" in html
+    assert '<figure class="wide">' in html                       # the top-down map at the page's width
+    assert "step 15" in html and "Goal localization" in html     # a bird's-eye snapshot during the run
     from tests._browser import chromium, open_in_browser
 
     if chromium() is not None:
