@@ -248,14 +248,15 @@ def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojecti
                          min_inlier_ratio: float = 0.5) -> tuple[Optional[np.ndarray], dict]:
     """The goal camera from one raw observation, no map: ``matcher`` (:func:`observation_matcher`) matches the
     observation with the goal photo, each observation pixel is lifted with the observation's own depth
-    (:func:`lift_observation_pixels`), then RANSAC PnP (EPnP, ``reprojection_px``) and an LM refinement in the goal
-    camera's intrinsics. Returns ``(T_world_cam or None, {"matches", "inliers", "pnp_inliers"})``."""
-    import cv2
-
+    (:func:`lift_observation_pixels`), then the project's PnP (:func:`~iglnav_geo.localize.pnp.solve_pnp`, EPnP in
+    RANSAC at ``reprojection_px``, LM refinement on the inliers) in the goal camera's intrinsics; kept with at least
+    ``min_inliers`` inliers that are at least ``min_inlier_ratio`` of the lifted matches.
+    Returns ``(T_world_cam or None, {"matches", "inliers", "pnp_inliers"})``."""
     from iglnav_geo.localize.fine import goal_camera
+    from iglnav_geo.localize.pnp import solve_pnp
 
-    K = np.asarray(goal_camera(goal)[0].K, dtype=np.float64)
-    m = matcher.match(frame.rgb, float(frame.camera.fx), goal.rgb, float(K[0, 0]))
+    cam_g = goal_camera(goal)[0]
+    m = matcher.match(frame.rgb, float(frame.camera.fx), goal.rgb, float(cam_g.fx))
     inl = np.asarray(m.inliers, dtype=bool) if len(m) else np.zeros(0, bool)
     entry = {"matches": int(len(m)), "inliers": int(inl.sum())}
     if inl.sum() < min_inliers or frame.depth is None or frame.T_world_cam is None:
@@ -265,14 +266,8 @@ def pnp_from_observation(matcher, frame, goal, min_inliers: int = 25, reprojecti
     if ok.sum() < min_inliers:
         return None, entry
     q = uv_g[ok].astype(np.float64)
-    good, rvec, tvec, idx = cv2.solvePnPRansac(pw, q, K, None, reprojectionError=float(reprojection_px),
-                                               iterationsCount=1000, confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
-    if not good or idx is None or len(idx) < min_inliers or len(idx) < min_inlier_ratio * len(q):
+    r = solve_pnp(q, pw, cam_g, float(reprojection_px), solver="epnp", iterations=1000, confidence=0.999)
+    if r is None or r.n_inliers < min_inliers or r.n_inliers < min_inlier_ratio * len(q):
         return None, entry
-    idx = idx.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(pw[idx], q[idx], K, None, rvec, tvec)
-    R, _ = cv2.Rodrigues(rvec)
-    T_cw = np.eye(4)
-    T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()
-    entry["pnp_inliers"] = int(len(idx))
-    return np.linalg.inv(T_cw), entry
+    entry["pnp_inliers"] = r.n_inliers
+    return r.T_world_cam, entry
