@@ -296,8 +296,7 @@ def run(quick: bool = False, replica_frames_n: int = 300, memory_frames: int = 1
 
     # each segment in its own child, and the Replica frames rendered in one of their own: a process in which
     # rendering or the map evaluation has started GNU OpenMP threads may not fork the method children any more
-    # (session 7's full run aborted before the Replica segment: "fork() called from a process already using GNU
-    # OpenMP, this is unsafe"; which call started them was not pinned down)
+    # ("fork() called from a process already using GNU OpenMP, this is unsafe")
     out: dict = {"cpu_count": os.cpu_count(), "quick": quick, "segments": {}}
     out["segments"]["7scenes-300-499"] = _measure(sevenscenes, None)
     if not quick:

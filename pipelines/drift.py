@@ -18,15 +18,14 @@ from iglnav_geo.errors import ConfigError
 from iglnav_geo.robot.loop import action_motion, dead_reckoning
 
 AGENTS = ("random", "explore")
-# method variants for before/after rows in one run: "METHOD:VARIANT" -> OdometryConfig field overrides
-VARIANTS = {"s5": {"kiss": {"dense_fallback": False}},  # the session-5 tracker
-            # KISS-ICP at slam's front-end density (5 points per voxel, 15 cm source sampling): the agent's
-            # tracking cost (session 7, explore agent, 100 steps: CPU 0.38-0.47x, drift per metre not worse)
+# method variants compared in one run: "METHOD:VARIANT" -> OdometryConfig field overrides
+VARIANTS = {"nofallback": {"kiss": {"dense_fallback": False}},  # KISS-ICP without its dense fallback
+            # KISS-ICP at slam's front-end density (5 points per voxel, 15 cm source sampling)
             "lite": {"kiss": {"max_points_per_voxel": 5, "source_sample": 3.0}}}
 
 
 def parse_method(spec: str):
-    """``"kiss-icp"`` or ``"kiss-icp:s5"`` -> ``(method, OdometryConfig)``."""
+    """``"kiss-icp"`` or ``"kiss-icp:nofallback"`` -> ``(method, OdometryConfig)``."""
     from iglnav_geo.odometry import METHODS, OdometryConfig
 
     method, _, variant = spec.partition(":")
@@ -78,8 +77,8 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
     Drift per metre = |p_est(end) - p_true(end)| / true path length, positions in the ground plane; heading drift
     = |yaw_est(end) - yaw_true(end)| / path length (deg per m); the start pose given to both (as a robot knows where
     it starts in its own frame). ``methods``: odometry methods, ``"METHOD:VARIANT"`` for a row with the
-    :data:`VARIANTS` overrides (``kiss-icp:s5``: the session-5 tracker; ``combined:lite``: a cheaper
-    KISS-ICP; for before/after in one run).
+    :data:`VARIANTS` overrides (``kiss-icp:nofallback``: KISS-ICP without ``KissConfig.dense_fallback``;
+    ``combined:lite``: a cheaper KISS-ICP), to compare them in one run.
     ``min_range``: KISS-ICP's nearest depth used (m; default 0.2, a real camera's limit; the simulator's depth is
     valid closer, where a robot that bumps into a wall looks). ``agent``: ``random`` or ``explore``.
     """

@@ -1,6 +1,6 @@
 """How much a feature matcher can see in a scene source: ORB inliers between a goal photo and a nearby view.
 
-The measure of issue 16 item 8: ORB (3000 features), Lowe ratio 0.8, fundamental-matrix RANSAC at 2 px; the
+The measure: ORB (3000 features), Lowe ratio 0.8, fundamental-matrix RANSAC at 2 px; the
 number of RANSAC inliers per image pair, median per source.
 
 Sources:

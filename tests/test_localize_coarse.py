@@ -327,7 +327,7 @@ def test_height_band_spread_scene_and_ball_kernels():
 
 def test_free_samples_keep_off_the_goal_surface():
     """A floor seen at a grazing angle: free samples along the rays end free_margin voxels from any surface point
-    (before, the last samples of grazing rays lay in the floor's own voxel)."""
+    (without the margin, the last samples of grazing rays lie in the floor's own voxel)."""
     from scipy.spatial import cKDTree
 
     from iglnav_geo.geometry.camera import Camera

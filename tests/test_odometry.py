@@ -136,8 +136,8 @@ def test_a_flat_wall_is_flagged_and_the_combined_method_keeps_the_motion(wall_fr
     comb = run_odometry(wall_frames, "combined", _cfg())
     comb_len = np.linalg.norm(comb.poses[-1][:3, 3] - comb.poses[0][:3, 3])
     assert comb.health_summary()["pose_sources"].get("open3d", 0) >= len(gt) // 2
-    # Open3D's multithreaded RGB-D odometry is not bit-repeatable: over 6 runs (2 busy cores) the combined path
-    # length was 1.01-1.09 of the truth (once 1.104 under pytest -n 2); KISS-ICP alone gives 0.001. 20 % keeps
+    # Open3D's multithreaded RGB-D odometry is not bit-repeatable: over 6 runs the combined path length was
+    # 1.01-1.09 of the truth (once 1.104 under pytest -n 2); KISS-ICP alone gives 0.001. 20 % keeps
     # the test able to fail on a lost (or doubled) slide, and the direction must be the true one within ~8 deg.
     assert abs(comb_len - true_len) < 0.2 * true_len
     assert abs(comb_len - true_len) < 0.5 * abs(kiss_len - true_len)

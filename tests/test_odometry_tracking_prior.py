@@ -58,7 +58,7 @@ def test_a_close_wall_registers_with_the_dense_sampling(bump_frames, method):
 def test_drift_methods_and_variants():
     from iglnav_geo.pipelines.drift import parse_method
 
-    m, cfg = parse_method("kiss-icp:s5")
+    m, cfg = parse_method("kiss-icp:nofallback")
     assert m == "kiss-icp" and not cfg.kiss.dense_fallback
     m, cfg = parse_method("slam")
     assert m == "slam" and cfg.kiss.dense_fallback
@@ -71,18 +71,19 @@ def test_drift_methods_and_variants():
 def test_tracked_simulator_sequence_against_its_known_trajectory():
     """Random agent, apartment-0 (tuning scene), 320x240, HFOV 120 deg, 15-degree turns, LoCoBot-like actuation
     noise, 20 steps (1.37 m, one collision): the tracker seeded with the commanded motion ends within 2 % of the path
-    and 1.5 deg of heading per metre of the true trajectory (measured 0.23 % and 0.82 deg/m; the session-5 tracker
-    5.65 % / 1.43, dead reckoning 9.67 % / 1.88)."""
+    and 1.5 deg of heading per metre of the true trajectory (measured 0.23 % and 0.82 deg/m; without the dense
+    fallback 5.65 % / 1.43, dead reckoning 9.67 % / 1.88)."""
     from iglnav_geo.pipelines.drift import drift_report
 
-    rep = drift_report("builtin:apartment-0", episodes=1, steps=20, seed=0, methods=("kiss-icp", "kiss-icp:s5"))
+    rep = drift_report("builtin:apartment-0", episodes=1, steps=20, seed=0,
+                       methods=("kiss-icp", "kiss-icp:nofallback"))
     row = rep["per_episode"][0]
     dr, ki = row["dead_reckoning"], row["kiss-icp"]
     msg = {k: (row[k]["drift_per_m"], row[k]["heading_deg_per_m"]) for k in ("dead_reckoning", "kiss-icp",
-                                                                          "kiss-icp:s5")}
+                                                                          "kiss-icp:nofallback")}
     assert row["path_m"] > 0.5, msg
     assert ki["drift_per_m"] < 0.02 and ki["heading_deg_per_m"] < 1.5, msg
-    assert ki["final_error_m"] < 0.5 * row["kiss-icp:s5"]["final_error_m"] < dr["final_error_m"], msg
+    assert ki["final_error_m"] < 0.5 * row["kiss-icp:nofallback"]["final_error_m"] < dr["final_error_m"], msg
     assert set(rep["summary"]["kiss-icp"]) >= {"drift_per_m_mean", "heading_deg_per_m_mean", "frames_lost",
                                                "cpu_seconds_per_frame_median"}
     with pytest.raises(ConfigError, match="drift agent"):

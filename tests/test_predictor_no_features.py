@@ -12,8 +12,8 @@ from tests.test_predictor import scene  # noqa: E402,F401  (the fixture)
 
 @pytest.mark.parametrize("use_network", [False, True])
 def test_no_feature_channels_is_allowed(scene, use_network):
-    """feature_dim=0 (a geometry + colour map, as SLAM tracking uses): from_blocks used to fail reshaping the empty
-    feature tensor with -1; the Gaussians must equal the feature_dim=8 ones in everything but the features."""
+    """feature_dim=0 (a geometry + colour map, as SLAM tracking uses): from_blocks must not reshape the empty
+    feature tensor with -1; the Gaussians equal the feature_dim=8 ones in everything but the features."""
     cam, T, n, c, depth, rgb = scene
     torch.manual_seed(0)
     p0 = GaussianPredictor(PredictorConfig(stride=4, feature_dim=0))

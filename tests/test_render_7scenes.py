@@ -1,8 +1,8 @@
-"""Real data (issue 5 item 5, re-measured for issue 12): a geometric Gaussian initialisation from every 5th 7-Scenes
-redkitchen frame, rendered at 10 held-out poses (PSNR, median depth error), and photometric + depth pose refinement
-from a 10 cm / 5 deg perturbation, on the validation segment (frames 300..499) against the KinectFusion ground
-truth. The reader registers colour to depth (colour sampled into the depth camera through the colour calibration),
-so the map's colours and the query photos agree."""
+"""Real data: a geometric Gaussian initialisation from every 5th 7-Scenes redkitchen frame, rendered at 10 held-out
+poses (PSNR, median depth error), and photometric + depth pose refinement from a 10 cm / 5 deg perturbation, on the
+validation segment (frames 300..499) against the KinectFusion ground truth. The reader registers colour to depth
+(colour sampled into the depth camera through the colour calibration), so the map's colours and the query photos
+agree."""
 from __future__ import annotations
 
 import json
@@ -32,10 +32,10 @@ GROUND_TRUTH = "kinectfusion"                 # the .pose.txt poses; "sfm" is me
 @pytest.mark.parametrize("polish", [False, True], ids=["icp", "icp+photometric"])
 def test_7scenes_render_and_pose_refinement(polish):
     """Registered frames (colour sampled into the depth camera), validation segment, KinectFusion ground truth.
-    Measured (issue 12): PSNR 21.4-24.4 dB (median 22.2), depth error 5.2-11.6 mm (median 6.6); ICP alone
+    Measured: PSNR 21.4-24.4 dB (median 22.2), depth error 5.2-11.6 mm (median 6.6); ICP alone
     0.81 cm / 0.37 deg median, 7 of 10 within 1 cm / 0.5 deg, worst 2.4 cm / 0.86 deg; with the photometric
     polish after ICP 0.93 cm / 0.47 deg, 4 of 10, worst 3.0 cm / 0.91 deg: with
-    registered colour the polish no longer costs centimetres, but it still does not beat ICP against this ground
+    registered colour the polish costs no centimetres, but it does not beat ICP against this ground
     truth (whose poses disagree with each other by about 1 cm: the last test below)."""
     from iglnav_geo.data import open_dataset
     from iglnav_geo.geometry import se3
@@ -78,7 +78,7 @@ def test_7scenes_render_and_pose_refinement(polish):
     assert max(t) < 0.035 and max(r) < 1.2, report
     assert np.median(t) < 0.011 and np.median(r) < 0.55, report
     assert within >= (6 if not polish else 3), report
-    # the issue-5 target of 8 of 10 within 1 cm / 0.5 deg is not asserted: this ground truth is ~1 cm
+    # 8 of 10 within 1 cm / 0.5 deg is not asserted: this ground truth is ~1 cm
     # inconsistent (test_7scenes_ground_truth_is_inconsistent_across_the_sequence); measured 7 of 10 with ICP
 
 

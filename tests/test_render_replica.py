@@ -2,7 +2,7 @@
 decimated, vertex colours) seen along its shipped trajectory. RGB-D frames are ray cast from the mesh at the
 trajectory's poses (the shipped depth equals that ray cast to under 1 mm: tests/test_data_replica.py), so map and
 query poses agree to float precision, unlike 7-Scenes, whose KinectFusion poses disagree with each other by about
-1 cm over its 300 frames (tests/test_render_7scenes.py). Issue 5 item 5's protocol: Gaussians (TSDF surfels) from
+1 cm over its 300 frames (tests/test_render_7scenes.py). The protocol: Gaussians (TSDF surfels) from
 every 5th of poses 0..299, 10 held-out poses, each perturbed by 10 cm / 5 deg, refined by photometric + depth descent
 through the differentiable renderer alone (Adam, then Levenberg-Marquardt; no ICP)."""
 from __future__ import annotations

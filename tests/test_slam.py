@@ -164,8 +164,8 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     """The whole method (geometric refinement) on the textured box room of tests/test_odometry.py (2 mm depth
     noise, known poses), at 320x240: ATE under 1.5 cm, the map refinement used on most frames, keyframes fewer
     than frames. Measured 0.56 cm with a render per frame; with the shared render (every 3rd frame) and the cheaper
-    KISS-ICP front end of session 4, 0.97-1.06 cm over 4 runs on all cores (one thread, SlamConfig.threads, makes
-    it bit-repeatable)."""
+    KISS-ICP front end (SlamConfig.front_end), 0.97-1.06 cm over 4 runs on all cores (one thread,
+    SlamConfig.threads, makes it repeatable)."""
     import kiss_icp  # noqa: F401
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import OdometryConfig, run_odometry
@@ -238,10 +238,10 @@ def test_dense_keyframe_edge_recovers_the_true_relative_pose_from_a_drifted_esti
 
 def test_slam_gives_the_same_trajectory_twice():
     """SlamConfig.threads = 1 (the default): KISS-ICP's and Open3D's TBB reductions on one thread. On all cores
-    7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three runs (sessions 6 and 7); on one thread 2.26 cm with
-    the same trajectory hash in four runs (session 7). Bit-identity is not guaranteed: one run of this test under
-    load in a fresh clone differed by 4.7e-6 m over these 30 frames (all cores: 4-8e-7 m here, so this short
-    sequence cannot tell the two apart; the source is not pinned down). So the test asserts repeatability to 0.1 mm
+    7-Scenes 300..499 gave 2.27, 2.51 and 2.49 cm ATE in three runs; on one thread 2.26 cm with the same trajectory
+    hash in four runs. Bit-identity is not guaranteed: one run of this test in a fresh clone differed by 4.7e-6 m
+    over these 30 frames (all cores: 4-8e-7 m here, so this short sequence cannot tell the two apart; the source
+    is not pinned down). So the test asserts repeatability to 0.1 mm
     (an unseeded RANSAC would break it by millimetres) and that Open3D's process-wide thread limit is restored.
     Run in a fresh process, as a CLI command runs: KISS-ICP's first registration in a process fixes TBB's
     parallelism for the whole process (a static global_control), whatever later configs ask."""
@@ -418,11 +418,9 @@ def test_memory_is_bounded_over_5000_simulated_frames():
     Gaussians, 100 keyframes with data) so that both fill early: they stay under their budgets, and resident memory
     over the second half grows by less than 15 MB per 1,000 frames (what remains is linear by design and small:
     one graph node and one relative pose per keyframe / frame, ~1 KB of pooled descriptor per data-less keyframe).
-    Measured with dense keyframe edges on (session 6, load 14-20 on 2 cores): 734 s, peak RSS 1,050 MB, 6.2 MB
-    per 1,000 frames over the second half, 4,803 keyframes (100 with data), 19,259 Gaussians, 1,771 dense edges,
-    1,124 optimisations (the latest 0.14-0.27 s over the 300-keyframe window). Before the optimisations kept a
-    summary only: 58.7 MB per 1,000 frames; with the summary and the whole graph optimised: 13.3 MB and ~0.5 s per
-    optimisation by the end (without dense edges, session 5: 7.4 MB). At 64x48 KISS-ICP keeps fewer than
+    Measured with dense keyframe edges on: peak RSS 1,050 MB, 6.2 MB per 1,000 frames over the second half, 4,803
+    keyframes (100 with data), 19,259 Gaussians, 1,771 dense edges, 1,124 optimisations (the latest 0.14-0.27 s
+    over the 300-keyframe window). At 64x48 KISS-ICP keeps fewer than
     HealthConfig.min_points on every frame, so every frame counts as lost and relocalization (no ORB features at
     that size) never recovers one: this test bounds memory, not tracking. IGLNAV_SLAM_MEMORY_FRAMES shortens it
     (the slope bound is for the full run: over 300 frames the stores are still filling, 26 MB per 1,000
@@ -454,8 +452,8 @@ def test_relocalization_recovers_a_kidnapped_camera():
     """Real 7-Scenes frames 0..118 (every 2nd), then a jump back to frame 20 (0.63 m, 21 degrees away) and on to 68:
     the frame after the jump is flagged lost, relocalized against the keyframes (pooled ORB + PnP + ICP), and the
     frames after it track from there, because the jump does not enter KISS-ICP's motion model (KissOdometry.commit
-    ``jumped``). Measured (tuning segment, load 11, 26 s): 1 lost, 1 relocalized, ATE 1.7 cm, at most 2.2 cm after
-    the jump; with the jump taken as the constant-velocity step (as before session 6) 29.8 cm and 59.5 cm."""
+    ``jumped``). Measured (tuning segment): 1 lost, 1 relocalized, ATE 1.7 cm, at most 2.2 cm after the jump; with
+    the jump taken as the constant-velocity step 29.8 cm and 59.5 cm."""
     import kiss_icp  # noqa: F401
     import gtsam  # noqa: F401
     from iglnav_geo.data import open_dataset

@@ -1,5 +1,5 @@
 """pipelines/slam_map_eval: the held-out depth error of a map made from estimated poses against the map made from
-ground truth (the issue's `map --poses slam` criterion)."""
+ground truth (how `map --poses slam` is judged)."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The texture measure of issue 16 item 8 (``iglnav bench texture``): what a matcher can see per scene source."""
+"""The texture measure (``iglnav bench texture``): what a matcher can see per scene source."""
 import numpy as np
 import pytest
 

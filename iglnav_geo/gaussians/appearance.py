@@ -19,7 +19,7 @@ Three pieces, all outside :meth:`GaussianMap.insert`:
     (-0.7 dB; -0.3 dB gain-corrected), with per-frame gain compensation against the map (+0.35 dB, but it
     anchors the map to the first frames' exposure: a held-out photo's own exposure differs by 5-15 % here,
     which bounds every method's PSNR near 24-27 dB).
-  - :func:`appearance_config`: the earlier opt-in preset: 1 cm voxels, one Gaussian per 2 x 2 pixel block,
+  - :func:`appearance_config`: an opt-in preset: 1 cm voxels, one Gaussian per 2 x 2 pixel block,
     in-plane std at least 0.4 voxel, opacity 0.3 (several Gaussians along a ray blend instead of the first disc
     hiding the rest). Same measurement: validation 26.3 dB / 0.830, tuning 22.6 / 0.741, at 6x the Gaussians
     (203k) and 6-7x the integration time of the default map.

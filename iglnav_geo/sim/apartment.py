@@ -12,8 +12,9 @@ and on the corridor walls) and clutter on tables and cabinets (books, boxes) are
 ship inside installed packages (:func:`iglnav_geo.sim.textures.photo_library`); painted walls carry a faint
 large-scale photo luminance and no fine grain. Every wall face has its own texture spanning the whole face (no
 repeat; the room's colour varied per face, a quarter of the faces an accent colour) and pictures 0.2-1.0 m apart
-along every wall, so that no two walls look alike and few views show a bare wall (``iglnav bench texture``). Procedural noise made ORB corners out of grain that no map render
-reproduces. ``textures="procedural"`` builds the earlier, purely procedural look. The layout is the same in both:
+along every wall, so that no two walls look alike and few views show a bare wall (``iglnav bench texture``).
+Procedural noise makes ORB corners out of grain that no map render reproduces. ``textures="procedural"`` builds
+a purely procedural look. The layout is the same in both:
 the layout generator draws the procedural textures either way (so its random stream is unchanged) and the photo
 textures, extra pictures and clutter come from a second stream seeded ``(seed, 1)``.
 """

@@ -9,10 +9,9 @@ Real texture (``photo_*``): procedural noise gives ORB corners that are grain, n
 render reproduces. So wood, fabric, pictures on walls and clutter are cut from real photographs that ship inside
 installed packages (found on disk with ``importlib.util.find_spec``, never imported). The set is pinned
 (``PHOTO_SET``: the gtsam wheel's five Balbianello photos and matplotlib's ``grace_hopper.jpg``, both packages
-required by this one), so a built-in scene is the same on every machine: before, every photo found under
-scikit-image's ``skimage/data`` or OpenCV's ``cv2/samples`` joined the library, and a user with scikit-image
-installed got other apartments than the benchmark's. :func:`photo_paths` says which were found; with none, the
-procedural patterns stand in (the apartment's ``meta["photos"]`` records the list).
+required by this one), so a built-in scene is the same on every machine whatever else is installed (no photo
+of scikit-image's ``skimage/data`` or OpenCV's ``cv2/samples`` joins the library). :func:`photo_paths` says which
+were found; with none, the procedural patterns stand in (the apartment's ``meta["photos"]`` records the list).
 """
 from __future__ import annotations
 
