@@ -14,6 +14,7 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
+from iglnav_geo.config import validate_config
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.robot.loop import action_motion, dead_reckoning
 
@@ -36,7 +37,7 @@ def parse_method(spec: str):
     for k, v in VARIANTS.get(variant, {}).items():
         cfg = replace(cfg, **{k: replace(getattr(cfg, k), **v) if isinstance(v, dict) else v})
     cfg.method = method
-    return method, cfg.validate()
+    return method, validate_config(cfg)
 
 
 def _yaw_error(A: np.ndarray, B: np.ndarray) -> float:
