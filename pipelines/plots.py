@@ -264,7 +264,7 @@ def labelled_pair(pic: np.ndarray, left: str, right: str, lines: Sequence[str] =
     for k, line in enumerate(lines):
         cv2.putText(strip, _fit_text(line, w - 8, scale), (4, step * (k + 2) - 4), font, scale, (60, 60, 60), 1,
                     cv2.LINE_AA)
-    cv2.line(strip, (split, 0), (split, strip.shape[0] - 1), (200, 200, 200), 1)
+    cv2.line(strip, (split, 0), (split, step), (200, 200, 200), 1)
     return np.ascontiguousarray(np.concatenate([strip, pic], 0))
 
 
@@ -294,18 +294,20 @@ def pose_error_text(T_est: Optional[np.ndarray], T_true: Optional[np.ndarray]) -
 def pose_picture(pic: np.ndarray, result: Mapping, T_true: Optional[np.ndarray] = None) -> np.ndarray:
     """``iglnav localize``'s ``pose.png``: the goal photo | the render from the map at the pose found (with the
     inlier matches, as ``localize_goal.match_picture`` draws them), labelled, with the status, the pose found
-    (map frame), the confidence and, given ``T_true``, the error."""
+    (map frame), the confidence and, given ``T_true``, the error. When the result is not localized, the render is
+    at the last attempt's (rejected) estimate, and the picture says so."""
     T = result.get("T_world_cam")
     status = result.get("status", "?")
+    ok = status == "localized"
     head = f"{status}" + (f", confidence {float(result['confidence']):.2f}" if result.get("confidence") is not None
-                          else "") + (f": {result.get('reason')}" if status != "localized" and result.get("reason")
-                                      else "")
-    lines = [head, pose_text(T if status == "localized" else None)]
-    err = pose_error_text(T if status == "localized" else None, T_true)
+                          else "") + (f": {result.get('reason')}" if not ok and result.get("reason") else "")
+    lines = [head, pose_text(T) if ok else ("rejected estimate: " + pose_text(T) if T is not None else "no pose")]
+    err = pose_error_text(T, T_true)
     if err:
-        lines.append(err)
-    return labelled_pair(pic, f"goal photo {result.get('goal') or ''}".strip(),
-                         "render from the map at the pose found, inlier matches as lines", lines)
+        lines.append(err if ok or T is None else err.replace("error vs", "error of the rejected estimate vs"))
+    right = ("render from the map at the pose found" if ok else "render at the rejected estimate") + \
+        ", inlier matches as lines"
+    return labelled_pair(pic, f"goal photo {result.get('goal') or ''}".strip(), right, lines)
 
 
 def label_goal_picture(path: Optional[PathLike], row: Mapping) -> Optional[Path]:
