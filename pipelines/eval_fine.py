@@ -1,5 +1,5 @@
-"""Stages ``fine`` and ``full`` of ``iglnav eval-localization`` (registered into
-:mod:`iglnav_geo.pipelines.eval_localization` on import), and their summary.
+"""Stages ``fine`` and ``full`` of ``iglnav eval-localization`` (registered by
+:func:`iglnav_geo.pipelines.eval_localization.register_builtin_stages`), and their summary.
 
 - ``fine``: :class:`~iglnav_geo.localize.fine.FineLocalizer` from ``options["init"]``: ``"perturb:0.5m,20deg"``
   perturbs the true pose by a translation and a rotation drawn uniformly up to those bounds in uniformly random
@@ -70,7 +70,7 @@ def fine_errors(T_est, T_true) -> tuple[float, float]:
 def _fine_config(options: dict):
     from iglnav_geo.localize.fine import FineConfig
 
-    return FineConfig(**options.get("fine", {})).validate()
+    return FineConfig.from_dict(options.get("fine") or {}, "fine")
 
 
 def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
@@ -84,11 +84,11 @@ def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
     b = res.info.get("baseline") or {}
     b_ok = b.get("status") == "localized"
     bt, br = fine_errors(b.get("T_world_cam") if b_ok else None, T_true)
-    first = res.iterations[0]["seconds"] if res.iterations else 0.0
+    first = res.iterations[0].seconds if res.iterations else 0.0
     return {"T_world_cam": res.T_world_cam, "status": res.status, "reason": res.reason,
             "confidence": res.confidence, "translation_cm": t_cm, "rotation_deg": r_deg,
             "init_translation_cm": fine_errors(T_init, T_true)[0], "init_rotation_deg": fine_errors(T_init, T_true)[1],
-            "iterations": res.iterations, "fine_seconds": sec, "fine_cpu_seconds": cpu,
+            "iterations": [r.to_dict() for r in res.iterations], "fine_seconds": sec, "fine_cpu_seconds": cpu,
             "localize_seconds": sec, "localize_cpu_seconds": cpu, "camera": res.info.get("camera"),
             "polish": res.info.get("polish"),
             "dense": {k: v for k, v in (res.info.get("icp") or {}).items() if k != "rounds"} or None,
@@ -297,12 +297,3 @@ def fine_report(rows: list[dict]) -> dict:
                                               if ok else None)
     return {"summary": summary, "baseline": baseline, "summary_extra": extra}
 
-
-def _register() -> None:
-    from iglnav_geo.pipelines.eval_localization import register_stage
-
-    register_stage("fine", fine_stage, report=fine_report)
-    register_stage("full", full_stage, report=fine_report)
-
-
-_register()

@@ -13,8 +13,8 @@ dict for objects a stage wants to keep between goals), the :class:`GoalImage`, i
 stages that need it only to report; a stage must not use it to localize) and the run's ``options`` dict. It
 returns a dict holding ``"T_world_cam"`` (4x4, the stage's answer) and optionally ``"candidates"`` (a list of 4x4
 poses, best first, for top-k recall), ``"status"`` and anything else JSON-able (kept in the per-goal row).
-Stage ``coarse`` is :class:`iglnav_geo.localize.coarse.CoarseLocalizer`; ``fine`` and ``full`` register
-themselves from ``iglnav_geo.pipelines.eval_fine`` when that module exists.
+Stage ``coarse`` is :class:`iglnav_geo.localize.coarse.CoarseLocalizer`; ``fine`` and ``full`` live in
+``iglnav_geo.pipelines.eval_fine``; :func:`register_builtin_stages` registers all three when this module loads.
 
 Errors per goal: ``position_error_m`` (3-D distance of the camera centres) and ``direction_error_deg`` (angle
 between the optical axes) of the top-1 answer; ``top5_position_error_m`` the smallest over the first 5 candidates.
@@ -55,11 +55,6 @@ def report_rows(stage: str, rows: list) -> dict:
 
 
 def get_stage(name: str) -> StageFn:
-    if name not in STAGES:
-        try:  # the fine / full stages live with the fine localizer (issue 14)
-            import iglnav_geo.pipelines.eval_fine  # noqa: F401
-        except ImportError:
-            pass
     if name not in STAGES:
         raise ConfigError(f"unknown or unavailable stage '{name}'", "stage",
                           f"one of {', '.join(sorted(STAGES)) or 'coarse'}")
@@ -141,7 +136,16 @@ def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: 
                                                                             "kernels", "grid_shape")}}
 
 
-register_stage("coarse", coarse_stage)
+def register_builtin_stages() -> None:
+    """The stages that ship: ``coarse`` (here), ``fine`` and ``full`` (:mod:`iglnav_geo.pipelines.eval_fine`)."""
+    from iglnav_geo.pipelines import eval_fine
+
+    register_stage("coarse", coarse_stage)
+    register_stage("fine", eval_fine.fine_stage, report=eval_fine.fine_report)
+    register_stage("full", eval_fine.full_stage, report=eval_fine.fine_report)
+
+
+register_builtin_stages()
 
 
 # ------------------------------------------------------------------------------------------------ goals and maps

@@ -21,7 +21,7 @@ from iglnav_geo.localize.types import GoalImage
 
 @dataclass
 class LocalizeConfig:
-    fine: dict = field(default_factory=dict)      # FineConfig fields
+    fine: dict = field(default_factory=dict)      # FineConfig fields (nested by step: FineConfig.from_dict)
     coarse: dict = field(default_factory=dict)    # CoarseConfig fields
     coarse_weights: Optional[str] = "default"
     max_candidates: int = 3                      # coarse candidates the fine stage tries, best first
@@ -64,7 +64,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
 
     cfg = config or LocalizeConfig()
-    fcfg = FineConfig(**cfg.fine).validate()
+    fcfg = FineConfig.from_dict(cfg.fine, "fine")
     t0 = time.perf_counter()
     paths = map_paths(map_dir)
     g = load_ply(paths["ply"])
@@ -106,7 +106,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
            "init": "given" if T_init is not None else "coarse",
            "coarse": None if coarse is None else {**coarse, "tried": tried},
            "candidates_tried": tried,
-           "iterations": [] if best is None else best.iterations,
+           "iterations": [] if best is None else [r.to_dict() for r in best.iterations],
            "baseline": None if best is None else {k: v for k, v in (best.info.get("baseline") or {}).items()},
            "dense": None if best is None else best.info.get("icp"),
            "T_matching": None if best is None else best.info.get("T_matching"),

@@ -7,11 +7,13 @@ the same arguments as the recorded run, then compares per goal: the status and t
 largest pose differences; exit 1 when any goal differs.
 
     scripts/compare_fine.py                                   # the depth run recorded in /work/coord/beh
-    scripts/compare_fine.py --no-goal-depth --before /work/coord/beh/fine_before_nodepth.json
+    scripts/compare_fine.py --no-goal-depth --before /work/coord/beh/fine_before_nodepth.json --out /tmp/nd.json
+    scripts/compare_fine.py --init perturb:1m,45deg --before /work/coord/beh/fine_before_far.json --out /tmp/far.json
     scripts/compare_fine.py --after R.json                    # compare two existing results, run nothing
 
-The "before" file is written by the same command with the code to compare against (e.g. a worktree of an older
-commit: ``PYTHONPATH=<worktree> python -c "from iglnav_geo.cli import run; run()" eval-localization ...``).
+The "before" files are written by the same commands with the code to compare against (a worktree of an older
+commit; /work/coord/beh/fine_before.sh runs them with the base code). The environment is the recorded run's:
+NUMBA_NUM_THREADS=1, torch threads 1.
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = str(ROOT.parent / "shared" / "data" / "7scenes-redkitchen")
 ARGS = ["--map-frames", "0:300:4", "--goal-frames", "10:300:40", "--exclude-window", "10", "--stage", "fine",
-        "--init", "perturb:0.5m,20deg", "--threads", "1", "--quiet"]
+        "--threads", "1", "--quiet"]
 
 
 def pose_diff(A, B) -> tuple[float, float]:
@@ -81,12 +83,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="/tmp/fine_after.json", help="where the current code's run writes")
     ap.add_argument("--data", default=DATA)
     ap.add_argument("--no-goal-depth", action="store_true")
+    ap.add_argument("--init", default="perturb:0.5m,20deg", help="the fine stage's start (as the recorded run)")
     ap.add_argument("--tol-mm", type=float, default=1.0)
     ap.add_argument("--tol-deg", type=float, default=0.01)
     a = ap.parse_args(argv)
     after_p = a.after
     if after_p is None:
-        cmd = [str(ROOT / ".venv" / "bin" / "iglnav"), "eval-localization", a.data, *ARGS, "--out", a.out]
+        cmd = [str(ROOT / ".venv" / "bin" / "iglnav"), "eval-localization", a.data, *ARGS, "--init", a.init,
+               "--out", a.out]
         if a.no_goal_depth:
             cmd.append("--no-goal-depth")
         env = {**os.environ, "NUMBA_NUM_THREADS": "1"}

@@ -121,7 +121,7 @@ def test_fine_recovers_synthetic_render_pose(room, with_depth):
         assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
         assert 0.5 < res.confidence <= 1.0
         it0 = res.iterations[0]
-        assert it0["mode"] == ("3d-3d" if with_depth else "2d-3d") and it0["matches"] >= it0["verified"] > 0
+        assert it0.mode == ("3d-3d" if with_depth else "2d-3d") and it0.matches >= it0.verified > 0
         assert res.info["baseline"]["status"] == "localized"
 
 
@@ -138,7 +138,7 @@ def test_fine_unknown_intrinsics_refines_the_focal(room):
     assert abs(res.info["camera"]["fx"] - cam.fx) < 0.01 * cam.fx
     dt, dr = se3.pose_error(res.T_world_cam, T)
     assert dt < 0.01 and math.degrees(dr) < 0.3, (dt, math.degrees(dr))
-    assert any(it.get("focal_px") for it in res.iterations) and res.iterations[-1]["mode"] == "3d-3d"
+    assert any(it.focal_px for it in res.iterations) and res.iterations[-1].mode == "3d-3d"
 
 
 def test_fine_says_not_localized_on_a_view_the_map_does_not_hold(room):
@@ -307,17 +307,18 @@ def test_verification_render_rejects_a_pose_the_fresh_matches_disagree_with(room
     """The verification render at the true pose agrees (most fresh pairs within ransac_m); at a pose 20 cm off
     it does not: not_localized with the reason."""
     from iglnav_geo.geometry import se3
+    from iglnav_geo.localize import fine_steps as S
     from iglnav_geo.localize.fine import FineLocalizer, as_render_gaussians
 
     g, cam, T, rgb, depth = room
     loc = FineLocalizer(g)
-    gt = as_render_gaussians(g)
-    info: dict = {}
-    assert loc._verify(gt, cam, T, rgb, depth, info) == ("localized", "")
-    assert info["verify"]["fraction"] > 0.8
-    status, reason = loc._verify(gt, cam, T @ se3.se3_exp(np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])), rgb, depth,
-                                 info)
-    assert status == "not_localized" and "verification render" in reason
+    ctx = S.StepContext(as_render_gaussians(g), loc.matcher, loc.config)
+    goal = S.Goal(rgb, depth, cam)
+    v = S.verify(ctx, goal, T)
+    assert (v.ok, v.reason) == (True, "")
+    assert v.to_dict()["fraction"] > 0.8
+    v = S.verify(ctx, goal, T @ se3.se3_exp(np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])))
+    assert not v.ok and "verification render" in v.reason
 
 
 @pytest.mark.parametrize("robust", ["huber", "cauchy"])
@@ -380,10 +381,12 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
     goal is not localized."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize import fine_steps as S
+    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
-    real = F.ransac_rigid
+    real = S.ransac_rigid
     (dT,) = _perturbations(1, 0.3, 10.0, seed=4)
     for boot in (True, False):
         calls = {"n": 0}
@@ -394,10 +397,10 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
                 return np.eye(4), np.zeros(len(p), bool)
             return real(p, q, *a, **k)
 
-        monkeypatch.setattr(F, "ransac_rigid", failing)
-        res = F.FineLocalizer(g, F.FineConfig(bootstrap_pnp=boot)).localize(GoalImage(rgb, depth, cam), T @ dT)
+        monkeypatch.setattr(S, "ransac_rigid", failing)
+        res = F.FineLocalizer(g, F.FineConfig(solve=SolveConfig(bootstrap_pnp=boot))).localize(GoalImage(rgb, depth, cam), T @ dT)
         if boot:
-            assert res.iterations[0].get("bootstrap") == "pnp" and res.iterations[0]["bootstrap_pnp_inliers"] >= 15
+            assert res.iterations[0].bootstrap == "pnp" and res.iterations[0].bootstrap_pnp_inliers >= 15
             assert res.status == "localized", res.reason
             dt, dr = se3.pose_error(res.T_world_cam, T)
             assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
@@ -409,7 +412,9 @@ def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
     """Batched Kabsch equals the single one (1e-12); RANSAC with a third of the pairs gross outliers keeps the
     inliers (at least 95% of them, no outlier) and recovers the pose within 2 mm / 0.1 deg."""
     from iglnav_geo.geometry import se3
-    from iglnav_geo.localize.fine import kabsch, kabsch_batch, ransac_rigid
+    from iglnav_geo.geometry.align import rigid_fit as kabsch
+    from iglnav_geo.geometry.align import rigid_fit_batch as kabsch_batch
+    from iglnav_geo.localize.pose_graph import ransac_rigid
 
     rng = np.random.default_rng(5)
     T = se3.se3_exp(np.array([0.3, -0.1, 0.2, 0.1, 0.2, -0.05]))
@@ -434,10 +439,12 @@ def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monk
     and the goal is localized within 5 mm / 0.2 deg."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize import fine_steps as S
+    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
-    real = F.ransac_rigid
+    real = S.ransac_rigid
     calls = {"n": 0}
 
     def failing(p, q, *a, **k):
@@ -446,19 +453,19 @@ def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monk
             return np.eye(4), np.zeros(len(p), bool)
         return real(p, q, *a, **k)
 
-    monkeypatch.setattr(F, "ransac_rigid", failing)
-    real_render, widths = F.render_view, []
+    monkeypatch.setattr(S, "ransac_rigid", failing)
+    real_render, widths = S.render_view, []
 
     def render(g_, camera, *a, **k):
         widths.append(camera.width)
         return real_render(g_, camera, *a, **k)
 
-    monkeypatch.setattr(F, "render_view", render)
+    monkeypatch.setattr(S, "render_view", render)
     (dT,) = _perturbations(1, 0.2, 8.0, seed=5)
-    res = F.FineLocalizer(g, F.FineConfig(bootstrap_pnp=False)).localize(GoalImage(rgb, depth, cam), T @ dT)
-    assert res.iterations[0]["retry_views"] == 2
+    res = F.FineLocalizer(g, F.FineConfig(solve=SolveConfig(bootstrap_pnp=False))).localize(GoalImage(rgb, depth, cam), T @ dT)
+    assert res.iterations[0].retry_views == 2
     assert widths[1] > widths[0] and widths[2] == widths[0], widths   # the widened start, then a moved view
-    assert len(res.iterations) == 2 and "retry_views" not in res.iterations[1]
+    assert len(res.iterations) == 2 and "retry_views" not in res.iterations[1].to_dict()
     assert res.status == "localized", res.reason
     dt, dr = se3.pose_error(res.T_world_cam, T)
     assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
@@ -485,11 +492,12 @@ def test_a_pose_from_few_consistent_pairs_gets_one_more_matching_iteration(room,
     """``handoff_min_inliers``: a first pose with fewer consistent pairs than this is re-rendered and matched once
     more before the dense stage (exactly once: then it hands over whatever the count)."""
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.fine_config import ConvergeConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
     (dT,) = _perturbations(1, 0.1, 4.0, seed=6)
-    res = FineLocalizer(g, FineConfig(handoff_min_inliers=min_inliers)).localize(GoalImage(rgb, depth, cam),
+    res = FineLocalizer(g, FineConfig(converge=ConvergeConfig(handoff_min_inliers=min_inliers))).localize(GoalImage(rgb, depth, cam),
                                                                                   T @ dT)
     assert res.status == "localized", res.reason
     assert len(res.iterations) == iterations
@@ -502,6 +510,8 @@ def test_a_pose_the_render_at_it_does_not_confirm_is_not_localized(room, monkeyp
     not localized; the same start with every render kept is localized within 1 cm / 0.5 deg."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize import fine_steps as S
+    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, _ = room
@@ -510,21 +520,21 @@ def test_a_pose_the_render_at_it_does_not_confirm_is_not_localized(room, monkeyp
     assert res.status == "localized", res.reason
     dt, dr = se3.pose_error(res.T_world_cam, T)
     assert dt < 0.01 and math.degrees(dr) < 0.5, (dt, math.degrees(dr))
-    assert res.iterations[-1]["fresh_inliers"] >= 15
+    assert res.iterations[-1].fresh_inliers >= 15
 
-    real = F.FineLocalizer._observe
+    real = S.observe
     calls = {"n": 0}
 
-    def first_only(self, *a, **k):
-        obs = real(self, *a, **k)
+    def first_only(*a, **k):
+        obs = real(*a, **k)
         calls["n"] += 1
         if calls["n"] > 1:
             for o in obs:
                 for key in ("uv_goal", "uv_render", "q_cam", "X_world"):
-                    o[key] = o[key][:0]
+                    setattr(o, key, getattr(o, key)[:0])
         return obs
 
-    monkeypatch.setattr(F.FineLocalizer, "_observe", first_only)
+    monkeypatch.setattr(S, "observe", first_only)
     res = F.FineLocalizer(g, F.FineConfig()).localize(GoalImage(rgb, None, cam), T @ dT)
     assert res.status == "not_localized" and "does not confirm" in res.reason, res.reason
-    assert res.iterations[-1]["fresh_inliers"] == 0 and res.confidence == 0.0
+    assert res.iterations[-1].fresh_inliers == 0 and res.confidence == 0.0

@@ -122,12 +122,12 @@ def test_culling_does_not_change_the_render_objective(rng):
     """The view culling drops only Gaussians the pose's neighbourhood cannot see: a GN step with and without it
     lands on the same pose."""
     from iglnav_geo.geometry.camera import Camera
-    from iglnav_geo.render.refine import RefineConfig, _cull, pose_refine_photometric
+    from iglnav_geo.render.refine import RefineConfig, cull_to_view, pose_refine_photometric
 
     g = _corner_scene(rng, spacing=0.05)
     cam = Camera.from_hfov(48, 36, np.deg2rad(60))
     T_true = se3.se3_exp(np.array([0.0, 0.0, 0.0, 0.0, 0.6, 0.0]))  # turned 34 deg: part of the map is behind
-    gc = _cull(g, cam, T_true, 0.3)
+    gc = cull_to_view(g, cam, T_true, 0.3)
     assert 0 < len(gc) < len(g)
     rgb, depth = _render(g, cam, T_true)
     T0 = T_true @ se3.se3_exp(np.array([0.01, 0.0, -0.01, 0.0, 0.01, 0.0]))

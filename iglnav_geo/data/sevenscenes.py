@@ -111,7 +111,7 @@ def goal_image(ds: Dataset, i: int, name: Optional[str] = None, depth: bool = Fa
     calibration (a 3DMatch / SUN3D folder with none found or given) the photo keeps the dataset's camera and pose."""
     from iglnav_geo.data.calibration import depth_to_colour
     from iglnav_geo.data.images import read_color, read_depth
-    from iglnav_geo.localize.types import GoalImage
+    from iglnav_geo.data.goal import GoalImage
 
     rec = ds.records[i] if i >= 0 else ds.records[len(ds) + i]
     cal = getattr(ds, "calibration", None)

@@ -74,7 +74,7 @@ class Stopper:
     """``Stopper(gaussians, config).check(goal, T_world_cam) -> StopDecision``."""
 
     def __init__(self, gaussians, config: Optional[StopperConfig] = None):
-        from iglnav_geo.localize.fine import as_render_gaussians
+        from iglnav_geo.localize.views import as_render_gaussians
         from iglnav_geo.localize.matching import make_matcher
 
         self.config = (config or StopperConfig()).validate()
@@ -83,7 +83,7 @@ class Stopper:
 
     def check(self, goal: GoalImage, T_world_cam: np.ndarray) -> StopDecision:
         from iglnav_geo.geometry import se3
-        from iglnav_geo.localize.fine import check_goal, goal_camera, render_view, resize_goal
+        from iglnav_geo.localize.views import check_goal, goal_camera, render_view, resize_goal
 
         cfg = self.config
         t0 = time.perf_counter()
@@ -120,7 +120,8 @@ def pose_check(m, r_depth: np.ndarray, cam, refine_focal: bool, max_error_px: fl
     inliers' spread over the image and the share one homography explains; not needed, the pose's inliers and
     distance alone separated the true firings from the false ones there.)"""
     from iglnav_geo.geometry import se3
-    from iglnav_geo.localize.fine import absolute_pose, sample_depth
+    from iglnav_geo.localize.pnp import absolute_pose
+    from iglnav_geo.localize.views import sample_depth
 
     out = {"inliers": 0, "distance_m": None, "turn_deg": None}
     uv_a, uv_b = m.uv_a[m.inliers], m.uv_b[m.inliers]
@@ -168,7 +169,7 @@ def dense_agreement(gaussians, goal: GoalImage, T_world_cam: np.ndarray, width: 
     ``{"coverage": share of pixels covered, "ncc": in [-1, 1] or None when fewer than 20 covered}``."""
     import cv2
 
-    from iglnav_geo.localize.fine import as_render_gaussians, check_goal, goal_camera, render_view, resize_goal
+    from iglnav_geo.localize.views import as_render_gaussians, check_goal, goal_camera, render_view, resize_goal
 
     rgb = check_goal(goal)
     cam_full, _ = goal_camera(goal, default_hfov_deg)

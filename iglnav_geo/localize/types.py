@@ -11,23 +11,7 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.geometry.camera import Camera
-
-
-@dataclass
-class GoalImage:
-    """The goal photo as a user or an episode hands it over.
-
-    rgb:    (H, W, 3) uint8.
-    depth:  (H, W) float32 metres, 0 = invalid, or None (no goal depth).
-    camera: intrinsics of the photo, or None when unknown; then ``hfov_hint`` (radians) may say roughly.
-    """
-
-    rgb: np.ndarray
-    depth: Optional[np.ndarray] = None
-    camera: Optional[Camera] = None
-    hfov_hint: Optional[float] = None
-    name: str = "goal"
+from iglnav_geo.data.goal import GoalImage  # noqa: F401 (part of this contract; defined in the data layer)
 
 
 @dataclass
@@ -75,7 +59,7 @@ class FineResult:
     T_world_cam: np.ndarray
     confidence: float
     reason: str = ""
-    iterations: list[dict] = field(default_factory=list)   # per iteration: matches, inliers, pose change
+    iterations: list = field(default_factory=list)   # per iteration: a fine_steps.IterationRecord (.to_dict())
     seconds: float = 0.0
     info: dict = field(default_factory=dict)
 

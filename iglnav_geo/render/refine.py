@@ -76,7 +76,7 @@ def _prepare_targets(camera, rgb, depth, scale):
 STAGE_METHODS = ("icp", "adam", "lbfgs", "gn")
 
 
-def _cull(g, camera, T, margin):
+def cull_to_view(g, camera, T, margin):
     """The Gaussians a camera near ``T`` can see: inside the view cone widened by ``margin`` radians each side, or
     within 0.3 m of the camera plane (a translation of the pose can bring those into view)."""
     import torch
@@ -123,7 +123,7 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
     g = type(g)(**{k: (None if v is None else v.detach()) for k, v in vars(g).items()})
     T = np.asarray(T_init, dtype=np.float64)
     if cfg.cull_margin is not None:
-        g = _cull(g, camera, T, float(cfg.cull_margin))
+        g = cull_to_view(g, camera, T, float(cfg.cull_margin))
     losses: list = []
     aligned = False  # an "icp" stage registered the depth
     for method, scale, n_it, bound in cfg.stages:
