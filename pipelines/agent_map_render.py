@@ -42,7 +42,8 @@ def approach_frames(sim, ep, stop_short_m: float = 1.0, frame_every_m: float = 0
 
 def goal_render_check(gaussians, ep, scene, protocol, match_width: int = 320, seed: int = 0) -> dict:
     """The per-goal figures of the module doc for one map (``gaussians``) and episode."""
-    from iglnav_geo.localize.fine import absolute_pose, as_render_gaussians, render_view, resize_goal, sample_depth
+    from iglnav_geo.localize.fine import as_render_gaussians, render_view, resize_goal, sample_depth
+    from iglnav_geo.localize.pnp import absolute_pose
     from iglnav_geo.localize.matching import make_matcher
     from iglnav_geo.sim.sensor import render_rgbd
 
