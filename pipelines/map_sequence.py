@@ -54,7 +54,8 @@ def select_frames(ds, frames: str):
 
 # what a resumed map must share with the new frames: (config key path, what to call it)
 RESUME_KEYS = (("voxel_size", "voxel size (voxel_size)"), ("stride", "stride (stride)"),
-               ("weights", "predictor weights (weights)"), ("embedding.cell_size", "embedding cell (embedding.cell_size)"),
+               ("weights", "predictor weights (weights)"),
+               ("embedding.cell_size", "embedding cell (embedding.cell_size)"),
                ("embedding.z_bin", "embedding height bin (embedding.z_bin)"))
 
 

@@ -109,7 +109,6 @@ def _room(rng, C=16):
         counts[sl] = 3
         feats[sl] = rng.dirichlet(np.full(C, 0.3))  # the surface's colour
 
-
     put(np.s_[:, :, 0])
     put(np.s_[0, :, :])
     put(np.s_[-1, :, :])

@@ -103,6 +103,7 @@ def test_density_pruning_removes_isolated_floaters(rng):
     n_before = len(m)
     assert m.insert(floater) == {"new": 1, "merged": 0}
     assert len(m) == n_before + 1
+
     def floater_live():   # its voxel: floor(p / 0.04)
         return bool((m.active[:m._n] & (m.voxel_key[:m._n] == [7, 5, 22]).all(1)).any())
 

@@ -11,7 +11,7 @@ from tests.test_predictor import scene  # noqa: E402,F401  (the fixture)
 
 
 @pytest.mark.parametrize("use_network", [False, True])
-def test_no_feature_channels_is_allowed(scene, use_network):
+def test_no_feature_channels_is_allowed(scene, use_network):  # noqa: F811 (the fixture)
     """feature_dim=0 (a geometry + colour map, as SLAM tracking uses): from_blocks must not reshape the empty
     feature tensor with -1; the Gaussians equal the feature_dim=8 ones in everything but the features."""
     cam, T, n, c, depth, rgb = scene

@@ -65,7 +65,7 @@ def test_actuation_noise_is_seeded_and_sized(room):
             sim.step(a, render=False)
         return sim.state.position.copy(), sim.state.yaw
 
-    (p1, y1), (p2, y2), (p3, y3) = run(1), run(1), run(2)
+    (p1, y1), (p2, y2), (p3, _) = run(1), run(1), run(2)
     assert np.allclose(p1, p2) and y1 == y2
     assert not np.allclose(p1, p3)
     assert abs(p1[0] - 2.0) < 0.2 and abs(y1 - math.radians(45)) < math.radians(10)

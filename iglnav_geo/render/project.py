@@ -24,6 +24,7 @@ ALPHA_MIN = 1.0 / 255.0
 ALPHA_MAX = 0.999
 T_MIN = 1e-4         # stop compositing when the transmittance would fall to or below this
 
+
 # ---------------------------------------------------------------------------------------------------- pose
 def world_to_cam(T_world_cam: torch.Tensor, pose_delta: Optional[torch.Tensor] = None):
     """(R_cw (3, 3), t_cw (3,), cam centre (3,)) of the (perturbed) pose ``T_world_cam @ exp(pose_delta)``."""

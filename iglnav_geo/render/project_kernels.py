@@ -148,7 +148,7 @@ def _project_bwd(ids, means, quats_wxyz, scales, Rcw, tcw, cam, eps2d, g2d, g_me
     the OUT_RADIUS one unused) ->
     g_means (M, 3), g_quats (M, 4), g_scales (M, 3), g_pose (M, 12) = per-Gaussian dL/dRcw (9, row-major) and
     dL/dtcw (3) (summed by the caller)."""
-    fx, fy, cx, cy, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5]
+    fx, fy = cam[0], cam[1]
     lox, hix, loy, hiy = _ray_limits(cam)
     for n in prange(ids.shape[0]):
         i = ids[n]
@@ -323,6 +323,7 @@ class _Project(torch.autograd.Function):
         rad_t = torch.from_numpy(np.ascontiguousarray(sel[:, OUT_RADIUS]))
         ctx.mark_non_differentiable(ids_t, rad_t)
         dt = means.dtype
+
         def column(a, b):
             return torch.from_numpy(np.ascontiguousarray(sel[:, a:b])).to(dt)
 
