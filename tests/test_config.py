@@ -12,6 +12,8 @@ from iglnav_geo.errors import ConfigError
 from iglnav_geo.gaussians.embedding import PillarGridConfig
 from iglnav_geo.gaussians.map import GaussianMapConfig
 from iglnav_geo.localize.coarse import CoarseConfig
+from iglnav_geo.navigate.igl import IglConfig
+from iglnav_geo.navigate.navigator import NavigatorConfig
 from iglnav_geo.odometry.health import HealthConfig
 from iglnav_geo.odometry.kiss import KissConfig
 from iglnav_geo.odometry.rgbd import RgbdConfig
@@ -41,7 +43,8 @@ CONFIGS = [GaussianMapConfig(voxel_size=0.03, embedding=PillarGridConfig(cell_si
            CoarseConfig(camera_z_band=(0.5, 1.8), hfov_hypotheses_deg=(60.0,)), SlamConfig(integrate_every=2),
            TrackConfig(iterations=(3, 2)), KissConfig(voxel_size=0.04), RgbdConfig(iterations=(5, 2)),
            HealthConfig(min_points=100), ActuationNoise(multiplier=2.0), MapSequenceConfig(frames="0:10"),
-           TrainCoarseConfig(scenes=(7,)), TrainConfig(scenes=(3, 4), extra={"a": 1})]
+           TrainCoarseConfig(scenes=(7,)), TrainConfig(scenes=(3, 4), extra={"a": 1}), IglConfig(),
+           NavigatorConfig(frontier_min_cells=4)]
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda c: type(c).__name__ + "-" + getattr(c, "name", ""))
