@@ -18,8 +18,10 @@ def info(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar (with --check)"),
     max_depth: float = typer.Option(20.0, "--max-depth", help="depth beyond this (metres) counts as invalid"),
     camera_json: Optional[str] = typer.Option(None, "--camera-json",
-                                              help="also write the dataset's camera as a CAMERA JSON file "
-                                                   "(for render --camera, localize --goal-camera)"),
+                                              help="also write the camera of the dataset's colour photos as a "
+                                                   "CAMERA JSON file (for localize --goal-camera); where the "
+                                                   "frames' camera differs (7-Scenes: the depth camera), it goes "
+                                                   "to FILE's stem + '.depth.json' (for render --camera)"),
     registration: Optional[str] = typer.Option(None, "--registration",
                                                help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
     calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
@@ -27,7 +29,10 @@ def info(
 ) -> None:
     """Describe an RGB-D dataset: format, frames, camera, poses. Reads the first frame (all with --check).
 
-    Frame numbers are the dataset's own (file numbers); numbers with no frame are listed as gaps.
+    Frame numbers are the dataset's own (file numbers); numbers with no frame are listed as gaps. The lens model
+    in force is printed: a dataset whose images carry lens distortion (TUM freiburg1/2) is undistorted at read
+    time and every frame is the pinhole camera printed. TUM: the association tolerance and the timestamp the
+    poses are taken at are printed too.
 
     Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json runs/cam.json
     """
@@ -58,8 +63,7 @@ def info(
     }
     d["checked_frames"] = checked
     if camera_json is not None:
-        ds.camera.to_json(camera_json)
-        d["camera_json"] = camera_json
+        d["camera_json"] = _write_cameras(ds, camera_json)
     if ds.has_poses:
         P = ds.poses()
         steps = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) if len(P) > 1 else np.zeros(0)
@@ -95,6 +99,48 @@ def info(
         absent = sum(b - a + 1 for a, b in d["gaps"])
         echo(f"Frame numbers run {fn[0]}..{fn[1]} with {absent} absent (gaps: {runs}{more}); --frames selects by "
              "these numbers, so a gap selects nothing.")
+    lens = d.get("lens") or {}
+    if "coefficients" in lens:
+        rc = lens["raw_camera"]
+        echo(f"lens: {lens['model']}; raw camera fx={rc['fx']:g} fy={rc['fy']:g} cx={rc['cx']:g} cy={rc['cy']:g}, "
+             f"distortion k1 k2 p1 p2 k3 = {' '.join(f'{v:g}' for v in lens['coefficients'])} "
+             f"({lens.get('source', '')}); frames are the pinhole camera above ({lens['new_camera']})")
+    elif lens:
+        echo(f"lens: {lens['model']}" + (f"; distortion source: {lens['source']}" if lens.get("source") else ""))
+    if d.get("association"):
+        a = d["association"]
+        cd = a["colour_minus_depth_s"]
+        echo(f"association: depth to the nearest colour image within {1000 * a['max_difference_s']:g} ms "
+             f"(colour - depth: median {1000 * cd['median']:+.1f} ms, max |{1000 * cd['max_abs']:.1f}| ms); "
+             f"frame time and pose time: the colour timestamp"
+             + (f" + {1000 * d.get('time_offset', 0.0):+g} ms" if d.get("time_offset") else ""))
     if camera_json is not None:
-        echo(f"Wrote the camera to {camera_json}.")
+        cj = d["camera_json"]
+        echo(f"Wrote the camera of the colour photos to {cj['colour']}"
+             + (f" and the frames' camera ({cj['frames_what']}) to {cj['frames']}." if cj.get("frames") else
+                " (the frames' camera too)."))
+
+
+def _write_cameras(ds, path: str) -> dict:
+    """Write the colour photos' camera to ``path``; where the frames' camera differs, write it beside."""
+    from pathlib import Path
+
+    reg = (ds.meta.get("registration") or {}) if isinstance(ds.meta.get("registration"), dict) else {}
+    cal = getattr(ds, "calibration", None)
+    colour = ds.camera
+    frames_what = None
+    if cal is not None and reg.get("model") != "depth_to_colour":
+        colour = cal.colour_camera
+        frames_what = f"the depth camera, registration {reg.get('model', 'none')}"
+    colour.to_json(path)
+    out = {"colour": path, "colour_camera": colour.to_dict()}
+    if colour != ds.camera:
+        p = Path(path)
+        fpath = str(p.with_name(p.stem + ".depth.json"))
+        ds.camera.to_json(fpath)
+        out.update(frames=fpath, frames_camera=ds.camera.to_dict(), frames_what=frames_what)
+    if getattr(ds, "undistorter", None) is not None:
+        out["note"] = ("the pinhole camera of the undistorted frames; a raw photo from this dataset carries lens "
+                       "distortion (lens.coefficients): undistort it before using this camera")
+    return out
 

@@ -42,12 +42,16 @@ class Dataset:
 
     ``depth_scale``: stored depth units per metre (``metres = raw / depth_scale``). ``resize_color``: colour images
     whose size differs from the camera's are resized to it (ScanNet exports); otherwise a size mismatch is an error.
+    ``undistorter``: the raw images carry lens distortion; every frame is undistorted on read (colour bilinear,
+    depth nearest) into ``camera``, the undistorter's pinhole camera (:class:`~iglnav_geo.geometry.camera.Undistorter`,
+    its remap tables computed once and shared by every view).
     """
 
     def __init__(self, path: PathLike, format: str, camera: Camera, records: Sequence[FrameRecord], *,
                  depth_scale: float, max_depth: Optional[float] = DEFAULT_MAX_DEPTH, resize_color: bool = False,
-                 meta: Optional[dict] = None):
+                 meta: Optional[dict] = None, undistorter=None):
         self.path = Path(path)
+        self.undistorter = undistorter
         self.format = format
         self.camera = camera
         self._records = list(records)
@@ -81,7 +85,8 @@ class Dataset:
 
     def _view(self, records: Sequence[FrameRecord]) -> "Dataset":
         return Dataset(self.path, self.format, self.camera, records, depth_scale=self.depth_scale,
-                       max_depth=self.max_depth, resize_color=self.resize_color, meta=self.meta)
+                       max_depth=self.max_depth, resize_color=self.resize_color, meta=self.meta,
+                       undistorter=self.undistorter)
 
     def select(self, indices: Sequence[int]) -> "Dataset":
         """A view of the frames at the given positions."""
@@ -140,7 +145,7 @@ class Dataset:
         from iglnav_geo.data.images import read_color, read_depth
 
         depth = read_depth(rec.depth, self.depth_scale, self.max_depth)
-        cam = self.camera
+        cam = self.camera if self.undistorter is None else self.undistorter.raw
         if depth.shape != cam.shape:
             raise DataError(f"depth image is {depth.shape[1]}x{depth.shape[0]} but the camera is "
                             f"{cam.width}x{cam.height}", str(rec.depth), "every depth image at the camera's size")
@@ -149,6 +154,8 @@ class Dataset:
             raise DataError(f"colour image is {rgb.shape[1]}x{rgb.shape[0]} but its depth image is "
                             f"{depth.shape[1]}x{depth.shape[0]}", str(rec.color),
                             f"colour and depth of the same size ({rec.depth.name})")
+        if self.undistorter is not None:
+            rgb, depth, cam = self.undistorter.rgb(rgb), self.undistorter.depth(depth), self.camera
         meta = {"source": str(rec.color), "color_path": str(rec.color), "depth_path": str(rec.depth),
                 "format": self.format, **self.meta.get("frame_meta", {}), **rec.meta}
         return RGBDFrame(rgb=rgb, depth=depth, camera=cam, T_world_cam=rec.T_world_cam, timestamp=rec.timestamp,
@@ -181,7 +188,9 @@ class Dataset:
         if nums.size:
             d["frame_numbers"] = [int(nums.min()), int(nums.max())]
             d["gaps"] = self.gaps()
-        for k in ("intrinsics", "notes"):
+        d["lens"] = (self.undistorter.describe() if self.undistorter is not None
+                     else self.meta.get("lens", {"model": "pinhole (no lens distortion applied)"}))
+        for k in ("intrinsics", "notes", "association", "time_offset"):
             if k in self.meta:
                 d[k] = self.meta[k]
         return d

@@ -294,3 +294,73 @@ def edge_distance(rgb: np.ndarray, depth: np.ndarray, jump: float = 0.05, min_de
         return float("nan")
     dist = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
     return float(np.median(dist[e]))
+
+
+def depth_edges(depth: np.ndarray, jump: float = 0.05) -> np.ndarray:
+    """``(H, W)`` bool: depth discontinuities (a relative jump > ``jump`` between 4-neighbours), on the near side."""
+    d = depth.astype(np.float32)
+    valid = d > 0
+    e = np.zeros(d.shape, bool)
+    for dy, dx in ((0, 1), (1, 0)):
+        a = d[: d.shape[0] - dy, : d.shape[1] - dx]
+        b = d[dy:, dx:]
+        ok = valid[: d.shape[0] - dy, : d.shape[1] - dx] & valid[dy:, dx:]
+        j = ok & (np.abs(a - b) > jump * np.minimum(a, b))
+        e[: d.shape[0] - dy, : d.shape[1] - dx] |= j & (a < b)
+        e[dy:, dx:] |= j & (b < a)
+    return e
+
+
+def colour_edge_distance_map(rgb: np.ndarray, canny: tuple = (30, 90)) -> np.ndarray:
+    """``(H, W)`` float32: distance (pixels) to the nearest Canny edge of the blurred grey image."""
+    import cv2
+
+    grey = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (5, 5), 1.2)
+    edges = cv2.Canny(grey, canny[0], canny[1])
+    return cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+def reprojected_edge_distances(src, dst, jump: float = 0.05, border: int = 0) -> np.ndarray:
+    """Distances (pixels) from ``src``'s depth edges, projected into ``dst`` with both frames' poses and cameras,
+    to ``dst``'s nearest colour edge: how well depth, colour, intrinsics, lens model and poses agree across two
+    frames (``src``, ``dst``: :class:`RGBDFrame` with poses). Points landing within ``border`` pixels of ``dst``'s
+    edge or behind it are left out. Returns ``(N,)`` float32 (empty when no edge point lands in ``dst``)."""
+    e = depth_edges(src.depth, jump)
+    v, u = np.nonzero(e)
+    P = src.camera.backproject(np.stack([u, v], 1).astype(np.float64), src.depth[v, u])
+    T = np.linalg.inv(dst.T_world_cam) @ src.T_world_cam
+    Q = P @ T[:3, :3].T + T[:3, 3]
+    uv, z = dst.camera.project(Q)
+    ok = (z > 0) & dst.camera.in_image(uv, margin=float(border))
+    uv = np.rint(uv[ok]).astype(np.int64)
+    uv[:, 0] = np.clip(uv[:, 0], 0, dst.camera.width - 1)
+    uv[:, 1] = np.clip(uv[:, 1], 0, dst.camera.height - 1)
+    return colour_edge_distance_map(dst.rgb)[uv[:, 1], uv[:, 0]]
+
+
+def matched_reprojection_errors(src, dst, ratio: float = 0.7, max_error: float = 30.0,
+                                n_features: int = 2000) -> np.ndarray:
+    """Reprojection errors (pixels) of ``src``'s depth at its SIFT keypoints, carried into ``dst`` with both
+    frames' poses and cameras, against the keypoints they match in ``dst`` (Lowe ratio ``ratio``); errors above
+    ``max_error`` (wrong matches) are left out. Measures how well depth, colour, lens model, timing and poses agree
+    across two frames. ``(N,)`` float64."""
+    import cv2
+
+    sift = cv2.SIFT_create(n_features)
+    ka, da = sift.detectAndCompute(cv2.cvtColor(src.rgb, cv2.COLOR_RGB2GRAY), None)
+    kb, db = sift.detectAndCompute(cv2.cvtColor(dst.rgb, cv2.COLOR_RGB2GRAY), None)
+    if da is None or db is None or len(ka) < 2 or len(kb) < 2:
+        return np.zeros(0)
+    mm = [m for m, n in cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2) if m.distance < ratio * n.distance]
+    if not mm:
+        return np.zeros(0)
+    pa = np.float64([ka[m.queryIdx].pt for m in mm])
+    pb = np.float64([kb[m.trainIdx].pt for m in mm])
+    ia = np.rint(pa).astype(np.int64)
+    z = src.depth[np.clip(ia[:, 1], 0, src.camera.height - 1), np.clip(ia[:, 0], 0, src.camera.width - 1)]
+    ok = z > 0
+    P = src.camera.backproject(pa[ok], z[ok])
+    T = np.linalg.inv(dst.T_world_cam) @ src.T_world_cam
+    uv, zz = dst.camera.project(P @ T[:3, :3].T + T[:3, 3])
+    e = np.linalg.norm(uv - pb[ok], axis=1)
+    return e[(zz > 0) & (e <= max_error)]

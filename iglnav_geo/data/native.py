@@ -46,7 +46,8 @@ def detect(path: Path) -> bool:
             return json.loads((path / "meta.json").read_text()).get("format") == FORMAT_ID
         except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
             return False
-    return (path / "camera.json").is_file() and (path / "rgb").is_dir() and (path / "depth").is_dir()
+    tum_lists = (path / "rgb.txt").is_file() and (path / "depth.txt").is_file()  # a TUM folder with a camera.json
+    return (path / "camera.json").is_file() and (path / "rgb").is_dir() and (path / "depth").is_dir() and not tum_lists
 
 
 def _read_meta(path: Path) -> dict:

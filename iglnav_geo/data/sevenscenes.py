@@ -79,8 +79,8 @@ class RegisteredDataset(Dataset):
         cal = self.calibration
         depth = read_depth(rec.depth, self.depth_scale, self.max_depth)
         rgb = read_color(rec.color)
-        cal.check_size(depth.shape[1], depth.shape[0], str(rec.depth))
-        cal.check_size(rgb.shape[1], rgb.shape[0], str(rec.color))
+        _check_image_size(depth, cal.depth_camera, rec.depth, "depth", cal.source)
+        _check_image_size(rgb, cal.colour_camera, rec.color, "colour", cal.source)
         if self.registration == "colour_to_depth":
             rgb, depth, info = colour_to_depth(rgb, depth, cal)
         else:
@@ -102,6 +102,15 @@ class RegisteredDataset(Dataset):
         return d
 
 
+def _check_image_size(img: np.ndarray, cam, path: Path, what: str, calibration: str = "") -> None:
+    """A frame's image at another size than its camera: the error names the file and the size expected."""
+    h, w = img.shape[:2]
+    if (w, h) != (cam.width, cam.height):
+        raise DataError(f"{what} image is {w}x{h} but the {what} camera is {cam.width}x{cam.height}", str(path),
+                        f"every {what} image at {cam.width}x{cam.height}"
+                        + (f" (the size in {calibration})" if calibration else ""))
+
+
 def goal_image(ds: Dataset, i: int, name: Optional[str] = None, depth: bool = False):
     """The raw colour photo of frame ``i`` as a goal: ``(GoalImage(rgb, depth, colour camera), T_world_colour)``.
 
@@ -116,12 +125,13 @@ def goal_image(ds: Dataset, i: int, name: Optional[str] = None, depth: bool = Fa
     rec = ds.records[i] if i >= 0 else ds.records[len(ds) + i]
     cal = getattr(ds, "calibration", None)
     reg = getattr(ds, "registration", "none")
-    rgb = read_color(rec.color)
     T = rec.T_world_cam
-    if cal is None:          # no calibration known (not 7-Scenes, none given): the photo is the dataset's camera
-        d = read_depth(rec.depth, ds.depth_scale, ds.max_depth) if depth else None
-        return GoalImage(rgb=rgb, depth=d, camera=ds.camera, name=name or rec.color.name), T
-    cal.check_size(rgb.shape[1], rgb.shape[0], str(rec.color))
+    if cal is None:          # no calibration known (not 7-Scenes, none given): the photo is the dataset's frame
+        f = ds.load(rec)     # (undistorted where the reader undistorts)
+        return GoalImage(rgb=f.rgb, depth=f.depth if depth else None, camera=f.camera,
+                         name=name or rec.color.name), T
+    rgb = read_color(rec.color)
+    _check_image_size(rgb, cal.colour_camera, rec.color, "colour", cal.source)
     if T is not None and reg != "depth_to_colour":      # the records hold depth-camera poses
         T = cal.colour_pose(T)
     d = None

@@ -1,4 +1,5 @@
-"""Pinhole camera intrinsics in the OpenCV convention (x right, y down, z forward; pixel centres at integers)."""
+"""Pinhole camera intrinsics in the OpenCV convention (x right, y down, z forward; pixel centres at integers), and
+the lens distortion readers remove at read time (:class:`Distortion`, :class:`Undistorter`)."""
 from __future__ import annotations
 
 import json
@@ -100,11 +101,22 @@ class Camera:
     def from_json(cls, path: Union[str, Path]) -> "Camera":
         """Read a camera file: the CLI's CAMERA JSON ``{"width", "height", "fx", "fy", "cx", "cy"}``, a Replica /
         NICE-SLAM ``cam_params.json`` (``{"camera": {"w", "h", "fx", "fy", "cx", "cy", ...}}``) or an Open3D
-        ``PinholeCameraIntrinsic`` JSON (``{"width", "height", "intrinsic_matrix": [9, column-major]}``)."""
+        ``PinholeCameraIntrinsic`` JSON (``{"width", "height", "intrinsic_matrix": [9, column-major]}``).
+        Lens distortion coefficients (see :class:`Distortion`) that are all zero are accepted; non-zero ones are a
+        :class:`CameraError` (this is a pinhole camera; :func:`read_camera` returns both)."""
         from iglnav_geo.io_utils import read_json
 
         path = Path(path)
         d = read_json(path, "camera file", "a JSON file with width, height, fx, fy, cx, cy")
+        dist = Distortion.from_dict(d, str(path)) if isinstance(d, dict) else None
+        if dist is not None and not dist.is_zero:
+            raise CameraError("camera file carries lens distortion", str(path),
+                              "a pinhole camera here (a dataset's camera.json with distortion is undistorted by its "
+                              "reader; undistort a photo first)")
+        return cls._from_json_dict(d, path)
+
+    @classmethod
+    def _from_json_dict(cls, d, path: Path) -> "Camera":
         if not isinstance(d, dict):
             raise DataError("camera file does not hold an object", str(path), "a JSON object")
         if "intrinsic_matrix" in d:  # Open3D
@@ -214,3 +226,121 @@ def focal_from_fov(size: int, fov: float) -> float:
 
 def fov_from_focal(size: int, focal: float) -> float:
     return 2.0 * math.atan(size / (2.0 * focal))
+
+
+# ---------------------------------------------------------------------------------------------------- lens distortion
+DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
+
+
+@dataclass(frozen=True)
+class Distortion:
+    """OpenCV radial-tangential ("plumb bob") lens distortion ``k1 k2 p1 p2 k3`` of a raw camera.
+
+    Only readers hold one: they undistort frames once, at read time (:class:`Undistorter`), and every stage after
+    them sees a pinhole :class:`Camera`. In a CAMERA JSON the coefficients are either a list
+    ``"distortion": [k1, k2, p1, p2, k3]`` (OpenCV's order; 4 values mean ``k3 = 0``) or the named keys
+    ``"k1" "k2" "p1" "p2" "k3"`` (missing named keys are 0).
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """``(5,)`` float64 in OpenCV's order ``k1 k2 p1 p2 k3``."""
+        return np.array([self.k1, self.k2, self.p1, self.p2, self.k3], dtype=np.float64)
+
+    @property
+    def is_zero(self) -> bool:
+        return not np.any(self.coefficients)
+
+    def to_list(self) -> list:
+        return self.coefficients.tolist()
+
+    @classmethod
+    def from_sequence(cls, values, where: str = "distortion") -> "Distortion":
+        vals = list(values) if isinstance(values, (list, tuple, np.ndarray)) else None
+        if vals is None or len(vals) not in (4, 5) or not all(
+                isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                and math.isfinite(float(v)) for v in vals):
+            raise CameraError(f"distortion is {values!r}", where, "4 or 5 finite numbers k1 k2 p1 p2 [k3] (OpenCV)")
+        vals = [float(v) for v in vals] + [0.0] * (5 - len(vals))
+        return cls(*vals)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "camera") -> "Distortion | None":
+        """The distortion a CAMERA object carries (see the class docstring), or ``None`` when it names none."""
+        if "distortion" in d:
+            if any(k in d for k in DISTORTION_KEYS):
+                raise CameraError("camera gives both a distortion list and named coefficients", where,
+                                  'either "distortion": [k1, k2, p1, p2, k3] or the keys k1 k2 p1 p2 k3')
+            return cls.from_sequence(d["distortion"], f"{where} field 'distortion'")
+        if not any(k in d for k in DISTORTION_KEYS):
+            return None
+        vals = []
+        for k in DISTORTION_KEYS:
+            v = d.get(k, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise CameraError(f"camera {k} is {v!r}", f"{where} field '{k}'", "a finite JSON number")
+            vals.append(float(v))
+        return cls(*vals)
+
+
+def read_camera(path: Union[str, Path]) -> "tuple[Camera, Distortion | None]":
+    """A camera file (any layout :meth:`Camera.from_json` reads) and the lens distortion it carries (``None``
+    when it names none). Readers use this; :meth:`Camera.from_json` is for pinhole cameras."""
+    from iglnav_geo.io_utils import read_json
+
+    path = Path(path)
+    d = read_json(path, "camera file", "a JSON file with width, height, fx, fy, cx, cy")
+    dist = Distortion.from_dict(d, str(path)) if isinstance(d, dict) else None
+    return Camera._from_json_dict(d, path), dist
+
+
+class Undistorter:
+    """Undistorts the frames of one raw camera into a pinhole camera; the remap tables are computed once.
+
+    ``new_camera``: ``"no_border"`` (default) picks the pinhole camera whose every pixel sees inside the raw image
+    (OpenCV ``getOptimalNewCameraMatrix`` with ``alpha=0``: the focal grows a little, so no black border and no
+    depth-less rim); ``"same"`` keeps the raw intrinsics (the corners then fall outside the raw image: black colour,
+    no depth). Colour is sampled bilinearly; depth by the nearest raw pixel, so no depth is invented across a
+    depth edge.
+    """
+
+    def __init__(self, raw: Camera, distortion: Distortion, new_camera: str = "no_border"):
+        import cv2
+
+        if new_camera not in ("no_border", "same"):
+            raise CameraError(f"new camera '{new_camera}'", "new_camera", "no_border | same")
+        self.raw, self.distortion, self.new_camera = raw, distortion, new_camera
+        size = (raw.width, raw.height)
+        D = distortion.coefficients
+        if new_camera == "same":
+            K = raw.K
+        else:
+            K, _ = cv2.getOptimalNewCameraMatrix(raw.K, D, size, 0.0, size)
+        self.camera = Camera.from_K(K, raw.width, raw.height)
+        self.map_x, self.map_y = cv2.initUndistortRectifyMap(raw.K, D, None, self.camera.K, size, cv2.CV_32FC1)
+        ix, iy = np.rint(self.map_x).astype(np.int64), np.rint(self.map_y).astype(np.int64)
+        self._inside = (ix >= 0) & (ix < raw.width) & (iy >= 0) & (iy < raw.height)
+        self._flat = (np.clip(iy, 0, raw.height - 1) * raw.width + np.clip(ix, 0, raw.width - 1)).astype(np.int64)
+
+    def rgb(self, image: np.ndarray) -> np.ndarray:
+        import cv2
+
+        return cv2.remap(image, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+    def depth(self, depth: np.ndarray) -> np.ndarray:
+        depth = np.asarray(depth)
+        out = depth.reshape(-1)[self._flat]
+        out[~self._inside] = 0
+        return out
+
+    def describe(self) -> dict:
+        """What ``info`` reports: the raw model and the pinhole camera the frames are in."""
+        return {"model": "opencv radial-tangential (k1 k2 p1 p2 k3), undistorted at read time",
+                "coefficients": self.distortion.to_list(), "raw_camera": self.raw.to_dict(),
+                "new_camera": self.new_camera, "camera": self.camera.to_dict()}
