@@ -248,13 +248,7 @@ def _refine_gn(g, cam, T_start, I, D, cfg, method, iters, bound, losses, callbac
         losses.append(float(loss0))
         if callback is not None:
             callback(len(losses) - 1, losses[-1])
-        J = np.empty((res.size, 6))
-        for k in range(6):
-            e = np.zeros(6)
-            e[k] = h
-            rp, dp, _ = render(T @ se3_exp(e))
-            rm, dm, _ = render(T @ se3_exp(-e))
-            J[:, k] = (residuals(rp, dp, mask_c, mask_d) - residuals(rm, dm, mask_c, mask_d)) / (2 * h)
+        J = _central_jacobian(lambda Tp: residuals(*render(Tp)[:2], mask_c, mask_d), T, h, res.size)
         # IRLS weights of the Charbonnier loss, normalised like the loss (colour and depth terms are means)
         w = 1.0 / np.sqrt(res ** 2 + c * c)
         w[:3 * n_c] /= max(3 * n_c, 1)
@@ -280,6 +274,18 @@ def _refine_gn(g, cam, T_start, I, D, cfg, method, iters, bound, losses, callbac
         if not accepted or np.abs(step).max() < 1e-5:
             break
     return T
+
+
+def _central_jacobian(residual_at, T: np.ndarray, h: float, n: int) -> np.ndarray:
+    """(n, 6) central differences of ``residual_at(T Exp(+-h e_k))`` over the six pose directions."""
+    from iglnav_geo.geometry.se3 import se3_exp
+
+    J = np.empty((n, 6))
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        J[:, k] = (residual_at(T @ se3_exp(e)) - residual_at(T @ se3_exp(-e))) / (2 * h)
+    return J
 
 
 def _refine_icp(g, cam, T_start, D, iters, max_dist, losses):
