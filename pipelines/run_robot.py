@@ -23,6 +23,7 @@ import numpy as np
 from iglnav_geo.errors import ConfigError
 
 GOAL_AGENTS = ("igl", "match-only")      # agents that look for a goal photo (they need one)
+GRAVITY_MIN_FRACTION = 0.05  # estimate_alignment falls back to the camera's down axis below this fraction
 ODOMETRY_FRAME = "the odometry frame (the first camera at the first frame: x right, y down, z forward)"
 ALIGNED_FRAME = ("gravity-aligned: z up, origin at the first camera, x along the first camera's x axis (right) on the "
                  "ground (metres)")
@@ -207,10 +208,15 @@ def _gravity(agent) -> tuple:
     if T is None:
         return None, "unknown: the agent keeps no map"
     info = getattr(gmap, "align_info", None) or {}
-    if info.get("method") == "auto" and "angle_to_world_down_deg" in info:
+    frac = info.get("horizontal_normal_fraction", 0.0)
+    if info.get("method") == "auto" and "angle_to_world_down_deg" in info and frac >= GRAVITY_MIN_FRACTION:
         how = (f"estimated from the surface normals of the map's first frame (floor, table tops; "
-               f"{100 * info.get('horizontal_normal_fraction', 0):.0f}% of its normals); it is "
-               f"{info['angle_to_world_down_deg']:.1f} deg from the frame's -z")
+               f"{100 * frac:.0f}% of its normals); it is {info['angle_to_world_down_deg']:.1f} deg from the "
+               "frame's -z")
+    elif info.get("method") == "auto":
+        how = (f"not estimated: too few floor or table normals in the map's first frame ({100 * frac:.0f}% of its "
+               f"normals, {100 * GRAVITY_MIN_FRACTION:.0f}% needed); the first camera's down axis (+y) is taken as "
+               "gravity, so the aligned pose is only as upright as that camera was held")
     else:
         how = "the map's world is taken as z-up (no estimate)"
     return np.asarray(T, np.float64), how

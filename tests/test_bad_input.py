@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -216,3 +217,170 @@ def test_partly_decodable_jpeg_is_corrupt(tmp_path, capfd):
     (root / "frame-000000.color.jpg").write_bytes(data[: len(data) // 2] + b"\xff\xd9")  # cut, end marker kept
     line = run_info(capfd, root)
     assert "frame-000000.color.jpg" in line and "corrupt" in line
+
+
+# ------------------------------------------------------------------------------------------ the sweep: every command
+# Bad input across all commands, in-process: exit code 2, exactly one stderr line `error: what, where, expected ...`,
+# no traceback, nothing written under the test's folder. {S} a 7-Scenes folder, {M} a map of it, {E} an episode file,
+# {I} a photo, {C} its camera JSON, {G} a garbage file, {N} a missing path, {O} an output path (never created),
+# {D} an existing file used where a folder is wanted.
+SWEEP = [
+    # info
+    ("info {N}", "not found"), ("info {S} --format kitti", "kitti"), ("info {G}", "G.txt"),
+    ("info {S} --camera-json {S}", "folder"), ("info {S} --ground-truth magic", "magic"),
+    ("info {S} --registration sideways", "sideways"), ("info {S} --calibration {N}", "N"),
+    ("info {S} --calibration {G}", "G.txt"),
+    # odometry
+    ("odometry {N} --out {O}.txt", "not found"), ("odometry {S} --method magic --out {O}.txt", "--method"),
+    ("odometry {S} --voxel-size -1 --out {O}.txt", "--voxel-size"), ("odometry {S} --max-range 0 --out {O}.txt",
+                                                                    "--max-range"),
+    ("odometry {S} --frames 100:200:2 --out {O}.txt", "100:200:2"), ("odometry {S} --frames a:b --out {O}.txt",
+                                                                     "a:b"),
+    ("odometry {S} --config {N} --out {O}.txt", "N"), ("odometry {S} --config {G} --out {O}.txt", "G.txt"),
+    ("odometry {S} --out {S}", "folder"), ("odometry {S} --format tum --out {O}.txt", "tum"),
+    # map
+    ("map {N} --out {O}", "not found"), ("map {S} --poses magic --out {O}", "--poses"),
+    ("map {S} --voxel 0 --out {O}", "--voxel"), ("map {S} --stride 0 --out {O}", "--stride"),
+    ("map {S} --cell -1 --out {O}", "--cell"), ("map {S} --z-bin 0 --out {O}", "--z-bin"),
+    ("map {S} --max-gaussians 0 --out {O}", "--max-gaussians"), ("map {S} --polish -1 --out {O}", "--polish"),
+    ("map {S} --weights {N} --out {O}", "--weights"), ("map {S} --keep-lost --out {O}", "--keep-lost"),
+    ("map {S} --frames 100:200:2 --out {O}", "100:200:2"), ("map {S} --frames 0:3:0 --out {O}", "0:3:0"),
+    ("map {S} --out {D}", "file"), ("map {S} --resume {N} --out {O}", "N"), ("map {S} --config {G} --out {O}",
+                                                                             "G.txt"),
+    ("map {S} --rerun {O}.txt --out {O}", ".rrd"), ("map {S} --align sideways --out {O}", "sideways"),
+    ("map {S} --format kitti --out {O}", "kitti"),
+    # localize
+    ("localize {N} --goal-rgb {I} --out {O}.json", "N"), ("localize {M} --goal-rgb {N} --out {O}.json", "N"),
+    ("localize {M} --goal-rgb {G} --out {O}.json", "G.txt"), ("localize {M} --goal-rgb {I} --out {O}.txt", ".json"),
+    ("localize {M} --goal-rgb {I} --candidates 0 --out {O}.json", "--candidates"),
+    ("localize {M} --goal-rgb {I} --goal-hfov 200 --out {O}.json", "--goal-hfov"),
+    ("localize {M} --goal-rgb {I} --goal-hfov 60 --goal-camera {C} --out {O}.json", "--goal-camera"),
+    ("localize {M} --goal-rgb {I} --goal-camera {G} --out {O}.json", "G.txt"),
+    ("localize {M} --goal-rgb {I} --goal-depth {G} --out {O}.json", "G.txt"),
+    ("localize {M} --goal-rgb {I} --init {G} --out {O}.json", "G.txt"),
+    ("localize {M} --goal-rgb {I} --matcher magic --out {O}.json", "magic"),
+    ("localize {M} --goal-rgb {I} --config {G} --out {O}.json", "G.txt"),
+    ("localize {M} --goal-rgb {I} --rerun {O}.txt --out {O}.json", ".rrd"),
+    # localize-coarse
+    ("localize-coarse {N} --goal-rgb {I} --out {O}.json", "embedding.npz"),
+    ("localize-coarse {M} --goal-rgb {I} --level 9 --out {O}.json", "level"),
+    ("localize-coarse {M} --goal-rgb {I} --pitch-band 40:-40 --out {O}.json", "--pitch-band"),
+    ("localize-coarse {M} --goal-rgb {I} --pitch-band x --out {O}.json", "--pitch-band"),
+    ("localize-coarse {M} --goal-rgb {I} --kernel-size 4 --out {O}.json", "kernel"),
+    ("localize-coarse {M} --goal-rgb {I} --variant magic --out {O}.json", "magic"),
+    ("localize-coarse {M} --goal-rgb {I} --weights {N} --out {O}.json", "N"),
+    # eval-localization
+    ("eval-localization --out {O}.json", "DATA"), ("eval-localization {S} --episodes {E} --out {O}.json", "DATA"),
+    ("eval-localization {S} --out {O}.txt", ".json"), ("eval-localization {S} --stage magic --out {O}.json",
+                                                       "magic"),
+    ("eval-localization {S} --init perturb:1m --out {O}.json", "--init"),
+    ("eval-localization {S} --stage fine --init sideways --out {O}.json", "sideways"),
+    ("eval-localization {S} --goal-source photo --out {O}.json", "--goal-source"),
+    ("eval-localization {S} --matcher magic --stage fine --out {O}.json", "magic"),
+    ("eval-localization {S} --level 0 --out {O}.json", "level"),
+    ("eval-localization {S} --map-frames 100:200:2 --goal-frames 1:2 --out {O}.json", "100:200:2"),
+    ("eval-localization {S} --config {G} --out {O}.json", "G.txt"),
+    ("eval-localization --episodes {N} --out {O}.json", "N"),
+    # render
+    ("render {N} --frame 0 --camera {C} --out {O}.png", "map"), ("render {M} --camera {C} --out {O}.png", "--pose"),
+    ("render {M} --frame 0 --pose {G} --camera {C} --out {O}.png", "--pose"),
+    ("render {M} --frame 99 --camera {C} --out {O}.png", "99"),
+    ("render {M} --frame 0 --camera {C} --out {O}.txt", ".png"),
+    ("render {M} --frame 0 --camera {G} --out {O}.png", "G.txt"),
+    ("render {M} --frame 0 --camera {C} --background 2,0,0 --out {O}.png", "--background"),
+    ("render {M} --frame 0 --camera {C} --min-alpha 2 --out {O}.png", "--min-alpha"),
+    ("render {M} --frame 0 --camera {C} --pose-frame sideways --out {O}.png", "sideways"),
+    ("render {M} --frame 0 --camera {C} --depth-out {O}.jpg --out {O}.png", "--depth-out"),
+    ("render {M} --pose {G} --camera {C} --out {O}.png", "G.txt"),
+    # episodes
+    ("episodes builtin:apartment-1 --protocol magic --out {O}.json", "magic"),
+    ("episodes builtin:apartment-1 --n 0 --out {O}.json", "--n"),
+    ("episodes builtin:apartment-1 --out {O}.txt", ".json"),
+    ("episodes {N} --out {O}.json", "N"), ("episodes builtin:apartment-1 --up-axis w --out {O}.json", "--up-axis"),
+    ("episodes builtin:apartment-1 --success-distance -1 --out {O}.json", "--success-distance"),
+    ("episodes builtin:apartment-1 --config {G} --out {O}.json", "G.txt"),
+    # navigate
+    ("navigate {N} --agent random --out {O}", "N"), ("navigate {E} --agent nobody --out {O}", "--agent"),
+    ("navigate {E} --agent random --workers 0 --out {O}", "--workers"),
+    ("navigate {E} --agent random --limit 0 --out {O}", "--limit"),
+    ("navigate {E} --agent random --agent-pose magic --out {O}", "--agent-pose"),
+    ("navigate {E} --agent random --out {D}", "file"),
+    ("navigate {E} --agent random --ray-address 127.0.0.1:1 --out {O}", "Ray"),
+    ("navigate {E} --agent random --ray-address nowhere --out {O}", "HOST:PORT"),
+    ("navigate {E} --agent random --config {G} --out {O}", "G.txt"),
+    ("navigate {G} --agent random --out {O}", "G.txt"),
+    ("navigate {E} --agent random --rerun {O}.txt --out {O}", ".rrd"),
+    ("navigate {E} --agent random --success-distance -1 --out {O}", "success"),
+    # run-robot
+    ("run-robot {S} --agent igl --out {O}", "--goal-photo"), ("run-robot {S} --agent match-only --out {O}",
+                                                              "--goal-photo"),
+    ("run-robot {S} --agent random --goal-photo {I} --out {O}", "--agent"),
+    ("run-robot {S} --agent oracle --out {O}", "privileged"), ("run-robot {S} --agent nobody --out {O}", "--agent"),
+    ("run-robot {S} --steps 0 --out {O}", "--steps"), ("run-robot {S} --odometry magic --out {O}", "--odometry"),
+    ("run-robot {S} --goal-hfov 60 --out {O}", "--goal-photo"), ("run-robot {N} --out {O}", "N"),
+    ("run-robot {S} --frames 100:200:2 --out {O}", "100:200:2"),
+    ("run-robot {S} --agent igl --goal-photo {N} --out {O}", "N"),
+    ("run-robot {S} --out {D}", "file"),
+    # odometry-drift, demo, bench, train, calibrate
+    ("odometry-drift --methods magic", "--methods"), ("odometry-drift --agent oracle", "--agent"),
+    ("odometry-drift --protocol magic", "--protocol"), ("odometry-drift --noise -1", "--noise"),
+    ("odometry-drift --min-range 9", "--min-range"), ("odometry-drift --out {O}.txt", ".json"),
+    ("demo --agent nobody --out {O}", "--agent"), ("demo --difficulty extreme --out {O}", "--difficulty"),
+    ("demo --config {G} --out {O}", "G.txt"), ("demo --out {D}", "file"), ("demo --rerun {O}.txt --out {O}", ".rrd"),
+    ("bench nothing", "nothing"), ("bench sensor --out {O}.txt", ".json"),
+    ("train gaussians --lr -1 --out {O}.pt", "--lr"), ("train gaussians --scenes a,b --out {O}.pt", "--scenes"),
+    ("train gaussians --out {O}.txt", ".pt"), ("train coarse --scenes x --out {O}.pt", "--scenes"),
+    ("train coarse --level 9 --out {O}.pt", "level"),
+    # the command line itself
+    ("map", "'data'"), ("localize {M} --out {O}.json", "--goal-rgb"), ("navigate {E} --agent random --workers x "
+                                                                    "--out {O}", "--workers"),
+    ("nosuchcommand", "nosuchcommand"), ("map {S} --no-such-option --out {O}", "--no-such-option"),
+]
+
+
+@pytest.fixture(scope="module")
+def sweep_world(tmp_path_factory):
+    import cv2
+
+    root = tmp_path_factory.mktemp("sweep")
+    seven = _seven(root / "S", n=3)
+    assert main(["map", str(seven), "--frames", "0:2", "--stride", "8", "--out", str(root / "M")]) == 0
+    assert main(["episodes", "builtin:apartment-1", "--n", "3", "--out", str(root / "E.json")]) == 0
+    cv2.imwrite(str(root / "I.png"), np.full((48, 64, 3), 90, np.uint8))
+    (root / "C.json").write_text(json.dumps({"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 32, "cy": 24}))
+    (root / "G.txt").write_text("not what anyone expects {\n")
+    (root / "D.txt").write_text("a file\n")
+    names = {k: str(root / v) for k, v in dict(S="S", M="M", E="E.json", I="I.png", C="C.json", G="G.txt",
+                                               N="N", O="out/O", D="D.txt").items()}
+    return root, names
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): (p.is_dir(), p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*"))}
+
+
+def test_the_sweep_is_large():
+    assert len(SWEEP) >= 85 and len({a for a, _ in SWEEP}) == len(SWEEP)
+    commands = {a.split()[0] for a, _ in SWEEP}
+    assert {"info", "odometry", "map", "localize", "localize-coarse", "eval-localization", "render", "episodes",
+            "navigate", "run-robot", "odometry-drift", "demo", "bench", "train"} <= commands
+
+
+@pytest.mark.parametrize("line, needle", SWEEP, ids=[a for a, _ in SWEEP])
+def test_sweep(sweep_world, capfd, line, needle):
+    root, names = sweep_world
+    args = [a.format(**names) for a in line.split()]
+    capfd.readouterr()
+    before = _tree(root)
+    rc = main(args)
+    cap = capfd.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert rc == 2, (rc, cap.out[-500:], cap.err[-2000:])
+    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err[-2000:]
+    assert "Traceback" not in cap.err + cap.out
+    e = lines[0]
+    assert "expected" in e and e.count(", ") >= 2, e           # what, where, expected
+    assert needle.format(**{k: Path(v).name for k, v in names.items()}) in e, (needle, e)
+    assert _tree(root) == before, "something was written"
+    assert not (root / "out").exists()

@@ -112,3 +112,55 @@ def test_help_has_examples(capsys):
     for cmd in ("episodes", "navigate", "demo"):
         rc, out, _ = _run(capsys, cmd, "--help")
         assert rc == 0 and "Example: iglnav" in out
+
+
+def test_the_summary_names_the_agent_pose(episode_file, tmp_path, capsys):
+    rc, out, err = _run(capsys, "navigate", str(episode_file), "--agent", "random", "--limit", "1", "--no-plots",
+                        "--agent-pose", "none", "--out", str(tmp_path / "n"))
+    assert rc == 0, err
+    assert "agent_pose none (frames reach the agent without a pose" in out
+    rc, out, err = _run(capsys, "navigate", str(episode_file), "--agent", "random", "--limit", "1", "--no-plots",
+                        "--out", str(tmp_path / "g"))
+    assert rc == 0 and "agent_pose gt," in out
+
+
+def test_ctrl_c_marks_the_run_interrupted_and_says_how_to_resume(episode_file, tmp_path, capsys, monkeypatch):
+    import iglnav_geo.pipelines.navigate_eval as ne
+
+    real = ne._map_local
+
+    def one_then_ctrl_c(tasks, workers):
+        for row in real(tasks[:1], workers):
+            yield row
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ne, "_map_local", one_then_ctrl_c)
+    out = tmp_path / "r"
+    args = ["navigate", str(episode_file), "--agent", "random", "--limit", "3", "--no-plots", "--out", str(out)]
+    rc, _, err = _run(capsys, *args)
+    assert rc == 130
+    line = err.strip().splitlines()[-1]
+    assert line == f"interrupted; resume with: iglnav navigate {episode_file} --agent random --limit 3 --no-plots " \
+                   f"--out {out} --resume"
+    run = json.loads((out / "run.json").read_text())
+    assert run == {"status": "interrupted", "episodes": 3, "finished": 1}
+    assert len(list((out / "episodes").glob("*.json"))) == 1
+    monkeypatch.setattr(ne, "_map_local", real)
+    rc, text, err = _run(capsys, *args, "--resume")
+    assert rc == 0, err
+    assert "1 resumed" in text and json.loads((out / "run.json").read_text())["status"] == "complete"
+
+
+def test_ctrl_c_elsewhere_says_to_start_again(tmp_path, capsys, monkeypatch):
+    import iglnav_geo.pipelines.map_sequence as ms
+    from test_bad_input import _seven
+
+    def ctrl_c(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ms, "run", ctrl_c)
+    seven = _seven(tmp_path / "s", n=2)
+    rc, _, err = _run(capsys, "map", str(seven), "--out", str(tmp_path / "m"))
+    assert rc == 130 and err.strip().splitlines()[-1] == (
+        f"interrupted; nothing was finished, start again with: iglnav map {seven} --out {tmp_path / 'm'}")
+    assert not (tmp_path / "m").exists()

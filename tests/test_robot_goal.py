@@ -74,3 +74,83 @@ def test_replay_finds_a_real_goal_photo_from_outside_the_segment(tmp_path, capsy
     dt, dr = se3.pose_error(np.asarray(g["T_world_cam_ground_truth_world"]), T_true)
     assert dt < 0.10, (dt, np.degrees(dr), g["source"])
     assert np.degrees(dr) < 5.0
+
+
+def test_an_agent_that_looks_for_a_goal_needs_a_goal_photo(tmp_path, capsys):
+    from test_bad_input import _seven
+
+    seven = _seven(tmp_path / "s", n=3)
+    for agent in ("igl", "match-only"):
+        e = _one_error(capsys, ["run-robot", seven, "--agent", agent, "--out", tmp_path / "r"])
+        assert "--goal-photo" in e and agent in e
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_loop_runs_as_many_steps_as_the_replay_has_frames():
+    """A 5-frame replay with --steps 100: the progress range is 5 long and runs to its end (5 of 5)."""
+    from iglnav_geo.data import RGBDFrame
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
+    from iglnav_geo.robot.base import ReplayRobot
+    from iglnav_geo.robot.loop import run_robot
+    from iglnav_geo.sim import get_protocol
+
+    cam = Camera(8, 6, 5.0, 5.0, 3.5, 2.5)
+    frames = [RGBDFrame(np.zeros((6, 8, 3), np.uint8), np.ones((6, 8), np.float32), cam, T_world_cam=np.eye(4),
+                        timestamp=float(i), index=i) for i in range(5)]
+    seen = []
+
+    def bar(it):
+        seen.append(len(it))
+        for x in it:
+            yield x
+            seen.append(x)
+
+    pr = get_protocol("nrns")
+    run = run_robot(ReplayRobot(frames), make_agent("random", pr), EpisodeGoal(frames[0].rgb, cam, pr, "g"),
+                    max_steps=100, odometry=None, progress=bar)
+    assert seen == [5, 0, 1, 2, 3, 4]  # the whole range: a progress bar ends at 5 of 5
+    assert run.steps == 4 and len(run.poses) == 5 and all(p is None for p in run.poses)  # poses hidden
+    run = run_robot(ReplayRobot(frames), make_agent("random", pr), EpisodeGoal(frames[0].rgb, cam, pr, "g"),
+                    max_steps=2, odometry=None, progress=bar)
+    assert run.steps == 2 and len(run.poses) == 2
+
+
+def test_odometry_none_hands_the_replays_poses_to_the_agent(tmp_path, capsys):
+    from test_bad_input import _seven
+
+    from iglnav_geo.data import open_dataset, read_tum_trajectory
+
+    seven = _seven(tmp_path / "s", n=3)
+    assert main(["run-robot", str(seven), "--odometry", "none", "--out", str(tmp_path / "r"), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["odometry"] == "none" and s["frames"] == 3 and s["ate_rmse_m"] is None
+    _, P = read_tum_trajectory(tmp_path / "r" / "trajectory.txt")
+    ds = open_dataset(seven)
+    assert np.allclose(P, np.stack([ds[i].T_world_cam for i in range(3)]), atol=1e-6)
+
+
+def test_the_goal_summary_says_what_the_stopper_and_the_final_fine_pass_did(capsys):
+    from iglnav_geo.cli.cmd_robot import _print_run
+
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    goal = {"photo": "x/goal.png", "stopper_checks": 4, "stopper_first_fired_step": None, "stopper_fired_steps": [],
+            "T_world_cam": T.tolist(), "found_step": 7, "source": "observation",
+            "final_fine": {"status": "not_localized", "reason": "too few inliers", "kept": None}}
+    pose = {"T_world_cam": T.tolist(), "frame": "the odometry frame (the first camera at the first frame: x right, "
+            "y down, z forward)", "gravity_aligned": {"T_world_cam": T.tolist(), "heading_deg": 10.0,
+                                                       "pitch_deg": -5.0, "gravity": "estimated"},
+            "ground_truth_world": None}
+    s = {"source": "d", "steps": 9, "agent": "igl", "frames": 10, "odometry": "slam", "out": "o", "ate_rmse_m": None,
+         "tracking": {"ok": 10, "degraded": 0, "lost": 0}, "goal": goal}
+    _print_run({"summary": s, "goal_pose": pose, "files": ["o/goal_pose.json", "o/goal.png"]})
+    out = capsys.readouterr().out
+    assert "the stopper did not fire in 4 checks; goal localized at step 7 (observation)" in out
+    assert "final fine pass on the whole map: not_localized (too few inliers); the estimate above is kept" in out
+    assert "goal camera at (1.000, 2.000, 3.000) m in the odometry frame (the first camera" in out
+    assert "wrote o/goal_pose.json, o/goal.png" in out
+    goal.update(stopper_checks=0, T_world_cam=None, final_fine=None)
+    _print_run({"summary": s, "goal_pose": {**pose, "T_world_cam": None}, "files": []})
+    out = capsys.readouterr().out
+    assert "the stopper was never asked; goal not localized" in out and "goal camera at" not in out

@@ -43,7 +43,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except UsageError as e:
         msg = e.format_message().replace("\n", " ").rstrip(".")
         cmd = e.ctx.command_path if e.ctx is not None else "iglnav"
-        sys.stderr.write(f"error: {msg}, command line, see '{cmd} --help'\n")
+        sys.stderr.write(f"error: {msg}, command line, expected the usage that '{cmd} --help' shows\n")
         return 2
     except Exit as e:
         return e.exit_code

@@ -10,7 +10,8 @@ from iglnav_geo.cli.app import app
 
 @app.command()
 def demo(
-    out: str = typer.Option("runs/demo", "--out", "-o", help="output folder"),
+    out: str = typer.Option("runs/demo", "--out", "-o", help="output folder: report.html and the files listed "
+                                                             "below"),
     scene: str = typer.Option("builtin:apartment-11", "--scene", help="scene spec (mesh or builtin:apartment-SEED)"),
     agent: str = typer.Option("igl", "--agent", "-a", help="igl (default) | frontier | match-only | oracle | "
                               "explore | random"),
@@ -18,7 +19,9 @@ def demo(
                                    "difficulty) to run: easy | medium | hard | longest"),
     protocol: str = typer.Option("freeview-narrow", "--protocol", "-p", help="nrns | freeview-narrow | "
                                  "freeview-wide | habitat"),
-    seed: int = typer.Option(1000, "--seed", help="episode seed (the demo runs the first episode of --difficulty among 12 made with it; 1000 is the benchmark's first file)"),
+    seed: int = typer.Option(1000, "--seed", help="episode seed (the demo runs the first episode of "
+                                                 "--difficulty among 12 made with it; 1000 is the benchmark's first "
+                                                 "file)"),
     rerun: Optional[str] = typer.Option(None, "--rerun", help="also log frames, map, path and goal camera to "
                                         "FILE.rrd for the rerun viewer (pip install -e '.[viz]')"),
     json_out: bool = typer.Option(False, "--json", help="print the results as one JSON object"),
@@ -66,26 +69,9 @@ def demo(
     if json_out:
         print_json(res)
         return
-    s = res["results"]["summary"]
-    e = res["results"]["episodes"][0]
-    m = res["results"]["mapping"]
-    who = " (privileged: it is given the goal)" if s["agent"] == "oracle" else ""
-    echo(f"Demo in {scene}, protocol {s['protocol']}: agent {s['agent']}{who} drove {'an' if e['difficulty'][:1] in 'aeiou' else 'a'} {e['difficulty']} "
-         f"{e['path_type']} episode, geodesic {e['geodesic_distance']:.2f} m, in {e['steps']} steps over "
-         f"{e['path_length']:.2f} m; it {'succeeded' if e['success'] else 'failed'} (SPL {e['spl']:.3f}) and ended "
-         f"{e['distance_to_goal']:.2f} m from the goal.")
-    loc = res["results"].get("localization") or {}
-    if loc.get("goal_localized"):
-        echo(f"It localized the goal camera (from {loc.get('goal_source')}) {100 * loc['goal_error_xy_m']:.0f} cm "
-             f"from the truth in the ground plane, {loc['goal_error_rotation_deg']:.1f} deg in rotation.")
-    elif s["agent"] != "oracle":
-        echo("It did not localize the goal camera.")
-    psnr = "n/a" if m["goal_view_psnr_db"] is None else f"{m['goal_view_psnr_db']:.1f} dB"
-    err_m = m["goal_view_median_depth_error_m"]
-    derr = "n/a" if err_m is None else f"{100 * err_m:.1f} cm"
-    if m.get("goal_view_median_depth_error_centre_depth_m") is not None:
-        derr += f" ({100 * m['goal_view_median_depth_error_centre_depth_m']:.1f} cm with the centre depth)"
-    echo(f"It mapped {m['frames_integrated']} views into {m['gaussians']} Gaussians. Rendered from the map, the goal "
-         f"view is {100 * m['goal_view_coverage']:.0f}% covered, PSNR {psnr}, median depth error {derr}.")
+    from iglnav_geo.pipelines.demo import summary_lines
+
+    for line in summary_lines(res["results"]):  # the same sentences report.html opens with
+        echo(line)
     echo(f"Wrote {res['out']}/: {', '.join(res['files'])} in {res['timings']['total_s']:.1f} s.")
     echo(f"Report: {res['out']}/report.html (open it in a browser)" + (f"; rerun log: {rerun}" if rerun else ""))

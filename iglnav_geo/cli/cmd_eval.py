@@ -7,69 +7,7 @@ from typing import Optional
 import typer
 
 from iglnav_geo.cli.app import app
-
-
-def _pitch_band(text: str) -> tuple:
-    from iglnav_geo.errors import ConfigError
-
-    try:
-        lo, hi = (float(v) for v in text.split(":"))
-    except ValueError:
-        raise ConfigError(f"pitch band '{text}'", "--pitch-band", "LO:HI in degrees, e.g. -40:40") from None
-    if not lo <= hi:
-        raise ConfigError(f"pitch band '{text}' is empty", "--pitch-band", "LO <= HI")
-    return (lo, hi)
-
-
-def _coarse_options(level: int, pitch_band: str, voxel: float, kernel_size: int, variant: str) -> dict:
-    from iglnav_geo.localize.coarse import CoarseConfig, search_directions
-
-    d = {"level": level, "pitch_band_deg": _pitch_band(pitch_band), "voxel": voxel, "kernel_size": kernel_size,
-         "variant": variant}
-    CoarseConfig(**d).validate()
-    search_directions(level, d["pitch_band_deg"])  # an empty band fails here, before any work
-    return d
-
-
-# command-line option -> (EvalConfig field, key inside that field's dict or None): what a --config file's value
-# gives way to when the option is given
-_EVAL_FIELDS = {"map_frames": ("map_frames", None), "goal_frames": ("goal_frames", None),
-                "exclude_window": ("exclude_window", None), "stage": ("stage", None),
-                "no_goal_depth": ("goal_depth", None), "no_goal_intrinsics": ("goal_intrinsics", None),
-                "level": ("coarse", "level"), "pitch_band": ("coarse", "pitch_band_deg"), "voxel": ("coarse", "voxel"),
-                "kernel_size": ("coarse", "kernel_size"), "variant": ("coarse", "variant"),
-                "weights": ("coarse_weights", None), "threads": ("torch_threads", None),
-                "map_cache": ("map_cache", None), "init": ("options", "init"), "seed": ("options", "seed"),
-                "matcher": ("options", "fine"), "map_voxel": ("map", "voxel_size"), "map_stride": ("map", "stride"),
-                "goal_source": ("goal_source", None), "registration": ("dataset", "registration"),
-                "calibration": ("dataset", "calibration"), "ground_truth": ("dataset", "ground_truth")}
-
-
-def _merge_eval_config(ctx, file_cfg, cli_cfg):
-    """The --config file's EvalConfig with every option given on the command line taken from ``cli_cfg``."""
-    import copy
-
-    from iglnav_geo.cli.common import given
-
-    out = copy.deepcopy(file_cfg)
-    for option, (name, key) in _EVAL_FIELDS.items():
-        if not given(ctx, option):
-            continue
-        value = getattr(cli_cfg, name)
-        if key is None:
-            setattr(out, name, value)
-        elif key in value:
-            getattr(out, name)[key] = value[key]
-    if out.stage in ("fine", "full"):  # the fine stage's map defaults, unless the file or the options set them
-        out.map.setdefault("voxel_size", 0.01)
-        out.map.setdefault("stride", 2)
-        out.options.setdefault("init", cli_cfg.options.get("init"))
-    out.pictures_dir = cli_cfg.pictures_dir
-    return out
-
-
-def _weights(text: str) -> Optional[str]:
-    return None if text.lower() in ("none", "untrained") else text
+from iglnav_geo.pipelines.localization_jobs import coarse_options
 
 
 @app.command("eval-localization")
@@ -77,7 +15,9 @@ def eval_localization_cmd(
     ctx: typer.Context,
     data: Optional[str] = typer.Argument(None, help="recorded RGB-D data with poses (any format `iglnav info` "
                                                     "knows); leave out with --episodes"),
-    out: str = typer.Option(..., "--out", help="results JSON: summary + per-goal rows"),
+    out: str = typer.Option(..., "--out", help="results JSON R.json: summary + per-goal rows; "
+                                                  "R.cdf.png (error CDFs) and, for fine / full, R.goals/ "
+                                                  "(a picture per goal) go beside it"),
     map_frames: str = typer.Option("0:300:3", "--map-frames", help="START:STOP:STEP frames that build the map"),
     goal_frames: str = typer.Option("5:300:20", "--goal-frames", help="START:STOP:STEP frames used as goals"),
     exclude_window: int = typer.Option(10, "--exclude-window", help="also keep the W frames on each side of a "
@@ -134,68 +74,25 @@ def eval_localization_cmd(
     Also writes R.cdf.png (error CDFs; fine / full: ours beside the baseline) and, for fine / full, R.goals/
     (per goal: the photo beside the map's render at the pose found). notebooks/localization_error.ipynb reads R.json.
     """
-    from iglnav_geo.cli.common import echo, given, load_config, print_json, progress, set_quiet
-    from iglnav_geo.errors import ConfigError
-    from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.pipelines.eval_localization import EvalConfig, get_stage, run_episodes, run_recorded
+    from iglnav_geo.cli.common import given, load_config, print_json, progress, set_quiet
+    from iglnav_geo.pipelines.eval_localization import EvalConfig
+    from iglnav_geo.pipelines.localization_jobs import eval_config, run_eval
 
     set_quiet(quiet)
     file_cfg = load_config(config_file, EvalConfig, provenance=("data", "episodes"))
-    if file_cfg is not None:
-        stage = stage if given(ctx, "stage") else file_cfg.stage
-        fo = file_cfg.options
-        init = init if given(ctx, "init") else fo.get("init", init)
-        seed = seed if given(ctx, "seed") else fo.get("seed", seed)
-        matcher = matcher if given(ctx, "matcher") else (fo.get("fine") or {}).get("matcher", matcher)
-    if (data is None) == (episodes is None):
-        raise ConfigError("give either DATA or --episodes", "command line", "exactly one goal source")
-    if not out.endswith(".json"):
-        raise ConfigError(f"output '{out}'", "--out", "a .json file name")
-    get_stage(stage)
-    fine = stage in ("fine", "full")
-    options: dict = {}
-    map_opts: dict = {}
-    if fine:
-        from iglnav_geo.localize.fine import FineConfig
-        from iglnav_geo.pipelines.eval_fine import parse_init
-
-        if stage == "fine":
-            init = init or "perturb:0.5m,20deg"
-        parse_init(init)
-        options = {"init": init, "seed": seed, "fine": {"matcher": matcher}}
-        FineConfig(matcher=matcher).validate()
-        map_voxel = 0.01 if map_voxel is None else map_voxel
-        map_stride = 2 if map_stride is None else map_stride
-    elif init is not None:
-        raise ConfigError("--init applies to the fine stage", "--init", "--stage fine (or leave --init out)")
-    if map_voxel is not None:
-        map_opts["voxel_size"] = map_voxel
-    if map_stride is not None:
-        map_opts["stride"] = map_stride
-    if goal_source not in ("frame", "colour"):
-        raise ConfigError(f"goal source '{goal_source}'", "--goal-source", "frame or colour")
-    cfg = EvalConfig(map_frames=map_frames, goal_frames=goal_frames, exclude_window=exclude_window, stage=stage,
-                     goal_depth=not no_goal_depth, goal_intrinsics=not no_goal_intrinsics,
-                     coarse=_coarse_options(level, pitch_band, voxel, kernel_size, variant),
-                     coarse_weights=_weights(weights), torch_threads=threads, map_cache=map_cache,
-                     options=options, map=map_opts, goal_source=goal_source,
-                     pictures_dir=out[:-len(".json")] + ".goals" if fine else None)
-    if not episodes:
-        from iglnav_geo.data.sevenscenes import reader_options
-
-        cfg.dataset = reader_options(data, None, registration, calibration, ground_truth)
-    if file_cfg is not None:
-        cfg = _merge_eval_config(ctx, file_cfg, cfg)
-    res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
-    from iglnav_geo.pipelines.plots import localization_plots
-
-    cdf = localization_plots(res, out[:-len(".json")] + ".cdf.png")
-    res["files"] = {"cdf": str(cdf) if cdf else None, "pictures": cfg.pictures_dir}
-    atomic_write_json(out, res)
-    s = res["summary"]
+    cfg = eval_config(ctx.params, {n for n in ctx.params if given(ctx, n)}, file_cfg)
+    res = run_eval(data, episodes, out, cfg, progress)
     if json_out:
         print_json({k: res[k] for k in ("summary", "baseline") if k in res})
-    elif fine:
+    else:
+        _print_eval(res, cfg.stage, no_goal_depth, out)
+
+
+def _print_eval(res: dict, stage: str, no_goal_depth: bool, out: str) -> None:
+    from iglnav_geo.cli.common import echo
+
+    s = res["summary"]
+    if stage in ("fine", "full"):
         b = res["baseline"]
 
         def fmt(d):
@@ -220,7 +117,7 @@ def localize_coarse_cmd(
     ctx: typer.Context,
     map_dir: str = typer.Argument(..., help="a map folder written by `iglnav map` (needs embedding.npz)"),
     goal_rgb: str = typer.Option(..., "--goal-rgb", help="goal photo (PNG/JPEG)"),
-    out: str = typer.Option(..., "--out", help="candidates JSON"),
+    out: str = typer.Option(..., "--out", help="candidates JSON to write: top-k candidates, the BEV score map"),
     goal_depth: Optional[str] = typer.Option(None, "--goal-depth", help="goal depth: 16-bit PNG mm or .npy m"),
     goal_camera: Optional[str] = typer.Option(None, "--goal-camera", help="goal intrinsics JSON"),
     goal_hfov: Optional[float] = typer.Option(None, "--goal-hfov", help="goal horizontal FOV in degrees (no "
@@ -241,41 +138,19 @@ def localize_coarse_cmd(
     Example: iglnav localize-coarse m --goal-rgb goal.jpg --goal-depth goal.png --goal-camera cam.json --out c.json
     """
     import math
-    from pathlib import Path
 
-    from iglnav_geo.cli.cmd_localize import read_goal
-    from iglnav_geo.cli.common import echo, print_json
-    from iglnav_geo.errors import DataError
-    from iglnav_geo.gaussians.embedding import load_embedding
-    from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
+    from iglnav_geo.cli.common import echo, given, load_config, print_json
+    from iglnav_geo.localize.coarse import CoarseConfig
+    from iglnav_geo.pipelines.localization_jobs import coarse_job
 
-    from iglnav_geo.cli.common import given, load_config
-
-    opts = _coarse_options(level, pitch_band, voxel, kernel_size, variant)
+    opts = coarse_options(level, pitch_band, voxel, kernel_size, variant)
     file_cfg = load_config(config_file, CoarseConfig)
     if file_cfg is not None:
         names = {"level": "level", "pitch_band": "pitch_band_deg", "voxel": "voxel", "kernel_size": "kernel_size",
                  "variant": "variant"}
         opts = {**file_cfg.to_dict(), **{f: opts[f] for o, f in names.items() if given(ctx, o)}}
         opts.pop("predictor_weights", None)
-    mdir = Path(map_dir)
-    if not (mdir / "embedding.npz").is_file():
-        raise DataError("map folder has no embedding.npz", str(mdir), "a folder written by iglnav map")
-    emb = load_embedding(mdir / "embedding.npz")
-    goal = read_goal(goal_rgb, goal_depth, goal_camera, goal_hfov)  # the same checks as `iglnav localize`
-    pred_weights = None
-    cfg_file = mdir / "config.json"
-    if cfg_file.is_file():
-        import json
-
-        pred_weights = json.loads(cfg_file.read_text()).get("map", {}).get("weights")
-    loc = CoarseLocalizer(CoarseConfig(**opts, predictor_weights=pred_weights), weights=_weights(weights))
-    res = loc.search(emb, goal)
-    result = {"candidates": [c.to_dict() for c in res.candidates], "bev_score": res.bev_score.tolist(),
-              "bev_origin": res.bev_origin.tolist(), "cell_size": res.cell_size, "seconds": res.seconds,
-              "info": res.info, "config": loc.config.to_dict()}
-    atomic_write_json(out, result)
+    result, res = coarse_job(map_dir, (goal_rgb, goal_depth, goal_camera, goal_hfov), opts, weights, out)
     if json_out:
         print_json({k: v for k, v in result.items() if k != "bev_score"})
     else:

@@ -12,10 +12,12 @@ from iglnav_geo.cli.app import app
 def map_cmd(
     ctx: typer.Context,
     data: str = typer.Argument(..., help="dataset folder or file (any format `iglnav info` knows)"),
-    out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, trajectory.txt, summary.json"),
+    out: str = typer.Option(..., "--out", help="output folder: map.ply, embedding.npz, map_state.npz, trajectory.txt, "
+                                                 "config.json, summary.json, preview.png"),
     frames: str = typer.Option("", "--frames", help="START:STOP:STEP of the dataset's own frame numbers "
                                                     "(default: all; a gap in the numbering selects nothing)"),
-    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses), slam (tracking against the map, loop closures) or kiss-icp"),
+    poses: str = typer.Option("gt", "--poses", help="gt (the dataset's poses), slam (tracking against the map, "
+                                                   "loop closures) or kiss-icp"),
     keep_lost: bool = typer.Option(False, "--keep-lost",
                                    help="with --poses kiss-icp or slam, also fuse frames its tracking reports lost "
                                         "(default: skip them, and say how many)"),
@@ -54,8 +56,10 @@ def map_cmd(
 ) -> None:
     """Map an RGB-D sequence into a 3D Gaussian map (standard 3DGS PLY) and its pillar-grid embedding.
 
-    Writes OUT/map.ply, embedding.npz, trajectory.txt, config.json (the resolved config: give it back with
-    --config), summary.json and preview.png (the map seen from above, with the camera path).
+    Writes OUT/map.ply (standard 3DGS PLY), embedding.npz (the pillar grid the coarse search reads),
+    map_state.npz (per-Gaussian fusion weights: what --resume continues from), trajectory.txt (TUM), config.json
+    (the resolved config: give it back with --config), summary.json and preview.png (the map seen from above, with
+    the camera path).
 
     Example: iglnav map ../shared/data/7scenes-redkitchen --frames 0:300:3 --out m
 
@@ -64,73 +68,26 @@ def map_cmd(
     Example (settings from a file): iglnav map DATA --config map.yaml --out m, with map.yaml holding
     "map: {voxel_size: 0.01, stride: 2}"
     """
-    from iglnav_geo.cli.common import (check_out_dir, check_rerun_path, echo, given, load_config, print_json,
-                                       progress, set_quiet)
-    from iglnav_geo.errors import ConfigError
-    from iglnav_geo.gaussians.embedding import PillarGridConfig
-    from iglnav_geo.gaussians.map import GaussianMapConfig
-    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, resume_settings, run
+    from iglnav_geo.cli.common import check_out_dir, check_rerun_path, given, load_config, print_json, progress
+    from iglnav_geo.cli.common import set_quiet
+    from iglnav_geo.pipelines.map_job import map_config
+    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, run
 
     set_quiet(quiet)
     check_rerun_path(rerun)
     file_cfg = load_config(config_file, MapSequenceConfig, provenance=("data", "data_format", "T_world_dataset"))
-    if file_cfg is not None:  # the file's values stand in for every option not given on the command line
-        fm = file_cfg.map
-        poses = poses if given(ctx, "poses") else file_cfg.poses
-        frames = frames if given(ctx, "frames") else file_cfg.frames
-        keep_lost = keep_lost if given(ctx, "keep_lost") else file_cfg.keep_lost
-        fmt = fmt if given(ctx, "fmt") else file_cfg.format
-        resume = resume if given(ctx, "resume") else file_cfg.resume
-        max_gaussians = max_gaussians if given(ctx, "max_gaussians") else fm.max_gaussians
-        align = align if given(ctx, "align") else fm.align
-        polish = polish if given(ctx, "polish") else file_cfg.polish_epochs
-        registration = registration if given(ctx, "registration") else file_cfg.reader.get("registration")
-        calibration = calibration if given(ctx, "calibration") else file_cfg.reader.get("calibration")
-        ground_truth = ground_truth if given(ctx, "ground_truth") else file_cfg.reader.get("ground_truth")
-
-    if poses not in ("gt", "kiss-icp", "slam"):
-        raise ConfigError(f"unknown pose source '{poses}'", "--poses", "gt, slam or kiss-icp")
-    if keep_lost and poses == "gt":
-        raise ConfigError("--keep-lost applies to odometry only", "--keep-lost", "--poses kiss-icp or slam")
-    for flag, v, ok, exp in (("--voxel", voxel, lambda x: x > 0, "a size > 0 metres"),
-                             ("--stride", stride, lambda x: x >= 1, "an integer >= 1"),
-                             ("--cell", cell, lambda x: x > 0, "a cell size > 0 metres"),
-                             ("--z-bin", z_bin, lambda x: x > 0, "a height bin > 0 metres"),
-                             ("--max-gaussians", max_gaussians, lambda x: x >= 1, "an integer >= 1"),
-                             ("--polish", polish, lambda x: x >= 0, "a number of epochs >= 0")):
-        if v is not None and not ok(v):
-            raise ConfigError(f"{flag} is {v:g}", flag, exp)
-    if weights is not None and weights.lower() not in ("none", "default"):
-        from pathlib import Path
-
-        if not Path(weights).is_file():
-            raise ConfigError("weights file not found", f"--weights {weights}",
-                              "none, default, or a .pt file written by iglnav train gaussians")
-        weights = str(Path(weights).resolve())
+    cfg = map_config(ctx.params, {n for n in ctx.params if given(ctx, n)}, file_cfg)
     check_out_dir(out, "--out")
-    base = GaussianMapConfig() if file_cfg is None else file_cfg.map
-    if resume:
-        saved = resume_settings(resume)["map"]
-        if saved:
-            base = GaussianMapConfig.from_dict(saved)
-    emb = base.embedding
-    mcfg = GaussianMapConfig(**{**base.to_dict(), "embedding": PillarGridConfig(
-        cell_size=emb.cell_size if cell is None else cell, z_bin=emb.z_bin if z_bin is None else z_bin)})
-    mcfg.voxel_size = mcfg.voxel_size if voxel is None else voxel
-    mcfg.stride = mcfg.stride if stride is None else stride
-    mcfg.weights = mcfg.weights if weights is None else (None if weights.lower() == "none" else weights)
-    mcfg.max_gaussians, mcfg.align = max_gaussians, align
-    from iglnav_geo.data.sevenscenes import reader_options
-
-    cfg = MapSequenceConfig(frames=frames, poses=poses, format=fmt, resume=resume, keep_lost=keep_lost,
-                            polish_epochs=polish,
-                            polish_frames=file_cfg.polish_frames if file_cfg is not None else 20,
-                            map=mcfg.validate(), reader=reader_options(data, fmt, registration, calibration,
-                                                                       ground_truth))
     summary = run(data, out, cfg, progress=progress, rerun=rerun)
     if json_out:
         print_json(summary)
         return
+    _print_map(summary, out, cfg.resume, cfg.keep_lost, rerun)
+
+
+def _print_map(summary: dict, out: str, resume, keep_lost: bool, rerun) -> None:
+    from iglnav_geo.cli.common import echo
+
     resumed = (f" (resumed {resume}: {summary['gaussians_before']} Gaussians before, {summary['frames_in_map']} "
                "frames in the map now)" if resume else "")
     echo(f"Mapped {summary['frames']} frames into {summary['gaussians']} Gaussians{resumed} in "
@@ -150,7 +107,7 @@ def map_cmd(
         echo(f"Note: the resumed map does not record its {' and '.join(summary['resume_unchecked'])}, so they "
              "were not checked against this run.")
     echo(f"Wrote {out}/map.ply, embedding.npz (grid {' x '.join(map(str, summary['embedding_shape']))}), "
-         "trajectory.txt, config.json, summary.json and preview.png (top view)"
+         "map_state.npz, trajectory.txt, config.json, summary.json and preview.png (top view)"
          + (f"; rerun log {rerun}." if rerun else "."))
 
 

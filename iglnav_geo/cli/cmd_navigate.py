@@ -12,7 +12,8 @@ from iglnav_geo.cli.app import app
 def navigate(
     episodes: str = typer.Argument(..., help="episode file (.json / .json.gz) from `iglnav episodes`"),
     agent: str = typer.Option(..., "--agent", "-a", help="agent name: igl | frontier | match-only | oracle | random"),
-    out: str = typer.Option(..., "--out", "-o", help="output folder (results.json, summary.md, episodes/ID.png)"),
+    out: str = typer.Option(..., "--out", "-o", help="output folder: results.json, summary.json, summary.md, "
+                                             "config.json, run.json, episodes/ID.json and ID.png"),
     workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address",
                                               help="run on Ray: HOST:PORT of a running head, or 'local'"),
@@ -33,22 +34,45 @@ def navigate(
                                               "frontier / explore take IglConfig fields (navigator: {...}, "
                                               "stopper_tau, sigma_a, ...), match-only its options"),
     rerun: Optional[str] = typer.Option(None, "--rerun", help="also log the first episode (agent frames, the "
-                                        "agent's map, path, goal camera, coarse activation) to FILE.rrd"),
+                                        "agent's map, path, goal camera, coarse activation) to FILE.rrd "
+                                        "(pip install -e '.[viz]')"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
-    """Run an agent through image-goal episodes; write DIR/results.json (summary + per-episode metrics),
-    DIR/summary.json and DIR/summary.md (tables by protocol, difficulty, path type, FOV split, scene source) and
-    DIR/episodes/ID.json + ID.png. Same seed, same results, whatever --workers or --ray-address.
+    """Run an agent through image-goal episodes (in parallel) and measure it.
+
+    Writes DIR/results.json (summary + per-episode metrics),
+    DIR/summary.json and DIR/summary.md (tables by protocol, difficulty, path type, FOV split, scene source),
+    DIR/episodes/ID.json + ID.png (one per episode, written as each ends), DIR/config.json (what --resume checks)
+    and DIR/run.json (running, complete, failed or interrupted). Same seed, same results, whatever --workers or
+    --ray-address. Ctrl-C keeps the finished episodes: --resume continues.
 
     Example: iglnav navigate e.json.gz --agent igl --out runs/igl --workers 2
     """
-    from iglnav_geo.cli.common import check_out_dir, check_rerun_path, echo, print_json, progress, require_file
-    from iglnav_geo.cli.common import set_quiet
-    from iglnav_geo.errors import ConfigError
-    from iglnav_geo.navigate.agents import agent_names, check_agent_options
+    from iglnav_geo.cli.common import print_json, progress, set_quiet
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
     set_quiet(quiet)
+    options, total = _check_navigate(episodes, agent, out, workers, limit, agent_pose, config_file, rerun)
+    bar = progress(None, total=min(total, limit or total), desc=f"navigate ({agent})")
+    try:
+        res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
+                       success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
+                       progress=bar.update, agent_options=options, agent_pose=agent_pose, rerun=rerun,
+                       goal_depth=True if goal_depth else None)
+    finally:
+        bar.close()
+    if json_out:
+        print_json(res["summary"])
+        return
+    _print_navigate(res, agent, noise, out)
+
+
+def _check_navigate(episodes, agent, out, workers, limit, agent_pose, config_file, rerun) -> tuple:
+    """Every check of navigate's options before any work: (agent options from --config, episodes in the file)."""
+    from iglnav_geo.cli.common import check_out_dir, check_rerun_path, require_file
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.navigate.agents import agent_names, check_agent_options
+
     check_rerun_path(rerun)
     if agent_pose is not None and agent_pose not in ("gt", "noisy", "none"):
         raise ConfigError(f"agent pose '{agent_pose}'", "--agent-pose", "gt, noisy or none")
@@ -67,28 +91,25 @@ def navigate(
         options = check_agent_options(agent, read_config_mapping(config_file), where=config_file)
     from iglnav_geo.sim.episodes import load_episodes
 
-    total = len(load_episodes(episodes).episodes)
-    bar = progress(None, total=min(total, limit or total), desc=f"navigate ({agent})")
-    try:
-        res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
-                       success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
-                       progress=bar.update, agent_options=options, agent_pose=agent_pose, rerun=rerun,
-                       goal_depth=True if goal_depth else None)
-    finally:
-        bar.close()
+    return options, len(load_episodes(episodes).episodes)
+
+
+def _print_navigate(res: dict, agent: str, noise: bool, out: str) -> None:
+    from iglnav_geo.cli.common import echo
+
     s = res["summary"]
-    if json_out:
-        print_json(s)
-        return
+    pose = (res.get("config") or {}).get("agent_pose")
 
     def f(v):
         return "-" if v is None else f"{v:.3f}"
 
+    pose_words = {"none": "agent_pose none (frames reach the agent without a pose: it tracks itself by odometry)",
+                  "noisy": "agent_pose noisy (the agent's frames carry a noisy pose)"}.get(pose, f"agent_pose {pose}")
     echo(f"Ran {s['episodes']} episodes with agent {agent} ({s['errors']} errors, {s['resumed']} resumed), protocol "
          f"{s['protocol']} (success within {s['success_distance_m']} m {s['success_metric']}, STOP "
          f"{'required' if s['stop_required'] else 'not needed'}), "
          f"{'with Habitat-style actuation noise on every action' if noise else 'without actuation noise'}, "
-         f"{s['engine']} x {s['workers']} workers.")
+         f"{pose_words}, {s['engine']} x {s['workers']} workers.")
     echo(f"  {'difficulty':<10} {'episodes':>8} {'SR':>6} {'SPL':>6}")
     for name, b in s["by_difficulty"].items():
         echo(f"  {name:<10} {b['episodes']:>8} {f(b['success_rate']):>6} {f(b['spl']):>6}")

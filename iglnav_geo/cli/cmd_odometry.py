@@ -12,7 +12,8 @@ from iglnav_geo.cli.app import app
 @app.command()
 def odometry(
     data: str = typer.Argument(..., help="dataset folder (any format `iglnav info` reads)"),
-    out: str = typer.Option(..., "--out", "-o", help="trajectory file to write (TUM: t tx ty tz qx qy qz qw)"),
+    out: str = typer.Option(..., "--out", "-o", help="trajectory file to write (TUM: t tx ty tz qx qy qz "
+                                                     "qw); STEM.odometry.json and STEM.png go beside it"),
     method: str = typer.Option("slam", "--method", "-m",
                                 help="slam (default: best on unseen data) | kiss-icp | open3d | combined"),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP:STEP of the dataset's frames"),
@@ -37,77 +38,32 @@ def odometry(
 
     Example: iglnav odometry ../shared/data/7scenes-redkitchen --method kiss-icp --out runs/traj.txt --json
     """
-    from pathlib import Path
-
-    import numpy as np
-
-    from iglnav_geo.cli.common import check_out_file, echo, load_config, parse_slice, print_json, progress, set_quiet
-    from iglnav_geo.data import open_dataset, write_tum_trajectory
-    from iglnav_geo.errors import ConfigError, DataError
-    from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.odometry import METHODS, OdometryConfig, ate_rmse, path_length, rpe, run_odometry
+    from iglnav_geo.cli.common import check_out_file, print_json, progress, set_quiet
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.odometry import METHODS
+    from iglnav_geo.pipelines.odometry_job import odometry_config, run_job, select_frames
 
     set_quiet(quiet)
     if method not in METHODS:
         raise ConfigError(f"unknown method '{method}'", "--method", " or ".join(METHODS))
     check_out_file(out, "--out")
-    cfg = load_config(config, OdometryConfig) or OdometryConfig()  # YAML or JSON; a side file's "config" too
-    if voxel_size is not None:
-        if not voxel_size > 0:
-            raise ConfigError(f"voxel size {voxel_size}", "--voxel-size", "a positive size in metres")
-        cfg.kiss.voxel_size = voxel_size
-    if max_range is not None:
-        if not max_range > cfg.kiss.min_range:
-            raise ConfigError(f"max range {max_range}", "--max-range", f"more than min range {cfg.kiss.min_range} m")
-        cfg.kiss.max_range = max_range
-    from iglnav_geo.data.sevenscenes import reader_options
-
-    ds = open_dataset(data, format=format, **reader_options(data, format, ground_truth=ground_truth))
-    ds = ds.by_number(parse_slice(frames))
-    if len(ds) < 2:
-        raise DataError(f"{len(ds)} frame(s) selected", data, "at least 2 frames")
-    if align_first and not ds.has_poses:
-        raise ConfigError("--align-first needs ground-truth poses", data, "a dataset with poses")
-    res = run_odometry(ds, method=method, config=cfg, align_first_to="gt" if align_first else None,
-                       progress=lambda it: progress(it, total=len(ds), desc=f"odometry ({method})"))
-    write_tum_trajectory(out, res.timestamps, res.poses)
-    summary = {"frames": len(ds), "method": method, "out": str(out), "ate_rmse_m": None, "rpe_m": None,
-               "rpe_rad": None, "seconds_per_frame": res.seconds_per_frame, "path_length_m": path_length(res.poses),
-               "tracking": res.health_summary()}
-    if ds.has_poses:
-        gt = ds.poses()
-        summary["ate_rmse_m"] = ate_rmse(res.poses, gt)
-        summary["rpe_m"] = rpe(res.poses, gt, 1)
-        summary["rpe_rad"] = rpe(res.poses, gt, 1, part="rot")
-        summary["gt_path_length_m"] = path_length(gt)
-        summary["ground_truth"] = ds.meta.get("ground_truth", {}).get("source", "dataset")
-    side = Path(out).with_name(Path(out).stem + ".odometry.json")
-    if res.slam is not None:
-        summary["keyframes"] = len(res.slam["keyframes"])
-        summary["loop_closures"] = len(res.slam["loop_closures"])
-        summary["dense_edges"] = res.slam["counts"]["dense_edges"]  # keyframe-to-keyframe ICP edges kept
-        summary["lost"] = res.slam["counts"]["lost"]                # frames that needed a relocalization ...
-        summary["relocalized"] = res.slam["counts"]["relocalized"]  # ... and those it recovered
-        summary["seconds_per_frame_median"] = res.slam["seconds_per_frame_median"]
-        summary["cpu_seconds_per_frame_median"] = res.slam["cpu_seconds_per_frame_median"]  # load-independent
-    num = dict(zip(ds.indices().tolist(), ds.frame_numbers().tolist()))  # position -> the dataset's own number
-    atomic_write_json(side, {"summary": summary, "config": res.config.to_dict(), "slam": res.slam,
-                             "frames": [{"index": int(i), "frame_number": int(num.get(int(i), i)),
-                                         "timestamp": float(t), **h.to_dict()}
-                                        for i, t, h in zip(res.indices, res.timestamps, res.health)]})
-    summary["details"] = str(side)
-    from iglnav_geo.pipelines.plots import odometry_plot
-
-    summary["plot"] = str(odometry_plot(Path(out).with_name(Path(out).stem + ".png"), res.poses,
-                                        np.asarray(ds.poses()) if ds.has_poses else None, times=res.timestamps,
-                                        flags=[h.status for h in res.health],
-                                        title=f"{method} on {Path(data).name}"))
+    cfg = odometry_config(config, voxel_size, max_range)
+    ds = select_frames(data, format, ground_truth, frames, align_first)
+    summary, num = run_job(ds, data, method, cfg, out, align_first,
+                           progress=lambda it: progress(it, total=len(ds), desc=f"odometry ({method})"))
     if json_out:
         print_json(summary)
         return
+    _print_odometry(summary, num)
+
+
+def _print_odometry(summary: dict, num: dict) -> None:
+    from iglnav_geo.cli.common import echo
+
+    side, out, method = summary["details"], summary["out"], summary["method"]
     tr = summary["tracking"]
-    echo(f"Tracked {len(ds)} frames with {method} at {1000 * res.seconds_per_frame:.1f} ms per frame; the path is "
-         f"{summary['path_length_m']:.2f} m long. Wrote {out}.")
+    echo(f"Tracked {summary['frames']} frames with {method} at {1000 * summary['seconds_per_frame']:.1f} ms per "
+         f"frame; the path is {summary['path_length_m']:.2f} m long. Wrote {out}.")
     if summary["ate_rmse_m"] is not None:
         echo(f"Against ground truth: ATE RMSE {100 * summary['ate_rmse_m']:.2f} cm (SE(3)-aligned), "
              f"RPE {1000 * summary['rpe_m']:.1f} mm per frame.")

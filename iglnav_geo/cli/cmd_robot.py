@@ -158,8 +158,8 @@ def odometry_drift(
     seed: int = typer.Option(0, "--seed", help="seed of starts, agent and noise"),
     noise: float = typer.Option(1.0, "--noise", help="actuation-noise multiplier (1 = LoCoBot-like)"),
     methods: str = typer.Option("kiss-icp,slam", "--methods",
-                                help="comma-separated odometry methods (METHOD:s5 = the session-5 tracker, "
-                                     "METHOD:lite = a cheaper KISS-ICP)"),
+                                help="comma-separated odometry methods (METHOD:nofallback = KISS-ICP without its "
+                                     "dense fallback, METHOD:lite = a cheaper KISS-ICP)"),
     min_range: Optional[float] = typer.Option(None, "--min-range", help="nearest depth KISS-ICP uses (m), 0.2"),
     out: Optional[str] = typer.Option(None, "--out", help="also write the JSON report here"),
     json_out: bool = typer.Option(False, "--json", help="print one JSON object"),
@@ -169,13 +169,29 @@ def odometry_drift(
 
     Example: iglnav odometry-drift builtin:apartment-0 --episodes 3 --steps 60 --methods kiss-icp,combined
     """
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
-    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.cli.common import print_json, progress, set_quiet
     from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.odometry import METHODS
-    from iglnav_geo.pipelines.drift import AGENTS, VARIANTS, drift_report, parse_method
+    from iglnav_geo.pipelines.drift import drift_report
 
     set_quiet(quiet)
+    ms = _check_drift(methods, agent, protocol, noise, min_range, out)
+    rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
+                       min_range=min_range, agent=agent, protocol=protocol,
+                       progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
+    if out:
+        atomic_write_json(out, rep)
+    if json_out:
+        print_json(rep)
+        return
+    _print_drift(rep, scene, episodes, steps, agent, noise)
+
+
+def _check_drift(methods: str, agent: str, protocol: str, noise: float, min_range, out) -> tuple:
+    """odometry-drift's options checked before any work; returns the odometry methods."""
+    from iglnav_geo.cli.common import check_out_file
+    from iglnav_geo.errors import ConfigError
+    from iglnav_geo.odometry import METHODS
+    from iglnav_geo.pipelines.drift import AGENTS, VARIANTS, parse_method
 
     ms = tuple(m.strip() for m in methods.split(",") if m.strip())
     bad = []
@@ -199,14 +215,12 @@ def odometry_drift(
         raise ConfigError(f"min range {min_range}", "--min-range", "0 <= metres < 5")
     if out:
         check_out_file(out, "--out", (".json",))
-    rep = drift_report(scene, episodes=episodes, steps=steps, seed=seed, noise_multiplier=noise, methods=ms,
-                       min_range=min_range, agent=agent, protocol=protocol,
-                       progress=lambda it: progress(it, total=episodes, desc="drift episodes"))
-    if out:
-        atomic_write_json(out, rep)
-    if json_out:
-        print_json(rep)
-        return
+    return ms
+
+
+def _print_drift(rep: dict, scene: str, episodes: int, steps: int, agent: str, noise: float) -> None:
+    from iglnav_geo.cli.common import echo
+
     echo(f"{episodes} episodes x {steps} steps of a{'n' if agent[0] in 'aeiou' else ''} {agent} agent in {scene} "
          f"({rep['protocol']}), actuation noise x{noise:g}, {rep['collisions']} collisions, {rep['frames']} frames, "
          f"{rep['path_m']:.1f} m")

@@ -9,6 +9,7 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
+from iglnav_geo.errors import ConfigError, Hint
 from iglnav_geo.geometry.se3 import make_pose, so3_exp
 
 
@@ -41,7 +42,13 @@ def open_source(spec: str, **opts):
     from iglnav_geo.data import open_dataset
 
     ds = open_dataset(spec)
-    return ReplayRobot(ds[opts.get("frames") or slice(None)], keep_poses=bool(opts.get("keep_poses")))
+    sel = opts.get("frames") or slice(None)
+    view = ds[sel]
+    if len(view) == 0:
+        text = ":".join("" if v is None else str(v) for v in (sel.start, sel.stop, sel.step))
+        raise ConfigError(f"frame range '{text}' selects no frames of the replay", "frames",
+                          f"positions 0..{len(ds) - 1} of its {len(ds)} frames", hint=Hint("frames"))
+    return ReplayRobot(view, keep_poses=bool(opts.get("keep_poses")))
 
 
 @dataclass
