@@ -5,7 +5,9 @@ The "before" runs are ``iglnav navigate FILE --agent AGENT --out BEFORE/AGENT-NA
 episode files ``EPISODES/NAME.json.gz`` made with the unchanged code. This script runs the same command with the
 code in ``--code`` (default: this checkout) into ``--out/AGENT-NAME`` (``--resume``: finished episodes are kept) and
 prints, per episode, what differs: success, steps, STOP called, final position, the path, the goal estimate (its
-source and step; its pose within ``--pose-mm`` / ``--pose-deg``). Exit status 1 when any episode differs.
+source and step; its pose within ``--pose-mm`` / ``--pose-deg``), the agent's step logs (coarse targets, stopper
+decisions, observation matches, fix checks, rejections, recovery events; timings left out). Exit status 1 when any
+episode differs.
 
     python scripts/compare_behaviour.py                                 # every recorded run, current code
     python scripts/compare_behaviour.py --only igl-a12n --only igl-r0n  # some of them
@@ -73,6 +75,19 @@ def pose_difference(Ta, Tb) -> tuple[float, float]:
     return dt, math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
+LOGS = ("coarse_targets", "stopper_decisions", "observation_matches", "fix_checks", "goal_rejected", "fine",
+        "recovery_events", "matches")
+
+
+def _untimed(v):
+    """A log without its timing fields (seconds differ from run to run)."""
+    if isinstance(v, list):
+        return [_untimed(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _untimed(x) for k, x in v.items() if k not in ("seconds", "median_seconds")}
+    return v
+
+
 def compare_episode(a: dict, b: dict, pose_mm: float, pose_deg: float) -> list[str]:
     """What differs between the before record ``a`` and the after record ``b`` (empty: the same behaviour)."""
     diffs = []
@@ -96,6 +111,9 @@ def compare_episode(a: dict, b: dict, pose_mm: float, pose_deg: float) -> list[s
     for k in ("goal_localized", "goal_source", "goal_step", "goal_confirmed"):
         if k in ga and ga.get(k) != gb.get(k):
             diffs.append(f"{k} {ga.get(k)} -> {gb.get(k)}")
+    for k in LOGS:  # the agent's own step logs (timings left out)
+        if k in ga and _untimed(ga.get(k)) != _untimed(gb.get(k)):
+            diffs.append(f"agent log {k} differs")
     Ta, Tb = ga.get("goal_T_world_cam"), gb.get("goal_T_world_cam")
     if Ta is not None and Tb is not None:
         dt, dr = pose_difference(Ta, Tb)

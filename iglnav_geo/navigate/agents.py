@@ -175,10 +175,10 @@ def check_agent_options(name: str, options: dict, where: str = "agent options") 
     import inspect
 
     if name in ("igl", "frontier", "explore"):
-        from iglnav_geo.config import config_from_dict
+        from iglnav_geo.config import config_from_dict, validate_config
 
         try:
-            config_from_dict(IglConfig, options, "IglConfig")
+            validate_config(config_from_dict(IglConfig, options, "IglConfig"), "IglConfig")
         except ConfigError as e:
             key = (e.where or "").removeprefix("IglConfig").lstrip(".")
             raise ConfigError(e.what, f"{where}" + (f", key '{key}'" if key else ""), e.expected) from None

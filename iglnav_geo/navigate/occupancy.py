@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.config import ConfigBase
+from iglnav_geo.config import ConfigBase, validate_config
 from iglnav_geo.errors import ConfigError
 
 UNEXPLORED, FREE, OCCUPIED = 0, 1, 2
@@ -42,7 +42,7 @@ class OccupancyConfig(ConfigBase):
                          ("stride", self.stride >= 1), ("max_range_m", self.max_range_m > 0),
                          ("min_hits", self.min_hits >= 1), ("ray_samples", self.ray_samples >= 2)):
             if not ok:
-                raise ConfigError(f"occupancy option {name} is {getattr(self, name)!r}", f"occupancy.{name}",
+                raise ConfigError(f"occupancy option {name} is {getattr(self, name)!r}", name,
                                   "a positive value")
         return self
 
@@ -51,7 +51,7 @@ class OccupancyMap:
     """The agent's own BEV map (see the module docstring)."""
 
     def __init__(self, config: Optional[OccupancyConfig] = None):
-        self.config = (config or OccupancyConfig()).validate()
+        self.config = validate_config(config or OccupancyConfig(), "occupancy")
         n = int(round(self.config.size_m / self.config.cell_m))
         self.n = n
         self.hits = np.zeros((n, n), dtype=np.int32)
