@@ -64,6 +64,6 @@ def test_full_stage_falls_through_coarse_candidates(monkeypatch):
         "T_world_cam": wrong, "candidates": [wrong, near], "status": "ok", "seconds": 0.01})
     ctx = ev.MapContext(None, {}, "synthetic", [])
     ctx._gaussians = g
-    out = full_stage(ctx, GoalImage(rgb, depth, cam, name="g"), T, {"fine": {"match_width": 320}})
+    out = full_stage(ctx, GoalImage(rgb, depth, cam, name="g"), T, {"fine": {"matching": {"match_width": 320}}})
     assert [t["status"] for t in out["coarse_candidates_tried"]] == ["not_localized", "localized"]
     assert out["status"] == "localized" and out["translation_cm"] < 0.5 and out["rotation_deg"] < 0.2
