@@ -1,6 +1,6 @@
 """The README's walkthrough 1 (a recorded RGB-D sequence), run as a user runs it: the real `iglnav` commands as
-subprocesses, at a smaller size (fewer frames and goals), checking that every file the README names is written and
-holds sane values (tracking and localization errors against the ground truth)."""
+subprocesses (odometry and the evaluation on fewer frames and goals), checking that every file the README names
+is written and holds sane values (tracking and localization errors against the ground truth)."""
 from __future__ import annotations
 
 import json
@@ -50,8 +50,9 @@ def test_walkthrough_recorded_sequence(data, tmp_path):
     # 1. info: the camera JSON
     out = _iglnav("info", data, "--camera-json", w / "cam.json")
     assert "7scenes, 300 frames" in out and "poses: yes" in out
-    cam = json.loads((w / "cam.json").read_text())
-    assert cam["width"] == 640 and cam["height"] == 480 and cam["fx"] > 500
+    cam = json.loads((w / "cam.json").read_text())  # the colour photos' camera; the frames' is cam.depth.json
+    assert (cam["width"], cam["height"], cam["fx"], cam["fy"]) == (640, 480, 525.5, 525.5)
+    assert json.loads((w / "cam.depth.json").read_text())["fx"] == 585.0
 
     # 2. odometry against the ground truth (30 frames here, 100 in the README)
     out = _iglnav("odometry", data, "--frames", "0:30", "--method", "slam", "--out", w / "traj.txt")
@@ -63,19 +64,17 @@ def test_walkthrough_recorded_sequence(data, tmp_path):
     assert side["summary"]["ate_rmse_m"] < 0.03, side["summary"]["ate_rmse_m"]
     _png(w / "traj.png")
 
-    # 3. the map (every 6th frame here, every 3rd in the README), at the fine stage's map settings
-    _iglnav("map", data, "--frames", "0:300:6", "--voxel", "0.01", "--stride", "2", "--out", w / "map")
+    # 3. the map, as in the README
+    _iglnav("map", data, "--frames", "0:300:3", "--voxel", "0.01", "--stride", "2", "--out", w / "map")
     for f in ("map.ply", "embedding.npz", "trajectory.txt", "summary.json", "config.json"):
         assert (w / "map" / f).is_file(), f
     summary = json.loads((w / "map" / "summary.json").read_text())
-    assert summary["frames_in_map"] == 50 and summary["gaussians"] > 50_000
+    assert summary["frames_in_map"] == 100 and summary["gaussians"] > 300_000
     _png(w / "map" / "preview.png")
 
-    # 4. localize frame 330 (the other segment), the colour photo with its own camera
-    (w / "colour.json").write_text('{"width": 640, "height": 480, "fx": 525.5, "fy": 525.5, "cx": 320.0, '
-                                   '"cy": 240.0}\n')
+    # 4. localize frame 330 (the other segment): the colour photo with its own camera, from info
     photo = shared_path("7scenes-redkitchen-300-499") / "frame-000030.color.jpg"
-    _iglnav("localize", w / "map", "--goal-rgb", photo, "--goal-camera", w / "colour.json",
+    _iglnav("localize", w / "map", "--goal-rgb", photo, "--goal-camera", w / "cam.json", "--matcher", "sift",
             "--out", w / "pose.json")
     pose = json.loads((w / "pose.json").read_text())
     from iglnav_geo.data import open_dataset
