@@ -53,3 +53,47 @@ def test_info_format_override_mismatch(capsys):
     rc = main(["info", str(shared_path("7scenes-redkitchen")), "--format", "replica"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "is not a 'replica' dataset" in err[0] and "traj.txt" in err[0]
+
+
+@pytest.mark.shared_data
+def test_info_tum_says_lens_model_and_association(capsys, tmp_path):
+    data = shared_path("tum-freiburg1-rpy-0-359")
+    d = _info_json(capsys, data, "--camera-json", tmp_path / "cam.json")
+    assert d["format"] == "tum" and d["frames"] == 357 and d["association"]["max_difference_s"] == 0.02
+    assert d["lens"]["coefficients"] == [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]
+    assert "undistorted at read time" in d["lens"]["model"] and d["lens"]["new_camera"] == "no_border"
+    # the frames are the undistorted pinhole camera, and that is what the camera file holds
+    assert json.loads((tmp_path / "cam.json").read_text()) == d["camera"] and abs(d["camera"]["fx"] - 546.75) < 0.05
+    assert "frames" not in d["camera_json"] and "undistort" in d["camera_json"]["note"]
+    assert main(["info", str(data)]) == 0
+    out = capsys.readouterr().out
+    assert "lens: opencv radial-tangential" in out and "0.2624 -0.9531" in out
+    assert "within 20 ms" in out and "the colour timestamp" in out
+
+
+@pytest.mark.shared_data
+def test_info_camera_json_7scenes_writes_colour_and_depth_cameras(capsys, tmp_path):
+    d = _info_json(capsys, shared_path("7scenes-redkitchen"), "--camera-json", tmp_path / "cam.json")
+    assert json.loads((tmp_path / "cam.json").read_text())["fx"] == 525.5       # the colour photos' camera
+    assert json.loads((tmp_path / "cam.depth.json").read_text())["fx"] == 585.0  # the frames' (depth) camera
+    assert d["camera_json"]["frames"] == str(tmp_path / "cam.depth.json") and d["lens"]["model"].startswith("pinhole")
+    assert main(["info", str(shared_path("7scenes-redkitchen")), "--camera-json", str(tmp_path / "c2.json")]) == 0
+    out = capsys.readouterr().out
+    assert "camera of the colour photos" in out and "c2.depth.json" in out and "depth camera" in out
+
+
+@pytest.mark.shared_data
+def test_info_wrong_size_7scenes_image_names_the_file(capsys, tmp_path):
+    import shutil
+
+    import cv2
+
+    src = shared_path("7scenes-redkitchen")
+    for n in range(2):
+        for ext in ("color.jpg", "depth.png", "pose.txt"):
+            shutil.copy(src / f"frame-{n:06d}.{ext}", tmp_path / f"frame-{n:06d}.{ext}")
+    img = cv2.imread(str(tmp_path / "frame-000001.color.jpg"))
+    cv2.imwrite(str(tmp_path / "frame-000001.color.jpg"), cv2.resize(img, (320, 240)))
+    assert main(["info", str(tmp_path), "--check", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "frame-000001.color.jpg" in err[0] and "320x240" in err[0] and "640x480" in err[0]
