@@ -143,4 +143,3 @@ def _write_cameras(ds, path: str) -> dict:
         out["note"] = ("the pinhole camera of the undistorted frames; a raw photo from this dataset carries lens "
                        "distortion (lens.coefficients): undistort it before using this camera")
     return out
-
