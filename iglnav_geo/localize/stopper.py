@@ -12,40 +12,32 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.localize.types import GoalImage
 
 
 @dataclass
-class StopperConfig:
-    tau: int = 22                  # fire when the verified inliers exceed this. Calibrated (session 6,
-    #                                calibrate_stopper.calibrate on tuning builtin:apartment-7, 8 narrow + 8 wide
-    #                                episodes, 448 agent poses on the agent's stride-2 map, 89 in view): views with
-    #                                < 10% overlap reach 15 inliers (median), 22 at most; tau 22: precision 0.78,
-    #                                recall 0.24 (tau 20: 0.65 / 0.27). On held-out apartments 3 and 5
-    #                                (eval-localization --init stopper) tau 22 left 8 of 9 firings localized against
-    #                                8 of 12 at 20. Session 4's 20 was read off the old one-paper-per-room scenes
-    matcher: str = "orb"
-    matcher_options: dict = field(default_factory=dict)
+class StopperConfig(ConfigBase):
+    tau: int = 22                  # fire when the verified inliers (count) exceed this
+    matcher: str = "orb"           # "orb" | "sift": the feature matcher
+    matcher_options: dict = field(default_factory=dict)  # the matcher's keyword arguments (its own defaults else)
     match_width: int = 320         # render and match at most this wide (pixels; the goal photo is scaled down)
-    min_alpha: float = 0.5
-    min_coverage: float = 0.05     # the render covers less of the image than this: nothing to match, silent
-    default_hfov_deg: float = 60.0
-    min_pose_inliers: int = 12     # and at least this many of them agree on one goal-camera pose (pose_check;
-    #                                0: no pose check). Session 7, tuning apartments 7 and 101-104: a view of
-    #                                the goal keeps most of its inliers (19 of 27, 38 of 45), a false match set on
-    #                                another view 3-9 (a minimal PnP sample and chance); 10-15 gave precision 0.98
-    max_distance_m: float = 3.0    # and that pose puts the goal camera at most this far away (the truth's 2 m, with
-    #                                a margin: on tuning the in-view firings' estimate was 2.01 m at most, the one
-    #                                other firing with 12+ pose inliers a true view from 4.5 m, estimated 4.58 m)
+    min_alpha: float = 0.5         # rendered pixels covered less than this (opacity, 0..1) are not matched
+    min_coverage: float = 0.05     # the render covers less of the image than this (fraction): nothing to match,
+    #                                silent
+    default_hfov_deg: float = 60.0  # goal camera unknown and no hint: this horizontal field of view (degrees)
+    min_pose_inliers: int = 12     # and at least this many of them (count) agree on one goal-camera pose
+    #                                (pose_check; 0: no pose check)
+    max_distance_m: float = 3.0    # and that pose puts the goal camera at most this far away (metres)
     pose_px: float = 4.0           # the pose check's reprojection bound (pixels at match_width)
-    backend: str = "auto"
-    seed: int = 0
+    backend: str = "auto"          # renderer backend (see iglnav_geo.render.rasterize)
+    seed: int = 0                  # seeds the matcher and the pose check's RANSAC
 
     def validate(self) -> "StopperConfig":
         if self.tau < 0:
@@ -109,7 +101,7 @@ class Stopper:
         return StopDecision(fire, m.n_inliers, len(m), info)
 
     def to_dict(self) -> dict:
-        return asdict(self.config)
+        return self.config.to_dict()
 
 
 def pose_check(m, r_depth: np.ndarray, cam, refine_focal: bool, max_error_px: float, seed: int = 0) -> dict:

@@ -12,16 +12,17 @@ before the expensive pairwise matching (Hamming distance, Lowe ratio test).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.geometry.camera import Camera
 
 
 @dataclass
-class LoopConfig:
+class LoopConfig(ConfigBase):
     feature: str = "orb"              # "orb" (binary, Hamming) or "sift" (wider baselines; stored as uint8)
     n_features: int = 600             # keypoints per keyframe
     orb_scale: float = 1.0            # ORB on the frame resized by this factor
@@ -35,18 +36,15 @@ class LoopConfig:
     ratio: float = 0.8                # Lowe ratio test
     min_matches: int = 30             # ratio-test matches before PnP
     min_inliers: int = 25             # PnP RANSAC inliers
-    pnp_reproj_px: float = 3.0
+    pnp_reproj_px: float = 3.0        # PnP RANSAC inlier threshold (reprojection error, pixels)
     icp_voxel: float = 0.03           # keyframe cloud voxel (m)
     icp_max_dist: float = 0.05        # ICP correspondence distance (m)
     min_icp_fitness: float = 0.45     # fraction of the query's cloud with a correspondence
-    max_icp_rmse: float = 0.02        # metres
-    max_pnp_icp_disagreement_m: float = 0.1  # ICP must stay near the PnP pose
+    max_icp_rmse: float = 0.02        # ICP inlier RMSE above this (metres): rejected
+    max_pnp_icp_disagreement_m: float = 0.1  # ICP must stay this near the PnP pose (metres)
     sigma_rot: float = 0.01           # loop factor sigmas (rad, m) before the Huber kernel
-    sigma_trans: float = 0.01
-    max_keyframes_with_data: int = 400  # ~60-100 kB each: the keyframe store stays under ~40 MB
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+    sigma_trans: float = 0.01         # (metres)
+    max_keyframes_with_data: int = 400  # keyframes holding their images and clouds at most (count; ~60-100 kB each)
 
 
 @dataclass

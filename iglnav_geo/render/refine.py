@@ -7,12 +7,12 @@ from typing import Optional
 
 import numpy as np
 
-from iglnav_geo.config import config_from_dict, config_to_dict
+from iglnav_geo.config import ConfigBase
 from iglnav_geo.errors import CameraError, ConfigError
 
 
 @dataclass
-class RefineConfig:
+class RefineConfig(ConfigBase):
     # coarse to fine: (method, render scale as a fraction of the camera's resolution, iterations, bound on the
     # correction in metres / radians); each stage starts from the previous stage's pose. "icp" (needs the target
     # depth, else skipped): the depth back-projected at that scale registered point-to-plane to the Gaussian
@@ -32,23 +32,14 @@ class RefineConfig:
     charbonnier: float = 0.01   # residuals enter as sqrt(r^2 + c^2) - c (a smooth L1)
     depth_cutoff: float = 0.3   # depth residuals above this (m) are ignored (occlusions, misregistration)
     min_alpha: float = 0.5      # pixels the map covers less than this are ignored
-    backend: str = "auto"
+    backend: str = "auto"       # renderer backend (see iglnav_geo.render.rasterize)
     depth_mode: str = "surface"  # the renderer's depth (see rasterize): "surface" or "centre" (classic; gsplat)
     # once an "icp" stage has registered the depth, the "adam" / "lbfgs" stages (the steps from far, for targets
-    # without depth) are skipped, and so are the "gn" stages unless photometric_after_icp: on 7-Scenes the GN
-    # colour + depth polish moved ICP's poses 0.3-2 cm further from the ground truth (colour and depth are not
-    # registered there), while ICP from 10 cm / 5 deg lands on the pose it reaches from the true pose
+    # without depth) are skipped, and so are the "gn" stages unless photometric_after_icp
     photometric_after_icp: bool = False
     cull_margin: Optional[float] = 0.3   # render only the Gaussians inside the view at T_init widened by this angle
     #                                     (radians, each side), plus those within 0.3 m of the camera plane; None:
     #                                     render all (the projection of the whole map dominates the render time)
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RefineConfig":
-        return config_from_dict(cls, d)
 
 
 def _prepare_targets(camera, rgb, depth, scale):
