@@ -294,7 +294,10 @@ def run_goals(goals: list, cfg: EvalConfig, progress=None) -> list[dict]:
         row.update({k: _jsonable(v) for k, v in out.items() if k != "candidates"})
         row["candidates"] = [np.asarray(T).tolist() for T in (out.get("candidates") or [])[:5]]
         if cfg.pictures_dir:
+            from iglnav_geo.pipelines.plots import label_goal_picture
+
             row["picture"] = goal_picture(ctx, goal, out.get("T_world_cam"), Path(cfg.pictures_dir))
+            label_goal_picture(row["picture"], row)  # which half is which, the status, the error
         rows.append(row)
     return rows
 
