@@ -484,13 +484,30 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
             "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
             "stop_required": protocol.stop_required, "resumed": len(ids) - len(tasks),
             "workers": workers, "engine": "ray" if ray_address else "local", "wall_seconds": time.perf_counter() - t0}
-    results = {"summary": {**summary, **head}, "episodes": rows, "config": config}
+    results = {"summary": {**summary, **head}, "episodes": rows, "config": config, "provenance": provenance()}
     atomic_write_json(out / "summary.json", results["summary"])
     atomic_write_text(out / "summary.md", summary_markdown(summary, f"{agent} on {Path(episodes_path).name} "
                                                                     f"({protocol.name}, {len(rows)} episodes)"))
     atomic_write_json(out / "results.json", results)
     atomic_write_json(out / "run.json", {"status": "complete", "episodes": len(ids)})
     return results
+
+
+def provenance() -> dict:
+    """When, from which commit, on which CPU and by which command a results file was made."""
+    import datetime
+    import platform
+    import subprocess
+    import sys
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parent,
+                                capture_output=True, text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), "commit": commit,
+            "cpu": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+            "command": " ".join(["iglnav", *sys.argv[1:]]) if Path(sys.argv[0]).name == "iglnav" else None}
 
 
 def is_complete(out_dir) -> bool:

@@ -330,8 +330,11 @@ def test_18_camera_files_the_readers_parse_are_cameras(tmp_path, capsys):
     assert Camera.from_json(shared_path("open3d-testdata", "camera_primesense.json")) == Camera(640, 480, 525, 525,
                                                                                                319.5, 239.5)
     ok(capsys, "info", shared_path("7scenes-redkitchen"), "--camera-json", tmp_path / "c.json")
-    assert json.loads((tmp_path / "c.json").read_text()) == {"width": 640, "height": 480, "fx": 585.0, "fy": 585.0,
+    # the camera of the colour photos (what a photo taken with it needs), the frames' depth camera beside it
+    assert json.loads((tmp_path / "c.json").read_text()) == {"width": 640, "height": 480, "fx": 525.5, "fy": 525.5,
                                                              "cx": 320.0, "cy": 240.0}
+    assert json.loads((tmp_path / "c.depth.json").read_text()) == {"width": 640, "height": 480, "fx": 585.0,
+                                                                   "fy": 585.0, "cx": 320.0, "cy": 240.0}
 
 
 def test_20_version_and_examples(capsys):

@@ -67,7 +67,7 @@ def test_localize_cli_from_init_writes_pose_and_picture(scene, capsys):
     import cv2
 
     pic = cv2.imread(str(d / "out" / "pose.png"))
-    assert pic.shape == (240, 640, 3)
+    assert pic.shape[1:] == (640, 3) and pic.shape[0] > 240  # photo | render, under a strip of labels
     assert "localized" in capsys.readouterr().out
 
 

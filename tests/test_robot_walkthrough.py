@@ -25,7 +25,8 @@ def test_robot_walkthrough_writes_the_goal_pose_and_its_picture(tmp_path, capsys
 
     seg, other = shared_path("7scenes-redkitchen"), shared_path("7scenes-redkitchen-300-499")
     cam = tmp_path / "colour_cam.json"
-    cam.write_text(json.dumps(COLOUR_CAMERA))
+    assert main(["info", str(other), "--camera-json", str(cam)]) == 0  # the camera of the colour photos
+    assert json.loads(cam.read_text()) == COLOUR_CAMERA
     out = tmp_path / "robot"
     photo = other / "frame-000150.color.jpg"
     rc = main(["run-robot", str(seg), "--frames", "120:240:3", "--odometry", "auto", "--agent", "igl",

@@ -46,6 +46,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         sys.stderr.write(f"error: {msg}, command line, expected the usage that '{cmd} --help' shows\n")
         return 2
     except Exit as e:
+        if isinstance(e.__cause__, KeyboardInterrupt):  # typer turns Ctrl-C into Exit(130)
+            sys.stderr.write(interrupted_message(args) + "\n")
         return e.exit_code
     except Abort as e:
         if isinstance(e.__cause__, (KeyboardInterrupt, EOFError)):
@@ -64,6 +66,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise
         sys.stderr.write(os_error_message(e) + "\n")
         return 2
+    if rv == 130:  # typer (not standalone) returns Ctrl-C as 130; no command returns a number itself
+        sys.stderr.write(interrupted_message(args) + "\n")
     return rv if isinstance(rv, int) else 0
 
 
