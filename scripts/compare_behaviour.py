@@ -13,10 +13,11 @@ episode differs.
     python scripts/compare_behaviour.py --only igl-a12n --only igl-r0n  # some of them
     python scripts/compare_behaviour.py --no-run --out /work/coord/beh/after   # compare finished runs only
 
-The recorded set (``/work/coord/beh``): ``a12n`` = builtin:apartment-12 freeview-narrow n 6 seed 1010, ``a13w`` =
-builtin:apartment-13 freeview-wide n 6 seed 1021, ``r0n`` = ../shared/data/replica-office0/office0_mesh.ply
-freeview-narrow n 4 seed 1030 (``iglnav episodes SCENE --protocol P --n N --seed S``), agents igl and match-only.
-Run it from the repository root (the Replica episodes name the mesh by a path relative to it).
+The recorded set (``/work/coord/beh``, made with the unchanged code): ``a12n`` = builtin:apartment-12
+freeview-narrow n 6 seed 1010, ``a13w`` = builtin:apartment-13 freeview-wide n 6 seed 1021, ``r0n`` =
+../shared/data/replica-office0/office0_mesh.ply freeview-narrow n 4 seed 1030 (``iglnav episodes SCENE --protocol P
+--n N --seed S --config cap150.json``, ``{"max_steps": 150}``: episodes end after 150 actions, so that before and
+after fit the time a loaded machine gives), agents igl and match-only.
 """
 from __future__ import annotations
 
