@@ -117,3 +117,15 @@ def test_same_results_with_two_workers_and_with_ray_local(episode_file, tmp_path
     ray = _nav(tmp_path, "ray", ep, "--ray-address", "local", "--workers", "2")
     assert ray["summary"]["engine"] == "ray" and ray["summary"]["workers"] == 2
     assert _clean(one["episodes"]) == _clean(ray["episodes"])
+
+
+def test_ray_messages_are_one_sentence_cut_at_a_word():
+    from iglnav_geo.pipelines.navigate_eval import _first_sentence
+
+    e = RuntimeError("Token authentication is enabled on this client, but it has no token or the cluster has token "
+                     "authentication disabled. Set RAY_AUTH_TOKEN or\n  see the docs at https://docs.ray.io/...")
+    assert _first_sentence(e) == ("Token authentication is enabled on this client, but it has no token or the "
+                                  "cluster has token authentication disabled")
+    t = _first_sentence(RuntimeError("tokenword " * 40))
+    assert t.endswith("tokenword ...") and len(t) <= 124 and "\n" not in t
+    assert _first_sentence(ConnectionError()) == "ConnectionError"
