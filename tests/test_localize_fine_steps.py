@@ -250,3 +250,24 @@ def test_one_alignment_serves_rigid_similarity_and_trajectories():
     np.testing.assert_allclose(align.align_trajectory(poses, moved), moved, atol=1e-10)
     np.testing.assert_allclose(traj_metrics.align_trajectory(poses, moved), moved, atol=1e-10)
     assert pseudo_gt.apply_similarity is align.apply_similarity and traj_metrics.umeyama(src, src)[2] == 1.0
+
+
+def test_handoff_after_hands_over_after_that_many_iterations(scene):
+    """converge.handoff_after (1): the dense stage takes over after the first matching iteration; at 0 only the
+    step rule (under handoff_m / handoff_deg, from the second iteration) hands over, one iteration or more later.
+    Both localize within 3 mm / 0.15 deg."""
+    from iglnav_geo.localize.fine import FineConfig, FineLocalizer
+    from iglnav_geo.localize.fine_config import ConvergeConfig
+    from iglnav_geo.localize.types import GoalImage
+
+    ctx, goal, T = scene
+    start = _moved(T, 0.1, 4.0)
+    counts = {}
+    for after in (1, 0):
+        loc = FineLocalizer(ctx.gaussians, FineConfig(converge=ConvergeConfig(handoff_after=after)))
+        res = loc.localize(GoalImage(goal.rgb, goal.depth, goal.camera), start)
+        assert res.status == "localized" and res.info["icp"]["kept"], res.reason
+        dt, dr = _err(res.T_world_cam, T)
+        assert dt < 0.003 and dr < 0.15, (after, dt, dr)
+        counts[after] = len(res.iterations)
+    assert counts[1] == 1 and counts[0] >= 2, counts

@@ -272,4 +272,8 @@ def _or_nan(v) -> float:
     return float("nan") if v is None else v
 
 
-__all__ = ["FineConfig", "FineLocalizer", "FINE_MATCHER_DEFAULTS", "View"]
+# the localizer, and the helpers its callers (the stopper, the navigator, the pictures) import from here
+__all__ = ["FineConfig", "FineLocalizer", "FINE_MATCHER_DEFAULTS", "View", "absolute_pose", "reprojection_px",
+           "irls_pose", "pair_covariance", "point_pair_error", "point_pair_factor", "ransac_rigid", "robust_weights",
+           "solve_pose_graph", "as_render_gaussians", "check_goal", "goal_camera", "render_depth_bias", "render_view",
+           "resize_goal", "retry_viewpoints", "sample_depth", "viewpoints_around", "wide_camera"]

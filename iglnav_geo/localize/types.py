@@ -7,11 +7,11 @@ frame of ``trajectory.txt``), never in the gravity-aligned grid frame; stages co
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
-
 import numpy as np
 
-from iglnav_geo.data.goal import GoalImage  # noqa: F401 (part of this contract; defined in the data layer)
+from iglnav_geo.data.goal import GoalImage  # part of this contract; defined in the data layer
+
+__all__ = ["GoalImage", "PoseCandidate", "CoarseResult", "FineResult"]
 
 
 @dataclass
