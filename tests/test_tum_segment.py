@@ -78,3 +78,39 @@ def test_undistortion_brings_projected_depth_onto_the_matching_colour():
         get = lambda i: frames.setdefault(i, ds[i])  # noqa: E731
         med[name] = float(np.median(np.concatenate([matched_reprojection_errors(get(a), get(b)) for a, b in PAIRS])))
     assert med["undistorted"] < 4.0 and med["undistorted"] < 0.93 * med["raw"], med
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_slam_on_the_first_60_frames_against_motion_capture(tmp_path, capsys):
+    """``odometry --method slam --frames 0:60`` on the undistorted frames. Measured: ATE 3.35 cm, RPE 12.6 mm per
+    frame, path 0.66 m against 0.19 m true (raw pinhole frames: 4.16 cm, 14.1 mm, 0.72 m)."""
+    import json
+
+    from iglnav_geo.cli import main
+
+    rc = main(["odometry", str(shared_path(SEGMENT)), "--method", "slam", "--frames", "0:60",
+               "--out", str(tmp_path / "t.txt"), "--json", "--quiet"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    s = json.loads(out.out)
+    assert s["frames"] == 60 and abs(s["gt_path_length_m"] - 0.189) < 0.005
+    assert s["ate_rmse_m"] < 0.045 and s["rpe_m"] < 0.017
+    assert s["path_length_m"] < 4.5 * s["gt_path_length_m"]
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_fine_localization_of_one_goal_frame_against_a_small_map():
+    """Goal frame 275 (its depth, its undistorted camera) against a map of frames 240..309 (every 3rd, none within 10
+    frames of the goal), from a start 15.6 cm / 6.7 deg off. Measured: 1.66 cm / 2.29 deg (raw pinhole frames:
+    1.82 cm / 2.32 deg)."""
+    from iglnav_geo.pipelines import eval_localization as ev
+
+    cfg = ev.EvalConfig(map_frames="240:311:3", goal_frames="275:276:1", exclude_window=10, stage="fine",
+                        options={"init": "perturb:0.2m,10deg"})
+    res = ev.run_recorded(shared_path(SEGMENT), cfg)
+    g = res["goals"][0]
+    assert g["frame"] == 275 and g["status"] == "localized", g.get("reason")
+    assert g["init_translation_cm"] > 10 and g["init_rotation_deg"] > 5
+    assert g["translation_cm"] < 2.5 and g["rotation_deg"] < 3.0
