@@ -134,7 +134,9 @@ def run_task(task: dict) -> dict:
         row["seconds"] = time.perf_counter() - t0
         out.mkdir(parents=True, exist_ok=True)
         if task.get("plots", True):
-            plot_episode(out / f"{ep.episode_id}.png", sim.grid, run.trajectory, ep, agent, est)
+            from iglnav_geo.pipelines.plots import episode_picture
+
+            episode_picture(out / f"{ep.episode_id}.png", sim.grid, run.trajectory, ep, agent, est, row=row)
     except Exception as e:  # one raising episode must not stop the others: it is recorded
         if isinstance(e, IglnavError):
             row["error_args"] = [e.what, e.where, e.expected]
@@ -196,76 +198,6 @@ class RerunAgent:
 
 
 # ---------------------------------------------------------------------------------------------- plotting
-def plot_episode(path, grid, trajectory, episode, agent, est_T=None, scale: int = 4) -> None:
-    """``path`` (PNG): :func:`episode_bev` of the episode's end."""
-    from iglnav_geo.pipelines.episodes import write_png
-
-    write_png(path, episode_bev(grid, trajectory, episode, agent, est_T, scale))
-
-
-def episode_bev(grid, trajectory, episode, agent, est_T=None, scale: int = 4) -> np.ndarray:
-    """``(H, W, 3)`` uint8 top view (north up): the agent's own BEV map (unexplored white, free light grey,
-    occupied dark) when the agent has one, else the simulator's; frontiers cyan; the last S_a heat map in red
-    tones; trajectory orange; start green; goal red with its viewing direction; the estimated goal magenta. Called
-    during an episode it shows that moment (the demo's snapshots)."""
-    import cv2
-
-    from iglnav_geo.pipelines.episodes import topdown_image
-
-    img = topdown_image(grid, trajectory=trajectory, start=episode.start_position, goal=episode.goal_position,
-                        goal_T_world_cam=None if episode.goal_camera is None else episode.goal_camera.T_world_cam,
-                        scale=scale)[::-1].copy()
-    H, W = grid.shape
-
-    def cells_of(xy):  # world XY (N, 2) -> pixel (col, row) in the un-flipped image
-        f = (np.asarray(xy, float)[..., :2] - grid.origin) / grid.cell
-        return np.round(f * scale + scale / 2).astype(np.int32)
-
-    nav = getattr(agent, "navigator", None)
-    if nav is not None and nav.occ.origin is not None:
-        occ = nav.occ
-        jj, ii = np.meshgrid(np.arange(W), np.arange(H))
-        xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], -1)
-        oc = occ.world_to_cell(xy)
-        ok = occ.inside(oc)
-        oc = np.clip(oc, 0, occ.n - 1)
-        exp = ok & occ.explored[oc[..., 0], oc[..., 1]]
-        occd = ok & occ.occupied[oc[..., 0], oc[..., 1]]
-        layer = np.full((H, W, 3), 255, np.uint8)
-        layer[exp] = (225, 225, 225)
-        layer[occd] = (60, 60, 60)
-        from iglnav_geo.navigate.frontiers import frontier_mask
-
-        fm = frontier_mask(occ.explored, occ.occupied)
-        layer[ok & fm[oc[..., 0], oc[..., 1]]] = (0, 200, 220)
-        big = np.repeat(np.repeat(layer, scale, 0), scale, 1)
-        img = cv2.addWeighted(img, 0.45, big, 0.55, 0)
-    heat = getattr(agent, "last_bev_score", None)
-    if heat is not None:
-        sa, origin, cell = heat
-        jj, ii = np.meshgrid(np.arange(W), np.arange(H))
-        xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], -1)
-        a = np.floor((xy - np.asarray(origin)[:2]) / cell).astype(np.int64)
-        ok = (a[..., 0] >= 0) & (a[..., 0] < sa.shape[0]) & (a[..., 1] >= 0) & (a[..., 1] < sa.shape[1])
-        v = np.zeros((H, W))
-        v[ok] = sa[a[ok][:, 0], a[ok][:, 1]]
-        if np.nanmax(v) > np.nanmin(v):
-            v = (v - np.nanmin(v)) / (np.nanmax(v) - np.nanmin(v))
-            v = np.repeat(np.repeat(np.nan_to_num(v), scale, 0), scale, 1)[..., None]
-            img = (img * (1 - 0.5 * v) + np.array([255, 0, 0]) * 0.5 * v).astype(np.uint8)
-    if trajectory:
-        pts = cells_of(np.array([s.position[:2] for s in trajectory])).reshape(-1, 1, 2)
-        cv2.polylines(img, [pts], False, (245, 140, 20), max(1, scale // 2), cv2.LINE_AA)
-    r = max(3, int(round(0.15 / grid.cell * scale)))
-    cv2.circle(img, tuple(int(v) for v in cells_of(episode.start_position)), r, (40, 170, 60), -1)
-    cv2.circle(img, tuple(int(v) for v in cells_of(episode.goal_position)), r, (220, 40, 40), -1)
-    if est_T is not None:
-        c = tuple(int(v) for v in cells_of(np.asarray(est_T)[:2, 3]))
-        cv2.drawMarker(img, c, (200, 0, 200), cv2.MARKER_TILTED_CROSS, 3 * r, max(1, scale // 2))
-    return np.ascontiguousarray(img[::-1])
-
-
-# ---------------------------------------------------------------------------------------------- engines
 def _map_local(tasks: list, workers: int):
     if workers == 1:
         for t in tasks:
