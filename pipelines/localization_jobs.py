@@ -1,8 +1,11 @@
-"""The jobs behind ``iglnav eval-localization`` and ``iglnav localize-coarse``: command-line options -> an
-:class:`~iglnav_geo.pipelines.eval_localization.EvalConfig` (or a coarse config), the run, and the files written.
+"""The jobs behind ``iglnav eval-localization``, ``iglnav localize-coarse`` and ``iglnav localize``: command-line
+options -> the config each runs (an :class:`~iglnav_geo.pipelines.eval_localization.EvalConfig`, a coarse config, a
+LocalizeConfig), every check before any work, the run, and the files written.
 
-    >>> cfg = eval_config({"stage": "coarse", "out": "r.json", ...}, given={"stage"})
+    >>> cfg = eval_config(options, given={"stage"})      # options: the command's parameters by name
     >>> res = run_eval("../shared/data/7scenes-redkitchen", None, "r.json", cfg)   # writes r.json, r.cdf.png
+    >>> job = LocalizeJob("m", ("goal.jpg", None, "cam.json", None), None, "pose.json", 3)
+    >>> res = job.run(localize_config({"matcher": "orb", "polish": False}, 3, None, None, set()))
 """
 from __future__ import annotations
 
