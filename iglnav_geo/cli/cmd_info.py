@@ -119,6 +119,8 @@ def info(
         echo(f"Wrote the camera of the colour photos to {cj['colour']}"
              + (f" and the frames' camera ({cj['frames_what']}) to {cj['frames']}." if cj.get("frames") else
                 " (the frames' camera too)."))
+        if cj.get("note"):
+            echo(f"That is {cj['note']}.")
 
 
 def _write_cameras(ds, path: str) -> dict:

@@ -188,8 +188,8 @@ class Dataset:
         if nums.size:
             d["frame_numbers"] = [int(nums.min()), int(nums.max())]
             d["gaps"] = self.gaps()
-        d["lens"] = (self.undistorter.describe() if self.undistorter is not None
-                     else self.meta.get("lens", {"model": "pinhole (no lens distortion applied)"}))
+        d["lens"] = self.meta.get("lens") or (self.undistorter.describe() if self.undistorter is not None
+                                              else {"model": "pinhole (no lens distortion applied)"})
         for k in ("intrinsics", "notes", "association", "time_offset"):
             if k in self.meta:
                 d[k] = self.meta[k]
