@@ -35,14 +35,18 @@ test-all: test test-slow
 lint: $(STAMP)
 	$(PY) -m flake8 iglnav_geo networks pipelines tests scripts
 
-# both notebooks executed on their built-in examples, figures inline, into runs/notebooks/ (open them with
-# `.venv/bin/jupyter lab runs/notebooks/`); IGLNAV_RESULTS=R.json,... analyses your own runs instead
+# both notebooks executed, figures inline, into runs/notebooks/ (open them: `.venv/bin/jupyter lab runs/notebooks/`):
+# on their built-in examples, or on your runs: LOC_RESULTS=R.json[,...] (eval-localization), NAV_RESULTS=
+# results.json[,...] (navigate)
 NB_OUT := runs/notebooks
+NBCONVERT = $(VENV)/bin/jupyter nbconvert --to notebook --execute --ExecutePreprocessor.timeout=3600 --output-dir $(NB_OUT)
 notebooks: $(STAMP)
 	mkdir -p $(NB_OUT)
-	IGLNAV_NB_WORK=$(abspath $(NB_OUT))/work $(VENV)/bin/jupyter nbconvert --to notebook --execute \
-	  --ExecutePreprocessor.timeout=3600 --output-dir $(NB_OUT) notebooks/localization_error.ipynb notebooks/episodes.ipynb
-	@echo "executed notebooks: $(NB_OUT)/localization_error.ipynb $(NB_OUT)/episodes.ipynb (open: $(VENV)/bin/jupyter lab $(NB_OUT))"
+	IGLNAV_RESULTS="$(LOC_RESULTS)" IGLNAV_NB_WORK=$(abspath $(NB_OUT))/localization_example \
+	  $(NBCONVERT) notebooks/localization_error.ipynb
+	IGLNAV_RESULTS="$(NAV_RESULTS)" IGLNAV_NB_WORK=$(abspath $(NB_OUT))/episodes_example \
+	  $(NBCONVERT) notebooks/episodes.ipynb
+	@echo "executed: $(NB_OUT)/localization_error.ipynb $(NB_OUT)/episodes.ipynb; open: $(VENV)/bin/jupyter lab $(NB_OUT)"
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
