@@ -1,6 +1,7 @@
 """The README's walkthrough 1 (a recorded RGB-D sequence), run as a user runs it: the real `iglnav` commands as
 subprocesses (odometry and the evaluation on fewer frames and goals), checking that every file the README names
-is written and holds sane values (tracking and localization errors against the ground truth)."""
+is written and holds sane values (tracking and localization errors against the ground truth). Walkthrough 2 (the
+notebook) is executed by tests/test_notebooks.py, walkthrough 3 (a robot replay) by tests/test_robot_walkthrough.py."""
 from __future__ import annotations
 
 import json
