@@ -296,4 +296,3 @@ def fine_report(rows: list[dict]) -> dict:
         extra["median_stopper_distance_m"] = (float(np.median([r["stopper"]["fired_at_m"] for r in ok]))
                                               if ok else None)
     return {"summary": summary, "baseline": baseline, "summary_extra": extra}
-

@@ -382,7 +382,7 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
     from iglnav_geo.localize import fine_steps as S
-    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
+    from iglnav_geo.localize.fine_config import SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
@@ -398,7 +398,8 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
             return real(p, q, *a, **k)
 
         monkeypatch.setattr(S, "ransac_rigid", failing)
-        res = F.FineLocalizer(g, F.FineConfig(solve=SolveConfig(bootstrap_pnp=boot))).localize(GoalImage(rgb, depth, cam), T @ dT)
+        cfg = F.FineConfig(solve=SolveConfig(bootstrap_pnp=boot))
+        res = F.FineLocalizer(g, cfg).localize(GoalImage(rgb, depth, cam), T @ dT)
         if boot:
             assert res.iterations[0].bootstrap == "pnp" and res.iterations[0].bootstrap_pnp_inliers >= 15
             assert res.status == "localized", res.reason
@@ -435,12 +436,13 @@ def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
 def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monkeypatch):
     """The first render's 3D pairs give no rigid pose (the rigid RANSAC is made to fail on its first two calls:
     the first render and the first retry view): the second retry view makes the pool agree, so only 2 of the 7
-    retry views are rendered (the first of them the start itself, its view widened by ``retry_margin_deg``); the pose from the retry gets one more matching iteration before the dense stage,
-    and the goal is localized within 5 mm / 0.2 deg."""
+    retry views are rendered (the first of them the start itself, its view widened by ``retry.margin_deg``); the
+    pose from the retry gets one more matching iteration before the dense stage, and the goal is localized within
+    5 mm / 0.2 deg."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
     from iglnav_geo.localize import fine_steps as S
-    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
+    from iglnav_geo.localize.fine_config import SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
@@ -462,7 +464,8 @@ def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monk
 
     monkeypatch.setattr(S, "render_view", render)
     (dT,) = _perturbations(1, 0.2, 8.0, seed=5)
-    res = F.FineLocalizer(g, F.FineConfig(solve=SolveConfig(bootstrap_pnp=False))).localize(GoalImage(rgb, depth, cam), T @ dT)
+    cfg = F.FineConfig(solve=SolveConfig(bootstrap_pnp=False))
+    res = F.FineLocalizer(g, cfg).localize(GoalImage(rgb, depth, cam), T @ dT)
     assert res.iterations[0].retry_views == 2
     assert widths[1] > widths[0] and widths[2] == widths[0], widths   # the widened start, then a moved view
     assert len(res.iterations) == 2 and "retry_views" not in res.iterations[1].to_dict()
@@ -489,16 +492,16 @@ def test_wide_camera_widens_the_view_by_the_margin_on_every_side():
 
 @pytest.mark.parametrize("min_inliers, iterations", [(0, 1), (10 ** 6, 2)])
 def test_a_pose_from_few_consistent_pairs_gets_one_more_matching_iteration(room, min_inliers, iterations):
-    """``handoff_min_inliers``: a first pose with fewer consistent pairs than this is re-rendered and matched once
-    more before the dense stage (exactly once: then it hands over whatever the count)."""
+    """``converge.handoff_min_inliers``: a first pose with fewer consistent pairs than this is re-rendered and
+    matched once more before the dense stage (exactly once: then it hands over whatever the count)."""
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
     from iglnav_geo.localize.fine_config import ConvergeConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, depth = room
     (dT,) = _perturbations(1, 0.1, 4.0, seed=6)
-    res = FineLocalizer(g, FineConfig(converge=ConvergeConfig(handoff_min_inliers=min_inliers))).localize(GoalImage(rgb, depth, cam),
-                                                                                  T @ dT)
+    cfg = FineConfig(converge=ConvergeConfig(handoff_min_inliers=min_inliers))
+    res = FineLocalizer(g, cfg).localize(GoalImage(rgb, depth, cam), T @ dT)
     assert res.status == "localized", res.reason
     assert len(res.iterations) == iterations
     assert res.info["icp"]["kept"]
@@ -511,7 +514,6 @@ def test_a_pose_the_render_at_it_does_not_confirm_is_not_localized(room, monkeyp
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
     from iglnav_geo.localize import fine_steps as S
-    from iglnav_geo.localize.fine_config import ConvergeConfig, SolveConfig
     from iglnav_geo.localize.types import GoalImage
 
     g, cam, T, rgb, _ = room
