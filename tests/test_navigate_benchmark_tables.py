@@ -97,6 +97,8 @@ def test_report_of_a_real_navigate_run_matches_its_results(tmp_path, capsys):
         assert cells[-3] == f"{100 * s['success_rate']:.1f}" and cells[-2] == f"{s['spl']:.3f}"
         assert cells[-1] == str(s["episodes"])
     assert "| oracle | wide |" in text and "100.0" in text  # the oracle reaches both goals
+    src = next(ln for ln in text.splitlines() if ln.startswith("- `") and "oracle" in ln)
+    assert "(results.json, 2 episodes): " in src and "date 20" in src and "; cpu " in src  # navigate's provenance
     md2 = tmp_path / "again.md"
     assert main(["benchmark", "--report", str(out_csv), "--out", str(md2)]) == 0
 
