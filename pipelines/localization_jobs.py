@@ -273,12 +273,12 @@ def localize_config(fine: dict, candidates: int, file_cfg, config_file: Optional
     cfg = LocalizeConfig(max_candidates=candidates)
     if file_cfg is not None:
         try:  # the nested dicts are typed configs too: unknown keys and bad values are named with the file
-            config_from_dict(FineConfig, file_cfg.fine, "fine").validate()
+            FineConfig.from_dict(file_cfg.fine, "fine")  # an earlier flat key is named with where it moved
             config_from_dict(CoarseConfig, file_cfg.coarse, "coarse").validate()
         except ConfigError as e:
             raise ConfigError(e.what, f"{config_file}, key '{e.where}'", e.expected) from None
         fine = {**file_cfg.fine, **{k: v for k, v in fine.items() if k in given}}
         cfg = LocalizeConfig(fine=file_cfg.fine, coarse=file_cfg.coarse, coarse_weights=file_cfg.coarse_weights,
                              max_candidates=candidates if "candidates" in given else file_cfg.max_candidates)
-    cfg.fine = FineConfig(**{**FineConfig().to_dict(), **fine}).validate().to_dict()
+    cfg.fine = FineConfig.from_dict(fine, "fine").to_dict()
     return cfg
