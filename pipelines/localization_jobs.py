@@ -180,7 +180,7 @@ def read_goal(goal_rgb: str, goal_depth: Optional[str], goal_camera: Optional[st
 
     from iglnav_geo.data.images import read_color, read_depth
     from iglnav_geo.errors import CameraError, ConfigError, DataError
-    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.geometry.camera import Undistorter, read_camera
     from iglnav_geo.localize.types import GoalImage
 
     if goal_camera is not None and goal_hfov is not None:
@@ -209,10 +209,14 @@ def read_goal(goal_rgb: str, goal_depth: Optional[str], goal_camera: Optional[st
             raise DataError("goal depth has no valid pixel", goal_depth, "depth in millimetres, 0 = invalid")
     cam = None
     if goal_camera is not None:
-        cam = Camera.from_json(goal_camera)
+        cam, dist = read_camera(goal_camera)
         if (cam.width, cam.height) != (w, h):
             raise CameraError(f"camera is {cam.width}x{cam.height} but the photo is {w}x{h}", goal_camera,
                               "the photo's size")
+        if dist is not None and not dist.is_zero:  # undistorted once here: the stages after see a pinhole camera
+            und = Undistorter(cam, dist)
+            rgb, cam = und.rgb(rgb), und.camera
+            depth = None if depth is None else und.depth(depth)
     return GoalImage(rgb, depth, cam, None if goal_hfov is None else math.radians(goal_hfov), Path(goal_rgb).name)
 
 
