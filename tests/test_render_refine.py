@@ -54,7 +54,8 @@ def _corner_scene(rng, spacing=0.03):
         pts.append(p[keep]); nrm.append(np.repeat(n[None], keep.sum(), 0))
     b = np.arange(-0.25, 0.25, spacing)
     bu, bv = [x.ravel() for x in np.meshgrid(b, b)]
-    pts.append(np.stack([bu + 0.5, bv - 0.4, np.full_like(bu, 2.2)], 1)); nrm.append(np.tile([0.0, 0.0, 1.0], (len(bu), 1)))
+    pts.append(np.stack([bu + 0.5, bv - 0.4, np.full_like(bu, 2.2)], 1))
+    nrm.append(np.tile([0.0, 0.0, 1.0], (len(bu), 1)))
     n = np.concatenate(nrm)
     p = np.concatenate(pts)
     q = se3.quat_wxyz_from_z_axis(n)                             # the discs' local z along n

@@ -8,7 +8,8 @@ the COLOUR camera in the SfM model's own world (metric up to a similarity). ``#`
 sequence and frame number, plus ``frame_offset`` for a renumbered segment), one Sim(3) ``T_kf_sfm`` fitted by
 Umeyama to the KinectFusion colour-camera poses (``T_world_depth @ inv(T_colour_depth)``), the aligned colour
 poses turned into depth-camera poses (``T_world_colour @ T_colour_depth``), and the alignment residual. The fit
-uses the centres and points 2 m along each camera's axes (:func:`align_similarity`), so it fixes the rotation as well as the path.
+uses the centres and points 2 m along each camera's axes (:func:`align_similarity`), so it fixes the rotation as
+well as the path.
 """
 from __future__ import annotations
 

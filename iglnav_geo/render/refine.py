@@ -92,7 +92,8 @@ def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: O
 
     Despite the name, with depth the default is *geometric*: it registers the back-projected depth to the Gaussian
     centres (point-to-plane ICP, the "icp" stage) and stops there (see ``RefineConfig.photometric_after_icp``).
-    Without depth (or when ICP finds too few correspondences) it minimises ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
+    Without depth (or when ICP finds too few correspondences) it minimises
+    ``w_rgb * mean rho(I_r - I) + w_depth * mean rho(D_r - D)`` (rho:
     Charbonnier, a smooth L1) over pixels the map covers, on the right-perturbation tangent ``xi``
     (``T = T_init @ exp(xi)``), through the differentiable renderer: Adam from far, then Levenberg-Marquardt.
     Returns ``(T (4, 4) float64, info)``: ``info["loss"]`` is one history over all stages in order, and mixes
