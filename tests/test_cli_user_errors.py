@@ -1,4 +1,4 @@
-"""What a new user hit (issue 11): tracebacks, silent data loss on --resume, frame shifts, lost frames fused, options
+"""What a new user hit: tracebacks, silent data loss on --resume, frame shifts, lost frames fused, options
 that did nothing, leftovers, file modes. Bad input: exit code 2, one stderr line `error: ...`, nothing written."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Issue 12: 7-Scenes colour registered to depth through the colour calibration, colour photos as goals with their
+"""7-Scenes colour registered to depth through the colour calibration, colour photos as goals with their
 own camera and pose, the SfM pseudo ground truth aligned by a Umeyama similarity, bad calibration / pseudo ground
 truth files. Tuned on 7scenes-redkitchen (0..299); the figures asserted hold on both shared segments."""
 from __future__ import annotations

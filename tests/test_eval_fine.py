@@ -1,4 +1,4 @@
-"""eval-localization stages fine / full (issue 14 item 4): the seeded --init perturbation, the summary keys with
+"""eval-localization stages fine / full: the seeded --init perturbation, the summary keys with
 failures counted as failures, and the full stage falling through coarse candidates to one that localizes."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """eval-localization --init stopper: the recorded firings replayed under another rule (a cap on the fine-stage
-runs, an inlier gate), and the attempt records a gate reads (issue 14, free-view simulator goals)."""
+runs, an inlier gate), and the attempt records a gate reads (free-view simulator goals)."""
 from __future__ import annotations
 
 import pytest

@@ -1,4 +1,4 @@
-"""eval-localization --init stopper (issue 14): parsing, the error without episodes, and the summary's
+"""eval-localization --init stopper: parsing, the error without episodes, and the summary's
 stopper-fired figures (recall at 10 cm / 5 deg over the goals where the stopper fired, first firing alone)."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """`iglnav localize`: a fine-only run from --init on a synthetic map (pose.json keys, pose.png), and every bad
-input of issue 14 as one line `error: ...`, exit 2, no output file."""
+input as one line `error: ...`, exit 2, no output file."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Fine goal localization (issue 14): the GTSAM point-pair factor's Jacobians, the lifting, and pose recovery on
+"""Fine goal localization: the GTSAM point-pair factor's Jacobians, the lifting, and pose recovery on
 synthetic renders with known poses (with and without goal depth, with unknown intrinsics), failure as an answer."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The rendering-based stopper (issue 14 item 1): fires on an in-view goal, stays silent on a view from another
+"""The rendering-based stopper: fires on an in-view goal, stays silent on a view from another
 room and where the map covers nothing; the in-view truth used to calibrate tau."""
 from __future__ import annotations
 

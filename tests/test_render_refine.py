@@ -1,4 +1,4 @@
-"""Pose refinement options (issue 5): the "icp" depth pre-alignment stage and the view culling, on a synthetic
+"""Pose refinement options: the "icp" depth pre-alignment stage and the view culling, on a synthetic
 room corner whose ground truth is known."""
 from __future__ import annotations
 

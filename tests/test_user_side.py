@@ -1,4 +1,4 @@
-"""The user's side (issue 17): config files merged over the defaults, pictures next to the JSON, --quiet, --rerun
+"""The user's side: config files merged over the defaults, pictures next to the JSON, --quiet, --rerun
 paths checked before any work, an example in every command's help."""
 from __future__ import annotations
 
