@@ -37,10 +37,10 @@ def test_goal_options_need_a_goal_photo_and_a_goal_seeking_agent(tmp_path, capsy
 
 def test_episode_goal_carries_depth_and_hfov_into_the_agents_goal_image():
     from iglnav_geo.navigate.agents import EpisodeGoal
-    from iglnav_geo.navigate.igl import _goal_image
+    from iglnav_geo.navigate.goal import goal_image
 
     d = np.ones((4, 6), np.float32)
-    g = _goal_image(EpisodeGoal(rgb=np.zeros((4, 6, 3), np.uint8), camera=None, protocol=None, episode_id="x",
+    g = goal_image(EpisodeGoal(rgb=np.zeros((4, 6, 3), np.uint8), camera=None, protocol=None, episode_id="x",
                                 depth=d, hfov_hint=1.0))
     assert g.depth is d and g.camera is None and g.hfov_hint == 1.0 and g.name == "x"
 

@@ -49,8 +49,6 @@ from iglnav_geo.navigate.navigator import Navigator, NavigatorConfig, pose_xy_ya
 from iglnav_geo.navigate.search import CoarseSearch
 from iglnav_geo.navigate.targets import GoalFix, Target
 
-_goal_image = goal_image  # the name run-robot's tests import (iglnav_geo.navigate.goal.goal_image is the public one)
-
 
 @dataclass
 class IglConfig(ConfigBase):

@@ -10,17 +10,7 @@ from typing import Callable, Iterable, Optional
 import numpy as np
 
 from iglnav_geo.errors import ConfigError, Hint
-from iglnav_geo.geometry.se3 import make_pose, so3_exp
-
-
-def action_motion(action: str, forward_m: float, turn_rad: float) -> np.ndarray:
-    """The nominal camera motion ``T_prev_cur`` of a discrete action (OpenCV camera: forward +z, yaw about -y)."""
-    if action == "move_forward":
-        return make_pose(np.eye(3), [0.0, 0.0, forward_m])
-    if action in ("turn_left", "turn_right"):
-        a = turn_rad if action == "turn_left" else -turn_rad
-        return make_pose(so3_exp([0.0, -a, 0.0]), np.zeros(3))  # left = counter-clockwise seen from above
-    return np.eye(4)
+from iglnav_geo.navigate.actions import action_motion  # noqa: F401  (one definition; robot.loop.action_motion kept)
 
 
 def open_source(spec: str, **opts):
