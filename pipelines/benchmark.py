@@ -58,7 +58,8 @@ def tables(rows_by_agent: dict) -> dict:
         out["habitat"][agent] = {d: _cell(hb, "difficulty", None if d == "overall" else d)
                                  for d in ("easy", "medium", "hard", "overall")}
         out["by_scene_source"][agent] = {src: _cell(fv, "scene_source", src)
-                                         for src in sorted({r.get("scene_source") for r in fv if r.get("scene_source")})}
+                                         for src in sorted({r.get("scene_source") for r in fv
+                                                            if r.get("scene_source")})}
     return out
 
 
@@ -85,7 +86,8 @@ def markdown(t: dict, meta: dict) -> str:
         for agent, v in t["habitat"].items():
             L.append(f"| {agent} | " + " | ".join(f"{f(v[d], 'sr')} | {f(v[d], 'spl')}"
                                                   for d in ("easy", "medium", "hard", "overall")) + " |")
-    L += ["", "Free-view, per scene source:", "", "| agent | source | episodes | SR | SPL |", "|---|---|---:|---:|---:|"]
+    L += ["", "Free-view, per scene source:", "",
+          "| agent | source | episodes | SR | SPL |", "|---|---|---:|---:|---:|"]
     for agent, v in t["by_scene_source"].items():
         for src, c in v.items():
             L.append(f"| {agent} | {src} | {c['episodes']} | {f(c, 'sr')} | {f(c, 'spl')} |")

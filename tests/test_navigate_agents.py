@@ -21,7 +21,8 @@ def world():
 
 def test_match_only_solves_the_goal_camera_from_observed_depth(world):
     """The agent camera 0.5 m and 1 m behind the goal camera, level, same heading: the goal pose from ORB and PnP
-    on the observation's own depth lands within 30 cm (ground plane) / 8 deg (the goal photo has another camera and pitch)."""
+    on the observation's own depth lands within 30 cm (ground plane) / 8 deg (the goal photo has another camera and
+    pitch)."""
     import iglnav_geo.localize.matching  # noqa: F401
     from iglnav_geo.navigate.agents import EpisodeGoal, make_agent
     from iglnav_geo.pipelines.navigate_eval import goal_error

@@ -69,7 +69,6 @@ def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
     of driving: the tracked motion agrees with the simulator's within 5 cm / 2 deg (relative to the start)."""
     from dataclasses import replace
 
-    from iglnav_geo.geometry import se3
     from iglnav_geo.navigate.agents import EpisodeGoal, Observation
     from iglnav_geo.navigate.igl import make_explore
     from iglnav_geo.sim.episodes import generate_episodes
@@ -84,7 +83,6 @@ def test_unposed_frames_are_tracked_by_odometry_in_an_upright_world():
     agent = make_explore(pr)
     agent.reset(EpisodeGoal(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, protocol=pr))
     frame = sim.reset(ep.start_position, ep.start_yaw)
-    T_start = np.array(frame.T_world_cam)
     for k in range(16):
         a = agent.act(Observation(frame=replace(frame, T_world_cam=None), step=k))
         frame = sim.step(a).frame
