@@ -11,13 +11,14 @@ episode differs.
 
     python scripts/compare_behaviour.py                                 # every recorded run, current code
     python scripts/compare_behaviour.py --only igl-a12n --only igl-r0n  # some of them
-    python scripts/compare_behaviour.py --no-run --out /work/coord/beh/after   # compare finished runs only
+    python scripts/compare_behaviour.py --no-run --out /tmp/compare_behaviour   # compare finished runs only
 
-The recorded set (``/work/coord/beh``, made with the unchanged code): ``a12n`` = builtin:apartment-12
+The recorded set (``scripts/behaviour/recorded.tar.gz``, unpacked by scripts/behaviour_data.py, made at
+c4f5fe6): ``a12n`` = builtin:apartment-12
 freeview-narrow n 6 seed 1010, ``a13w`` = builtin:apartment-13 freeview-wide n 6 seed 1021, ``r0n`` =
 ../shared/data/replica-office0/office0_mesh.ply freeview-narrow n 4 seed 1030 (``iglnav episodes SCENE --protocol P
---n N --seed S --config cap150.json``, ``{"max_steps": 150}``: episodes end after 150 actions, so that before and
-after fit the time a loaded machine gives), agents igl and match-only.
+--n N --seed S --config cap150.json``, ``{"max_steps": 150}``: episodes end after 150 actions, which keeps a
+run of the set to about an hour on 2 cores), agents igl and match-only (and explore / frontier on two files).
 """
 from __future__ import annotations
 
@@ -125,8 +126,8 @@ def compare_episode(a: dict, b: dict, pose_mm: float, pose_deg: float) -> list[s
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--before", default="/work/coord/beh/before", help="folder of the recorded runs AGENT-NAME/")
-    ap.add_argument("--episodes", default="/work/coord/beh", help="folder of the episode files NAME.json.gz")
+    ap.add_argument("--before", default=None, help="folder of the recorded runs AGENT-NAME/")
+    ap.add_argument("--episodes", default=None, help="folder of the episode files")
     ap.add_argument("--out", default="/tmp/compare_behaviour", help="folder for the runs with the current code")
     ap.add_argument("--code", default=str(Path(__file__).resolve().parents[1]), help="source tree to run")
     ap.add_argument("--only", action="append", help="AGENT-NAME of a recorded run (repeatable; default: all)")
@@ -134,6 +135,12 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-mm", type=float, default=1.0)
     ap.add_argument("--pose-deg", type=float, default=0.01)
     args = ap.parse_args(argv)
+    if args.before is None or args.episodes is None:
+        from behaviour_data import recorded
+
+        rec = recorded()
+        args.before = args.before or str(rec / "before")
+        args.episodes = args.episodes or str(rec)
     before, out = Path(args.before), Path(args.out)
     runs = sorted(p.name for p in before.iterdir() if (p / "episodes").is_dir())
     if args.only:

@@ -6,13 +6,15 @@ the same arguments as the recorded run, then compares per goal: the status and t
 ``--tol-mm``, rotation within ``--tol-deg``); the baseline's status and pose too. Prints every difference and the
 largest pose differences; exit 1 when any goal differs.
 
-    scripts/compare_fine.py                                   # the depth run recorded in /work/coord/beh
-    scripts/compare_fine.py --no-goal-depth --before /work/coord/beh/fine_before_nodepth.json --out /tmp/nd.json
-    scripts/compare_fine.py --init perturb:1m,45deg --before /work/coord/beh/fine_before_far.json --out /tmp/far.json
+    scripts/compare_fine.py                                   # the recorded depth run (fine_before.json)
+    scripts/compare_fine.py --no-goal-depth --before runs/behaviour_recorded/fine_before_nodepth.json --out /tmp/nd.json
+    scripts/compare_fine.py --init perturb:1m,45deg --before runs/behaviour_recorded/fine_before_far.json \
+        --out /tmp/far.json
     scripts/compare_fine.py --after R.json                    # compare two existing results, run nothing
 
 The "before" files are written by the same commands with the code to compare against (a worktree of an older
-commit; /work/coord/beh/fine_before.sh runs them with the base code). The environment is the recorded run's:
+commit); the recorded ones, made at c4f5fe6, are in scripts/behaviour/recorded.tar.gz (unpacked into
+runs/behaviour_recorded/ on first use). The environment is the recorded run's:
 NUMBA_NUM_THREADS=1, torch threads 1.
 """
 from __future__ import annotations
@@ -78,7 +80,7 @@ def compare(before: dict, after: dict, tol_mm: float, tol_deg: float) -> tuple[l
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--before", default="/work/coord/beh/fine_before.json")
+    ap.add_argument("--before", default=None, help="the recorded run (default: the recorded fine_before.json)")
     ap.add_argument("--after", default=None, help="an existing result to compare (default: run the current code)")
     ap.add_argument("--out", default="/tmp/fine_after.json", help="where the current code's run writes")
     ap.add_argument("--data", default=DATA)
@@ -87,6 +89,10 @@ def main(argv=None) -> int:
     ap.add_argument("--tol-mm", type=float, default=1.0)
     ap.add_argument("--tol-deg", type=float, default=0.01)
     a = ap.parse_args(argv)
+    if a.before is None:
+        from behaviour_data import recorded
+
+        a.before = str(recorded() / "fine_before.json")
     after_p = a.after
     if after_p is None:
         cmd = [str(ROOT / ".venv" / "bin" / "iglnav"), "eval-localization", a.data, *ARGS, "--init", a.init,
