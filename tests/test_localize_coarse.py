@@ -64,6 +64,17 @@ def test_kernel_cut_from_scene_found_at_own_pose_and_direction(level):
     from iglnav_geo.geometry.icosphere import pitch_yaw_to_direction
 
     found = pitch_yaw_to_direction(best.pitch, best.yaw)
+    n_found = int(np.argmax(loc.dirs @ found))
+    if n_found != n_true:
+        # at fine levels two directions can voxelize to kernels that score exactly alike at the truth's voxel (a
+        # tie no search can break): then the direct convolution must give the found direction the truth's score
+        heads = loc.heads(emb["features"].shape[-1])
+        K, _ = co.voxelize_kernels(_cut(emb, p, d, L)[0], loc.dirs[[n_true, n_found]], VOXEL, L, heads)
+        with torch.no_grad():
+            A = co.correlate_direct(co.scene_tensor(co.scene_grid(emb, VOXEL), heads), K)
+        s_true, s_found = (float(A[i][p]) for i in (0, 1))
+        assert s_found == pytest.approx(s_true, rel=1e-6), (n_true, n_found, s_true, s_found)
+        d = loc.dirs[n_found]
     assert math.degrees(math.acos(min(1.0, float(found @ d)))) < 1e-6
     # the pose matrix is the roll-free camera at that direction
     assert np.allclose(best.T_world_cam[:3, 2], d, atol=1e-9)
