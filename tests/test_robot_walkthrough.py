@@ -1,4 +1,4 @@
-"""The robot walkthrough (README, /work/coord/robot_walkthrough.md) at a smaller size: a 7-Scenes replay with
+"""The robot walkthrough (README, walkthrough 3) at a smaller size: a 7-Scenes replay with
 ``--odometry auto`` (slam: the replay's recorded poses only score the run) and a goal photo from another recording
 (frame 150 of the 300..499 segment, its raw colour JPEG with the colour camera). It must end with the goal in a
 frame the user can use (goal_pose.json: the odometry frame named, the gravity-aligned pose) and a picture."""
@@ -42,10 +42,16 @@ def test_robot_walkthrough_writes_the_goal_pose_and_its_picture(tmp_path, capsys
     assert "estimated from the surface normals" in ga["gravity"]
     A = np.asarray(ga["T_aligned_world"])
     assert np.allclose(np.asarray(ga["T_world_cam"]), A @ T, atol=1e-9)
-    # gravity is right: the goal camera's pitch in the aligned frame is the true pitch (recording's z-up world)
+    # gravity is right: the aligned frame's up, seen in the odometry frame (the first replayed camera, frame 120),
+    # is the recording's up (7-Scenes is read z-up) seen from that camera
+    R0 = open_dataset(seg).poses()[120][:3, :3]
+    up_true, up_est = R0.T @ np.array([0.0, 0.0, 1.0]), A[2, :3] / np.linalg.norm(A[2, :3])
+    gravity_deg = np.degrees(np.arccos(np.clip(up_true @ up_est, -1.0, 1.0)))
+    assert gravity_deg < 3.0, gravity_deg  # measured 2.1
+    # and the goal camera's pitch there is the true pitch, within the goal estimate's own error (about 5 deg)
     _, T_true = open_dataset(other).goal_image(150)
     true_pitch = np.degrees(np.arcsin(T_true[2, 2]))
-    assert abs(ga["pitch_deg"] - true_pitch) < 3.0, (ga["pitch_deg"], true_pitch)
+    assert abs(ga["pitch_deg"] - true_pitch) < 8.0, (ga["pitch_deg"], true_pitch)
     gw = p["ground_truth_world"]  # the replay records poses: the goal there, for scoring
     dt, dr = se3.pose_error(np.asarray(gw["T_world_cam"]), T_true)
     assert dt < 0.5 and np.degrees(dr) < 10.0, (dt, np.degrees(dr))
