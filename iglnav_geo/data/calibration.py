@@ -274,18 +274,7 @@ def edge_distance(rgb: np.ndarray, depth: np.ndarray, jump: float = 0.05, min_de
     NaN when the depth image has fewer than ``min_depth_px`` edge pixels."""
     import cv2
 
-    d = depth.astype(np.float32)
-    valid = d > 0
-    e = np.zeros(d.shape, bool)
-    for dy, dx in ((0, 1), (1, 0)):
-        a = d[: d.shape[0] - dy, : d.shape[1] - dx]
-        b = d[dy:, dx:]
-        ok = valid[: d.shape[0] - dy, : d.shape[1] - dx] & valid[dy:, dx:]
-        j = ok & (np.abs(a - b) > jump * np.minimum(a, b))
-        near_a = j & (a < b)
-        near_b = j & (b < a)
-        e[: d.shape[0] - dy, : d.shape[1] - dx] |= near_a
-        e[dy:, dx:] |= near_b
+    e = depth_edges(depth, jump)
     if e.sum() < min_depth_px:
         return float("nan")
     grey = cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (5, 5), 1.2)
