@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from iglnav_geo.cli import main
+from test_cli_user_errors import bad  # exit 2, one line, no traceback, nothing written
 
 
 def _rows() -> list:
@@ -28,18 +29,6 @@ def _result(tmp_path: Path, rows=None, name="earlier.json") -> Path:
                              "inputs": [{"file": "e.json.gz", "protocol": "freeview-narrow", "episodes": 2}],
                              "options": {"per_path": 6}}))
     return p
-
-
-def _bad(capsys, tmp_path: Path, *args) -> str:
-    before = sorted(p.name for p in tmp_path.iterdir())
-    rc = main([str(a) for a in args])
-    cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
-    assert rc == 2, (rc, cap.out, cap.err)
-    assert len(lines) == 1 and lines[0].startswith("error: "), cap.err
-    assert "Traceback" not in cap.err + cap.out
-    assert sorted(p.name for p in tmp_path.iterdir()) == before, "something was written"
-    return lines[0]
 
 
 def test_help_shows_an_example(capsys):
@@ -87,25 +76,25 @@ def test_min_precision_and_stopper_config_change_the_choice(tmp_path, capsys):
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     src = _result(tmp_path)
     out = tmp_path / "r.json"
-    assert "EPISODES / --rows" in _bad(capsys, tmp_path, "calibrate", "stopper", "--out", out)
-    assert "not both" in _bad(capsys, tmp_path, "calibrate", "stopper", tmp_path / "e.json", "--rows", src,
+    assert "EPISODES / --rows" in bad(capsys, tmp_path, "calibrate", "stopper", "--out", out)
+    assert "not both" in bad(capsys, tmp_path, "calibrate", "stopper", tmp_path / "e.json", "--rows", src,
                               "--out", out)
-    assert "episode file not found" in _bad(capsys, tmp_path, "calibrate", "stopper", tmp_path / "missing.json.gz",
+    assert "episode file not found" in bad(capsys, tmp_path, "calibrate", "stopper", tmp_path / "missing.json.gz",
                                             "--out", out)
-    assert "--min-precision" in _bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--min-precision",
+    assert "--min-precision" in bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--min-precision",
                                      "1.5", "--out", out)
-    assert "suffix" in _bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--out", tmp_path / "r.txt")
-    assert "result file not found" in _bad(capsys, tmp_path, "calibrate", "stopper", "--rows",
+    assert "suffix" in bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--out", tmp_path / "r.txt")
+    assert "result file not found" in bad(capsys, tmp_path, "calibrate", "stopper", "--rows",
                                            tmp_path / "none.json", "--out", out)
     empty = _result(tmp_path, rows=[{"inliers": "many"}], name="empty.json")
-    assert "no stopper samples" in _bad(capsys, tmp_path, "calibrate", "stopper", "--rows", empty, "--out", out)
+    assert "no stopper samples" in bad(capsys, tmp_path, "calibrate", "stopper", "--rows", empty, "--out", out)
     (tmp_path / "bad.yaml").write_text("tua: 3\n")
-    assert "tua" in _bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--stopper-config",
+    assert "tua" in bad(capsys, tmp_path, "calibrate", "stopper", "--rows", src, "--stopper-config",
                          tmp_path / "bad.yaml", "--out", out)
     nojson = tmp_path / "episodes.json"
     nojson.write_text("{not json")
-    assert "not valid" in _bad(capsys, tmp_path, "calibrate", "stopper", nojson, "--out", out)
-    assert "--map-stride" in _bad(capsys, tmp_path, "calibrate", "stopper", nojson, "--map-stride", "0",
+    assert "not valid" in bad(capsys, tmp_path, "calibrate", "stopper", nojson, "--out", out)
+    assert "--map-stride" in bad(capsys, tmp_path, "calibrate", "stopper", nojson, "--map-stride", "0",
                                   "--out", out)
 
 
