@@ -266,21 +266,68 @@ def _wall_decor(b: _Builder, rng: np.random.Generator, room: Room, gap: float = 
             a += w + rng.uniform(0.2, 1.0)
 
 
-def build_apartment(seed: int, textures: str = "photo") -> dict:
-    """Build the apartment for ``seed``: a dict with vertices, triangles, triangle_uvs, triangle_material,
-    textures and meta (rooms, doorways, photos used). Deterministic in ``seed`` (and the installed photos)."""
-    from iglnav_geo.errors import ConfigError
+@dataclass
+class _Layout:
+    """The apartment's plan: corridor length ``L`` (along +x) and width ``Wc``, south / north room depths ``Ds`` /
+    ``Dn``, and the rooms on both sides (south: y < 0, north: y > Wc)."""
+    L: float
+    Wc: float
+    Ds: float
+    Dn: float
+    rooms: list
 
-    if textures not in ("photo", "procedural"):
-        raise ConfigError(f"unknown apartment textures '{textures}'", "textures", "photo or procedural")
-    rng = np.random.default_rng(int(seed))
-    b = _Builder(trng=np.random.default_rng([int(seed), 1]) if textures == "photo" else None)
+
+@dataclass
+class _Materials:
+    """Material ids shared by the builder's steps."""
+    corridor_floor: int
+    corridor_wall: int
+    ceiling: int
+    furniture: dict
+    outer: int
+    room_floor: dict = field(default_factory=dict)
+    room_wall: dict = field(default_factory=dict)
+
+
+class _WallFaces:
+    """Materials of single wall faces. Photo mode: every face gets its own texture spanning it without repeating (its
+    owner's colour varied per face, a quarter of the faces an accent colour); procedural mode: the owner's paper."""
+
+    def __init__(self, b: _Builder, rooms: list):
+        self.b = b
+        self.photo = b.trng is not None and bool(tx.photo_paths())
+        self.hue = {r.name: tx.random_color(b.trng, 130, 235) for r in rooms} if self.photo else {}
+        if self.photo:
+            self.hue["corridor"] = tx.random_color(b.trng, 130, 235)
+
+    def __call__(self, owner: str, fallback: int, a0: float, a1: float) -> int:
+        """The material of one wall face of ``owner`` (a room name or 'corridor') from a0 to a1 along it."""
+        if not self.photo:
+            return fallback
+        t = self.b.trng
+        color = tx.random_color(t, 60, 235) if t.random() < 0.25 else np.clip(self.hue[owner] + t.normal(0, 14, 3),
+                                                                                40, 245)
+        span = max(a1 - a0, WALL_H) + 0.05
+        img = tx.photo_wall(t, 768 if span > 3.2 else 512, amplitude=float(t.uniform(0.15, 0.32)), base=color)
+        return self.b.material(img, span, origin_m=a0)
+
+
+def _plan(rng: np.random.Generator) -> _Layout:
+    """Draw the corridor and cut both sides of it into rooms."""
     L = rng.uniform(8.0, 12.0)
     Wc = rng.uniform(1.3, 1.7)
     Ds, Dn = rng.uniform(3.0, 4.5), rng.uniform(3.0, 4.5)
     cut_s = _split(rng, L, 2.8, 4.5)
     cut_n = _split(rng, L, 2.8, 4.5)
+    rooms: list[Room] = []
+    for side, cuts, ya, yb in (("s", cut_s, -Ds, 0.0), ("n", cut_n, Wc, Wc + Dn)):
+        for i in range(len(cuts) - 1):
+            rooms.append(Room(f"{side}{i}", cuts[i], cuts[i + 1], ya, yb))
+    return _Layout(L, Wc, Ds, Dn, rooms)
 
+
+def _shared_materials(b: _Builder, rng: np.random.Generator) -> _Materials:
+    """Corridor floor and walls, ceiling, furniture and the outer walls' paper."""
     corridor_floor = b.material(b.tex(tx.tiles(rng, 512, 4), tx.photo_wood, 512, 4), 1.2)
     corridor_wall = b.material(b.tex(tx.wallpaper(rng, 512), tx.photo_wall, 512), 2.0)
     ceiling = b.material(b.tex(tx.wallpaper(rng, 256), tx.photo_wall, 512, 0.12), 3.0)
@@ -288,58 +335,43 @@ def build_apartment(seed: int, textures: str = "photo") -> dict:
             "fabric": b.material(b.tex(tx.fabric(rng, 256), tx.photo_fabric, 256), 0.8),
             "box": b.material(b.tex(tx.tiles(rng, 256, 2), tx.photo_fabric, 256), 0.6)}
     outer = b.material(tx.wallpaper(rng, 512), 2.0)
+    return _Materials(corridor_floor, corridor_wall, ceiling, furn, outer)
 
-    rooms: list[Room] = []
-    for side, cuts, ya, yb in (("s", cut_s, -Ds, 0.0), ("n", cut_n, Wc, Wc + Dn)):
-        for i in range(len(cuts) - 1):
-            rooms.append(Room(f"{side}{i}", cuts[i], cuts[i + 1], ya, yb))
-    room_floor = {}
-    room_wall = {}
+
+def _room_materials(b: _Builder, rng: np.random.Generator, rooms: list, mats: _Materials) -> None:
+    """Each room's floor (wood or tiles) and wallpaper, into ``mats.room_floor`` / ``mats.room_wall``."""
     for r in rooms:
         proc = tx.wood(rng, 512, 4) if rng.random() < 0.6 else tx.tiles(rng, 512, 4)
-        room_floor[r.name] = b.material(b.tex(proc, tx.photo_wood, 512, 4), rng.uniform(1.0, 2.0))
+        mats.room_floor[r.name] = b.material(b.tex(proc, tx.photo_wood, 512, 4), rng.uniform(1.0, 2.0))
         proc = tx.wallpaper(rng, 512)
-        room_wall[r.name] = b.material(b.tex(proc, tx.photo_wall, 512) if b.trng is None or b.trng.random() < 0.7
-                                       else proc, rng.uniform(1.5, 2.5))
+        mats.room_wall[r.name] = b.material(b.tex(proc, tx.photo_wall, 512) if b.trng is None
+                                            or b.trng.random() < 0.7 else proc, rng.uniform(1.5, 2.5))
 
-    # photo mode: every wall face gets its own texture, spanning the face without repeating (the room's colour,
-    # varied per face, some faces an accent colour); procedural mode keeps one paper per room
-    photo = b.trng is not None and bool(tx.photo_paths())
-    hue = {r.name: tx.random_color(b.trng, 130, 235) for r in rooms} if photo else {}
-    if photo:
-        hue["corridor"] = tx.random_color(b.trng, 130, 235)
 
-    def face(owner: str, fallback: int, a0: float, a1: float) -> int:
-        """The material of one wall face of ``owner`` (a room name or 'corridor') from a0 to a1 along it."""
-        if not photo:
-            return fallback
-        t = b.trng
-        color = tx.random_color(t, 60, 235) if t.random() < 0.25 else np.clip(hue[owner] + t.normal(0, 14, 3),
-                                                                                40, 245)
-        span = max(a1 - a0, WALL_H) + 0.05
-        img = tx.photo_wall(t, 768 if span > 3.2 else 512, amplitude=float(t.uniform(0.15, 0.32)), base=color)
-        return b.material(img, span, origin_m=a0)
-
-    # doorways onto the corridor
-    gaps_y0, gaps_yW = [], []
-    for r in rooms:
+def _corridor_doors(rng: np.random.Generator, lay: _Layout) -> None:
+    """One doorway from every room onto the corridor (appended to the room's ``doors``)."""
+    for r in lay.rooms:
         dw = rng.uniform(0.9, 1.1)
         a = rng.uniform(r.x0 + 0.35, r.x1 - 0.35 - dw)
-        wall_y = 0.0 if r.name[0] == "s" else Wc
-        (gaps_y0 if r.name[0] == "s" else gaps_yW).append((a, a + dw))
-        r.doors.append(("x", wall_y, a, a + dw))
-    # corridor walls: face towards the corridor gets the corridor paper
-    for wall_y, gaps, side in ((0.0, gaps_y0, "s"), (Wc, gaps_yW, "n")):
-        # split per room so that each room's face has its own paper
-        for r in [q for q in rooms if q.name[0] == side]:
+        r.doors.append(("x", 0.0 if r.name[0] == "s" else lay.Wc, a, a + dw))
+
+
+def _corridor_walls(b: _Builder, lay: _Layout, mats: _Materials, face: _WallFaces) -> None:
+    """The corridor's two long walls, one piece per room so that each room's face has its own paper; the face
+    towards the corridor gets the corridor's."""
+    for wall_y, side in ((0.0, "s"), (lay.Wc, "n")):
+        for r in [q for q in lay.rooms if q.name[0] == side]:
             g = [d[2:] for d in r.doors if d[0] == "x" and abs(d[1] - wall_y) < 1e-9]
-            room_side = face(r.name, room_wall[r.name], r.x0, r.x1)
-            corr_side = face("corridor", corridor_wall, r.x0, r.x1)
+            room_side = face(r.name, mats.room_wall[r.name], r.x0, r.x1)
+            corr_side = face("corridor", mats.corridor_wall, r.x0, r.x1)
             neg, pos = (room_side, corr_side) if side == "s" else (corr_side, room_side)
             _wall(b, "x", wall_y, r.x0, r.x1, g, neg, pos)
-    # partitions between neighbouring rooms (sometimes with a doorway)
+
+
+def _partitions(b: _Builder, rng: np.random.Generator, lay: _Layout, mats: _Materials, face: _WallFaces) -> None:
+    """Walls between neighbouring rooms, 40 % of them with a doorway."""
     for side in ("s", "n"):
-        row = [q for q in rooms if q.name[0] == side]
+        row = [q for q in lay.rooms if q.name[0] == side]
         for left, right in zip(row[:-1], row[1:]):
             gaps = []
             if rng.random() < 0.4:
@@ -348,57 +380,71 @@ def build_apartment(seed: int, textures: str = "photo") -> dict:
                 gaps = [(a, a + dw)]
                 left.doors.append(("y", left.x1, a, a + dw))
                 right.doors.append(("y", right.x0, a, a + dw))
-            _wall(b, "y", left.x1, left.y0, left.y1, gaps, face(left.name, room_wall[left.name], left.y0, left.y1),
-                  face(right.name, room_wall[right.name], right.y0, right.y1))
-    # outer walls (inner faces get the room / corridor paper)
-    y_lo, y_hi = -Ds, Wc + Dn
-    for r in rooms:
-        m_in = face(r.name, room_wall[r.name], r.x0, r.x1)
-        if r.name[0] == "s":
-            _wall(b, "x", y_lo, r.x0, r.x1, [], outer, m_in)
-        else:
-            _wall(b, "x", y_hi, r.x0, r.x1, [], m_in, outer)
-    for x, sign in ((0.0, -1), (L, +1)):
-        for r in rooms:
-            if abs((r.x0 if sign < 0 else r.x1) - x) < 1e-9:
-                m_in = face(r.name, room_wall[r.name], r.y0, r.y1)
-                _wall(b, "y", x, r.y0, r.y1, [], outer if sign < 0 else m_in, m_in if sign < 0 else outer)
-        m_in = face("corridor", corridor_wall, 0.0, Wc)
-        _wall(b, "y", x, 0.0, Wc, [], outer if sign < 0 else m_in, m_in if sign < 0 else outer)
+            m_left = face(left.name, mats.room_wall[left.name], left.y0, left.y1)
+            m_right = face(right.name, mats.room_wall[right.name], right.y0, right.y1)
+            _wall(b, "y", left.x1, left.y0, left.y1, gaps, m_left, m_right)
 
-    # floors, ceiling
+
+def _outer_walls(b: _Builder, lay: _Layout, mats: _Materials, face: _WallFaces) -> None:
+    """The outer walls: the outer paper outside, the room's or the corridor's inside."""
+    y_lo, y_hi = -lay.Ds, lay.Wc + lay.Dn
+    for r in lay.rooms:
+        m_in = face(r.name, mats.room_wall[r.name], r.x0, r.x1)
+        if r.name[0] == "s":
+            _wall(b, "x", y_lo, r.x0, r.x1, [], mats.outer, m_in)
+        else:
+            _wall(b, "x", y_hi, r.x0, r.x1, [], m_in, mats.outer)
+    for x, sign in ((0.0, -1), (lay.L, +1)):
+        for r in lay.rooms:
+            if abs((r.x0 if sign < 0 else r.x1) - x) < 1e-9:
+                m_in = face(r.name, mats.room_wall[r.name], r.y0, r.y1)
+                _wall(b, "y", x, r.y0, r.y1, [], mats.outer if sign < 0 else m_in, m_in if sign < 0 else mats.outer)
+        m_in = face("corridor", mats.corridor_wall, 0.0, lay.Wc)
+        _wall(b, "y", x, 0.0, lay.Wc, [], mats.outer if sign < 0 else m_in, m_in if sign < 0 else mats.outer)
+
+
+def _floors_and_ceiling(b: _Builder, lay: _Layout, mats: _Materials) -> None:
+    """The corridor's and every room's floor at z = 0, one ceiling over everything at the wall height."""
     def floor(x0, x1, y0, y1, m):
         s = b.tex_scale[m]
         b.quad([(x0, y0, 0.0), (x1, y0, 0.0), (x1, y1, 0.0), (x0, y1, 0.0)],
                [(x0 / s, y0 / s), (x1 / s, y0 / s), (x1 / s, y1 / s), (x0 / s, y1 / s)], m)
 
-    floor(0.0, L, 0.0, Wc, corridor_floor)
-    for r in rooms:
-        floor(r.x0, r.x1, r.y0, r.y1, room_floor[r.name])
-    s = b.tex_scale[ceiling]
+    floor(0.0, lay.L, 0.0, lay.Wc, mats.corridor_floor)
+    for r in lay.rooms:
+        floor(r.x0, r.x1, r.y0, r.y1, mats.room_floor[r.name])
+    s = b.tex_scale[mats.ceiling]
+    y_lo, y_hi, L = -lay.Ds, lay.Wc + lay.Dn, lay.L
     b.quad([(0, y_lo, WALL_H), (0, y_hi, WALL_H), (L, y_hi, WALL_H), (L, y_lo, WALL_H)],
-           [(0, y_lo / s), (0, y_hi / s), (L / s, y_hi / s), (L / s, y_lo / s)], ceiling)
+           [(0, y_lo / s), (0, y_hi / s), (L / s, y_hi / s), (L / s, y_lo / s)], mats.ceiling)
 
-    # furniture and paintings, clear of doorways (1.2 m deep zone on both sides)
-    for r in rooms:
+
+def _furniture_and_pictures(b: _Builder, rng: np.random.Generator, lay: _Layout, mats: _Materials) -> None:
+    """Furniture and paintings in every room, clear of doorways (a 1.2 m deep zone on both sides); in photo mode
+    also clutter, more pictures and pictures in the corridor, all from the photo stream (the layout stays)."""
+    photo = b.trng is not None and tx.photo_paths()
+    for r in lay.rooms:
         clear = []
         for axis, c, a0, a1 in r.doors:
             if axis == "x":
                 clear.append((a0 - 0.2, a1 + 0.2, c - 1.2, c + 1.2))
             else:
                 clear.append((c - 1.2, c + 1.2, a0 - 0.2, a1 + 0.2))
-        tops = _furnish(b, rng, r, furn, clear)
+        tops = _furnish(b, rng, r, mats.furniture, clear)
         _paintings(b, rng, r)
-        if b.trng is not None and tx.photo_paths():
+        if photo:
             _clutter(b, b.trng, tops)
-            _paintings(b, b.trng, r, gap=0.018)  # more pictures (from the photo stream: the layout stays)
+            _paintings(b, b.trng, r, gap=0.018)
             _wall_decor(b, b.trng, r)
-    if b.trng is not None and tx.photo_paths():
-        corridor = Room("corridor", 0.0, L, 0.0, Wc,
-                        doors=[d for r in rooms for d in r.doors if d[0] == "x"])
+    if photo:
+        corridor = Room("corridor", 0.0, lay.L, 0.0, lay.Wc,
+                        doors=[d for r in lay.rooms for d in r.doors if d[0] == "x"])
         _paintings(b, b.trng, corridor, gap=0.018)
         _wall_decor(b, b.trng, corridor)
 
+
+def _scene(b: _Builder, lay: _Layout, textures: str) -> dict:
+    """The built mesh as ``build_apartment`` returns it."""
     return {
         "vertices": np.asarray(b.vertices, dtype=np.float64),
         "triangles": np.asarray(b.triangles, dtype=np.int64),
@@ -406,8 +452,33 @@ def build_apartment(seed: int, textures: str = "photo") -> dict:
         "triangle_material": np.asarray(b.mats, dtype=np.int32),
         "textures": b.textures,
         "meta": {"rooms": [{"name": r.name, "bounds": [r.x0, r.x1, r.y0, r.y1],
-                            "doors": [list(d) for d in r.doors]} for r in rooms],
-                 "corridor": [0.0, L, 0.0, Wc], "wall_height": WALL_H, "floor_z": 0.0, "textures": textures,
+                            "doors": [list(d) for d in r.doors]} for r in lay.rooms],
+                 "corridor": [0.0, lay.L, 0.0, lay.Wc], "wall_height": WALL_H, "floor_z": 0.0, "textures": textures,
                  "photos": [p.rsplit("site-packages/", 1)[-1] for p in tx.photo_paths()] if b.trng is not None
                  else []},
     }
+
+
+def build_apartment(seed: int, textures: str = "photo") -> dict:
+    """Build the apartment for ``seed``: a dict with vertices, triangles, triangle_uvs, triangle_material,
+    textures and meta (rooms, doorways, photos used). Deterministic in ``seed`` (and the installed photos).
+
+    The steps draw from the layout stream in a fixed order (plan, materials, doorways, partitions, furniture), and
+    the wall faces, clutter and extra pictures from the photo stream, so that either look gives the same layout."""
+    from iglnav_geo.errors import ConfigError
+
+    if textures not in ("photo", "procedural"):
+        raise ConfigError(f"unknown apartment textures '{textures}'", "textures", "photo or procedural")
+    rng = np.random.default_rng(int(seed))
+    b = _Builder(trng=np.random.default_rng([int(seed), 1]) if textures == "photo" else None)
+    lay = _plan(rng)
+    mats = _shared_materials(b, rng)
+    _room_materials(b, rng, lay.rooms, mats)
+    face = _WallFaces(b, lay.rooms)
+    _corridor_doors(rng, lay)
+    _corridor_walls(b, lay, mats, face)
+    _partitions(b, rng, lay, mats, face)
+    _outer_walls(b, lay, mats, face)
+    _floors_and_ceiling(b, lay, mats)
+    _furniture_and_pictures(b, rng, lay, mats)
+    return _scene(b, lay, textures)
