@@ -121,15 +121,11 @@ def activation_at(S, kv: dict, heads, positions, C_out: int):
 
 
 def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional[Callable] = None) -> dict:
+    """Train the heads (module docstring) and save them to ``out``; returns the saved meta and ``out``."""
     import torch
 
-    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
-    from iglnav_geo.localize.coarse import CoarseConfig, goal_hypotheses, kernel_voxels, scene_grid, \
-        scene_tensor, search_directions
+    from iglnav_geo.localize.coarse import CoarseConfig, search_directions
     from iglnav_geo.networks.coarse_heads import CoarseHeads
-    from iglnav_geo.sim.motion import Simulator
-    from iglnav_geo.sim.protocols import get_protocol
-    from iglnav_geo.sim.scenes import load_scene
 
     cfg = config or TrainCoarseConfig()
     torch.set_num_threads(cfg.threads)
@@ -138,6 +134,32 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
     t_start = time.perf_counter()
     ccfg = CoarseConfig(level=cfg.level, voxel=cfg.voxel, kernel_size=cfg.kernel_size, out_dim=cfg.out_dim)
     dirs = search_directions(cfg.level, ccfg.pitch_band_deg)
+    data = _training_data(cfg, ccfg, dirs, rng)
+    n_goals = sum(len(it) for _, it in data)
+    t_data = time.perf_counter() - t_start
+    heads = CoarseHeads(data[0][0]["feature_dim"], cfg.out_dim, hidden=cfg.hidden)
+    losses, top1 = _train(heads, data, dirs, cfg, rng, t_start, progress)
+    heads.trained = True
+    k = max(1, len(losses) // 5)
+    meta = {"config": cfg.to_dict(), "steps": len(losses), "goals": n_goals, "data_seconds": t_data,
+            "seconds": time.perf_counter() - t_start, "loss_first": float(np.mean(losses[:k])) if losses else None,
+            "loss_last": float(np.mean(losses[-k:])) if losses else None,
+            "train_top1_first": float(np.mean(top1[:k])) if top1 else None,
+            "train_top1_last": float(np.mean(top1[-k:])) if top1 else None,
+            "free_weight": float(heads.free_weight.detach())}
+    heads.save(out, meta)
+    return {"out": str(out), **meta}
+
+
+def _training_data(cfg: TrainCoarseConfig, ccfg, dirs: np.ndarray, rng) -> list:
+    """Per scene of ``cfg.scenes``: its search grid and its goals ``[(kernel voxels, true camera position, true
+    viewing direction)]``, both in the map's aligned frame (one predictor shared by every scene's map)."""
+    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+    from iglnav_geo.localize.coarse import goal_hypotheses, kernel_voxels, scene_grid
+    from iglnav_geo.sim.motion import Simulator
+    from iglnav_geo.sim.protocols import get_protocol
+    from iglnav_geo.sim.scenes import load_scene
+
     data = []  # (grid, [(kv, true voxel, true direction)])
     predictor = None
     for seed in cfg.scenes:
@@ -158,56 +180,69 @@ def run(out: str, config: Optional[TrainCoarseConfig] = None, progress: Optional
             d_al = T_al[:3, :3] @ T[:3, 2]
             items.append((kv, p_al, d_al))
         data.append((grid, items))
-    n_goals = sum(len(it) for _, it in data)
-    t_data = time.perf_counter() - t_start
+    return data
 
-    C = data[0][0]["feature_dim"]
-    heads = CoarseHeads(C, cfg.out_dim, hidden=cfg.hidden)
+
+def _train(heads, data: list, dirs: np.ndarray, cfg: TrainCoarseConfig, rng, t_start: float,
+           progress: Optional[Callable]) -> tuple[list, list]:
+    """Adam on one random goal a step, for ``cfg.steps`` steps or until ``cfg.minutes`` after ``t_start``: the
+    loss and whether the top-scored pair is a positive, per step."""
+    import torch
+
+    from iglnav_geo.localize.coarse import scene_tensor
+
     opt = torch.optim.Adam(heads.parameters(), lr=cfg.lr)
     cos_pos = math.cos(math.radians(cfg.pos_angle_deg))
     flat = [(g, it) for g, items in data for it in items]
     losses, top1 = [], []
     it = range(cfg.steps) if progress is None else progress(range(cfg.steps), total=cfg.steps, desc="training")
-    steps_done = 0
-    for step in it:
+    for _ in it:
         if time.perf_counter() - t_start > cfg.minutes * 60:
             break
         grid, (kv, p_al, d_al) = flat[int(rng.integers(len(flat)))]
-        vox = np.floor((p_al - grid["origin"]) / cfg.voxel).astype(np.int64)
-        shape = np.array(grid["occ"].shape)
-        near = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]) + vox
-        near = near[np.all((near >= 0) & (near < shape), 1)]
-        free = np.argwhere(~grid["occ"])
-        neg = free[rng.integers(len(free), size=cfg.negatives)]
-        pos = np.concatenate([near, neg])
-        centres = grid["origin"] + (pos + 0.5) * cfg.voxel
-        pos_mask_v = np.linalg.norm(centres - p_al, axis=1) <= max(cfg.pos_radius, cfg.voxel * 0.87)
-        pos_mask_d = dirs @ d_al >= cos_pos
-        target = torch.from_numpy((pos_mask_d[:, None] & pos_mask_v[None]).astype(np.float32))
-        if target.sum() == 0:
-            target[int(np.argmax(dirs @ d_al)), int(np.argmin(np.linalg.norm(centres - p_al, axis=1)))] = 1.0
+        pos, target = _scored_pairs(grid, p_al, d_al, dirs, cos_pos, cfg, rng)
         S = scene_tensor(grid, heads)
         A = activation_at(S, kv, heads, pos, cfg.out_dim) / torch.from_numpy(kv["mass"].astype(np.float32))[:, None]
-        prob = torch.sigmoid((A - 0.5) / cfg.temperature)
-        pt = torch.where(target > 0, prob, 1 - prob).clamp(1e-6, 1.0)
-        alpha = torch.where(target > 0, cfg.focal_alpha, 1 - cfg.focal_alpha)
-        focal = (-alpha * (1 - pt) ** cfg.focal_gamma * pt.log()).sum() / target.sum().clamp_min(1.0)
-        logp = torch.log_softmax((A / cfg.temperature).reshape(-1), 0)
-        ce = -(logp * target.reshape(-1)).sum() / target.sum()
-        loss = focal + cfg.ce_weight * ce
+        loss = _loss(A, target, cfg)
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
         top1.append(bool(target.reshape(-1)[int(A.reshape(-1).argmax())] > 0))
-        steps_done += 1
-    heads.trained = True
-    k = max(1, steps_done // 5)
-    meta = {"config": cfg.to_dict(), "steps": steps_done, "goals": n_goals, "data_seconds": t_data,
-            "seconds": time.perf_counter() - t_start, "loss_first": float(np.mean(losses[:k])) if losses else None,
-            "loss_last": float(np.mean(losses[-k:])) if losses else None,
-            "train_top1_first": float(np.mean(top1[:k])) if top1 else None,
-            "train_top1_last": float(np.mean(top1[-k:])) if top1 else None,
-            "free_weight": float(heads.free_weight.detach())}
-    heads.save(out, meta)
-    return {"out": str(out), **meta}
+    return losses, top1
+
+
+def _scored_pairs(grid: dict, p_al: np.ndarray, d_al: np.ndarray, dirs: np.ndarray, cos_pos: float,
+                  cfg: TrainCoarseConfig, rng):
+    """The voxels scored in one step (the true camera voxel's neighbourhood and ``cfg.negatives`` random free
+    voxels) and the ``(directions, voxels)`` target: 1 at the positives (at least one, the nearest pair)."""
+    import torch
+
+    vox = np.floor((p_al - grid["origin"]) / cfg.voxel).astype(np.int64)
+    shape = np.array(grid["occ"].shape)
+    near = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)]) + vox
+    near = near[np.all((near >= 0) & (near < shape), 1)]
+    free = np.argwhere(~grid["occ"])
+    neg = free[rng.integers(len(free), size=cfg.negatives)]
+    pos = np.concatenate([near, neg])
+    centres = grid["origin"] + (pos + 0.5) * cfg.voxel
+    pos_mask_v = np.linalg.norm(centres - p_al, axis=1) <= max(cfg.pos_radius, cfg.voxel * 0.87)
+    pos_mask_d = dirs @ d_al >= cos_pos
+    target = torch.from_numpy((pos_mask_d[:, None] & pos_mask_v[None]).astype(np.float32))
+    if target.sum() == 0:
+        target[int(np.argmax(dirs @ d_al)), int(np.argmin(np.linalg.norm(centres - p_al, axis=1)))] = 1.0
+    return pos, target
+
+
+def _loss(A, target, cfg: TrainCoarseConfig):
+    """Focal loss on the activation ``A`` plus ``cfg.ce_weight`` times the softmax cross-entropy towards the
+    positives of ``target``."""
+    import torch
+
+    prob = torch.sigmoid((A - 0.5) / cfg.temperature)
+    pt = torch.where(target > 0, prob, 1 - prob).clamp(1e-6, 1.0)
+    alpha = torch.where(target > 0, cfg.focal_alpha, 1 - cfg.focal_alpha)
+    focal = (-alpha * (1 - pt) ** cfg.focal_gamma * pt.log()).sum() / target.sum().clamp_min(1.0)
+    logp = torch.log_softmax((A / cfg.temperature).reshape(-1), 0)
+    ce = -(logp * target.reshape(-1)).sum() / target.sum()
+    return focal + cfg.ce_weight * ce
