@@ -79,22 +79,9 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
     ``sum_i w_i z_i / alpha`` (0 where alpha < 1e-6); the un-normalised ``sum_i w_i z_i`` is ``meta["depth_sum"]``.
     z is the camera-frame z (metres, as depth images store it).
     """
-    if depth_mode not in DEPTH_MODES:
-        raise ConfigError(f"unknown depth mode '{depth_mode}'", "depth_mode", f"one of {', '.join(DEPTH_MODES)}")
-    g = _as_torch(gaussians)
-    means = g.means
-    dev, dt = means.device, means.dtype
-    if means.ndim != 2 or means.shape[1] != 3:
-        raise ConfigError(f"Gaussian means have shape {tuple(means.shape)}", "gaussians.means", "(N, 3)")
-    if not hasattr(camera, "fx"):
-        raise CameraError(f"camera is a {type(camera).__name__}", "camera", "an iglnav_geo Camera")
-    T = torch.as_tensor(np.asarray(T_world_cam) if not isinstance(T_world_cam, torch.Tensor) else T_world_cam)
-    if T.shape != (4, 4) or not torch.isfinite(T).all():
-        raise PoseError(f"T_world_cam has shape {tuple(T.shape)} or non-finite values", "T_world_cam",
-                        "a finite 4x4 camera-to-world matrix")
-    T = T.to(device=dev, dtype=dt)
+    g, T = _checked_inputs(gaussians, camera, T_world_cam, depth_mode)
+    dev = g.means.device
     be = resolve_backend(backend, dev, depth_mode)
-    H, W = camera.height, camera.width
     if be == "gsplat":
         from iglnav_geo.render.gsplat_backend import rasterize_gsplat
 
@@ -112,45 +99,62 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
 
     if frozen is not None:
         be = "torch"
-        pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
-                               eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"], depth_mode=depth_mode)
-    elif be == "numba":
+    pr = _project(g, camera, T, be, pose_delta=pose_delta, near=near, far=far, eps2d=eps2d, frozen=frozen,
+                  depth_mode=depth_mode)
+    col = _colours(g, pr, colors)
+    c_sum, d_sum, alpha, offsets, flat = _composite(be, pr, col, g.opacities[pr.ids], camera, frozen)
+    return _finish(c_sum, d_sum, alpha, background, g.means, be, pr, offsets, flat)
+
+
+def _checked_inputs(gaussians, camera, T_world_cam, depth_mode: str):
+    """The Gaussians as torch tensors and ``T_world_cam`` as a tensor of their device and dtype, after checking the
+    depth mode, the means' shape, the camera and the pose."""
+    if depth_mode not in DEPTH_MODES:
+        raise ConfigError(f"unknown depth mode '{depth_mode}'", "depth_mode", f"one of {', '.join(DEPTH_MODES)}")
+    g = _as_torch(gaussians)
+    means = g.means
+    if means.ndim != 2 or means.shape[1] != 3:
+        raise ConfigError(f"Gaussian means have shape {tuple(means.shape)}", "gaussians.means", "(N, 3)")
+    if not hasattr(camera, "fx"):
+        raise CameraError(f"camera is a {type(camera).__name__}", "camera", "an iglnav_geo Camera")
+    T = torch.as_tensor(np.asarray(T_world_cam) if not isinstance(T_world_cam, torch.Tensor) else T_world_cam)
+    if T.shape != (4, 4) or not torch.isfinite(T).all():
+        raise PoseError(f"T_world_cam has shape {tuple(T.shape)} or non-finite values", "T_world_cam",
+                        "a finite 4x4 camera-to-world matrix")
+    return g, T.to(device=means.device, dtype=means.dtype)
+
+
+def _project(g, camera, T, be: str, *, pose_delta, near: float, far: float, eps2d: float, frozen, depth_mode: str):
+    """Project the Gaussians (the numba kernel, or the torch reference; ``frozen``: its visible set)."""
+    if frozen is not None:
+        return project_gaussians(g.means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
+                                 eps2d=eps2d, opacities=g.opacities, force_ids=frozen["ids"], depth_mode=depth_mode)
+    if be == "numba":
         from iglnav_geo.render.project_kernels import project_numba
 
-        pr = project_numba(means, g.quats, g.scales, g.opacities, camera, T, pose_delta=pose_delta, near=near,
-                           far=far, eps2d=eps2d, depth_mode=depth_mode)
-    else:
-        pr = project_gaussians(means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
-                               eps2d=eps2d, opacities=g.opacities, depth_mode=depth_mode)
+        return project_numba(g.means, g.quats, g.scales, g.opacities, camera, T, pose_delta=pose_delta, near=near,
+                             far=far, eps2d=eps2d, depth_mode=depth_mode)
+    return project_gaussians(g.means, g.quats, g.scales, camera, T, pose_delta=pose_delta, near=near, far=far,
+                             eps2d=eps2d, opacities=g.opacities, depth_mode=depth_mode)
+
+
+def _colours(g, pr, colors: Optional[torch.Tensor]) -> torch.Tensor:
+    """The visible Gaussians' colours: ``colors`` when given, else their SH seen along their view directions."""
     if colors is not None:
-        col = colors[pr.ids]
-    elif g.sh.shape[1] == 1:  # view-independent: no directions needed
-        col = (g.sh[pr.ids, 0] * SH_C0 + 0.5).clamp_min(0.0)
-    else:
-        col = eval_sh(g.sh[pr.ids], pr.dirs)
-    opac = g.opacities[pr.ids]
+        return colors[pr.ids]
+    if g.sh.shape[1] == 1:  # view-independent: no directions needed
+        return (g.sh[pr.ids, 0] * SH_C0 + 0.5).clamp_min(0.0)
+    return eval_sh(g.sh[pr.ids], pr.dirs)
+
+
+def _composite(be: str, pr, col: torch.Tensor, opac: torch.Tensor, camera, frozen):
+    """Bin the projected Gaussians into depth-sorted tile lists and alpha-composite them: ``(colour sum, depth sum,
+    alpha, tile offsets, tile ids)``; the numba kernel composites three channels at a time."""
+    H, W = camera.height, camera.width
     ntx, nty = tile_grid(W, H, TILE)
     rects = tile_rects(pr.means2d.detach().cpu().numpy(), pr.radii, W, H, TILE)
     depths_np = pr.depths.detach().cpu().numpy().astype(np.float32)
-    if be == "numba":
-        from iglnav_geo.render.composite_kernels import bin_tiles, composite_numba
-
-        offsets, flat = bin_tiles(rects, depths_np, ntx, nty)
-        if col.shape[1] == 3:
-            c_sum, d_sum, alpha = composite_numba(pr.means2d, pr.conics, col, opac, pr.depths, pr.radii, offsets,
-                                                  flat, W, H, pr.depth_slopes)
-        else:  # feature rendering: three channels at a time
-            parts = []
-            for i in range(0, col.shape[1], 3):
-                ch = col[:, i:i + 3]
-                pad = 3 - ch.shape[1]
-                if pad:
-                    ch = torch.cat([ch, ch.new_zeros(ch.shape[0], pad)], 1)
-                c_part, d_sum, alpha = composite_numba(pr.means2d, pr.conics, ch, opac, pr.depths, pr.radii, offsets,
-                                                       flat, W, H, pr.depth_slopes)
-                parts.append(c_part[..., :3 - pad])
-            c_sum = torch.cat(parts, -1)
-    else:
+    if be != "numba":
         from iglnav_geo.render.project import bin_tiles_numpy
         from iglnav_geo.render.reference import composite_torch
 
@@ -160,8 +164,31 @@ def rasterize(gaussians, camera, T_world_cam, *, backend: str = "auto", backgrou
             offsets, flat = bin_tiles_numpy(rects, depths_np, ntx, nty)
         c_sum, d_sum, alpha = composite_torch(pr.means2d, pr.conics, col, opac, pr.depths, offsets, flat, W, H,
                                               depth_slopes=pr.depth_slopes)
+        return c_sum, d_sum, alpha, offsets, flat
+    from iglnav_geo.render.composite_kernels import bin_tiles, composite_numba
+
+    offsets, flat = bin_tiles(rects, depths_np, ntx, nty)
+    if col.shape[1] == 3:
+        c_sum, d_sum, alpha = composite_numba(pr.means2d, pr.conics, col, opac, pr.depths, pr.radii, offsets,
+                                              flat, W, H, pr.depth_slopes)
+        return c_sum, d_sum, alpha, offsets, flat
+    parts = []  # feature rendering: three channels at a time
+    for i in range(0, col.shape[1], 3):
+        ch = col[:, i:i + 3]
+        pad = 3 - ch.shape[1]
+        if pad:
+            ch = torch.cat([ch, ch.new_zeros(ch.shape[0], pad)], 1)
+        c_part, d_sum, alpha = composite_numba(pr.means2d, pr.conics, ch, opac, pr.depths, pr.radii, offsets,
+                                               flat, W, H, pr.depth_slopes)
+        parts.append(c_part[..., :3 - pad])
+    return torch.cat(parts, -1), d_sum, alpha, offsets, flat
+
+
+def _finish(c_sum, d_sum, alpha, background, means: torch.Tensor, be: str, pr, offsets, flat):
+    """``(rgb, depth, alpha, meta)``: the background (in the means' dtype) behind the Gaussians, the depth
+    normalised by alpha."""
     if background is not None:
-        bg = torch.as_tensor(background, dtype=dt, device=dev).reshape(-1)
+        bg = torch.as_tensor(background, dtype=means.dtype, device=means.device).reshape(-1)
         rgb = c_sum + (1.0 - alpha)[..., None] * bg
     else:
         rgb = c_sum
