@@ -83,11 +83,8 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
     ``min_range``: KISS-ICP's nearest depth used (m; default 0.2, a real camera's limit; the simulator's depth is
     valid closer, where a robot that bumps into a wall looks). ``agent``: ``random`` or ``explore``.
     """
-    from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
-    from iglnav_geo.odometry import Tracker, path_length
     from iglnav_geo.odometry.kiss import KissConfig
-    from iglnav_geo.robot.base import SimRobot
-    from iglnav_geo.sim import ActuationNoise, Simulator, get_protocol, load_scene
+    from iglnav_geo.sim import ActuationNoise, get_protocol, load_scene
 
     if episodes < 1 or steps < 2:
         raise ConfigError(f"{episodes} episodes of {steps} steps", "drift report", ">= 1 episode of >= 2 steps")
@@ -105,55 +102,92 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
     grid = None
     eps = range(episodes) if progress is None else progress(range(episodes))
     for e in eps:
-        sim = Simulator(sc, pr, noise=noise, seed=seed + 1000 * e, grid=grid)
+        sim, robot, frames, actions = _drive(sc, pr, noise, seed, e, grid, rng, agent, steps)
         grid = sim.grid
-        start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
-        start3 = np.array([start[0], start[1], 0.0]) if len(start) == 2 else np.asarray(start)
-        sim.reset(start3, float(rng.uniform(-math.pi, math.pi)))
-        ag = make_agent(agent, pr, seed=seed + e)
-        goal = EpisodeGoal(rgb=np.zeros((pr.agent_height_px, pr.agent_width, 3), np.uint8),
-                           camera=pr.agent_camera(), protocol=pr, episode_id=f"drift-{e}")
-        robot = SimRobot(sim)
-        frames, actions = [robot.observe()], []
-        ag.reset(goal)
-        collided = False
-        for k in range(steps):
-            a = ag.act(Observation(frame=frames[-1], step=k, collided=collided))
-            if a == "stop" or robot.done:
-                break
-            c0 = sim.collisions
-            robot.act(a)
-            collided = sim.collisions > c0
-            actions.append(a)
-            frames.append(robot.observe())
-        gt = robot.ground_truth()
-        travelled = path_length(gt)
-        row = {"episode": e, "steps": len(actions), "path_m": travelled, "collisions": int(sim.collisions),
-               "turns": sum(a != "move_forward" for a in actions)}
-        dr = dead_reckoning(actions, pr.forward_step_m, pr.turn_angle, gt[0])
-        row["dead_reckoning"] = _errors(np.stack(dr), gt, travelled)
-        for m, (method, cfg) in specs.items():
-            tr = Tracker(method, cfg)
-            est, status, sources = [], [], {}
-            for k, f in enumerate(frames):
-                prior = action_motion(actions[k - 1], pr.forward_step_m, pr.turn_angle) if k else None
-                T, h = tr.track(f, prior)
-                est.append(gt[0] @ T)
-                status.append(h.status)
-                sources[h.source] = sources.get(h.source, 0) + 1
-            est = np.stack(est) if tr.slam is None else gt[0] @ tr.slam.trajectory()
-            cpu = tr.slam.frame_cpu_seconds if tr.slam is not None else tr.cpu_seconds  # slam: integration apart
-            row[m] = {**_errors(est, gt, travelled), "seconds_per_frame": tr.seconds / len(frames),
-                      "cpu_seconds_per_frame_median": float(np.median(cpu)),
-                      "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost"),
-                      "pose_sources": sources}
-            if tr.slam is not None:
-                rep = tr.slam.report()
-                row[m]["frames_lost"] = int(rep.get("counts", {}).get("lost", row[m]["frames_lost"]))
-                row[m]["frames_relocalized"] = int(rep.get("counts", {}).get("relocalized", 0))
-                row[m]["refine_rejected_reasons"] = rep.get("refine_rejected_reasons", {})
-                row[m]["refined"] = int(rep.get("counts", {}).get("refined", 0))
-        rows.append(row)
+        rows.append(_episode_row(e, sim, robot, frames, actions, pr, specs))
+    total = int(sum(r["steps"] + 1 for r in rows))
+    return {"scene": scene, "protocol": pr.name, "frames": total, "path_m": float(sum(r["path_m"] for r in rows)),
+            "collisions": int(sum(r["collisions"] for r in rows)), "episodes": episodes, "steps": steps, "seed": seed,
+            "min_range_m": min_range if min_range is not None else KissConfig().min_range,
+            "noise": noise.to_dict(), "agent": agent, "summary": _summary(rows, methods), "per_episode": rows}
+
+
+def _drive(sc, pr, noise, seed: int, e: int, grid, rng, agent: str, steps: int):
+    """Episode ``e``: the agent driven for at most ``steps`` steps from a random navigable start (the simulator
+    reuses ``grid`` when given). Returns (simulator, robot, the observed frames, the actions taken)."""
+    from iglnav_geo.navigate.agents import EpisodeGoal, Observation, make_agent
+    from iglnav_geo.robot.base import SimRobot
+    from iglnav_geo.sim import Simulator
+
+    sim = Simulator(sc, pr, noise=noise, seed=seed + 1000 * e, grid=grid)
+    start = sim.grid.sample_navigable(rng, component=sim.grid.largest_component(), min_clearance=0.3)
+    start3 = np.array([start[0], start[1], 0.0]) if len(start) == 2 else np.asarray(start)
+    sim.reset(start3, float(rng.uniform(-math.pi, math.pi)))
+    ag = make_agent(agent, pr, seed=seed + e)
+    goal = EpisodeGoal(rgb=np.zeros((pr.agent_height_px, pr.agent_width, 3), np.uint8),
+                       camera=pr.agent_camera(), protocol=pr, episode_id=f"drift-{e}")
+    robot = SimRobot(sim)
+    frames, actions = [robot.observe()], []
+    ag.reset(goal)
+    collided = False
+    for k in range(steps):
+        a = ag.act(Observation(frame=frames[-1], step=k, collided=collided))
+        if a == "stop" or robot.done:
+            break
+        c0 = sim.collisions
+        robot.act(a)
+        collided = sim.collisions > c0
+        actions.append(a)
+        frames.append(robot.observe())
+    return sim, robot, frames, actions
+
+
+def _episode_row(e: int, sim, robot, frames: list, actions: list, pr, specs: dict) -> dict:
+    """One episode's row: its path, and the errors of dead reckoning and of each odometry method of ``specs``."""
+    from iglnav_geo.odometry import path_length
+
+    gt = robot.ground_truth()
+    travelled = path_length(gt)
+    row = {"episode": e, "steps": len(actions), "path_m": travelled, "collisions": int(sim.collisions),
+           "turns": sum(a != "move_forward" for a in actions)}
+    dr = dead_reckoning(actions, pr.forward_step_m, pr.turn_angle, gt[0])
+    row["dead_reckoning"] = _errors(np.stack(dr), gt, travelled)
+    for m, (method, cfg) in specs.items():
+        row[m] = _tracked(method, cfg, frames, actions, pr, gt, travelled)
+    return row
+
+
+def _tracked(method: str, cfg, frames: list, actions: list, pr, gt: np.ndarray, travelled: float) -> dict:
+    """The errors, timings and tracking health of one odometry method over the frames, each frame's prior the
+    commanded motion, the start pose the true one."""
+    from iglnav_geo.odometry import Tracker
+
+    tr = Tracker(method, cfg)
+    est, status, sources = [], [], {}
+    for k, f in enumerate(frames):
+        prior = action_motion(actions[k - 1], pr.forward_step_m, pr.turn_angle) if k else None
+        T, h = tr.track(f, prior)
+        est.append(gt[0] @ T)
+        status.append(h.status)
+        sources[h.source] = sources.get(h.source, 0) + 1
+    est = np.stack(est) if tr.slam is None else gt[0] @ tr.slam.trajectory()
+    cpu = tr.slam.frame_cpu_seconds if tr.slam is not None else tr.cpu_seconds  # slam: integration apart
+    out = {**_errors(est, gt, travelled), "seconds_per_frame": tr.seconds / len(frames),
+           "cpu_seconds_per_frame_median": float(np.median(cpu)),
+           "frames_degraded": status.count("degraded"), "frames_lost": status.count("lost"),
+           "pose_sources": sources}
+    if tr.slam is not None:
+        rep = tr.slam.report()
+        out["frames_lost"] = int(rep.get("counts", {}).get("lost", out["frames_lost"]))
+        out["frames_relocalized"] = int(rep.get("counts", {}).get("relocalized", 0))
+        out["refine_rejected_reasons"] = rep.get("refine_rejected_reasons", {})
+        out["refined"] = int(rep.get("counts", {}).get("refined", 0))
+    return out
+
+
+def _summary(rows: list, methods) -> dict:
+    """Per dead reckoning and per method: the mean of each error over the episodes, the lost / degraded /
+    relocalized frame counts and the timings."""
     summary = {}
     for k in ["dead_reckoning", *methods]:
         s = {}
@@ -168,8 +202,4 @@ def drift_report(scene: str = "builtin:apartment-0", episodes: int = 3, steps: i
             s["seconds_per_frame_mean"] = float(np.mean([r[k]["seconds_per_frame"] for r in rows]))
             s["cpu_seconds_per_frame_median"] = float(np.median([r[k]["cpu_seconds_per_frame_median"] for r in rows]))
         summary[k] = s
-    total = int(sum(r["steps"] + 1 for r in rows))
-    return {"scene": scene, "protocol": pr.name, "frames": total, "path_m": float(sum(r["path_m"] for r in rows)),
-            "collisions": int(sum(r["collisions"] for r in rows)), "episodes": episodes, "steps": steps, "seed": seed,
-            "min_range_m": min_range if min_range is not None else KissConfig().min_range,
-            "noise": noise.to_dict(), "agent": agent, "summary": summary, "per_episode": rows}
+    return summary
