@@ -258,9 +258,19 @@ def _goal_image_ref(path, g, where: str) -> GoalImageRef:
 
 def load_episodes(path) -> EpisodeSet:
     """Read and validate an episode file; :class:`EpisodeError` names the offending field (``episodes[3].goals``)."""
-    from iglnav_geo.sim.motion import yaw_from_quat
-
     path = Path(path)
+    eps, meta = _read_episode_document(path)
+    out = [_parse_episode(path, e, f"episodes[{k}]") for k, e in enumerate(eps)]
+    if "protocol" in meta:
+        try:
+            Protocol.from_dict(meta["protocol"])
+        except (TypeError, ValueError) as ex:
+            _fail(path, "iglnav.protocol", f"protocol is invalid ({ex})", "the protocol the generator wrote")
+    return EpisodeSet(out, meta)
+
+
+def _read_episode_document(path: Path) -> tuple[list, dict]:
+    """The file's (gzip optional) JSON: its episode list (non-empty) and its ``iglnav`` metadata object."""
     if not path.is_file():
         raise DataError("episode file not found", str(path), "a .json or .json.gz episode file")
     try:
@@ -279,73 +289,80 @@ def load_episodes(path) -> EpisodeSet:
     meta = doc.get("iglnav", {})
     if not isinstance(meta, dict):
         _fail(path, "iglnav", "field is not an object", "the generator's metadata object")
-    out = []
-    for k, e in enumerate(eps):
-        w = f"episodes[{k}]"
-        if not isinstance(e, dict):
-            _fail(path, w, "episode is not an object", "an object")
-        eid = _get(path, e, "episode_id", w)
-        scene_id = _get(path, e, "scene_id", w)
-        if not isinstance(scene_id, str) or not scene_id:
-            _fail(path, f"{w}.scene_id", f"value is {scene_id!r}", "a scene spec (mesh path or builtin:NAME-SEED)")
-        sp = _vector(path, f"{w}.start_position", _get(path, e, "start_position", w), 3)
-        sq = _vector(path, f"{w}.start_rotation", _get(path, e, "start_rotation", w), 4)
-        if np.linalg.norm(sq) < 1e-6:
-            _fail(path, f"{w}.start_rotation", "quaternion has zero norm", "a unit quaternion [x, y, z, w]")
-        goals = _get(path, e, "goals", w)
-        if not isinstance(goals, list) or not goals:
-            _fail(path, f"{w}.goals", "no goals", "a list with one goal {position, rotation}")
-        gp = _vector(path, f"{w}.goals[0].position", _get(path, goals[0], "position", f"{w}.goals[0]"), 3)
-        gq = _vector(path, f"{w}.goals[0].rotation", _get(path, goals[0], "rotation", f"{w}.goals[0]"), 4)
-        if np.linalg.norm(gq) < 1e-6:
-            _fail(path, f"{w}.goals[0].rotation", "quaternion has zero norm", "a unit quaternion [x, y, z, w]")
-        geo = _number(path, f"{w}.geodesic_distance", _get(path, e, "geodesic_distance", w), 0.0)
-        diff = _get(path, e, "difficulty", w)
-        if diff not in DIFFICULTY_BINS:
-            _fail(path, f"{w}.difficulty", f"value is {diff!r}", f"one of {', '.join(DIFFICULTY_BINS)}")
-        pt = _get(path, e, "path_type", w)
-        if pt not in ("straight", "curved"):
-            _fail(path, f"{w}.path_type", f"value is {pt!r}", "straight or curved")
-        gimg = _goal_image_ref(path, e["goal_image"], f"{w}.goal_image") if e.get("goal_image") is not None \
-            else None
-        info = e.get("info", {}) if isinstance(e.get("info", {}), dict) else {}
-        eu = float(info.get("euclidean_distance", np.linalg.norm(gp[:2] - sp[:2])))
-        common = dict(episode_id=str(eid), scene_id=scene_id, start_position=sp, start_yaw=yaw_from_quat(sq),
-                      goal_position=gp, goal_yaw=yaw_from_quat(gq), geodesic_distance=geo, euclidean_distance=eu,
-                      difficulty=diff, path_type=pt, fov_split=str(e.get("fov_split", "agent")), goal_image=gimg)
-        if gimg is not None and (e.get("goal_camera") is None or set(e["goal_camera"]) <= {"T_world_cam"}):
-            # an external photo: goal_camera, when given, is its true pose only (intrinsics: the photo's)
-            gcam = None
-            if e.get("goal_camera") is not None:
-                T = _pose(path, e["goal_camera"].get("T_world_cam"), f"{w}.goal_camera.T_world_cam")
-                cam = gimg.camera or Camera.from_hfov(*_image_size(path, gimg, f"{w}.goal_image"), gimg.hfov)
-                gcam = GoalCamera(cam, T, float(T[2, 3] - gp[2]), 0.0)
-            out.append(Episode(goal_camera=gcam, **common))
-            continue
-        gc = _get(path, e, "goal_camera", w)
-        cw = f"{w}.goal_camera"
-        hfov = _number(path, f"{cw}.hfov", _get(path, gc, "hfov", cw), 1.0, 179.0)
-        width = _get(path, gc, "width", cw)
-        height = _get(path, gc, "height", cw)
-        for name, v in (("width", width), ("height", height)):
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                _fail(path, f"{cw}.{name}", f"value is {v!r}", "a positive integer (pixels)")
-        if all(k in gc for k in ("fx", "fy", "cx", "cy")):
-            cam = Camera.from_dict({k: gc[k] for k in ("width", "height", "fx", "fy", "cx", "cy")}, where=cw)
-        else:
-            cam = Camera.from_hfov(width, height, math.radians(hfov))
-        T = _pose(path, _get(path, gc, "T_world_cam", cw), f"{cw}.T_world_cam")
-        if gimg is not None and gimg.camera is not None:
-            cam = gimg.camera
-        out.append(Episode(
-            goal_camera=GoalCamera(cam, T, float(gc.get("height_above_floor", T[2, 3] - gp[2])),
-                                   math.radians(float(gc.get("pitch", 0.0)))), **common))
-    if "protocol" in meta:
-        try:
-            Protocol.from_dict(meta["protocol"])
-        except (TypeError, ValueError) as ex:
-            _fail(path, "iglnav.protocol", f"protocol is invalid ({ex})", "the protocol the generator wrote")
-    return EpisodeSet(out, meta)
+    return eps, meta
+
+
+def _parse_episode(path: Path, e, w: str) -> Episode:
+    """One episode ``e`` (at ``w``, e.g. ``episodes[3]``), its fields checked in the file's order."""
+    from iglnav_geo.sim.motion import yaw_from_quat
+
+    if not isinstance(e, dict):
+        _fail(path, w, "episode is not an object", "an object")
+    eid = _get(path, e, "episode_id", w)
+    scene_id = _get(path, e, "scene_id", w)
+    if not isinstance(scene_id, str) or not scene_id:
+        _fail(path, f"{w}.scene_id", f"value is {scene_id!r}", "a scene spec (mesh path or builtin:NAME-SEED)")
+    sp, sq = _position_rotation(path, e, "start_position", "start_rotation", w)
+    goals = _get(path, e, "goals", w)
+    if not isinstance(goals, list) or not goals:
+        _fail(path, f"{w}.goals", "no goals", "a list with one goal {position, rotation}")
+    gp, gq = _position_rotation(path, goals[0], "position", "rotation", f"{w}.goals[0]")
+    geo = _number(path, f"{w}.geodesic_distance", _get(path, e, "geodesic_distance", w), 0.0)
+    diff = _get(path, e, "difficulty", w)
+    if diff not in DIFFICULTY_BINS:
+        _fail(path, f"{w}.difficulty", f"value is {diff!r}", f"one of {', '.join(DIFFICULTY_BINS)}")
+    pt = _get(path, e, "path_type", w)
+    if pt not in ("straight", "curved"):
+        _fail(path, f"{w}.path_type", f"value is {pt!r}", "straight or curved")
+    gimg = _goal_image_ref(path, e["goal_image"], f"{w}.goal_image") if e.get("goal_image") is not None else None
+    info = e.get("info", {}) if isinstance(e.get("info", {}), dict) else {}
+    eu = float(info.get("euclidean_distance", np.linalg.norm(gp[:2] - sp[:2])))
+    common = dict(episode_id=str(eid), scene_id=scene_id, start_position=sp, start_yaw=yaw_from_quat(sq),
+                  goal_position=gp, goal_yaw=yaw_from_quat(gq), geodesic_distance=geo, euclidean_distance=eu,
+                  difficulty=diff, path_type=pt, fov_split=str(e.get("fov_split", "agent")), goal_image=gimg)
+    if gimg is not None and (e.get("goal_camera") is None or set(e["goal_camera"]) <= {"T_world_cam"}):
+        return Episode(goal_camera=_photo_goal_camera(path, e.get("goal_camera"), gimg, gp, w), **common)
+    return Episode(goal_camera=_rendered_goal_camera(path, _get(path, e, "goal_camera", w), gimg, gp,
+                                                     f"{w}.goal_camera"), **common)
+
+
+def _position_rotation(path: Path, d, pos_key: str, rot_key: str, w: str) -> tuple[np.ndarray, np.ndarray]:
+    """A position (3 numbers) and a quaternion [x, y, z, w] of non-zero norm, at ``w.pos_key`` / ``w.rot_key``."""
+    p = _vector(path, f"{w}.{pos_key}", _get(path, d, pos_key, w), 3)
+    q = _vector(path, f"{w}.{rot_key}", _get(path, d, rot_key, w), 4)
+    if np.linalg.norm(q) < 1e-6:
+        _fail(path, f"{w}.{rot_key}", "quaternion has zero norm", "a unit quaternion [x, y, z, w]")
+    return p, q
+
+
+def _photo_goal_camera(path: Path, gc, gimg: GoalImageRef, gp: np.ndarray, w: str) -> Optional[GoalCamera]:
+    """An external photo's goal camera: ``goal_camera``, when given, is its true pose only (intrinsics: the
+    photo's); None without it."""
+    if gc is None:
+        return None
+    T = _pose(path, gc.get("T_world_cam"), f"{w}.goal_camera.T_world_cam")
+    cam = gimg.camera or Camera.from_hfov(*_image_size(path, gimg, f"{w}.goal_image"), gimg.hfov)
+    return GoalCamera(cam, T, float(T[2, 3] - gp[2]), 0.0)
+
+
+def _rendered_goal_camera(path: Path, gc, gimg: Optional[GoalImageRef], gp: np.ndarray, cw: str) -> GoalCamera:
+    """The ``goal_camera`` object at ``cw``: intrinsics (fx, fy, cx, cy, else from hfov and size; an external
+    photo's camera wins), pose, height above the floor and pitch."""
+    hfov = _number(path, f"{cw}.hfov", _get(path, gc, "hfov", cw), 1.0, 179.0)
+    width = _get(path, gc, "width", cw)
+    height = _get(path, gc, "height", cw)
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            _fail(path, f"{cw}.{name}", f"value is {v!r}", "a positive integer (pixels)")
+    if all(k in gc for k in ("fx", "fy", "cx", "cy")):
+        cam = Camera.from_dict({k: gc[k] for k in ("width", "height", "fx", "fy", "cx", "cy")}, where=cw)
+    else:
+        cam = Camera.from_hfov(width, height, math.radians(hfov))
+    T = _pose(path, _get(path, gc, "T_world_cam", cw), f"{cw}.T_world_cam")
+    if gimg is not None and gimg.camera is not None:
+        cam = gimg.camera
+    return GoalCamera(cam, T, float(gc.get("height_above_floor", T[2, 3] - gp[2])),
+                      math.radians(float(gc.get("pitch", 0.0))))
 
 
 # ---------------------------------------------------------------------- generation
