@@ -36,48 +36,35 @@ def info(
 
     Example: iglnav info ../shared/data/7scenes-redkitchen --camera-json runs/cam.json
     """
-    from iglnav_geo.cli.common import check_out_file, echo, print_json, progress, set_quiet
-    from iglnav_geo.data import open_dataset
-    from iglnav_geo.errors import ConfigError, DataError
+    from iglnav_geo.cli.common import check_out_file, print_json, progress, set_quiet
+    from iglnav_geo.pipelines.info_job import InfoJob, describe
 
     set_quiet(quiet)
-    if not max_depth > 0:
-        raise ConfigError(f"max depth {max_depth}", "--max-depth", "a positive number of metres")
+    job = InfoJob(data=data, format=format, max_depth=max_depth, check=check, camera_json=camera_json,
+                  registration=registration, calibration=calibration, ground_truth=ground_truth).validate()
     if camera_json is not None:
         check_out_file(camera_json, "--camera-json", (".json",))
-    from iglnav_geo.data.sevenscenes import reader_options
-
-    ds = open_dataset(data, format=format, max_depth=max_depth,
-                      **reader_options(data, format, registration, calibration, ground_truth))
-    if len(ds) == 0:
-        raise DataError("dataset has no frames", data, "at least one frame")
-    first = ds[0]
-    checked = ds.check(progress=lambda it: progress(it, total=len(ds), desc="checking frames")) if check else 1
-    d = ds.info()
-    valid = first.depth > 0
-    d["first_frame"] = {
-        "color": first.meta.get("color_path"),
-        "depth": first.meta.get("depth_path"),
-        "valid_depth_fraction": float(valid.mean()),
-        "depth_range": [float(first.depth[valid].min()), float(first.depth[valid].max())] if valid.any() else None,
-    }
-    d["checked_frames"] = checked
-    if camera_json is not None:
-        d["camera_json"] = _write_cameras(ds, camera_json)
-    if ds.has_poses:
-        P = ds.poses()
-        steps = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) if len(P) > 1 else np.zeros(0)
-        d["path_length"] = float(steps.sum())
+    d = describe(job, progress=lambda it, total: progress(it, total=total, desc="checking frames"))
     if json_out:
         print_json(d)
         return
-    c = ds.camera
-    echo(f"{ds.path}: {ds.format}, {len(ds)} frames, camera {c.width}x{c.height} fx={c.fx:g} fy={c.fy:g} "
-         f"cx={c.cx:g} cy={c.cy:g} (hfov {np.degrees(c.hfov):.1f} deg)")
+    _print_summary(d)
+    _print_lens_and_files(d)
+
+
+def _print_summary(d: dict) -> None:
+    """The dataset, its camera and poses, registration, ground truth, the first frame and the frame-number gaps."""
+    from iglnav_geo.cli.common import echo
+    from iglnav_geo.geometry.camera import fov_from_focal
+
+    c = d["camera"]
+    echo(f"{d['path']}: {d['format']}, {d['frames']} frames, camera {c['width']}x{c['height']} fx={c['fx']:g} "
+         f"fy={c['fy']:g} cx={c['cx']:g} cy={c['cy']:g} (hfov {np.degrees(fov_from_focal(c['width'], c['fx'])):.1f} "
+         "deg)")
     t = d["timestamps"]
-    echo(f"poses: {'yes' if ds.has_poses else 'no'}"
+    echo(f"poses: {'yes' if d['poses'] else 'no'}"
          + (f", path length {d['path_length']:.2f} m" if "path_length" in d else "")
-         + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {ds.depth_scale:g}/m; world: {d['world']}")
+         + f"; timestamps {t[0]:.3f}..{t[1]:.3f} s; depth scale {d['depth_scale']:g}/m; world: {d['world']}")
     if d.get("registration"):
         r = d["registration"]
         cal = r.get("calibration") or {}
@@ -91,7 +78,7 @@ def info(
     fr = d["first_frame"]
     rng = fr["depth_range"]
     echo(f"First frame: {100 * fr['valid_depth_fraction']:.1f}% valid depth"
-         + (f", {rng[0]:.2f}..{rng[1]:.2f} m" if rng else "") + f"; checked {checked} frame(s).")
+         + (f", {rng[0]:.2f}..{rng[1]:.2f} m" if rng else "") + f"; checked {d['checked_frames']} frame(s).")
     fn = d["frame_numbers"]
     if d["gaps"]:
         runs = ", ".join(f"{a}" if a == b else f"{a}..{b}" for a, b in d["gaps"][:8])
@@ -99,6 +86,12 @@ def info(
         absent = sum(b - a + 1 for a, b in d["gaps"])
         echo(f"Frame numbers run {fn[0]}..{fn[1]} with {absent} absent (gaps: {runs}{more}); --frames selects by "
              "these numbers, so a gap selects nothing.")
+
+
+def _print_lens_and_files(d: dict) -> None:
+    """The lens model in force, TUM's colour / depth association, and the camera files written."""
+    from iglnav_geo.cli.common import echo
+
     lens = d.get("lens") or {}
     if "coefficients" in lens:
         rc = lens["raw_camera"]
@@ -114,34 +107,10 @@ def info(
              f"(colour - depth: median {1000 * cd['median']:+.1f} ms, max |{1000 * cd['max_abs']:.1f}| ms); "
              f"frame time and pose time: the colour timestamp"
              + (f" + {1000 * d.get('time_offset', 0.0):+g} ms" if d.get("time_offset") else ""))
-    if camera_json is not None:
+    if "camera_json" in d:
         cj = d["camera_json"]
         echo(f"Wrote the camera of the colour photos to {cj['colour']}"
              + (f" and the frames' camera ({cj['frames_what']}) to {cj['frames']}." if cj.get("frames") else
                 " (the frames' camera too)."))
         if cj.get("note"):
             echo(f"That is {cj['note']}.")
-
-
-def _write_cameras(ds, path: str) -> dict:
-    """Write the colour photos' camera to ``path``; where the frames' camera differs, write it beside."""
-    from pathlib import Path
-
-    reg = (ds.meta.get("registration") or {}) if isinstance(ds.meta.get("registration"), dict) else {}
-    cal = getattr(ds, "calibration", None)
-    colour = ds.camera
-    frames_what = None
-    if cal is not None and reg.get("model") != "depth_to_colour":
-        colour = cal.colour_camera
-        frames_what = f"the depth camera, registration {reg.get('model', 'none')}"
-    colour.to_json(path)
-    out = {"colour": path, "colour_camera": colour.to_dict()}
-    if colour != ds.camera:
-        p = Path(path)
-        fpath = str(p.with_name(p.stem + ".depth.json"))
-        ds.camera.to_json(fpath)
-        out.update(frames=fpath, frames_camera=ds.camera.to_dict(), frames_what=frames_what)
-    if getattr(ds, "undistorter", None) is not None:
-        out["note"] = ("the pinhole camera of the undistorted frames; a raw photo from this dataset carries lens "
-                       "distortion (lens.coefficients): undistort it before using this camera")
-    return out
