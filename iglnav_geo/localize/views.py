@@ -114,9 +114,17 @@ def resize_goal(rgb: np.ndarray, depth: Optional[np.ndarray], camera: Camera, sc
     return rgb, depth, cam
 
 
-def sample_depth(depth: np.ndarray, uv: np.ndarray, max_jump: float) -> np.ndarray:
-    """Depth at the nearest pixel of each ``uv`` (N, 2); 0 where invalid, outside, or where the 3x3 neighbourhood
-    spans more than ``max_jump`` metres (a depth edge: the match may sit on either surface)."""
+def sample_depth(depth: np.ndarray, uv: np.ndarray, max_jump: Optional[float] = None, *,
+                 max_rel_jump: Optional[float] = None) -> np.ndarray:
+    """Depth at the nearest pixel of each ``uv`` (N, 2); 0 where invalid, outside, or at a depth edge (the match
+    may sit on either surface): where the 3x3 neighbourhood spans more than ``max_jump`` metres or, given
+    ``max_rel_jump`` instead, not less than ``max_rel_jump`` x the centre pixel's depth (a test that scales with
+    the depth noise). Exactly one of the two is given."""
+    if (max_jump is None) == (max_rel_jump is None):
+        from iglnav_geo.errors import ConfigError
+
+        raise ConfigError("sample_depth needs one edge test", "max_jump / max_rel_jump",
+                          "exactly one of max_jump (metres) and max_rel_jump (a fraction of the depth)")
     h, w = depth.shape
     iu = np.rint(uv[:, 0]).astype(int)
     iv = np.rint(uv[:, 1]).astype(int)
@@ -126,7 +134,11 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, max_jump: float) -> np.ndarr
         return out
     iu, iv = iu[ok], iv[ok]
     win = np.stack([depth[iv + dv, iu + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1).astype(np.float64)
-    valid = (win > 0).all(1) & (win.max(1) - win.min(1) <= max_jump)
+    spread = win.max(1) - win.min(1)
+    if max_rel_jump is None:
+        valid = (win > 0).all(1) & (spread <= max_jump)
+    else:
+        valid = (win > 0).all(1) & (spread < max_rel_jump * np.maximum(win[:, 4], 1e-6))
     out[np.flatnonzero(ok)[valid]] = win[valid, 4]
     return out
 

@@ -232,14 +232,15 @@ def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int 
 def lift_observation_pixels(frame, uv: np.ndarray, max_rel_jump: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
     """World points of observation pixels ``uv (N, 2)`` lifted with the frame's own depth at the nearest pixel
     (clipped one pixel inside the image): ``(points (M, 3), ok (N,))``, ``ok`` where the 3x3 neighbourhood is valid
-    and spans less than ``max_rel_jump`` x the depth (a depth edge gives no point). The lifting is
-    :meth:`~iglnav_geo.geometry.camera.Camera.backproject`; the spread test is relative, unlike
-    :func:`iglnav_geo.localize.fine.sample_depth`'s absolute one."""
+    and spans less than ``max_rel_jump`` x the depth (a depth edge gives no point). The depth is
+    :func:`~iglnav_geo.localize.views.sample_depth`'s relative edge test, the lifting
+    :meth:`~iglnav_geo.geometry.camera.Camera.backproject`."""
+    from iglnav_geo.localize.views import sample_depth
+
     cam = frame.camera
-    ui = np.clip(np.rint(uv).astype(int), 1, [cam.width - 2, cam.height - 2])
-    nb = np.stack([frame.depth[ui[:, 1] + dv, ui[:, 0] + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], 1)
-    z = nb[:, 4].astype(np.float64)
-    ok = (nb.min(axis=1) > 0) & (nb.max(axis=1) - nb.min(axis=1) < max_rel_jump * np.maximum(z, 1e-6))
+    ui = np.clip(np.rint(uv), 1, [cam.width - 2, cam.height - 2])
+    z = sample_depth(frame.depth, ui, max_rel_jump=max_rel_jump)
+    ok = z > 0
     T = np.asarray(frame.T_world_cam, dtype=np.float64)
     return cam.backproject(uv[ok], z[ok]) @ T[:3, :3].T + T[:3, 3], ok
 
