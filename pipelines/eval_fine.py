@@ -26,6 +26,7 @@ import numpy as np
 
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.geometry import se3
+from iglnav_geo.pipelines.localization_stages import coarse_stage
 
 FINE_KEYS = ("goals", "median_translation_cm", "median_rotation_deg", "recall_2cm_2deg", "recall_5cm_5deg",
              "seconds_per_goal")
@@ -209,8 +210,6 @@ def fine_stage(ctx, goal, T_true, options: dict) -> dict:
 
 
 def full_stage(ctx, goal, T_true, options: dict) -> dict:
-    from iglnav_geo.pipelines.eval_localization import coarse_stage
-
     g = ctx.gaussians()   # the map's Gaussians, extracted once per map: not part of the localization's time
     t0, c0 = time.perf_counter(), time.process_time()
     coarse = coarse_stage(ctx, goal, T_true, options)

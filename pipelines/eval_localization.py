@@ -33,6 +33,7 @@ from iglnav_geo.config import config_from_dict
 from iglnav_geo.errors import ConfigError, DataError
 from iglnav_geo.gaussians.types import Gaussians
 from iglnav_geo.localize.types import GoalImage
+from iglnav_geo.pipelines.localization_stages import coarse_stage
 
 StageFn = Callable[["MapContext", GoalImage, np.ndarray, dict], dict]
 STAGES: dict[str, StageFn] = {}
@@ -115,25 +116,6 @@ class MapContext:
         if self._gaussians is None:
             self._gaussians = self.gmap.gaussians()
         return self._gaussians
-
-
-# ------------------------------------------------------------------------------------------------ stage: coarse
-def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: dict) -> dict:
-    from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
-
-    loc = ctx.cache.get("coarse")
-    if loc is None:
-        cfg = config_from_dict(CoarseConfig, options.get("coarse", {}), "coarse options")
-        loc = CoarseLocalizer(cfg, weights=options.get("coarse_weights", "default"), predictor=ctx.predictor)
-        ctx.cache["coarse"] = loc
-    res = loc.search(ctx.embedding, goal)
-    if not res.candidates:
-        return {"T_world_cam": None, "candidates": [], "status": "no_candidate", "seconds": res.seconds}
-    c0 = res.candidates[0]
-    return {"T_world_cam": c0.T_world_cam, "candidates": [c.T_world_cam for c in res.candidates],
-            "status": "ok", "score": c0.score, "pitch_deg": math.degrees(c0.pitch), "yaw_deg": math.degrees(c0.yaw),
-            "seconds": res.seconds, "coarse_info": {k: res.info[k] for k in ("goal_kind", "hfov_hypotheses_deg",
-                                                                            "kernels", "grid_shape")}}
 
 
 def register_builtin_stages() -> None:
