@@ -71,6 +71,11 @@ def test_round_trip_gzip_and_plain(eps, tmp_path):
                                                                            [0, 0, 1, 0], [0, 0, 0, 1]]),
      "episodes[0].goal_camera.T_world_cam"),
     (lambda d: d.__setitem__("episodes", []), "episodes"),
+    (lambda d: d["episodes"][1].__setitem__("difficulty", ["easy"]), "episodes[1].difficulty"),
+    (lambda d: d["episodes"][0]["info"].__setitem__("euclidean_distance", None), "episodes[0].info.euclidean_distance"),
+    (lambda d: d["episodes"][2]["goal_camera"].__setitem__("height_above_floor", "x"),
+     "episodes[2].goal_camera.height_above_floor"),
+    (lambda d: d["episodes"][0]["goal_camera"].__setitem__("pitch", [1, 2]), "episodes[0].goal_camera.pitch"),
 ])
 def test_bad_schema_names_the_field(eps, tmp_path, edit, where):
     d = json.loads(json.dumps(eps.to_dict()))

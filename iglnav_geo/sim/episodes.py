@@ -173,6 +173,14 @@ def _vector(path, where, v, n: int) -> np.ndarray:
     return np.array([_number(path, f"{where}[{i}]", x) for i, x in enumerate(v)])
 
 
+def _float(path, where, v) -> float:
+    """``float(v)`` (what the file's optional numbers have always accepted), the field named when it is none."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        _fail(path, where, f"value is {json.dumps(v)[:60]}", "a number")
+
+
 def _get(path, d: dict, key: str, where: str):
     if not isinstance(d, dict) or key not in d:
         _fail(path, f"{where}.{key}" if where else key, "field is missing", f"field '{key}' (Habitat ImageNav layout)")
@@ -309,14 +317,15 @@ def _parse_episode(path: Path, e, w: str) -> Episode:
     gp, gq = _position_rotation(path, goals[0], "position", "rotation", f"{w}.goals[0]")
     geo = _number(path, f"{w}.geodesic_distance", _get(path, e, "geodesic_distance", w), 0.0)
     diff = _get(path, e, "difficulty", w)
-    if diff not in DIFFICULTY_BINS:
+    if not isinstance(diff, str) or diff not in DIFFICULTY_BINS:
         _fail(path, f"{w}.difficulty", f"value is {diff!r}", f"one of {', '.join(DIFFICULTY_BINS)}")
     pt = _get(path, e, "path_type", w)
     if pt not in ("straight", "curved"):
         _fail(path, f"{w}.path_type", f"value is {pt!r}", "straight or curved")
     gimg = _goal_image_ref(path, e["goal_image"], f"{w}.goal_image") if e.get("goal_image") is not None else None
     info = e.get("info", {}) if isinstance(e.get("info", {}), dict) else {}
-    eu = float(info.get("euclidean_distance", np.linalg.norm(gp[:2] - sp[:2])))
+    eu = _float(path, f"{w}.info.euclidean_distance",
+                info.get("euclidean_distance", np.linalg.norm(gp[:2] - sp[:2])))
     common = dict(episode_id=str(eid), scene_id=scene_id, start_position=sp, start_yaw=yaw_from_quat(sq),
                   goal_position=gp, goal_yaw=yaw_from_quat(gq), geodesic_distance=geo, euclidean_distance=eu,
                   difficulty=diff, path_type=pt, fov_split=str(e.get("fov_split", "agent")), goal_image=gimg)
@@ -361,8 +370,8 @@ def _rendered_goal_camera(path: Path, gc, gimg: Optional[GoalImageRef], gp: np.n
     T = _pose(path, _get(path, gc, "T_world_cam", cw), f"{cw}.T_world_cam")
     if gimg is not None and gimg.camera is not None:
         cam = gimg.camera
-    return GoalCamera(cam, T, float(gc.get("height_above_floor", T[2, 3] - gp[2])),
-                      math.radians(float(gc.get("pitch", 0.0))))
+    height = _float(path, f"{cw}.height_above_floor", gc.get("height_above_floor", T[2, 3] - gp[2]))
+    return GoalCamera(cam, T, height, math.radians(_float(path, f"{cw}.pitch", gc.get("pitch", 0.0))))
 
 
 # ---------------------------------------------------------------------- generation
