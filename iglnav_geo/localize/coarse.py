@@ -51,14 +51,15 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional, Union
 
 import numpy as np
 
-from iglnav_geo.config import ConfigBase
+from iglnav_geo.config import ConfigBase, validate_config
 from iglnav_geo.errors import CameraError, ConfigError, DataError
 from iglnav_geo.gaussians.types import Gaussians
+from iglnav_geo.localize.coarse_verify import CoarseVerifyConfig, ViewVerifier
 from iglnav_geo.localize.types import CoarseResult, GoalImage, PoseCandidate
 
 
@@ -106,6 +107,8 @@ class CoarseConfig(ConfigBase):
     verify_colour_power: float = 16.0       # the colour agreement (Bhattacharyya coefficient) to this power
     verify_refine: int = 5                  # the best this many verified candidates get a local pose search
     verify_points: int = 300                # goal points (merged at the map cell) used by the verification
+    view: CoarseVerifyConfig = field(default_factory=CoarseVerifyConfig)  # goals without depth, given the map's
+    #                                         Gaussians: the view search of coarse_verify instead of the frustum
 
     def validate(self) -> "CoarseConfig":
         lo, hi = (float(v) for v in self.pitch_band_deg)
@@ -554,7 +557,7 @@ class CoarseLocalizer:
 
     def __init__(self, config: Optional[CoarseConfig] = None, weights: Union[str, None] = "default",
                  predictor=None):
-        self.config = (config or CoarseConfig()).validate()
+        self.config = validate_config(config or CoarseConfig(), "coarse options")
         self.weights = weights
         self._predictor = predictor
         self._heads = None
@@ -565,6 +568,7 @@ class CoarseLocalizer:
         self.dirs = search_directions(self.config.level, self.config.pitch_band_deg)
         self.proposal_dirs = search_directions(min(self.config.proposal_level, self.config.level),
                                                self.config.pitch_band_deg)
+        self.viewer = ViewVerifier(self.config.view)
 
     @property
     def predictor(self):
@@ -679,10 +683,17 @@ class CoarseLocalizer:
         self._scene_cache[float(voxel)] = (key, arrs, (grid, S))
         return grid, S
 
-    def search(self, embedding: dict, goal: GoalImage, hypotheses: Optional[list] = None) -> CoarseResult:
+    def search(self, embedding: dict, goal: GoalImage, hypotheses: Optional[list] = None,
+               gaussians=None) -> CoarseResult:
         """Top-k candidates and S_a of ``goal`` in the map ``embedding``. ``hypotheses`` (tests, training): goal
         points already in the camera frame, as :func:`goal_hypotheses` returns them, used instead of lifting
-        the photo."""
+        the photo. ``gaussians``: the map's Gaussians (or a zero-argument callable giving them, called only when
+        used): a goal without depth is then found by the view search (:mod:`iglnav_geo.localize.coarse_verify`,
+        ``view.enabled``) instead of the frustum kernel."""
+        check_goal(goal)
+        has_depth = goal.depth is not None and np.count_nonzero(np.asarray(goal.depth) > 0) > 0
+        if hypotheses is None and not has_depth and gaussians is not None and self.config.view.enabled:
+            return self.view_search(embedding, goal, gaussians() if callable(gaussians) else gaussians)
         t0 = time.perf_counter()
         c = self.config
         self._given_hyps = hypotheses
@@ -714,6 +725,62 @@ class CoarseLocalizer:
                 "verified": int(len(kidx)) if verify else 0, "search_seconds_before_verify": t_corr}
         return CoarseResult(cands, bev, bev_origin, cell, np.asarray(embedding["T_align"], np.float64),
                             time.perf_counter() - t0, info)
+
+    def view_search(self, embedding: dict, goal: GoalImage, gaussians) -> CoarseResult:
+        """The goal photo (no depth used) found by :class:`~iglnav_geo.localize.coarse_verify.ViewVerifier` in
+        the map's Gaussians: top_k poses, and S_a from each lattice position's best score (the nearest
+        position's, max over heights)."""
+        from iglnav_geo.geometry.camera import Camera
+        from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw
+
+        t0 = time.perf_counter()
+        c = self.config
+        H, W = goal.rgb.shape[:2]
+        if goal.camera is not None:
+            cams = [goal.camera]
+        elif goal.hfov_hint is not None:
+            cams = [Camera.from_hfov(W, H, float(goal.hfov_hint))]
+        else:
+            cams = [Camera.from_hfov(W, H, math.radians(h)) for h in c.hfov_hypotheses_deg]
+        r = self.viewer.search(embedding, gaussians, np.ascontiguousarray(goal.rgb, np.uint8), cams, c.top_k)
+        T_align = np.asarray(embedding["T_align"], np.float64)
+        T_world_al = np.linalg.inv(T_align)
+        cands = []
+        for T, s in zip(r["T_al"], r["score"]):
+            Tw = T_world_al @ T
+            pitch, yaw = direction_to_pitch_yaw(T[:3, 2])
+            cands.append(PoseCandidate(float(Tw[0, 3]), float(Tw[1, 3]), float(Tw[2, 3]), float(pitch), float(yaw),
+                                       float(s), Tw))
+        bev, origin, cell = self._view_bev(r["positions"], r["position_score"], embedding)
+        info = {"goal_kind": "view", "hfov_hypotheses_deg": [math.degrees(cm.hfov) for cm in cams],
+                "kernels": 0, "grid_shape": list(np.shape(embedding["counts"])), "views_scored": r["views"],
+                "lattice_positions": int(len(r["positions"])), "method": "view", "search_voxel": c.voxel,
+                "search_seconds_before_verify": 0.0, "verified": int(len(cands)),
+                "camera_hypothesis": [int(i) for i in r["camera"]]}
+        return CoarseResult(cands, bev, origin, cell, T_align, time.perf_counter() - t0, info)
+
+    @staticmethod
+    def _view_bev(positions: np.ndarray, score: np.ndarray, embedding: dict):
+        """S_a on the embedding's grid from the view search's lattice scores: each cell the best score of the
+        lattice column nearest to it, scaled to [0, 1] (0 with no finite score)."""
+        from scipy.spatial import cKDTree
+
+        X, Y = np.shape(embedding["counts"])[:2]
+        cell = float(embedding["cell_size"])
+        org = np.asarray(embedding["origin"], np.float64)[:2]
+        bev = np.zeros((X, Y), np.float32)
+        ok = np.isfinite(score)
+        if not ok.any():
+            return bev, org.copy(), cell
+        cols, inv = np.unique(np.round(positions[ok, :2], 6), axis=0, return_inverse=True)
+        best = np.full(len(cols), -np.inf)
+        np.maximum.at(best, inv.reshape(-1), score[ok])
+        lo, hi = best.min(), best.max()
+        centres = np.stack(np.meshgrid(org[0] + (np.arange(X) + 0.5) * cell, org[1] + (np.arange(Y) + 0.5) * cell,
+                                       indexing="ij"), -1).reshape(-1, 2)
+        near = cKDTree(cols).query(centres)[1]
+        bev[:] = ((best[near] - lo) / max(hi - lo, 1e-12)).reshape(X, Y)
+        return bev, org.copy(), cell
 
     def _cascade(self, embedding: dict, goal: GoalImage):
         """Proposal pass (FFT, voxel x2, proposal_level directions) -> exact scores at the fine free voxels of
