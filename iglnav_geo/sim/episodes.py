@@ -408,88 +408,115 @@ def sample_goal_camera(rng: np.random.Generator, protocol: Protocol, goal_xy: np
     return GoalCamera(cam, T, height, pitch)
 
 
+@dataclass
+class _Sampling:
+    """What every try of :func:`generate_episodes` samples in: the scene, its navigable grid (the largest
+    component ``comp``, its mask, every cell's centre ``cell_xy``) and the rejection counts so far."""
+    scene: object
+    protocol: Protocol
+    grid: object
+    comp: int
+    comp_mask: np.ndarray
+    cell_xy: np.ndarray
+    rejected: dict
+    scene_id: str
+
+
 def generate_episodes(scene, protocol: Protocol, n: int, seed: int, scene_id: Optional[str] = None,
                       max_goal_tries: int = 60, progress: Optional[Callable] = None) -> EpisodeSet:
     """``n`` episodes spread evenly over easy / medium / hard (a bin the scene cannot hold is reported in
     ``meta["counts"]``/``meta["shortfall"]`` rather than filled with other bins' episodes) and alternating straight /
     curved targets. Start and goal lie in the largest navigable component; deterministic in ``seed``."""
-    from iglnav_geo.sim.motion import wrap_angle
     from iglnav_geo.sim.navigable import build_navgrid
-    from iglnav_geo.sim.sensor import render_rgbd
 
     if n <= 0:
         raise EpisodeError(f"asked for {n} episodes", "n", "a positive number", hint=Hint("n"))
     rng = np.random.default_rng(int(seed))
     grid = build_navgrid(scene, protocol.agent_radius_m, protocol.agent_height_m)
     comp = grid.largest_component()
-    comp_mask = grid.labels == comp
-    bins = list(protocol.difficulty_bins.items())
-    exhausted: set = set()
-    rejected = {"valid_depth": 0, "wall": 0, "no_start_in_bin": 0}
-    episodes: list = []
-    wanted = [bins[i % len(bins)][0] for i in range(n)]
     ny, nx = grid.shape
     jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
     cell_xy = np.stack([grid.origin[0] + jj * grid.cell, grid.origin[1] + ii * grid.cell], axis=-1)
+    s = _Sampling(scene, protocol, grid, comp, grid.labels == comp, cell_xy,
+                  {"valid_depth": 0, "wall": 0, "no_start_in_bin": 0}, scene_id or scene.name)
+    bins = list(protocol.difficulty_bins.items())
+    wanted = [bins[i % len(bins)][0] for i in range(n)]
+    exhausted: set = set()
+    episodes: list = []
     for k, diff in enumerate(wanted):
         if diff in exhausted:
             continue
-        lo, hi = protocol.difficulty_bins[diff]
         want_straight = (k // len(bins)) % 2 == 0
-        made = False
         for _ in range(max_goal_tries):
-            goal_xy = grid.sample_navigable(rng, comp)
-            goal_yaw = float(rng.uniform(-math.pi, math.pi))
-            gc = sample_goal_camera(rng, protocol, goal_xy, grid.floor_z, goal_yaw)
-            _, depth = render_rgbd(scene, gc.camera.scaled(0.25) if gc.camera.width >= 160 else gc.camera,
-                                   gc.T_world_cam, protocol.max_depth_m)
-            ok, why = goal_photo_ok(depth)
-            if not ok:
-                rejected[why] += 1
-                continue
-            field_ = grid.geodesic(goal_xy)
-            D = field_.distance
-            eu = np.linalg.norm(cell_xy - goal_xy, axis=-1)
-            cand = comp_mask & np.isfinite(D) & (D >= lo + 0.05) & (D < hi - 0.05)
-            if want_straight:
-                c2 = cand & (D / np.maximum(eu, 1e-9) < 1.15)
-                cand = c2 if c2.any() else cand
-            idx = np.flatnonzero(cand)
-            if len(idx) == 0:
-                rejected["no_start_in_bin"] += 1
-                continue
-            i, j = np.unravel_index(idx[rng.integers(len(idx))], grid.shape)
-            start_xy = cell_xy[i, j]
-            if want_straight:
-                start_yaw = wrap_angle(goal_yaw + math.radians(rng.uniform(-30.0, 30.0)))
-            else:
-                start_yaw = float(rng.uniform(-math.pi, math.pi))
-            geo = float(field_.at(start_xy))
-            euc = float(np.linalg.norm(start_xy - goal_xy))
-            d_name = difficulty_of(geo, protocol.difficulty_bins)
-            if d_name is None:
-                continue
-            ptype = path_type_of(geo, euc, wrap_angle(goal_yaw - start_yaw))
-            episodes.append(Episode(
-                episode_id=str(len(episodes)), scene_id=scene_id or scene.name,
-                start_position=np.array([start_xy[0], start_xy[1], grid.floor_z]), start_yaw=start_yaw,
-                goal_position=np.array([goal_xy[0], goal_xy[1], grid.floor_z]), goal_yaw=goal_yaw, goal_camera=gc,
-                geodesic_distance=geo, euclidean_distance=euc, difficulty=d_name, path_type=ptype,
-                fov_split=protocol.fov_split))
-            made = True
-            break
-        if not made:
+            ep = _try_episode(s, rng, protocol.difficulty_bins[diff], want_straight, str(len(episodes)))
+            if ep is not None:
+                episodes.append(ep)
+                break
+        else:
             exhausted.add(diff)
         if progress is not None:
             progress(1)
+    if not episodes:
+        raise EpisodeError("no episode could be generated", s.scene_id,
+                           "a scene whose largest navigable area holds start-goal pairs 1.5-10 m apart")
+    return EpisodeSet(episodes, _generation_meta(s, episodes, wanted, bins, seed, n))
+
+
+def _try_episode(s: _Sampling, rng: np.random.Generator, bounds: tuple, want_straight: bool,
+                 episode_id: str) -> Optional[Episode]:
+    """One try: a goal (its photo must pass :func:`goal_photo_ok`), then a start at a geodesic distance within
+    ``bounds`` (for a straight path, one whose geodesic is at most 1.15 x the straight line, where there is one);
+    None, the reason counted in ``s.rejected``, when either fails."""
+    from iglnav_geo.sim.motion import wrap_angle
+    from iglnav_geo.sim.sensor import render_rgbd
+
+    protocol, grid = s.protocol, s.grid
+    lo, hi = bounds
+    goal_xy = grid.sample_navigable(rng, s.comp)
+    goal_yaw = float(rng.uniform(-math.pi, math.pi))
+    gc = sample_goal_camera(rng, protocol, goal_xy, grid.floor_z, goal_yaw)
+    _, depth = render_rgbd(s.scene, gc.camera.scaled(0.25) if gc.camera.width >= 160 else gc.camera,
+                           gc.T_world_cam, protocol.max_depth_m)
+    ok, why = goal_photo_ok(depth)
+    if not ok:
+        s.rejected[why] += 1
+        return None
+    field_ = grid.geodesic(goal_xy)
+    D = field_.distance
+    eu = np.linalg.norm(s.cell_xy - goal_xy, axis=-1)
+    cand = s.comp_mask & np.isfinite(D) & (D >= lo + 0.05) & (D < hi - 0.05)
+    if want_straight:
+        c2 = cand & (D / np.maximum(eu, 1e-9) < 1.15)
+        cand = c2 if c2.any() else cand
+    idx = np.flatnonzero(cand)
+    if len(idx) == 0:
+        s.rejected["no_start_in_bin"] += 1
+        return None
+    i, j = np.unravel_index(idx[rng.integers(len(idx))], grid.shape)
+    start_xy = s.cell_xy[i, j]
+    if want_straight:
+        start_yaw = wrap_angle(goal_yaw + math.radians(rng.uniform(-30.0, 30.0)))
+    else:
+        start_yaw = float(rng.uniform(-math.pi, math.pi))
+    geo = float(field_.at(start_xy))
+    euc = float(np.linalg.norm(start_xy - goal_xy))
+    d_name = difficulty_of(geo, protocol.difficulty_bins)
+    if d_name is None:
+        return None
+    return Episode(
+        episode_id=episode_id, scene_id=s.scene_id,
+        start_position=np.array([start_xy[0], start_xy[1], grid.floor_z]), start_yaw=start_yaw,
+        goal_position=np.array([goal_xy[0], goal_xy[1], grid.floor_z]), goal_yaw=goal_yaw, goal_camera=gc,
+        geodesic_distance=geo, euclidean_distance=euc, difficulty=d_name,
+        path_type=path_type_of(geo, euc, wrap_angle(goal_yaw - start_yaw)), fov_split=protocol.fov_split)
+
+
+def _generation_meta(s: _Sampling, episodes: list, wanted: list, bins: list, seed: int, n: int) -> dict:
+    """The file's ``iglnav`` metadata: format, scene, protocol, seed, counts, shortfall, rejections, the grid."""
     counts = {d: sum(e.difficulty == d for e in episodes) for d, _ in bins}
-    meta = {"format": FORMAT, "version": VERSION, "scene": scene_id or scene.name,
-            "up_axis": scene.meta.get("up_axis", "z"), "protocol": protocol.to_dict(), "seed": int(seed),
+    return {"format": FORMAT, "version": VERSION, "scene": s.scene_id,
+            "up_axis": s.scene.meta.get("up_axis", "z"), "protocol": s.protocol.to_dict(), "seed": int(seed),
             "requested": int(n), "counts": counts,
             "path_types": {t: sum(e.path_type == t for e in episodes) for t in ("straight", "curved")},
             "shortfall": {d: wanted.count(d) - counts[d] for d, _ in bins if wanted.count(d) > counts[d]},
-            "rejected": rejected, "navgrid": grid.to_dict()}
-    if not episodes:
-        raise EpisodeError("no episode could be generated", scene_id or scene.name,
-                           "a scene whose largest navigable area holds start-goal pairs 1.5-10 m apart")
-    return EpisodeSet(episodes, meta)
+            "rejected": s.rejected, "navgrid": s.grid.to_dict()}
