@@ -290,7 +290,7 @@ def goal_picture(ctx: MapContext, goal: GoalImage, T_est, folder: Path, max_widt
     camera."""
     import cv2
 
-    from iglnav_geo.pipelines.plots import _write_png
+    from iglnav_geo.pipelines.plots import write_png
 
     if goal.camera is None:
         return None
@@ -310,7 +310,7 @@ def goal_picture(ctx: MapContext, goal: GoalImage, T_est, folder: Path, max_widt
     folder.mkdir(parents=True, exist_ok=True)
     gap = np.full((small.height, 6, 3), 255, np.uint8)
     path = folder / f"{goal.name}.png"
-    _write_png(path, np.ascontiguousarray(np.concatenate([photo, gap, render], 1)[..., ::-1]))
+    write_png(path, np.ascontiguousarray(np.concatenate([photo, gap, render], 1)[..., ::-1]))
     return str(path.resolve())  # absolute: R.json is read from anywhere (the notebook also tries R.json's folder)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 PathLike = Union[str, Path]
 
 
-def _write_png(path: PathLike, bgr: np.ndarray) -> Path:
+def write_png(path: PathLike, bgr: np.ndarray) -> Path:
     import cv2
 
     path = Path(path)
@@ -232,7 +232,7 @@ def map_preview(gaussians, path: PathLike, trajectory: Optional[np.ndarray] = No
     note = f"top view, up = {how}" + (" (ceiling cut)" if geo["ceiling_cut_z"] is not None else "")
     if x + cv2.getTextSize(note, font, 0.4, 1)[0][0] < w:
         cv2.putText(bgr, note, (x, h - 9), font, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
-    return _write_png(path, bgr)
+    return write_png(path, bgr)
 
 
 # --------------------------------------------------------------------------------------------- pose pictures
@@ -338,7 +338,7 @@ def label_goal_picture(path: Optional[PathLike], row: Mapping) -> Optional[Path]
         lines.append(pose_error_text(T, row.get("T_true")) or "error vs ground truth: no estimate")
     out = labelled_pair(pic, "goal photo", "render from the map at the pose found" if T is not None
                         else "no pose found", lines, split=(pic.shape[1] + 6) // 2)
-    return _write_png(path, np.ascontiguousarray(out[..., ::-1]))
+    return write_png(path, np.ascontiguousarray(out[..., ::-1]))
 
 
 # --------------------------------------------------------------------------------------------- trajectories

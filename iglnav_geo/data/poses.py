@@ -26,7 +26,7 @@ from iglnav_geo.geometry import se3
 PathLike = Union[str, "os.PathLike[str]"]
 
 
-def _read_lines(path: PathLike, what: str, expected: str) -> list[tuple[int, list[str]]]:
+def read_pose_lines(path: PathLike, what: str, expected: str) -> list[tuple[int, list[str]]]:
     """Non-blank, non-comment lines of a text file as ``(line_number, fields)`` (1-based line numbers)."""
     path = Path(path)
     if not path.is_file():
@@ -43,7 +43,7 @@ def _read_lines(path: PathLike, what: str, expected: str) -> list[tuple[int, lis
     return out
 
 
-def _floats(fields: Sequence[str], path: PathLike, line: int, expected: str) -> np.ndarray:
+def parse_floats(fields: Sequence[str], path: PathLike, line: int, expected: str) -> np.ndarray:
     try:
         v = np.array([float(f) for f in fields], dtype=np.float64)
     except ValueError:
@@ -70,7 +70,7 @@ def _checked(T: np.ndarray, where: str) -> np.ndarray:
 def read_matrix_file(path: PathLike, rows: int = 4) -> np.ndarray:
     """A text file holding one 4x4 pose (or 3x4 without the last row) -> validated ``(4, 4)`` float64."""
     exp = "4 lines of 4 numbers (a 4x4 camera-to-world matrix)"
-    lines = _read_lines(path, "pose file", exp)
+    lines = read_pose_lines(path, "pose file", exp)
     if len(lines) not in (3, 4):
         where = f"{path} line {lines[-1][0]}" if lines else str(path)
         raise PoseError(f"pose file has {len(lines)} rows", where, exp)
@@ -78,7 +78,7 @@ def read_matrix_file(path: PathLike, rows: int = 4) -> np.ndarray:
     for r, (n, fields) in enumerate(lines):
         if len(fields) != 4:
             raise PoseError(f"pose row has {len(fields)} values", f"{path} line {n}", exp)
-        M[r] = _floats(fields, path, n, exp)
+        M[r] = parse_floats(fields, path, n, exp)
     return _checked(M, f"{path} line {lines[0][0]}-{lines[-1][0]}")
 
 
@@ -86,16 +86,16 @@ def load_pose_file(path: PathLike) -> np.ndarray:
     """The CLI's POSE argument: a 4x4 camera-to-world matrix file (as 7-Scenes ``.pose.txt``), a file with one
     TUM line ``[timestamp] tx ty tz qx qy qz qw``, or 16 numbers on one line (row-major) -> ``(4, 4)``."""
     exp = "a 4x4 camera-to-world matrix (4 lines of 4 numbers) or one TUM line '[timestamp] tx ty tz qx qy qz qw'"
-    lines = _read_lines(path, "pose file", exp)
+    lines = read_pose_lines(path, "pose file", exp)
     if not lines:
         raise PoseError("pose file is empty", str(path), exp)
     if len(lines) == 1:
         n, fields = lines[0]
         if len(fields) in (7, 8):
-            v = _floats(fields, path, n, exp)
+            v = parse_floats(fields, path, n, exp)
             return _tum_pose(v[-7:], path, n)
         if len(fields) in (12, 16):
-            v = _floats(fields, path, n, exp)
+            v = parse_floats(fields, path, n, exp)
             M = np.eye(4)
             M[: len(fields) // 4] = v.reshape(-1, 4)
             return _checked(M, f"{path} line {n}")
@@ -118,13 +118,13 @@ def _tum_pose(v7: np.ndarray, path: PathLike, line: int) -> np.ndarray:
 def read_tum_trajectory(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """TUM trajectory -> ``(timestamps (N,), poses (N, 4, 4))`` in file order."""
     exp = "'timestamp tx ty tz qx qy qz qw' (8 values) per line"
-    lines = _read_lines(path, "trajectory file", exp)
+    lines = read_pose_lines(path, "trajectory file", exp)
     ts = np.empty(len(lines))
     poses = np.empty((len(lines), 4, 4))
     for i, (n, fields) in enumerate(lines):
         if len(fields) != 8:
             raise PoseError(f"trajectory line has {len(fields)} values", f"{path} line {n}", exp)
-        v = _floats(fields, path, n, exp)
+        v = parse_floats(fields, path, n, exp)
         ts[i] = v[0]
         poses[i] = _tum_pose(v[1:], path, n)
     return ts, poses
@@ -149,12 +149,12 @@ def write_tum_trajectory(path: PathLike, timestamps: Iterable[float], poses: Ite
 def read_flat_matrices(path: PathLike) -> np.ndarray:
     """One row-major 4x4 (16 numbers) per line (NICE-SLAM ``traj.txt``) -> ``(N, 4, 4)``."""
     exp = "16 numbers per line (a row-major 4x4 camera-to-world matrix)"
-    lines = _read_lines(path, "trajectory file", exp)
+    lines = read_pose_lines(path, "trajectory file", exp)
     out = np.empty((len(lines), 4, 4))
     for i, (n, fields) in enumerate(lines):
         if len(fields) != 16:
             raise PoseError(f"trajectory line has {len(fields)} values", f"{path} line {n}", exp)
-        out[i] = _checked(_floats(fields, path, n, exp).reshape(4, 4), f"{path} line {n}")
+        out[i] = _checked(parse_floats(fields, path, n, exp).reshape(4, 4), f"{path} line {n}")
     return out
 
 
@@ -165,7 +165,7 @@ def read_open3d_log(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     which is what ``frame_ids`` returns) then 4 lines of the camera-to-world matrix.
     """
     exp = "blocks of a 3-integer header line and 4 lines of 4 numbers"
-    lines = _read_lines(path, "log file", exp)
+    lines = read_pose_lines(path, "log file", exp)
     if len(lines) % 5 != 0:
         raise PoseError(f"log file has {len(lines)} lines", f"{path} line {lines[-1][0] if lines else 0}",
                         f"a multiple of 5 ({exp})")
@@ -180,7 +180,7 @@ def read_open3d_log(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
             nn, fields = lines[b + 1 + r]
             if len(fields) != 4:
                 raise PoseError(f"pose row has {len(fields)} values", f"{path} line {nn}", exp)
-            M[r] = _floats(fields, path, nn, exp)
+            M[r] = parse_floats(fields, path, nn, exp)
         poses.append(_checked(M, f"{path} line {lines[b + 1][0]}-{lines[b + 4][0]}"))
         ids.append(int(head[0]))
     return np.array(ids, dtype=np.int64), np.array(poses).reshape(-1, 4, 4)

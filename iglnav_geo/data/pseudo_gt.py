@@ -44,11 +44,11 @@ class SfmPoses:
 
 
 def read_sfm_poses(path) -> SfmPoses:
-    from iglnav_geo.data.poses import _floats, _read_lines
+    from iglnav_geo.data.poses import parse_floats, read_pose_lines
     from iglnav_geo.geometry import se3
 
     path = Path(path)
-    rows = _read_lines(path, "pseudo ground truth file", EXPECTED)
+    rows = read_pose_lines(path, "pseudo ground truth file", EXPECTED)
     if not rows:
         raise PoseError("pseudo ground truth file has no poses", str(path), EXPECTED)
     keys, lines, T, foc = [], [], [], []
@@ -59,7 +59,7 @@ def read_sfm_poses(path) -> SfmPoses:
                             "seq-NN/frame-XXXXXX.color.png")
         if len(fields) != 9:
             raise PoseError(f"pseudo ground truth line has {len(fields)} values", f"{path} line {n}", EXPECTED)
-        v = _floats(fields[1:], path, n, EXPECTED)
+        v = parse_floats(fields[1:], path, n, EXPECTED)
         q = v[:4]
         nq = float(np.linalg.norm(q))
         if abs(nq - 1.0) > 1e-2:
