@@ -19,7 +19,8 @@ if TYPE_CHECKING:
 
 def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: dict) -> dict:
     """The coarse search (:class:`~iglnav_geo.localize.coarse.CoarseLocalizer`, kept in ``ctx.cache`` between
-    goals) on the map's embedding: its best candidate, every candidate best first, score and angles."""
+    goals) on the map's embedding, and for a goal without depth on the map's Gaussians too (built on first use):
+    its best candidate, every candidate best first, score and angles."""
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
 
     loc = ctx.cache.get("coarse")
@@ -27,7 +28,7 @@ def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: 
         cfg = config_from_dict(CoarseConfig, options.get("coarse", {}), "coarse options")
         loc = CoarseLocalizer(cfg, weights=options.get("coarse_weights", "default"), predictor=ctx.predictor)
         ctx.cache["coarse"] = loc
-    res = loc.search(ctx.embedding, goal)
+    res = loc.search(ctx.embedding, goal, gaussians=ctx.gaussians)   # the map: only a goal without depth needs it
     if not res.candidates:
         return {"T_world_cam": None, "candidates": [], "status": "no_candidate", "seconds": res.seconds}
     c0 = res.candidates[0]
