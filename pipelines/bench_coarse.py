@@ -18,7 +18,11 @@ Measured (``quick`` halves the repetitions):
   - per-step cost on a growing map: the scene revealed in ``steps`` growing slices, one cascade search each;
   - the goal: the cascade's top-1 error and score (the verification's when ``verify`` > 0), the exact voxel
     score at the goal's own voxel and direction and the verification score at its own pose (the floor plan
-    repeats near-equal places).
+    repeats near-equal places);
+  - without depth (``view``): the floor plan's cells as coloured Gaussians (:func:`plan_gaussians`), the goal
+    photo rendered at the goal's pose, found by the view search (:mod:`iglnav_geo.localize.coarse_verify`):
+    first search (the lattice's panoramas built), repeated searches (cached), top-1 error, and its time over the
+    depth cascade's in the same run.
 """
 from __future__ import annotations
 
@@ -107,42 +111,47 @@ def _free_pose(emb: dict, rng: np.random.Generator, level: int) -> np.ndarray:
             return T, hyp
 
 
-def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int = 6, threads: int = 2,
-        full_search: bool = False) -> dict:
-    import torch
-
-    from iglnav_geo.localize import coarse as co
-    from iglnav_geo.localize.types import GoalImage
-
-    torch.set_num_threads(threads)
-    reps = 3 if quick else 6
-    emb = floor_plan()
-    rng = np.random.default_rng(1)
-    T_true, hyp = _free_pose(emb, rng, level)
-    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="bench")
-    cfg = co.CoarseConfig(level=level)
-    loc = co.CoarseLocalizer(cfg, weights=None)
-    t0 = time.perf_counter()
-    r = loc.search(emb, goal, hypotheses=[hyp])
-    first = time.perf_counter() - t0
-    rep, rep_cpu, rep_ver = [], [], []
+def _timed(fn, reps: int) -> tuple:
+    """``(last result, wall seconds, CPU seconds)`` of ``reps`` calls of ``fn()``."""
+    wall, cpu, r = [], [], None
     for _ in range(reps):
         t0, c0 = time.perf_counter(), time.process_time()
+        r = fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return r, wall, cpu
+
+
+def _cascade_rows(loc, emb, goal, hyp, reps: int, threads: int) -> dict:
+    """The default search: first call, repeated calls (verification apart), and the same on one torch thread (on a
+    loaded shared box 2 threads cost twice the CPU)."""
+    import torch
+
+    t0 = time.perf_counter()
+    loc.search(emb, goal, hypotheses=[hyp])
+    first = time.perf_counter() - t0
+    ver = []
+
+    def once():
         r = loc.search(emb, goal, hypotheses=[hyp])
-        rep.append(time.perf_counter() - t0)
-        rep_cpu.append(time.process_time() - c0)
-        rep_ver.append(r.seconds - r.info["search_seconds_before_verify"])
-    one = []  # the same search on one torch thread, same run: on a loaded shared box 2 threads cost twice the CPU
+        ver.append(r.seconds - r.info["search_seconds_before_verify"])
+        return r
+    r, rep, rep_cpu = _timed(once, reps)
+    one = []
     if threads != 1:
         torch.set_num_threads(1)
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            loc.search(emb, goal, hypotheses=[hyp])
-            one.append(time.perf_counter() - t0)
+        one = _timed(lambda: loc.search(emb, goal, hypotheses=[hyp]), reps)[1]
         torch.set_num_threads(threads)
-    top = r.candidates[0]
-    # the exact score at the goal's own voxel and direction: above the cascade's best means the proposal stage,
-    # not the score, lost the goal (the floor plan repeats boxes and doorways: near-equal places abound)
+    return {"result": r, "first": first, "median": float(np.median(rep)), "cpu": float(np.median(rep_cpu)),
+            "verify": float(np.median(ver)), "one": float(np.median(one)) if one else float(np.median(rep))}
+
+
+def _truth_scores(co, loc, emb, goal, hyp, T_true, cfg) -> tuple:
+    """The exact voxel score at the goal's own voxel and direction (above the cascade's best means the proposal
+    stage, not the score, lost the goal: the floor plan repeats boxes and doorways) and the verification score
+    at its own pose."""
+    import torch
+
     grid, S = loc._scene(emb, cfg.voxel)
     K, mass = loc.kernels(goal, grid["feature_dim"])[:2]
     vox = np.floor((T_true[:3, 3] - grid["origin"]) / cfg.voxel).astype(np.int64)
@@ -152,25 +161,34 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
     vh = co.verify_points(hyp, float(emb["cell_size"]), cfg.verify_points)
     truth_verify = float(co.verify_pose_scores(co.verify_grid(emb, cfg.verify_sigma), vh, T_true[None, :3, :3],
                                                T_true[None, :3, 3], cfg.verify_sigma, cfg.verify_colour_power)[0])
-    # the faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)
+    return truth_score, truth_verify
+
+
+def _proposal_level1(co, loc, emb, goal, hyp, T_true, level: int, reps: int) -> dict:
+    """The faster option: the proposal pass over level-1 directions (the exact level-g kernels are shared)."""
     fast = co.CoarseLocalizer(co.CoarseConfig(level=level, proposal_level=1), weights=None)
     fast._kernel_cache = {k: v for k, v in loc._kernel_cache.items() if k in ("hyps", "main", "sparse")}
     fast._scene_cache = {k: v for k, v in loc._scene_cache.items() if k == "verify"}
     fast._heads = loc._heads
     fast.search(emb, goal, hypotheses=[hyp])
-    rep1, rep1_cpu = [], []
-    for _ in range(reps):
-        t0, c0 = time.perf_counter(), time.process_time()
-        r1 = fast.search(emb, goal, hypotheses=[hyp])
-        rep1.append(time.perf_counter() - t0)
-        rep1_cpu.append(time.process_time() - c0)
-    p1_err = float(np.linalg.norm(r1.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))
-    pos_err = float(np.linalg.norm(top.T_world_cam[:3, 3] - T_true[:3, 3]))
-    dir_err = math.degrees(math.acos(float(np.clip(top.T_world_cam[:3, 2] @ T_true[:3, 2], -1, 1))))
+    r1, wall, cpu = _timed(lambda: fast.search(emb, goal, hypotheses=[hyp]), reps)
+    return {"cascade_proposal_level1_search_seconds_median": float(np.median(wall)),
+            "cascade_proposal_level1_search_cpu_seconds_median": float(np.median(cpu)),
+            "cascade_proposal_level1_top1_position_error_m": float(np.linalg.norm(
+                r1.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))}
+
+
+def _fft_and_direct(co, loc, emb, goal, hyp, T_true, top, level: int, ref_directions: int, full_search: bool,
+                    chunk: int) -> dict:
+    """The exact FFT search (all directions with ``full_search``, else one batch scaled) and the conv3d
+    reference on a few of the same kernels, scaled to all directions; the FFT activation of those directions
+    must agree with it."""
+    import torch
 
     full = co.CoarseLocalizer(co.CoarseConfig(level=level, method="fft"), weights=None)
     full._given_hyps = [hyp]
     pick = np.linspace(0, len(loc.dirs) - 1, ref_directions).astype(int)
+    agree_top1, fft_err = None, None
     if full_search:  # the exact FFT over every direction (minutes on a loaded machine)
         t0 = time.perf_counter()
         full.activation(emb, goal, method="fft")
@@ -179,27 +197,29 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         agree_top1 = bool(np.allclose(rf.candidates[0].T_world_cam, top.T_world_cam))
         fft_err = float(np.linalg.norm(rf.candidates[0].T_world_cam[:3, 3] - T_true[:3, 3]))
     else:  # one FFT batch of directions, timed and scaled to all (the transforms are built, not cached)
-        sub = loc.dirs[np.arange(min(cfg.chunk, len(loc.dirs)))]
+        sub = loc.dirs[np.arange(min(chunk, len(loc.dirs)))]
         t0 = time.perf_counter()
         full.activation(emb, goal, method="fft", dirs=sub, tag="chunk")
         t_fft = (time.perf_counter() - t0) * len(loc.dirs) / len(sub)
-        agree_top1, fft_err = None, None
-
-    # reference: conv3d over the same scene tensor with a few of the same kernels, scaled to all directions;
-    # the FFT activation of the same kernels must agree with it
     act = full.activation(emb, goal, method="fft", dirs=loc.dirs[pick], tag="ref")
-    grid = act["grid"]
     with torch.no_grad():
-        S = act["S"]
-        K, mass = full.kernels(goal, grid["feature_dim"], dirs=loc.dirs[pick], tag="ref")[:2]
+        K, mass = full.kernels(goal, act["grid"]["feature_dim"], dirs=loc.dirs[pick], tag="ref")[:2]
         t0 = time.perf_counter()
-        ref = co.correlate_direct(S, K)
-        t_ref_part = time.perf_counter() - t0
+        ref = co.correlate_direct(act["S"], K)
+        t_ref = (time.perf_counter() - t0) * len(loc.dirs) / len(pick)
         diff = float((act["A"] - ref / torch.from_numpy(mass.astype(np.float32))[:, None, None, None]).abs().max())
         scale = float(act["A"].abs().max())
-    t_ref = t_ref_part * len(loc.dirs) / len(pick)
+    return {"fft_full_search_seconds": t_fft, "direct_conv3d_seconds_estimated": t_ref,
+            "direct_conv3d_directions_timed": int(len(pick)), "speedup_fft_vs_direct": t_ref / t_fft,
+            "fft_full_search_timed": "all directions" if full_search
+            else f"{min(chunk, len(loc.dirs))} directions, scaled",
+            "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
+            "cascade_top1_equals_full_search": agree_top1, "fft_top1_position_error_m": fft_err}
 
-    # growing map: the scene revealed in x slices, one cascade search per step, the goal's kernels reused
+
+def _growing(co, cfg, emb, goal, hyp, steps: int) -> list:
+    """Per-step cost on a growing map: the scene revealed in x slices, one cascade search per step, the goal's
+    kernels reused."""
     grow = co.CoarseLocalizer(cfg, weights=None)
     per_step = []
     n = emb["counts"].shape[0]
@@ -209,28 +229,91 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
         t0 = time.perf_counter()
         grow.search(e, goal, hypotheses=[hyp])
         per_step.append(time.perf_counter() - t0)
+    return per_step
 
-    med = float(np.median(rep))
-    return {
+
+def plan_gaussians(emb: dict, seed: int = 0):
+    """The floor plan's occupied cells as Gaussians (one per cell, 0.06 m, opaque), each cell's colour a fixed
+    random projection of its 16-channel features to RGB (so every surface keeps its own colour and texture)."""
+    from iglnav_geo.gaussians.types import Gaussians, rgb_to_sh0
+
+    idx = np.argwhere(emb["counts"] > 0)
+    F = emb["features"][tuple(idx.T)]
+    W = np.random.default_rng(seed).uniform(0.0, 1.0, (F.shape[1], 3))
+    rgb = F @ W
+    rgb = 0.05 + 0.9 * (rgb - rgb.min(0)) / np.maximum(rgb.max(0) - rgb.min(0), 1e-9)
+    n = len(idx)
+    return Gaussians(means=(emb["origin"] + (idx + 0.5) * emb["cell_size"]).astype(np.float32),
+                     quats=np.tile(np.float32([1, 0, 0, 0]), (n, 1)), scales=np.full((n, 3), 0.06, np.float32),
+                     opacities=np.full(n, 0.95, np.float32), sh=rgb_to_sh0(rgb).astype(np.float32)[:, None, :])
+
+
+def _view_rows(co, emb, T_true, level: int, reps: int) -> dict:
+    """The search of a goal WITHOUT depth: the photo rendered at the goal's pose from the floor plan's Gaussians,
+    found by the view search (:mod:`iglnav_geo.localize.coarse_verify`): first search (lattice panoramas built)
+    and repeated searches (cached), top-1 error."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.localize.types import GoalImage
+    from iglnav_geo.localize.views import as_render_gaussians, render_view
+
+    g = plan_gaussians(emb)
+    cam = Camera.from_hfov(160, 120, math.radians(62.0))
+    rgb = render_view(as_render_gaussians(g), cam, T_true)[0]
+    goal = GoalImage(rgb, None, cam, name="bench-view")
+    loc = co.CoarseLocalizer(co.CoarseConfig(level=level), weights=None)
+    t0, c0 = time.perf_counter(), time.process_time()
+    loc.search(emb, goal, gaussians=g)
+    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
+    r, wall, cpu = _timed(lambda: loc.search(emb, goal, gaussians=g), reps)
+    top = r.candidates[0].T_world_cam
+    return {"view_no_depth_first_search_seconds": first, "view_no_depth_first_search_cpu_seconds": first_cpu,
+            "view_no_depth_search_seconds_median": float(np.median(wall)),
+            "view_no_depth_search_cpu_seconds_median": float(np.median(cpu)),
+            "view_no_depth_lattice_positions": r.info["lattice_positions"],
+            "view_no_depth_top1_position_error_m": float(np.linalg.norm(top[:3, 3] - T_true[:3, 3])),
+            "view_no_depth_top1_direction_error_deg": math.degrees(math.acos(float(np.clip(
+                top[:3, 2] @ T_true[:3, 2], -1, 1)))), "view_no_depth_top1_score": float(r.candidates[0].score)}
+
+
+def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int = 6, threads: int = 2,
+        full_search: bool = False, view: bool = True) -> dict:
+    import torch
+
+    from iglnav_geo.localize import coarse as co
+    from iglnav_geo.localize.types import GoalImage
+
+    torch.set_num_threads(threads)
+    reps = 3 if quick else 6
+    emb = floor_plan()
+    T_true, hyp = _free_pose(emb, np.random.default_rng(1), level)
+    goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="bench")
+    cfg = co.CoarseConfig(level=level)
+    loc = co.CoarseLocalizer(cfg, weights=None)
+    cas = _cascade_rows(loc, emb, goal, hyp, reps, threads)
+    r = cas["result"]
+    top = r.candidates[0]
+    truth_score, truth_verify = _truth_scores(co, loc, emb, goal, hyp, T_true, cfg)
+    p1 = _proposal_level1(co, loc, emb, goal, hyp, T_true, level, reps)
+    ref = _fft_and_direct(co, loc, emb, goal, hyp, T_true, top, level, ref_directions, full_search, cfg.chunk)
+    per_step = _growing(co, cfg, emb, goal, hyp, steps)
+    vw = _view_rows(co, emb, T_true, level, reps) if view else {}
+    med = cas["median"]
+    out = {
         "scene_m": [20.0, 20.0, 2.6], "level": level, "directions": int(len(loc.dirs)),
         "search_voxel_m": cfg.voxel, "kernel_size": cfg.kernel_size, "grid_shape": r.info["grid_shape"],
-        "threads": threads, "cascade_first_search_seconds": first, "cascade_search_seconds_median": med,
-        "cascade_search_cpu_seconds_median": float(np.median(rep_cpu)),
-        "verify_candidates": int(cfg.verify), "verify_and_nms_seconds_median": float(np.median(rep_ver)),
-        "cascade_positions_scored": r.info["positions_scored"],
-        "cascade_proposal_level1_search_seconds_median": float(np.median(rep1)),
-        "cascade_proposal_level1_search_cpu_seconds_median": float(np.median(rep1_cpu)),
-        "cascade_proposal_level1_top1_position_error_m": p1_err, "fft_full_search_seconds": t_fft,
-        "direct_conv3d_seconds_estimated": t_ref, "direct_conv3d_directions_timed": int(len(pick)),
-        "speedup_cascade_vs_direct": t_ref / med, "speedup_fft_vs_direct": t_ref / t_fft,
-        "fft_full_search_timed": "all directions" if full_search
-        else f"{min(cfg.chunk, len(loc.dirs))} directions, scaled",
-        "fft_vs_direct_max_abs_diff": diff, "activation_max_abs": scale, "fft_matches_direct_1e-4": diff <= 1e-4,
-        "cascade_top1_equals_full_search": agree_top1, "top1_position_error_m": pos_err,
+        "threads": threads, "cascade_first_search_seconds": cas["first"], "cascade_search_seconds_median": med,
+        "cascade_search_cpu_seconds_median": cas["cpu"],
+        "verify_candidates": int(cfg.verify), "verify_and_nms_seconds_median": cas["verify"],
+        "cascade_positions_scored": r.info["positions_scored"], **p1, **ref,
+        "speedup_cascade_vs_direct": ref["direct_conv3d_seconds_estimated"] / med,
+        "top1_position_error_m": float(np.linalg.norm(top.T_world_cam[:3, 3] - T_true[:3, 3])),
         "top1_score": float(top.score), "truth_exact_score": truth_score, "truth_verify_score": truth_verify,
-        "fft_top1_position_error_m": fft_err,
-        "top1_direction_error_deg": dir_err, "growing_map_step_seconds": per_step,
-        "growing_map_step_seconds_median": float(np.median(per_step)), "target_seconds": 0.5,
-        "cascade_search_seconds_median_1_thread": float(np.median(one)) if one else med,
-        "meets_target": min(med, float(np.median(one)) if one else med) <= 0.5,
+        "top1_direction_error_deg": math.degrees(math.acos(float(np.clip(top.T_world_cam[:3, 2] @ T_true[:3, 2],
+                                                                         -1, 1)))),
+        "growing_map_step_seconds": per_step, "growing_map_step_seconds_median": float(np.median(per_step)),
+        "target_seconds": 0.5, "cascade_search_seconds_median_1_thread": cas["one"],
+        "meets_target": min(med, cas["one"]) <= 0.5, **vw,
     }
+    if vw:
+        out["view_no_depth_vs_depth_cascade_seconds_ratio"] = vw["view_no_depth_search_seconds_median"] / med
+    return out
