@@ -60,7 +60,9 @@ def test_full_stage_falls_through_coarse_candidates(monkeypatch):
     rgb, depth = render_goal(g, cam, T)
     wrong = se3.look_at([30.0, 30.0, 1.0], [31.0, 30.0, 1.0])          # looks at nothing the map holds
     near = T @ se3.se3_exp([0.08, -0.04, 0.05, 0.02, 0.03, -0.02])
-    monkeypatch.setattr(ev, "coarse_stage", lambda ctx, goal, T_true, options: {
+    import iglnav_geo.pipelines.eval_fine as ef
+
+    monkeypatch.setattr(ef, "coarse_stage", lambda ctx, goal, T_true, options: {
         "T_world_cam": wrong, "candidates": [wrong, near], "status": "ok", "seconds": 0.01})
     ctx = ev.MapContext(None, {}, "synthetic", [])
     ctx._gaussians = g
