@@ -327,29 +327,13 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
              rerun: Optional[str] = None, goal_depth: Optional[bool] = None) -> dict:
     """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object. With
     ``rerun`` (a ``.rrd`` path), the first episode run is logged for the rerun viewer (see :class:`RerunAgent`)."""
-    from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
-    from iglnav_geo.navigate.agents import agent_names
+    from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.sim.episodes import load_episodes
-    from iglnav_geo.sim.protocols import get_protocol
 
-    if agent not in agent_names():
-        raise ConfigError(f"unknown agent '{agent}'", "agent", f"one of {', '.join(agent_names())}")
-    if workers < 1:
-        raise ConfigError(f"workers is {workers}", "workers", "a number of worker processes >= 1")
-    if limit is not None and limit < 1:
-        raise ConfigError(f"limit is {limit}", "limit", "a positive number")
+    _check_args(agent, workers, limit)
     episodes_path = str(Path(episodes_path).resolve())
     eps = load_episodes(episodes_path)
-    protocol = (eps.protocol if "protocol" in eps.meta else get_protocol("nrns")).with_success_distance(
-        success_distance)
-    if agent_pose is not None and agent_pose != protocol.agent_pose:
-        from dataclasses import replace
-
-        protocol = replace(protocol, agent_pose=agent_pose).validate()  # "none": frames reach the agent unposed
-    if goal_depth is not None and bool(goal_depth) != protocol.goal_depth:
-        from dataclasses import replace
-
-        protocol = replace(protocol, goal_depth=bool(goal_depth)).validate()  # RGB-D goal photos
+    protocol = _protocol(eps, success_distance, agent_pose, goal_depth)
     chosen = eps.episodes[:limit] if limit else eps.episodes
     ids = [str(e.episode_id) for e in chosen]
     if len(set(ids)) != len(ids):
@@ -358,6 +342,66 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     config = {"version": RESULTS_VERSION, "agent": agent, "episodes_file": episodes_path, "seed": int(seed),
               "protocol": protocol.to_dict(), "actuation_noise": bool(noise), "limit": limit,
               "agent_options": agent_options or {}, "agent_pose": protocol.agent_pose}
+    config = _check_output(out, config, resume)
+    if ray_address and ray_address != "local":
+        ray_init(ray_address, workers)  # an unreachable cluster is refused before anything is written
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "episodes").mkdir(exist_ok=True)
+    atomic_write_json(out / "config.json", config)
+    atomic_write_json(out / "run.json", {"status": "running", "episodes": len(ids)})
+    done = _finished_rows(out, ids) if resume else {}
+    tasks = [{"episodes": episodes_path, "index": k, "episode_id": i, "agent": agent, "seed": int(seed),
+              "protocol": protocol.to_dict(), "noise": bool(noise), "agent_options": agent_options or {},
+              "out": str(out), "plots": plots} for k, i in enumerate(ids) if i not in done]
+    if rerun and tasks:
+        tasks[0]["rerun"] = str(Path(rerun).resolve())
+    t0 = time.perf_counter()
+    stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
+    _collect(stream, done, progress, out, len(ids))
+    rows = [done[i] for i in ids]
+    _raise_if_none_ran(rows, out, len(ids))
+    summary = summarize(rows, protocol.name)
+    head = {"agent": agent, "protocol": protocol.name, "episodes": len(rows),
+            "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
+            "stop_required": protocol.stop_required, "resumed": len(ids) - len(tasks),
+            "workers": workers, "engine": "ray" if ray_address else "local", "wall_seconds": time.perf_counter() - t0}
+    results = {"summary": {**summary, **head}, "episodes": rows, "config": config, "provenance": provenance()}
+    _write_results(out, results, summary, f"{agent} on {Path(episodes_path).name} ({protocol.name}, {len(rows)} "
+                                          "episodes)", len(ids))
+    return results
+
+
+def _check_args(agent: str, workers: int, limit: Optional[int]) -> None:
+    """Refuse an unknown agent, fewer than one worker or a limit below one."""
+    from iglnav_geo.navigate.agents import agent_names
+
+    if agent not in agent_names():
+        raise ConfigError(f"unknown agent '{agent}'", "agent", f"one of {', '.join(agent_names())}")
+    if workers < 1:
+        raise ConfigError(f"workers is {workers}", "workers", "a number of worker processes >= 1")
+    if limit is not None and limit < 1:
+        raise ConfigError(f"limit is {limit}", "limit", "a positive number")
+
+
+def _protocol(eps, success_distance: Optional[float], agent_pose: Optional[str], goal_depth: Optional[bool]):
+    """The episode file's protocol (``nrns`` for files without one) with the run's success distance, agent pose
+    and goal depth."""
+    from dataclasses import replace
+
+    from iglnav_geo.sim.protocols import get_protocol
+
+    protocol = (eps.protocol if "protocol" in eps.meta else get_protocol("nrns")).with_success_distance(
+        success_distance)
+    if agent_pose is not None and agent_pose != protocol.agent_pose:
+        protocol = replace(protocol, agent_pose=agent_pose).validate()  # "none": frames reach the agent unposed
+    if goal_depth is not None and bool(goal_depth) != protocol.goal_depth:
+        protocol = replace(protocol, goal_depth=bool(goal_depth)).validate()  # RGB-D goal photos
+    return protocol
+
+
+def _check_output(out: Path, config: dict, resume: bool) -> dict:
+    """``config`` as it reads back from ``out/config.json``; refuses a folder holding an earlier run unless
+    ``resume``, and a resume with another configuration (the episode limit may change)."""
     import json
 
     from iglnav_geo.io_utils import json_default
@@ -372,57 +416,59 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
         if {k: v for k, v in old.items() if k != "limit"} != {k: v for k, v in config.items() if k != "limit"}:
             raise ConfigError("resuming with a different configuration", str(cfg_path),
                               "the same agent, episode file, seed, protocol and options as the earlier run")
-    if ray_address and ray_address != "local":
-        ray_init(ray_address, workers)  # an unreachable cluster is refused before anything is written
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "episodes").mkdir(exist_ok=True)
-    atomic_write_json(cfg_path, config)
-    atomic_write_json(out / "run.json", {"status": "running", "episodes": len(ids)})
-    done: dict = {}
-    if resume:
-        for k, i in enumerate(ids):
-            p = out / "episodes" / f"{i}.json"
-            if p.exists():
-                try:
-                    done[i] = json.loads(p.read_text())
-                except ValueError:  # cannot happen with atomic writes; a hand-damaged file is re-run
-                    pass
-    tasks = [{"episodes": episodes_path, "index": k, "episode_id": i, "agent": agent, "seed": int(seed),
-              "protocol": protocol.to_dict(), "noise": bool(noise), "agent_options": agent_options or {},
-              "out": str(out), "plots": plots} for k, i in enumerate(ids) if i not in done]
-    if rerun and tasks:
-        tasks[0]["rerun"] = str(Path(rerun).resolve())
-    t0 = time.perf_counter()
-    stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
+    return config
+
+
+def _finished_rows(out: Path, ids: list) -> dict:
+    """The rows of the episodes an earlier run finished (``out/episodes/ID.json``), by id."""
+    import json
+
+    done = {}
+    for i in ids:
+        p = out / "episodes" / f"{i}.json"
+        if p.exists():
+            try:
+                done[i] = json.loads(p.read_text())
+            except ValueError:  # cannot happen with atomic writes; a hand-damaged file is re-run
+                pass
+    return done
+
+
+def _collect(stream, done: dict, progress: Optional[Callable], out: Path, n: int) -> None:
+    """The rows of ``stream`` into ``done`` by id; on Ctrl-C ``out/run.json`` says how many of the ``n``
+    episodes finished (they are on disk: ``resume`` continues) before the interrupt goes on."""
+    from iglnav_geo.io_utils import atomic_write_json
+
     try:
         for row in stream:
             done[row["episode_id"]] = row
             if progress is not None:
                 progress(1)
     except KeyboardInterrupt:  # the finished episodes are on disk: say so, and that --resume continues
-        atomic_write_json(out / "run.json", {"status": "interrupted", "episodes": len(ids),
-                                             "finished": len(done)})
+        atomic_write_json(out / "run.json", {"status": "interrupted", "episodes": n, "finished": len(done)})
         raise
-    rows = [done[i] for i in ids]
+
+
+def _raise_if_none_ran(rows: list, out: Path, n: int) -> None:
+    """When every episode raised the same kind of input error, mark the run failed and raise that error once."""
     failed = [r for r in rows if r.get("error")]
     if failed and len(failed) == len(rows) and failed[0].get("error_args"):
         # nothing ran: the input is at fault (unreachable goals, a scene that cannot be loaded): say so once
         import iglnav_geo.errors as errors
+        from iglnav_geo.io_utils import atomic_write_json
 
-        atomic_write_json(out / "run.json", {"status": "failed", "episodes": len(ids), "error": failed[0]["error"]})
+        atomic_write_json(out / "run.json", {"status": "failed", "episodes": n, "error": failed[0]["error"]})
         raise getattr(errors, failed[0]["error_type"], IglnavError)(*failed[0]["error_args"])
-    summary = summarize(rows, protocol.name)
-    head = {"agent": agent, "protocol": protocol.name, "episodes": len(rows),
-            "success_distance_m": protocol.success_distance_m, "success_metric": protocol.success_metric,
-            "stop_required": protocol.stop_required, "resumed": len(ids) - len(tasks),
-            "workers": workers, "engine": "ray" if ray_address else "local", "wall_seconds": time.perf_counter() - t0}
-    results = {"summary": {**summary, **head}, "episodes": rows, "config": config, "provenance": provenance()}
+
+
+def _write_results(out: Path, results: dict, summary: dict, title: str, n: int) -> None:
+    """``summary.json``, ``summary.md`` and ``results.json``, then ``run.json`` marked complete."""
+    from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
+
     atomic_write_json(out / "summary.json", results["summary"])
-    atomic_write_text(out / "summary.md", summary_markdown(summary, f"{agent} on {Path(episodes_path).name} "
-                                                                    f"({protocol.name}, {len(rows)} episodes)"))
+    atomic_write_text(out / "summary.md", summary_markdown(summary, title))
     atomic_write_json(out / "results.json", results)
-    atomic_write_json(out / "run.json", {"status": "complete", "episodes": len(ids)})
-    return results
+    atomic_write_json(out / "run.json", {"status": "complete", "episodes": n})
 
 
 def provenance() -> dict:
