@@ -182,7 +182,7 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     """Map ``data`` into ``out``; returns the summary (also written as ``out/summary.json``), and writes
     ``out/preview.png`` (top view of the map with the camera path). With ``rerun`` (a ``.rrd`` path), each frame,
     the growing map and the trajectory are logged for the rerun viewer."""
-    from iglnav_geo.data import open_dataset, write_tum_trajectory
+    from iglnav_geo.data import open_dataset
     from iglnav_geo.io_utils import atomic_write_json
 
     cfg = config or MapSequenceConfig()
@@ -200,67 +200,23 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     gmap.load_predictor()  # load the weights now: a bad file fails before any odometry or mapping
     poses, odometry, lost = sequence_poses(view, cfg.poses)
     skip = np.zeros_like(lost) if cfg.keep_lost else lost
-    keep = np.flatnonzero(~skip)
-    if len(keep) == 0:
-        raise DataError(f"odometry lost track on all {len(view)} selected frames", str(data),
-                        "frames that track", hint=Hint("keep_lost"))
-    if cfg.polish_epochs < 0 or cfg.polish_frames < 1:
-        bad = "polish_epochs" if cfg.polish_epochs < 0 else "polish_frames"
-        raise ConfigError(f"map option {bad} is {getattr(cfg, bad)}", bad,
-                          ">= 0 epochs" if bad == "polish_epochs" else ">= 1 frame")
-    polish_at = set()
-    if cfg.polish_epochs:
-        polish_at = {int(i) for i in keep[np.unique(np.linspace(0, len(keep) - 1, min(cfg.polish_frames, len(keep)))
-                                                    .round().astype(int))]}
-    polish_frames = []
-    frame_times = []
-    it = keep
-    if progress is not None:
-        it = progress(it, total=len(keep), desc="mapping")
-    rr_log = _rerun_log(rerun)
-    try:
-        for k, i in enumerate(it):
-            frame = view[int(i)]
-            frame.T_world_cam = poses[i]
-            t0 = time.perf_counter()
-            gmap.integrate(frame)
-            frame_times.append(time.perf_counter() - t0)
-            if int(i) in polish_at:
-                polish_frames.append(frame)
-            if rr_log is not None:
-                _log_frame(rr_log, k, frame, gmap, poses[keep[:k + 1], :3, 3], last=k == len(keep) - 1)
-    finally:
-        if rr_log is not None:
-            rr_log.close()
-    polish = None
-    if polish_frames:
-        from iglnav_geo.gaussians.appearance import polish_colours
-
-        polish = {**polish_colours(gmap, polish_frames, epochs=cfg.polish_epochs), "frames": len(polish_frames)}
+    keep = _frames_kept(skip, cfg, data, len(view))
+    frame_times, polish_frames = _integrate(gmap, view, poses, keep, _polish_at(cfg, keep), progress, rerun)
+    polish = _polish(gmap, polish_frames, cfg.polish_epochs)
     out = Path(out)
     paths = gmap.save(out)
     from iglnav_geo.pipelines.plots import map_preview
 
     map_preview(gmap.gaussians(), out / "preview.png", cam_poses=poses[keep],
                 spacing_m=gmap.config.voxel_size)
-    ts_all, poses_all = view.timestamps()[keep], poses[keep]
-    if saved and saved["trajectory"] is not None:  # the resumed map's frames first, then the new ones
-        from iglnav_geo.data.poses import read_tum_trajectory
-
-        ts_old, poses_old = read_tum_trajectory(saved["trajectory"])
-        ts_all, poses_all = np.concatenate([ts_old, ts_all]), np.concatenate([poses_old, poses_all])
-    write_tum_trajectory(out / "trajectory.txt", ts_all, poses_all)
-    resolved = {"data": str(Path(data).resolve()), "data_format": ds.format,
-                # the map's world from the dataset's (readers gravity-align some): render --pose-frame dataset
-                "T_world_dataset": ds.meta.get("T_world_dataset", np.eye(4).tolist()),
-                **cfg.to_dict(), "map": gmap.config.to_dict()}
-    atomic_write_json(out / "config.json", resolved)
+    frames_in_map = _write_trajectory(out / "trajectory.txt", view, poses, keep, saved)
+    _write_config(out / "config.json", data, ds, cfg, gmap)
     seconds = time.perf_counter() - t_start
     emb = gmap.embedding()
     nums = view.frame_numbers()
     summary = {
         "frames": len(keep),
-        "frames_in_map": len(ts_all),
+        "frames_in_map": frames_in_map,
         "skipped_lost": int(skip.sum()),
         "skipped_lost_frames": [int(n) for n in nums[skip]],
         "gaussians": len(gmap),
@@ -285,3 +241,88 @@ def run(data: Union[str, Path], out: Union[str, Path], config: Optional[MapSeque
     }
     atomic_write_json(out / "summary.json", summary)
     return summary
+
+
+def _frames_kept(skip: np.ndarray, cfg: MapSequenceConfig, data, n: int) -> np.ndarray:
+    """The indices of the selected frames that are mapped (not ``skip``); refuses a run that maps none of the
+    ``n`` and the polish options out of range."""
+    keep = np.flatnonzero(~skip)
+    if len(keep) == 0:
+        raise DataError(f"odometry lost track on all {n} selected frames", str(data),
+                        "frames that track", hint=Hint("keep_lost"))
+    if cfg.polish_epochs < 0 or cfg.polish_frames < 1:
+        bad = "polish_epochs" if cfg.polish_epochs < 0 else "polish_frames"
+        raise ConfigError(f"map option {bad} is {getattr(cfg, bad)}", bad,
+                          ">= 0 epochs" if bad == "polish_epochs" else ">= 1 frame")
+    return keep
+
+
+def _polish_at(cfg: MapSequenceConfig, keep: np.ndarray) -> set:
+    """The frames kept in memory for the polish: at most ``cfg.polish_frames`` of ``keep``, evenly spaced (none
+    without a polish)."""
+    if not cfg.polish_epochs:
+        return set()
+    return {int(i) for i in keep[np.unique(np.linspace(0, len(keep) - 1, min(cfg.polish_frames, len(keep)))
+                                           .round().astype(int))]}
+
+
+def _integrate(gmap: GaussianMap, view, poses: np.ndarray, keep: np.ndarray, polish_at: set,
+               progress: Optional[Callable], rerun: Optional[str]) -> tuple[list, list]:
+    """Fuse the ``keep`` frames of ``view`` at ``poses`` into ``gmap`` (each logged to the rerun file ``rerun``):
+    the seconds of each integration, and the frames of ``polish_at``."""
+    polish_frames = []
+    frame_times = []
+    it = keep
+    if progress is not None:
+        it = progress(it, total=len(keep), desc="mapping")
+    rr_log = _rerun_log(rerun)
+    try:
+        for k, i in enumerate(it):
+            frame = view[int(i)]
+            frame.T_world_cam = poses[i]
+            t0 = time.perf_counter()
+            gmap.integrate(frame)
+            frame_times.append(time.perf_counter() - t0)
+            if int(i) in polish_at:
+                polish_frames.append(frame)
+            if rr_log is not None:
+                _log_frame(rr_log, k, frame, gmap, poses[keep[:k + 1], :3, 3], last=k == len(keep) - 1)
+    finally:
+        if rr_log is not None:
+            rr_log.close()
+    return frame_times, polish_frames
+
+
+def _polish(gmap: GaussianMap, frames: list, epochs: int) -> Optional[dict]:
+    """The photometric polish of ``gmap`` on ``frames`` (its report and how many frames), None without frames."""
+    if not frames:
+        return None
+    from iglnav_geo.gaussians.appearance import polish_colours
+
+    return {**polish_colours(gmap, frames, epochs=epochs), "frames": len(frames)}
+
+
+def _write_config(path: Path, data, ds, cfg: MapSequenceConfig, gmap: GaussianMap) -> None:
+    """The resolved config: the dataset (folder, format, its frame in the map's world), the run's options and the
+    map's own settings."""
+    from iglnav_geo.io_utils import atomic_write_json
+
+    resolved = {"data": str(Path(data).resolve()), "data_format": ds.format,
+                # the map's world from the dataset's (readers gravity-align some): render --pose-frame dataset
+                "T_world_dataset": ds.meta.get("T_world_dataset", np.eye(4).tolist()),
+                **cfg.to_dict(), "map": gmap.config.to_dict()}
+    atomic_write_json(path, resolved)
+
+
+def _write_trajectory(path: Path, view, poses: np.ndarray, keep: np.ndarray, saved: Optional[dict]) -> int:
+    """The mapped frames' TUM trajectory, after a resumed map's own frames; returns how many frames it holds."""
+    from iglnav_geo.data import write_tum_trajectory
+
+    ts_all, poses_all = view.timestamps()[keep], poses[keep]
+    if saved and saved["trajectory"] is not None:  # the resumed map's frames first, then the new ones
+        from iglnav_geo.data.poses import read_tum_trajectory
+
+        ts_old, poses_old = read_tum_trajectory(saved["trajectory"])
+        ts_all, poses_all = np.concatenate([ts_old, ts_all]), np.concatenate([poses_old, poses_all])
+    write_tum_trajectory(path, ts_all, poses_all)
+    return len(ts_all)
