@@ -138,47 +138,17 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replic
     ``workers`` processes; the tables are rewritten after every job over the files that every agent has finished
     (``meta.complete`` false until all have), so a run cut short still compares like with like. ``dry_run``: only
     the episode files and the plan."""
-    from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
-    from iglnav_geo.navigate.agents import agent_names
-    from iglnav_geo.pipelines.episodes import generate
-    from iglnav_geo.sim.episodes import load_episodes
+    from iglnav_geo.io_utils import atomic_write_json
 
-    if agent_pose not in ("gt", "none"):
-        raise ConfigError(f"agent_pose '{agent_pose}'", "agent_pose",
-                          "gt (the simulator's camera pose) or none (igl / frontier track themselves)")
-    tracking = {"igl", "frontier", "explore"}
-    if agent_pose == "none" and set(agents) - tracking:
-        raise ConfigError(f"agents {sorted(set(agents) - tracking)} need posed frames",
-                          "agents", "igl, frontier or explore with agent_pose none")
-    if set(pose_none) - tracking:
-        raise ConfigError(f"agents {sorted(set(pose_none) - tracking)} cannot track themselves", "pose_none",
-                          "igl, frontier or explore")
-    for a in list(agents) + list(pose_none):
-        if a not in agent_names():
-            raise ConfigError(f"unknown agent '{a}'", "agents", f"names from {', '.join(agent_names())}")
-    if limit is not None and limit < 1:
-        raise ConfigError(f"limit is {limit}", "limit", "a positive number")
+    _check_run(agents, agent_pose, pose_none, limit)
     scenes = list(scenes) + ([str(Path(replica).resolve())] if replica else [])
     if replica and not Path(replica).is_file():
         raise ConfigError("Replica mesh not found", str(replica), "a mesh file such as office0_mesh.ply")
     out = Path(out_dir)
-    (out / "episodes").mkdir(parents=True, exist_ok=True)
-    files = plan(scenes, n_per, habitat_n)
-    for f in files:
-        p = out / "episodes" / f["file"]
-        if not p.exists():
-            f["generated"] = generate(f["scene"], f["protocol"], f["n"], f["seed"], str(p))
-        eps = load_episodes(p).episodes
-        f["episodes"] = len(eps)
-        f["by_difficulty"] = {d: sum(e.difficulty == d for e in eps) for d in ("easy", "medium", "hard")}
+    files = _episode_files(out, scenes, n_per, habitat_n)
     runs = [(a, agent_pose) for a in agents] + [(a, "none") for a in pose_none if agent_pose != "none"]
     labels = [_label(a, p) for a, p in runs]
-    # free-view files first, interleaved so that a run cut short covers every scene and both FOVs early
-    # (scene 0 narrow, scene 1 wide, scene 2 narrow, ..., then the other FOV of each), Habitat last; every agent
-    # on a file before the next file
-    fv = {(f["scene"], f["protocol"]): f for f in files if f["protocol"] in FREEVIEW}
-    order = [fv[(sc, FREEVIEW[(i + s) % 2])] for i in range(2) for s, sc in enumerate(scenes)] + \
-        [f for f in files if f["protocol"] not in FREEVIEW]
+    order = _file_order(files, scenes)
     jobs = [{"episodes": str(out / "episodes" / f["file"]), "file": f["file"], "protocol": f["protocol"],
              "agent": a, "pose": pose, "label": _label(a, pose), "seed": seed, "limit": limit, "resume": resume,
              "out": str(out / "runs" / _label(a, pose) / f["file"].split(".")[0]),
@@ -197,24 +167,63 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replic
         atomic_write_json(out / "benchmark_plan.json", result)
         return result
     done: dict = {}  # (label, file) -> rows
+    for r in _run_jobs(jobs, workers, ray_address, progress):
+        done[(r["label"], r["file"])] = r["rows"]
+        _write_tables(out, meta, files, order, labels, done, full, final=False)
+    return _write_tables(out, meta, files, order, labels, done, full, final=True)
 
-    def write(final: bool):
-        full_files = [f["file"] for f in order if all((lb, f["file"]) in done for lb in labels)]
-        rows_by_agent = {lb: [r for fn in full_files for r in done[(lb, fn)]] for lb in labels}
-        t = tables(rows_by_agent)
-        some = next(iter(rows_by_agent.values()), [])
-        m = {**meta, "complete": final, "files_done": full_files,
-             "episodes_freeview": sum(1 for r in some if r["protocol"] in FREEVIEW),
-             "episodes_habitat": sum(1 for r in some if r["protocol"] == "habitat"),
-             "episodes_run": [{"file": fn, "episode_ids": [r["episode_id"] for r in done[(labels[0], fn)]]}
-                              for fn in full_files]}
-        every = {f["file"]: f["episodes"] for f in files}
-        result = {"meta": m, "tables": t, "cost": cost(rows_by_agent, every, full),
-                  "errors": {a: sum(1 for r in rows if r.get("error")) for a, rows in rows_by_agent.items()}}
-        atomic_write_json(out / "benchmark.json", result)
-        atomic_write_text(out / "benchmark.md", markdown(t, m))
-        return result
 
+def _check_run(agents, agent_pose: str, pose_none: tuple, limit: Optional[int]) -> None:
+    """Refuse an unknown agent pose or agent, agents that cannot track themselves run unposed, and a limit below
+    one."""
+    from iglnav_geo.navigate.agents import agent_names
+
+    if agent_pose not in ("gt", "none"):
+        raise ConfigError(f"agent_pose '{agent_pose}'", "agent_pose",
+                          "gt (the simulator's camera pose) or none (igl / frontier track themselves)")
+    tracking = {"igl", "frontier", "explore"}
+    if agent_pose == "none" and set(agents) - tracking:
+        raise ConfigError(f"agents {sorted(set(agents) - tracking)} need posed frames",
+                          "agents", "igl, frontier or explore with agent_pose none")
+    if set(pose_none) - tracking:
+        raise ConfigError(f"agents {sorted(set(pose_none) - tracking)} cannot track themselves", "pose_none",
+                          "igl, frontier or explore")
+    for a in list(agents) + list(pose_none):
+        if a not in agent_names():
+            raise ConfigError(f"unknown agent '{a}'", "agents", f"names from {', '.join(agent_names())}")
+    if limit is not None and limit < 1:
+        raise ConfigError(f"limit is {limit}", "limit", "a positive number")
+
+
+def _episode_files(out: Path, scenes: list, n_per: int, habitat_n: int) -> list[dict]:
+    """The :func:`plan`'s files in ``out/episodes``, each generated unless it exists, with its episode counts."""
+    from iglnav_geo.pipelines.episodes import generate
+    from iglnav_geo.sim.episodes import load_episodes
+
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    files = plan(scenes, n_per, habitat_n)
+    for f in files:
+        p = out / "episodes" / f["file"]
+        if not p.exists():
+            f["generated"] = generate(f["scene"], f["protocol"], f["n"], f["seed"], str(p))
+        eps = load_episodes(p).episodes
+        f["episodes"] = len(eps)
+        f["by_difficulty"] = {d: sum(e.difficulty == d for e in eps) for d in ("easy", "medium", "hard")}
+    return files
+
+
+def _file_order(files: list, scenes: list) -> list[dict]:
+    """The order the files run in: free-view files first, interleaved so that a run cut short covers every scene
+    and both FOVs early (scene 0 narrow, scene 1 wide, scene 2 narrow, ..., then the other FOV of each), Habitat
+    last; every agent on a file before the next file."""
+    fv = {(f["scene"], f["protocol"]): f for f in files if f["protocol"] in FREEVIEW}
+    return [fv[(sc, FREEVIEW[(i + s) % 2])] for i in range(2) for s, sc in enumerate(scenes)] + \
+        [f for f in files if f["protocol"] not in FREEVIEW]
+
+
+def _run_jobs(jobs: list, workers: int, ray_address: Optional[str], progress: Optional[Callable]):
+    """Each job's result as it finishes: in ``workers`` spawned processes (no Ray), else here one after the
+    other (``progress`` counts the rows, or goes to the evaluation)."""
     if workers > 1 and not ray_address:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -226,13 +235,32 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replic
             futs = [ex.submit(_job, j) for j in jobs]
             for fut in as_completed(futs):
                 r = fut.result()
-                done[(r["label"], r["file"])] = r["rows"]
                 if progress is not None:
                     progress(len(r["rows"]))
-                write(False)
+                yield r
     else:
         for j in jobs:
-            r = _job({**j, "progress": progress})
-            done[(r["label"], r["file"])] = r["rows"]
-            write(False)
-    return write(True)
+            yield _job({**j, "progress": progress})
+
+
+def _write_tables(out: Path, meta: dict, files: list, order: list, labels: list, done: dict, full: dict,
+                  final: bool) -> dict:
+    """``benchmark.json`` and ``benchmark.md`` over the files every agent has finished (``done``: (label, file) ->
+    rows); returns the ``benchmark.json`` object."""
+    from iglnav_geo.io_utils import atomic_write_json, atomic_write_text
+
+    full_files = [f["file"] for f in order if all((lb, f["file"]) in done for lb in labels)]
+    rows_by_agent = {lb: [r for fn in full_files for r in done[(lb, fn)]] for lb in labels}
+    t = tables(rows_by_agent)
+    some = next(iter(rows_by_agent.values()), [])
+    m = {**meta, "complete": final, "files_done": full_files,
+         "episodes_freeview": sum(1 for r in some if r["protocol"] in FREEVIEW),
+         "episodes_habitat": sum(1 for r in some if r["protocol"] == "habitat"),
+         "episodes_run": [{"file": fn, "episode_ids": [r["episode_id"] for r in done[(labels[0], fn)]]}
+                          for fn in full_files]}
+    every = {f["file"]: f["episodes"] for f in files}
+    result = {"meta": m, "tables": t, "cost": cost(rows_by_agent, every, full),
+              "errors": {a: sum(1 for r in rows if r.get("error")) for a, rows in rows_by_agent.items()}}
+    atomic_write_json(out / "benchmark.json", result)
+    atomic_write_text(out / "benchmark.md", markdown(t, m))
+    return result
