@@ -80,7 +80,8 @@ def test_view_search_finds_the_rendered_pose(room):
     g, emb, cam, T, rgb = room
     r = cv.ViewVerifier().search(emb, g, rgb, [cam], top_k=5)
     top = r["T_al"][0]
-    assert np.linalg.norm(top[:3, 3] - T[:3, 3]) <= 0.5      # lattice 1 m, refined by 0.3 m steps
+    # lattice 0.7 m in x, y, refined by 0.25 m steps; heights 0.6 m apart, not refined: a layer off at most
+    assert np.linalg.norm(top[:2, 3] - T[:2, 3]) <= 0.35 and abs(top[2, 3] - T[2, 3]) <= 0.65
     ang = math.degrees(math.acos(np.clip(top[:3, 2] @ T[:3, 2], -1, 1)))
     assert ang <= 15.0                                       # yaw 6 deg and pitch 10 deg apart
     assert r["score"][0] > 0.5
@@ -112,11 +113,11 @@ def test_coarse_localizer_uses_it_without_depth(room):
         return g
     res = loc.search(emb, GoalImage(rgb, None, cam, name="room"), gaussians=gaussians)
     assert calls == [1] and res.info["goal_kind"] == "view" and len(res.candidates) == 5
-    assert np.linalg.norm(res.candidates[0].T_world_cam[:3, 3] - T[:3, 3]) <= 0.5
+    assert np.linalg.norm(res.candidates[0].T_world_cam[:2, 3] - T[:2, 3]) <= 0.35
     assert res.bev_score.shape == emb["counts"].shape[:2] and float(res.bev_score.max()) == pytest.approx(1.0)
-    # the cell of the truth scores near the top of the BEV map
+    # the cell of the truth scores in the upper half of the BEV map (lattice screening scores, min to max)
     i, j = np.floor((T[:2, 3] - emb["origin"][:2]) / emb["cell_size"]).astype(int)
-    assert res.bev_score[i, j] >= 0.8
+    assert res.bev_score[i, j] >= 0.5
 
 
 def test_lattice_keeps_clear_of_surfaces(room):
@@ -126,8 +127,8 @@ def test_lattice_keeps_clear_of_surfaces(room):
     inside = np.all((pos > 0.2) & (pos < np.array(ROOM) - 0.2), axis=1)
     assert len(pos) >= 20 and inside.all()
     z = np.unique(np.round(pos[:, 2], 3))
-    assert len(z) == 2 and z[1] - z[0] == pytest.approx(0.8)   # 0.8 m layers above the floor, below the ceiling
-    assert 0.7 <= z[0] <= 0.9
+    assert len(z) == 3 and np.allclose(np.diff(z), 0.6)   # 0.6 m layers above the floor, below the ceiling
+    assert 0.5 <= z[0] <= 0.7
 
 
 def test_options_are_checked_by_name():

@@ -21,7 +21,7 @@ near chance (on a tuning apartment its top-10 candidates held one view that over
      position, the full pass at the best ``screen_keep``;
   5. refinement: the best ``refine`` positions (after non-maximum suppression at ``nms_radius``) get panoramas
      at the 3 x 3 ground-plane offsets ``refine_m`` apart (``refine_rounds`` rounds, halving the step), scored
-     again;
+     again at yaws and pitches within ``refine_turn_deg`` of the start's;
   6. output: the best poses (position, yaw, pitch), NMS in the ground plane, best first, and each lattice
      position's best score (for the BEV map).
 
@@ -45,8 +45,8 @@ class CoarseVerifyConfig(ConfigBase):
     docs/tuning.md."""
 
     enabled: bool = True                    # goals without depth use this search (False: the frustum kernel)
-    lattice_m: float = 1.0                  # lattice step in x and y, metres
-    lattice_z_m: float = 0.8                # lattice step in height above the floor, metres
+    lattice_m: float = 0.7                  # lattice step in x and y, metres
+    lattice_z_m: float = 0.6                # lattice step in height above the floor, metres
     floor_percentile: float = 5.0           # the floor: this percentile of the occupied cells' heights
     clearance_cells: int = 2                # a position is this many map cells from any occupied cell
     merge_m: float = 0.05                   # Gaussians merged at this cell before splatting, metres
@@ -62,9 +62,10 @@ class CoarseVerifyConfig(ConfigBase):
     screen_pitches_deg: tuple = (-20.0, 0.0, 20.0)  # these pitches and
     screen_yaw_step_deg: float = 12.0       # these yaws; the best screen_keep positions get the full pass
     screen_keep: int = 16
-    refine: int = 3                         # the best this many positions get a local search
-    refine_m: float = 0.3                   # first step of the local search, metres
+    refine: int = 6                         # the best this many positions get a local search
+    refine_m: float = 0.25                  # first step of the local search, metres
     refine_rounds: int = 1                  # local search rounds (the step halves each round)
+    refine_turn_deg: float = 12.0           # the local search's yaws and pitches: within this of the start's
     nms_radius: float = 0.5                 # non-maximum suppression radius in the ground plane, metres
 
     def validate(self) -> "CoarseVerifyConfig":
@@ -85,6 +86,7 @@ class CoarseVerifyConfig(ConfigBase):
              and all(abs(float(p)) < 90 for p in self.screen_pitches_deg), "pitches in (-90, 90) degrees"),
             ("screen_yaw_step_deg", self.screen_yaw_step_deg >= self.bin_deg, ">= bin_deg"),
             ("refine_m", self.refine_m > 0, "> 0 metres"), ("refine_rounds", self.refine_rounds >= 1, ">= 1"),
+            ("refine_turn_deg", 0 < self.refine_turn_deg <= 90, "in (0, 90] degrees"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"),
         ]
         for name, ok, exp in checks:
@@ -194,16 +196,21 @@ def goal_samples(rgb: np.ndarray, camera, width: int) -> tuple:
 
 
 def view_scores(pano: np.ndarray, valid: np.ndarray, colours: np.ndarray, rays: np.ndarray, pitches_deg,
-                yaw_step_deg: float, bin_deg: float, elevation_deg: float, min_coverage: float) -> tuple:
+                yaw_step_deg: float, bin_deg: float, elevation_deg: float, min_coverage: float,
+                yaw_window: Optional[tuple] = None) -> tuple:
     """The best NCC of the photo over the sampled pitches and yaws at each panorama: ``(score (P,), yaw (P,),
     pitch (P,))`` (radians, aligned frame) over ``pitches_deg`` and yaws ``yaw_step_deg`` apart, on panoramas of
     ``bin_deg`` bins spanning +-``elevation_deg``. NCC over the covered rays with their own means (per
-    channel); below ``min_coverage`` covered rays a view scores 0."""
+    channel); below ``min_coverage`` covered rays a view scores 0. ``yaw_window`` ``(centre, half)`` (radians):
+    only the yaws within ``half`` of ``centre``."""
     from iglnav_geo.geometry.icosphere import rotation_from_pitch_yaw
 
     P, NE, NA = valid.shape
     b = math.radians(bin_deg)
     shifts = np.arange(0, NA, max(1, int(round(yaw_step_deg / bin_deg))))
+    if yaw_window is not None:
+        off = (shifts * b - yaw_window[0] + math.pi) % (2 * math.pi) - math.pi
+        shifts = shifts[np.abs(off) <= yaw_window[1] + 1e-9]
     g = colours.astype(np.float32)
     n = len(g)
     flat = pano.reshape(P, NE * NA, 3)
@@ -300,7 +307,7 @@ class ViewVerifier:
         views = len(pos)
         top = nms_order(pos, sc, c.nms_radius, c.refine)
         if top:
-            rp, rs, ry, rpi, rc, n = self._refine(pts, pos[top], full)
+            rp, rs, ry, rpi, rc, n = self._refine(pts, pos[top], yaw[top], pitch[top], full)
             pos, sc = np.concatenate([pos, rp]), np.concatenate([sc, rs])
             yaw, pitch, ci = np.concatenate([yaw, ry]), np.concatenate([pitch, rpi]), np.concatenate([ci, rc])
             views += n
@@ -312,35 +319,41 @@ class ViewVerifier:
         return {"T_al": T, "score": sc[keep], "camera": ci[keep].astype(int), "positions": pos[:len(lattice_score)],
                 "position_score": lattice_score, "views": int(views)}
 
-    def _score_all(self, pano, valid, samples, pitches_deg, yaw_step_deg) -> tuple:
+    def _score_all(self, pano, valid, samples, pitches_deg, yaw_step_deg, yaw_window=None) -> tuple:
         """Best score, yaw, pitch and camera hypothesis per panorama over every camera hypothesis."""
         c = self.config
         sc = np.full(len(pano), -np.inf)
         yaw, pitch, ci = np.zeros(len(pano)), np.zeros(len(pano)), np.zeros(len(pano), int)
         for j, (g, rays) in enumerate(samples):
             s, y, p = view_scores(pano, valid, g, rays, pitches_deg, yaw_step_deg, c.bin_deg, c.elevation_deg,
-                                  c.min_coverage)
+                                  c.min_coverage, yaw_window)
             up = s > sc
             sc[up], yaw[up], pitch[up], ci[up] = s[up], y[up], p[up], j
         return sc, yaw, pitch, ci
 
-    def _refine(self, pts, starts: np.ndarray, samples) -> tuple:
+    def _refine(self, pts, starts: np.ndarray, yaw0: np.ndarray, pitch0: np.ndarray, samples) -> tuple:
         """Local search around each start: the 3 x 3 ground-plane offsets ``refine_m`` apart (halved each round),
-        the best kept. Returns the refined positions, their scores, yaws, pitches, camera indices and the
-        panoramas scored."""
+        yaws and pitches within ``refine_turn_deg`` of the start's, the best kept. Returns the refined positions,
+        their scores, yaws, pitches, camera indices and the panoramas scored."""
         c = self.config
         g = np.array([-1.0, 0.0, 1.0])
         off = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), -1).reshape(-1, 3)
         cur = np.asarray(starts, np.float64)
         best = None
         n = 0
+        half = math.radians(c.refine_turn_deg)
+        steps = np.arange(-c.refine_turn_deg, c.refine_turn_deg + 1e-9, 0.5 * c.refine_turn_deg)
         for r in range(c.refine_rounds):
-            cand = (cur[:, None] + off[None] * (c.refine_m * 0.5 ** r)).reshape(-1, 3)
-            s, y, p, ci = self._score_all(*panoramas(*pts, cand, c), samples, c.pitches_deg, c.yaw_step_deg)
-            n += len(cand)
-            s, y, p, ci = (a.reshape(len(cur), len(off)) for a in (s, y, p, ci))
+            cand = (cur[:, None] + off[None] * (c.refine_m * 0.5 ** r)).reshape(len(cur), len(off), 3)
+            out = []
+            for i in range(len(cur)):
+                pitches = math.degrees(pitch0[i]) + steps
+                pano, valid = panoramas(*pts, cand[i], c)
+                out.append(self._score_all(pano, valid, samples, pitches, c.bin_deg, (yaw0[i], half)))
+            n += cand.shape[0] * cand.shape[1]
+            s, y, p, ci = (np.stack([o[k] for o in out]) for k in range(4))
             j = s.argmax(1)
             k = np.arange(len(cur))
-            cur = cand.reshape(len(cur), len(off), 3)[k, j]
-            best = (cur, s[k, j], y[k, j], p[k, j], ci[k, j])
+            cur, yaw0, pitch0 = cand[k, j], y[k, j], p[k, j]
+            best = (cur, s[k, j], yaw0, pitch0, ci[k, j])
         return (*best, n)
