@@ -45,6 +45,11 @@ Steps of :meth:`CoarseLocalizer.search`:
      score averages colour over 0.2 m and the floor plans repeat walls and floors, so look-alike places tie with
      the truth there; the colour at 0.1 m tells them apart.
 
+  7. goals without depth, the map's Gaussians given (``search(..., gaussians=...)``, ``view.enabled``): the
+     frustum kernel is not used (it scores near chance); the view search of
+     :mod:`iglnav_geo.localize.coarse_verify` compares the photo with the map's colours seen from a lattice of
+     free positions over sampled yaws and pitches, and returns its best poses and a BEV map of its scores.
+
 Shapes: N directions (times hypotheses), C' = ``out_dim`` + 1 channels, grid X x Y x Z, kernel L^3.
 """
 from __future__ import annotations
