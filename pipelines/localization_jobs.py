@@ -163,7 +163,9 @@ def coarse_job(map_dir: str, goal_inputs: tuple, opts: dict, weights: str, out: 
     if cfg_file.is_file():
         pred_weights = json.loads(cfg_file.read_text()).get("map", {}).get("weights")
     loc = CoarseLocalizer(CoarseConfig(**opts, predictor_weights=pred_weights), weights=weights_option(weights))
-    res = loc.search(emb, goal)
+    from iglnav_geo.gaussians.ply import load_ply
+
+    res = loc.search(emb, goal, gaussians=lambda: load_ply(mdir / "map.ply"))   # read only for a goal without depth
     result = {"candidates": [c.to_dict() for c in res.candidates], "bev_score": res.bev_score.tolist(),
               "bev_origin": res.bev_origin.tolist(), "cell_size": res.cell_size, "seconds": res.seconds,
               "info": res.info, "config": loc.config.to_dict()}

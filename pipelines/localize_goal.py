@@ -37,7 +37,7 @@ def map_paths(map_dir: Union[str, Path]) -> dict:
     return {"ply": ply, "embedding": mp / "embedding.npz", "config": mp / "config.json"}
 
 
-def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig) -> tuple[list[np.ndarray], dict]:
+def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig, gaussians=None) -> tuple[list[np.ndarray], dict]:
     from iglnav_geo.gaussians.embedding import load_embedding
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
 
@@ -48,7 +48,7 @@ def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig) -> tuple[li
     if paths["config"].is_file():
         pred = json.loads(paths["config"].read_text()).get("map", {}).get("weights")
     loc = CoarseLocalizer(CoarseConfig(**{"predictor_weights": pred, **cfg.coarse}), weights=cfg.coarse_weights)
-    res = loc.search(load_embedding(paths["embedding"]), goal)
+    res = loc.search(load_embedding(paths["embedding"]), goal, gaussians=gaussians)
     cands = [c.to_dict() for c in res.candidates]
     return [np.asarray(c.T_world_cam, np.float64) for c in res.candidates], {"candidates": cands,
                                                                               "seconds": res.seconds,
@@ -75,7 +75,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     if T_init is not None:
         starts = [np.asarray(T_init, np.float64)]
     else:
-        starts, coarse = coarse_starts(paths, goal, cfg)
+        starts, coarse = coarse_starts(paths, goal, cfg, g)
         starts = starts[: cfg.max_candidates]
     bev = coarse.pop("_bev_score", None) if coarse is not None else None
     if rerun_log is not None:
