@@ -54,14 +54,13 @@ def run(out: str = "runs/demo", scene: str = DEMO_SCENE, protocol: str = "freevi
 
 def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress: Optional[Callable],
          log=None, difficulty: str = "easy", agent_options: Optional[dict] = None) -> dict:
+    """The demo's steps (module docstring) into ``outp``: the results with the timings per stage."""
     from iglnav_geo.io_utils import atomic_write_json
-    from iglnav_geo.metrics import aggregate
     from iglnav_geo.navigate.agents import make_agent
-    from iglnav_geo.pipelines.episodes import topdown_image, write_png
-    from iglnav_geo.sim.episodes import generate_episodes, save_episodes
+    from iglnav_geo.pipelines.episodes import write_png
+    from iglnav_geo.pipelines.run_episodes import run_episode
     from iglnav_geo.sim.motion import Simulator
     from iglnav_geo.sim.protocols import get_protocol
-    from iglnav_geo.pipelines.run_episodes import run_episode
     from iglnav_geo.sim.scenes import load_scene
 
     t0 = time.perf_counter()
@@ -72,20 +71,10 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     sc = load_scene(scene)
     timings["scene_s"] = time.perf_counter() - t0
     step("scene")
-    # as `iglnav episodes SCENE --n 12 --seed SEED` makes them (spread over the difficulties): the first of the
-    # difficulty asked for, or the longest
-    eps = generate_episodes(sc, pr, 12, seed, scene_id=scene)
-    same = [e for e in eps.episodes if e.difficulty == difficulty]
-    best = same[0] if same else max(eps.episodes, key=lambda e: e.geodesic_distance)
-    best.episode_id = "0"
-    eps.episodes = [best]
-    eps.meta.update(requested=1, counts={d: int(d == best.difficulty) for d in eps.meta["counts"]},
-                    path_types={t: int(t == best.path_type) for t in ("straight", "curved")}, shortfall={})
-    save_episodes(outp / "episodes.json.gz", eps)
+    ep = _demo_episode(sc, pr, scene, seed, difficulty, outp / "episodes.json.gz")
     timings["episodes_s"] = time.perf_counter() - t0 - timings["scene_s"]
     step("episode")
     sim = Simulator(sc, pr, seed=seed)
-    ep = eps.episodes[0]
     ag = Snapshots(make_agent(agent, pr, seed=seed, **(agent_options or {})), sim, ep)
     t1 = time.perf_counter()
     run_ = run_episode(sim, ag, ep, where=str(outp / "episodes.json.gz") + ": episodes[0]")
@@ -103,44 +92,82 @@ def _run(outp: Path, scene: str, protocol: str, seed: int, agent: str, progress:
     t2 = time.perf_counter()
     mapping, gaussians, goal_render = map_and_render_goal(sim, run_, ep, outp, log=log)
     timings["map_s"] = time.perf_counter() - t2
-    scale = 4
-    grid_img = topdown_image(sim.grid, run_.trajectory, ep.start_position, ep.goal_position,
-                             ep.goal_camera.T_world_cam, scale=scale, path=field_.grid_path(ep.start_position[:2]))
-    map_img = gaussian_topdown(sim.grid, gaussians, scale)
-    draw_path(map_img, sim.grid, [st.position[:2] for st in run_.trajectory], scale)
-    topdown = topdown_panels(grid_img, map_img, sim.grid.cell / scale)
+    topdown = _topdown(sim.grid, run_, ep, gaussians, field_.grid_path(ep.start_position[:2]))
     write_png(outp / "topdown.png", topdown)
     step("map")
-    summary = {**aggregate([run_.row]), "agent": agent, "protocol": pr.name,
-               "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
-               "stop_required": pr.stop_required,
-               "note": "the oracle is privileged: it is given the goal position" if agent == "oracle" else ""}
     config = {"scene": scene, "protocol": pr.to_dict(), "seed": seed, "agent": agent, "difficulty": difficulty,
               "agent_options": agent_options or {},
               "agent_config": getattr(getattr(ag.agent, "config", None), "to_dict", dict)(),
               "scene_info": sc.to_dict(), "navgrid": sim.grid.to_dict()}
-    results = {"summary": summary, "episodes": [{**run_.row, "agent": report}], "mapping": mapping,
-               "localization": localization, "config": config}
+    results = {"summary": _summary(run_.row, pr, agent), "episodes": [{**run_.row, "agent": report}],
+               "mapping": mapping, "localization": localization, "config": config}
     atomic_write_json(outp / "results.json", results)
     atomic_write_json(outp / "config.json", config)
     timings["total_s"] = time.perf_counter() - t0
+    final_rgb = sim.sensor.frame(sim.camera_pose(run_.trajectory[-1])).rgb if run_.trajectory else None
+    _write_report(outp / "report.html", results, run_, timings, final_rgb, topdown, est_render, goal_render,
+                  ag.snapshots)
+    return {"out": str(outp), "results": results, "timings": timings,
+            "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}
+
+
+def _demo_episode(sc, pr, scene: str, seed: int, difficulty: str, path: Path):
+    """The episode, as `iglnav episodes SCENE --n 12 --seed SEED` makes them (spread over the difficulties): the
+    first of the ``difficulty`` asked for, or the longest; saved alone (id ``0``) to ``path``."""
+    from iglnav_geo.sim.episodes import generate_episodes, save_episodes
+
+    eps = generate_episodes(sc, pr, 12, seed, scene_id=scene)
+    same = [e for e in eps.episodes if e.difficulty == difficulty]
+    best = same[0] if same else max(eps.episodes, key=lambda e: e.geodesic_distance)
+    best.episode_id = "0"
+    eps.episodes = [best]
+    eps.meta.update(requested=1, counts={d: int(d == best.difficulty) for d in eps.meta["counts"]},
+                    path_types={t: int(t == best.path_type) for t in ("straight", "curved")}, shortfall={})
+    save_episodes(path, eps)
+    return eps.episodes[0]
+
+
+def _topdown(grid, run_, ep, gaussians, shortest, scale: int = 4):
+    """The two top-down panels: the navigable grid with the agent's and the ``shortest`` path, and the Gaussian
+    map from above with the agent's path."""
+    from iglnav_geo.pipelines.episodes import topdown_image
+
+    grid_img = topdown_image(grid, run_.trajectory, ep.start_position, ep.goal_position,
+                             ep.goal_camera.T_world_cam, scale=scale, path=shortest)
+    map_img = gaussian_topdown(grid, gaussians, scale)
+    draw_path(map_img, grid, [st.position[:2] for st in run_.trajectory], scale)
+    return topdown_panels(grid_img, map_img, grid.cell / scale)
+
+
+def _summary(row: dict, pr, agent: str) -> dict:
+    """The episode's metrics (:func:`~iglnav_geo.metrics.aggregate` of its row) with the protocol's success rule."""
+    from iglnav_geo.metrics import aggregate
+
+    return {**aggregate([row]), "agent": agent, "protocol": pr.name,
+            "success_distance_m": pr.success_distance_m, "success_metric": pr.success_metric,
+            "stop_required": pr.stop_required,
+            "note": "the oracle is privileged: it is given the goal position" if agent == "oracle" else ""}
+
+
+def _write_report(path: Path, results: dict, run_, timings: dict, final_rgb, topdown, est_render, goal_render,
+                  snapshots) -> None:
+    """``report.html``: the render at the pose the agent estimated when it has one, else the map's render at the
+    true goal pose (its caption says which)."""
     from iglnav_geo.pipelines.demo_report import write_demo_report
 
-    final_rgb = sim.sensor.frame(sim.camera_pose(run_.trajectory[-1])).rgb if run_.trajectory else None
+    agent, config = results["summary"]["agent"], results["config"]
     if est_render is not None:
         render, caption = est_render, "rendered from the agent's own map at the goal pose it estimated"
     else:
         render = goal_render
         caption = ("rendered from the Gaussian map of the agent's views at the TRUE goal pose ("
                    + ("the oracle does not localize)" if agent == "oracle" else "the agent found no goal pose)"))
-    write_demo_report(outp / "report.html", summary=summary, episode_row=run_.row, timings=timings,
+    write_demo_report(path, summary=results["summary"], episode_row=run_.row, timings=timings,
                       summary_lines=summary_lines(results),
                       goal_rgb=run_.goal_rgb, final_rgb=final_rgb, topdown_rgb=topdown,
-                      goal_render_rgb=render, render_caption=caption, snapshots=ag.snapshots,
-                      mapping=mapping, localization=localization,
+                      goal_render_rgb=render, render_caption=caption, snapshots=snapshots,
+                      mapping=results["mapping"], localization=results["localization"],
                       config={k: v for k, v in config.items() if k in ("scene", "seed", "agent", "difficulty")})
-    return {"out": str(outp), "results": results, "timings": timings,
-            "files": sorted(p.name for p in outp.iterdir() if not p.name.startswith("."))}
 
 
 class Snapshots:
