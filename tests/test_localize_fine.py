@@ -374,11 +374,10 @@ def test_matcher_caches_the_goal_features_and_not_a_changed_image(room):
 
 
 def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room, monkeypatch):
-    """When the first iteration's 3D pairs give no rigid pose (here: the rigid RANSAC is made to fail on its
-    first eight calls: the first render and each of its seven retry views, pooled one at a time), a pycolmap
-    absolute pose on the same matches becomes
-    the next start, and the loop then localizes from there (within 5 mm / 0.2 deg); with the bootstrap off the
-    goal is not localized."""
+    """When the first iteration's 3D pairs give no rigid pose (here: the rigid RANSAC is made to fail on every
+    call until the bootstrap runs: the first render and each of its nine retry views, pooled one at a time and
+    each view sampled alone), a pycolmap absolute pose on the same matches becomes the next start, and the loop
+    then localizes from there (within 5 mm / 0.2 deg); with the bootstrap off the goal is not localized."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
     from iglnav_geo.localize import fine_steps as S
@@ -388,17 +387,23 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
     g, cam, T, rgb, depth = room
     real = S.ransac_rigid
     (dT,) = _perturbations(1, 0.3, 10.0, seed=4)
+    real_boot = S.bootstrap_pnp
     for boot in (True, False):
-        calls = {"n": 0}
+        calls = {"n": 0, "booted": False}
 
         def failing(p, q, *a, **k):
             calls["n"] += 1
-            if calls["n"] <= 8:
+            if not calls["booted"]:
                 return np.eye(4), np.zeros(len(p), bool)
             return real(p, q, *a, **k)
 
+        def booting(*a, **k):
+            calls["booted"] = True
+            return real_boot(*a, **k)
+
         monkeypatch.setattr(S, "ransac_rigid", failing)
-        cfg = F.FineConfig(solve=SolveConfig(bootstrap_pnp=boot))
+        monkeypatch.setattr(S, "bootstrap_pnp", booting)
+        cfg = F.FineConfig(solve=SolveConfig(bootstrap_pnp=boot, bootstrap_geometry=False))
         res = F.FineLocalizer(g, cfg).localize(GoalImage(rgb, depth, cam), T @ dT)
         if boot:
             assert res.iterations[0].bootstrap == "pnp" and res.iterations[0].bootstrap_pnp_inliers >= 15
@@ -407,6 +412,7 @@ def test_first_iteration_without_a_rigid_pose_bootstraps_from_absolute_pose(room
             assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
         else:
             assert res.status == "not_localized" and "too few consistent" in res.reason
+            assert res.iterations[0].retry_views == 9 and calls["n"] == 1 + sum(2 + k for k in range(1, 10))
 
 
 def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
@@ -434,11 +440,11 @@ def test_batched_rigid_ransac_matches_kabsch_and_rejects_outliers():
 
 
 def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monkeypatch):
-    """The first render's 3D pairs give no rigid pose (the rigid RANSAC is made to fail on its first two calls:
-    the first render and the first retry view): the second retry view makes the pool agree, so only 2 of the 7
-    retry views are rendered (the first of them the start itself, its view widened by ``retry.margin_deg``); the
-    pose from the retry gets one more matching iteration before the dense stage, and the goal is localized within
-    5 mm / 0.2 deg."""
+    """The first render's 3D pairs give no rigid pose (the rigid RANSAC is made to fail on its first four calls:
+    the first render, then the first retry view pooled with it and each of the two views alone): the second retry
+    view makes the pool agree, so only 2 of the 9 retry views are rendered (the first of them the start itself,
+    its view widened by ``retry.margin_deg``); the pose from the retry gets one more matching iteration before the
+    dense stage, and the goal is localized within 5 mm / 0.2 deg."""
     from iglnav_geo.geometry import se3
     from iglnav_geo.localize import fine as F
     from iglnav_geo.localize import fine_steps as S
@@ -451,7 +457,7 @@ def test_retry_views_are_rendered_one_at_a_time_until_the_pool_agrees(room, monk
 
     def failing(p, q, *a, **k):
         calls["n"] += 1
-        if calls["n"] <= 2:
+        if calls["n"] <= 4:
             return np.eye(4), np.zeros(len(p), bool)
         return real(p, q, *a, **k)
 
@@ -540,3 +546,39 @@ def test_a_pose_the_render_at_it_does_not_confirm_is_not_localized(room, monkeyp
     res = F.FineLocalizer(g, F.FineConfig()).localize(GoalImage(rgb, None, cam), T @ dT)
     assert res.status == "not_localized" and "does not confirm" in res.reason, res.reason
     assert res.iterations[-1].fresh_inliers == 0 and res.confidence == 0.0
+
+
+def test_a_dense_stage_that_disagrees_is_settled_by_matching_again_at_its_pose(room, monkeypatch):
+    """The dense stage is made to disagree once (its pose put at the truth, the matching pose refused): the
+    loop matches again from the dense pose, the gates pass there and the goal is localized within 5 mm / 0.2 deg
+    (``info["rematch"]`` says so); with ``rematch_iterations = 0`` the same goal is not localized."""
+    import dataclasses
+
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize import fine as F
+    from iglnav_geo.localize import fine_steps as S
+    from iglnav_geo.localize.types import GoalImage
+
+    g, cam, T, rgb, depth = room
+    real = S.dense_refine
+    (dT,) = _perturbations(1, 0.1, 4.0, seed=6)
+    for n in (2, 0):
+        calls = {"n": 0}
+
+        def disagreeing(ctx, d):
+            calls["n"] += 1
+            out = real(ctx, d)
+            if calls["n"] == 1:
+                return dataclasses.replace(out, T=d.T, kept=False, disagrees=True, reason="made to disagree",
+                                           T_dense=T)
+            return out
+
+        monkeypatch.setattr(S, "dense_refine", disagreeing)
+        res = F.FineLocalizer(g, F.FineConfig(rematch_iterations=n)).localize(GoalImage(rgb, depth, cam), T @ dT)
+        if n:
+            assert res.status == "localized" and res.info["rematch"]["status"] == "localized", res.reason
+            dt, dr = se3.pose_error(res.T_world_cam, T)
+            assert dt < 0.005 and math.degrees(dr) < 0.2, (dt, math.degrees(dr))
+            assert calls["n"] == 2
+        else:
+            assert res.status == "not_localized" and "disagrees" in res.reason and "rematch" not in res.info

@@ -271,3 +271,48 @@ def test_handoff_after_hands_over_after_that_many_iterations(scene):
         assert dt < 0.003 and dr < 0.15, (after, dt, dr)
         counts[after] = len(res.iterations)
     assert counts[1] == 1 and counts[0] >= 2, counts
+
+
+def test_pooled_ransac_finds_the_one_view_that_agrees_among_wrong_ones():
+    """A pool of one view whose 25 pairs agree with a pose and four views of 60 random pairs each: the pooled
+    rigid RANSAC (40 samples) misses the 25 (a minimal sample from the pool is all inliers 1 time in ~800); sampling
+    each view alone finds them, scores the pose on the whole pool and keeps all 25 inliers and no outlier, within
+    2 mm / 0.1 deg of the pose."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.fine_steps import pooled_ransac
+    from iglnav_geo.localize.pose_graph import ransac_rigid
+
+    rng = np.random.default_rng(3)
+    T = se3.se3_exp(np.array([0.2, -0.1, 0.05, 0.05, -0.1, 0.02]))
+    good = rng.uniform(-1, 1, (25, 3)) + [0, 0, 2]
+    P = [rng.uniform(-1, 1, (60, 3)) + [0, 0, 2] for _ in range(2)] + [good]
+    P += [rng.uniform(-1, 1, (60, 3)) + [0, 0, 2] for _ in range(2)]
+    Q = [p @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.003, p.shape) if p is good else rng.uniform(-1, 1, p.shape)
+         for p in P]
+    Pc, Qc = np.concatenate(P), np.concatenate(Q)
+    truth = np.zeros(len(Pc), bool)
+    truth[120:145] = True
+    _, inl0 = ransac_rigid(Pc, Qc, 0.02, 40, np.random.default_rng(0))
+    assert inl0.sum() < 15
+    Tr, inl = pooled_ransac(Pc, Qc, [len(p) for p in P], 0.02, 40, 15, np.random.default_rng(0))
+    assert inl[truth].all() and not inl[~truth].any(), (inl[truth].sum(), inl[~truth].sum())
+    dt, dr = _err(Tr, T)
+    assert dt < 0.002 and dr < 0.1, (dt, dr)
+
+
+def test_geometry_start_registers_the_goal_depth_to_the_map(scene):
+    """``geometry_start`` (no feature matches): from a start 15 cm / 5.6 deg off the goal depth registered to the
+    map's surface lands within 1 cm / 0.5 deg of the truth with a fitness above 0.5; a start looking at nothing the
+    map holds gives no pose and says why."""
+    from iglnav_geo.geometry import se3
+    from iglnav_geo.localize.global_reg import geometry_start
+
+    ctx, goal, T = scene
+    start = T @ se3.se3_exp(np.array([0.125, -0.075, 0.05, 0.05, -0.075, 0.04]))
+    r = geometry_start(ctx.gaussians, goal.depth, goal.camera, start)
+    assert r.T is not None and r.fitness > 0.5, (r.reason, r.fitness)
+    dt, dr = _err(r.T, T)
+    assert dt < 0.01 and dr < 0.5, (dt, dr)
+    away = se3.look_at([30.0, 30.0, 1.0], [31.0, 30.0, 1.0])
+    r = geometry_start(ctx.gaussians, goal.depth, goal.camera, away)
+    assert r.T is None and "too few points" in r.reason and r.map_points == 0

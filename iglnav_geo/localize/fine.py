@@ -11,15 +11,18 @@ function of :mod:`iglnav_geo.localize.fine_steps` with a typed input and output:
      rendered viewpoints with one robust point-pair factor per pair (:mod:`iglnav_geo.localize.pose_graph`);
      without goal depth PnP (:func:`iglnav_geo.localize.pnp.solve_pnp`, LO-RANSAC + refinement), the focal length
      estimated and refined too when the goal camera is unknown;
-  4. ``retry_views``: when the first render gives too few consistent pairs, up to seven more views are rendered one
-     at a time and pooled until the pool agrees on a pose: the start itself with its view widened, then six around
-     it; with goal depth and still no pose, ``bootstrap_pnp`` (PnP on the same matches) gives the next start;
+  4. ``retry_views``: when the first render gives too few consistent pairs, up to nine more views are rendered one
+     at a time and pooled until the pool agrees on a pose (each view also sampled alone): the start itself with its
+     view widened, then eight around it; with goal depth and still no pose, ``bootstrap_pnp`` (PnP on the same
+     matches) gives the next start, or else ``bootstrap_geometry`` (the goal depth registered to the map's surface
+     around the start, :mod:`iglnav_geo.localize.global_reg`);
   5. re-render at the new estimate and repeat until the pose moves less than ``converge.converge_m`` /
      ``converge_deg``, or (with goal depth) hand over to the dense stage (``converge.handoff_*``);
   6. ``dense_refine``: point-to-plane ICP of the goal's depth against the map's disc centres and normals, with the
      matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the
-     map and the pairs; when it moves far from the matching pose or the pairs disagree with it, the goal is not
-     localized;
+     map and the pairs; when it moves far from the matching pose or the pairs disagree with it, the matching loop
+     runs again from the dense pose (``rematch_iterations``, once) and the same gates decide; the goal is not
+     localized when they fail there;
   7. ``verify`` (``accept.verify``): one more render at the final pose must confirm it;
   8. ``polish`` (``polish``): photometric + depth descent through the differentiable renderer, kept only where it
      lowers the match error at a fresh render.
@@ -78,6 +81,8 @@ class LoopState:
     last: Optional[LastIteration] = None
     status: str = "not_localized"
     reason: str = ""
+    dense_pose: Optional[np.ndarray] = None       # the dense stage's pose where it disagreed with the matching one
+    rematched: bool = False
 
 
 class FineLocalizer:
@@ -120,6 +125,8 @@ class FineLocalizer:
             st.reason = (f"did not converge in {cfg.max_iterations} iterations (last step "
                          f"{100 * _or_nan(d.step_m):.1f} cm, {_or_nan(d.step_deg):.2f} deg)")
         self._finish(ctx, st, use_icp, info)
+        if st.dense_pose is not None and cfg.rematch_iterations > 0:
+            self._rematch(ctx, st, rng, use_icp, known, info)
         cam = st.goal.camera
         cam_out = cam if scale == 1.0 else cam.resized(cam_full.width, cam_full.height)
         conf = steps.confidence(cfg, st.iterations[-1]) if st.status == "localized" else 0.0
@@ -156,12 +163,12 @@ class FineLocalizer:
             sol = rr.solution
             rec.retry_views = rr.rendered
             st.retried = True
-        if sol.T is None and it == 0 and use_depth and cfg.solve.bootstrap_pnp and it + 1 < cfg.max_iterations:
-            T_b, rec.bootstrap_pnp_inliers = steps.bootstrap_pnp(cfg, st.goal.camera, st.pool)
+        if sol.T is None and it == 0 and use_depth and it + 1 < cfg.max_iterations:
+            T_b = self._bootstrap(ctx, st, rec)
             if T_b is not None:
                 dt, dr = se3.pose_error(T_b, st.T)
                 rec.take(sol)
-                rec.bootstrap, rec.step_m, rec.step_deg = "pnp", dt, math.degrees(dr)
+                rec.step_m, rec.step_deg = dt, math.degrees(dr)
                 rec.seconds = time.perf_counter() - t0
                 st.iterations.append(rec)
                 st.T, st.pool, st.first_it = T_b, [], it + 1   # the next renders alone form the graph
@@ -176,6 +183,42 @@ class FineLocalizer:
             st.reason = sol.reason
             return "stop"
         return self._converged(st, rec, sol, it, use_depth, use_icp)
+
+    def _rematch(self, ctx: StepContext, st: LoopState, rng, use_icp: bool, known: bool, info: dict) -> None:
+        """The dense stage moved far from the matching pose: two independent cues disagree, so renders at the
+        dense pose decide. Up to ``rematch_iterations`` matching iterations from it (a fresh pool, no retry views),
+        then the same accept -> dense -> verify chain; once per goal."""
+        info["rematch"] = {"from_reason": st.reason, "first_dense": info.get("icp")}
+        st.T, st.pool, st.first_it, st.rematched = st.dense_pose, [], -1, True
+        st.dense_pose, st.status, st.reason, st.weak = None, "not_localized", "", True
+        n0 = len(st.iterations)
+        for it in range(n0, n0 + self.config.rematch_iterations):
+            if self._iteration(ctx, st, it, rng, use_icp, known, info) == "stop":
+                break
+        else:
+            st.reason = f"did not converge in {self.config.rematch_iterations} iterations from the dense pose"
+        self._finish(ctx, st, use_icp, info)
+        info["rematch"]["status"] = st.status
+
+    def _bootstrap(self, ctx: StepContext, st: LoopState, rec: IterationRecord) -> Optional[np.ndarray]:
+        """No rigid pose at the first iteration (goal depth): the next start from PnP on the same matches
+        (``solve.bootstrap_pnp``), else from the goal depth registered to the map's surface around the start
+        (``solve.bootstrap_geometry``); None when neither gives one."""
+        cfg = self.config
+        if cfg.solve.bootstrap_pnp:
+            T_b, rec.bootstrap_pnp_inliers = steps.bootstrap_pnp(cfg, st.goal.camera, st.pool)
+            if T_b is not None:
+                rec.bootstrap = "pnp"
+                return T_b
+        if cfg.solve.bootstrap_geometry:
+            from iglnav_geo.localize.global_reg import geometry_start
+
+            gs = geometry_start(ctx.gaussians, st.goal.depth, st.goal.camera, st.T, seed=cfg.seed)
+            rec.bootstrap_geometry_fitness = gs.fitness
+            if gs.T is not None:
+                rec.bootstrap = "geometry"
+                return gs.T
+        return None
 
     def _converged(self, st: LoopState, rec: IterationRecord, sol: steps.Solution, it: int, use_depth: bool,
                    use_icp: bool) -> str:
@@ -242,6 +285,8 @@ class FineLocalizer:
             info["icp"] = d.to_dict()
             if not d.kept and d.disagrees:
                 st.status, st.reason = "not_localized", f"the dense stage disagrees with the matching pose: {d.reason}"
+                if not st.rematched:
+                    st.dense_pose = d.T_dense
             elif rescue:
                 self._rescue(d, rescue, st, info)
         if st.status == "localized" and use_icp and cfg.accept.verify:

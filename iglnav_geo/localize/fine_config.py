@@ -61,6 +61,9 @@ class SolveConfig(ConfigBase):
     pnp_px: float = 4.0               # PnP inlier threshold (reprojection error, pixels at the matched scale)
     bootstrap_pnp: bool = True        # with goal depth: when the first iteration finds no rigid pose, a 2D-3D PnP
     #                                   on its matches (when accept.min_inliers agree) is the next start
+    bootstrap_geometry: bool = True   # with goal depth, when that finds no start either: the goal depth registered
+    #                                   to the map's surface around the start (FPFH + RANSAC + ICP,
+    #                                   iglnav_geo.localize.global_reg) is the next start
 
     def validate(self) -> "SolveConfig":
         if self.robust not in ("huber", "cauchy"):
@@ -97,11 +100,11 @@ class ConvergeConfig(ConfigBase):
 
 @dataclass
 class RetryConfig(ConfigBase):
-    """Too few consistent pairs at the first iteration: up to 7 more views, one at a time, pooled until the pool
-    agrees on a pose: the start itself widened by ``margin_deg``, then six around it."""
+    """Too few consistent pairs at the first iteration: up to 9 more views, one at a time, pooled until the pool
+    agrees on a pose: the start itself widened by ``margin_deg``, then eight around it."""
 
-    offset_m: float = 0.4             # the six views: moved this far sideways / forwards / backwards (metres; 0: no
-    #                                   retry) ...
+    offset_m: float = 0.4             # the moved views: this far sideways / forwards / backwards / up / down
+    #                                   (metres; 0: no retry) ...
     turn_deg: float = 12.0            # ... and turned this much left / right in place (degrees)
     margin_deg: float = 15.0          # the widened view: the goal camera's view widened by this each side (degrees;
     #                                   0: no widened view)
@@ -162,6 +165,8 @@ class FineConfig(ConfigBase):
     matcher_options: dict = field(default_factory=dict)  # over FINE_MATCHER_DEFAULTS[matcher] (the matcher's
     #                                   keyword arguments)
     max_iterations: int = 8           # matching iterations at most (count)
+    rematch_iterations: int = 2       # the dense stage disagrees with the matching pose: up to this many matching
+    #                                   iterations from the dense pose, then the gates again (count; 0: not localized)
     default_hfov_deg: float = 60.0    # goal camera unknown and no hint: start from this horizontal field of view
     #                                   (degrees)
     polish: bool = False              # photometric + depth polish at the end, kept only when it lowers the error

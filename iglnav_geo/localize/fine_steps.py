@@ -20,7 +20,7 @@ from iglnav_geo.geometry import se3
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.localize.fine_config import FineConfig
 from iglnav_geo.localize.pnp import reprojection_px, solve_pnp
-from iglnav_geo.localize.pose_graph import pair_covariance, ransac_rigid, solve_pose_graph
+from iglnav_geo.localize.pose_graph import pair_covariance, ransac_rigid, refit_rigid, solve_pose_graph
 from iglnav_geo.localize.views import render_depth_bias, render_view, retry_viewpoints, sample_depth, wide_camera
 
 
@@ -119,7 +119,8 @@ class IterationRecord:
     median_reprojection_px: Optional[float] = None
     retry_views: Optional[int] = None           # extra views rendered by retry_views
     bootstrap_pnp_inliers: Optional[int] = None
-    bootstrap: Optional[str] = None             # "pnp": this iteration only gave the next start
+    bootstrap_geometry_fitness: Optional[float] = None
+    bootstrap: Optional[str] = None             # "pnp" | "geometry": this iteration only gave the next start
     fresh_inliers: Optional[int] = None         # inliers among this iteration's own renders
     step_m: Optional[float] = None
     step_deg: Optional[float] = None
@@ -159,9 +160,10 @@ class DenseResult:
     points: int
     pairs: int
     seconds: float
+    T_dense: Optional[np.ndarray] = None    # the ICP pose whatever the verdict
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k != "T"}
+        return {k: v for k, v in asdict(self).items() if k not in ("T", "T_dense")}
 
 
 @dataclass
@@ -266,7 +268,7 @@ def solve_3d(cfg: FineConfig, s: SolveInput) -> Solution:
     if n < need:
         return Solution(None, reason=f"too few matches: {n} verified 3D pairs at iteration {s.iteration} "
                                      f"(need {need})", pairs=n)
-    T_r, inl = ransac_rigid(P, Q, sc.ransac_m, sc.ransac_iterations, s.rng)
+    T_r, inl = pooled_ransac(P, Q, [len(x) for x in p], sc.ransac_m, sc.ransac_iterations, need, s.rng)
     if inl.sum() < need:
         return Solution(None, reason=f"too few consistent matches: {int(inl.sum())} of {n} 3D pairs agree on one "
                                      f"pose (need {need})", pairs=n, ransac_inliers=int(inl.sum()))
@@ -295,6 +297,27 @@ def solve_3d(cfg: FineConfig, s: SolveInput) -> Solution:
     res_m = np.linalg.norm(P[inl] @ T_new[:3, :3].T + T_new[:3, 3] - Q[inl], axis=1)
     return Solution(T_new, inlier_masks=masks, pairs=n, ransac_inliers=int(inl.sum()), factors=len(pairs),
                     views=len(ids), median_residual_m=float(np.median(res_m)), factor_inliers=int((r < 3.0).sum()))
+
+
+def pooled_ransac(P: np.ndarray, Q: np.ndarray, sizes: list, thresh: float, iterations: int, need: int, rng):
+    """Rigid RANSAC on the pooled 3D pairs of several views (``sizes``: each view's pair count, in pool order):
+    ``(T, inlier mask)``. When fewer than ``need`` pooled pairs agree, each view with ``need`` pairs or more is
+    also sampled alone (minimal samples drawn across a pool of mostly wrong views rarely hit the one view that
+    agrees with itself) and its pose is scored on the whole pool; the pose with the most pooled inliers wins,
+    refitted on them."""
+    T, inl = ransac_rigid(P, Q, thresh, iterations, rng)
+    if inl.sum() >= need or len(sizes) < 2:
+        return T, inl
+    off = 0
+    for n in sizes:
+        if n >= need:
+            T_v, m = ransac_rigid(P[off:off + n], Q[off:off + n], thresh, iterations, rng)
+            if m.sum() >= 3:
+                full = np.linalg.norm(P @ T_v[:3, :3].T + T_v[:3, 3] - Q, axis=1) < thresh
+                if full.sum() > inl.sum():
+                    T, inl = refit_rigid(P, Q, full, thresh)
+        off += n
+    return T, inl
 
 
 def solve_2d(cfg: FineConfig, s: SolveInput) -> Solution:
@@ -444,7 +467,7 @@ def dense_verdict(cfg: FineConfig, T: np.ndarray, T_icp: np.ndarray, rounds: lis
     disagrees = bool(reason) and not last.get("failed") and (
         last.get("inlier_fraction", 0.0) >= ic.min_overlap or moved_far)
     return DenseResult(T_icp if kept else T, kept, reason, disagrees, rounds, dt, math.degrees(dr), pair_res,
-                       int(n_points), 0 if pair_P is None else int(len(pair_P)), time.perf_counter() - t0)
+                       int(n_points), 0 if pair_P is None else int(len(pair_P)), time.perf_counter() - t0, T_icp)
 
 
 def verify(ctx: StepContext, goal: Goal, T: np.ndarray) -> VerifyResult:

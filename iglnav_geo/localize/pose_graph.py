@@ -169,6 +169,12 @@ def ransac_rigid(p: np.ndarray, q: np.ndarray, thresh: float, iterations: int, r
     best = np.concatenate(masks)[k]
     if best.sum() < 3:
         return np.eye(4), np.zeros(n, bool)
+    return refit_rigid(p, q, best, thresh)
+
+
+def refit_rigid(p: np.ndarray, q: np.ndarray, best: np.ndarray, thresh: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid pose fitted on the pairs ``best`` (at least 3), refitted twice on the pairs within ``thresh`` of
+    it: (T (4, 4), inlier mask (N,))."""
     for _ in range(2):  # refit on the inliers, re-select
         T = rigid_fit(p[best], q[best])
         inl = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < thresh

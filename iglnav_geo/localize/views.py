@@ -159,11 +159,11 @@ def viewpoints_around(T: np.ndarray, n: int, offset: float, radius: float) -> li
 
 def retry_viewpoints(T: np.ndarray, offset: float, radius: float, turn_deg: float) -> list[np.ndarray]:
     """Views further around ``T`` for a start that may be far off: moved ``offset`` sideways (camera x, each turned
-    back to the point ``radius`` ahead), forwards and backwards (camera z), and turned ``turn_deg`` left and right
-    in place."""
+    back to the point ``radius`` ahead), forwards and backwards (camera z), turned ``turn_deg`` left and right in
+    place, and moved ``offset`` down and up (camera y, turned back like the sideways ones)."""
     T = np.asarray(T, np.float64)
     ang = math.atan2(offset, radius)
     t = math.radians(turn_deg)
     xis = [(offset, 0, 0, 0, -ang, 0), (-offset, 0, 0, 0, ang, 0), (0, 0, offset, 0, 0, 0), (0, 0, -offset, 0, 0, 0),
-           (0, 0, 0, 0, t, 0), (0, 0, 0, 0, -t, 0)]
+           (0, 0, 0, 0, t, 0), (0, 0, 0, 0, -t, 0), (0, offset, 0, ang, 0, 0), (0, -offset, 0, -ang, 0, 0)]
     return [T @ se3.se3_exp(np.array(x, np.float64)) for x in xis]
