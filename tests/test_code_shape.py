@@ -25,11 +25,8 @@ LONG_ALLOWED = {
 # pending: functions over the limit that their owners are splitting now (function -> who); each entry goes when
 # the split lands
 PENDING_LONG = {
-    "pipelines/bench_coarse.py::run": "helper coarse",
     "pipelines/bench_map.py::view_quality": "helper refpipe",
     "pipelines/bench_map.py::run": "helper refpipe",
-    "pipelines/benchmark.py::run": "helper refpipe",
-    "pipelines/demo.py::_run": "helper refpipe",
 }
 HEAVY = ("open3d", "gtsam", "pycolmap", "kiss_icp", "torch")
 
@@ -217,10 +214,7 @@ def private_imports() -> list[str]:
 
 # pending: private imports whose owners are making the name public now (path name -> who)
 PENDING_PRIVATE = {
-    "iglnav_geo/data/pseudo_gt.py iglnav_geo.data.poses._floats": "lead",
-    "iglnav_geo/data/pseudo_gt.py iglnav_geo.data.poses._read_lines": "lead",
     "pipelines/benchmark.py iglnav_geo.pipelines.navigate_eval._one_thread": "helper refpipe",
-    "pipelines/eval_localization.py iglnav_geo.pipelines.plots._write_png": "helper fine",
 }
 
 
