@@ -162,10 +162,10 @@ def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected
 
 def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     """The whole method (geometric refinement) on the textured box room of tests/test_odometry.py (2 mm depth
-    noise, known poses), at 320x240: ATE under 1.5 cm, the map refinement used on most frames, keyframes fewer
-    than frames. Measured 0.56 cm with a render per frame; with the shared render (every 3rd frame) and the cheaper
-    KISS-ICP front end (SlamConfig.front_end), 0.97-1.06 cm over 4 runs on all cores (one thread,
-    SlamConfig.threads, makes it repeatable)."""
+    noise, known poses), at 320x240: ATE under 1 cm, the map refinement used on most frames, keyframes fewer than
+    frames. Measured 0.89 cm with the defaults (a map render shared by 3 frames, the keyframe blend); 0.51 cm with
+    a render per frame (TrackConfig.render_every=1): the shared render is what costs here (registration against a
+    render from up to 2 frames back)."""
     import kiss_icp  # noqa: F401
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import OdometryConfig, run_odometry
@@ -180,7 +180,7 @@ def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     s = res.slam
     print(f"ATE {100 * ate:.2f} cm, counts {s['counts']}, keyframes {len(s['keyframes'])}, "
           f"loops {len(s['loop_closures'])}")
-    assert ate < 0.015
+    assert ate < 0.010
     assert s["counts"]["refined"] >= len(frames) // 2
     assert 2 <= len(s["keyframes"]) < len(frames) // 2
     assert res.seconds_per_frame > 0 and s["seconds"]["integration"] > 0

@@ -4,8 +4,10 @@ One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per fr
   1. predict: KISS-ICP on the depth cloud (its local map, adaptive threshold; seeded by the source's motion prior
      when there is one, else constant velocity);
   2. refine against the map (:class:`~iglnav_geo.odometry.tracking.MapTracker`): render colour and depth from the
-     Gaussian map at the prediction, point-to-plane ICP plus a photometric term against the render, coarse to fine;
-     the refined pose goes back into KISS-ICP's local map and motion model;
+     Gaussian map at the prediction, point-to-plane ICP plus a photometric term against the render, coarse to fine,
+     optionally fused with the constant-velocity prediction as a motion prior (``TrackConfig.motion_sigma_trans``
+     > 0: it decides the directions the registration leaves weak, a rotation against the sideways shift that
+     mimics it; off by default); the refined pose goes back into KISS-ICP's local map and motion model;
   3. keyframe when the frame's overlap with the last keyframe (its depth reprojected) falls below
      ``keyframe_overlap`` (or ``keyframe_max_frames`` passed): a node of the GTSAM pose graph, joined to the last
      keyframe by the tracked motion and, when the source gives (noisy) poses, by their motion with their noise;
@@ -23,7 +25,8 @@ One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per fr
      motion model (else the next frame's constant-velocity step repeats the jump);
   6. integrate the frame into the Gaussian map at the refined pose (every keyframe and every ``integrate_every``
      frames; timed apart from tracking).
-Every frame's pose is stored relative to its keyframe, so the trajectory follows the optimised graph.
+Every frame's pose is stored relative to its keyframe and to the next one, so the trajectory follows the optimised
+graph, each frame by the blend of the two keyframes' corrections (``SlamConfig.blend_keyframes``).
 """
 from __future__ import annotations
 
@@ -69,6 +72,9 @@ class SlamConfig(ConfigBase):
     relocalize: bool = True               # on lost tracking, relocalize against the keyframes
     optimise_window: int = 300            # newest keyframes a pose-graph optimisation moves (older ones their
     #                                       edges reach are held; PoseGraph.window): bounds its time and memory
+    blend_keyframes: bool = True          # the trajectory moves a frame between two keyframes by the blend of
+    #                                       their corrections (by its fraction of the way), not by the earlier's
+    #                                       alone: no step where the next keyframe's segment starts
     dense_edges: bool = True              # point-to-plane ICP of each new keyframe's cloud onto older keyframes
     #                                       near its estimate, started from the graph's relative pose; a fit
     #                                       becomes a robust "dense" edge, checked like a loop after optimising
@@ -129,7 +135,8 @@ class Slam:
         self.keyframes: list = []
         self.tracker = None
         self._g = None                       # the map as torch Gaussians for rendering (rebuilt after integration)
-        self._frames: list = []              # (keyframe id, T_kf_frame) per frame
+        self._frames: list = []              # [keyframe id, T_kf_frame, T_nextkf_frame or None, s] per frame
+        self._seg_start = 0                  # index in _frames of the latest keyframe's own frame
         self._since_kf = 0
         self._prior_chain: Optional[np.ndarray] = None   # product of source priors since the last keyframe
         self._prior_frames = 0
@@ -181,7 +188,8 @@ class Slam:
                 self.counts["renders"] += 1
             else:
                 self._ref_age += 1
-            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r)
+            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r,
+                                              T_motion=prop.guess)
             if info["accepted"]:
                 T = T_ref
                 h = self.kiss.reassess(prop, T, "slam")
@@ -213,9 +221,12 @@ class Slam:
         is_kf = not self.keyframes or self._since_kf >= cfg.keyframe_max_frames or \
             self._overlap(frame, T) < cfg.keyframe_overlap
         if is_kf:
+            if self.keyframes:
+                self._link_segment(T)
             T = self._new_keyframe(frame, T)
+            self._seg_start = len(self._frames)
         kf = len(self.keyframes) - 1
-        self._frames.append((kf, np.linalg.inv(self.graph.poses[kf]) @ T))
+        self._frames.append([kf, np.linalg.inv(self.graph.poses[kf]) @ T, None, 0.0])
         t3 = time.perf_counter()
         self.seconds["front_end"] += t1 - t0
         self.seconds["render_refine"] += t2 - t1
@@ -227,6 +238,18 @@ class Slam:
         self.seconds["integration"] += time.perf_counter() - t3
         self.n += 1
         return T.copy(), h
+
+    def _link_segment(self, T_next: np.ndarray) -> None:
+        """The frames since the latest keyframe, expressed also relative to the keyframe about to be made at
+        ``T_next`` (same world: no optimisation runs between keyframes), with their fraction of the way there:
+        :meth:`trajectory` blends the two keyframes' corrections (``SlamConfig.blend_keyframes``)."""
+        a, n = self._seg_start, len(self._frames)
+        inv_next = np.linalg.inv(T_next)
+        P = self.graph.poses
+        for j in range(a + 1, n):
+            e = self._frames[j]
+            e[2] = inv_next @ (P[e[0]] @ e[1])
+            e[3] = (j - a) / (n - a)
 
     def _integrate(self, frame, T: np.ndarray, kf: int) -> None:
         self.map.integrate(replace(frame, T_world_cam=T))
@@ -412,8 +435,18 @@ class Slam:
     # ------------------------------------------------------------------ results
     def trajectory(self) -> np.ndarray:
         """``(N, 4, 4)`` every tracked frame's ``T_world_cam`` after the latest optimisation."""
+        from iglnav_geo.geometry.se3 import interpolate
+
+        if not self._frames:
+            return np.zeros((0, 4, 4))
         P = self.graph.poses
-        return np.stack([P[k] @ rel for k, rel in self._frames]) if self._frames else np.zeros((0, 4, 4))
+        out = np.stack([P[k] @ rel for k, rel, _, _ in self._frames])
+        if self.config.blend_keyframes:
+            j = [i for i, e in enumerate(self._frames) if e[2] is not None]
+            if j:
+                nxt = np.stack([P[self._frames[i][0] + 1] @ self._frames[i][2] for i in j])
+                out[j] = interpolate(out[j], nxt, np.array([self._frames[i][3] for i in j]))
+        return out
 
     def report(self) -> dict:
         ft = np.asarray(self.frame_seconds) if self.frame_seconds else np.zeros(1)

@@ -45,6 +45,13 @@ class TrackConfig(ConfigBase):
     #                                     when the map changed and this many frames passed
     render_min_coverage: float = 0.6    # ... or when the frame's prediction sees less than this fraction of the
     #                                     render (the render's covered fraction is the proxy)
+    motion_sigma_trans: float = 0.0     # constant-velocity motion prior on the refined pose: metres per frame per
+    #                                     axis (0: no prior; 0.003 with data_sigma_m 0.002 is the measured option,
+    #                                     see fuse_motion_prior)
+    motion_sigma_rot: float = 0.02      # ... radians per frame per axis
+    data_sigma_m: float = 0.003         # the registration's own uncertainty against which the prior is weighed:
+    #                                     metres per axis where the geometry constrains the pose (its information
+    #                                     matrix, per correspondence, is scaled by 1 / data_sigma_m^2)
 
 
 class MapTracker:
@@ -99,10 +106,11 @@ class MapTracker:
         return {"T": np.asarray(T_world_cam, np.float64).copy(), "rgbd": tgt, "coverage": cover}
 
     def refine(self, gaussians, rgb: np.ndarray, depth: np.ndarray, T_pred: np.ndarray,
-               ref: Optional[dict] = None) -> tuple[np.ndarray, dict]:
+               ref: Optional[dict] = None, T_motion: Optional[np.ndarray] = None) -> tuple[np.ndarray, dict]:
         """Pose of the frame (``rgb`` uint8, ``depth`` metres at any resolution) refined from ``T_pred`` against
         the map rendered at ``T_pred`` (or against ``ref``, a :meth:`reference` rendered elsewhere);
-        ``info["accepted"]`` says whether the refinement was kept."""
+        ``info["accepted"]`` says whether the refinement was kept. ``T_motion``: the constant-velocity
+        prediction ``T_world_cam``, fused as a prior when ``motion_sigma_trans`` > 0 (:func:`fuse_motion_prior`)."""
         from iglnav_geo.geometry.se3 import rotation_angle
 
         o3d = self._o3d
@@ -125,7 +133,13 @@ class MapTracker:
         except RuntimeError:  # a pyramid level without valid correspondences
             info["reason"] = "no_correspondence"
             return T_pred, info
-        D = np.linalg.inv(init) @ res.transformation.numpy().astype(np.float64)  # T_pred_cur
+        T_rc = res.transformation.numpy().astype(np.float64)  # T_ref_cur
+        if T_motion is not None and c.motion_sigma_trans > 0 and np.all(np.isfinite(T_rc)):
+            H = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
+                src.depth, ref["rgbd"].depth, self._K, o3d.core.Tensor(T_rc), c.depth_outlier_trunc, 1.0,
+                c.depth_max).numpy().astype(np.float64)
+            T_rc = fuse_motion_prior(T_rc, np.linalg.inv(ref["T"]) @ np.asarray(T_motion, np.float64), H, c)
+        D = np.linalg.inv(init) @ T_rc  # T_pred_cur
         fit = float(res.fitness)
         info.update(fitness=fit, inlier_rmse=float(res.inlier_rmse),
                     correction_m=float(np.linalg.norm(D[:3, 3])), correction_rad=float(rotation_angle(D[:3, :3])))
@@ -137,6 +151,27 @@ class MapTracker:
             return T_pred, info
         info["accepted"] = True
         return T_pred @ D, info
+
+
+def fuse_motion_prior(T: np.ndarray, T_prior: np.ndarray, info: np.ndarray, config: TrackConfig) -> np.ndarray:
+    """The registered pose ``T`` moved towards the motion prior ``T_prior`` (both ``T_ref_cur``) by the Laplace
+    approximation of adding the prior to the registration's cost: ``T' = exp(a) T`` with
+    ``a = (H + L)^-1 L log(T_prior T^-1)``, ``H`` Open3D's information matrix of the registration (rotation
+    first, left perturbation in the reference frame, one unit per correspondence in the translation block)
+    normalised per correspondence and scaled by ``1 / data_sigma_m^2``, ``L`` the prior's diagonal information.
+    Where the geometry leaves a direction weak (a rotation that a sideways shift nearly mimics on a distant
+    wall) the prior decides it; where it is strong the data does."""
+    from iglnav_geo.geometry.se3 import se3_exp, se3_log
+
+    n = float(info[3, 3])
+    if not n > 0 or not config.data_sigma_m > 0 or not np.all(np.isfinite(info)):
+        return T  # no correspondences, or data taken as exact
+    order = [3, 4, 5, 0, 1, 2]  # Open3D's (rotation, translation) -> se3's (rho, phi)
+    H = info[np.ix_(order, order)] / (n * config.data_sigma_m ** 2)
+    L = np.diag([config.motion_sigma_trans ** -2] * 3 + [config.motion_sigma_rot ** -2] * 3)
+    d = se3_log(np.asarray(T_prior, np.float64) @ np.linalg.inv(T))
+    a = np.linalg.solve(H + L, L @ d)
+    return se3_exp(a) @ T
 
 
 class KeyframeAnchors:
