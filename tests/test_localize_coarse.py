@@ -245,6 +245,14 @@ def map_dir(tmp_path):
     d = tmp_path / "m"
     d.mkdir()
     np.savez(d / "embedding.npz", **emb)
+    from iglnav_geo.gaussians.ply import save_ply
+    from iglnav_geo.gaussians.types import Gaussians
+
+    n = 200  # map.ply: the no-depth goal's view search reads it (this scene has no free lattice position)
+    save_ply(d / "map.ply", Gaussians(means=rng.uniform(0, 4, (n, 3)).astype(np.float32),
+                                      quats=np.tile(np.float32([1, 0, 0, 0]), (n, 1)),
+                                      scales=np.full((n, 3), 0.05, np.float32), opacities=np.full(n, 0.9, np.float32),
+                                      sh=rng.normal(0, 0.5, (n, 1, 3)).astype(np.float32)))
     import cv2
 
     cv2.imwrite(str(tmp_path / "goal.png"), rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))

@@ -694,11 +694,14 @@ class CoarseLocalizer:
         points already in the camera frame, as :func:`goal_hypotheses` returns them, used instead of lifting
         the photo. ``gaussians``: the map's Gaussians (or a zero-argument callable giving them, called only when
         used): a goal without depth is then found by the view search (:mod:`iglnav_geo.localize.coarse_verify`,
-        ``view.enabled``) instead of the frustum kernel."""
+        ``view.enabled``) instead of the frustum kernel (which still answers where the view search finds no
+        free position)."""
         check_goal(goal)
         has_depth = goal.depth is not None and np.count_nonzero(np.asarray(goal.depth) > 0) > 0
         if hypotheses is None and not has_depth and gaussians is not None and self.config.view.enabled:
-            return self.view_search(embedding, goal, gaussians() if callable(gaussians) else gaussians)
+            res = self.view_search(embedding, goal, gaussians() if callable(gaussians) else gaussians)
+            if res.candidates:  # none: the map has no free lattice position, the frustum kernel answers
+                return res
         t0 = time.perf_counter()
         c = self.config
         self._given_hyps = hypotheses
