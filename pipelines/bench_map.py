@@ -117,17 +117,54 @@ MAPS = ("gaussian_unregistered", "gaussian_registered", "gaussian_registered_pho
         "gaussian_registered_depth_to_colour", "gaussian_polished", "gaussian_appearance")
 
 
+def _score(renders: list, goals: list, masks: list, seconds: dict) -> dict:
+    """PSNR / SSIM against the held-out photos and the median depth error, per view and their medians, over the
+    ``masks`` (pixels with depth)."""
+    from iglnav_geo.image_metrics import psnr, ssim
+
+    p = [psnr(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+    s = [ssim(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
+    # depth: median |rendered - measured| (the frame's depth splatted into the colour camera) where both exist
+    de = [float(np.median(np.abs(d - g.depth)[m & (d > 0)])) if np.any(m & (d > 0)) else float("nan")
+          for (_, d), (g, _), m in zip(renders, goals, masks)]
+    return {"psnr_db": p, "ssim": s, "psnr_median_db": float(np.median(p)), "ssim_median": float(np.median(s)),
+            "depth_error_m": de, "depth_error_median_m": float(np.median(de)), "seconds": seconds}
+
+
+def _render_views(g, views: list, photo: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Colour (uint8) and depth renders of the Gaussians ``g`` at ``views`` (camera, T): alpha-normalised
+    (``photo``) or raw."""
+    if photo:
+        from iglnav_geo.gaussians.appearance import render_photo
+
+        return [render_photo(g, cam, T)[:2] for cam, T in views]
+    import torch
+
+    from iglnav_geo.render import rasterize
+
+    out = []
+    with torch.no_grad():
+        for cam, T in views:
+            rgb, depth, _, _ = rasterize(g, cam, T)
+            out.append(((rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8), depth.numpy()))
+    return out
+
+
+# view_quality's maps: (name, registration, map: "default" | "appearance" | an earlier entry's map rendered another
+# way, polished, rendered alpha-normalised)
+VIEW_MAP_RECIPES = (("gaussian_unregistered", "none", "default", False, False),
+                    ("gaussian_registered", "colour_to_depth", "default", False, False),
+                    ("gaussian_registered_photo", "colour_to_depth", "gaussian_registered", False, True),
+                    ("gaussian_registered_depth_to_colour", "depth_to_colour", "default", False, False),
+                    ("gaussian_polished", "colour_to_depth", "default", True, True),
+                    ("gaussian_appearance", "colour_to_depth", "appearance", False, True))
+
+
 def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_truth: str = "kinectfusion",
                  maps: tuple = MAPS) -> dict:
     """Held-out-view PSNR / SSIM / depth error of Gaussian maps (``maps``, a subset of :data:`MAPS`) and the TSDF
     reference (see the module docstring)."""
-    import torch
-
     from iglnav_geo.data import open_dataset
-    from iglnav_geo.gaussians.appearance import appearance_map, polish_colours, render_photo
-    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
-    from iglnav_geo.image_metrics import psnr, ssim
-    from iglnav_geo.render import rasterize
 
     seg = Path(segment) if segment is not None else _data_dir().parent / VIEW_SEGMENT
     if not seg.is_dir():
@@ -137,71 +174,25 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     goals = [raw.goal_image(i, depth=True) for i in held]
     views = [(g.camera, T) for g, T in goals]
     masks = [g.depth > 0 for g, _ in goals]
-
-    def score(renders, seconds):
-        p = [psnr(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
-        s = [ssim(r, g.rgb, m) for (r, _), (g, _), m in zip(renders, goals, masks)]
-        # depth: median |rendered - measured| (the frame's depth splatted into the colour camera) where both exist
-        de = [float(np.median(np.abs(d - g.depth)[m & (d > 0)])) if np.any(m & (d > 0)) else float("nan")
-              for (_, d), (g, _), m in zip(renders, goals, masks)]
-        return {"psnr_db": p, "ssim": s, "psnr_median_db": float(np.median(p)), "ssim_median": float(np.median(s)),
-                "depth_error_m": de, "depth_error_median_m": float(np.median(de)), "seconds": seconds}
-
-    def raw_render(g):
-        out = []
-        with torch.no_grad():
-            for cam, T in views:
-                rgb, depth, _, _ = rasterize(g, cam, T)
-                out.append(((rgb.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8), depth.numpy()))
-        return out
-
     out = {"segment": seg.name, "ground_truth": ground_truth, "map_frames": list(VIEW_MAP_FRAMES),
            "held_out": list(held), "image": f"{views[0][0].width}x{views[0][0].height}",
            "camera_fx": views[0][0].fx, "mask": "pixels with depth (splatted into the colour camera)"}
-    photo = lambda g: [render_photo(g, cam, T)[:2] for cam, T in views]  # noqa: E731
-    default = lambda: GaussianMap(GaussianMapConfig(weights=None))  # noqa: E731
-    polish = lambda m, frames: polish_colours(m, frames, epochs=POLISH_EPOCHS)  # noqa: E731
     built = {}
-    for name, reg, make, post, render in (
-            ("gaussian_unregistered", "none", default, None, raw_render),
-            ("gaussian_registered", "colour_to_depth", default, None, raw_render),
-            ("gaussian_registered_photo", "colour_to_depth", "gaussian_registered", None, photo),
-            ("gaussian_registered_depth_to_colour", "depth_to_colour", default, None, raw_render),
-            ("gaussian_polished", "colour_to_depth", default, polish, photo),
-            ("gaussian_appearance", "colour_to_depth", appearance_map, None, photo)):
+    for name, reg, make, polish, photo in VIEW_MAP_RECIPES:
         if name not in maps:
             continue
-        if isinstance(make, str) and make not in built:
-            make = default
         ds = open_dataset(seg, registration=reg, ground_truth=ground_truth)
-        t0 = time.perf_counter()
-        if isinstance(make, str):  # the same map as an earlier entry, rendered another way
+        if make in built:  # the same map as an earlier entry, rendered another way
             m, frames, t_map = built[make]
         else:
-            m = make()
-            frames = [ds[i] for i in VIEW_MAP_FRAMES]
-            for f in frames:
-                m.integrate(f)
-            t_map = time.perf_counter() - t0
-            if post is None:
+            m, frames, t_map = _view_map(make, ds)
+            if not polish:
                 built[name] = (m, frames, t_map)
-        t1 = time.perf_counter()
-        extra = {} if post is None else {"polish": post(m, frames)}
-        g = m.gaussians()
-        t2 = time.perf_counter()
-        renders = render(g)
-        t3 = time.perf_counter()
-        secs = {"map": t_map, "polish": t2 - t1 if post is not None else 0.0, "render": t3 - t2}
-        out[name] = {**score(renders, secs), **extra, "registration": reg, "gaussians": len(g),
-                     "voxel_size": m.config.voxel_size, "stride": m.config.stride,
-                     "render": "alpha-normalised" if render is photo else "raw",
-                     "cost": {"integrate_s_per_frame": t_map / len(frames),
-                              "polish_s_per_frame": secs["polish"] / len(frames),
-                              "render_s_per_view": secs["render"] / len(views)}}
+        out[name] = _view_entry(m, frames, t_map, reg, polish, photo, views, goals, masks)
     ds = open_dataset(seg, registration="colour_to_depth", ground_truth=ground_truth)
     t0 = time.perf_counter()
     renders = _tsdf_views([ds[i] for i in VIEW_MAP_FRAMES], views)
-    out["reference_tsdf"] = {**score(renders, {"fuse_and_cast": time.perf_counter() - t0}),
+    out["reference_tsdf"] = {**_score(renders, goals, masks, {"fuse_and_cast": time.perf_counter() - t0}),
                              "what": "open3d.t.geometry.VoxelBlockGrid TSDF, 1 cm voxels, colour, ray cast",
                              "registration": "colour_to_depth"}
     ref = out["reference_tsdf"]
@@ -211,14 +202,48 @@ def view_quality(segment: Optional[Path] = None, quick: bool = False, ground_tru
     return out
 
 
+def _view_map(make: str, ds):
+    """A fresh map (the appearance preset, else the default map without a predictor) of the mapped frames of
+    ``ds``: (map, frames, seconds)."""
+    from iglnav_geo.gaussians.appearance import appearance_map
+    from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
+
+    t0 = time.perf_counter()
+    m = appearance_map() if make == "appearance" else GaussianMap(GaussianMapConfig(weights=None))
+    frames = [ds[i] for i in VIEW_MAP_FRAMES]
+    for f in frames:
+        m.integrate(f)
+    return m, frames, time.perf_counter() - t0
+
+
+def _view_entry(m, frames: list, t_map: float, reg: str, polish: bool, photo: bool, views: list, goals: list,
+                masks: list) -> dict:
+    """One map's row of :func:`view_quality`: the map polished (``polish``), rendered at the views, scored, and its
+    cost."""
+    from iglnav_geo.gaussians.appearance import polish_colours
+
+    t1 = time.perf_counter()
+    extra = {"polish": polish_colours(m, frames, epochs=POLISH_EPOCHS)} if polish else {}
+    g = m.gaussians()
+    t2 = time.perf_counter()
+    renders = _render_views(g, views, photo)
+    t3 = time.perf_counter()
+    secs = {"map": t_map, "polish": t2 - t1 if polish else 0.0, "render": t3 - t2}
+    return {**_score(renders, goals, masks, secs), **extra, "registration": reg, "gaussians": len(g),
+            "voxel_size": m.config.voxel_size, "stride": m.config.stride,
+            "render": "alpha-normalised" if photo else "raw",
+            "cost": {"integrate_s_per_frame": t_map / len(frames),
+                     "polish_s_per_frame": secs["polish"] / len(frames),
+                     "render_s_per_view": secs["render"] / len(views)}}
+
+
 def run(quick: bool = False) -> dict:
+    """The speed and memory benchmark and the held-out views (module docstring)."""
     import torch
 
     from iglnav_geo.data import open_dataset
     from iglnav_geo.gaussians.map import GaussianMap, GaussianMapConfig
-    from iglnav_geo.networks.gaussian_predictor import GaussianPredictor, PredictorConfig, load_predictor
-    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig, peak_rss_mb
-    from iglnav_geo.pipelines.map_sequence import run as map_run
+    from iglnav_geo.pipelines.map_sequence import peak_rss_mb
 
     torch.set_num_threads(GaussianMapConfig().torch_threads)
     n = 30 if quick else 300
@@ -231,38 +256,14 @@ def run(quick: bool = False) -> dict:
 
     # ours, untrained (geometric base): per-frame integration
     gmap = GaussianMap(cfg)
-    t_untrained, c_untrained = [], []
-    for f in frames:
-        t0, c0 = time.perf_counter(), time.process_time()
-        gmap.integrate(f)
-        t_untrained.append(time.perf_counter() - t0)
-        c_untrained.append(time.process_time() - c0)
+    t_untrained, c_untrained = _integrate_timed(gmap, frames)
     n_gauss = len(gmap)
     map_bytes = int(gmap.data[:gmap._n].nbytes)
-
     # ours, network path (trained weights if shipped, else the same network at its initial weights)
-    trained = load_predictor("default")
-    net = trained if trained.trained else GaussianPredictor(PredictorConfig())
-    torch.manual_seed(0)
-    if not trained.trained:
-        for p in net.head.out.parameters():  # non-zero output layer: the timing must not depend on it anyway
-            torch.nn.init.normal_(p, std=1e-3)
-        net.trained = True
+    trained, net = _timing_predictor()
     m_net = GaussianMap(GaussianMapConfig(weights=None), predictor=net)
-    n_net = min(n, 30 if quick else 60)
-    t_net, c_net = [], []
-    for f in frames[:n_net]:
-        t0, c0 = time.perf_counter(), time.process_time()
-        m_net.integrate(f)
-        t_net.append(time.perf_counter() - t0)
-        c_net.append(time.process_time() - c0)
-
-    # whole sequence, end to end (reading frames, integrating, saving) through the runner
-    with tempfile.TemporaryDirectory() as tmp:
-        t0, c0 = time.perf_counter(), time.process_time()
-        summary = map_run(data, tmp, MapSequenceConfig(frames=f"0:{n}", map=GaussianMapConfig(weights=None)))
-        t_seq, c_seq = time.perf_counter() - t0, time.process_time() - c0
-
+    t_net, c_net = _integrate_timed(m_net, frames[:min(n, 30 if quick else 60)])
+    t_seq, c_seq, seq_gaussians = _sequence_timed(data, n)
     rss_ours = peak_rss_mb()  # before the reference allocates its voxel blocks (the frames are held in memory)
     # reference: Open3D tensor VoxelBlockGrid TSDF on the same frames
     t_ref, c_ref = _tsdf_reference(frames, cfg.voxel_size)
@@ -283,10 +284,10 @@ def run(quick: bool = False) -> dict:
         "integrate_network_median_s": net_s,
         "integrate_untrained_median_cpu_s": med(c_untrained),
         "integrate_network_median_cpu_s": med(c_net),
-        "network_weights": "shipped" if trained.trained else "none shipped: initial weights (same cost)",
+        "network_weights": "shipped" if trained else "none shipped: initial weights (same cost)",
         "sequence_seconds": t_seq,
         "sequence_cpu_seconds": c_seq,
-        "sequence_gaussians": summary["gaussians"],
+        "sequence_gaussians": seq_gaussians,
         "reference": "open3d.t.geometry.VoxelBlockGrid TSDF integrate (tsdf+weight+colour, same voxel, same frames)",
         "reference_integrate_median_s": ref,
         "reference_integrate_median_cpu_s": med(c_ref),
@@ -302,3 +303,46 @@ def run(quick: bool = False) -> dict:
         "load_average_1min": load,
         "held_out_views": view_quality(quick=quick),
     }
+
+
+def _integrate_timed(gmap, frames) -> tuple[list[float], list[float]]:
+    """Integrates ``frames`` into ``gmap`` one by one: the wall and the CPU seconds of each."""
+    times, cpu = [], []
+    for f in frames:
+        t0, c0 = time.perf_counter(), time.process_time()
+        gmap.integrate(f)
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return times, cpu
+
+
+def _timing_predictor():
+    """(whether trained weights are shipped, the predictor timed): the shipped one, else the same network at its
+    initial weights with a non-zero output layer (seeded), marked trained so that the map evaluates it."""
+    import torch
+
+    from iglnav_geo.networks.gaussian_predictor import GaussianPredictor, PredictorConfig, load_predictor
+
+    trained = load_predictor("default")
+    net = trained if trained.trained else GaussianPredictor(PredictorConfig())
+    torch.manual_seed(0)
+    shipped = trained.trained
+    if not shipped:
+        for p in net.head.out.parameters():  # non-zero output layer: the timing must not depend on it anyway
+            torch.nn.init.normal_(p, std=1e-3)
+        net.trained = True
+    return shipped, net
+
+
+def _sequence_timed(data: Path, n: int) -> tuple[float, float, int]:
+    """The first ``n`` frames mapped end to end (reading frames, integrating, saving) through the runner: wall
+    and CPU seconds, and the Gaussians it made."""
+    from iglnav_geo.gaussians.map import GaussianMapConfig
+    from iglnav_geo.pipelines.map_sequence import MapSequenceConfig
+    from iglnav_geo.pipelines.map_sequence import run as map_run
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0, c0 = time.perf_counter(), time.process_time()
+        summary = map_run(data, tmp, MapSequenceConfig(frames=f"0:{n}", map=GaussianMapConfig(weights=None)))
+        t_seq, c_seq = time.perf_counter() - t0, time.process_time() - c0
+    return t_seq, c_seq, summary["gaussians"]
