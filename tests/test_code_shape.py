@@ -22,12 +22,6 @@ LONG_ALLOWED = {
     "iglnav_geo/render/composite_kernels.py::_backward",
     "iglnav_geo/render/project_kernels.py::_project_bwd",
 }
-# pending: functions over the limit that their owners are splitting now (function -> who); each entry goes when
-# the split lands
-PENDING_LONG = {
-    "pipelines/bench_map.py::view_quality": "helper refpipe",
-    "pipelines/bench_map.py::run": "helper refpipe",
-}
 HEAVY = ("open3d", "gtsam", "pycolmap", "kiss_icp", "torch")
 
 
@@ -72,7 +66,7 @@ def test_body_lines_counts_statements_not_the_docstring():
 
 def test_no_long_functions():
     found = long_functions()
-    over = {k: v for k, v in found.items() if k not in LONG_ALLOWED and k not in PENDING_LONG}
+    over = {k: v for k, v in found.items() if k not in LONG_ALLOWED}
     assert not over, f"functions over {MAX_BODY_LINES} body lines ({MAX_CLI_BODY_LINES} in iglnav_geo/cli/): {over}"
     assert not LONG_ALLOWED - set(found), f"allowed long functions that are short now: {LONG_ALLOWED - set(found)}"
 
