@@ -228,10 +228,10 @@ def _run_jobs(jobs: list, workers: int, ray_address: Optional[str], progress: Op
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        from iglnav_geo.pipelines.navigate_eval import _one_thread
+        from iglnav_geo.pipelines.navigate_eval import one_thread
 
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_one_thread) as ex:
+                                 initializer=one_thread) as ex:
             futs = [ex.submit(_job, j) for j in jobs]
             for fut in as_completed(futs):
                 r = fut.result()

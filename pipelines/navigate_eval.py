@@ -206,13 +206,13 @@ def _map_local(tasks: list, workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_one_thread) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=one_thread) as ex:
         futs = [ex.submit(run_task, t) for t in tasks]
         for f in as_completed(futs):
             yield f.result()
 
 
-def _one_thread() -> None:
+def one_thread() -> None:
     """Worker set-up: one thread per process (the workers are the parallelism)."""
     os.environ["OMP_NUM_THREADS"] = "1"
     os.environ["NUMBA_NUM_THREADS"] = "1"
