@@ -33,7 +33,8 @@ def eval_localization_cmd(
                                                            "channels)"),
     weights: str = typer.Option("default", "--weights", help="coarse heads: default (shipped), none (untrained) "
                                                              "or a .pt file"),
-    no_goal_depth: bool = typer.Option(False, "--no-goal-depth", help="goals without depth (frustum kernels)"),
+    no_goal_depth: bool = typer.Option(False, "--no-goal-depth", help="goals without depth (coarse: the view search "
+                                       "over the map's colours; fine: PnP on rendered depth)"),
     no_goal_intrinsics: bool = typer.Option(False, "--no-goal-intrinsics",
                                             help="goals without intrinsics (HFOV hypotheses)"),
     threads: int = typer.Option(2, "--threads", help="torch threads"),
