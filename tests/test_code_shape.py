@@ -206,15 +206,8 @@ def private_imports() -> list[str]:
     return out
 
 
-# pending: private imports whose owners are making the name public now (path name -> who)
-PENDING_PRIVATE = {
-    "pipelines/benchmark.py iglnav_geo.pipelines.navigate_eval._one_thread": "helper refpipe",
-}
-
-
 def test_no_private_name_imported_across_modules():
-    found = [f for f in private_imports()
-             if f"{f.split(':')[0]} {f.split(' ')[1]}" not in PENDING_PRIVATE]
+    found = private_imports()
     assert not found, f"private names imported from another module (make them public helpers): {found}"
 
 
