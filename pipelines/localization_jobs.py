@@ -135,7 +135,10 @@ def run_eval(data: Optional[str], episodes: Optional[str], out: str, cfg, progre
     from iglnav_geo.pipelines.eval_localization import run_episodes, run_recorded
     from iglnav_geo.pipelines.plots import localization_plots
 
+    from pathlib import Path
+
     res = run_episodes(episodes, cfg, progress) if episodes else run_recorded(data, cfg, progress)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)   # a new --out folder (checked before the work)
     cdf = localization_plots(res, out[:-len(".json")] + ".cdf.png")
     res["files"] = {"cdf": str(cdf) if cdf else None, "pictures": cfg.pictures_dir}
     atomic_write_json(out, res)

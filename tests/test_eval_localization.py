@@ -79,3 +79,20 @@ def test_map_cache_key_includes_reader_options(tmp_path):
     assert len({base, *others}) == 1 + len(others)
     # option order does not matter
     assert ev.map_cache_key(d, [0], mc, {"a": 1, "b": 2}) == ev.map_cache_key(d, [0], mc, {"b": 2, "a": 1})
+
+
+@pytest.mark.shared_data
+def test_run_eval_writes_into_a_new_out_folder(shared_data, tmp_path):
+    """``--out NEW/R.json``: the folder is made once the work is done (R.json and R.cdf.png both land in it)."""
+    from iglnav_geo.pipelines.localization_jobs import run_eval
+
+    ev.register_stage("test-near", lambda ctx, goal, T_true, options: {"T_world_cam": np.array(T_true), "status": "ok"})
+    try:
+        cfg = ev.EvalConfig(map_frames="0:40:10", goal_frames="10:31:20", exclude_window=12, stage="test-near")
+        out = tmp_path / "new" / "deeper" / "R.json"
+        res = run_eval(str(shared_data / "7scenes-redkitchen"), None, str(out), cfg)
+    finally:
+        ev.STAGES.pop("test-near")
+    assert json.loads(out.read_text())["summary"]["recall_1m"] == 1.0 == res["summary"]["recall_1m"]
+    assert (out.parent / "R.cdf.png").is_file()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["R.cdf.png", "R.json"]
