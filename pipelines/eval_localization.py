@@ -119,7 +119,8 @@ class MapContext:
 
 
 def register_builtin_stages() -> None:
-    """The stages that ship: ``coarse`` (here), ``fine`` and ``full`` (:mod:`iglnav_geo.pipelines.eval_fine`)."""
+    """The stages that ship: ``coarse`` (:mod:`iglnav_geo.pipelines.localization_stages`), ``fine`` and ``full``
+    (:mod:`iglnav_geo.pipelines.eval_fine`)."""
     from iglnav_geo.pipelines import eval_fine
 
     register_stage("coarse", coarse_stage)
