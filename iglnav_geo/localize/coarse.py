@@ -216,20 +216,24 @@ def check_goal(goal: GoalImage) -> None:
         raise CameraError(f"goal hfov hint is {goal.hfov_hint!r} rad", f"goal '{goal.name}'", "in (0, pi)")
 
 
+def goal_cameras(goal: GoalImage, hfov_hypotheses_deg) -> list:
+    """The goal's camera hypotheses: its own camera, else one from its HFOV hint, else one per hypothesis (deg)."""
+    from iglnav_geo.geometry.camera import Camera
+
+    H, W = goal.rgb.shape[:2]
+    if goal.camera is not None:
+        return [goal.camera]
+    if goal.hfov_hint is not None:
+        return [Camera.from_hfov(W, H, float(goal.hfov_hint))]
+    return [Camera.from_hfov(W, H, math.radians(h)) for h in hfov_hypotheses_deg]
+
+
 def goal_hypotheses(goal: GoalImage, predictor, cfg: CoarseConfig) -> list[dict]:
     """The goal lifted to 3-D in its camera frame, one dict per camera hypothesis: ``points (M, 3)``,
     ``features (M, C)``, ``weights (M,)`` (1 with depth, 1/J on the frustum), ``free (F, 3)``, ``hfov`` (rad),
     ``kind`` ("depth" | "frustum")."""
-    from iglnav_geo.geometry.camera import Camera
-
     check_goal(goal)
-    H, W = goal.rgb.shape[:2]
-    if goal.camera is not None:
-        cams = [goal.camera]
-    elif goal.hfov_hint is not None:
-        cams = [Camera.from_hfov(W, H, float(goal.hfov_hint))]
-    else:
-        cams = [Camera.from_hfov(W, H, math.radians(h)) for h in cfg.hfov_hypotheses_deg]
+    cams = goal_cameras(goal, cfg.hfov_hypotheses_deg)
     rgb = np.ascontiguousarray(goal.rgb, np.uint8)
     has_depth = goal.depth is not None and np.count_nonzero(np.asarray(goal.depth) > 0) > 0
     out = []
@@ -738,18 +742,11 @@ class CoarseLocalizer:
         """The goal photo (no depth used) found by :class:`~iglnav_geo.localize.coarse_verify.ViewVerifier` in
         the map's Gaussians: top_k poses, and S_a from each lattice position's best score (the nearest
         position's, max over heights)."""
-        from iglnav_geo.geometry.camera import Camera
         from iglnav_geo.geometry.icosphere import direction_to_pitch_yaw
 
         t0 = time.perf_counter()
         c = self.config
-        H, W = goal.rgb.shape[:2]
-        if goal.camera is not None:
-            cams = [goal.camera]
-        elif goal.hfov_hint is not None:
-            cams = [Camera.from_hfov(W, H, float(goal.hfov_hint))]
-        else:
-            cams = [Camera.from_hfov(W, H, math.radians(h)) for h in c.hfov_hypotheses_deg]
+        cams = goal_cameras(goal, c.hfov_hypotheses_deg)
         r = self.viewer.search(embedding, gaussians, np.ascontiguousarray(goal.rgb, np.uint8), cams, c.top_k)
         T_align = np.asarray(embedding["T_align"], np.float64)
         T_world_al = np.linalg.inv(T_align)
