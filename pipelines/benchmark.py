@@ -8,7 +8,10 @@ Steps:
   2. each agent over each episode file through :func:`iglnav_geo.pipelines.navigate_eval.evaluate` (same workers,
      same engine, ``--resume`` honoured per file) into ``DIR/runs/AGENT/FILE/``;
   3. tables: the paper's layout (rows = agents; Easy / Medium / Hard / Overall x SR / SPL for the narrow and the
-     wide FOV), the Habitat table, and per scene source, as ``DIR/benchmark.json`` and ``DIR/benchmark.md``.
+     wide FOV), the Habitat table, and per scene source, as ``DIR/benchmark.json`` and ``DIR/benchmark.md``, and
+     every episode of every row as one line of ``DIR/episodes.csv`` (:func:`benchmark_report.write_csv`).
+Rows besides the agents' own: ``AGENT@pose-none`` (``pose_none``: the agent tracks itself) and
+``AGENT@goal-depth`` (``goal_depth_agents``: the goal photos come with their depth, the paper's main setting).
 """
 from __future__ import annotations
 
@@ -94,8 +97,8 @@ def markdown(t: dict, meta: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def _label(agent: str, pose: str) -> str:
-    return agent if pose == "gt" else f"{agent}@pose-{pose}"
+def _label(agent: str, pose: str, goal_depth: bool = False) -> str:
+    return (agent if pose == "gt" else f"{agent}@pose-{pose}") + ("@goal-depth" if goal_depth else "")
 
 
 def _job(job: dict) -> dict:
@@ -104,7 +107,8 @@ def _job(job: dict) -> dict:
 
     res = evaluate(job["episodes"], job["agent"], job["out"], workers=job["workers"],
                    ray_address=job.get("ray_address"), resume=job["resume"], seed=job["seed"], limit=job["limit"],
-                   agent_pose=job["pose"], progress=job.get("progress"), plots=True)
+                   agent_pose=job["pose"], progress=job.get("progress"), plots=True,
+                   goal_depth=True if job.get("goal_depth") else None)
     return {"label": job["label"], "file": job["file"], "protocol": job["protocol"],
             "rows": [dict(r, protocol=job["protocol"]) for r in res["episodes"]]}
 
@@ -132,28 +136,31 @@ def cost(rows_by_agent: dict, full_counts: dict, planned_counts: Optional[dict] 
 def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replica: Optional[str] = None,
         scenes=SCENES, workers: int = 1, ray_address: Optional[str] = None, resume: bool = False, seed: int = 0,
         agent_pose: str = "gt", limit: Optional[int] = None, progress: Optional[Callable] = None,
-        pose_none: tuple = (), dry_run: bool = False) -> dict:
+        pose_none: tuple = (), dry_run: bool = False, goal_depth_agents: tuple = ()) -> dict:
     """The benchmark (module docstring). ``pose_none``: agents also run under ``agent_pose: none`` (rows
-    ``AGENT@pose-none``: the agent tracks itself). With ``workers > 1`` and no Ray, whole (file, agent) jobs run in
+    ``AGENT@pose-none``: the agent tracks itself); ``goal_depth_agents``: agents also run with the goal's depth
+    (rows ``AGENT@goal-depth``). With ``workers > 1`` and no Ray, whole (file, agent) jobs run in
     ``workers`` processes; the tables are rewritten after every job over the files that every agent has finished
     (``meta.complete`` false until all have), so a run cut short still compares like with like. ``dry_run``: only
     the episode files and the plan."""
     from iglnav_geo.io_utils import atomic_write_json
 
-    _check_run(agents, agent_pose, pose_none, limit)
+    _check_run(tuple(agents) + tuple(goal_depth_agents), agent_pose, pose_none, limit)
     scenes = list(scenes) + ([str(Path(replica).resolve())] if replica else [])
     if replica and not Path(replica).is_file():
         raise ConfigError("Replica mesh not found", str(replica), "a mesh file such as office0_mesh.ply")
     out = Path(out_dir)
     files = _episode_files(out, scenes, n_per, habitat_n)
-    runs = [(a, agent_pose) for a in agents] + [(a, "none") for a in pose_none if agent_pose != "none"]
-    labels = [_label(a, p) for a, p in runs]
+    runs = [(a, agent_pose, False) for a in agents] + \
+        [(a, "none", False) for a in pose_none if agent_pose != "none"] + \
+        [(a, agent_pose, True) for a in goal_depth_agents]
+    labels = [_label(*r) for r in runs]
     order = _file_order(files, scenes)
     jobs = [{"episodes": str(out / "episodes" / f["file"]), "file": f["file"], "protocol": f["protocol"],
-             "agent": a, "pose": pose, "label": _label(a, pose), "seed": seed, "limit": limit, "resume": resume,
-             "out": str(out / "runs" / _label(a, pose) / f["file"].split(".")[0]),
+             "agent": a, "pose": pose, "goal_depth": gd, "label": _label(a, pose, gd), "seed": seed,
+             "limit": limit, "resume": resume, "out": str(out / "runs" / _label(a, pose, gd) / f["file"].split(".")[0]),
              "workers": workers if ray_address else 1, "ray_address": ray_address}
-            for f in order for a, pose in runs]
+            for f in order for a, pose, gd in runs]
     full = {f["file"]: (min(limit, f["episodes"]) if limit else f["episodes"]) for f in files}
     meta = {"agents": labels, "scenes": scenes,
             "files": [{k: v for k, v in f.items() if k != "generated"} for f in files],
@@ -263,4 +270,15 @@ def _write_tables(out: Path, meta: dict, files: list, order: list, labels: list,
               "errors": {a: sum(1 for r in rows if r.get("error")) for a, rows in rows_by_agent.items()}}
     atomic_write_json(out / "benchmark.json", result)
     atomic_write_text(out / "benchmark.md", markdown(t, m))
+    _write_csv(out, done)
     return result
+
+
+def _write_csv(out: Path, done: dict) -> None:
+    """``DIR/episodes.csv``: every finished episode of every row (the report's per-episode columns)."""
+    from iglnav_geo.pipelines.benchmark_report import row_from_results, write_csv
+
+    rows = [row_from_results(r, lb, fn.split(".")[0], r.get("protocol")) for (lb, fn), rs in done.items()
+            for r in rs]
+    if rows:
+        write_csv(rows, out / "episodes.csv")

@@ -85,7 +85,8 @@ def _row_from_csv(d: dict, agent: Optional[str], where: str) -> dict:
             "error": d.get("error") or None}
 
 
-def _row_from_results(r: dict, agent: str, file: str, protocol: str) -> dict:
+def row_from_results(r: dict, agent: str, file: str, protocol: str) -> dict:
+    """One episode of a navigate ``results.json`` (or a benchmark job's rows) as a report row."""
     err = r.get("goal_localization_error")
     rep = r.get("agent") if isinstance(r.get("agent"), dict) else {}
     return {"agent": agent, "file": file, "episode_id": str(r.get("episode_id")), "difficulty": r.get("difficulty"),
@@ -111,7 +112,7 @@ def _load_results(p: Path, agent: Optional[str]) -> dict:
         a = f"{a}@pose-{cfg['agent_pose']}"
     file = Path(cfg.get("episodes_file") or p.parent.name).name.split(".")[0]
     protocol = s.get("protocol") or _protocol_of(file)
-    rows = [_row_from_results(r, a, file, protocol) for r in res["episodes"]]
+    rows = [row_from_results(r, a, file, protocol) for r in res["episodes"]]
     return {"path": str(p), "kind": "results.json", "agent": a, "file": file, "rows": rows,
             "provenance": _read_provenance(p, res.get("provenance"))}
 

@@ -25,6 +25,9 @@ def test_plan_and_refusals(tmp_path):
     assert all(set(f["by_difficulty"]) == {"easy", "medium", "hard"} for f in m["files"])
     assert res["jobs"] == 3 * 3 and (tmp_path / "b" / "benchmark_plan.json").is_file()
     assert all("--seed" in c for c in m["regenerate"])
+    res = run(str(tmp_path / "b"), agents=("igl", "match-only"), goal_depth_agents=("igl",), n_per=3, habitat_n=0,
+              scenes=("builtin:apartment-0",), dry_run=True)
+    assert res["meta"]["agents"] == ["igl", "match-only", "igl@goal-depth"] and res["jobs"] == 2 * 3
 
 
 def test_small_run_tables_and_cost(tmp_path):
@@ -42,3 +45,6 @@ def test_small_run_tables_and_cost(tmp_path):
     assert "| oracle | " in md and "PARTIAL" not in md
     saved = json.loads((tmp_path / "b" / "benchmark.json").read_text())
     assert saved["meta"]["episodes_run"][0]["episode_ids"] == ["0", "1"]
+    lines = (tmp_path / "b" / "episodes.csv").read_text().splitlines()  # every episode of every row
+    assert len(lines) == 1 + 2 * 4 and sum(ln.startswith("oracle,") for ln in lines) == 4
+    assert all(ln.split(",")[5] == "1" for ln in lines if ln.startswith("oracle,"))  # the oracle succeeds

@@ -224,6 +224,8 @@ def _coarse_agent(xys, sa, **options):
     from iglnav_geo.navigate.igl import make_frontier
 
     frontier = options.pop("frontier", False)  # the frontier agent: the same search, nothing to confirm a visit
+    if not frontier:
+        options.setdefault("coarse_view", False)  # the frustum kernel's S_a (the view search: test_nav_view.py)
     a = (make_frontier if frontier else IglAgent)(get_protocol("freeview-wide"), obs_pnp=False, **options)
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), camera=None, episode_id="0"))
     cands = [SimpleNamespace(x=x, y=y, yaw=0.0, T_world_cam=np.eye(4)) for x, y in xys]

@@ -169,7 +169,7 @@ def test_verify_to_stop_once_confirmed():
 
 
 def test_verify_to_explore_keeps_the_fix_as_the_endgame_answer():
-    a = _agent(confirm_steps=12)
+    a = _agent(confirm_steps=12, confirm_survivors=False)
     a._set_fix(_fix(x=0.2, confirmed=False))
     nav = ScriptedNav({"goal": "arrived"})
     a.verify_since = 10 - 12

@@ -67,6 +67,20 @@ class IglConfig(ConfigBase):
     sigma_a: float = 2.5            # an S_a location survives at this z-score over the valid cells (std devs)
     visit_candidates: int = 0       # with none surviving sigma_a, visit this many best candidates in turn,
     #                                 nearest first, each looked around at (confirm_steps) (0: off)
+    coarse_view: bool = True        # a goal photo without depth: igl's coarse search is the view search on the
+    #                                 map's Gaussians (CoarseLocalizer.search(..., gaussians=)); False: the frustum
+    view_growth: float = 0.25       # ... run (at the coarse_every rate) once the map holds this fraction more
+    #                                 Gaussians than at the last view search (each new map costs a lattice build)
+    view_visits: int = 3            # the best this many view candidates are visited in turn, best first
+    view_min_score: Optional[float] = None  # ... those scoring at least this (the view search's NCC; None: all)
+    view_look_steps: int = 4        # at a view candidate: face its yaw, then look a little aside this many steps
+    visit_budget: float = 1.5       # a visited candidate not reached within this x its path length in forward
+    visit_budget_steps: int = 20    # steps + this many is given up (and the next one taken)
+    confirm_survivors: bool = True  # a tentative fix that survives its look-around (the fix check, run again
+    #                                 there, scores at least goal_stop_min_ncc) is confirmed: STOP there (else, and
+    #                                 False: given up, the endgame's answer)
+    recheck_weak: bool = True       # a confirmed fix under goal_stop_min_ncc is checked again at its spot before
+    #                                 STOP; refused there: given up
     frontier_prior_weight: float = 1.0  # a frontier's cost: its path length plus this x its distance to the
     frontier_prior_top: int = 5     # nearest of this many best candidates of the last search (m per m; 0: off)
     endgame_steps: int = 60         # the endgame (the best answer, then STOP) starts at least this many steps
@@ -182,6 +196,8 @@ class ExploreAgent:
         self.fallback_xy: Optional[np.ndarray] = None  # a tentative fix not confirmed at its spot (endgame answer)
         self.rejected: list = []
         self.in_endgame = False                   # once begun, the endgame goes on
+        self.target_budget: Optional[tuple] = None  # (step set, steps allowed) of a visited target
+        self.view_searches: list = []             # (step, Gaussians) of each view search
         self._endgame_est = None                  # (step, target XY, steps needed) of the last estimate
         self.timing = {k: [] for k in TIMING_KEYS}
         self._tracker, self._last_action, self.track_status = None, None, {}
@@ -380,6 +396,7 @@ class FrontierAgent(ExploreAgent):
     S_a location (else, in the endgame, to the best candidate) and stops there, with nothing to confirm it."""
 
     visits = False  # nothing confirms a visited candidate: visit_candidates does not apply
+    view = False    # ... nor a view candidate: the frustum kernel's S_a (coarse_view does not apply)
 
     def reset(self, goal) -> None:
         super().reset(goal)
@@ -407,22 +424,46 @@ class FrontierAgent(ExploreAgent):
         if self._search_due():
             self._search(floor_z)
 
+    @property
+    def view_mode(self) -> bool:
+        """The coarse search is the view search: a goal photo without depth, an agent that confirms visits
+        (``view``) and ``coarse_view`` on."""
+        d = self.goal.depth
+        return self.view and self.config.coarse_view and (d is None or not np.any(np.asarray(d) > 0))
+
     def _search_due(self) -> bool:
         spinning = bool(self.navigator.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
-        return not spinning and self.fix is None and self.map is not None and bool(len(self.map)) and \
-            (self.steps % self.config.coarse_every == 0 or self.search.last is None)
+        if spinning or self.fix is not None or self.map is None or not len(self.map):
+            return False
+        if self.search.last is None:
+            return True
+        if self.steps % self.config.coarse_every:
+            return False
+        if self.view_mode and self.view_searches:  # a new lattice only once the map has grown enough
+            return len(self.map) >= (1.0 + self.config.view_growth) * self.view_searches[-1][1]
+        return True
 
     def _search(self, floor_z: float) -> None:
         looking = self.look_since is not None  # being looked around at: kept until confirmed or given up
-        tg = self.search.run(self.map.embedding(), self.navigator, self.steps, looking)
-        if not looking:
-            self.target = tg
+        view = self.view_mode
+        if view:
+            self.view_searches.append((self.steps, len(self.map)))
+        tg = self.search.run(self.map.embedding(), self.navigator, self.steps, looking,
+                             gaussians=self.map.gaussians if view else None)
+        if looking:
+            return
+        if view and self.target is not None and self.target.source == "view":
+            if tg is not None:  # a visit under way goes on; the new best waits its turn
+                self.search.visit_pool.insert(0, tg)
+            return
+        self.target = tg
 
 
 class IglAgent(FrontierAgent):
     """``igl``: all stages; the goal estimator finds and checks goal fixes, the phases drive to them."""
 
     visits = True
+    view = True
 
     def reset(self, goal) -> None:
         super().reset(goal)
@@ -513,12 +554,28 @@ class IglAgent(FrontierAgent):
             return Phase.APPROACH_GOAL, a
         if a == "arrived" or np.linalg.norm(nav.xy - fix.xy) < sd * 0.8:
             if fix.confirmed or endgame:
-                return Phase.STOP, "stop"
+                if endgame or sure or not c.recheck_weak or fix.rechecked or self._recheck(nav, fix):
+                    return Phase.STOP, "stop"
+                self.fix = None  # refused at its own spot: search on
+                return None
             out = self._verify(nav, fix)
             if out is not None:
                 return out
         self.fix = None  # the estimate cannot be reached or was not confirmed: search on
         return None
+
+    def _recheck(self, nav, fix: GoalFix) -> bool:
+        """The fix check once more at the fix's spot (the map now holds the agent's views from there): kept (its
+        NCC updated) or given up."""
+        fix.rechecked = True
+        chk = self.estimator.check(fix.T_world_cam, "recheck", self.steps)
+        if chk.ncc is not None:
+            fix.ncc = chk.ncc
+        if chk.ok:
+            return True
+        self.rejected.append({"step": self.steps, "xy": fix.xy.tolist(), "source": fix.source, "why": "recheck"})
+        nav.give_up(fix.xy, "recheck")
+        return False
 
     def _verify(self, nav, fix: GoalFix) -> Optional[tuple[Phase, str]]:
         """At a tentative fix: face the goal's yaw and look (observation PnP runs on) before stopping; not
@@ -532,22 +589,51 @@ class IglAgent(FrontierAgent):
         if self.steps - self.verify_since < self.config.confirm_steps:
             k = self.steps - self.verify_since
             return Phase.VERIFY, nav.emit("turn_left" if (k // 2) % 2 == 0 else "turn_right")  # look a little aside
+        if self.config.confirm_survivors:  # nothing replaced it while looking: the check once more decides
+            fix.rechecked = True
+            chk = self.estimator.check(fix.T_world_cam, "survivor", self.steps)
+            least = self.config.goal_stop_min_ncc
+            if chk.ok and (least is None or (chk.ncc is not None and chk.ncc >= least)):
+                fix.confirmed = True
+                fix.ncc = chk.ncc if chk.ncc is not None else fix.ncc
+                return Phase.STOP, "stop"
         self.fallback_xy = fix.xy
         self.rejected.append({"step": self.steps, "xy": fix.xy.tolist(), "source": fix.source})
         nav.give_up(fix.xy, "not_confirmed")
         return None
 
+    def _candidate_phase(self, nav, endgame: bool) -> Optional[tuple[Phase, str]]:
+        """The S_a target's phases, with a visit budget: a visited target (``view`` / ``visit``) not reached
+        within ``visit_budget`` x its path length (in forward steps, the straight line x 1.5 where no path is
+        known yet) + ``visit_budget_steps`` is given up."""
+        tg, c = self.target, self.config
+        if tg is not None and tg.source in ("view", "visit") and self.look_since is None and not endgame:
+            if self.target_budget is None or self.target_budget[0] is not tg:
+                d = nav.path_length_m(tg.xy)
+                d = d if np.isfinite(d) else 1.5 * float(np.linalg.norm(np.asarray(tg.xy) - nav.xy))
+                self.target_budget = (tg, self.steps, int(c.visit_budget * d / self.protocol.forward_step_m)
+                                      + c.visit_budget_steps)
+            elif self.steps - self.target_budget[1] > self.target_budget[2]:
+                nav.give_up(tg.xy, "visit_budget")
+                self.target, self.look_since = None, None
+                return None
+        return super()._candidate_phase(nav, endgame)
+
     def _at_candidate(self, nav, tg: Target, endgame: bool) -> Optional[tuple[Phase, str]]:
         """Arrived at an S_a target: turn to its viewing yaw (the stopper compares like with like), then look
-        around for ``confirm_steps`` (STOP there in the endgame); not confirmed: given up (None)."""
+        around for ``confirm_steps`` (STOP there in the endgame); not confirmed: given up (None). A view
+        candidate is the goal camera's own pose: facing its yaw, a look a little aside (``view_look_steps``)."""
         err = wrap_angle(tg.yaw - nav.yaw)
-        if abs(err) > self.protocol.turn_angle / 2:
+        if abs(err) > self.protocol.turn_angle / 2 and (self.look_since is None or tg.source != "view"):
             return Phase.LOOK_AROUND, nav.emit("turn_left" if err > 0 else "turn_right")
         if self.look_since is None:
             self.look_since = self.steps
         if endgame:
             return Phase.STOP, "stop"  # out of time: the coarse estimate is the best answer left
-        if self.steps - self.look_since < self.config.confirm_steps:
+        k = self.steps - self.look_since
+        if tg.source == "view" and k < self.config.view_look_steps:
+            return Phase.LOOK_AROUND, nav.emit("turn_left" if (k // 2) % 2 == 0 else "turn_right")
+        if tg.source != "view" and k < self.config.confirm_steps:
             return Phase.LOOK_AROUND, nav.emit("turn_left")  # look around here while the stopper checks
         nav.give_up(tg.xy, "not_confirmed")
         return None

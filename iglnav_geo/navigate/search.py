@@ -3,6 +3,11 @@ s, the best candidate as the endgame's answer, the best few as exploration's pri
 
 A location survives when its S_a peak stands ``sigma_a`` standard deviations above the mean score of the observed
 cells (S_a's scale depends on the projection heads; a z-score does not).
+
+A goal photo without depth, the map's Gaussians given (``run(..., gaussians=...)``): the coarse localizer's view
+search answers (its candidates are poses whose view of the map looks like the photo, scored by NCC; no z-score).
+Its best ``view_visits`` candidates scoring at least ``view_min_score`` become targets visited in turn, best
+first (each looked around at, then given up when nothing matched); the best few are exploration's prior too.
 """
 from __future__ import annotations
 
@@ -43,15 +48,22 @@ class CoarseSearch:
                 self._coarse = CoarseLocalizer(weights=self.config.coarse_weights)
         return self._coarse
 
-    def run(self, embedding, nav, step: int, looking: bool) -> Optional[Target]:
+    def run(self, embedding, nav, step: int, looking: bool, gaussians=None) -> Optional[Target]:
         """A search; ``looking``: the agent is looking around at its current target (kept until confirmed or
-        given up, so no new target is returned). Sets the navigator's frontier prior when none survives."""
+        given up, so no new target is returned). Sets the navigator's frontier prior when none survives.
+        ``gaussians``: the map's Gaussians (or a callable giving them), for the view search of a goal without
+        depth (None: the frustum kernel)."""
         t = time.perf_counter()
-        res = self.coarse.search(embedding, self.goal)
+        if gaussians is None:
+            res = self.coarse.search(embedding, self.goal)
+        else:
+            res = self.coarse.search(embedding, self.goal, gaussians=gaussians)
         self.timing["coarse"].append(time.perf_counter() - t)
         self.last = res
         sa = np.asarray(res.bev_score, dtype=np.float64)
         self.last_bev_score = (sa, bev_origin_world(res), res.cell_size)
+        if (getattr(res, "info", None) or {}).get("goal_kind") == "view":
+            return self._view(res, nav, step, looking)
         valid = sa > 0  # S_a is scaled to [0, 1], 0 where no candidate is valid
         if valid.sum() < 4 or not res.candidates:
             return None
@@ -83,16 +95,42 @@ class CoarseSearch:
                 out.append(Target(xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam), rank))
         return out
 
+    def _view(self, res, nav, step: int, looking: bool) -> Optional[Target]:
+        """The view search's candidates (best first, scored by NCC): the best is the endgame's guess, the best
+        ``frontier_prior_top`` not given up lean exploration, the best ``view_visits`` scoring at least
+        ``view_min_score`` are the targets to visit in turn."""
+        c = self.config
+        if not res.candidates:
+            return None
+        self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
+        out = []
+        for rank, cand in enumerate(res.candidates):
+            xy = np.array([cand.x, cand.y])
+            if not nav.is_blocked(xy, goals_only=True):
+                out.append(Target(xy, float(cand.yaw), float(cand.score), np.asarray(cand.T_world_cam), rank,
+                                  "view"))
+        self.log.append({"step": step, "xy": self.best_guess.tolist(), "score": float(res.candidates[0].score),
+                         "best": True, "view": True, "left": len(out)})
+        if c.frontier_prior_weight > 0:
+            nav.frontier_prior = np.array([tg.xy for tg in out[:c.frontier_prior_top]]) if out else None
+        floor = c.view_min_score if c.view_min_score is not None else -np.inf
+        self.visit_pool = [tg for tg in out if tg.rank < c.view_visits and tg.z >= floor]
+        return None if looking else self.next_visit(nav, step)
+
     def next_visit(self, nav, step: int) -> Optional[Target]:
-        """The next target from the candidates left to visit: the nearest reachable one not given up (the pool
-        empties once none is left)."""
+        """The next target from the candidates left to visit, not given up: the best-scored view candidate, else
+        the nearest reachable one (the pool empties once none is left)."""
         self.visit_pool = [tg for tg in self.visit_pool if not nav.is_blocked(tg.xy, goals_only=True)]
-        k = nav.nearest_of(np.array([tg.xy for tg in self.visit_pool])) if self.visit_pool else None
+        if self.visit_pool and self.visit_pool[0].source == "view":
+            k = 0  # best first: the view score ranks the goal's own view first more often than not
+        else:
+            k = nav.nearest_of(np.array([tg.xy for tg in self.visit_pool])) if self.visit_pool else None
         if k is None:
             self.visit_pool = []
             return None
         tg = self.visit_pool.pop(k)
-        tg.source = "visit"
+        if tg.source != "view":
+            tg.source = "visit"
         self.log.append({"step": step, "xy": tg.xy.tolist(), "z": tg.z, "visit": True})
         return tg
 

@@ -14,10 +14,12 @@ class Target:
 
     xy: np.ndarray            # (2,) world XY of the candidate, metres
     yaw: float                # the candidate's viewing yaw, radians (the agent turns to it on arrival)
-    z: float                  # the candidate's S_a z-score over the search's valid cells
+    z: float                  # the candidate's S_a z-score over the search's valid cells (a view candidate: its
+    #                           view search score, an NCC)
     T_world_cam: np.ndarray   # (4, 4) the candidate's goal camera pose (a start of the fine stage)
     rank: int                 # the candidate's rank in its search, 0 = best
-    source: str = "coarse"    # "coarse": above sigma_a; "visit": one of the best candidates visited in turn
+    source: str = "coarse"    # "coarse": above sigma_a; "visit": one of the best candidates visited in turn;
+    #                           "view": one of the view search's best (a goal without depth), visited in turn
 
 
 @dataclass
@@ -38,6 +40,7 @@ class GoalFix:
     confirmed: bool = True     # False: tentative, looked at from its spot (confirm_steps) before STOP
     ncc: Optional[float] = None  # the fix check's NCC (None: not rendered)
     inliers: int = 0           # PnP inliers of an observation fix (0 for the others)
+    rechecked: bool = False    # the fix check ran again at the fix's spot (a weak fix, before STOP)
 
     def __post_init__(self):
         self.T_world_cam = np.asarray(self.T_world_cam, dtype=np.float64)
