@@ -121,7 +121,7 @@ def test_view_candidates_are_visited_best_first_within_view_visits_and_min_score
     assert [tuple(t.xy) for t in a.search.visit_pool] == [(1.0, 1.0)]   # the third scores under 0.65
     assert a.navigator.frontier_prior.tolist() == [[4.0, 0.0], [1.0, 1.0], [6.0, 6.0], [2.0, 2.0]]
     assert np.allclose(a.best_guess, [4.0, 0.0])
-    b = _agent(CANDS, view_visits=3)
+    b = _agent(CANDS, view_visits=3, view_min_score=None)
     b._search(0.0)
     assert [tuple(t.xy) for t in b.search.visit_pool] == [(1.0, 1.0), (6.0, 6.0)]
 
@@ -203,7 +203,7 @@ def _fix(confirmed, ncc):
 
 
 def test_a_tentative_fix_that_survives_its_look_around_is_confirmed_and_stops():
-    a = _agent(CANDS, confirm_steps=12)
+    a = _agent(CANDS, confirm_steps=12, confirm_survivors=True)
     a.target = None
     checks = []
     a.estimator.check = lambda T, source, step: checks.append(source) or FixCheck(True, 0.7)
@@ -214,7 +214,7 @@ def test_a_tentative_fix_that_survives_its_look_around_is_confirmed_and_stops():
     assert a.decide(nav) == (Phase.STOP, "stop")
     assert checks == ["survivor"] and a.fix.confirmed and a.fix.ncc == 0.7
     for chk in (FixCheck(False, 0.1), FixCheck(True, 0.45)):  # refused, or kept under goal_stop_min_ncc 0.6
-        b = _agent(CANDS, confirm_steps=12)
+        b = _agent(CANDS, confirm_steps=12, confirm_survivors=True)
         b.estimator.check = lambda T, source, step: chk
         b._set_fix(_fix(False, 0.5))
         b.navigator.answer = "arrived"

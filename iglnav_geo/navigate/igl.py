@@ -72,11 +72,11 @@ class IglConfig(ConfigBase):
     view_growth: float = 0.25       # ... run (at the coarse_every rate) once the map holds this fraction more
     #                                 Gaussians than at the last view search (each new map costs a lattice build)
     view_visits: int = 3            # the best this many view candidates are visited in turn, best first
-    view_min_score: Optional[float] = None  # ... those scoring at least this (the view search's NCC; None: all)
+    view_min_score: Optional[float] = 0.68  # ... those scoring at least this (the view search's NCC; None: all)
     view_look_steps: int = 4        # at a view candidate: face its yaw, then look a little aside this many steps
     visit_budget: float = 1.5       # a visited candidate not reached within this x its path length in forward
     visit_budget_steps: int = 20    # steps + this many is given up (and the next one taken)
-    confirm_survivors: bool = True  # a tentative fix that survives its look-around (the fix check, run again
+    confirm_survivors: bool = False  # a tentative fix that survives its look-around (the fix check, run again
     #                                 there, scores at least goal_stop_min_ncc) is confirmed: STOP there (else, and
     #                                 False: given up, the endgame's answer)
     recheck_weak: bool = True       # a confirmed fix under goal_stop_min_ncc is checked again at its spot before

@@ -110,7 +110,9 @@ class CoarseSearch:
                 out.append(Target(xy, float(cand.yaw), float(cand.score), np.asarray(cand.T_world_cam), rank,
                                   "view"))
         self.log.append({"step": step, "xy": self.best_guess.tolist(), "score": float(res.candidates[0].score),
-                         "best": True, "view": True, "left": len(out)})
+                         "best": True, "view": True, "left": len(out),
+                         "candidates": [[round(float(cd.x), 3), round(float(cd.y), 3), round(float(cd.score), 4)]
+                                        for cd in res.candidates]})
         if c.frontier_prior_weight > 0:
             nav.frontier_prior = np.array([tg.xy for tg in out[:c.frontier_prior_top]]) if out else None
         floor = c.view_min_score if c.view_min_score is not None else -np.inf
