@@ -11,7 +11,11 @@ location and stops there (the paper's "without stopper" row). ``igl`` (:class:`I
 goal estimator, per step:
   1. the frame goes into the Gaussian map (every ``map_every`` steps) and into the BEV occupancy (every step);
   2. every ``coarse_every`` steps (and right after the initial look-around) the coarse search runs on the map's
-     embedding; a location whose S_a stands ``sigma_a`` above the observed cells' mean is the target;
+     embedding; a location whose S_a stands ``sigma_a`` above the observed cells' mean is the target. A goal
+     photo without depth (``coarse_view``): the view search on the map's Gaussians instead, once the map has
+     grown by ``view_growth``; its best ``view_visits`` candidates scoring ``view_min_score`` are visited in
+     turn, best first, each within a visit budget (``visit_budget``) and looked at from its pose
+     (``view_look_steps``), then given up for the next;
   3. the raw observation is matched with the goal photo (PnP on its own depth, every ``obs_pnp_every`` steps): a
      strong PnP is a goal fix, a tentative one is confirmed when the stopper fires at its own pose, a weak one
      (``obs_hypothesis_inliers``) is a pose to render at (the stopper there, the fine stage if it fires);
