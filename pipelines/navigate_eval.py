@@ -198,24 +198,49 @@ class RerunAgent:
 
 
 # ---------------------------------------------------------------------------------------------- plotting
-def _map_local(tasks: list, workers: int):
+def _map_local(tasks: list, workers: int, threads: int = 1):
     if workers == 1:
+        set_threads(threads)
         for t in tasks:
             yield run_task(t)
         return
+    import functools
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=one_thread) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=functools.partial(set_threads, threads)) as ex:
         futs = [ex.submit(run_task, t) for t in tasks]
         for f in as_completed(futs):
             yield f.result()
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                    "OPENCV_FOR_THREADS_NUM")
+
+
+def set_threads(n: int) -> None:
+    """Run numba, torch, OpenCV, OpenMP and BLAS at ``n`` threads in this process (0: leave them at their own
+    defaults, all cores): the environment for the libraries not loaded yet, their own setting for those loaded."""
+    import sys
+
+    if n <= 0:
+        return
+    for k in THREAD_VARIABLES:
+        os.environ[k] = str(n)
+    if "numba" in sys.modules:  # first: launching numba's OpenMP layer sets the OpenMP thread count torch shares
+        numba = sys.modules["numba"]
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]  # as render.project_kernels asks
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(n)
+
+
 def one_thread() -> None:
     """Worker set-up: one thread per process (the workers are the parallelism)."""
-    os.environ["OMP_NUM_THREADS"] = "1"
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    set_threads(1)
 
 
 def ray_init(address: str, workers: int):
@@ -233,7 +258,7 @@ def ray_init(address: str, workers: int):
     try:
         if address == "local":
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
-                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}})
+                     runtime_env={"env_vars": {k: "1" for k in THREAD_VARIABLES}})
         else:
             _probe(address)  # ray.init retries an unreachable head for minutes: refuse it at once instead
             ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
@@ -324,9 +349,11 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
              resume: bool = False, seed: int = 0, success_distance: Optional[float] = None, noise: bool = False,
              limit: Optional[int] = None, agent_options: Optional[dict] = None, plots: bool = True,
              progress: Optional[Callable] = None, agent_pose: Optional[str] = None,
-             rerun: Optional[str] = None, goal_depth: Optional[bool] = None) -> dict:
+             rerun: Optional[str] = None, goal_depth: Optional[bool] = None, threads: int = 1) -> dict:
     """Run ``agent`` over the episodes (see the module docstring). Returns the ``results.json`` object. With
-    ``rerun`` (a ``.rrd`` path), the first episode run is logged for the rerun viewer (see :class:`RerunAgent`)."""
+    ``rerun`` (a ``.rrd`` path), the first episode run is logged for the rerun viewer (see :class:`RerunAgent`).
+    ``threads``: numba / torch / OpenCV threads of each local worker, this process too with one worker
+    (:func:`set_threads`; 0: the libraries' defaults)."""
     from iglnav_geo.io_utils import atomic_write_json
     from iglnav_geo.sim.episodes import load_episodes
 
@@ -356,7 +383,7 @@ def evaluate(episodes_path: str, agent: str, out_dir: str, workers: int = 1, ray
     if rerun and tasks:
         tasks[0]["rerun"] = str(Path(rerun).resolve())
     t0 = time.perf_counter()
-    stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers)
+    stream = _map_ray(tasks, ray_address, workers) if ray_address else _map_local(tasks, workers, threads)
     _collect(stream, done, progress, out, len(ids))
     rows = [done[i] for i in ids]
     _raise_if_none_ran(rows, out, len(ids))

@@ -129,8 +129,8 @@ def test_ctrl_c_marks_the_run_interrupted_and_says_how_to_resume(episode_file, t
 
     real = ne._map_local
 
-    def one_then_ctrl_c(tasks, workers):
-        for row in real(tasks[:1], workers):
+    def one_then_ctrl_c(tasks, workers, threads=1):
+        for row in real(tasks[:1], workers, threads):
             yield row
         raise KeyboardInterrupt
 

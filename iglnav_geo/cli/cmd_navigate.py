@@ -15,6 +15,9 @@ def navigate(
     out: str = typer.Option(..., "--out", "-o", help="output folder: results.json, summary.json, summary.md, "
                                              "config.json, run.json, episodes/ID.json and ID.png"),
     workers: int = typer.Option(1, "--workers", "-j", help="parallel worker processes (or Ray CPUs)"),
+    threads: int = typer.Option(1, "--threads", help="numba / torch / OpenCV threads per worker, with --workers 1 "
+                                "too (results do not depend on it at 1; 0: all cores, for a run alone on the "
+                                "machine)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address",
                                               help="run on Ray: HOST:PORT of a running head, or 'local'"),
     resume: bool = typer.Option(False, "--resume", help="continue a killed run in OUT: skip finished episodes"),
@@ -49,16 +52,19 @@ def navigate(
     Example: iglnav navigate e.json.gz --agent igl --out runs/igl --workers 2
     """
     from iglnav_geo.cli.common import print_json, progress, set_quiet
+    from iglnav_geo.errors import ConfigError
     from iglnav_geo.pipelines.navigate_eval import evaluate
 
     set_quiet(quiet)
+    if threads < 0:
+        raise ConfigError(f"--threads is {threads}", "--threads", "a number of threads >= 1, or 0 for all cores")
     options, total = _check_navigate(episodes, agent, out, workers, limit, agent_pose, config_file, rerun)
     bar = progress(None, total=min(total, limit or total), desc=f"navigate ({agent})")
     try:
         res = evaluate(episodes, agent, out, workers=workers, ray_address=ray_address, resume=resume, seed=seed,
                        success_distance=success_distance, noise=noise, limit=limit, plots=not no_plots,
                        progress=bar.update, agent_options=options, agent_pose=agent_pose, rerun=rerun,
-                       goal_depth=True if goal_depth else None)
+                       goal_depth=True if goal_depth else None, threads=threads)
     finally:
         bar.close()
     if json_out:

@@ -1,14 +1,14 @@
-"""The incremental Gaussian map: G_t = G_{t-1} united with the frame's predicted Gaussians, de-duplicated in an
-Open3D voxel hash, pruned, held under a memory budget; the pillar-grid embedding is updated alongside.
+"""The incremental Gaussian map: G_t = G_{t-1} united with the frame's predicted Gaussians, de-duplicated in a
+voxel hash, pruned, held under a memory budget; the pillar-grid embedding is updated alongside.
 
 Core object (kiss-icp style): :class:`GaussianMap` with one step method, :meth:`GaussianMap.integrate`.
 Per frame:
   1. predict pixel-aligned Gaussians (one per ``stride x stride`` block; untrained: the geometric base, cheap);
   2. group them by voxel (``voxel_size``) and average inside each voxel (moment matching: weighted means of
      position, colour, opacity, features; the spread of positions adds to the scale);
-  3. look the voxels up in an ``open3d.core.HashMap`` (voxel -> slot): a hit merges into the stored Gaussian as a
-     running weighted average (weights capped at ``max_weight`` so the map keeps adapting), a miss takes a free
-     slot;
+  3. look the voxels up in the voxel hash (:class:`~iglnav_geo.gaussians.voxel_hash.VoxelHash`, voxel -> slot):
+     a hit merges into the stored Gaussian as a running weighted average (weights capped at ``max_weight`` so the
+     map keeps adapting), a miss takes a free slot;
   4. update the pillar-grid embedding for the new, moved and merged Gaussians;
   5. every ``prune_every`` frames prune by opacity (< ``min_opacity``) and by density (Gaussians observed once,
      not seen again for ``density_min_age`` frames, with fewer than ``density_min_neighbors`` occupied voxels
@@ -77,11 +77,13 @@ class GaussianMapConfig(ConfigBase):
 
 
 class GaussianMap:
-    """Incremental Gaussian map over an Open3D voxel hash (see the module docstring)."""
+    """Incremental Gaussian map over a voxel hash (see the module docstring)."""
 
     def __init__(self, config: Optional[GaussianMapConfig] = None, T_align: Optional[np.ndarray] = None,
                  predictor=None):
         import open3d as o3d
+
+        from iglnav_geo.gaussians.voxel_hash import VoxelHash
 
         self.config = (config or GaussianMapConfig()).validate()
         self._o3d = o3d
@@ -89,7 +91,7 @@ class GaussianMap:
         self.T_align = None if T_align is None else np.asarray(T_align, np.float64)
         self.grid: Optional[PillarGrid] = None  # made on the first frame (after the predictor fixes C)
         self.align_info: dict = {"method": "given"} if self.T_align is not None else {}
-        self._hash = o3d.core.HashMap(1 << 14, o3d.core.int32, (3,), o3d.core.int32, (1,))
+        self._hash = VoxelHash(1 << 14)  # voxel key -> slot
         self.sh_k = 1 if predictor is None else predictor.config.sh_k
         self._cap = 0
         self._n = 0                      # slots ever used (high-water mark)
@@ -241,11 +243,10 @@ class GaussianMap:
         if len(g) == 0:
             return {"new": 0, "merged": 0}
         voxels = self._associate(g, weights, var)
-        buf, found = self._hash.find(self._o3d.core.Tensor(voxels.keys))
-        found = found.numpy().astype(bool)
+        held = self._hash.lookup(voxels.keys)
+        found = held >= 0
         if found.any():
-            slots = self._hash.value_tensor().numpy()[buf.numpy()[found], 0].astype(np.int64)
-            self._merge(slots, voxels.subset(found))
+            self._merge(held[found], voxels.subset(found))
         n_new = int(np.count_nonzero(~found))
         if n_new:
             self._allocate(voxels.subset(~found))
@@ -332,7 +333,7 @@ class GaussianMap:
         self._changed()
         lay = self._lay
         slots = self._take_slots(len(voxels.keys))
-        self._hash.insert(self._o3d.core.Tensor(voxels.keys), self._o3d.core.Tensor(slots.astype(np.int32)[:, None]))
+        self._hash.insert(voxels.keys, slots)
         row = np.empty((len(slots), self.data.shape[1]), np.float32)
         row[:, :lay["quats"].stop] = voxels.rows
         row[:, lay["var"].start] = voxels.var
@@ -354,7 +355,7 @@ class GaussianMap:
         if len(slots) == 0:
             return
         self._changed()
-        self._hash.erase(self._o3d.core.Tensor(self.voxel_key[slots]))   # the keys they were inserted under
+        self._hash.erase(self.voxel_key[slots])   # the keys they were inserted under
         self._removed.append(self.voxel_key[slots].copy())  # their neighbours' density counts dropped
         self._n_removed += len(slots)
         if self._n_removed > max(self._n, 1024):  # bounded memory between prunes: recount every candidate
@@ -406,10 +407,8 @@ class GaussianMap:
             return
         _, first = np.unique(pack_voxel_keys(keys), return_index=True)
         nb = (keys[first][:, None, :] + _NEIGHBOURS[None]).reshape(-1, 3)
-        buf, found = self._hash.find(self._o3d.core.Tensor(nb))
-        found = found.numpy().astype(bool)
-        if found.any():
-            self._dens_ok[self._hash.value_tensor().numpy()[buf.numpy()[found], 0]] = False
+        held = self._hash.lookup(nb)
+        self._dens_ok[held[held >= 0]] = False
 
     def _neighbour_counts(self, keys: np.ndarray, need: int) -> np.ndarray:
         """Occupied voxels among the 26 neighbours of each voxel ``keys`` ``(N, 3)``, counted up to ``need``: a
@@ -420,8 +419,8 @@ class GaussianMap:
             if len(idx) == 0:
                 break
             nb = (keys[idx][:, None, :] + offs[None]).reshape(-1, 3)
-            _, hit = self._hash.find(self._o3d.core.Tensor(nb))
-            cnt[idx] += hit.numpy().astype(bool).reshape(len(idx), len(offs)).sum(1)
+            hit = self._hash.lookup(nb) >= 0
+            cnt[idx] += hit.reshape(len(idx), len(offs)).sum(1)
             idx = idx[cnt[idx] < need]
         return cnt
 
@@ -481,12 +480,10 @@ class GaussianMap:
         weight, var = self.weight[s].copy(), self.var[s].copy()
         first, last = self.first_seen[s].copy(), self.last_seen[s].copy()
         self.remove(s)
-        keys = self._o3d.core.Tensor(np.floor(means / self.config.voxel_size).astype(np.int32))
+        keys = np.floor(means / self.config.voxel_size).astype(np.int32)
 
         def held():
-            buf, found = self._hash.find(keys)
-            at = self._hash.value_tensor().numpy()[buf.numpy(), 0].astype(np.int64)
-            return np.where(found.numpy().astype(bool), at, -1)
+            return self._hash.lookup(keys)
 
         pre = held()  # voxels another (unmoved) Gaussian already holds
         has = pre >= 0

@@ -14,6 +14,8 @@ import numpy as np
 
 from iglnav_geo.errors import SceneError
 
+FIELD_CACHE = 8  # geodesic fields kept per grid (the agent's targets of one map state: frontier, goal, endgame)
+
 
 @dataclass
 class NavGrid:
@@ -110,14 +112,35 @@ class NavGrid:
 
     def line_of_sight(self, a: np.ndarray, b: np.ndarray, clearance: float = 0.0) -> bool:
         """True when the straight segment a-b stays on navigable space (sampled every cell / 2)."""
+        return bool(self.lines_of_sight(a, np.asarray(b, dtype=np.float64)[None, :2], clearance)[0])
+
+    def lines_of_sight(self, a: np.ndarray, bs: np.ndarray, clearance: float = 0.0) -> np.ndarray:
+        """:meth:`line_of_sight` from ``a`` to each point of ``bs (K, 2)``: ``(K,)`` bool (one field lookup for
+        every segment's samples)."""
         a = np.asarray(a, dtype=np.float64)[:2]
-        b = np.asarray(b, dtype=np.float64)[:2]
-        n = max(2, int(np.ceil(np.linalg.norm(b - a) / (self.cell / 2))) + 1)
-        pts = a + np.linspace(0, 1, n)[:, None] * (b - a)
-        return bool(np.all(self.signed_distance(pts) > clearance))
+        pts = []
+        for b in np.asarray(bs, dtype=np.float64).reshape(-1, 2):
+            n = max(2, int(np.ceil(np.linalg.norm(b - a) / (self.cell / 2))) + 1)
+            pts.append(a + np.linspace(0, 1, n)[:, None] * (b - a))
+        if not pts:
+            return np.zeros(0, bool)
+        ok = self.signed_distance(np.concatenate(pts)) > clearance
+        ends = np.cumsum([len(p) for p in pts])
+        return np.logical_and.reduceat(ok, ends - np.array([len(p) for p in pts]))
 
     def geodesic(self, goal_xy: np.ndarray) -> "GeodesicField":
-        return GeodesicField.compute(self, goal_xy)
+        """The geodesic field to ``goal_xy``; the last few fields of this grid are kept (a grid is not changed
+        once made, so the same goal gives the same field: the caller shares it, read-only)."""
+        goal = np.asarray(goal_xy, dtype=np.float64)[:2]
+        cache = self.__dict__.setdefault("_fields", {})
+        key = goal.tobytes()
+        hit = cache.pop(key, None)
+        if hit is None:
+            hit = GeodesicField.compute(self, goal)
+            if len(cache) >= FIELD_CACHE:
+                cache.pop(next(iter(cache)))
+        cache[key] = hit
+        return hit
 
     def to_dict(self) -> dict:
         return {"cell_m": self.cell, "shape": list(self.shape), "origin": self.origin.tolist(),
@@ -177,9 +200,10 @@ class GeodesicField:
     def reachable(self, xy: np.ndarray) -> bool:
         return bool(np.isfinite(self.at(xy)))
 
-    def grid_path(self, start_xy: np.ndarray, max_cells: int = 100000) -> np.ndarray:
+    def grid_path(self, start_xy: np.ndarray, max_cells: int = 100000, until_m: Optional[float] = None) -> np.ndarray:
         """Steepest-descent cell path (8-neighbours) from ``start_xy`` to the goal: ``(P, 2)`` world XY, the goal
-        last. Empty when the start is unreachable."""
+        last. Empty when the start is unreachable. ``until_m``: only the beginning, up to the first two cells
+        more than ``until_m`` along the path from ``start_xy`` (the goal is then left off unless reached)."""
         g = self.grid
         D = self.distance
         ij = g.world_to_cell(start_xy)
@@ -196,32 +220,54 @@ class GeodesicField:
             if best is None:
                 return np.zeros((0, 2))
             i, j = best[1], best[2]
-        path = [(i, j)]
-        offs = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
-        for _ in range(max_cells):
-            cur = D[i, j]
-            if cur <= g.cell * 1.5:
-                break
-            best = (cur, i, j)
-            for di, dj in offs:
-                a, b = i + di, j + dj
-                if 0 <= a < ny and 0 <= b < nx:
-                    v = D[a, b]
-                    if v < best[0]:
-                        best = (v, a, b)
-            if best[1] == i and best[2] == j:
-                break
-            i, j = best[1], best[2]
-            path.append((i, j))
+        path, reached = _descend(D, i, j, g.cell * 1.5, max_cells, until_m, g, start_xy)
         pts = g.cell_to_world(np.array(path, dtype=np.float64))
-        return np.concatenate([pts, self.goal[None]], axis=0)
+        return np.concatenate([pts, self.goal[None]], axis=0) if reached else pts
+
+
+def _descend(D: np.ndarray, i: int, j: int, stop: float, max_cells: int, until_m: Optional[float], g,
+             start_xy) -> tuple[list, bool]:
+    """The steepest-descent cells from ``(i, j)`` on ``D`` until ``D <= stop``, a local minimum or ``max_cells``
+    (``reached``: True), or, with ``until_m``, past the second cell more than ``until_m`` (plus a cell, so that
+    rounding cannot cut it short) along the path from ``start_xy`` (``reached``: False)."""
+    ny, nx = D.shape
+    path = [(i, j)]
+    offs = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+    if until_m is not None:
+        limit, beyond = until_m + g.cell, 0
+        x0, y0 = float(g.origin[0]), float(g.origin[1])
+        px, py = float(start_xy[0]), float(start_xy[1])
+        along = 0.0
+    for _ in range(max_cells):
+        if until_m is not None:
+            cx, cy = x0 + j * g.cell, y0 + i * g.cell
+            along += ((cx - px) ** 2 + (cy - py) ** 2) ** 0.5
+            px, py = cx, cy
+            beyond += along > limit
+            if beyond >= 2:
+                return path, False
+        cur = D[i, j]
+        if cur <= stop:
+            break
+        best = (cur, i, j)
+        for di, dj in offs:
+            a, b = i + di, j + dj
+            if 0 <= a < ny and 0 <= b < nx:
+                v = D[a, b]
+                if v < best[0]:
+                    best = (v, a, b)
+        if best[1] == i and best[2] == j:
+            break
+        i, j = best[1], best[2]
+        path.append((i, j))
+    return path, True
 
 
 def lookahead_waypoint(field_: "GeodesicField", xy: np.ndarray, lookahead_m: float) -> Optional[np.ndarray]:
     """The farthest point of the steepest-descent path from ``xy`` (within ``lookahead_m`` along it) that is in
     straight line of sight on the field's grid; the path's first cell when none is (``xy`` itself off the open
     grid); None when ``xy`` cannot reach the field's goal."""
-    path = field_.grid_path(xy)
+    path = field_.grid_path(xy, until_m=lookahead_m)  # the path beyond the look-ahead is not looked at
     if len(path) == 0:
         return None
     grid = field_.grid
@@ -230,9 +276,7 @@ def lookahead_waypoint(field_: "GeodesicField", xy: np.ndarray, lookahead_m: flo
     best = path[0]
     if not grid.is_navigable(xy):
         return best  # no line of sight leaves a blocked start (clearance 0: the same test)
-    for k in range(len(path)):
-        if along[k] > lookahead_m and k > 0:
-            break
-        if grid.line_of_sight(xy, path[k], clearance=0.0):
-            best = path[k]
-    return best
+    past = np.flatnonzero((along > lookahead_m) & (np.arange(len(path)) > 0))
+    n = int(past[0]) if len(past) else len(path)
+    seen = np.flatnonzero(grid.lines_of_sight(xy, path[:n], clearance=0.0))
+    return path[seen[-1]] if len(seen) else best

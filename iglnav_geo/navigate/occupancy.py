@@ -129,9 +129,7 @@ class OccupancyMap:
         cam = T[:3, 3]
         # free space along the rays (the part below the agent's height), then the end points
         t = np.linspace(0.0, 1.0, c.ray_samples, endpoint=False)[1:]
-        ray = cam[None, None, :] + t[None, :, None] * (pts - cam)[:, None, :]
-        below = (ray[..., 2] - self.floor_z) < c.agent_height_m
-        self.mark(self.world_to_cell(ray[below][:, :2]))
+        mark_free_rays(self, cam, pts, t)
         ij = self.world_to_cell(pts[:, :2])
         inside = self.inside(ij)
         obst = inside & (h >= c.obstacle_min_m) & (h <= c.agent_height_m)
@@ -143,6 +141,12 @@ class OccupancyMap:
         self._fill_holes(ij[inside])
         self.frames += 1
         return {"points": int(len(pts)), "obstacle_points": int(obst.sum()), "floor_points": int(floor.sum())}
+
+    def mark_free_rays_numpy(self, cam: np.ndarray, pts: np.ndarray, t: np.ndarray) -> None:
+        """The reference of :func:`mark_free_rays`: every ray sample as one numpy array."""
+        ray = cam[None, None, :] + t[None, :, None] * (pts - cam)[:, None, :]
+        below = (ray[..., 2] - self.floor_z) < self.config.agent_height_m
+        self.mark(self.world_to_cell(ray[below][:, :2]))
 
     def _fill_holes(self, cells: np.ndarray) -> None:
         """Unexplored cells whose four neighbours are explored become explored: far rays sample free space
@@ -162,7 +166,8 @@ class OccupancyMap:
     def crop_box(self, margin_m: float = 1.0, include: Optional[np.ndarray] = None) -> tuple[slice, slice]:
         """Row/column slices of the explored bounding box grown by ``margin_m`` (and holding the cells
         ``include (K, 2)``): planning runs on this window, not on the whole map."""
-        ii, jj = np.nonzero(self.explored)
+        rows, cols = np.flatnonzero(self.explored.any(1)), np.flatnonzero(self.explored.any(0))
+        ii, jj = rows[[0, -1]] if len(rows) else rows, cols[[0, -1]] if len(cols) else cols  # the extremes
         if include is not None and len(include):
             inc = np.asarray(include).reshape(-1, 2)
             ii, jj = np.concatenate([ii, inc[:, 0]]), np.concatenate([jj, inc[:, 1]])
@@ -171,3 +176,17 @@ class OccupancyMap:
             return slice(0, self.n), slice(0, self.n)
         return (slice(max(0, ii.min() - m), min(self.n, ii.max() + m + 1)),
                 slice(max(0, jj.min() - m), min(self.n, jj.max() + m + 1)))
+
+
+def mark_free_rays(occ: OccupancyMap, cam: np.ndarray, pts: np.ndarray, t: np.ndarray) -> None:
+    """Mark explored the cells that the rays from ``cam (3,)`` to ``pts (N, 3)`` cross at the fractions ``t``
+    below the agent's height (:func:`~iglnav_geo.navigate.occupancy_kernels.mark_rays`; the numpy reference
+    :meth:`OccupancyMap.mark_free_rays_numpy` without numba)."""
+    try:
+        from iglnav_geo.navigate.occupancy_kernels import mark_rays
+    except ImportError:  # numba missing: the numpy reference
+        occ.mark_free_rays_numpy(cam, pts, t)
+        return
+    mark_rays(np.ascontiguousarray(cam, np.float64), np.ascontiguousarray(pts, np.float64),
+              np.ascontiguousarray(t, np.float64), float(occ.floor_z), float(occ.config.agent_height_m),
+              np.ascontiguousarray(occ.origin, np.float64), float(occ.cell), occ.explored)

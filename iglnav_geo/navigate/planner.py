@@ -20,6 +20,8 @@ from iglnav_geo.config import ConfigBase
 from iglnav_geo.navigate.actions import wrap_angle
 from iglnav_geo.navigate.grid import NavGrid, lookahead_waypoint
 
+GRID_CACHE = 4  # planning grids kept per occupancy map (one map state is planned on several times a step)
+
 
 @dataclass
 class PlannerConfig(ConfigBase):
@@ -43,11 +45,33 @@ def plan_grid(occ, config: PlannerConfig, include_xy: Optional[np.ndarray] = Non
     """A :class:`NavGrid` over the window of ``occ`` that holds the explored cells and ``include_xy (K, 2)``."""
     inc = None if include_xy is None else occ.world_to_cell(np.asarray(include_xy, dtype=np.float64).reshape(-1, 2))
     rs, cs = occ.crop_box(config.window_margin_m, include=inc)
-    blocked = inflate(occ.occupied[rs, cs], config.inflate_m / occ.cell)
-    open_ = ~blocked if unexplored_open else (occ.explored[rs, cs] & ~blocked)
+    occupied = (occ.hits[rs, cs] >= occ.config.min_hits) | occ.bumped[rs, cs]  # occ.occupied[rs, cs]
+    explored = None if unexplored_open else occ.explored[rs, cs]
     origin = occ.cell_to_world(np.array([rs.start, cs.start], dtype=np.float64))
-    return NavGrid(navigable=open_, origin=origin, cell=occ.cell, floor_z=occ.floor_z or 0.0,
-                   agent_radius=config.inflate_m, agent_height=occ.config.agent_height_m)
+    key = _grid_key(occupied, explored, origin, occ, config)
+    cache = occ.__dict__.setdefault("_plan_grids", {})
+    grid = cache.pop(key, None)
+    if grid is None:  # the same layers in the same window give the same grid: the last few are kept
+        blocked = inflate(occupied, config.inflate_m / occ.cell)
+        open_ = ~blocked if unexplored_open else (explored & ~blocked)
+        grid = NavGrid(navigable=open_, origin=origin, cell=occ.cell, floor_z=occ.floor_z or 0.0,
+                       agent_radius=config.inflate_m, agent_height=occ.config.agent_height_m)
+        if len(cache) >= GRID_CACHE:
+            cache.pop(next(iter(cache)))
+    cache[key] = grid
+    return grid
+
+
+def _grid_key(occupied: np.ndarray, explored: Optional[np.ndarray], origin: np.ndarray, occ, config) -> tuple:
+    """What a planning grid is made of: the window's occupied (and, where unexplored cells are closed, explored)
+    cells, where the window lies, and the settings that shape it."""
+    import hashlib
+
+    h = hashlib.blake2b(np.packbits(occupied).tobytes(), digest_size=16)
+    if explored is not None:
+        h.update(np.packbits(explored).tobytes())
+    return (occupied.shape, origin.tobytes(), h.hexdigest(), explored is None, float(occ.cell), float(config.inflate_m),
+            float(occ.floor_z or 0.0), float(occ.config.agent_height_m))
 
 
 def snap_to_open(grid, xy: np.ndarray, max_m: float = 1.0) -> Optional[np.ndarray]:
