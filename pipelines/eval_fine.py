@@ -79,7 +79,12 @@ def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = FineLocalizer(gaussians, _fine_config(options)).localize(goal, T_init)
-    sec, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return _fine_row(res, T_init, T_true, time.perf_counter() - t0, time.process_time() - c0)
+
+
+def _fine_row(res, T_init, T_true, sec: float, cpu: float) -> dict:
+    """A goal's row from the fine stage's result: errors of the answer (infinite when not localized) and of
+    the baseline, the start's error, iterations, timings."""
     ok = res.status == "localized"
     t_cm, r_deg = fine_errors(res.T_world_cam if ok else None, T_true)
     b = res.info.get("baseline") or {}
@@ -93,7 +98,7 @@ def _run_fine(gaussians, goal, T_init, T_true, options) -> dict:
             "localize_seconds": sec, "localize_cpu_seconds": cpu, "camera": res.info.get("camera"),
             "polish": res.info.get("polish"),
             "dense": {k: v for k, v in (res.info.get("icp") or {}).items() if k != "rounds"} or None,
-            "T_matching": res.info.get("T_matching"),
+            "T_matching": res.info.get("T_matching"), "dense_overruled": res.info.get("dense_overruled"),
             "baseline": {"status": b.get("status", "not_run"), "T_world_cam": b.get("T_world_cam"),
                          "translation_cm": bt, "rotation_deg": br, "inliers": b.get("inliers"),
                          "seconds": first + b.get("seconds", 0.0)}}
@@ -210,26 +215,27 @@ def fine_stage(ctx, goal, T_true, options: dict) -> dict:
 
 
 def full_stage(ctx, goal, T_true, options: dict) -> dict:
+    """The coarse search, then the fine stage from its candidates
+    (:func:`~iglnav_geo.localize.candidates.localize_candidates`: with goal depth each candidate registered to
+    the map first); options ``full_candidates`` (3) and ``candidates`` (CandidateConfig fields)."""
+    from iglnav_geo.localize.candidates import CandidateConfig, localize_candidates
+    from iglnav_geo.localize.fine import FineLocalizer
+
     g = ctx.gaussians()   # the map's Gaussians, extracted once per map: not part of the localization's time
     t0, c0 = time.perf_counter(), time.process_time()
     coarse = coarse_stage(ctx, goal, T_true, options)
     cands = coarse.get("candidates") or []
-    tried = []
-    best = None
-    for T0 in cands[: int(options.get("full_candidates", 3))]:
-        out = _run_fine(g, goal, np.asarray(T0), T_true, options)
-        tried.append({"T_init": np.asarray(T0).tolist(), "status": out["status"], "reason": out["reason"],
-                      "confidence": out["confidence"]})
-        if best is None or (out["status"] == "localized" and best["status"] != "localized"):
-            best = out
-        if out["status"] == "localized":
-            break
-    if best is None:
+    ccfg = CandidateConfig(**{"max_candidates": int(options.get("full_candidates", 3)),
+                              **(options.get("candidates") or {})})
+    res, tried = localize_candidates(FineLocalizer(g, _fine_config(options)), goal, cands, ccfg)
+    if res is None:
         best = {"T_world_cam": None, "status": "not_localized", "reason": "the coarse search gave no candidate",
                 "translation_cm": math.inf, "rotation_deg": math.inf,
                 "baseline": {"status": "not_run", "translation_cm": math.inf, "rotation_deg": math.inf,
                              "seconds": 0.0}}
-    best = dict(best)
+    else:
+        best = _fine_row(res, np.asarray(tried[-1]["T_init"]), T_true, time.perf_counter() - t0,
+                         time.process_time() - c0)
     best["coarse_candidates_tried"] = tried
     best["coarse_seconds"] = coarse.get("seconds")
     best["candidates"] = cands

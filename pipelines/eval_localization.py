@@ -80,7 +80,8 @@ class EvalConfig:
     map_cache: Optional[str] = None  # folder of per-goal embeddings (keyed by data, frames, map config) to reuse
     dataset: dict = field(default_factory=dict)      # open_dataset options (e.g. registration, ground_truth)
     goal_source: str = "frame"       # "frame": the reader's frame; "colour": the dataset's goal_image (its own
-    #                                  colour camera and pose) where the reader has one
+    #                                  colour camera and pose) where the reader has one; "freeview": a crop of
+    #                                  that photo at another size with its own camera (freeview_goal)
     pictures_dir: Optional[str] = None  # per goal NAME.png: the goal photo beside the map's render at the pose
     #                                    found (fine / full, or any stage whose map is built); None: no pictures
 
@@ -138,6 +139,63 @@ def goal_from_frame(frame, name: str, use_depth: bool = True, use_intrinsics: bo
     goal = GoalImage(rgb=frame.rgb, depth=frame.depth if use_depth else None,
                      camera=frame.camera if use_intrinsics else None, name=name)
     return goal, np.asarray(frame.T_world_cam, np.float64)
+
+
+def freeview_goal(goal: GoalImage, rng: np.random.Generator, crop: tuple = (0.6, 0.7),
+                  widths: tuple = (288, 400)) -> GoalImage:
+    """A free-view goal from a photo with its camera: a crop of ``crop`` (fraction of width and height, drawn
+    uniformly) at a random place, resized to a width drawn from ``widths`` (the crop's aspect kept), with the
+    crop's own camera (the principal point moves with the crop); the depth is re-projected into the new camera
+    (every valid pixel's 3-D point projected, the nearest kept per pixel). The pose is the photo's."""
+    import cv2
+
+    from iglnav_geo.geometry.camera import Camera
+
+    cam = goal.camera
+    if cam is None:
+        raise ConfigError("a free-view goal needs the photo's camera", "goal_source", "a reader with intrinsics")
+    f = float(rng.uniform(*crop))
+    cw, ch = int(round(cam.width * f)), int(round(cam.height * f))
+    x0, y0 = int(rng.integers(0, cam.width - cw + 1)), int(rng.integers(0, cam.height - ch + 1))
+    W = int(rng.integers(widths[0], widths[1] + 1))
+    H = int(round(W * ch / cw))
+    sx, sy = W / cw, H / ch
+    new = Camera(W, H, cam.fx * sx, cam.fy * sy, (cam.cx - x0 + 0.5) * sx - 0.5, (cam.cy - y0 + 0.5) * sy - 0.5)
+    rgb = cv2.resize(np.ascontiguousarray(goal.rgb[y0:y0 + ch, x0:x0 + cw]), (W, H), interpolation=cv2.INTER_AREA)
+    depth = None
+    if goal.depth is not None:
+        d = np.asarray(goal.depth, np.float32)
+        v, u = np.nonzero(d > 0)
+        z = d[v, u]
+        x, y = (u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z
+        pu = np.rint(new.fx * x / z + new.cx).astype(np.int64)
+        pv = np.rint(new.fy * y / z + new.cy).astype(np.int64)
+        ok = (pu >= 0) & (pu < W) & (pv >= 0) & (pv < H)
+        flat = np.full(W * H, np.inf, np.float32)
+        np.minimum.at(flat, pv[ok] * W + pu[ok], z[ok])
+        flat[~np.isfinite(flat)] = 0.0
+        depth = flat.reshape(H, W)
+    return GoalImage(rgb=rgb, depth=depth, camera=new, name=goal.name)
+
+
+def recorded_goal(ds, i: int, cfg: EvalConfig, seed: int = 0) -> tuple:
+    """Goal ``i`` of a recording under ``cfg.goal_source``: ``(GoalImage, T_world_cam)``. ``frame``: the reader's
+    frame; ``colour``: the dataset's colour photo (its own camera and pose) where the reader has one;
+    ``freeview``: :func:`freeview_goal` of the colour photo (or of the frame), drawn from ``seed`` and the name."""
+    name = f"frame-{i:06d}"
+    if cfg.goal_source in ("colour", "freeview") and hasattr(ds, "goal_image"):
+        goal, T = ds.goal_image(i, name=name, depth=cfg.goal_depth or cfg.goal_source == "freeview")
+    else:
+        goal, T = goal_from_frame(ds[i], name, True, True)
+    if cfg.goal_source == "freeview":
+        from iglnav_geo.pipelines.eval_fine import goal_rng
+
+        goal = freeview_goal(goal, goal_rng(seed, name))
+    if not cfg.goal_depth:
+        goal.depth = None
+    if not cfg.goal_intrinsics:
+        goal.camera = None
+    return goal, np.asarray(T, np.float64)
 
 
 def split_frames(n: int, map_frames: str, goal_frames: str, exclude_window: int) -> tuple[list, dict]:
@@ -394,13 +452,7 @@ def run_recorded(data: Union[str, Path], cfg: EvalConfig, progress=None) -> dict
 
     goals = []
     for i, idx in per_goal.items():
-        if cfg.goal_source == "colour" and hasattr(ds, "goal_image"):
-            goal, T = ds.goal_image(i, name=f"frame-{i:06d}", depth=cfg.goal_depth)
-            if not cfg.goal_intrinsics:
-                goal.camera = None
-            T = np.asarray(T, np.float64)
-        else:
-            goal, T = goal_from_frame(ds[i], f"frame-{i:06d}", cfg.goal_depth, cfg.goal_intrinsics)
+        goal, T = recorded_goal(ds, i, cfg, int(cfg.options.get("seed") or 0))
         near = np.linalg.norm(poses_all[idx, :3, 3] - T[:3, 3], axis=1).min() if len(idx) else math.nan
         goals.append((context(idx), goal, T, {"frame": i, "map_frames": len(idx), "nearest_map_frame_m": float(near),
                                               "hfov_deg": math.degrees(goal.camera.hfov) if goal.camera else None}))

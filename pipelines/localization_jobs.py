@@ -112,8 +112,8 @@ def eval_config(o: dict, given: set, file_cfg=None):
         map_opts["voxel_size"] = map_voxel
     if map_stride is not None:
         map_opts["stride"] = map_stride
-    if o["goal_source"] not in ("frame", "colour"):
-        raise ConfigError(f"goal source '{o['goal_source']}'", "--goal-source", "frame or colour")
+    if o["goal_source"] not in ("frame", "colour", "freeview"):
+        raise ConfigError(f"goal source '{o['goal_source']}'", "--goal-source", "frame, colour or freeview")
     cfg = EvalConfig(map_frames=o["map_frames"], goal_frames=o["goal_frames"], exclude_window=o["exclude_window"],
                      stage=stage, goal_depth=not o["no_goal_depth"], goal_intrinsics=not o["no_goal_intrinsics"],
                      coarse=coarse_options(o["level"], o["pitch_band"], o["voxel"], o["kernel_size"], o["variant"]),

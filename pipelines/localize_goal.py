@@ -25,6 +25,7 @@ class LocalizeConfig:
     coarse: dict = field(default_factory=dict)    # CoarseConfig fields
     coarse_weights: Optional[str] = "default"
     max_candidates: int = 3                      # coarse candidates the fine stage tries, best first
+    candidates: dict = field(default_factory=dict)  # CandidateConfig fields (how the candidates are tried)
 
 
 def map_paths(map_dir: Union[str, Path]) -> dict:
@@ -61,6 +62,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     ``rerun_log`` (a :class:`~iglnav_geo.rerun_log.RerunLog`) receives the map, the coarse activation, each start
     tried (``world/goal/start``, one step each) and the goal camera at the pose found (``world/goal/camera``)."""
     from iglnav_geo.gaussians.ply import load_ply
+    from iglnav_geo.localize.candidates import CandidateConfig, localize_candidates
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
 
     cfg = config or LocalizeConfig()
@@ -76,7 +78,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
         starts = [np.asarray(T_init, np.float64)]
     else:
         starts, coarse = coarse_starts(paths, goal, cfg, g)
-        starts = starts[: cfg.max_candidates]
+        starts = starts[: cfg.max_candidates]  # each tried from its registration to the map first (goal depth)
     bev = coarse.pop("_bev_score", None) if coarse is not None else None
     if rerun_log is not None:
         rerun_log.set_step(0)
@@ -84,20 +86,19 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
         if bev is not None:
             rerun_log.activation(np.asarray(bev))
     loc = FineLocalizer(g, fcfg)
-    tried, best = [], None
-    it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
-    for k, T0 in enumerate(it):
-        res = loc.localize(goal, T0)
+
+    def on_try(k, T0, res):
         if rerun_log is not None and goal.camera is not None:
             rerun_log.set_step(k)
             rerun_log.camera("world/goal/start", goal.camera, T0, color=(120, 120, 255))
             rerun_log.scalar("fine/confidence", res.confidence)
-        tried.append({"candidate": k, "T_init": T0.tolist(), "status": res.status, "reason": res.reason,
-                      "confidence": res.confidence, "iterations": len(res.iterations), "seconds": res.seconds})
-        if best is None or (res.localized and not best.localized):
-            best = res
-        if res.localized:
-            break
+
+    ccfg = CandidateConfig(**{"max_candidates": cfg.max_candidates, **cfg.candidates,
+                              **({"geometry": False} if T_init is not None else {})})
+    it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
+    t_fine = time.perf_counter()
+    best, tried = localize_candidates(loc, goal, list(it), ccfg, on_try)
+    t_fine = time.perf_counter() - t_fine   # the registrations to the map included
     out = {"status": best.status if best else "not_localized",
            "reason": (best.reason if best else "the coarse search gave no candidate"),
            "T_world_cam": None if best is None else np.asarray(best.T_world_cam).tolist(),
@@ -111,7 +112,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
            "dense": None if best is None else best.info.get("icp"),
            "T_matching": None if best is None else best.info.get("T_matching"),
            "timings": {"load_s": t_load, "coarse_s": None if coarse is None else coarse["seconds"],
-                       "fine_s": float(sum(t["seconds"] for t in tried)), "total_s": time.perf_counter() - t0},
+                       "fine_s": t_fine, "total_s": time.perf_counter() - t0},
            "map": str(paths["ply"]), "goal": goal.name,
            "config": {**asdict(cfg), "fine": fcfg.to_dict()}}
     pic = None if best is None else match_picture(goal.rgb, best.info.get("last_render"))

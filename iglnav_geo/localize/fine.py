@@ -22,7 +22,8 @@ function of :mod:`iglnav_geo.localize.fine_steps` with a typed input and output:
      matched 3D pairs as point-to-point terms (:mod:`iglnav_geo.localize.icp`); kept only when it agrees with the
      map and the pairs; when it moves far from the matching pose or the pairs disagree with it, the matching loop
      runs again from the dense pose (``rematch_iterations``, once) and the same gates decide; the goal is not
-     localized when they fail there;
+     localized when they fail there (a dense stage that then stays within ``icp.max_move_*`` and disagrees only
+     by the pairs' residual leaves the twice-found matching pose standing: ``rematch_keeps_matching``);
   7. ``verify`` (``accept.verify``): one more render at the final pose must confirm it;
   8. ``polish`` (``polish``): photometric + depth descent through the differentiable renderer, kept only where it
      lowers the match error at a fresh render.
@@ -283,7 +284,9 @@ class FineLocalizer:
             d = steps.dense_refine(ctx, steps.DenseInput(st.T, st.goal, st.last.views, st.last.solution))
             st.T = d.T
             info["icp"] = d.to_dict()
-            if not d.kept and d.disagrees:
+            if not d.kept and d.disagrees and not rescue and self._matching_stands(st, d):
+                info["dense_overruled"] = d.reason      # the matching pose, found twice, is the answer
+            elif not d.kept and d.disagrees:
                 st.status, st.reason = "not_localized", f"the dense stage disagrees with the matching pose: {d.reason}"
                 if not st.rematched:
                     st.dense_pose = d.T_dense
@@ -297,6 +300,15 @@ class FineLocalizer:
             p = steps.polish(ctx, st.goal, st.T)
             info["polish"] = p.to_dict()
             st.T = p.T
+
+    def _matching_stands(self, st: LoopState, d: steps.DenseResult) -> bool:
+        """After the rematch (the matching loop run again from the dense pose and converged, its gates passed),
+        a dense stage that still disagrees only through the pairs' residual at its pose, within
+        ``icp.max_move_*`` of the matching pose, leaves the matching pose standing
+        (``rematch_keeps_matching``)."""
+        ic = self.config.icp
+        return bool(self.config.rematch_keeps_matching and st.rematched and d.moved_m <= ic.max_move_m
+                    and d.moved_deg <= ic.max_move_deg and d.pair_median_residual_m > ic.max_pair_residual_m)
 
     def _rescue(self, d: steps.DenseResult, rescue: str, st: LoopState, info: dict) -> None:
         """A pose let through on a residual a little above the bound stays localized only when the dense stage

@@ -167,6 +167,9 @@ class FineConfig(ConfigBase):
     max_iterations: int = 8           # matching iterations at most (count)
     rematch_iterations: int = 2       # the dense stage disagrees with the matching pose: up to this many matching
     #                                   iterations from the dense pose, then the gates again (count; 0: not localized)
+    rematch_keeps_matching: bool = True  # the rematch's matching pose passes its gates and the dense stage, within
+    #                                   icp.max_move_* of it, disagrees only by the pairs' residual: localized at
+    #                                   the matching pose (False: not localized)
     default_hfov_deg: float = 60.0    # goal camera unknown and no hint: start from this horizontal field of view
     #                                   (degrees)
     polish: bool = False              # photometric + depth polish at the end, kept only when it lowers the error
