@@ -146,13 +146,18 @@ def benchmark(
                                                               "track themselves with odometry)"),
     pose_none: str = typer.Option("", "--pose-none", help="comma-separated agents also run under agent_pose "
                                                           "none (rows AGENT@pose-none), e.g. igl"),
+    goal_depth_agents: str = typer.Option("", "--goal-depth-agents", help="comma-separated agents also run with "
+                                          "the goal photo's depth (rows AGENT@goal-depth), e.g. igl"),
+    scenes: str = typer.Option("", "--scenes", help="comma-separated scenes of the free-view files (e.g. "
+                               "builtin:apartment-41,builtin:apartment-42; default: builtin:apartment-11,-12,-13)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="only write the episode files and the plan "
                                                           "(benchmark_plan.json: files, seeds, counts)"),
     json_out: bool = typer.Option(False, "--json", help="print the tables as one JSON object"),
 ) -> None:
     """Run every agent on the regenerable free-view benchmark (3 procedural apartments, plus Replica office0
     with --replica; narrow and wide FOV; all difficulties) and the Habitat ImageNav protocol; write
-    DIR/benchmark.json and DIR/benchmark.md (the paper's Easy / Medium / Hard / Overall x SR / SPL layout).
+    DIR/benchmark.json and DIR/benchmark.md (the paper's Easy / Medium / Hard / Overall x SR / SPL layout) and
+    DIR/episodes.csv (every episode of every row).
 
     Example: iglnav benchmark --out runs/bench --replica ../shared/data/replica-office0/office0_mesh.ply -j 2
 
@@ -186,10 +191,13 @@ def benchmark(
     if workers < 1 or n_per < 1 or habitat_n < 0:
         raise ConfigError("--workers and --n must be >= 1, --habitat-n >= 0", "--workers/--n/--habitat-n",
                           "positive counts")
-    extra = tuple(a.strip() for a in pose_none.split(",") if a.strip())
+    extra = _names(pose_none)
+    more = {"goal_depth_agents": _names(goal_depth_agents)}
+    if _names(scenes):
+        more["scenes"] = _names(scenes)
     res = run(out, agents=names, n_per=n_per, habitat_n=habitat_n, replica=replica, workers=workers,
               ray_address=ray_address, resume=resume, limit=limit, agent_pose=agent_pose, pose_none=extra,
-              dry_run=dry_run)
+              dry_run=dry_run, **more)
     if dry_run:
         m = res["meta"]
         if json_out:
@@ -206,3 +214,8 @@ def benchmark(
     from pathlib import Path
 
     echo((Path(out) / "benchmark.md").read_text())
+
+
+def _names(text: str) -> tuple:
+    """The names of a comma-separated option, blanks dropped."""
+    return tuple(a.strip() for a in text.split(",") if a.strip())
