@@ -22,7 +22,10 @@ Measured (``quick`` halves the repetitions):
   - without depth (``view``): the floor plan's cells as coloured Gaussians (:func:`plan_gaussians`), the goal
     photo rendered at the goal's pose, found by the view search (:mod:`iglnav_geo.localize.coarse_verify`):
     first search (the lattice's panoramas built), repeated searches (cached), top-1 error, and its time over the
-    depth cascade's in the same run.
+    depth cascade's in the same run;
+  - the goal set (``goals``, half with ``quick``): the same free goal poses searched with depth (the cascade) and
+    without (the view search on the photo rendered there), in the same run: top-1 and top-5 within 1 m, median
+    top-1 error and median search seconds of each, the no-depth lattice build apart.
 """
 from __future__ import annotations
 
@@ -275,8 +278,55 @@ def _view_rows(co, emb, T_true, level: int, reps: int) -> dict:
                 top[:3, 2] @ T_true[:3, 2], -1, 1)))), "view_no_depth_top1_score": float(r.candidates[0].score)}
 
 
+def _pose_errors(cands, T_true: np.ndarray) -> tuple:
+    """``(top-1 position error m, top-1 direction error deg, best position error of the top 5 m)``."""
+    if not cands:
+        return math.inf, 180.0, math.inf
+    e = [float(np.linalg.norm(c.T_world_cam[:3, 3] - T_true[:3, 3])) for c in cands[:5]]
+    d = math.degrees(math.acos(float(np.clip(cands[0].T_world_cam[:3, 2] @ T_true[:3, 2], -1, 1))))
+    return e[0], d, min(e)
+
+
+def _goal_set_rows(co, emb, level: int, n_goals: int, seed: int = 2) -> dict:
+    """The same ``n_goals`` free goal poses searched with depth (the cascade on the goal's points) and without
+    (the photo rendered from the floor plan's Gaussians, the view search), in the same run: per variant top-1
+    and top-5 within 1 m, the median top-1 error, the median search seconds (wall and CPU) and, without depth,
+    the lattice build (the first search over the repeated one's median)."""
+    from iglnav_geo.geometry.camera import Camera
+    from iglnav_geo.localize.types import GoalImage
+    from iglnav_geo.localize.views import as_render_gaussians, render_view
+
+    g = plan_gaussians(emb)
+    rg = as_render_gaussians(g)
+    cam = Camera.from_hfov(160, 120, math.radians(62.0))
+    loc = co.CoarseLocalizer(co.CoarseConfig(level=level), weights=None)
+    rng = np.random.default_rng(seed)
+    rows = {"depth": [], "no_depth": []}
+    t0 = time.perf_counter()
+    loc.viewer.prepare(emb, g)  # the lattice's panoramas (once per map)
+    build = time.perf_counter() - t0
+    for _ in range(n_goals):
+        T, hyp = _free_pose(emb, rng, level)
+        depth_goal = GoalImage(np.zeros((4, 4, 3), np.uint8), name="bench")
+        photo = GoalImage(render_view(rg, cam, T)[0], None, cam, name="bench-view")
+        for kind, fn in (("depth", lambda: loc.search(emb, depth_goal, hypotheses=[hyp])),
+                         ("no_depth", lambda: loc.search(emb, photo, gaussians=g))):
+            r, wall, cpu = _timed(fn, 1)
+            rows[kind].append((*_pose_errors(r.candidates, T), wall[0], cpu[0]))
+    out = {"goal_set_goals": n_goals, "goal_set_no_depth_lattice_build_seconds": build}
+    for kind, v in rows.items():
+        a = np.array(v)
+        out.update({f"goal_set_{kind}_top1_within_1m": float(np.mean(a[:, 0] <= 1.0)),
+                    f"goal_set_{kind}_top1_within_1m_30deg": float(np.mean((a[:, 0] <= 1.0) & (a[:, 1] <= 30.0))),
+                    f"goal_set_{kind}_top5_within_1m": float(np.mean(a[:, 2] <= 1.0)),
+                    f"goal_set_{kind}_median_error_m": float(np.median(a[:, 0])),
+                    f"goal_set_{kind}_search_seconds_median": float(np.median(a[:, 3])),
+                    f"goal_set_{kind}_search_cpu_seconds_median": float(np.median(a[:, 4]))})
+    return out
+
+
 def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int = 6, threads: int = 2,
-        full_search: bool = False, view: bool = True) -> dict:
+        full_search: bool = False, view: bool = True, goals: int = 12) -> dict:
     import torch
 
     from iglnav_geo.localize import coarse as co
@@ -297,6 +347,8 @@ def run(quick: bool = False, level: int = 3, ref_directions: int = 2, steps: int
     ref = _fft_and_direct(co, loc, emb, goal, hyp, T_true, top, level, ref_directions, full_search, cfg.chunk)
     per_step = _growing(co, cfg, emb, goal, hyp, steps)
     vw = _view_rows(co, emb, T_true, level, reps) if view else {}
+    if view and goals:
+        vw.update(_goal_set_rows(co, emb, level, goals // 2 if quick else goals))
     med = cas["median"]
     out = {
         "scene_m": [20.0, 20.0, 2.6], "level": level, "directions": int(len(loc.dirs)),

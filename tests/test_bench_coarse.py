@@ -23,3 +23,14 @@ def test_view_row_finds_the_goal_without_depth():
     assert row["view_no_depth_top1_position_error_m"] <= 1.0
     assert row["view_no_depth_top1_direction_error_deg"] <= 30.0
     assert row["view_no_depth_search_seconds_median"] > 0 and row["view_no_depth_lattice_positions"] > 10
+
+
+def test_goal_set_rows_compare_the_depth_and_no_depth_searches_on_the_same_goals():
+    emb = bc.floor_plan(extent=8.0)
+    rows = bc._goal_set_rows(co, emb, level=1, n_goals=3)
+    assert rows["goal_set_goals"] == 3 and rows["goal_set_no_depth_lattice_build_seconds"] > 0
+    for kind in ("depth", "no_depth"):
+        assert 0 <= rows[f"goal_set_{kind}_top1_within_1m"] <= rows[f"goal_set_{kind}_top5_within_1m"] <= 1
+        assert rows[f"goal_set_{kind}_search_seconds_median"] > 0
+    # the rendered photo is found without depth: at least 2 of 3 goals within 1 m among the top 5
+    assert rows["goal_set_no_depth_top5_within_1m"] >= 2 / 3 - 1e-9

@@ -80,8 +80,9 @@ def test_view_search_finds_the_rendered_pose(room):
     g, emb, cam, T, rgb = room
     r = cv.ViewVerifier().search(emb, g, rgb, [cam], top_k=5)
     top = r["T_al"][0]
-    # lattice 0.7 m in x, y, refined by 0.25 m steps; heights 0.6 m apart, not refined: a layer off at most
-    assert np.linalg.norm(top[:2, 3] - T[:2, 3]) <= 0.35 and abs(top[2, 3] - T[2, 3]) <= 0.65
+    # lattice 0.7 m in x, y and 0.6 m in height, refined by 0.35 m / 0.3 m steps (halved once); the tiles are
+    # 0.5 m squares, so height and pitch trade off: within one height step
+    assert np.linalg.norm(top[:2, 3] - T[:2, 3]) <= 0.3 and abs(top[2, 3] - T[2, 3]) <= 0.35
     ang = math.degrees(math.acos(np.clip(top[:3, 2] @ T[:3, 2], -1, 1)))
     assert ang <= 15.0                                       # yaw 6 deg and pitch 10 deg apart
     assert r["score"][0] > 0.5
@@ -137,3 +138,83 @@ def test_options_are_checked_by_name():
     with pytest.raises(ConfigError, match="yaw_step_deg"):
         cv.CoarseVerifyConfig(yaw_step_deg=1.0).validate()
     assert CoarseConfig.from_dict(CoarseConfig().to_dict()) == CoarseConfig()
+
+
+def _reference_panorama(points, colours, position, c):
+    """Per-bin nearest point by numpy (the splat kernel's definition, exact arctan2 / arcsin)."""
+    NE, NA = cv.panorama_shape(c)
+    b = math.radians(c.bin_deg)
+    d = points.astype(np.float64) - position
+    r = np.linalg.norm(d, axis=1)
+    ok = (r > 1e-3) & (r < c.max_range_m)
+    d, r, col = d[ok], r[ok], colours[ok]
+    az = np.floor((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / b).astype(int) % NA
+    el = np.floor((np.arcsin(d[:, 2] / r) + math.radians(c.elevation_deg)) / b).astype(int)
+    inb = (el >= 0) & (el < NE)
+    key, r, col = el[inb] * NA + az[inb], r[inb], col[inb]
+    order = np.lexsort((r, key))
+    first = np.r_[True, key[order][1:] != key[order][:-1]]
+    pano, valid = np.zeros((NE * NA, 3)), np.zeros(NE * NA, bool)
+    pano[key[order][first]], valid[key[order][first]] = col[order][first], True
+    return pano.reshape(NE, NA, 3), valid.reshape(NE, NA)
+
+
+def test_panorama_kernel_matches_the_nearest_point_per_bin(room):
+    g, emb, _, T, _ = room
+    c = cv.CoarseVerifyConfig()
+    pts = cv.map_points(g, emb["T_align"], c.merge_m, c.min_opacity)
+    pos = np.array([T[:3, 3], [4.5, 2.8, 1.15]])
+    pano, valid = cv.panoramas(*pts, pos, c)
+    for i in range(2):
+        rp, rv = _reference_panorama(*pts, pos[i], c)
+        # the kernel bins by a polynomial arctan2 (error < 1e-5 rad): points on a bin edge may fall either side
+        assert (valid[i] == rv).mean() >= 0.985 and valid[i].mean() > 0.6
+        both = valid[i] & rv
+        assert np.isclose(pano[i][both], rp[both], atol=1e-5).all(-1).mean() >= 0.98
+
+
+def test_ncc_kernel_matches_numpy(room):
+    g, emb, cam, T, rgb = room
+    c = cv.CoarseVerifyConfig()
+    pts = cv.map_points(g, emb["T_align"], c.merge_m, c.min_opacity)
+    pano, valid = cv.panoramas(*pts, T[None, :3, 3], c)
+    colours, rays = cv.goal_samples(rgb, cam, c.goal_width)
+    s, yaw, pitch = cv.view_scores(pano, valid, colours, rays, [-10.0], 3.0, c.bin_deg, c.elevation_deg, 0.0,
+                                   (math.radians(36.0), 1e-3))
+    # the same view by hand: the photo's rays turned to pitch -10, yaw 36 deg, looked up in the panorama
+    ra = rays @ rotation_from_pitch_yaw(math.radians(-10.0), math.radians(36.0)).T
+    b = math.radians(c.bin_deg)
+    NE, NA = cv.panorama_shape(c)
+    az = np.floor((np.arctan2(ra[:, 1], ra[:, 0]) + math.pi) / b).astype(int) % NA
+    el = np.floor((np.arcsin(np.clip(ra[:, 2], -1, 1)) + math.radians(c.elevation_deg)) / b).astype(int)
+    m = valid[0][el, az]
+    a, e = pano[0][el, az][m].astype(np.float64), colours[m].astype(np.float64)
+    a, e = a - a.mean(0), e - e.mean(0)
+    ref = (a * e).sum() / math.sqrt((a * a).sum() * (e * e).sum())
+    assert math.degrees(yaw[0]) == pytest.approx(36.0) and math.degrees(pitch[0]) == pytest.approx(-10.0)
+    assert s[0] == pytest.approx(ref, abs=1e-3) and s[0] > 0.5
+
+
+def test_height_refinement_finds_a_camera_between_layers(room):
+    g, emb, cam, _, _ = room
+    T = _pose(2.3, 1.7, 1.45, 35.0, -8.0)   # half-way between the 1.2 m and 1.8 m layers
+    r = cv.ViewVerifier(cv.CoarseVerifyConfig(refine_z_m=0.3, refine_m=0.35, refine_rounds=2)).search(
+        emb, g, _photo(g, T, cam), [cam], top_k=5)
+    top = r["T_al"][0]
+    assert np.linalg.norm(top[:2, 3] - T[:2, 3]) <= 0.3 and abs(top[2, 3] - T[2, 3]) <= 0.2, top[:3, 3]
+
+
+def test_a_small_map_gets_a_finer_lattice(room):
+    _, emb, _, _, _ = room
+    coarse = cv.lattice_positions(emb, cv.CoarseVerifyConfig(lattice_m=1.4, lattice_z_m=1.2))
+    fine = cv.lattice_positions(emb, cv.CoarseVerifyConfig(lattice_m=1.4, lattice_z_m=1.2, min_positions=60))
+    assert len(coarse) < 60 <= len(fine)
+    assert np.allclose(np.diff(np.unique(np.round(fine[:, 0], 3))), 0.7)
+
+
+def test_a_map_without_opaque_gaussians_gives_no_candidate(room):
+    g, emb, cam, _, rgb = room
+    faint = Gaussians(means=g.means, quats=g.quats, scales=g.scales, opacities=np.full(len(g), 0.1, np.float32),
+                      sh=g.sh)
+    r = cv.ViewVerifier().search(emb, faint, rgb, [cam], top_k=5)
+    assert r["T_al"].shape == (0, 4, 4) and r["views"] == 0   # CoarseLocalizer.search falls back on this

@@ -47,6 +47,8 @@ class CoarseVerifyConfig(ConfigBase):
     enabled: bool = True                    # goals without depth use this search (False: the frustum kernel)
     lattice_m: float = 0.7                  # lattice step in x and y, metres
     lattice_z_m: float = 0.6                # lattice step in height above the floor, metres
+    min_positions: int = 0                  # fewer free positions than this: both steps halve (a small map)
+    lattice_min_m: float = 0.2              # ... down to this lattice step, metres
     floor_percentile: float = 5.0           # the floor: this percentile of the occupied cells' heights
     clearance_cells: int = 2                # a position is this many map cells from any occupied cell
     merge_m: float = 0.05                   # Gaussians merged at this cell before splatting, metres
@@ -63,9 +65,12 @@ class CoarseVerifyConfig(ConfigBase):
     screen_yaw_step_deg: float = 12.0       # these yaws; the best screen_keep positions get the full pass
     screen_keep: int = 16
     refine: int = 6                         # the best this many positions get a local search
-    refine_m: float = 0.25                  # first step of the local search, metres
-    refine_rounds: int = 1                  # local search rounds (the step halves each round)
+    refine_m: float = 0.35                  # first step of the local search, metres
+    refine_rounds: int = 2                  # local search rounds (the step halves each round)
     refine_turn_deg: float = 12.0           # the local search's yaws and pitches: within this of the start's
+    refine_z_m: float = 0.3                 # the local search's height offsets (+-this, halving; 0: none), metres
+    refine_keep: int = 3                    # local search rounds after the first: only the best this many
+    cone_margin_deg: float = 15.0           # the local search splats the points within this of the start's view
     nms_radius: float = 0.5                 # non-maximum suppression radius in the ground plane, metres
 
     def validate(self) -> "CoarseVerifyConfig":
@@ -87,6 +92,9 @@ class CoarseVerifyConfig(ConfigBase):
             ("screen_yaw_step_deg", self.screen_yaw_step_deg >= self.bin_deg, ">= bin_deg"),
             ("refine_m", self.refine_m > 0, "> 0 metres"), ("refine_rounds", self.refine_rounds >= 1, ">= 1"),
             ("refine_turn_deg", 0 < self.refine_turn_deg <= 90, "in (0, 90] degrees"),
+            ("refine_z_m", self.refine_z_m >= 0, ">= 0 metres"), ("cone_margin_deg", self.cone_margin_deg >= 0, ">= 0"),
+            ("refine_keep", self.refine_keep >= 1, ">= 1"), ("min_positions", self.min_positions >= 0, ">= 0"),
+            ("lattice_min_m", 0 < self.lattice_min_m <= self.lattice_m, "in (0, lattice_m] metres"),
             ("nms_radius", self.nms_radius >= 0, ">= 0 metres"),
         ]
         for name, ok, exp in checks:
@@ -98,7 +106,7 @@ class CoarseVerifyConfig(ConfigBase):
 # ------------------------------------------------------------------------------------------------ the map
 def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: float) -> tuple:
     """The Gaussians' centres in the aligned frame and DC colours, opacity >= ``min_opacity``, merged per
-    ``merge_m`` cube: ``(points (M, 3) float32, colours (M, 3) float32 in [0, 1])``."""
+    ``merge_m`` cube: ``(points (M, 3) float32, colours (M, 3) float32 in [0, 1])`` (M = 0: none that opaque)."""
     from iglnav_geo.geometry.sh import SH_C0
 
     def arr(v):
@@ -107,8 +115,7 @@ def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: floa
     means, sh, op = arr(gaussians.means), arr(gaussians.sh), arr(gaussians.opacities).reshape(-1)
     keep = op >= min_opacity
     if not keep.any():
-        raise DataError("the map has no Gaussian to compare the goal with", "map",
-                        f"Gaussians with opacity >= {min_opacity}")
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     T = np.asarray(T_align, np.float64)
     P = means[keep].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     C = np.clip(0.5 + SH_C0 * sh[keep, 0].astype(np.float64), 0.0, 1.0)
@@ -123,7 +130,19 @@ def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: floa
 
 def lattice_positions(embedding: dict, cfg: CoarseVerifyConfig) -> np.ndarray:
     """Free lattice positions ``(P, 3)`` (aligned frame) of the embedding's grid (step 2 of the module
-    docstring)."""
+    docstring); a map with fewer than ``min_positions`` gets the lattice at half the steps (again, down to
+    ``lattice_min_m``)."""
+    step, step_z = cfg.lattice_m, cfg.lattice_z_m
+    pos = free_lattice(embedding, cfg, step, step_z)
+    while len(pos) < cfg.min_positions and 0.5 * step >= cfg.lattice_min_m - 1e-9:
+        step, step_z = 0.5 * step, 0.5 * step_z
+        pos = free_lattice(embedding, cfg, step, step_z)
+    return pos
+
+
+def free_lattice(embedding: dict, cfg: CoarseVerifyConfig, step_m: float, step_z_m: float) -> np.ndarray:
+    """Free positions ``(P, 3)`` of a lattice ``step_m`` apart in x, y and ``step_z_m`` in height (the clearance,
+    floor and support rules of ``cfg``)."""
     from scipy.ndimage import binary_dilation
 
     occ = np.asarray(embedding["counts"]) > 0
@@ -134,13 +153,13 @@ def lattice_positions(embedding: dict, cfg: CoarseVerifyConfig) -> np.ndarray:
     zs = np.argwhere(occ)[:, 2]
     floor = float(np.percentile(zs, cfg.floor_percentile))
     top = float(zs.max())
-    dz = cfg.lattice_z_m / zb
+    dz = step_z_m / zb
     layers = [int(round(floor + dz * (k + 1))) for k in range(int((top - floor) / dz) + 1)
               if floor + dz * (k + 1) <= top - 0.5 * dz]
     layers = layers or [int(round(0.5 * (floor + top)))]
     near = binary_dilation(occ, iterations=cfg.clearance_cells) if cfg.clearance_cells else occ
     below = np.maximum.accumulate(occ, axis=2)  # an occupied cell at or under each cell
-    step = max(1, int(round(cfg.lattice_m / cell)))
+    step = max(1, int(round(step_m / cell)))
     ii, jj = np.meshgrid(np.arange(step // 2, occ.shape[0], step), np.arange(step // 2, occ.shape[1], step),
                          indexing="ij")
     out = []
@@ -151,29 +170,110 @@ def lattice_positions(embedding: dict, cfg: CoarseVerifyConfig) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
+_KERNELS: dict = {}
+
+
+def _kernels() -> dict:
+    """numba kernels (compiled on first use, cached on disk): the z-buffered point splat of :func:`panoramas`,
+    parallel over positions, and the NCC of :func:`view_scores`, parallel over positions and yaws."""
+    if _KERNELS:
+        return _KERNELS
+    import numba as nb
+
+    @nb.njit(cache=True, fastmath=True, inline="always")
+    def atan2(y, x):  # a polynomial arctan2, |error| < 1e-5 rad (bins are 3 deg)
+        ax, ay = abs(x), abs(y)
+        mx, mn = max(ax, ay), min(ax, ay)
+        if mx == 0.0:
+            return 0.0
+        t = mn / mx
+        q = t * t
+        r = ((-0.0464964749 * q + 0.15931422) * q - 0.327622764) * q * t + t
+        if ay > ax:
+            r = 0.5 * math.pi - r
+        if x < 0.0:
+            r = math.pi - r
+        return -r if y < 0.0 else r
+
+    @nb.njit(cache=True, fastmath=True, parallel=True)
+    def splat(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+        M = points.shape[0]
+        rmax2 = rmax * rmax
+        for i in nb.prange(positions.shape[0]):
+            near = np.full(NE * NA, np.inf, np.float32)
+            win = np.full(NE * NA, -1, np.int64)
+            cx, cy, cz = positions[i, 0], positions[i, 1], positions[i, 2]
+            for k in range(M):
+                dx, dy, dz = points[k, 0] - cx, points[k, 1] - cy, points[k, 2] - cz
+                h2 = dx * dx + dy * dy
+                r2 = h2 + dz * dz
+                if r2 <= 1e-6 or r2 >= rmax2:
+                    continue
+                el = int(math.floor((atan2(dz, math.sqrt(h2)) + el0) / b))
+                if el < 0 or el >= NE:
+                    continue
+                az = int(math.floor((atan2(dy, dx) + math.pi) / b)) % NA
+                key = el * NA + az
+                if r2 < near[key]:
+                    near[key] = r2
+                    win[key] = k
+            for key in range(NE * NA):
+                k = win[key]
+                if k >= 0:
+                    valid[i, key] = True
+                    for c in range(3):
+                        pano[i, key, c] = colours[k, c]
+
+    @nb.njit(cache=True, fastmath=True, parallel=True)
+    def ncc(flat, valid, idx, g, min_count, out):
+        Y, n = idx.shape
+        for q in nb.prange(flat.shape[0] * Y):
+            i, y = q // Y, q % Y
+            cnt = s0 = s1 = s2 = g0 = g1 = g2 = sg = ss = gg = 0.0
+            for j in range(n):
+                k = idx[y, j]
+                if valid[i, k]:
+                    a0, a1, a2 = flat[i, k, 0], flat[i, k, 1], flat[i, k, 2]
+                    e0, e1, e2 = g[j, 0], g[j, 1], g[j, 2]
+                    cnt += 1.0
+                    s0 += a0
+                    s1 += a1
+                    s2 += a2
+                    g0 += e0
+                    g1 += e1
+                    g2 += e2
+                    sg += a0 * e0 + a1 * e1 + a2 * e2
+                    ss += a0 * a0 + a1 * a1 + a2 * a2
+                    gg += e0 * e0 + e1 * e1 + e2 * e2
+            if cnt < min_count or cnt < 1.0:
+                continue
+            cov = sg - (s0 * g0 + s1 * g1 + s2 * g2) / cnt
+            vs = ss - (s0 * s0 + s1 * s1 + s2 * s2) / cnt
+            vg = gg - (g0 * g0 + g1 * g1 + g2 * g2) / cnt
+            if vs > 1e-4 * cnt and vg > 1e-4 * cnt:
+                out[i, y] = min(1.0, max(-1.0, cov / math.sqrt(max(vs * vg, 1e-12))))
+
+    _KERNELS["splat"], _KERNELS["ncc"] = splat, ncc
+    return _KERNELS
+
+
+def panorama_shape(cfg: CoarseVerifyConfig) -> tuple:
+    """``(E, A)``: the panorama's elevation and azimuth bins."""
+    return int(round(2 * cfg.elevation_deg / cfg.bin_deg)), int(round(360.0 / cfg.bin_deg))
+
+
 def panoramas(points: np.ndarray, colours: np.ndarray, positions: np.ndarray, cfg: CoarseVerifyConfig) -> tuple:
     """Per position the colour of the nearest point in each (elevation, azimuth) bin within ``max_range_m``:
     ``(colours (P, E, A, 3) float32, valid (P, E, A) bool)``."""
-    b = math.radians(cfg.bin_deg)
-    NA, NE = int(round(360.0 / cfg.bin_deg)), int(round(2 * cfg.elevation_deg / cfg.bin_deg))
-    el0 = math.radians(cfg.elevation_deg)
-    pano = np.zeros((len(positions), NE * NA, 3), np.float32)
-    valid = np.zeros((len(positions), NE * NA), bool)
-    for i, c in enumerate(np.asarray(positions, np.float32)):
-        d = points - c
-        r = np.sqrt(np.einsum("ij,ij->i", d, d))
-        ok = (r > 1e-3) & (r < cfg.max_range_m)
-        d, r = d[ok], r[ok]
-        az = np.floor((np.arctan2(d[:, 1], d[:, 0]) + math.pi) / b).astype(np.int64) % NA
-        el = np.floor((np.arcsin(np.clip(d[:, 2] / r, -1, 1)) + el0) / b).astype(np.int64)
-        inb = (el >= 0) & (el < NE)
-        key, r, col = el[inb] * NA + az[inb], r[inb], colours[ok][inb]
-        near = np.full(NE * NA, np.inf, np.float32)
-        np.minimum.at(near, key, r)  # a z-buffer: the nearest point of each bin wins
-        win = r <= near[key]
-        pano[i, key[win]] = col[win]
-        valid[i, key[win]] = True
-    return pano.reshape(len(positions), NE, NA, 3), valid.reshape(len(positions), NE, NA)
+    NE, NA = panorama_shape(cfg)
+    P = len(positions)
+    pano = np.zeros((P, NE * NA, 3), np.float32)
+    valid = np.zeros((P, NE * NA), bool)
+    if P and len(points):
+        _kernels()["splat"](np.ascontiguousarray(points, np.float32), np.ascontiguousarray(colours, np.float32),
+                            np.ascontiguousarray(positions, np.float32), NE, NA, math.radians(cfg.bin_deg),
+                            math.radians(cfg.elevation_deg), float(cfg.max_range_m), pano, valid)
+    return pano.reshape(P, NE, NA, 3), valid.reshape(P, NE, NA)
 
 
 # ------------------------------------------------------------------------------------------------ the photo
@@ -213,8 +313,8 @@ def view_scores(pano: np.ndarray, valid: np.ndarray, colours: np.ndarray, rays: 
         shifts = shifts[np.abs(off) <= yaw_window[1] + 1e-9]
     g = colours.astype(np.float32)
     n = len(g)
-    flat = pano.reshape(P, NE * NA, 3)
-    vflat = valid.reshape(P, NE * NA).astype(np.float32)
+    flat = np.ascontiguousarray(pano.reshape(P, NE * NA, 3), np.float32)
+    valid_flat = valid.reshape(P, NE * NA)
     best = np.full(P, -np.inf)
     arg_yaw, arg_pitch = np.zeros(P), np.zeros(P)
     for p in np.radians(np.asarray(pitches_deg, np.float64)):
@@ -223,20 +323,9 @@ def view_scores(pano: np.ndarray, valid: np.ndarray, colours: np.ndarray, rays: 
         el = np.floor((np.arcsin(np.clip(ra[:, 2], -1, 1)) + math.radians(elevation_deg)) / b).astype(np.int64)
         el = el.clip(0, NE - 1)
         idx = el[None, :] * NA + (az[None, :] + shifts[:, None]) % NA  # (Y, n)
-        S = flat[:, idx]  # (P, Y, n, 3), zero where not covered
-        w = vflat[:, idx]  # (P, Y, n)
-        cnt = w.sum(2)
-        m = np.maximum(cnt, 1.0)[..., None]
-        sw = S.sum(2)                                    # (P, Y, 3)
-        gw = np.einsum("pyn,nc->pyc", w, g)
-        sg = np.einsum("pync,nc->pyc", S, g)
-        ss = np.einsum("pync,pync->pyc", S, S)
-        gg = np.einsum("pyn,nc->pyc", w, g * g)
-        cov = (sg - sw * gw / m).sum(2)
-        vs, vg = (ss - sw * sw / m).sum(2), (gg - gw * gw / m).sum(2)
-        # a flat patch of either image (variance near 0 per ray) says nothing: it scores 0
-        ok = (cnt >= min_coverage * n) & (vs > 1e-4 * cnt) & (vg > 1e-4 * cnt)
-        ncc = np.where(ok, np.clip(cov / np.sqrt(np.maximum(vs * vg, 1e-12)), -1.0, 1.0), 0.0)
+        ncc = np.zeros((P, len(shifts)))
+        # NCC over the covered rays; a flat patch of either image (variance near 0 per ray) scores 0
+        _kernels()["ncc"](flat, valid_flat, idx, g, float(min_coverage * n), ncc)
         j = ncc.argmax(1)
         s = ncc[np.arange(P), j]
         up = s > best
@@ -279,6 +368,11 @@ class ViewVerifier:
         self._cache["lattice"] = (key, (gaussians, embedding["counts"]), out)
         return out
 
+    def prepare(self, embedding: dict, gaussians) -> int:
+        """Builds (or finds cached) the lattice's panoramas of this map; returns the number of positions. A
+        search on the same map (the same Gaussians and embedding objects) then reuses them."""
+        return int(len(self._lattice(embedding, gaussians)[1]))
+
     def search(self, embedding: dict, gaussians, rgb: np.ndarray, cameras: list, top_k: int,
                extra_positions: Optional[np.ndarray] = None) -> dict:
         """Best poses of the photo ``rgb`` for each camera hypothesis in ``cameras``: a dict of ``T_al (K, 4, 4)``
@@ -293,7 +387,7 @@ class ViewVerifier:
             xp = np.asarray(extra_positions, np.float64).reshape(-1, 3)
             xpan, xval = panoramas(*pts, xp, c)
             pos, pano, valid = np.concatenate([pos, xp]), np.concatenate([pano, xpan]), np.concatenate([valid, xval])
-        if not len(pos):
+        if not len(pos) or not len(pts[0]):  # nothing to compare with: the caller falls back
             return {"T_al": np.zeros((0, 4, 4)), "score": np.zeros(0), "camera": np.zeros(0, int),
                     "positions": pos, "position_score": np.zeros(0), "views": 0}
         full = [goal_samples(rgb, cam, c.goal_width) for cam in cameras]
@@ -332,28 +426,55 @@ class ViewVerifier:
         return sc, yaw, pitch, ci
 
     def _refine(self, pts, starts: np.ndarray, yaw0: np.ndarray, pitch0: np.ndarray, samples) -> tuple:
-        """Local search around each start: the 3 x 3 ground-plane offsets ``refine_m`` apart (halved each round),
-        yaws and pitches within ``refine_turn_deg`` of the start's, the best kept. Returns the refined positions,
-        their scores, yaws, pitches, camera indices and the panoramas scored."""
+        """Local search around each start: the 3 x 3 ground-plane offsets ``refine_m`` apart, then (with
+        ``refine_z_m``) the heights ``refine_z_m`` above and below the best (both steps halved each round; after
+        the first round only the best ``refine_keep`` go on), yaws and pitches within ``refine_turn_deg`` of the
+        start's, the best kept. Returns the refined positions, their scores, yaws, pitches, camera indices and
+        the panoramas scored."""
         c = self.config
         g = np.array([-1.0, 0.0, 1.0])
-        off = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), -1).reshape(-1, 3)
-        cur = np.asarray(starts, np.float64)
-        best = None
+        ground = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), -1).reshape(-1, 3)
+        best = [np.asarray(starts, np.float64).copy(), np.full(len(starts), -np.inf), np.asarray(yaw0, float).copy(),
+                np.asarray(pitch0, float).copy(), np.zeros(len(starts), int)]
+        go = np.arange(len(starts))
         n = 0
+        for r in range(c.refine_rounds):
+            if r:
+                go = go[np.argsort(-best[1][go], kind="stable")[:c.refine_keep]]
+            stages = [ground * (c.refine_m * 0.5 ** r)]
+            if c.refine_z_m > 0:
+                stages.append(np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]) * (c.refine_z_m * 0.5 ** r))
+            for off in stages:
+                cand = best[0][go][:, None] + off[None]
+                s, y, p, ci = self._local(pts, cand, best[2][go], best[3][go], samples)
+                n += cand.shape[0] * cand.shape[1]
+                j = s.argmax(1)
+                k = np.arange(len(go))
+                up = s[k, j] > best[1][go]  # the current pose stands unless an offset beats it
+                for a, v in zip(best, (cand[k, j], s[k, j], y[k, j], p[k, j], ci[k, j])):
+                    a[go[up]] = v[up]
+        return (*best, n)
+
+    def _local(self, pts, cand: np.ndarray, yaw0: np.ndarray, pitch0: np.ndarray, samples) -> tuple:
+        """Scores ``(S, C)`` (score, yaw, pitch, camera index) of the candidate positions ``cand (S, C, 3)`` of
+        each start at yaws and pitches within ``refine_turn_deg`` of the start's, from panoramas of the points
+        in the start's view cone (the widest goal camera's half-diagonal plus the turn and ``cone_margin_deg``)
+        or within ``refine_m`` x 4 of it."""
+        from iglnav_geo.geometry.icosphere import rotation_from_pitch_yaw
+
+        c = self.config
         half = math.radians(c.refine_turn_deg)
         steps = np.arange(-c.refine_turn_deg, c.refine_turn_deg + 1e-9, 0.5 * c.refine_turn_deg)
-        for r in range(c.refine_rounds):
-            cand = (cur[:, None] + off[None] * (c.refine_m * 0.5 ** r)).reshape(len(cur), len(off), 3)
-            out = []
-            for i in range(len(cur)):
-                pitches = math.degrees(pitch0[i]) + steps
-                pano, valid = panoramas(*pts, cand[i], c)
-                out.append(self._score_all(pano, valid, samples, pitches, c.bin_deg, (yaw0[i], half)))
-            n += cand.shape[0] * cand.shape[1]
-            s, y, p, ci = (np.stack([o[k] for o in out]) for k in range(4))
-            j = s.argmax(1)
-            k = np.arange(len(cur))
-            cur, yaw0, pitch0 = cand[k, j], y[k, j], p[k, j]
-            best = (cur, s[k, j], yaw0, pitch0, ci[k, j])
-        return (*best, n)
+        diag = max(math.acos(float(np.clip(rays[:, 2].min(), -1, 1))) for _, rays in samples)
+        cos_cone = math.cos(min(math.pi, diag + math.sqrt(2) * half + math.radians(c.cone_margin_deg)))
+        P, C = np.asarray(pts[0], np.float64), pts[1]
+        out = []
+        for i in range(len(cand)):
+            d = P - cand[i].mean(0)
+            r = np.linalg.norm(d, axis=1)
+            axis = rotation_from_pitch_yaw(pitch0[i], yaw0[i])[:, 2]
+            keep = (r < 4 * c.refine_m) | (d @ axis >= cos_cone * r)
+            pano, valid = panoramas(pts[0][keep], C[keep], cand[i], c)
+            out.append(self._score_all(pano, valid, samples, math.degrees(pitch0[i]) + steps, c.bin_deg,
+                                       (yaw0[i], half)))
+        return tuple(np.stack([o[k] for o in out]) for k in range(4))
