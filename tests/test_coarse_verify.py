@@ -218,3 +218,15 @@ def test_a_map_without_opaque_gaussians_gives_no_candidate(room):
                       sh=g.sh)
     r = cv.ViewVerifier().search(emb, faint, rgb, [cam], top_k=5)
     assert r["T_al"].shape == (0, 4, 4) and r["views"] == 0   # CoarseLocalizer.search falls back on this
+
+
+def test_the_lattice_is_reused_for_an_unchanged_map_and_rebuilt_for_a_changed_one(room):
+    g, emb, _, _, _ = room
+    v = cv.ViewVerifier()
+    first = v._lattice(emb, g)
+    copy = Gaussians(means=g.means.copy(), quats=g.quats, scales=g.scales, opacities=g.opacities, sh=g.sh)
+    assert v._lattice(dict(emb, counts=emb["counts"].copy()), copy)[2] is first[2]   # same content: reused
+    moved = Gaussians(means=g.means + np.float32([0.2, 0.0, 0.0]), quats=g.quats, scales=g.scales,
+                      opacities=g.opacities, sh=g.sh)
+    again = v._lattice(emb, moved)
+    assert again[2] is not first[2] and not np.array_equal(again[2][1], first[2][1])

@@ -10,20 +10,29 @@ near chance (on a tuning apartment its top-10 candidates held one view that over
   2. positions: a lattice of ``lattice_m`` in x, y over the embedding's grid, at heights ``lattice_z_m`` apart
      above its floor (the ``floor_percentile`` of the occupied heights) and below its top; a position must be
      ``clearance_cells`` cells away from any occupied cell and above an occupied one (the floor or furniture
-     under it was seen); the caller may add positions (the frustum search's candidates);
+     under it was seen); a map with fewer than ``min_positions`` positions gets half the steps (down to
+     ``lattice_min_m``); the caller may add positions (the frustum search's candidates);
   3. panoramas: per position the nearest merged point of each (azimuth, elevation) bin of ``bin_deg`` within
-     ``max_range_m`` (a z-buffered point splat): ``(P, E, A, 3)`` colours and a validity mask;
+     ``max_range_m`` (a z-buffered point splat, a numba kernel parallel over positions): ``(P, E, A, 3)``
+     colours and a validity mask;
   4. scores: the photo shrunk to ``goal_width`` pixels wide, each pixel's ray rotated by every pitch of
      ``pitches_deg`` (roll 0) and every yaw ``yaw_step_deg`` apart (a shift of the panorama's azimuth), the NCC
      of the photo's colours with the panorama's at those rays, over the rays the panorama covers (none below
-     ``min_coverage``: 0);
+     ``min_coverage``: 0; a numba kernel parallel over positions and yaws);
      a screening pass first (``screen_width``, ``screen_pitches_deg``, ``screen_yaw_step_deg``) over every
      position, the full pass at the best ``screen_keep``;
   5. refinement: the best ``refine`` positions (after non-maximum suppression at ``nms_radius``) get panoramas
-     at the 3 x 3 ground-plane offsets ``refine_m`` apart (``refine_rounds`` rounds, halving the step), scored
-     again at yaws and pitches within ``refine_turn_deg`` of the start's;
+     at the 3 x 3 ground-plane offsets ``refine_m`` apart, then at ``refine_z_m`` above and below the best
+     (``refine_rounds`` rounds, both steps halving, the best ``refine_keep`` going on after the first), scored
+     again at yaws and pitches within ``refine_turn_deg`` of the start's; these panoramas splat only the
+     points in the start's view cone (the widest goal camera's half-diagonal, the turn and ``cone_margin_deg``)
+     or near it;
   6. output: the best poses (position, yaw, pitch), NMS in the ground plane, best first, and each lattice
      position's best score (for the BEV map).
+
+Cost (2 cores): steps 1-3 once per map (the same Gaussians and embedding objects; :meth:`ViewVerifier.prepare`
+builds them ahead of a search), steps 4-6 per search; the figures are in docs/tuning.md. A growing map is a new
+map: each new Gaussians object costs one lattice build.
 
 Shapes: P positions, E x A panorama bins, n photo pixels.
 """
@@ -120,7 +129,10 @@ def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: floa
     P = means[keep].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     C = np.clip(0.5 + SH_C0 * sh[keep, 0].astype(np.float64), 0.0, 1.0)
     key = np.floor(P / merge_m).astype(np.int64)
-    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    key -= key.min(0)
+    span = key.max(0) + 1
+    _, inv, cnt = np.unique((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2], return_inverse=True,
+                            return_counts=True)
     inv = inv.reshape(-1)
     n = len(cnt)
     Pm = np.stack([np.bincount(inv, P[:, k], n) for k in range(3)], 1) / cnt[:, None]
@@ -176,9 +188,19 @@ _KERNELS: dict = {}
 def _kernels() -> dict:
     """numba kernels (compiled on first use, cached on disk): the z-buffered point splat of :func:`panoramas`,
     parallel over positions, and the NCC of :func:`view_scores`, parallel over positions and yaws."""
+    from iglnav_geo.render.project_kernels import prefer_openmp
+
+    prefer_openmp()  # before numba's first parallel launch (its TBB check warns)
     if _KERNELS:
         return _KERNELS
     import numba as nb
+
+    _KERNELS["splat"], _KERNELS["ncc"] = _splat_kernel(nb), _ncc_kernel(nb)
+    return _KERNELS
+
+
+def _splat_kernel(nb):
+    """The z-buffered point splat: per position (parallel) the nearest point of each (elevation, azimuth) bin."""
 
     @nb.njit(cache=True, fastmath=True, inline="always")
     def atan2(y, x):  # a polynomial arctan2, |error| < 1e-5 rad (bins are 3 deg)
@@ -224,6 +246,13 @@ def _kernels() -> dict:
                     for c in range(3):
                         pano[i, key, c] = colours[k, c]
 
+    return splat
+
+
+def _ncc_kernel(nb):
+    """The NCC of the photo's colours with a panorama's at the rays ``idx (Y, n)``, per position and yaw
+    (parallel)."""
+
     @nb.njit(cache=True, fastmath=True, parallel=True)
     def ncc(flat, valid, idx, g, min_count, out):
         Y, n = idx.shape
@@ -253,8 +282,7 @@ def _kernels() -> dict:
             if vs > 1e-4 * cnt and vg > 1e-4 * cnt:
                 out[i, y] = min(1.0, max(-1.0, cov / math.sqrt(max(vs * vg, 1e-12))))
 
-    _KERNELS["splat"], _KERNELS["ncc"] = splat, ncc
-    return _KERNELS
+    return ncc
 
 
 def panorama_shape(cfg: CoarseVerifyConfig) -> tuple:
@@ -356,16 +384,24 @@ class ViewVerifier:
         self._cache: dict = {}
 
     def _lattice(self, embedding: dict, gaussians) -> tuple:
+        """``(merged points, positions, panoramas)`` of this map: cached while the same Gaussians and embedding
+        objects come back, and while new objects hold the same merged points and lattice (a map that did not
+        change)."""
+        import hashlib
+
         key = (id(gaussians), len(gaussians), id(embedding["counts"]), np.shape(embedding["counts"]))
         hit = self._cache.get("lattice")
         if hit is not None and hit[0] == key and hit[1][0] is gaussians and hit[1][1] is embedding["counts"]:
-            return hit[2]
+            return hit[3]
         c = self.config
         pts = map_points(gaussians, embedding["T_align"], c.merge_m, c.min_opacity)
         pos = lattice_positions(embedding, c)
-        pano = panoramas(*pts, pos, c)
-        out = (pts, pos, pano)
-        self._cache["lattice"] = (key, (gaussians, embedding["counts"]), out)
+        digest = hashlib.blake2b(b"".join(np.ascontiguousarray(a).tobytes() for a in (*pts, pos))).hexdigest()
+        if hit is not None and hit[2] == digest:
+            out = hit[3]
+        else:
+            out = (pts, pos, panoramas(*pts, pos, c))
+        self._cache["lattice"] = (key, (gaussians, embedding["counts"]), digest, out)
         return out
 
     def prepare(self, embedding: dict, gaussians) -> int:
