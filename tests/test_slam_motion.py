@@ -54,6 +54,7 @@ def test_trajectory_blends_the_corrections_of_the_two_keyframes_around_a_frame()
     from iglnav_geo.odometry.slam import Slam, SlamConfig
 
     s = Slam(SlamConfig())
+    s.config.smooth.enabled = False  # the blend alone (the smoother: tests/test_slam_smoother.py)
     poses = [make_pose(np.eye(3), [0.01 * i, 0.0, 0.0]) for i in range(5)]
     s.graph.add_node(poses[0])
     s.keyframes.append(object())

@@ -26,7 +26,11 @@ One core object, :class:`Slam`, with one step method, :meth:`Slam.track`. Per fr
   6. integrate the frame into the Gaussian map at the refined pose (every keyframe and every ``integrate_every``
      frames; timed apart from tracking).
 Every frame's pose is stored relative to its keyframe and to the next one, so the trajectory follows the optimised
-graph, each frame by the blend of the two keyframes' corrections (``SlamConfig.blend_keyframes``).
+graph, each frame by the blend of the two keyframes' corrections (``SlamConfig.blend_keyframes``); then
+:meth:`Slam.trajectory` smooths the per-frame poses over the frames on both sides (``SlamConfig.smooth``,
+:mod:`iglnav_geo.odometry.smoother`): each registration weighs in by its own information matrix, the camera's
+accelerations are penalised (Huber), so the direction a depth registration leaves weak (a turn against the sideways
+shift that mimics it) follows the smooth path. The poses :meth:`Slam.track` returns online are not smoothed.
 """
 from __future__ import annotations
 
@@ -42,6 +46,7 @@ from iglnav_geo.config import ConfigBase
 from iglnav_geo.gaussians.map import GaussianMapConfig
 from iglnav_geo.odometry.health import FrameHealth
 from iglnav_geo.odometry.loops import LoopConfig
+from iglnav_geo.odometry.smoother import SmoothConfig
 from iglnav_geo.odometry.tracking import TrackConfig
 
 
@@ -75,6 +80,12 @@ class SlamConfig(ConfigBase):
     blend_keyframes: bool = True          # the trajectory moves a frame between two keyframes by the blend of
     #                                       their corrections (by its fraction of the way), not by the earlier's
     #                                       alone: no step where the next keyframe's segment starts
+    colour_time: bool = False             # a frame whose colour and depth were taken apart (TUM: 0-20 ms; their
+    #                                       timestamps in frame.meta) has its colour turned to the depth's instant
+    #                                       (rotation by the predicted turn), is tracked and mapped as one image,
+    #                                       and its pose is turned back to the colour's instant (the frame's camera)
+    smooth: SmoothConfig = field(default_factory=SmoothConfig)  # trajectory(): the per-frame poses smoothed
+    #                                       over both sides (odometry/smoother.py)
     dense_edges: bool = True              # point-to-plane ICP of each new keyframe's cloud onto older keyframes
     #                                       near its estimate, started from the graph's relative pose; a fit
     #                                       becomes a robust "dense" edge, checked like a loop after optimising
@@ -136,6 +147,11 @@ class Slam:
         self.tracker = None
         self._g = None                       # the map as torch Gaussians for rendering (rebuilt after integration)
         self._frames: list = []              # [keyframe id, T_kf_frame, T_nextkf_frame or None, s] per frame
+        self._info: list = []                # per frame: the registration's body-frame information (or None)
+        self._cuts: list = []                # per frame: True where it jumped (relocalized) or came with the
+        #                                      source's motion prior (a commanded step): no smoothing link
+        self._to_colour: list = []           # per frame: the turn from the depth's instant to the colour's, or None
+        self._last_stamp: Optional[float] = None
         self._seg_start = 0                  # index in _frames of the latest keyframe's own frame
         self._since_kf = 0
         self._prior_chain: Optional[np.ndarray] = None   # product of source priors since the last keyframe
@@ -164,44 +180,10 @@ class Slam:
             return self._track(frame, prior)
 
     def _track(self, frame, prior: Optional[np.ndarray] = None) -> tuple[np.ndarray, FrameHealth]:
-        from iglnav_geo.odometry.kiss import depth_to_points
-        from iglnav_geo.odometry.tracking import MapTracker
-
         cfg = self.config
         t0, c0 = time.perf_counter(), time.process_time()
-        if self.tracker is None:
-            self.tracker = MapTracker(frame.camera, cfg.track)
-        pts, grid = depth_to_points(frame.depth, frame.camera, self.kiss.config.pixel_stride)
-        if self.health_stride and self.health_stride != self.kiss.config.pixel_stride:
-            grid = depth_to_points(frame.depth, frame.camera, self.health_stride)[1]
-        prop = self.kiss.propose(pts, grid, prior)
-        t1 = time.perf_counter()
-        T, h = prop.pose, prop.health
-        if self._g is not None:
-            tc = cfg.track
-            r = self._ref
-            if r is None or (self._map_changed and self._ref_age >= tc.render_every - 1) or \
-                    self._ref_age >= 4 * tc.render_every or \
-                    self._view_overlap(r["T"], prop.pose) < tc.render_min_coverage:
-                r = self._ref = self.tracker.reference(self._g, prop.pose)
-                self._ref_age, self._map_changed = 0, False
-                self.counts["renders"] += 1
-            else:
-                self._ref_age += 1
-            T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r,
-                                              T_motion=prop.guess)
-            if info["accepted"]:
-                T = T_ref
-                h = self.kiss.reassess(prop, T, "slam")
-                self.counts["refined"] += 1
-            else:
-                h.source = "slam"
-                if info.get("reason") != "map_not_covering":
-                    self.counts["refine_rejected"] += 1
-                    self._refine_reasons[info.get("reason")] = self._refine_reasons.get(info.get("reason"), 0) + 1
-                    h.flag("map_refine_rejected", "degraded" if h.status != "lost" else "lost")
-        else:
-            h.source = "slam"
+        frame, to_colour = self._colour_to_depth_time(frame)
+        prop, T, h, H_body = self._predict_refine(frame, prior)
         t2 = time.perf_counter()
         jumped = False
         if h.status == "lost":
@@ -227,9 +209,10 @@ class Slam:
             self._seg_start = len(self._frames)
         kf = len(self.keyframes) - 1
         self._frames.append([kf, np.linalg.inv(self.graph.poses[kf]) @ T, None, 0.0])
+        self._info.append(H_body if cfg.smooth.enabled else None)
+        self._cuts.append(jumped or prior is not None)  # a commanded step is not constant velocity
+        self._to_colour.append(to_colour)
         t3 = time.perf_counter()
-        self.seconds["front_end"] += t1 - t0
-        self.seconds["render_refine"] += t2 - t1
         self.seconds["keyframes_loops"] += t3 - t2
         self.frame_seconds.append(t3 - t0)
         self.frame_cpu_seconds.append(time.process_time() - c0)
@@ -237,7 +220,97 @@ class Slam:
             self._integrate(frame, T, kf)
         self.seconds["integration"] += time.perf_counter() - t3
         self.n += 1
-        return T.copy(), h
+        return (T.copy() if to_colour is None else T @ to_colour), h
+
+    def _predict_refine(self, frame, prior: Optional[np.ndarray]) -> tuple:
+        """Steps 1-2 of the module docstring: ``(KISS-ICP proposal, pose, health, the registration's body-frame
+        information or None)``."""
+        from iglnav_geo.odometry.kiss import depth_to_points
+        from iglnav_geo.odometry.tracking import MapTracker
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        if self.tracker is None:
+            self.tracker = MapTracker(frame.camera, cfg.track)
+        pts, grid = depth_to_points(frame.depth, frame.camera, self.kiss.config.pixel_stride)
+        if self.health_stride and self.health_stride != self.kiss.config.pixel_stride:
+            grid = depth_to_points(frame.depth, frame.camera, self.health_stride)[1]
+        prop = self.kiss.propose(pts, grid, prior)
+        t1 = time.perf_counter()
+        T, h, H_body, _ = self._refine(frame, prop)
+        self.seconds["front_end"] += t1 - t0
+        self.seconds["render_refine"] += time.perf_counter() - t1
+        return prop, T, h, H_body
+
+    def _refine(self, frame, prop) -> tuple:
+        """Step 2: ``(pose, health, body-frame information or None, accepted)`` of the frame refined against the
+        map render from ``prop``'s pose (the render shared by up to ``render_every`` frames)."""
+        cfg = self.config
+        T, h = prop.pose, prop.health
+        if self._g is None:
+            h.source = "slam"
+            return T, h, None, False
+        tc = cfg.track
+        r = self._ref
+        if r is None or (self._map_changed and self._ref_age >= tc.render_every - 1) or \
+                self._ref_age >= 4 * tc.render_every or \
+                self._view_overlap(r["T"], prop.pose) < tc.render_min_coverage:
+            r = self._ref = self.tracker.reference(self._g, prop.pose)
+            self._ref_age, self._map_changed = 0, False
+            self.counts["renders"] += 1
+        else:
+            self._ref_age += 1
+        T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r, T_motion=prop.guess)
+        if info["accepted"]:
+            H_body = self._information(frame) if cfg.smooth.enabled else None
+            self.counts["refined"] += 1
+            return T_ref, self.kiss.reassess(prop, T_ref, "slam"), H_body, True
+        h.source = "slam"
+        if info.get("reason") != "map_not_covering":
+            self.counts["refine_rejected"] += 1
+            self._refine_reasons[info.get("reason")] = self._refine_reasons.get(info.get("reason"), 0) + 1
+            h.flag("map_refine_rejected", "degraded" if h.status != "lost" else "lost")
+        return T, h, None, False
+
+    def _information(self, frame) -> Optional[np.ndarray]:
+        """The map registration's information for the smoother: point to point over the frame's depth points at
+        every ``4 * TrackConfig.stride``-th pixel within the tracking range (:func:`point_information`)."""
+        from iglnav_geo.odometry.smoother import point_information
+
+        st = 4 * max(1, int(self.config.track.stride))
+        cam = frame.camera
+        d = np.asarray(frame.depth[::st, ::st], np.float64)
+        v, u = np.nonzero((d > 0) & (d < self.config.track.depth_max))
+        z = d[v, u]
+        p = np.stack([(u * st - cam.cx) / cam.fx * z, (v * st - cam.cy) / cam.fy * z, z], 1)
+        return point_information(p, self.config.smooth.data_sigma_m)
+
+    def _colour_to_depth_time(self, frame) -> tuple:
+        """The frame with its colour turned to the depth's instant, and the 4x4 turn from the depth's camera to
+        the colour's (None where the frame has no separate depth timestamp or ``colour_time`` is off). The turn is
+        the motion model's rotation per frame, by the fraction ``(t_colour - t_depth) / frame interval``; the
+        colour is warped by the rotation's homography (the translation in those milliseconds is sub-millimetre)."""
+        import cv2
+
+        from iglnav_geo.geometry.se3 import so3_exp, so3_log
+
+        m = frame.meta or {}
+        t = m.get("depth_timestamp")
+        last, self._last_stamp = self._last_stamp, t
+        if not self.config.colour_time or t is None or m.get("rgb_timestamp") is None or last is None or \
+                not t > last:
+            return frame, None
+        f = (float(m["rgb_timestamp"]) - float(t)) / (float(t) - float(last))
+        R = so3_exp(f * so3_log(self.kiss.last_delta[:3, :3]))  # R_depthcam_colourcam
+        if abs(f) < 1e-6:
+            return frame, None
+        K = frame.camera.K
+        M = K @ R.T @ np.linalg.inv(K)  # depth pixel -> where the colour camera saw it
+        rgb = cv2.warpPerspective(frame.rgb, M, (frame.rgb.shape[1], frame.rgb.shape[0]),
+                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        S = np.eye(4)
+        S[:3, :3] = R
+        return replace(frame, rgb=rgb), S
 
     def _link_segment(self, T_next: np.ndarray) -> None:
         """The frames since the latest keyframe, expressed also relative to the keyframe about to be made at
@@ -446,6 +519,16 @@ class Slam:
             if j:
                 nxt = np.stack([P[self._frames[i][0] + 1] @ self._frames[i][2] for i in j])
                 out[j] = interpolate(out[j], nxt, np.array([self._frames[i][3] for i in j]))
+        if self.config.smooth.enabled:
+            from iglnav_geo.odometry.smoother import smooth_poses
+
+            n = len(out)
+            info = (self._info + [None] * n)[:n]
+            cuts = np.array((self._cuts + [False] * n)[:n], bool)
+            out = smooth_poses(out, info, self.config.smooth, cuts=cuts[1:])
+        for i, S in enumerate(self._to_colour[:len(out)]):
+            if S is not None:
+                out[i] = out[i] @ S
         return out
 
     def report(self) -> dict:
