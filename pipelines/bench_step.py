@@ -8,11 +8,11 @@ Measured in the same run on the same episode of ``builtin:apartment-0`` (free-vi
 * ``explore`` (the reference): occupancy + frontiers + FMM only, the part every agent shares;
 * the simulator's own render per step (not part of the agent) for scale.
 
-``stage_profile`` (:class:`StageProfiler`): the functions behind each stage are timed per step, exclusive of the
-stages they call (a stopper's render counts as ``render``, its feature matching as ``features`` / ``matching``),
-so the stages add up to the step; ``other`` is the rest of the agent's step. Per stage: the total, the share of
-the step time, the mean per step, and the mean over the slowest tenth of the steps (``p90_steps_ms``: what the
-tail of the step times is made of).
+``stage_profile`` (:class:`StageProfiler`, igl): the functions behind each stage are timed per step in CPU time,
+exclusive of the stages they call (a stopper's render counts as ``render``, its feature matching as ``features``
+/ ``matching``), so the stages add up to the step; ``other`` is the rest of the agent's step. Per stage: the
+total, the share of the step time, the mean per step, and the mean over the slowest tenth of the steps
+(``p90_steps_ms``: what the tail of the step times is made of).
 
 Targets (2 cores): median ``igl`` step <= 150 ms, step p90 <= 200 ms; a 500-step episode <= 2 min
 (``episode_500_s`` is the measured sum of the agent's step times over the steps run, scaled to 500 when fewer were
@@ -181,24 +181,27 @@ def _run_agent(name: str, steps: int, seed: int = 0, profile: bool = False) -> d
     goal, _ = runner_module().goal_for(sim, ep)
     agent = make_agent(name, pr, seed=seed)
     agent.reset(EpisodeGoal(rgb=goal.rgb, camera=goal.camera, protocol=pr, episode_id=ep.episode_id))
+    if getattr(agent, "map", None) is not None:
+        agent.map.load_predictor()  # once per process, not a step's cost (torch and the weights load)
     frame = sim.reset(ep.start_position, ep.start_yaw)
     collided, render, wall = False, [], []
-    prof = StageProfiler() if profile else None
+    prof = StageProfiler(clock=time.process_time) if profile else None
     t_all = time.perf_counter()
     with prof if prof is not None else _Nothing():
         while not sim.done and sim.steps < steps:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             a = agent.act(Observation(frame=frame, step=sim.steps, collided=collided))
             wall.append(time.perf_counter() - t)
             if prof is not None:
-                prof.next_step(wall[-1])
+                prof.next_step(time.process_time() - c)
             t = time.perf_counter()
             res = sim.step(a)
             render.append(time.perf_counter() - t)
             frame, collided = res.frame, res.collided
     out = _figures(name, agent.timing, wall, render, time.perf_counter() - t_all, int(sim.steps))
     if prof is not None:
-        out["stage_profile"] = prof.summary()
+        out["stage_profile"] = {"clock": "CPU time of this process (steadier than wall time on a shared machine)",
+                                **prof.summary()}
     return out
 
 
@@ -226,13 +229,19 @@ def _figures(name: str, timing: dict, wall: list, render: list, wall_s: float, s
             "episode_500_s": float(step.sum() * 500.0 / max(len(step), 1)), "stopped_at": stopped_at}
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, threads: int = 1) -> dict:
+    """Both agents on the benchmark's episode (500 steps; ``quick``: 80), numba / torch / OpenCV at ``threads``
+    (:func:`~iglnav_geo.pipelines.navigate_eval.set_threads`, as ``iglnav navigate`` runs them)."""
     import os
 
+    from iglnav_geo.pipelines.navigate_eval import set_threads
+
+    set_threads(threads)
     steps = 80 if quick else 500
     ref = _run_agent("explore", steps)
     res = {"protocol": "freeview-wide", "scene": "builtin:apartment-0", "agent_camera": "320x240, HFOV 120 deg",
-           "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0], "reference_explore": ref}
+           "cpu_count": os.cpu_count(), "threads": threads, "load_average_1min": os.getloadavg()[0],
+           "reference_explore": ref}
     try:
         igl = _run_agent("igl", steps, profile=True)
     except Exception as e:  # a missing stage: report the reference and why igl could not be timed
