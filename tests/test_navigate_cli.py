@@ -164,3 +164,19 @@ def test_ctrl_c_elsewhere_says_to_start_again(tmp_path, capsys, monkeypatch):
     assert rc == 130 and err.strip().splitlines()[-1] == (
         f"interrupted; nothing was finished, start again with: iglnav map {seven} --out {tmp_path / 'm'}")
     assert not (tmp_path / "m").exists()
+
+
+def test_benchmark_takes_its_scenes_and_goal_depth_rows_from_the_command_line(tmp_path, capsys):
+    """--scenes names the free-view files' apartments; --goal-depth-agents adds a job per file and agent (the
+    AGENT@goal-depth rows). A dry run: the plan only."""
+    base = ["benchmark", "--dry-run", "--json", "--n", "1", "--habitat-n", "0", "--agents", "frontier",
+            "--scenes", "builtin:apartment-41"]
+    rc, text, err = _run(capsys, *base, "--out", str(tmp_path / "a"))
+    assert rc == 0, err
+    plain = json.loads(text)
+    rc, text, err = _run(capsys, *base, "--goal-depth-agents", "frontier", "--out", str(tmp_path / "b"))
+    assert rc == 0, err
+    depth = json.loads(text)
+    files = [f["file"] for f in depth["meta"]["files"]]
+    assert files and all("apartment-41" in f for f in files)
+    assert depth["jobs"] == 2 * plain["jobs"] == 2 * len(files)
