@@ -38,6 +38,16 @@ def test_voxel_hash_answers_as_a_dict():
     assert found.numpy().all() and buf.numpy().tolist() == [ref[k] for k in list(ref)[:5]]
 
 
+def test_voxel_hash_refuses_keys_it_cannot_pack():
+    from iglnav_geo.errors import DataError
+
+    h = VoxelHash()
+    h.insert(np.array([[(1 << 20) - 1, -(1 << 20) + 1, 0]], np.int32), [7])
+    assert h.lookup(np.array([[(1 << 20) - 1, -(1 << 20) + 1, 0]])).tolist() == [7]
+    with pytest.raises(DataError, match="voxel index of 1048576"):
+        h.lookup(np.array([[0, 1 << 20, 0]]))
+
+
 class _Open3dHash:
     """The map's voxel hash over ``open3d.core.HashMap`` (the reference)."""
 

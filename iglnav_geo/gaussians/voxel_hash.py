@@ -118,10 +118,15 @@ class VoxelHash:
 
     @staticmethod
     def codes(keys) -> np.ndarray:
+        """The packed codes of ``keys (N, 3)``; a key outside +-2^20 voxels cannot be packed (DataError)."""
+        from iglnav_geo.errors import DataError
         from iglnav_geo.gaussians.embedding import pack_voxel_keys
 
-        k = keys.numpy() if hasattr(keys, "numpy") else keys
-        return pack_voxel_keys(np.asarray(k).reshape(-1, 3))
+        k = np.asarray(keys.numpy() if hasattr(keys, "numpy") else keys).reshape(-1, 3)
+        if len(k) and int(np.abs(k.astype(np.int64)).max()) >= 1 << 20:
+            raise DataError(f"a voxel index of {int(np.abs(k.astype(np.int64)).max())}", "the Gaussian map's voxel "
+                            "hash", "voxel indices within +-2^20 (a map within 2^20 voxel sizes of its origin)")
+        return pack_voxel_keys(k)
 
     def size(self) -> int:
         return self._size
