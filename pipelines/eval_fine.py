@@ -216,8 +216,8 @@ def fine_stage(ctx, goal, T_true, options: dict) -> dict:
 
 def full_stage(ctx, goal, T_true, options: dict) -> dict:
     """The coarse search, then the fine stage from its candidates
-    (:func:`~iglnav_geo.localize.candidates.localize_candidates`: with goal depth each candidate registered to
-    the map first); options ``full_candidates`` (3) and ``candidates`` (CandidateConfig fields)."""
+    (:func:`~iglnav_geo.localize.candidates.localize_candidates`, as ``iglnav localize``); options
+    ``full_candidates`` (3) and ``candidates`` (CandidateConfig fields)."""
     from iglnav_geo.localize.candidates import CandidateConfig, localize_candidates
     from iglnav_geo.localize.fine import FineLocalizer
 

@@ -78,7 +78,7 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
         starts = [np.asarray(T_init, np.float64)]
     else:
         starts, coarse = coarse_starts(paths, goal, cfg, g)
-        starts = starts[: cfg.max_candidates]  # each tried from its registration to the map first (goal depth)
+        starts = starts[: cfg.max_candidates]
     bev = coarse.pop("_bev_score", None) if coarse is not None else None
     if rerun_log is not None:
         rerun_log.set_step(0)

@@ -37,7 +37,7 @@ def test_candidates_are_registered_first_and_the_first_localized_ends_the_search
     away = se3.look_at([30.0, 30.0, 1.0], [31.0, 30.0, 1.0])          # nothing of the map in view
     near = T @ se3.se3_exp(np.array([0.125, -0.075, 0.05, 0.05, -0.075, 0.04]))   # 15 cm / 5.6 deg off
     rec = _Recorder(g, good=near)
-    res, tried = localize_candidates(rec, goal, [away, near, away], CandidateConfig())
+    res, tried = localize_candidates(rec, goal, [away, near, away], CandidateConfig(geometry=True))
     assert res.localized and [t["candidate"] for t in tried] == [0, 1, 1]
     assert [t["start"] for t in tried] == ["candidate", "registered", "candidate"]
     assert not tried[0]["registration"]["used"] and "too few points" in tried[0]["registration"]["reason"]
@@ -45,11 +45,13 @@ def test_candidates_are_registered_first_and_the_first_localized_ends_the_search
     assert reg["used"] and reg["fitness"] > 0.5
     dt, dr = se3.pose_error(rec.starts[1], T)                        # the registered start: near the truth
     assert dt < 0.01 and math.degrees(dr) < 0.5, (dt, math.degrees(dr))
-    # without depth (or with geometry off) each candidate is its own only start; max_candidates bounds the search
-    rec = _Recorder(g)
-    res, tried = localize_candidates(rec, GoalImage(rgb, None, cam), [away, near, away], CandidateConfig(
-        max_candidates=2))
-    assert not res.localized and [t["start"] for t in tried] == ["candidate", "candidate"]
+    # without depth (or with geometry off, the default) each candidate is its own only start; max_candidates
+    # bounds the search
+    for g_in, cfg in ((GoalImage(rgb, None, cam), CandidateConfig(geometry=True, max_candidates=2)),
+                      (goal, CandidateConfig(max_candidates=2))):
+        rec = _Recorder(g)
+        res, tried = localize_candidates(rec, g_in, [away, near, away], cfg)
+        assert not res.localized and [t["start"] for t in tried] == ["candidate", "candidate"]
     assert localize_candidates(rec, goal, [], CandidateConfig()) == (None, [])
 
 

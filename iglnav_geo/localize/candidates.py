@@ -1,12 +1,13 @@
 """The fine stage from the coarse search's candidates (no initial pose): each candidate, best first, is a start;
-with goal depth the candidate is first moved by registering the goal's depth to the map's surface around it
-(:func:`~iglnav_geo.localize.global_reg.geometry_start`), and the fine stage runs from the registered pose, then
-from the candidate itself when that is not localized. The first localized answer ends the search.
+the first localized answer ends the search. With ``geometry`` (off by default) and goal depth, each candidate is
+first moved by registering the goal's depth to the map's surface around it
+(:func:`~iglnav_geo.localize.global_reg.geometry_start`) and the fine stage runs from the registered pose, then
+from the candidate itself when that is not localized.
 
-A coarse candidate is a roll-0 pose on the search's 0.2 m voxels and its direction lattice: tens of centimetres
-and 10-25 degrees off on the tuning segments, at or past the edge of what the renders match from; the
-registration needs no matches and lands within a few centimetres where the goal sees enough of the map's
-surface.
+A coarse candidate is a roll-0 pose on the search's 0.2 m voxels and its direction lattice: 10-90 cm and 2-25
+degrees off on the tuning segments' free-view goals, from where the fine stage's retry views localize most
+goals; the registration moved 4-6 of 20 candidates there (fitness >= 0.3), to 2-4 cm where the goal sees enough
+of the map's surface but once to 91 cm, and changed no goal's outcome (docs/tuning.md), at 1-2 s CPU per goal.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ class CandidateConfig:
     """How the candidates are tried."""
 
     max_candidates: int = 3           # coarse candidates tried, best first (count)
-    geometry: bool = True             # with goal depth: each candidate first registered to the map (geometry_start)
+    geometry: bool = False            # with goal depth: each candidate first registered to the map (geometry_start)
     margin_deg: float = 25.0          # the registration's map points: the candidate's view widened by this (degrees)
     max_move_m: float = 1.5           # a registration moving the candidate further than this (metres) ...
     max_move_deg: float = 60.0        # ... or turning it more (degrees) is not used
