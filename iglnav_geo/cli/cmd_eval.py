@@ -50,9 +50,12 @@ def eval_localization_cmd(
                                                                         "fine / full: 0.01)"),
     map_stride: Optional[int] = typer.Option(None, "--map-stride", help="map pixel stride (default: the map's; "
                                                                         "fine / full: 2)"),
-    goal_source: str = typer.Option("frame", "--goal-source", help="frame (the reader's frame) or colour (the "
+    goal_source: str = typer.Option("frame", "--goal-source", help="frame (the reader's frame), colour (the "
                                                                    "colour photo with its own camera and pose, "
-                                                                   "where the reader has one)"),
+                                                                   "where the reader has one) or freeview (that "
+                                                                   "photo cropped to 60-70% of its view at a random "
+                                                                   "place, resized, its depth re-projected, with the "
+                                                                   "crop's own camera)"),
     registration: Optional[str] = typer.Option(None, "--registration",
                                                help="7-Scenes: colour_to_depth (default) | depth_to_colour | none"),
     calibration: Optional[str] = typer.Option(None, "--calibration", help="7-Scenes: colour-calibration JSON"),
