@@ -18,7 +18,7 @@ near chance (on a tuning apartment its top-10 candidates held one view that over
   4. scores: the photo shrunk to ``goal_width`` pixels wide, each pixel's ray rotated by every pitch of
      ``pitches_deg`` (roll 0) and every yaw ``yaw_step_deg`` apart (a shift of the panorama's azimuth), the NCC
      of the photo's colours with the panorama's at those rays, over the rays the panorama covers (none below
-     ``min_coverage``: 0; a numba kernel parallel over positions and yaws);
+     ``min_coverage``: 0; a numba kernel);
      a screening pass first (``screen_width``, ``screen_pitches_deg``, ``screen_yaw_step_deg``) over every
      position, the full pass at the best ``screen_keep``;
   5. refinement: the best ``refine`` positions (after non-maximum suppression at ``nms_radius``) get panoramas
@@ -183,11 +183,12 @@ def free_lattice(embedding: dict, cfg: CoarseVerifyConfig, step_m: float, step_z
 
 
 _KERNELS: dict = {}
+PARALLEL_POSITIONS = 32  # more panoramas than this in one call: threads over positions (a lattice, not a local search)
 
 
 def _kernels() -> dict:
     """numba kernels (compiled on first use, cached on disk): the z-buffered point splat of :func:`panoramas`,
-    parallel over positions, and the NCC of :func:`view_scores`, parallel over positions and yaws."""
+    parallel over positions, and the NCC of :func:`view_scores`."""
     from iglnav_geo.render.project_kernels import prefer_openmp
 
     prefer_openmp()  # before numba's first parallel launch (its TBB check warns)
@@ -195,12 +196,14 @@ def _kernels() -> dict:
         return _KERNELS
     import numba as nb
 
-    _KERNELS["splat"], _KERNELS["ncc"] = _splat_kernel(nb), _ncc_kernel(nb)
+    _KERNELS["splat"], _KERNELS["splat_parallel"] = _splat_kernel(nb)
+    _KERNELS["ncc"] = _ncc_kernel(nb)
     return _KERNELS
 
 
 def _splat_kernel(nb):
-    """The z-buffered point splat: per position (parallel) the nearest point of each (elevation, azimuth) bin."""
+    """The z-buffered point splat: per position the nearest point of each (elevation, azimuth) bin; one thread,
+    and parallel over positions (a lattice)."""
 
     @nb.njit(cache=True, fastmath=True, inline="always")
     def atan2(y, x):  # a polynomial arctan2, |error| < 1e-5 rad (bins are 3 deg)
@@ -217,46 +220,55 @@ def _splat_kernel(nb):
             r = math.pi - r
         return -r if y < 0.0 else r
 
-    @nb.njit(cache=True, fastmath=True, parallel=True)
-    def splat(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+    @nb.njit(cache=True, fastmath=True)
+    def one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid):
         M = points.shape[0]
         rmax2 = rmax * rmax
-        for i in nb.prange(positions.shape[0]):
-            near = np.full(NE * NA, np.inf, np.float32)
-            win = np.full(NE * NA, -1, np.int64)
-            cx, cy, cz = positions[i, 0], positions[i, 1], positions[i, 2]
-            for k in range(M):
-                dx, dy, dz = points[k, 0] - cx, points[k, 1] - cy, points[k, 2] - cz
-                h2 = dx * dx + dy * dy
-                r2 = h2 + dz * dz
-                if r2 <= 1e-6 or r2 >= rmax2:
-                    continue
-                el = int(math.floor((atan2(dz, math.sqrt(h2)) + el0) / b))
-                if el < 0 or el >= NE:
-                    continue
-                az = int(math.floor((atan2(dy, dx) + math.pi) / b)) % NA
-                key = el * NA + az
-                if r2 < near[key]:
-                    near[key] = r2
-                    win[key] = k
-            for key in range(NE * NA):
-                k = win[key]
-                if k >= 0:
-                    valid[i, key] = True
-                    for c in range(3):
-                        pano[i, key, c] = colours[k, c]
+        near = np.full(NE * NA, np.inf, np.float32)
+        win = np.full(NE * NA, -1, np.int64)
+        cx, cy, cz = positions[i, 0], positions[i, 1], positions[i, 2]
+        for k in range(M):
+            dx, dy, dz = points[k, 0] - cx, points[k, 1] - cy, points[k, 2] - cz
+            h2 = dx * dx + dy * dy
+            r2 = h2 + dz * dz
+            if r2 <= 1e-6 or r2 >= rmax2:
+                continue
+            el = int(math.floor((atan2(dz, math.sqrt(h2)) + el0) / b))
+            if el < 0 or el >= NE:
+                continue
+            az = int(math.floor((atan2(dy, dx) + math.pi) / b)) % NA
+            key = el * NA + az
+            if r2 < near[key]:
+                near[key] = r2
+                win[key] = k
+        for key in range(NE * NA):
+            k = win[key]
+            if k >= 0:
+                valid[i, key] = True
+                for c in range(3):
+                    pano[i, key, c] = colours[k, c]
 
-    return splat
+    @nb.njit(cache=True, fastmath=True, parallel=True)
+    def splat_parallel(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+        for i in nb.prange(positions.shape[0]):
+            one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid)
+
+    @nb.njit(cache=True, fastmath=True)
+    def splat(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+        for i in range(positions.shape[0]):
+            one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid)
+
+    return splat, splat_parallel
 
 
 def _ncc_kernel(nb):
-    """The NCC of the photo's colours with a panorama's at the rays ``idx (Y, n)``, per position and yaw
-    (parallel)."""
+    """The NCC of the photo's colours with a panorama's at the rays ``idx (Y, n)``, per position and yaw (one
+    thread: the local search makes many small calls, where threads cost more CPU than they save)."""
 
-    @nb.njit(cache=True, fastmath=True, parallel=True)
+    @nb.njit(cache=True, fastmath=True)
     def ncc(flat, valid, idx, g, min_count, out):
         Y, n = idx.shape
-        for q in nb.prange(flat.shape[0] * Y):
+        for q in range(flat.shape[0] * Y):
             i, y = q // Y, q % Y
             cnt = s0 = s1 = s2 = g0 = g1 = g2 = sg = ss = gg = 0.0
             for j in range(n):
@@ -298,9 +310,10 @@ def panoramas(points: np.ndarray, colours: np.ndarray, positions: np.ndarray, cf
     pano = np.zeros((P, NE * NA, 3), np.float32)
     valid = np.zeros((P, NE * NA), bool)
     if P and len(points):
-        _kernels()["splat"](np.ascontiguousarray(points, np.float32), np.ascontiguousarray(colours, np.float32),
-                            np.ascontiguousarray(positions, np.float32), NE, NA, math.radians(cfg.bin_deg),
-                            math.radians(cfg.elevation_deg), float(cfg.max_range_m), pano, valid)
+        kernel = _kernels()["splat_parallel" if P > PARALLEL_POSITIONS else "splat"]
+        kernel(np.ascontiguousarray(points, np.float32), np.ascontiguousarray(colours, np.float32),
+               np.ascontiguousarray(positions, np.float32), NE, NA, math.radians(cfg.bin_deg),
+               math.radians(cfg.elevation_deg), float(cfg.max_range_m), pano, valid)
     return pano.reshape(P, NE, NA, 3), valid.reshape(P, NE, NA)
 
 
