@@ -30,7 +30,7 @@ class TrackConfig(ConfigBase):
     odometry starts at the render-to-prediction motion."""
 
     stride: int = 2                     # render and match every stride-th pixel of the frame (pixels)
-    iterations: tuple = (10, 6, 4)      # iterations per pyramid level, coarse to fine (docs/tuning.md: SLAM)
+    iterations: tuple = (4, 3, 2)       # iterations per pyramid level, coarse to fine
     depth_max: float = 4.0              # depth beyond this is ignored, metres
     depth_outlier_trunc: float = 0.05   # correspondences further apart than this are dropped, metres
     depth_huber_delta: float = 0.03     # Huber threshold of the depth residual, metres
