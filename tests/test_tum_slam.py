@@ -25,11 +25,11 @@ def _run(tmp_path, capsys, frames: str) -> dict:
 @pytest.mark.shared_data
 @pytest.mark.slow
 def test_slam_defaults_on_the_first_60_frames_against_motion_capture(tmp_path, capsys):
-    """``odometry --method slam --frames 0:60`` with the defaults. Measured: ATE 3.34 cm, RPE 12.4 mm per frame, path
-    0.65 m against 0.19 m true; with the motion prior (``track: {motion_sigma_trans: 0.003, data_sigma_m: 0.002,
-    motion_sigma_rot: 0.02}``) 4.51 cm, 10.1 mm, 0.54 m (smoother, further off: not the default)."""
+    """``odometry --method slam --frames 0:60`` with the defaults. Measured: ATE 2.81 cm, RPE 4.53 mm per frame, path
+    0.37 m against 0.19 m true (the trajectory smoother, SlamConfig.smooth); without the smoother 3.34 cm, 12.4 mm,
+    0.65 m (the jitter along the turn / sideways-shift direction)."""
     s = _run(tmp_path, capsys, "0:60")
     assert s["frames"] == 60 and abs(s["gt_path_length_m"] - 0.189) < 0.005
-    assert s["ate_rmse_m"] < 0.04
-    assert s["rpe_m"] < 0.0145
-    assert s["path_length_m"] < 4.0 * s["gt_path_length_m"]
+    assert s["ate_rmse_m"] < 0.035
+    assert s["rpe_m"] < 0.006
+    assert s["path_length_m"] < 2.5 * s["gt_path_length_m"]
