@@ -4,10 +4,11 @@ first moved by registering the goal's depth to the map's surface around it
 (:func:`~iglnav_geo.localize.global_reg.geometry_start`) and the fine stage runs from the registered pose, then
 from the candidate itself when that is not localized.
 
-A coarse candidate is a roll-0 pose on the search's 0.2 m voxels and its direction lattice: 10-90 cm and 2-25
-degrees off on the tuning segments' free-view goals, from where the fine stage's retry views localize most
-goals; the registration moved 4-6 of 20 candidates there (fitness >= 0.3), to 2-4 cm where the goal sees enough
-of the map's surface but once to 91 cm, and changed no goal's outcome (docs/tuning.md), at 1-2 s CPU per goal.
+A coarse candidate is a roll-0 pose on the search's 0.2 m voxels and its direction lattice: tens of centimetres
+and 2-25 degrees off on the tuning segments' free-view goals, from where the fine stage's retry views localize
+most goals. The registration moved a quarter of the candidates there (fitness >= 0.3), mostly to within a few
+centimetres but also to 54 and 91 cm, and changed no goal's outcome, at 1-2 s CPU per goal: off by default
+(docs/tuning.md, the fine stage's free-view section).
 """
 from __future__ import annotations
 
