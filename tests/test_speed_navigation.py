@@ -223,3 +223,17 @@ def test_navigate_refuses_a_negative_thread_count(tmp_path, capsys):
     rc = main(["navigate", str(tmp_path / "e.json"), "--agent", "random", "--out", str(tmp_path / "o"), "--threads",
                "-1"])
     assert rc == 2 and "error: --threads is -1" in capsys.readouterr().err
+
+
+def test_geodesic_field_when_every_navigable_cell_is_inside_the_goal_seed():
+    """A navigable patch smaller than the goal's one-cell seed circle has no front for fast marching: the field is
+    the straight-line distance there (skfmm itself raises 'no zero contour')."""
+    from iglnav_geo.navigate.grid import GeodesicField, NavGrid
+
+    nav = np.zeros((9, 9), bool)
+    nav[4, 4] = nav[4, 5] = True
+    grid = NavGrid(navigable=nav, origin=np.zeros(2), cell=0.1, floor_z=0.0, agent_radius=0.1, agent_height=1.5)
+    goal = np.array([0.42, 0.4])
+    f = GeodesicField.compute(grid, goal)
+    assert np.isinf(f.distance[~nav]).all()
+    assert f.distance[4, 4] == pytest.approx(0.02) and f.distance[4, 5] == pytest.approx(0.08)

@@ -176,6 +176,8 @@ class GeodesicField:
         inside = (phi < 0) & ~mask
         if not np.any(inside):  # goal off the navigable grid: nothing can reach it
             return cls(grid, goal, np.full((ny, nx), np.inf))
+        if not np.any((phi >= 0) & ~mask):  # every navigable cell lies in the seed circle: no front to march
+            return cls(grid, goal, np.where(mask, np.inf, eu))
         d = skfmm.distance(np.ma.MaskedArray(phi, mask), dx=grid.cell)
         dd = np.ma.filled(d.astype(np.float64), np.inf)
         geo = np.where(phi < 0, eu, dd + r0)
