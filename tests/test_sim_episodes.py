@@ -76,6 +76,8 @@ def test_round_trip_gzip_and_plain(eps, tmp_path):
     (lambda d: d["episodes"][2]["goal_camera"].__setitem__("height_above_floor", "x"),
      "episodes[2].goal_camera.height_above_floor"),
     (lambda d: d["episodes"][0]["goal_camera"].__setitem__("pitch", [1, 2]), "episodes[0].goal_camera.pitch"),
+    (lambda d: d["iglnav"]["protocol"].__setitem__("max_steps", -3), "bad.json: iglnav.protocol"),
+    (lambda d: d["iglnav"]["protocol"].__setitem__("bogus", 1), "bad.json: iglnav.protocol"),
 ])
 def test_bad_schema_names_the_field(eps, tmp_path, edit, where):
     d = json.loads(json.dumps(eps.to_dict()))

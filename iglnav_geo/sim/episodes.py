@@ -42,7 +42,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from iglnav_geo.errors import DataError, EpisodeError, Hint, PoseError
+from iglnav_geo.errors import ConfigError, DataError, EpisodeError, Hint, PoseError
 from iglnav_geo.geometry.camera import Camera
 from iglnav_geo.sim.protocols import DIFFICULTY_BINS, Protocol, difficulty_of, path_type_of
 
@@ -272,7 +272,7 @@ def load_episodes(path) -> EpisodeSet:
     if "protocol" in meta:
         try:
             Protocol.from_dict(meta["protocol"])
-        except (TypeError, ValueError) as ex:
+        except (TypeError, ValueError, ConfigError) as ex:
             _fail(path, "iglnav.protocol", f"protocol is invalid ({ex})", "the protocol the generator wrote")
     return EpisodeSet(out, meta)
 
