@@ -227,7 +227,10 @@ def set_threads(n: int) -> None:
     if n <= 0:
         return
     for k in THREAD_VARIABLES:
-        os.environ[k] = str(n)
+        # a loaded numba re-reads NUMBA_NUM_THREADS at its next compile and raises once its pool has launched with
+        # another count: it is set through numba.set_num_threads below instead
+        if not (k == "NUMBA_NUM_THREADS" and "numba" in sys.modules):
+            os.environ[k] = str(n)
     if "numba" in sys.modules:  # first: launching numba's OpenMP layer sets the OpenMP thread count torch shares
         numba = sys.modules["numba"]
         numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]  # as render.project_kernels asks

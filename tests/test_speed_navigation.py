@@ -199,22 +199,31 @@ def test_a_cached_planning_grid_equals_a_new_one(unexplored_open):
 
 def test_set_threads_sets_the_loaded_libraries_and_the_environment(monkeypatch):
     import cv2
+    import numba
     import torch
 
     from iglnav_geo.pipelines.navigate_eval import THREAD_VARIABLES, set_threads
 
-    before = torch.get_num_threads(), cv2.getNumThreads()
+    before = torch.get_num_threads(), cv2.getNumThreads(), numba.get_num_threads()  # launches numba's pool
     for k in THREAD_VARIABLES:
         monkeypatch.delenv(k, raising=False)
     try:
         set_threads(0)  # 0: nothing is touched
         assert not any(k in os.environ for k in THREAD_VARIABLES)
         set_threads(1)
-        assert torch.get_num_threads() == 1 and cv2.getNumThreads() == 1
-        assert all(os.environ[k] == "1" for k in THREAD_VARIABLES)
+        assert torch.get_num_threads() == 1 and cv2.getNumThreads() == 1 and numba.get_num_threads() == 1
+        assert all(os.environ[k] == "1" for k in THREAD_VARIABLES if k != "NUMBA_NUM_THREADS")
+        assert "NUMBA_NUM_THREADS" not in os.environ  # numba is loaded: its own setting, not the environment
+
+        @numba.njit
+        def twice(x):
+            return 2 * x
+
+        assert twice(3) == 6  # a compile after the pool launched re-reads numba's environment: it must not raise
     finally:
         torch.set_num_threads(before[0])
         cv2.setNumThreads(before[1])
+        numba.set_num_threads(before[2])
 
 
 def test_navigate_refuses_a_negative_thread_count(tmp_path, capsys):
