@@ -48,7 +48,8 @@ def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig, gaussians=N
     pred = None
     if paths["config"].is_file():
         pred = json.loads(paths["config"].read_text()).get("map", {}).get("weights")
-    loc = CoarseLocalizer(CoarseConfig(**{"predictor_weights": pred, **cfg.coarse}), weights=cfg.coarse_weights)
+    loc = CoarseLocalizer(CoarseConfig.from_dict({"predictor_weights": pred, **cfg.coarse}, "coarse"),
+                          weights=cfg.coarse_weights)
     res = loc.search(load_embedding(paths["embedding"]), goal, gaussians=gaussians)
     cands = [c.to_dict() for c in res.candidates]
     return [np.asarray(c.T_world_cam, np.float64) for c in res.candidates], {"candidates": cands,
@@ -98,6 +99,8 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
     t_fine = time.perf_counter()
     best, tried = localize_candidates(loc, goal, list(it), ccfg, on_try)
+    if coarse is not None and goal.depth is None and (best is None or best.status != "localized"):
+        best, tried = _frustum_fallback(paths, goal, cfg, loc, ccfg, coarse, best, tried)
     t_fine = time.perf_counter() - t_fine   # the registrations to the map included
     out = {"status": best.status if best else "not_localized",
            "reason": (best.reason if best else "the coarse search gave no candidate"),
@@ -123,6 +126,21 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
                                                                      ("width", "height", "fx", "fy", "cx", "cy")})
         rerun_log.goal(cam, np.asarray(out["T_world_cam"]), goal.rgb)
     return out, pic
+
+
+def _frustum_fallback(paths, goal, cfg, loc, ccfg, coarse: dict, best, tried: list):
+    """A goal without depth whose view-search candidates all failed: the frustum kernel's candidates are tried
+    next (the two searches miss different goals); ``coarse["frustum_fallback"]`` keeps them."""
+    from iglnav_geo.localize.candidates import localize_candidates
+
+    starts, fallback = coarse_starts(paths, goal, cfg, None)
+    fallback.pop("_bev_score", None)
+    coarse["frustum_fallback"] = fallback
+    best2, tried2 = localize_candidates(loc, goal, starts[: cfg.max_candidates], ccfg)
+    tried = tried + [{**t, "search": "frustum"} for t in tried2]
+    if best2 is not None and (best is None or best2.status == "localized"):
+        best = best2
+    return best, tried
 
 
 def match_picture(goal_rgb: np.ndarray, last: Optional[dict], max_lines: int = 150) -> Optional[np.ndarray]:
