@@ -3,8 +3,9 @@
 Steps:
   1. episodes: for every scene (procedural apartments ``builtin:apartment-{11,12,13}`` and the Replica office0 mesh
      when given) and every protocol (``freeview-narrow``, ``freeview-wide``; ``habitat`` for the second table),
-     ``iglnav episodes SCENE --protocol P --n N --seed S`` with ``S = 1000 + 10 * scene index + protocol index``
-     (the seeds are written to ``DIR/benchmark.json`` so anyone can regenerate the files);
+     ``iglnav episodes SCENE --protocol P --n N --seed S`` with ``S = episode_seed + 10 * scene index + protocol
+     index`` (``episode_seed`` 1000 unless given; the seeds are written to ``DIR/benchmark.json`` so anyone can
+     regenerate the files);
   2. each agent over each episode file through :func:`iglnav_geo.pipelines.navigate_eval.evaluate` (same workers,
      same engine, ``--resume`` honoured per file) into ``DIR/runs/AGENT/FILE/``;
   3. tables: the paper's layout (rows = agents; Easy / Medium / Hard / Overall x SR / SPL for the narrow and the
@@ -29,12 +30,12 @@ def _slug(scene: str) -> str:
     return scene.replace("builtin:", "").replace("/", "_") if scene.startswith("builtin:") else Path(scene).stem
 
 
-def plan(scenes: list, n_per: int, habitat_n: int) -> list[dict]:
+def plan(scenes: list, n_per: int, habitat_n: int, episode_seed: int = 1000) -> list[dict]:
     out = []
     for si, sc in enumerate(scenes):
         for pi, pr in enumerate(FREEVIEW + (("habitat",) if habitat_n > 0 else ())):
             out.append({"scene": sc, "protocol": pr, "n": habitat_n if pr == "habitat" else n_per,
-                        "seed": 1000 + 10 * si + pi, "file": f"{_slug(sc)}_{pr}.json.gz"})
+                        "seed": episode_seed + 10 * si + pi, "file": f"{_slug(sc)}_{pr}.json.gz"})
     return out
 
 
@@ -136,13 +137,14 @@ def cost(rows_by_agent: dict, full_counts: dict, planned_counts: Optional[dict] 
 def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replica: Optional[str] = None,
         scenes=SCENES, workers: int = 1, ray_address: Optional[str] = None, resume: bool = False, seed: int = 0,
         agent_pose: str = "gt", limit: Optional[int] = None, progress: Optional[Callable] = None,
-        pose_none: tuple = (), dry_run: bool = False, goal_depth_agents: tuple = ()) -> dict:
+        pose_none: tuple = (), dry_run: bool = False, goal_depth_agents: tuple = (), episode_seed: int = 1000) -> dict:
     """The benchmark (module docstring). ``pose_none``: agents also run under ``agent_pose: none`` (rows
     ``AGENT@pose-none``: the agent tracks itself); ``goal_depth_agents``: agents also run with the goal's depth
     (rows ``AGENT@goal-depth``). With ``workers > 1`` and no Ray, whole (file, agent) jobs run in
     ``workers`` processes; the tables are rewritten after every job over the files that every agent has finished
     (``meta.complete`` false until all have), so a run cut short still compares like with like. ``dry_run``: only
-    the episode files and the plan."""
+    the episode files and the plan. ``episode_seed``: the seed of the first scene's narrow file (fresh episodes
+    on scenes used before)."""
     from iglnav_geo.io_utils import atomic_write_json
 
     _check_run(tuple(agents) + tuple(goal_depth_agents), agent_pose, pose_none, limit)
@@ -150,7 +152,7 @@ def run(out_dir: str, agents=AGENTS, n_per: int = 13, habitat_n: int = 6, replic
     if replica and not Path(replica).is_file():
         raise ConfigError("Replica mesh not found", str(replica), "a mesh file such as office0_mesh.ply")
     out = Path(out_dir)
-    files = _episode_files(out, scenes, n_per, habitat_n)
+    files = _episode_files(out, scenes, n_per, habitat_n, episode_seed)
     runs = [(a, agent_pose, False) for a in agents] + \
         [(a, "none", False) for a in pose_none if agent_pose != "none"] + \
         [(a, agent_pose, True) for a in goal_depth_agents]
@@ -202,13 +204,13 @@ def _check_run(agents, agent_pose: str, pose_none: tuple, limit: Optional[int]) 
         raise ConfigError(f"limit is {limit}", "limit", "a positive number")
 
 
-def _episode_files(out: Path, scenes: list, n_per: int, habitat_n: int) -> list[dict]:
+def _episode_files(out: Path, scenes: list, n_per: int, habitat_n: int, episode_seed: int = 1000) -> list[dict]:
     """The :func:`plan`'s files in ``out/episodes``, each generated unless it exists, with its episode counts."""
     from iglnav_geo.pipelines.episodes import generate
     from iglnav_geo.sim.episodes import load_episodes
 
     (out / "episodes").mkdir(parents=True, exist_ok=True)
-    files = plan(scenes, n_per, habitat_n)
+    files = plan(scenes, n_per, habitat_n, episode_seed)
     for f in files:
         p = out / "episodes" / f["file"]
         if not p.exists():

@@ -113,17 +113,32 @@ def test_only_igl_without_goal_depth_hands_the_map_gaussians_to_the_search():
 
 def test_view_candidates_are_visited_best_first_within_view_visits_and_min_score():
     """The best candidate is the target although another is nearer; the pool holds the next best up to
-    view_visits that score at least view_min_score; all of the best few lean exploration."""
+    view_visits that score at least view_min_score; those of the best few scoring view_min_score lean
+    exploration (view_prior_gate; off: all of them)."""
     a = _agent(CANDS, view_visits=3, view_min_score=0.65)
     a.navigator.xy = np.array([1.0, 0.5])                  # nearest to the second best
     a._search(0.0)
     assert a.target.source == "view" and np.allclose(a.target.xy, [4.0, 0.0]) and a.target.z == 0.8
     assert [tuple(t.xy) for t in a.search.visit_pool] == [(1.0, 1.0)]   # the third scores under 0.65
-    assert a.navigator.frontier_prior.tolist() == [[4.0, 0.0], [1.0, 1.0], [6.0, 6.0], [2.0, 2.0]]
+    assert a.navigator.frontier_prior.tolist() == [[4.0, 0.0], [1.0, 1.0]]
     assert np.allclose(a.best_guess, [4.0, 0.0])
     b = _agent(CANDS, view_visits=3, view_min_score=None)
     b._search(0.0)
     assert [tuple(t.xy) for t in b.search.visit_pool] == [(1.0, 1.0), (6.0, 6.0)]
+    assert len(b.navigator.frontier_prior) == 4            # no score floor: all of them lean
+    g = _agent(CANDS, view_min_score=0.65, view_prior_gate=False)
+    g._search(0.0)
+    assert g.navigator.frontier_prior.tolist() == [[4.0, 0.0], [1.0, 1.0], [6.0, 6.0], [2.0, 2.0]]
+
+
+def test_no_view_candidate_over_the_score_floor_clears_the_frontier_prior():
+    """Every candidate under view_min_score: nothing is visited and nothing leans exploration (a prior left
+    from an earlier search is dropped), so the agent explores as match-only does."""
+    a = _agent(CANDS, view_min_score=0.9)
+    a.navigator.frontier_prior = np.array([[9.0, 9.0]])
+    a._search(0.0)
+    assert a.navigator.frontier_prior is None and a.target is None and a.search.visit_pool == []
+    assert np.allclose(a.best_guess, [4.0, 0.0])           # still the endgame's answer
 
 
 def test_a_visit_under_way_is_kept_by_a_new_search_and_given_up_spots_are_skipped():

@@ -15,7 +15,8 @@ goal estimator, per step:
      photo without depth (``coarse_view``): the view search on the map's Gaussians instead, once the map has
      grown by ``view_growth``; its best ``view_visits`` candidates scoring ``view_min_score`` are visited in
      turn, best first, each within a visit budget (``visit_budget``) and looked at from its pose
-     (``view_look_steps``), then given up for the next;
+     (``view_look_steps``), then given up for the next. A goal photo with depth (``depth_visits``): the depth
+     search's best ``view_visits`` candidates, by its own rank, are visited so instead of the sigma_a rule;
   3. the raw observation is matched with the goal photo (PnP on its own depth, every ``obs_pnp_every`` steps): a
      strong PnP is a goal fix, a tentative one is confirmed when the stopper fires at its own pose, a weak one
      (``obs_hypothesis_inliers``) is a pose to render at (the stopper there, the fine stage if it fires);
@@ -78,6 +79,11 @@ class IglConfig(ConfigBase):
     view_visits: int = 3            # the best this many view candidates are visited in turn, best first
     view_min_score: Optional[float] = 0.68  # ... those scoring at least this (the view search's NCC; None: all)
     view_look_steps: int = 4        # at a view candidate: face its yaw, then look a little aside this many steps
+    view_prior_gate: bool = True    # only view candidates scoring view_min_score lean exploration (False: the
+    #                                 best frontier_prior_top whatever their score)
+    depth_visits: bool = True       # a goal photo with depth: igl visits the depth search's best view_visits
+    #                                 candidates in turn, best first by its own rank, as view candidates (visit
+    #                                 budget, look, give-up; the sigma_a rule off); False: the sigma_a survivor
     visit_budget: float = 1.5       # a visited candidate not reached within this x its path length in forward
     visit_budget_steps: int = 20    # steps + this many is given up (and the next one taken)
     confirm_survivors: bool = False  # a tentative fix that survives its look-around (the fix check, run again
@@ -409,7 +415,7 @@ class FrontierAgent(ExploreAgent):
         c = self.config
         self.map = GaussianMap(GaussianMapConfig(weights=c.map_weights, stride=c.map_stride, torch_threads=1))
         self.search = CoarseSearch(c, self.goal, visits=c.visit_candidates if self.visits else 0,
-                                   timing=self.timing, localizer=lambda: self.coarse)
+                                   timing=self.timing, localizer=lambda: self.coarse, ranked=self.ranked_mode)
 
     @property
     def coarse(self):
@@ -435,6 +441,13 @@ class FrontierAgent(ExploreAgent):
         d = self.goal.depth
         return self.view and self.config.coarse_view and (d is None or not np.any(np.asarray(d) > 0))
 
+    @property
+    def ranked_mode(self) -> bool:
+        """The depth search's best candidates are visited by its rank: a goal photo with depth, an agent that
+        confirms visits (``view``) and ``depth_visits`` on."""
+        d = self.goal.depth
+        return self.view and self.config.depth_visits and d is not None and bool(np.any(np.asarray(d) > 0))
+
     def _search_due(self) -> bool:
         spinning = bool(self.navigator.queue) and self.steps < 2 * math.pi / self.protocol.turn_angle + 1
         if spinning or self.fix is not None or self.map is None or not len(self.map):
@@ -456,7 +469,7 @@ class FrontierAgent(ExploreAgent):
                              gaussians=self.map.gaussians if view else None)
         if looking:
             return
-        if view and self.target is not None and self.target.source == "view":
+        if (view or self.search.ranked) and self.target is not None and self.target.source == "view":
             if tg is not None:  # a visit under way goes on; the new best waits its turn
                 self.search.visit_pool.insert(0, tg)
             return

@@ -7,7 +7,12 @@ cells (S_a's scale depends on the projection heads; a z-score does not).
 A goal photo without depth, the map's Gaussians given (``run(..., gaussians=...)``): the coarse localizer's view
 search answers (its candidates are poses whose view of the map looks like the photo, scored by NCC; no z-score).
 Its best ``view_visits`` candidates scoring at least ``view_min_score`` become targets visited in turn, best
-first (each looked around at, then given up when nothing matched); the best few are exploration's prior too.
+first (each looked around at, then given up when nothing matched); the best few of those scoring at least
+``view_min_score`` (``view_prior_gate``; else whatever their score) are exploration's prior too.
+
+A goal photo with depth and ``ranked`` (igl's ``depth_visits``): the depth search's own ranking (its verification)
+decides instead of the z-score: its best ``view_visits`` candidates are goal camera poses visited in turn, best
+first, as the view search's are.
 """
 from __future__ import annotations
 
@@ -24,10 +29,12 @@ class CoarseSearch:
     S_a target to go to (None: none survives). ``visits``: how many of the best candidates become targets in turn
     when none survives (``visit_candidates``; 0 where nothing could confirm a visit)."""
 
-    def __init__(self, config, goal, visits: int = 0, timing: Optional[dict] = None, localizer=None):
+    def __init__(self, config, goal, visits: int = 0, timing: Optional[dict] = None, localizer=None,
+                 ranked: bool = False):
         self.config = config
         self.goal = goal
         self.visits = int(visits)
+        self.ranked = bool(ranked)       # the depth search's best candidates are visited best first (no z-score)
         self.timing = timing if timing is not None else {"coarse": []}
         self._localizer = localizer      # () -> CoarseLocalizer (the agent's, kept across episodes); None: own
         self._coarse = None
@@ -68,6 +75,8 @@ class CoarseSearch:
         if valid.sum() < 4 or not res.candidates:
             return None
         targets = self._targets(res, sa, valid, nav, step)
+        if self.ranked:
+            return self._ranked(targets, nav, step, looking)
         for tg in targets:
             if tg.z >= self.config.sigma_a:  # the paper's rule: the best surviving S_a location
                 self.visit_pool = []
@@ -95,10 +104,23 @@ class CoarseSearch:
                 out.append(Target(xy, float(cand.yaw), float(z), np.asarray(cand.T_world_cam), rank))
         return out
 
+    def _ranked(self, targets: list, nav, step: int, looking: bool) -> Optional[Target]:
+        """The depth search's candidates by its own rank (best first; the z-score of S_a does not re-rank them):
+        the best ``frontier_prior_top`` lean exploration, the best ``view_visits`` are goal camera poses visited in
+        turn (as view candidates: faced at their yaw, looked at, given up within the visit budget)."""
+        c = self.config
+        if c.frontier_prior_weight > 0:
+            nav.frontier_prior = np.array([tg.xy for tg in targets[:c.frontier_prior_top]]) if targets else None
+        for tg in targets:
+            tg.source = "view"
+        self.visit_pool = [tg for tg in targets if tg.rank < c.view_visits]
+        return None if looking else self.next_visit(nav, step)
+
     def _view(self, res, nav, step: int, looking: bool) -> Optional[Target]:
         """The view search's candidates (best first, scored by NCC): the best is the endgame's guess, the best
         ``frontier_prior_top`` not given up lean exploration, the best ``view_visits`` scoring at least
-        ``view_min_score`` are the targets to visit in turn."""
+        ``view_min_score`` are the targets to visit in turn (``view_prior_gate``: only those scoring at least
+        ``view_min_score`` lean exploration)."""
         c = self.config
         if not res.candidates:
             return None
@@ -113,9 +135,10 @@ class CoarseSearch:
                          "best": True, "view": True, "left": len(out),
                          "candidates": [[round(float(cd.x), 3), round(float(cd.y), 3), round(float(cd.score), 4)]
                                         for cd in res.candidates]})
-        if c.frontier_prior_weight > 0:
-            nav.frontier_prior = np.array([tg.xy for tg in out[:c.frontier_prior_top]]) if out else None
         floor = c.view_min_score if c.view_min_score is not None else -np.inf
+        if c.frontier_prior_weight > 0:
+            lean = [tg for tg in out if tg.z >= floor] if c.view_prior_gate else out
+            nav.frontier_prior = np.array([tg.xy for tg in lean[:c.frontier_prior_top]]) if lean else None
         self.visit_pool = [tg for tg in out if tg.rank < c.view_visits and tg.z >= floor]
         return None if looking else self.next_visit(nav, step)
 
