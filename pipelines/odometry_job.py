@@ -52,6 +52,15 @@ def select_frames(data: str, format: Optional[str], ground_truth: Optional[str],
     return ds
 
 
+def trajectory_kind(method: str, cfg) -> str:
+    """What the written trajectory is: ``"batch-smoothed"`` (slam with ``SlamConfig.smooth``: every frame after
+    the last pose-graph optimisation, smoothed over the frames on both sides, so not the poses tracking had
+    online), ``"pose-graph"`` (slam unsmoothed: after the last optimisation) or ``"online"`` (as tracked)."""
+    if method != "slam":
+        return "online"
+    return "batch-smoothed" if cfg.slam.smooth.enabled else "pose-graph"
+
+
 def run_job(ds, data: str, method: str, cfg, out: str, align_first: bool,
             progress: Optional[Callable] = None) -> tuple:
     """Track ``ds``; write OUT (TUM), STEM.odometry.json and STEM.png. Returns (summary, {position: the
@@ -66,7 +75,7 @@ def run_job(ds, data: str, method: str, cfg, out: str, align_first: bool,
     write_tum_trajectory(out, res.timestamps, res.poses)
     summary = {"frames": len(ds), "method": method, "out": str(out), "ate_rmse_m": None, "rpe_m": None,
                "rpe_rad": None, "seconds_per_frame": res.seconds_per_frame, "path_length_m": path_length(res.poses),
-               "tracking": res.health_summary()}
+               "tracking": res.health_summary(), "trajectory": trajectory_kind(method, res.config)}
     if ds.has_poses:
         gt = ds.poses()
         summary["ate_rmse_m"] = ate_rmse(res.poses, gt)

@@ -101,3 +101,22 @@ def test_help_has_examples(capsys):
     for cmd in ("odometry", "run-robot", "odometry-drift"):
         assert main([cmd, "--help"]) == 0
         assert "Example: iglnav " + cmd in capsys.readouterr().out.replace("\n", " ")
+
+
+def test_odometry_output_says_what_the_trajectory_is(capsys):
+    """slam writes the batch-smoothed trajectory (not the online poses) and says so; unsmoothed slam says it is the
+    pose graph's; the other methods write what they tracked."""
+    from iglnav_geo.cli.cmd_odometry import _print_odometry
+    from iglnav_geo.odometry import OdometryConfig
+    from pipelines.odometry_job import trajectory_kind
+
+    cfg = OdometryConfig()
+    assert trajectory_kind("slam", cfg) == "batch-smoothed" and trajectory_kind("kiss-icp", cfg) == "online"
+    cfg.slam.smooth.enabled = False
+    assert trajectory_kind("slam", cfg) == "pose-graph"
+    tracking = {"tracking": "ok", "ok": 3, "degraded": 0, "lost": 0, "reasons": {}, "stretches": []}
+    for kind, needle in (("batch-smoothed", "is batch-smoothed"), ("pose-graph", "not smoothed"), ("online", None)):
+        _print_odometry({"details": "d.json", "out": "t.txt", "method": "slam", "tracking": tracking, "frames": 3,
+                         "seconds_per_frame": 0.1, "path_length_m": 1.0, "ate_rmse_m": None, "trajectory": kind}, {})
+        out = capsys.readouterr().out
+        assert ("written trajectory" in out) == (needle is not None) and (needle is None or needle in out), out

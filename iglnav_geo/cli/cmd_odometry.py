@@ -64,6 +64,12 @@ def _print_odometry(summary: dict, num: dict) -> None:
     tr = summary["tracking"]
     echo(f"Tracked {summary['frames']} frames with {method} at {1000 * summary['seconds_per_frame']:.1f} ms per "
          f"frame; the path is {summary['path_length_m']:.2f} m long. Wrote {out}.")
+    kind = summary.get("trajectory")
+    if kind == "batch-smoothed":
+        echo("The written trajectory is batch-smoothed: every frame after the last pose-graph optimisation, "
+             "smoothed over the frames on both sides (the poses tracking had online differ).")
+    elif kind == "pose-graph":
+        echo("The written trajectory is every frame after the last pose-graph optimisation (not smoothed).")
     if summary["ate_rmse_m"] is not None:
         echo(f"Against ground truth: ATE RMSE {100 * summary['ate_rmse_m']:.2f} cm (SE(3)-aligned), "
              f"RPE {1000 * summary['rpe_m']:.1f} mm per frame.")
