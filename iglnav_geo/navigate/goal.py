@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
+from iglnav_geo.errors import ConfigError
+from iglnav_geo.localize.matching import OrbMatcher, SiftMatcher
 from iglnav_geo.navigate.targets import FixCheck, GoalFix
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -223,10 +225,81 @@ class GoalEstimator:
 def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0):
     """The matcher of raw observations against the goal photo: ``kind`` (orb | sift) at one angular resolution,
     ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
-    features are detected once, ``cache_side="b"``). The choice of SIFT at 1.5x is measured in docs/tuning.md."""
-    from iglnav_geo.localize.matching import ResolutionMatcher, make_matcher
+    features are detected once, ``cache_side="b"``), with :class:`_ObservationPairs`'s putative matching (the same
+    matches as :func:`~iglnav_geo.localize.matching.make_matcher`'s, an observation seen again is not matched
+    again). The choice of SIFT at 1.5x is measured in docs/tuning.md."""
+    from iglnav_geo.localize.matching import MATCHERS, ResolutionMatcher
 
-    return ResolutionMatcher(make_matcher(kind, n_features=n_features, seed=seed, cache_side="b"), scale=scale)
+    if kind not in OBSERVATION_MATCHERS:
+        raise ConfigError(f"unknown matcher '{kind}'", "matcher", f"one of {', '.join(MATCHERS)}")
+    return ResolutionMatcher(OBSERVATION_MATCHERS[kind](n_features=n_features, seed=seed, cache_side="b"),
+                             scale=scale)
+
+
+class _ObservationPairs:
+    """The putative matches of a keypoint matcher (a ``_CachedDetector``) the observation path needs, the same ones
+    in less time: Lowe's ratio test and the mutual check on the descriptor distance arrays
+    (``cv2.batchDistance``, which ``cv2.BFMatcher`` calls, without a Python object per match), and the last
+    :attr:`pair_cache_size` image pairs' putative matches kept by their bytes (an agent that turns back and forth
+    or stands against a wall sees the same observation again; the geometric check is run again, as before)."""
+
+    pair_cache_size = 4
+
+    def _putative(self, ga, gb, ma, mb):
+        key = (_digest(ga, ma), _digest(gb, mb))
+        cache = self.__dict__.setdefault("_pairs", {})
+        hit = cache.get(key)
+        if hit is None:
+            hit = super()._putative(ga, gb, ma, mb)
+            if len(cache) >= self.pair_cache_size:
+                cache.pop(next(iter(cache)))
+            cache[key] = hit
+            return hit[0].copy(), hit[1].copy(), hit[2].copy(), {**hit[3], "pair_cached": False}
+        return hit[0].copy(), hit[1].copy(), hit[2].copy(), {**hit[3], "pair_cached": True}
+
+    def _ratio_mutual(self, da, db, ka, kb, norm):
+        import cv2
+
+        z = np.zeros((0, 2))
+        if da is None or db is None or len(da) < 2 or len(db) < 2:
+            return z, z.copy(), np.zeros(0)
+        # the distance type cv2.BFMatcher uses for this norm (integer for Hamming)
+        dtype = cv2.CV_32S if norm in (cv2.NORM_HAMMING, cv2.NORM_HAMMING2) else cv2.CV_32F
+        d2, i2 = cv2.batchDistance(da, db, dtype, normType=norm, K=2)
+        d2 = d2.astype(np.float32).astype(np.float64)  # DMatch.distance: float32, compared in Python floats
+        fwd = d2[:, 0] < self.ratio * d2[:, 1]
+        if not fwd.any():
+            return z, z.copy(), np.zeros(0)
+        qa, tb = np.flatnonzero(fwd), i2[fwd, 0].astype(np.int64)
+        # mutual check: the nearest image-a descriptor of each image-b descriptor a forward match lands on
+        ib_all = np.unique(tb)
+        _, back = cv2.batchDistance(np.ascontiguousarray(db[ib_all]), da, dtype, normType=norm, K=1)
+        keep = back[np.searchsorted(ib_all, tb), 0] == qa
+        ia, ib = qa[keep], tb[keep]
+        pa = cv2.KeyPoint_convert(ka).reshape(-1, 2)[ia].astype(np.float64).reshape(-1, 2)
+        pb = cv2.KeyPoint_convert(kb).reshape(-1, 2)[ib].astype(np.float64).reshape(-1, 2)
+        return pa, pb, d2[fwd, 0][keep]
+
+
+class ObservationSiftMatcher(_ObservationPairs, SiftMatcher):
+    """:class:`~iglnav_geo.localize.matching.SiftMatcher` with :class:`_ObservationPairs`."""
+
+
+class ObservationOrbMatcher(_ObservationPairs, OrbMatcher):
+    """:class:`~iglnav_geo.localize.matching.OrbMatcher` with :class:`_ObservationPairs`."""
+
+
+OBSERVATION_MATCHERS = {"orb": ObservationOrbMatcher, "sift": ObservationSiftMatcher}
+
+
+def _digest(grey: np.ndarray, mask) -> str:
+    import hashlib
+
+    h = hashlib.blake2b(grey.tobytes(), digest_size=16)
+    h.update(repr(grey.shape).encode())
+    if mask is not None:
+        h.update(mask.tobytes())
+    return h.hexdigest()
 
 
 def lift_observation_pixels(frame, uv: np.ndarray, max_rel_jump: float = 0.03) -> tuple[np.ndarray, np.ndarray]:
