@@ -33,7 +33,7 @@ CANDS = [(2.5, 1.5, 0.0), (4.5, 4.5, math.pi / 2), (6.5, 6.5, 0.0), (8.5, 1.5, 0
 
 
 def _agent(cands, factory=IglAgent, depth=DEPTH, **options):
-    a = factory(PROTO, obs_pnp=False, **options)
+    a = factory(PROTO, obs_pnp=False, **{"depth_visits": True, **options})
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), depth=depth, camera=None, episode_id="0"))
     a.calls = []
 
@@ -65,6 +65,7 @@ def test_with_goal_depth_igl_visits_the_depth_search_best_first_by_its_rank():
     assert not f.ranked_mode and f.target.source == "coarse" and np.allclose(f.target.xy, [6.5, 6.5])
     nd = _agent(CANDS, depth=None)                         # no goal depth: not ranked (the view search's way)
     assert not nd.ranked_mode and not nd.search.ranked
+    assert not _agent(CANDS, factory=lambda p, **o: IglAgent(p, obs_pnp=False)).ranked_mode  # off by default
 
 
 def test_a_depth_candidate_visit_goes_on_through_a_new_search_and_is_given_up_after_its_look():

@@ -81,7 +81,7 @@ class IglConfig(ConfigBase):
     view_look_steps: int = 4        # at a view candidate: face its yaw, then look a little aside this many steps
     view_prior_gate: bool = True    # only view candidates scoring view_min_score lean exploration (False: the
     #                                 best frontier_prior_top whatever their score)
-    depth_visits: bool = True       # a goal photo with depth: igl visits the depth search's best view_visits
+    depth_visits: bool = False      # a goal photo with depth: igl visits the depth search's best view_visits
     #                                 candidates in turn, best first by its own rank, as view candidates (visit
     #                                 budget, look, give-up; the sigma_a rule off); False: the sigma_a survivor
     visit_budget: float = 1.5       # a visited candidate not reached within this x its path length in forward

@@ -95,7 +95,10 @@ class CoarseSearch:
         mu, sd = float(sa[valid].mean()), float(sa[valid].std())
         self.best_guess = np.array([res.candidates[0].x, res.candidates[0].y])
         z0 = (sa_at(res, sa, self.best_guess) - mu) / max(sd, 1e-9)
-        self.log.append({"step": step, "xy": self.best_guess.tolist(), "z": float(z0), "best": True})
+        self.log.append({"step": step, "xy": self.best_guess.tolist(), "z": float(z0), "best": True,
+                         "candidates": [[round(float(cd.x), 3), round(float(cd.y), 3),
+                                         round(float(getattr(cd, "score", float("nan"))), 4)]
+                                        for cd in res.candidates[:5]]})
         out = []
         for rank, cand in enumerate(res.candidates):
             xy = np.array([cand.x, cand.y])
