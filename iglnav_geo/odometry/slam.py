@@ -99,6 +99,9 @@ class SlamConfig(ConfigBase):
     dense_max_shift_rad: float = 0.08     # ... and this, radians
     dense_sigma_rot: float = 0.005        # a dense edge's factor, radians
     dense_sigma_trans: float = 0.01       # a dense edge's factor, metres
+    retry_from_motion: bool = True        # a map refinement rejected from KISS-ICP's pose (too large a
+    #                                       correction, or low fitness: the front end drifted off) is tried
+    #                                       again from the constant-velocity prediction
     front_end: dict = field(default_factory=lambda: {"pixel_stride": 6, "max_points_per_voxel": 5,
                                                       "source_sample": 3.0, "convergence": 5e-4})
     #                                       KissConfig fields overridden for slam's KISS-ICP prediction (only the
@@ -261,6 +264,9 @@ class Slam:
         else:
             self._ref_age += 1
         T_ref, info = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.pose, ref=r, T_motion=prop.guess)
+        if not info["accepted"] and cfg.retry_from_motion and info.get("reason") in ("correction_too_large",
+                                                                                       "low_fitness"):
+            T_ref, info = self._retry_from_motion(frame, prop, r, info)
         if info["accepted"]:
             H_body = self._information(frame) if cfg.smooth.enabled else None
             self.counts["refined"] += 1
@@ -271,6 +277,22 @@ class Slam:
             self._refine_reasons[info.get("reason")] = self._refine_reasons.get(info.get("reason"), 0) + 1
             h.flag("map_refine_rejected", "degraded" if h.status != "lost" else "lost")
         return T, h, None, False
+
+    def _retry_from_motion(self, frame, prop, r: dict, info: dict) -> tuple:
+        """A rejected refinement (KISS-ICP's pose too far from where the map puts the frame) done again from the
+        constant-velocity prediction, against a render at the prediction (the shared render may come from the
+        drifted pose; rejections are rare, so is this render): ``(pose, info)`` of the retry when it is accepted,
+        else the first try's."""
+        self.counts["refine_retries"] = self.counts.get("refine_retries", 0) + 1
+        r = self._ref = self.tracker.reference(self._g, prop.guess)
+        self._ref_age, self._map_changed = 0, False
+        self.counts["renders"] += 1
+        T2, info2 = self.tracker.refine(self._g, frame.rgb, frame.depth, prop.guess, ref=r, T_motion=prop.guess)
+        if not info2["accepted"]:
+            return prop.pose, info
+        self.counts["refine_retried_accepted"] = self.counts.get("refine_retried_accepted", 0) + 1
+        info2["retried_from"] = info.get("reason")
+        return T2, info2
 
     def _information(self, frame) -> Optional[np.ndarray]:
         """The map registration's information for the smoother: point to point over the frame's depth points at
