@@ -98,3 +98,28 @@ def test_an_unknown_observation_matcher_is_refused():
 
     with pytest.raises(ConfigError, match="unknown matcher"):
         observation_matcher("surf")
+
+
+def test_the_sift_contrast_knob_reaches_the_detector(views, monkeypatch):
+    """``sift_contrast`` (and an agent config's ``obs_sift_contrast``) sets the observation SIFT's contrast
+    threshold: a higher one keeps fewer observation keypoints; None is :data:`OBS_SIFT_CONTRAST`."""
+    import types
+
+    import iglnav_geo.navigate.goal as goal_mod
+    from iglnav_geo.navigate.goal import GoalEstimator, observation_matcher
+
+    goal, fx_g, obs, fx_a = views
+    assert observation_matcher().inner.contrast_threshold == goal_mod.OBS_SIFT_CONTRAST == 0.02
+    n = {c: observation_matcher("sift", 1.5, sift_contrast=c).match(obs[0], fx_a, goal, fx_g).info["keypoints_a"]
+         for c in (0.02, 0.04)}
+    assert n[0.04] < 0.8 * n[0.02], n
+    monkeypatch.setattr(goal_mod, "OBS_SIFT_CONTRAST", 0.03)
+    assert observation_matcher().inner.contrast_threshold == 0.03
+    assert observation_matcher("orb").inner.name == "orb"  # ORB has no contrast threshold: unchanged
+    cfg = types.SimpleNamespace(obs_matcher="sift", obs_match_scale=1.5, obs_min_inliers=20, obs_hypothesis_inliers=12,
+                                obs_sift_contrast=0.035, max_roll_deg=None, goal_height_range_m=None)
+    goal_img = types.SimpleNamespace(rgb=goal, depth=None, camera=None, hfov_hint=None, name="g")
+    est = GoalEstimator(cfg, goal_img)
+    monkeypatch.setattr(goal_mod, "pnp_from_observation", lambda m, f, g, least: (None, {"inliers": 0}))
+    est.observe(None, 0.0, 0)
+    assert est._matcher.inner.contrast_threshold == 0.035

@@ -28,6 +28,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from iglnav_geo.navigate.igl import IglConfig
 
 TIMING_KEYS = ("stopper", "fine", "obs_pnp", "agree")
+OBS_SIFT_CONTRAST = 0.02  # the observation matcher's SIFT contrast threshold (IglConfig.obs_sift_contrast when set)
 
 
 def goal_image(goal):
@@ -158,7 +159,8 @@ class GoalEstimator:
         ``min(obs_min_inliers, obs_hypothesis_inliers)`` inliers, else ``(None, 0)``."""
         c = self.config
         if self._matcher is None:
-            self._matcher = observation_matcher(c.obs_matcher, c.obs_match_scale, seed=self.seed)
+            self._matcher = observation_matcher(c.obs_matcher, c.obs_match_scale, seed=self.seed,
+                                                sift_contrast=getattr(c, "obs_sift_contrast", None))
         t = time.perf_counter()
         least = min(c.obs_min_inliers, c.obs_hypothesis_inliers) if c.obs_hypothesis_inliers > 0 else \
             c.obs_min_inliers
@@ -222,9 +224,11 @@ class GoalEstimator:
         return None, entry
 
 
-def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0):
+def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int = 3000, seed: int = 0,
+                        sift_contrast: Optional[float] = None):
     """The matcher of raw observations against the goal photo: ``kind`` (orb | sift) at one angular resolution,
-    ``scale`` x the observation's (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
+    ``sift_contrast`` SIFT's contrast threshold (None: :data:`OBS_SIFT_CONTRAST`), ``scale`` x the observation's
+    (:class:`~iglnav_geo.localize.matching.ResolutionMatcher`; the goal photo's
     features are detected once, ``cache_side="b"``), with :class:`_ObservationPairs`'s putative matching (the same
     matches as :func:`~iglnav_geo.localize.matching.make_matcher`'s, an observation seen again is not matched
     again). The choice of SIFT at 1.5x is measured in docs/tuning.md."""
@@ -232,7 +236,9 @@ def observation_matcher(kind: str = "sift", scale: float = 1.5, n_features: int 
 
     if kind not in OBSERVATION_MATCHERS:
         raise ConfigError(f"unknown matcher '{kind}'", "matcher", f"one of {', '.join(MATCHERS)}")
-    return ResolutionMatcher(OBSERVATION_MATCHERS[kind](n_features=n_features, seed=seed, cache_side="b"),
+    kw = {"contrast_threshold": OBS_SIFT_CONTRAST if sift_contrast is None else float(sift_contrast)} \
+        if kind == "sift" else {}
+    return ResolutionMatcher(OBSERVATION_MATCHERS[kind](n_features=n_features, seed=seed, cache_side="b", **kw),
                              scale=scale)
 
 
