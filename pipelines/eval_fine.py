@@ -26,7 +26,7 @@ import numpy as np
 
 from iglnav_geo.errors import ConfigError
 from iglnav_geo.geometry import se3
-from iglnav_geo.pipelines.localization_stages import coarse_stage
+from iglnav_geo.pipelines.localization_stages import coarse_localizer
 
 FINE_KEYS = ("goals", "median_translation_cm", "median_rotation_deg", "recall_2cm_2deg", "recall_5cm_5deg",
              "seconds_per_goal")
@@ -215,29 +215,32 @@ def fine_stage(ctx, goal, T_true, options: dict) -> dict:
 
 
 def full_stage(ctx, goal, T_true, options: dict) -> dict:
-    """The coarse search, then the fine stage from its candidates
-    (:func:`~iglnav_geo.localize.candidates.localize_candidates`, as ``iglnav localize``); options
-    ``full_candidates`` (3) and ``candidates`` (CandidateConfig fields)."""
-    from iglnav_geo.localize.candidates import CandidateConfig, localize_candidates
+    """The coarse searches, then the fine stage from their candidates
+    (:func:`~iglnav_geo.localize.candidates.localize_searches`, as ``iglnav localize``); options
+    ``full_candidates`` (3, per search) and ``candidates`` (CandidateConfig fields)."""
+    from iglnav_geo.localize.candidates import CandidateConfig, localize_searches, searches_for
     from iglnav_geo.localize.fine import FineLocalizer
 
     g = ctx.gaussians()   # the map's Gaussians, extracted once per map: not part of the localization's time
     t0, c0 = time.perf_counter(), time.process_time()
-    coarse = coarse_stage(ctx, goal, T_true, options)
-    cands = coarse.get("candidates") or []
+    loc = coarse_localizer(ctx, options)
     ccfg = CandidateConfig(**{"max_candidates": int(options.get("full_candidates", 3)),
                               **(options.get("candidates") or {})})
-    res, tried = localize_candidates(FineLocalizer(g, _fine_config(options)), goal, cands, ccfg)
-    if res is None:
+    found = localize_searches(FineLocalizer(g, _fine_config(options)), goal,
+                              searches_for(loc, ctx.embedding, goal, ctx.gaussians), ccfg)
+    cands = [c.T_world_cam for c in found.runs[0][1].candidates] if found.runs else []
+    if found.best is None:
         best = {"T_world_cam": None, "status": "not_localized", "reason": "the coarse search gave no candidate",
                 "translation_cm": math.inf, "rotation_deg": math.inf,
                 "baseline": {"status": "not_run", "translation_cm": math.inf, "rotation_deg": math.inf,
                              "seconds": 0.0}}
     else:
-        best = _fine_row(res, np.asarray(tried[-1]["T_init"]), T_true, time.perf_counter() - t0,
+        best = _fine_row(found.best, np.asarray(found.best_row["T_init"]), T_true, time.perf_counter() - t0,
                          time.process_time() - c0)
-    best["coarse_candidates_tried"] = tried
-    best["coarse_seconds"] = coarse.get("seconds")
+    best["coarse_candidates_tried"] = found.tried
+    best["coarse_seconds"] = float(sum(r.seconds for _, r in found.runs))
+    best["coarse_searches"] = [{"search": n, "seconds": r.seconds, "candidates": [
+        fine_errors(c.T_world_cam, T_true) for c in r.candidates]} for n, r in found.runs]
     best["candidates"] = cands
     best["stage_seconds"] = best["localize_seconds"] = time.perf_counter() - t0
     best["localize_cpu_seconds"] = time.process_time() - c0

@@ -17,10 +17,9 @@ if TYPE_CHECKING:
     from iglnav_geo.pipelines.eval_localization import MapContext
 
 
-def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: dict) -> dict:
-    """The coarse search (:class:`~iglnav_geo.localize.coarse.CoarseLocalizer`, kept in ``ctx.cache`` between
-    goals) on the map's embedding, and for a goal without depth on the map's Gaussians too (built on first use):
-    its best candidate, every candidate best first, score and angles."""
+def coarse_localizer(ctx: MapContext, options: dict):
+    """The run's :class:`~iglnav_geo.localize.coarse.CoarseLocalizer` (made on first use, kept in ``ctx.cache``
+    between goals)."""
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
 
     loc = ctx.cache.get("coarse")
@@ -28,6 +27,13 @@ def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: 
         cfg = config_from_dict(CoarseConfig, options.get("coarse", {}), "coarse options")
         loc = CoarseLocalizer(cfg, weights=options.get("coarse_weights", "default"), predictor=ctx.predictor)
         ctx.cache["coarse"] = loc
+    return loc
+
+
+def coarse_stage(ctx: MapContext, goal: GoalImage, T_true: np.ndarray, options: dict) -> dict:
+    """The coarse search (:func:`coarse_localizer`) on the map's embedding, and for a goal without depth on the
+    map's Gaussians too (built on first use): its best candidate, every candidate best first, score and angles."""
+    loc = coarse_localizer(ctx, options)
     res = loc.search(ctx.embedding, goal, gaussians=ctx.gaussians)   # the map: only a goal without depth needs it
     if not res.candidates:
         return {"T_world_cam": None, "candidates": [], "status": "no_candidate", "seconds": res.seconds}

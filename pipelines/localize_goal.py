@@ -24,7 +24,7 @@ class LocalizeConfig:
     fine: dict = field(default_factory=dict)      # FineConfig fields (nested by step: FineConfig.from_dict)
     coarse: dict = field(default_factory=dict)    # CoarseConfig fields
     coarse_weights: Optional[str] = "default"
-    max_candidates: int = 3                      # coarse candidates the fine stage tries, best first
+    max_candidates: int = 3                      # candidates the fine stage tries per coarse search, best first
     candidates: dict = field(default_factory=dict)  # CandidateConfig fields (how the candidates are tried)
 
 
@@ -38,7 +38,9 @@ def map_paths(map_dir: Union[str, Path]) -> dict:
     return {"ply": ply, "embedding": mp / "embedding.npz", "config": mp / "config.json"}
 
 
-def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig, gaussians=None) -> tuple[list[np.ndarray], dict]:
+def coarse_localizer(paths: dict, cfg: LocalizeConfig):
+    """The map's :class:`~iglnav_geo.localize.coarse.CoarseLocalizer` and its embedding (the map's own predictor
+    weights from its ``config.json``); a :class:`DataError` without ``embedding.npz``."""
     from iglnav_geo.gaussians.embedding import load_embedding
     from iglnav_geo.localize.coarse import CoarseConfig, CoarseLocalizer
 
@@ -50,11 +52,17 @@ def coarse_starts(paths: dict, goal: GoalImage, cfg: LocalizeConfig, gaussians=N
         pred = json.loads(paths["config"].read_text()).get("map", {}).get("weights")
     loc = CoarseLocalizer(CoarseConfig.from_dict({"predictor_weights": pred, **cfg.coarse}, "coarse"),
                           weights=cfg.coarse_weights)
-    res = loc.search(load_embedding(paths["embedding"]), goal, gaussians=gaussians)
-    cands = [c.to_dict() for c in res.candidates]
-    return [np.asarray(c.T_world_cam, np.float64) for c in res.candidates], {"candidates": cands,
-                                                                              "seconds": res.seconds,
-                                                                              "_bev_score": res.bev_score}
+    return loc, load_embedding(paths["embedding"])
+
+
+def coarse_summary(runs: list) -> Optional[dict]:
+    """pose.json's ``coarse``: the first search's candidates and seconds, and each search that ran."""
+    if not runs:
+        return None
+    rows = [{"search": name, "candidates": [c.to_dict() for c in r.candidates], "seconds": r.seconds}
+            for name, r in runs]
+    return {"candidates": rows[0]["candidates"], "seconds": float(sum(r["seconds"] for r in rows)),
+            "searches": rows}
 
 
 def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray] = None,
@@ -63,7 +71,8 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     ``rerun_log`` (a :class:`~iglnav_geo.rerun_log.RerunLog`) receives the map, the coarse activation, each start
     tried (``world/goal/start``, one step each) and the goal camera at the pose found (``world/goal/camera``)."""
     from iglnav_geo.gaussians.ply import load_ply
-    from iglnav_geo.localize.candidates import CandidateConfig, localize_candidates
+    from iglnav_geo.localize.candidates import (CandidateConfig, localize_candidates, localize_searches,
+                                             searches_for)
     from iglnav_geo.localize.fine import FineConfig, FineLocalizer
 
     cfg = config or LocalizeConfig()
@@ -74,18 +83,13 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
     if len(g) == 0:
         raise DataError("map has no Gaussians", str(paths["ply"]), "a map with at least one Gaussian")
     t_load = time.perf_counter() - t0
-    coarse = None
-    if T_init is not None:
-        starts = [np.asarray(T_init, np.float64)]
-    else:
-        starts, coarse = coarse_starts(paths, goal, cfg, g)
-        starts = starts[: cfg.max_candidates]
-    bev = coarse.pop("_bev_score", None) if coarse is not None else None
+    searches = None
+    if T_init is None:
+        cloc, emb = coarse_localizer(paths, cfg)
+        searches = searches_for(cloc, emb, goal, g)
     if rerun_log is not None:
         rerun_log.set_step(0)
         rerun_log.gaussians(g)
-        if bev is not None:
-            rerun_log.activation(np.asarray(bev))
     loc = FineLocalizer(g, fcfg)
 
     def on_try(k, T0, res):
@@ -96,12 +100,16 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
 
     ccfg = CandidateConfig(**{"max_candidates": cfg.max_candidates, **cfg.candidates,
                               **({"geometry": False} if T_init is not None else {})})
-    it = starts if progress is None else progress(starts, total=len(starts), desc="fine")
     t_fine = time.perf_counter()
-    best, tried = localize_candidates(loc, goal, list(it), ccfg, on_try)
-    if coarse is not None and goal.depth is None and (best is None or best.status != "localized"):
-        best, tried = _frustum_fallback(paths, goal, cfg, loc, ccfg, coarse, best, tried)
-    t_fine = time.perf_counter() - t_fine   # the registrations to the map included
+    coarse = None
+    if searches is None:
+        best, tried = localize_candidates(loc, goal, [np.asarray(T_init, np.float64)], ccfg, on_try)
+    else:
+        found = localize_searches(loc, goal, searches, ccfg, on_try)
+        best, tried, coarse = found.best, found.tried, coarse_summary(found.runs)
+        if rerun_log is not None and coarse is not None:
+            rerun_log.activation(np.asarray(found.runs[0][1].bev_score))
+    t_fine = time.perf_counter() - t_fine - (0.0 if coarse is None else coarse["seconds"])
     out = {"status": best.status if best else "not_localized",
            "reason": (best.reason if best else "the coarse search gave no candidate"),
            "T_world_cam": None if best is None else np.asarray(best.T_world_cam).tolist(),
@@ -126,21 +134,6 @@ def run(map_dir: Union[str, Path], goal: GoalImage, T_init: Optional[np.ndarray]
                                                                      ("width", "height", "fx", "fy", "cx", "cy")})
         rerun_log.goal(cam, np.asarray(out["T_world_cam"]), goal.rgb)
     return out, pic
-
-
-def _frustum_fallback(paths, goal, cfg, loc, ccfg, coarse: dict, best, tried: list):
-    """A goal without depth whose view-search candidates all failed: the frustum kernel's candidates are tried
-    next (the two searches miss different goals); ``coarse["frustum_fallback"]`` keeps them."""
-    from iglnav_geo.localize.candidates import localize_candidates
-
-    starts, fallback = coarse_starts(paths, goal, cfg, None)
-    fallback.pop("_bev_score", None)
-    coarse["frustum_fallback"] = fallback
-    best2, tried2 = localize_candidates(loc, goal, starts[: cfg.max_candidates], ccfg)
-    tried = tried + [{**t, "search": "frustum"} for t in tried2]
-    if best2 is not None and (best is None or best2.status == "localized"):
-        best = best2
-    return best, tried
 
 
 def match_picture(goal_rgb: np.ndarray, last: Optional[dict], max_lines: int = 150) -> Optional[np.ndarray]:

@@ -80,9 +80,10 @@ def cull_to_view(g, camera, T, margin):
     tx = math.tan(min(math.atan(0.5 * camera.width / camera.fx) + margin, 1.5))
     ty = math.tan(min(math.atan(0.5 * camera.height / camera.fy) + margin, 1.5))
     keep = ((z > 0) & ((pc[:, 0] / zs).abs() < tx) & ((pc[:, 1] / zs).abs() < ty)) | (z.abs() < 0.3)
-    if bool(keep.all()):
+    idx = torch.nonzero(keep).squeeze(1)     # one index for every field (a boolean mask is resolved per field)
+    if len(idx) == len(keep):
         return g
-    return type(g)(**{k: (None if v is None else v[keep]) for k, v in vars(g).items()})
+    return type(g)(**{k: (None if v is None else v.index_select(0, idx)) for k, v in vars(g).items()})
 
 
 def pose_refine_photometric(gaussians, camera, T_init, rgb, depth=None, iters: Optional[int] = None,
