@@ -180,3 +180,15 @@ def test_benchmark_takes_its_scenes_and_goal_depth_rows_from_the_command_line(tm
     files = [f["file"] for f in depth["meta"]["files"]]
     assert files and all("apartment-41" in f for f in files)
     assert depth["jobs"] == 2 * plain["jobs"] == 2 * len(files)
+
+
+def test_benchmark_episode_seed_sets_the_files_seeds(tmp_path, capsys):
+    """--episode-seed S: the first scene's narrow file has seed S, the wide one S + 1 (a dry run)."""
+    base = ["benchmark", "--dry-run", "--json", "--n", "1", "--habitat-n", "0", "--agents", "frontier",
+            "--scenes", "builtin:apartment-41"]
+    seeds = {}
+    for s in (1000, 4242):
+        rc, text, err = _run(capsys, *base, "--episode-seed", str(s), "--out", str(tmp_path / str(s)))
+        assert rc == 0, err
+        seeds[s] = sorted(f["seed"] for f in json.loads(text)["meta"]["files"])
+    assert seeds[4242][0] == 4242 and seeds[4242] == [v + 3242 for v in seeds[1000]], seeds

@@ -150,6 +150,9 @@ def benchmark(
                                           "the goal photo's depth (rows AGENT@goal-depth), e.g. igl"),
     scenes: str = typer.Option("", "--scenes", help="comma-separated scenes of the free-view files (e.g. "
                                "builtin:apartment-41,builtin:apartment-42; default: builtin:apartment-11,-12,-13)"),
+    episode_seed: int = typer.Option(1000, "--episode-seed", help="seed of the first scene's narrow episode file; "
+                                     "the others follow as episode_seed + 10 x scene + protocol (fresh episodes "
+                                     "on scenes used before)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="only write the episode files and the plan "
                                                           "(benchmark_plan.json: files, seeds, counts)"),
     json_out: bool = typer.Option(False, "--json", help="print the tables as one JSON object"),
@@ -192,7 +195,7 @@ def benchmark(
         raise ConfigError("--workers and --n must be >= 1, --habitat-n >= 0", "--workers/--n/--habitat-n",
                           "positive counts")
     extra = _names(pose_none)
-    more = {"goal_depth_agents": _names(goal_depth_agents)}
+    more = {"goal_depth_agents": _names(goal_depth_agents), "episode_seed": episode_seed}
     if _names(scenes):
         more["scenes"] = _names(scenes)
     res = run(out, agents=names, n_per=n_per, habitat_n=habitat_n, replica=replica, workers=workers,
