@@ -40,11 +40,29 @@ def check_goal(goal: GoalImage) -> np.ndarray:
 
 def as_render_gaussians(gaussians):
     """Gaussians as detached float32 CPU torch tensors (what :func:`render_view` takes), without the per-Gaussian
-    ``features`` (the renderer does not read them; culling would copy them for every localization)."""
+    ``features`` (the renderer does not read them; culling would copy them for every localization) and without
+    the spherical-harmonics bands that are zero for every Gaussian (a PLY holds degree 3 for its viewers, a map
+    of degree-0 colour pads it with zeros: the render is the same, at half the cost of the culling and render)."""
     import torch
 
     g = gaussians if isinstance(gaussians.means, torch.Tensor) else gaussians.to_torch()
-    return type(g)(**{k: (None if v is None or k == "features" else v.detach().float()) for k, v in vars(g).items()})
+    out = type(g)(**{k: (None if v is None or k == "features" else v.detach().float()) for k, v in vars(g).items()})
+    k = sh_bands_used(out.sh)
+    if k < out.sh.shape[1]:
+        out.sh = out.sh[:, :k].contiguous()
+    return out
+
+
+def sh_bands_used(sh) -> int:
+    """The coefficients of ``sh`` ``(N, K, 3)`` up to the end of its highest band with a non-zero value: 1, 4, 9
+    or 16 (at most K)."""
+    K = int(sh.shape[1])
+    if K <= 1 or sh.shape[0] == 0:
+        return K
+    nz = (sh[:, 1:] != 0).any(2).any(0)           # per coefficient after the DC one
+    last = int(nz.nonzero().max()) + 1 if bool(nz.any()) else 0
+    deg = math.isqrt(last)                          # the band holding coefficient ``last``
+    return min(K, (deg + 1) ** 2)
 
 
 def render_view(g, camera: Camera, T_world_cam: np.ndarray, backend: str = "auto", depth_mode: str = "surface",
