@@ -225,8 +225,11 @@ def test_the_lattice_is_reused_for_an_unchanged_map_and_rebuilt_for_a_changed_on
     v = cv.ViewVerifier()
     first = v._lattice(emb, g)
     copy = Gaussians(means=g.means.copy(), quats=g.quats, scales=g.scales, opacities=g.opacities, sh=g.sh)
-    assert v._lattice(dict(emb, counts=emb["counts"].copy()), copy)[2] is first[2]   # same content: reused
+    same = v._lattice(dict(emb, counts=emb["counts"].copy()), copy)[2]   # same content: nothing splatted again
+    assert v.lattice_info["positions_splatted"] == 0 and v.lattice_info["points_added"] == 0
+    assert all(np.array_equal(a, b) for a, b in zip(same, first[2]))
     moved = Gaussians(means=g.means + np.float32([0.2, 0.0, 0.0]), quats=g.quats, scales=g.scales,
                       opacities=g.opacities, sh=g.sh)
     again = v._lattice(emb, moved)
-    assert again[2] is not first[2] and not np.array_equal(again[2][1], first[2][1])
+    assert v.lattice_info["positions_splatted"] == len(again[1])   # every point moved: every position again
+    assert not np.array_equal(again[2][1], first[2][1])

@@ -27,12 +27,14 @@ near chance (on a tuning apartment its top-10 candidates held one view that over
      again at yaws and pitches within ``refine_turn_deg`` of the start's; these panoramas splat only the
      points in the start's view cone (the widest goal camera's half-diagonal, the turn and ``cone_margin_deg``)
      or near it;
-  6. output: the best poses (position, yaw, pitch), NMS in the ground plane, best first, and each lattice
-     position's best score (for the BEV map).
+  6. output: the best poses (position, yaw, pitch), NMS at ``top_nms_m`` in the ground plane (distinct places),
+     best first, and each lattice position's best score (for the BEV map).
 
 Cost (2 cores): steps 1-3 once per map (the same Gaussians and embedding objects; :meth:`ViewVerifier.prepare`
-builds them ahead of a search), steps 4-6 per search; the figures are in docs/tuning.md. A growing map is a new
-map: each new Gaussians object costs one lattice build.
+builds them ahead of a search), steps 4-6 per search; the figures are in docs/tuning.md. A growing map continues
+the previous map's splat (``incremental``, :func:`lattice_update`): a position at the same coordinates whose
+nearest points are all still there splats only the merged cubes that are new (or whose centre moved more than
+``lattice_tol_m``); the other positions are splatted again.
 
 Shapes: P positions, E x A panorama bins, n photo pixels.
 """
@@ -54,7 +56,7 @@ class CoarseVerifyConfig(ConfigBase):
     docs/tuning.md."""
 
     enabled: bool = True                    # goals without depth use this search (False: the frustum kernel)
-    lattice_m: float = 0.7                  # lattice step in x and y, metres
+    lattice_m: float = 0.5                  # lattice step in x and y, metres
     lattice_z_m: float = 0.6                # lattice step in height above the floor, metres
     min_positions: int = 0                  # fewer free positions than this: both steps halve (a small map)
     lattice_min_m: float = 0.2              # ... down to this lattice step, metres
@@ -72,15 +74,19 @@ class CoarseVerifyConfig(ConfigBase):
     screen_width: int = 16                  # screening pass over every position: the photo at this width,
     screen_pitches_deg: tuple = (-20.0, 0.0, 20.0)  # these pitches and
     screen_yaw_step_deg: float = 12.0       # these yaws; the best screen_keep positions get the full pass
-    screen_keep: int = 16
+    screen_keep: int = 300
     refine: int = 6                         # the best this many positions get a local search
     refine_m: float = 0.35                  # first step of the local search, metres
     refine_rounds: int = 2                  # local search rounds (the step halves each round)
     refine_turn_deg: float = 12.0           # the local search's yaws and pitches: within this of the start's
     refine_z_m: float = 0.3                 # the local search's height offsets (+-this, halving; 0: none), metres
     refine_keep: int = 3                    # local search rounds after the first: only the best this many
+    polish: bool = False                    # the returned candidates still at lattice positions get it too
     cone_margin_deg: float = 15.0           # the local search splats the points within this of the start's view
-    nms_radius: float = 0.5                 # non-maximum suppression radius in the ground plane, metres
+    nms_radius: float = 0.5                 # non-maximum suppression radius of the local search's starts, metres
+    top_nms_m: float = 1.0                  # ... and of the candidates returned (ground plane), metres
+    incremental: bool = True                # a new map continues the previous map's lattice splat
+    lattice_tol_m: float = 0.0              # ... a merged point moved this little is the same point, metres
 
     def validate(self) -> "CoarseVerifyConfig":
         checks = [
@@ -104,7 +110,8 @@ class CoarseVerifyConfig(ConfigBase):
             ("refine_z_m", self.refine_z_m >= 0, ">= 0 metres"), ("cone_margin_deg", self.cone_margin_deg >= 0, ">= 0"),
             ("refine_keep", self.refine_keep >= 1, ">= 1"), ("min_positions", self.min_positions >= 0, ">= 0"),
             ("lattice_min_m", 0 < self.lattice_min_m <= self.lattice_m, "in (0, lattice_m] metres"),
-            ("nms_radius", self.nms_radius >= 0, ">= 0 metres"),
+            ("nms_radius", self.nms_radius >= 0, ">= 0 metres"), ("top_nms_m", self.top_nms_m >= 0, ">= 0 metres"),
+            ("lattice_tol_m", 0 <= self.lattice_tol_m < self.merge_m, "in [0, merge_m) metres"),
         ]
         for name, ok, exp in checks:
             if not ok:
@@ -116,6 +123,15 @@ class CoarseVerifyConfig(ConfigBase):
 def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: float) -> tuple:
     """The Gaussians' centres in the aligned frame and DC colours, opacity >= ``min_opacity``, merged per
     ``merge_m`` cube: ``(points (M, 3) float32, colours (M, 3) float32 in [0, 1])`` (M = 0: none that opaque)."""
+    return keyed_points(gaussians, T_align, merge_m, min_opacity)[1:]
+
+
+KEY_BITS = 21  # bits per axis of a merged cube's packed code (+-2^20 cubes around the aligned origin)
+
+
+def keyed_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: float) -> tuple:
+    """:func:`map_points` with each merged cube's packed code (sorted; the same code is the same cube in
+    another map of the same frame): ``(codes (M,) int64, points, colours)``."""
     from iglnav_geo.geometry.sh import SH_C0
 
     def arr(v):
@@ -124,20 +140,22 @@ def map_points(gaussians, T_align: np.ndarray, merge_m: float, min_opacity: floa
     means, sh, op = arr(gaussians.means), arr(gaussians.sh), arr(gaussians.opacities).reshape(-1)
     keep = op >= min_opacity
     if not keep.any():
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+        return np.zeros(0, np.int64), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     T = np.asarray(T_align, np.float64)
     P = means[keep].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     C = np.clip(0.5 + SH_C0 * sh[keep, 0].astype(np.float64), 0.0, 1.0)
-    key = np.floor(P / merge_m).astype(np.int64)
-    key -= key.min(0)
-    span = key.max(0) + 1
-    _, inv, cnt = np.unique((key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2], return_inverse=True,
-                            return_counts=True)
+    half = 1 << (KEY_BITS - 1)
+    key = np.floor(P / merge_m).astype(np.int64) + half
+    if key.min() < 0 or key.max() >= 2 * half:
+        raise DataError(f"a map point {float(np.abs(P).max()):.0f} m from the aligned origin", "coarse view points",
+                        f"within {half * merge_m:.0f} m")
+    codes, inv, cnt = np.unique((key[:, 0] << (2 * KEY_BITS)) | (key[:, 1] << KEY_BITS) | key[:, 2],
+                                return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     n = len(cnt)
     Pm = np.stack([np.bincount(inv, P[:, k], n) for k in range(3)], 1) / cnt[:, None]
     Cm = np.stack([np.bincount(inv, C[:, k], n) for k in range(3)], 1) / cnt[:, None]
-    return Pm.astype(np.float32), Cm.astype(np.float32)
+    return codes, Pm.astype(np.float32), Cm.astype(np.float32)
 
 
 def lattice_positions(embedding: dict, cfg: CoarseVerifyConfig) -> np.ndarray:
@@ -202,8 +220,9 @@ def _kernels() -> dict:
 
 
 def _splat_kernel(nb):
-    """The z-buffered point splat: per position the nearest point of each (elevation, azimuth) bin; one thread,
-    and parallel over positions (a lattice)."""
+    """The z-buffered point splat: per position the nearest point of each (elevation, azimuth) bin, from the
+    squared ranges ``near`` and winners ``win (P, E * A)`` already there (the points' own numbers in ``index``);
+    one thread, and parallel over positions (a lattice)."""
 
     @nb.njit(cache=True, fastmath=True, inline="always")
     def atan2(y, x):  # a polynomial arctan2, |error| < 1e-5 rad (bins are 3 deg)
@@ -221,13 +240,10 @@ def _splat_kernel(nb):
         return -r if y < 0.0 else r
 
     @nb.njit(cache=True, fastmath=True)
-    def one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid):
-        M = points.shape[0]
+    def one(points, index, positions, i, NE, NA, b, el0, rmax, near, win):
         rmax2 = rmax * rmax
-        near = np.full(NE * NA, np.inf, np.float32)
-        win = np.full(NE * NA, -1, np.int64)
         cx, cy, cz = positions[i, 0], positions[i, 1], positions[i, 2]
-        for k in range(M):
+        for k in range(points.shape[0]):
             dx, dy, dz = points[k, 0] - cx, points[k, 1] - cy, points[k, 2] - cz
             h2 = dx * dx + dy * dy
             r2 = h2 + dz * dz
@@ -238,25 +254,19 @@ def _splat_kernel(nb):
                 continue
             az = int(math.floor((atan2(dy, dx) + math.pi) / b)) % NA
             key = el * NA + az
-            if r2 < near[key]:
-                near[key] = r2
-                win[key] = k
-        for key in range(NE * NA):
-            k = win[key]
-            if k >= 0:
-                valid[i, key] = True
-                for c in range(3):
-                    pano[i, key, c] = colours[k, c]
+            if r2 < near[i, key]:
+                near[i, key] = r2
+                win[i, key] = index[k]
 
     @nb.njit(cache=True, fastmath=True, parallel=True)
-    def splat_parallel(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+    def splat_parallel(points, index, positions, NE, NA, b, el0, rmax, near, win):
         for i in nb.prange(positions.shape[0]):
-            one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid)
+            one(points, index, positions, i, NE, NA, b, el0, rmax, near, win)
 
     @nb.njit(cache=True, fastmath=True)
-    def splat(points, colours, positions, NE, NA, b, el0, rmax, pano, valid):
+    def splat(points, index, positions, NE, NA, b, el0, rmax, near, win):
         for i in range(positions.shape[0]):
-            one(points, colours, positions, i, NE, NA, b, el0, rmax, pano, valid)
+            one(points, index, positions, i, NE, NA, b, el0, rmax, near, win)
 
     return splat, splat_parallel
 
@@ -302,19 +312,83 @@ def panorama_shape(cfg: CoarseVerifyConfig) -> tuple:
     return int(round(2 * cfg.elevation_deg / cfg.bin_deg)), int(round(360.0 / cfg.bin_deg))
 
 
+def splat_state(points: np.ndarray, positions: np.ndarray, cfg: CoarseVerifyConfig, near=None, win=None,
+                index=None) -> tuple:
+    """The z-buffered splat's state after the points: ``(near (P, E * A) float32 squared ranges, win (P, E * A)
+    int32 winners)``, continued from ``near`` / ``win`` when given (updated in place); a winner is the point's
+    number in ``index`` (default: its row)."""
+    NE, NA = panorama_shape(cfg)
+    P = len(positions)
+    if near is None:
+        near = np.full((P, NE * NA), np.inf, np.float32)
+        win = np.full((P, NE * NA), -1, np.int32)
+    if P and len(points):
+        index = np.arange(len(points), dtype=np.int32) if index is None else np.asarray(index, np.int32)
+        kernel = _kernels()["splat_parallel" if P > PARALLEL_POSITIONS else "splat"]
+        kernel(np.ascontiguousarray(points, np.float32), index, np.ascontiguousarray(positions, np.float32), NE,
+               NA, math.radians(cfg.bin_deg), math.radians(cfg.elevation_deg), float(cfg.max_range_m), near, win)
+    return near, win
+
+
+def gather(win: np.ndarray, colours: np.ndarray, cfg: CoarseVerifyConfig) -> tuple:
+    """Panoramas from the splat's winners: ``(colours (P, E, A, 3) float32, valid (P, E, A) bool)``."""
+    NE, NA = panorama_shape(cfg)
+    P = len(win)
+    valid = win >= 0
+    pano = np.zeros((P, NE * NA, 3), np.float32)
+    if len(colours):
+        pano[valid] = colours[win[valid]]
+    return pano.reshape(P, NE, NA, 3), valid.reshape(P, NE, NA)
+
+
 def panoramas(points: np.ndarray, colours: np.ndarray, positions: np.ndarray, cfg: CoarseVerifyConfig) -> tuple:
     """Per position the colour of the nearest point in each (elevation, azimuth) bin within ``max_range_m``:
     ``(colours (P, E, A, 3) float32, valid (P, E, A) bool)``."""
+    return gather(splat_state(points, positions, cfg)[1], colours, cfg)
+
+
+def lattice_update(state: Optional[dict], codes: np.ndarray, points: np.ndarray, positions: np.ndarray,
+                   cfg: CoarseVerifyConfig) -> tuple:
+    """The lattice's splat state for the map's merged points (``codes`` and ``points`` of :func:`keyed_points`)
+    at ``positions``, from the previous map's ``state`` (None: from scratch): a position at the same (float32)
+    coordinates whose winners are all still there keeps its bins and splats only the new points; the others
+    (new positions, or a winner gone) splat every point. A cube whose centre moved by at most ``lattice_tol_m``
+    keeps its previous centre (0: only the same centre is the same point, and the state equals a build from
+    scratch but for ties in range). Returns ``(state, info)``: the state (``codes``, ``ref`` centres splatted,
+    ``pos32``, ``near``, ``win``) and the counts of positions reused / splatted and of points splatted anew."""
     NE, NA = panorama_shape(cfg)
-    P = len(positions)
-    pano = np.zeros((P, NE * NA, 3), np.float32)
-    valid = np.zeros((P, NE * NA), bool)
-    if P and len(points):
-        kernel = _kernels()["splat_parallel" if P > PARALLEL_POSITIONS else "splat"]
-        kernel(np.ascontiguousarray(points, np.float32), np.ascontiguousarray(colours, np.float32),
-               np.ascontiguousarray(positions, np.float32), NE, NA, math.radians(cfg.bin_deg),
-               math.radians(cfg.elevation_deg), float(cfg.max_range_m), pano, valid)
-    return pano.reshape(P, NE, NA, 3), valid.reshape(P, NE, NA)
+    P, M = len(positions), len(codes)
+    pos32 = np.ascontiguousarray(positions, np.float32)
+    ref = np.array(points, np.float32).reshape(-1, 3)
+    added = np.arange(M)
+    near = np.full((P, NE * NA), np.inf, np.float32)
+    win = np.full((P, NE * NA), -1, np.int32)
+    fresh = np.ones(P, bool)
+    if state is not None and len(state["codes"]) and M and P:
+        j = np.searchsorted(state["codes"], codes).clip(0, len(state["codes"]) - 1)
+        same = state["codes"][j] == codes
+        same[same] = np.abs(state["ref"][j[same]] - ref[same]).max(1) <= cfg.lattice_tol_m
+        ref[same] = state["ref"][j[same]]
+        to_new = np.full(len(state["codes"]) + 1, -1, np.int32)  # the last entry: a bin without a winner (-1)
+        to_new[j[same]] = np.nonzero(same)[0]
+        added = np.nonzero(~same)[0]
+        rows = {r.tobytes(): k for k, r in enumerate(state["pos32"])}
+        pairs = [(i, rows[r.tobytes()]) for i, r in enumerate(pos32) if r.tobytes() in rows]
+        if pairs:
+            i, k = np.array(pairs).T
+            w = state["win"][k]
+            nw = to_new[w]
+            ok = ~np.any((w >= 0) & (nw < 0), axis=1)
+            i, k = i[ok], k[ok]
+            near[i], win[i], fresh[i] = state["near"][k], nw[ok], False
+    for rows, pts, idx in ((fresh, ref, None), (~fresh, ref[added], added)):
+        if rows.any() and len(pts):
+            n, w = near[rows], win[rows]
+            splat_state(pts, pos32[rows], cfg, n, w, idx)
+            near[rows], win[rows] = n, w
+    info = {"positions_reused": int((~fresh).sum()), "positions_splatted": int(fresh.sum()),
+            "points_added": int(len(added)), "points": int(M)}
+    return {"codes": np.asarray(codes), "ref": ref, "pos32": pos32, "near": near, "win": win}, info
 
 
 # ------------------------------------------------------------------------------------------------ the photo
@@ -395,26 +469,24 @@ class ViewVerifier:
     def __init__(self, config: Optional[CoarseVerifyConfig] = None):
         self.config = (config or CoarseVerifyConfig()).validate()
         self._cache: dict = {}
+        self.lattice_info: dict = {}  # the last lattice build's counts (:func:`lattice_update`)
 
     def _lattice(self, embedding: dict, gaussians) -> tuple:
         """``(merged points, positions, panoramas)`` of this map: cached while the same Gaussians and embedding
-        objects come back, and while new objects hold the same merged points and lattice (a map that did not
-        change)."""
-        import hashlib
-
+        objects come back; a new map continues the previous map's splat (:func:`lattice_update`, with
+        ``incremental``): positions and points already splatted are not splatted again."""
         key = (id(gaussians), len(gaussians), id(embedding["counts"]), np.shape(embedding["counts"]))
         hit = self._cache.get("lattice")
         if hit is not None and hit[0] == key and hit[1][0] is gaussians and hit[1][1] is embedding["counts"]:
-            return hit[3]
+            return hit[2]
         c = self.config
-        pts = map_points(gaussians, embedding["T_align"], c.merge_m, c.min_opacity)
+        codes, P, C = keyed_points(gaussians, embedding["T_align"], c.merge_m, c.min_opacity)
         pos = lattice_positions(embedding, c)
-        digest = hashlib.blake2b(b"".join(np.ascontiguousarray(a).tobytes() for a in (*pts, pos))).hexdigest()
-        if hit is not None and hit[2] == digest:
-            out = hit[3]
-        else:
-            out = (pts, pos, panoramas(*pts, pos, c))
-        self._cache["lattice"] = (key, (gaussians, embedding["counts"]), digest, out)
+        state, self.lattice_info = lattice_update(self._cache.get("state") if c.incremental else None, codes, P,
+                                                  pos, c)
+        out = ((P, C), pos, gather(state["win"], C, c))
+        self._cache["state"] = state
+        self._cache["lattice"] = (key, (gaussians, embedding["counts"]), out)
         return out
 
     def prepare(self, embedding: dict, gaussians) -> int:
@@ -447,14 +519,17 @@ class ViewVerifier:
         yaw, pitch, ci = np.zeros(len(pos)), np.zeros(len(pos)), np.zeros(len(pos), int)
         sc[sel], yaw[sel], pitch[sel], ci[sel] = self._score_all(pano[sel], valid[sel], full, c.pitches_deg,
                                                                  c.yaw_step_deg)
-        views = len(pos)
-        top = nms_order(pos, sc, c.nms_radius, c.refine)
-        if top:
-            rp, rs, ry, rpi, rc, n = self._refine(pts, pos[top], yaw[top], pitch[top], full)
-            pos, sc = np.concatenate([pos, rp]), np.concatenate([sc, rs])
-            yaw, pitch, ci = np.concatenate([yaw, ry]), np.concatenate([pitch, rpi]), np.concatenate([ci, rc])
-            views += n
-        keep = nms_order(pos, sc, c.nms_radius, top_k)
+        views = n_lat = len(pos)
+        top, done = nms_order(pos, sc, c.nms_radius, c.refine), set()
+        for _ in range(2 if c.polish else 1):  # polish: the answers still at lattice positions are refined too
+            if top:
+                rp, rs, ry, rpi, rc, n = self._refine(pts, pos[top], yaw[top], pitch[top], full)
+                pos, sc = np.concatenate([pos, rp]), np.concatenate([sc, rs])
+                yaw, pitch, ci = np.concatenate([yaw, ry]), np.concatenate([pitch, rpi]), np.concatenate([ci, rc])
+                views += n
+                done.update(top)
+            keep = nms_order(pos, sc, c.top_nms_m, top_k)
+            top = [i for i in keep if i < n_lat and i not in done]
         T = np.tile(np.eye(4), (len(keep), 1, 1))
         if keep:
             T[:, :3, :3] = rotation_from_pitch_yaw(pitch[keep], yaw[keep])
