@@ -10,9 +10,11 @@ from the candidate itself when that is not localized.
 
 A coarse candidate is a roll-0 pose on the search's 0.2 m voxels and its direction lattice: tens of centimetres
 and 2-25 degrees off on the tuning segments' free-view goals, from where the fine stage's retry views localize
-most goals. The registration moved a quarter of the candidates there (fitness >= 0.3), mostly to within a few
-centimetres but also to 54 and 91 cm, and changed no goal's outcome, at 1-2 s CPU per goal: off by default
-(docs/tuning.md, the fine stage's free-view section).
+most goals. The other search runs only for a goal whose own candidates all failed, so it changes no goal the
+first search localizes; its cost (the search, a lattice build per map for the view search, up to
+``max_candidates`` more fine runs) falls on those goals alone. The registration moved a quarter of the candidates
+there (fitness >= 0.3), mostly to within a few centimetres but also to 54 and 91 cm, and changed no goal's
+outcome, at 1-2 s CPU per goal: off by default (docs/tuning.md, the fine stage's free-view section).
 """
 from __future__ import annotations
 
