@@ -198,10 +198,18 @@ def test_ncc_kernel_matches_numpy(room):
 def test_height_refinement_finds_a_camera_between_layers(room):
     g, emb, cam, _, _ = room
     T = _pose(2.3, 1.7, 1.45, 35.0, -8.0)   # half-way between the 1.2 m and 1.8 m layers
-    r = cv.ViewVerifier(cv.CoarseVerifyConfig(refine_z_m=0.3, refine_m=0.35, refine_rounds=2)).search(
-        emb, g, _photo(g, T, cam), [cam], top_k=5)
+    rgb = _photo(g, T, cam)
+    # the 0.7 m lattice puts a position 0.15 m from the camera's ground point: the height search alone
+    r = cv.ViewVerifier(cv.CoarseVerifyConfig(lattice_m=0.7, refine_z_m=0.3, refine_m=0.35, refine_rounds=2)).search(
+        emb, g, rgb, [cam], top_k=5)
     top = r["T_al"][0]
     assert np.linalg.norm(top[:2, 3] - T[:2, 3]) <= 0.3 and abs(top[2, 3] - T[2, 3]) <= 0.2, top[:3, 3]
+    # the default 0.5 m lattice (the nearest positions 0.29 m from the camera's ground point): its best two
+    # refinements end 0.58 and 0.45 m off, at the right height; within 0.6 m / 0.2 m
+    r = cv.ViewVerifier().search(emb, g, rgb, [cam], top_k=5)
+    err = np.linalg.norm(r["T_al"][:, :2, 3] - T[:2, 3], axis=1)
+    assert err[0] <= 0.6 and abs(r["T_al"][0, 2, 3] - T[2, 3]) <= 0.2, \
+        r["T_al"][:, :3, 3]
 
 
 def test_a_small_map_gets_a_finer_lattice(room):
