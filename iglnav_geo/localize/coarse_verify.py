@@ -378,7 +378,7 @@ def lattice_update(state: Optional[dict], codes: np.ndarray, points: np.ndarray,
             i, k = np.array(pairs).T
             w = state["win"][k]
             nw = to_new[w]
-            ok = ~np.any((w >= 0) & (nw < 0), axis=1)
+            ok = ~np.any((w >= 0) & (nw < 0), axis=1)  # no bin's nearest point gone (or moved)
             i, k = i[ok], k[ok]
             near[i], win[i], fresh[i] = state["near"][k], nw[ok], False
     for rows, pts, idx in ((fresh, ref, None), (~fresh, ref[added], added)):
