@@ -163,10 +163,11 @@ def test_loop_found_and_verified_on_a_real_there_and_back_sequence_with_injected
 def test_slam_tracks_a_synthetic_room_and_reports_keyframes():
     """The whole method (geometric refinement) on the textured box room of tests/test_odometry.py (2 mm depth
     noise, known poses), at 320x240: ATE under 1 cm, the map refinement used on most frames, keyframes fewer than
-    frames. Measured 0.53 cm with the defaults (a map render shared by 3 frames, the keyframe blend, the trajectory
-    smoother); 0.89 cm without the smoother, 0.51 cm without it but with a render per frame
-    (TrackConfig.render_every=1): the shared render is what costs there (registration against a render from up to
-    2 frames back)."""
+    frames. Measured 0.52 cm with the defaults (a map render shared by up to 6 frames and kept through pose-graph
+    optimisations, the keyframe blend, the trajectory smoother); with a render shared by 3 frames and redone at
+    each optimisation 0.53 cm, 0.89 cm without the smoother, 0.51 cm without it but with a render per frame
+    (TrackConfig.render_every=1): the shared render is what costs there (registration against a render from
+    frames back)."""
     import kiss_icp  # noqa: F401
     from iglnav_geo.geometry.camera import Camera
     from iglnav_geo.odometry import OdometryConfig, run_odometry

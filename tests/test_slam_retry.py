@@ -1,6 +1,7 @@
-"""SlamConfig.retry_from_motion: a map refinement rejected from a drifted KISS-ICP pose (the correction too large)
-is done again from the constant-velocity prediction and lands on the truth; without the retry the frame keeps the
-drifted pose."""
+"""SLAM recovery and render reuse: a map refinement rejected from a drifted KISS-ICP pose (the correction too large)
+is done again from the constant-velocity prediction and lands on the truth (SlamConfig.retry_from_motion); without
+the retry the frame keeps the drifted pose. A pose-graph optimisation keeps the shared render
+(SlamConfig.keep_render)."""
 from __future__ import annotations
 
 import numpy as np
@@ -51,3 +52,26 @@ def test_rejected_refinement_is_retried_from_the_motion_prediction():
         else:
             assert not accepted and s._refine_reasons == {"correction_too_large": 1}
             np.testing.assert_allclose(T, drifted)
+
+
+def test_optimisation_keeps_the_shared_render_moved_with_the_current_keyframe():
+    """SlamConfig.keep_render: after a pose-graph optimisation the shared map render stays, its pose moved by the
+    current keyframe's correction (the map there moved with it); with the option off the next frame renders anew."""
+    import gtsam  # noqa: F401
+    import open3d  # noqa: F401
+    from iglnav_geo.odometry.slam import SlamConfig
+    from tests.test_slam import _three_keyframes
+
+    for keep in (True, False):
+        s, gt = _three_keyframes(SlamConfig(loops=False, keep_render=keep))
+        assert s._dense_edges(s.keyframes[2]) == 1
+        before = s.graph.poses[2].copy()
+        s._ref = {"T": before.copy(), "rgbd": None, "coverage": 1.0}
+        T = s._optimise(before)
+        moved = np.linalg.norm(s.graph.poses[2][:3, 3] - before[:3, 3])
+        assert moved > 0.005  # the dense edge pulled the keyframe (measured ~1 cm)
+        np.testing.assert_allclose(T, s.graph.poses[2], atol=1e-9)
+        if keep:
+            np.testing.assert_allclose(s._ref["T"], s.graph.poses[2], atol=1e-9)
+        else:
+            assert s._ref is None

@@ -99,6 +99,8 @@ class SlamConfig(ConfigBase):
     dense_max_shift_rad: float = 0.08     # ... and this, radians
     dense_sigma_rot: float = 0.005        # a dense edge's factor, radians
     dense_sigma_trans: float = 0.01       # a dense edge's factor, metres
+    keep_render: bool = True              # a pose-graph optimisation keeps the shared map render (its pose moved
+    #                                       by the current keyframe's correction) instead of rendering anew
     retry_from_motion: bool = True        # a map refinement rejected from KISS-ICP's pose (too large a
     #                                       correction, or low fitness: the front end drifted off) is tried
     #                                       again from the constant-velocity prediction
@@ -489,8 +491,11 @@ class Slam:
         self.counts["optimisations"] += 1
         if self.map is not None and len(self.map):
             self._g = self.map.gaussians().to_torch()
-        self._ref = None
         D = deltas[-1]
+        if self._ref is not None and self.config.keep_render:
+            self._ref["T"] = D @ self._ref["T"]  # it shows the map near the current keyframe, which moved by D
+        else:
+            self._ref = None
         km = self.kiss.local_map
         pts = np.asarray(km.point_cloud())
         if len(pts):

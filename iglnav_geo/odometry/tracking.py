@@ -41,7 +41,7 @@ class TrackConfig(ConfigBase):
     min_fitness: float = 0.3            # refinement rejected (the prediction kept) below this fitness
     max_correction_m: float = 0.08      # ... or when it moves the prediction by more than this, metres
     max_correction_rad: float = 0.12    # ... or this, radians
-    render_every: int = 3               # frames that may share one map render (1: render at every frame); redone
+    render_every: int = 6               # frames that may share one map render (1: render at every frame); redone
     #                                     when the map changed and this many frames passed
     render_min_coverage: float = 0.6    # ... or when the frame's prediction sees less than this fraction of the
     #                                     render (the render's covered fraction is the proxy)
