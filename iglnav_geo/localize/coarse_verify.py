@@ -26,7 +26,7 @@ near chance (on a tuning apartment its top-10 candidates held one view that over
      (``refine_rounds`` rounds, both steps halving, the best ``refine_keep`` going on after the first), scored
      again at yaws and pitches within ``refine_turn_deg`` of the start's; these panoramas splat only the
      points in the start's view cone (the widest goal camera's half-diagonal, the turn and ``cone_margin_deg``)
-     or near it;
+     or near it (with ``polish``, the answers of step 6 still at lattice positions get it too);
   6. output: the best poses (position, yaw, pitch), NMS at ``top_nms_m`` in the ground plane (distinct places),
      best first, and each lattice position's best score (for the BEV map).
 
