@@ -246,3 +246,21 @@ def test_geodesic_field_when_every_navigable_cell_is_inside_the_goal_seed():
     f = GeodesicField.compute(grid, goal)
     assert np.isinf(f.distance[~nav]).all()
     assert f.distance[4, 4] == pytest.approx(0.02) and f.distance[4, 5] == pytest.approx(0.08)
+
+
+def test_geodesic_field_when_the_goal_seed_touches_no_open_cell_outside_it():
+    """A goal whose seed circle covers a navigable patch cut off from the rest of the open floor (a frontier in a
+    corner of a real scan's map): no zero contour for skfmm. The patch gets its straight-line distance, the other
+    component cannot reach the goal (inf), and the field of the other component's own goal is unaffected."""
+    from iglnav_geo.navigate.grid import GeodesicField, NavGrid
+
+    nav = np.zeros((12, 12), bool)
+    nav[4, 4] = nav[4, 5] = True       # inside the 0.1 m seed of the goal below
+    nav[8:11, 1:11] = True             # a separate room, 4-disconnected from the patch
+    grid = NavGrid(navigable=nav, origin=np.zeros(2), cell=0.1, floor_z=0.0, agent_radius=0.1, agent_height=1.5)
+    f = GeodesicField.compute(grid, np.array([0.42, 0.4]))
+    assert f.distance[4, 4] == pytest.approx(0.02) and f.distance[4, 5] == pytest.approx(0.08)
+    assert np.isinf(f.distance[8:11, 1:11]).all() and np.isinf(f.distance[~nav]).all()
+    room = GeodesicField.compute(grid, np.array([0.1, 0.9]))
+    assert room.distance[9, 1] == pytest.approx(0.0, abs=1e-9) and room.distance[9, 10] == pytest.approx(0.9, abs=0.05)
+    assert np.isinf(room.distance[4, 4])

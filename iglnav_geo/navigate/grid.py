@@ -148,6 +148,19 @@ class NavGrid:
                 "navigable_area_m2": float(self.navigable.sum() * self.cell**2), "components": int(self.n_components)}
 
 
+def _has_front(phi: np.ndarray, mask: np.ndarray) -> bool:
+    """Whether scikit-fmm finds a zero contour in ``phi`` outside ``mask``: an open cell at zero, or two 4-adjacent
+    open cells of opposite sign. Without one, nothing outside the goal's seed is connected to it (skfmm raises)."""
+    open_ = ~mask
+    if np.any((phi == 0) & open_):
+        return True
+    neg = (phi < 0) & open_
+    pos = (phi > 0) & open_
+    rows = (neg[1:, :] & pos[:-1, :]) | (pos[1:, :] & neg[:-1, :])
+    cols = (neg[:, 1:] & pos[:, :-1]) | (pos[:, 1:] & neg[:, :-1])
+    return bool(rows.any() or cols.any())
+
+
 @dataclass
 class GeodesicField:
     """Geodesic distance (metres) from every navigable cell to a goal point, by Fast Marching (scikit-fmm).
@@ -176,8 +189,8 @@ class GeodesicField:
         inside = (phi < 0) & ~mask
         if not np.any(inside):  # goal off the navigable grid: nothing can reach it
             return cls(grid, goal, np.full((ny, nx), np.inf))
-        if not np.any((phi >= 0) & ~mask):  # every navigable cell lies in the seed circle: no front to march
-            return cls(grid, goal, np.where(mask, np.inf, eu))
+        if not _has_front(phi, mask):  # the seed's navigable cells touch no navigable cell outside it
+            return cls(grid, goal, np.where(inside, eu, np.inf))
         d = skfmm.distance(np.ma.MaskedArray(phi, mask), dx=grid.cell)
         dd = np.ma.filled(d.astype(np.float64), np.inf)
         geo = np.where(phi < 0, eu, dd + r0)
