@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from test_nav_view import FakeMap, Nav
+from test_nav_view import _agent as view_agent
 
 from iglnav_geo.navigate.igl import IglAgent, Phase, make_frontier
 from iglnav_geo.sim.protocols import get_protocol
@@ -33,19 +33,7 @@ CANDS = [(2.5, 1.5, 0.0), (4.5, 4.5, math.pi / 2), (6.5, 6.5, 0.0), (8.5, 1.5, 0
 
 
 def _agent(cands, factory=IglAgent, depth=DEPTH, **options):
-    a = factory(PROTO, obs_pnp=False, **{"depth_visits": True, **options})
-    a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), depth=depth, camera=None, episode_id="0"))
-    a.calls = []
-
-    def search(emb, goal, gaussians=None):
-        a.calls.append(gaussians)
-        return _depth_result(cands)
-
-    a.search._coarse = SimpleNamespace(search=search)
-    a.map = FakeMap()
-    a.navigator = Nav()
-    a.steps = 40
-    return a
+    return view_agent(cands, factory, depth, result=_depth_result, **{"depth_visits": True, **options})
 
 
 def test_with_goal_depth_igl_visits_the_depth_search_best_first_by_its_rank():

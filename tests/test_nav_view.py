@@ -77,14 +77,16 @@ class FakeMap:
         return "G"
 
 
-def _agent(cands, factory=IglAgent, depth=None, **options):
+def _agent(cands, factory=IglAgent, depth=None, result=None, **options):
+    """An agent whose coarse search answers ``result(cands)`` (default: a view search's answer), on a fake map."""
+    result = result or _view_result
     a = factory(PROTO, obs_pnp=False, **options)
     a.reset(SimpleNamespace(rgb=np.zeros((8, 8, 3), np.uint8), depth=depth, camera=None, episode_id="0"))
     a.calls = []
 
     def search(emb, goal, gaussians=None):
         a.calls.append(gaussians)
-        return _view_result(cands)
+        return result(cands)
 
     a.search._coarse = SimpleNamespace(search=search)
     a.map = FakeMap()
